@@ -1,0 +1,2 @@
+//! The `clothwm` command line.
+fn main() {}

@@ -1,0 +1,1 @@
+//! `cmaes`: the covariance matrix adaptation evolution strategy with an ask/tell interface.

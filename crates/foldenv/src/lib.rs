@@ -1,0 +1,1 @@
+//! `foldenv`: the ClothFold task on top of `clothsim`.

@@ -1,0 +1,2 @@
+//! `render`: a perspective camera and a small software rasteriser that draws the cloth
+//! scene (floor, two-sided cloth, picker spheres) into RGB images. No physics inside.

@@ -1,0 +1,1 @@
+//! `study`: the experiment configuration and presets, and (later) the study itself.

@@ -1,0 +1,1 @@
+//! `worldmodel`: V (convolutional VAE), M (MDN-RNN) and C (controllers), on burn.
