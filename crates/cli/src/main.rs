@@ -1,2 +1,98 @@
-//! The `clothwm` command line.
-fn main() {}
+//! The `clothwm` command line: argument parsing, then a call into the library crates.
+
+mod env_cmd;
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use study::Config;
+
+/// clothwm: sample-efficient robot learning with structured world models, on folding a
+/// cloth in half with two grippers.
+#[derive(Parser)]
+#[command(name = "clothwm", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The ClothFold environment: run episodes, measure speed.
+    #[command(subcommand)]
+    Env(env_cmd::EnvCommand),
+    /// Show the configuration a preset or file gives, with every default filled in.
+    Config {
+        #[command(flatten)]
+        source: ConfigArgs,
+    },
+}
+
+/// Where the configuration comes from.
+#[derive(Args, Clone, Debug)]
+pub struct ConfigArgs {
+    /// A preset shipped with clothwm: smoke, quick or paper (default: built-in defaults).
+    #[arg(long, value_name = "NAME", conflicts_with = "config")]
+    preset: Option<String>,
+    /// A TOML config file; keys not given take their documented defaults.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Cloth resolution as particles along x and z, e.g. 96x58 (SoftGym's); overrides the
+    /// config's spacing.
+    #[arg(long, value_name = "NXxNZ", value_parser = parse_grid)]
+    cloth: Option<[usize; 2]>,
+}
+
+impl ConfigArgs {
+    /// Loads the configuration these arguments name.
+    pub fn load(&self) -> Result<Config> {
+        let mut config = match (&self.preset, &self.config) {
+            (Some(name), _) => Config::preset(name)?,
+            (None, Some(path)) => Config::load(path)?,
+            (None, None) => Config::default(),
+        };
+        if let Some(grid) = self.cloth {
+            config.env.sim.cloth.grid = Some(grid);
+        }
+        Ok(config)
+    }
+}
+
+fn parse_grid(s: &str) -> Result<[usize; 2], String> {
+    let err = || format!("`{s}` is not a grid size; write it as NXxNZ, e.g. 96x58");
+    let (a, b) = s.split_once(['x', 'X']).ok_or_else(err)?;
+    let nx: usize = a.trim().parse().map_err(|_| err())?;
+    let nz: usize = b.trim().parse().map_err(|_| err())?;
+    if nx < 2 || nz < 2 {
+        return Err(format!(
+            "`{s}`: the cloth needs at least 2 particles per side"
+        ));
+    }
+    Ok([nx, nz])
+}
+
+/// Runs `f` on a rayon pool of `threads` threads (all cores when `None`).
+pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T> {
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = threads {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        builder = builder.num_threads(n);
+    }
+    let pool = builder.build().context("cannot start the thread pool")?;
+    Ok(pool.install(f))
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Config { source } => source.load().map(|c| print!("{}", c.to_toml())),
+    };
+    if let Err(err) = result {
+        eprintln!("error: {err:#}");
+        std::process::exit(1);
+    }
+}

@@ -54,6 +54,8 @@ pub struct SolverParams {
     pub frame_dt_s: f32,
     /// Gravity along y, m/s². Default −9.8.
     pub gravity_mps2: f32,
+    /// Solver substeps per frame.
+    pub substeps: u32,
 }
 
 impl Default for SimParams {
@@ -105,6 +107,7 @@ impl Default for SolverParams {
         Self {
             frame_dt_s: 0.01,
             gravity_mps2: -9.8,
+            substeps: 8,
         }
     }
 }

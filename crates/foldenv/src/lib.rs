@@ -1,1 +1,19 @@
 //! `foldenv`: the ClothFold task on top of `clothsim`.
+//!
+//! A Gymnasium-shaped environment — `reset(seed) → (obs, info)`,
+//! `step(action) → (obs, reward, terminated, truncated, info)` — with SoftGym's action
+//! mapping, reward and normalised performance, keypoint observations, cloth variations, and
+//! the policies that ship with the task (`random`, `brownian`, `zero`, `scripted`).
+
+pub mod bench;
+pub mod config;
+pub mod env;
+pub mod layout;
+pub mod policy;
+pub mod reward;
+pub mod rollout;
+
+pub use config::{EnvConfig, KeypointLayout};
+pub use env::{ACTION_DIM, Action, ClothFoldEnv, EnvError, Info, NUM_PICKERS, Observation, Step};
+pub use policy::{Policy, PolicyConfig, PolicyKind, make_policy};
+pub use rollout::{EpisodeSummary, run_episode};

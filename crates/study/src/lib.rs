@@ -1,1 +1,5 @@
-//! `study`: the experiment configuration and presets, and (later) the study itself.
+//! `study`: the experiment's configuration and presets, and the study built on them.
+
+pub mod config;
+
+pub use config::{Config, ConfigError, PRESETS};

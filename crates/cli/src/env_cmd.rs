@@ -1,0 +1,159 @@
+//! `clothwm env …`: run one episode, or measure the environment's speed.
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use foldenv::{ClothFoldEnv, PolicyKind, bench::bench_env, make_policy, run_episode};
+use serde::Serialize;
+
+use crate::{ConfigArgs, with_threads};
+
+/// Commands on the ClothFold environment.
+#[derive(Subcommand)]
+pub enum EnvCommand {
+    /// Run one episode of a built-in policy and report how well it folded.
+    Rollout(RolloutArgs),
+    /// Measure env steps per second (physics; rendering once observations are images).
+    Bench(BenchArgs),
+}
+
+/// Arguments of `clothwm env rollout`.
+#[derive(Args)]
+pub struct RolloutArgs {
+    /// Policy: random (uniform actions), brownian (random walk), zero (idle) or scripted
+    /// (the hand-written fold).
+    #[arg(long, default_value = "scripted", value_parser = parse_policy)]
+    policy: PolicyKind,
+    /// Episode seed: picks the variation (when enabled) and seeds random policies.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[command(flatten)]
+    source: ConfigArgs,
+    /// Rayon threads for the physics (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON object on stdout instead of a human-readable summary.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `clothwm env bench`.
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    source: ConfigArgs,
+    /// Rayon threads for the physics (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Env steps to time (episodes of the policy repeat as needed).
+    #[arg(long, default_value_t = 200)]
+    steps: usize,
+    /// Policy driving the cloth while timed.
+    #[arg(long, default_value = "scripted", value_parser = parse_policy)]
+    policy: PolicyKind,
+    /// Time the physics alone, without rendering observations.
+    #[arg(long)]
+    no_render: bool,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_policy(s: &str) -> Result<PolicyKind, String> {
+    s.parse()
+}
+
+/// Runs an `env` subcommand.
+pub fn run(cmd: EnvCommand) -> Result<()> {
+    match cmd {
+        EnvCommand::Rollout(args) => rollout(args),
+        EnvCommand::Bench(args) => bench(args),
+    }
+}
+
+#[derive(Serialize)]
+struct RolloutReport {
+    policy: &'static str,
+    seed: u64,
+    particles: usize,
+    grid: [usize; 2],
+    variation: usize,
+    #[serde(flatten)]
+    summary: foldenv::EpisodeSummary,
+    wall_s: f64,
+}
+
+fn rollout(args: RolloutArgs) -> Result<()> {
+    let config = args.source.load()?;
+    let report = with_threads(args.threads, || -> Result<RolloutReport> {
+        let mut env =
+            ClothFoldEnv::new(config.env.clone()).context("cannot build the environment")?;
+        let mut policy = make_policy(args.policy, &config.policy);
+        let start = std::time::Instant::now();
+        let mut variation = 0;
+        let summary = run_episode(&mut env, policy.as_mut(), args.seed, |_, step| {
+            variation = step.info.variation;
+        })?;
+        Ok(RolloutReport {
+            policy: args.policy.name(),
+            seed: args.seed,
+            particles: env.sim().positions().len(),
+            grid: env.sim().grid(),
+            variation,
+            summary,
+            wall_s: start.elapsed().as_secs_f64(),
+        })
+    })??;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        let s = &report.summary;
+        println!(
+            "{} policy, seed {}, {}×{} cloth ({} particles), {} steps in {:.2} s",
+            report.policy,
+            report.seed,
+            report.grid[0],
+            report.grid[1],
+            report.particles,
+            s.steps,
+            report.wall_s
+        );
+        println!("  return                  {:.3}", s.episode_return);
+        println!("  final performance       {:.4}", s.final_performance);
+        println!(
+            "  normalized performance  {:.3} (best {:.3})",
+            s.final_normalized_performance, s.max_normalized_performance
+        );
+        println!("  state hash              {}", s.state_hash);
+    }
+    Ok(())
+}
+
+fn bench(args: BenchArgs) -> Result<()> {
+    let config = args.source.load()?;
+    let _ = args.no_render;
+    let report = with_threads(args.threads, || -> Result<_> {
+        let mut env =
+            ClothFoldEnv::new(config.env.clone()).context("cannot build the environment")?;
+        Ok(bench_env(
+            &mut env,
+            args.policy,
+            &config.policy,
+            args.steps.max(1),
+        )?)
+    })??;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} particles, {} thread(s), {} policy: {:.1} env steps/s, {:.0} frames/s, {:.1} ns per particle-substep ({:.2} ms per step)",
+            report.particles,
+            report.threads,
+            report.policy,
+            report.env_steps_per_s,
+            report.frames_per_s,
+            report.ns_per_particle_substep,
+            report.step_ms
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,69 @@
+//! Throughput measurement of the environment (physics, and rendering once enabled).
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::env::{ClothFoldEnv, EnvError};
+use crate::policy::{Policy, PolicyConfig, PolicyKind, make_policy};
+
+/// Throughput of the environment on one configuration.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EnvBench {
+    /// Particles in the cloth.
+    pub particles: usize,
+    /// Rayon threads the physics ran on.
+    pub threads: usize,
+    /// Env steps timed.
+    pub steps: usize,
+    /// Policy driving the cloth while timed.
+    pub policy: String,
+    /// Env steps per second of wall time.
+    pub env_steps_per_s: f64,
+    /// Physics frames per second.
+    pub frames_per_s: f64,
+    /// Wall time per particle per solver substep, nanoseconds.
+    pub ns_per_particle_substep: f64,
+    /// Wall time per env step, milliseconds.
+    pub step_ms: f64,
+}
+
+/// Times `steps` env steps of `policy` (episodes repeat as needed), after one untimed
+/// warm-up step. Runs on the current rayon pool.
+pub fn bench_env(
+    env: &mut ClothFoldEnv,
+    policy: PolicyKind,
+    policy_config: &PolicyConfig,
+    steps: usize,
+) -> Result<EnvBench, EnvError> {
+    let mut pol: Box<dyn Policy + Send> = make_policy(policy, policy_config);
+    let mut seed = 0;
+    env.reset(seed)?;
+    pol.reset(seed);
+    let warm = pol.act(env);
+    env.step(&warm)?;
+    let start = Instant::now();
+    for _ in 0..steps {
+        if env.steps() >= env.config().horizon {
+            seed += 1;
+            env.reset(seed)?;
+            pol.reset(seed);
+        }
+        let a = pol.act(env);
+        env.step(&a)?;
+    }
+    let secs = start.elapsed().as_secs_f64().max(1e-9);
+    let frames = (steps * env.config().action_repeat) as f64;
+    let particles = env.sim().positions().len();
+    let substeps = env.sim().params().solver.substeps as f64;
+    Ok(EnvBench {
+        particles,
+        threads: rayon::current_num_threads(),
+        steps,
+        policy: policy.name().to_string(),
+        env_steps_per_s: steps as f64 / secs,
+        frames_per_s: frames / secs,
+        ns_per_particle_substep: secs * 1e9 / (frames * substeps * particles as f64),
+        step_ms: secs * 1e3 / steps as f64,
+    })
+}

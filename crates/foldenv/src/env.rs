@@ -1,0 +1,455 @@
+//! The ClothFold environment: Gymnasium-shaped `reset` / `step` over the cloth simulator.
+
+use clothsim::{Aabb, PickerCommand, Sim, SimError, SimParams};
+use glam::Vec3A;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::EnvConfig;
+use crate::layout;
+use crate::reward::{Performance, performance};
+
+/// Number of pickers (grippers).
+pub const NUM_PICKERS: usize = 2;
+/// Action dimension: (dx, dy, dz, pick) per picker.
+pub const ACTION_DIM: usize = 4 * NUM_PICKERS;
+
+/// A normalised action: per picker (dx, dy, dz, pick), each in [−1, 1] (clipped).
+pub type Action = [f32; ACTION_DIM];
+
+/// Errors from building or stepping the environment.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// An action component is NaN or infinite.
+    #[error(
+        "action component {index} is {value} (picker {picker}, {axis}); actions must be finite numbers in [-1, 1]"
+    )]
+    NonFiniteAction {
+        /// Position in the 8-vector.
+        index: usize,
+        /// Which picker it drives.
+        picker: usize,
+        /// `dx`, `dy`, `dz` or `pick`.
+        axis: &'static str,
+        /// The offending value.
+        value: f32,
+    },
+    /// `step` was called after the episode ended without a `reset`.
+    #[error("step called after the episode ended (step {steps} of {horizon}); call reset first")]
+    EpisodeOver {
+        /// Steps taken.
+        steps: usize,
+        /// The horizon.
+        horizon: usize,
+    },
+    /// A configuration value is out of range.
+    #[error("invalid env config `{name}`: {reason}")]
+    InvalidConfig {
+        /// Dotted key, e.g. `env.action_repeat`.
+        name: &'static str,
+        /// What is wrong and what is allowed.
+        reason: String,
+    },
+    /// The simulator refused its parameters.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+}
+
+/// A box-shaped space: the shape of a vector and its per-component bounds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BoxSpace {
+    /// Lower bounds (may be −∞).
+    pub low: Vec<f32>,
+    /// Upper bounds (may be +∞).
+    pub high: Vec<f32>,
+}
+
+impl BoxSpace {
+    /// Number of components.
+    pub fn dim(&self) -> usize {
+        self.low.len()
+    }
+}
+
+/// What the agent observes after a reset or step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// Keypoint positions (xyz each) followed by both pickers' centres: 78 floats by default.
+    pub keypoints: Vec<f32>,
+}
+
+/// Diagnostics after a reset or step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Info {
+    /// SoftGym's ClothFold performance (higher is better, 0 is a perfect fold).
+    pub performance: f32,
+    /// `(performance − initial) / (0 − initial)`: 0 at the start, 1 for a perfect fold.
+    pub normalized_performance: f32,
+    /// Particle each picker holds.
+    pub held: [Option<usize>; NUM_PICKERS],
+    /// Env steps taken in this episode.
+    pub step: usize,
+    /// Which variation this episode uses (0 when variations are off).
+    pub variation: usize,
+}
+
+/// The result of one `step`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    /// Observation after the step.
+    pub obs: Observation,
+    /// Reward: the performance after the step (SoftGym).
+    pub reward: f32,
+    /// The task never terminates early (SoftGym): always false.
+    pub terminated: bool,
+    /// True at the horizon.
+    pub truncated: bool,
+    /// Diagnostics.
+    pub info: Info,
+}
+
+/// The cloth's own frame at reset: where its A edge is and which way its axes point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClothFrame {
+    /// Midpoint of the column-0 (A side) edge, on the floor.
+    pub a_edge_mid: Vec3A,
+    /// Unit vector along the columns (col 0 → col nx−1), horizontal.
+    pub x_axis: Vec3A,
+    /// Unit vector along the rows (row 0 → row nz−1), horizontal.
+    pub z_axis: Vec3A,
+}
+
+/// One cloth variation: its size and rotation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Variation {
+    /// Side lengths (x, z), metres.
+    pub size_m: [f32; 2],
+    /// Rotation about y, radians.
+    pub rotation_rad: f32,
+}
+
+/// The ClothFold task.
+pub struct ClothFoldEnv {
+    config: EnvConfig,
+    variations: Vec<Variation>,
+    sim: Sim,
+    frame: ClothFrame,
+    pairs: Vec<(usize, usize)>,
+    keypoints: Vec<usize>,
+    initial_performance: f32,
+    steps: usize,
+    variation: usize,
+}
+
+impl ClothFoldEnv {
+    /// Builds the environment and resets it with seed 0.
+    pub fn new(config: EnvConfig) -> Result<Self, EnvError> {
+        validate(&config)?;
+        let variations = sample_variations(&config);
+        let sim = Sim::new(&config.sim)?;
+        let mut env = Self {
+            variations,
+            frame: cloth_frame(&sim),
+            pairs: Vec::new(),
+            keypoints: Vec::new(),
+            initial_performance: 0.0,
+            steps: 0,
+            variation: 0,
+            sim,
+            config,
+        };
+        env.reset(0)?;
+        Ok(env)
+    }
+
+    /// Starts a new episode. With variations on, `seed` picks variation `seed % count`.
+    pub fn reset(&mut self, seed: u64) -> Result<(Observation, Info), EnvError> {
+        let mut params: SimParams = self.config.sim.clone();
+        self.variation = 0;
+        if !self.variations.is_empty() {
+            self.variation = (seed % self.variations.len() as u64) as usize;
+            let v = self.variations[self.variation];
+            params.cloth.size_m = v.size_m;
+            params.cloth.rotation_rad = v.rotation_rad;
+        }
+        self.sim = Sim::new(&params)?;
+        self.frame = cloth_frame(&self.sim);
+        let grid = self.sim.grid();
+        self.pairs = layout::fold_pairs(grid);
+        self.keypoints = layout::keypoint_indices(grid, &self.config.observation);
+        self.steps = 0;
+
+        let p = &self.config.pickers;
+        let bounds = self.scene_bounds();
+        for sign in [-1.0f32, 1.0] {
+            let pos = self.frame.a_edge_mid
+                + Vec3A::Y * p.start_height_m
+                + self.frame.z_axis * (sign * p.start_offset_m);
+            self.sim.add_picker(self.clip_to_box(pos), bounds);
+        }
+        self.initial_performance = self.performance().total;
+        Ok((self.observation(), self.info()))
+    }
+
+    /// Applies `action` for `action_repeat` frames. Out-of-range components are clipped;
+    /// NaN or infinite ones are refused.
+    pub fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        if self.steps >= self.config.horizon {
+            return Err(EnvError::EpisodeOver {
+                steps: self.steps,
+                horizon: self.config.horizon,
+            });
+        }
+        for (index, &value) in action.iter().enumerate() {
+            if !value.is_finite() {
+                let axis = ["dx", "dy", "dz", "pick"][index % 4];
+                return Err(EnvError::NonFiniteAction {
+                    index,
+                    picker: index / 4,
+                    axis,
+                    value,
+                });
+            }
+        }
+        let a = action.map(|v| v.clamp(-1.0, 1.0));
+        let max_d = self.config.action.max_displacement_m;
+        let mut commands = [PickerCommand::default(); NUM_PICKERS];
+        for _ in 0..self.config.action_repeat {
+            for (i, cmd) in commands.iter_mut().enumerate() {
+                let wanted = Vec3A::new(a[4 * i], a[4 * i + 1], a[4 * i + 2]) * max_d;
+                let pos = self.sim.pickers()[i].pos;
+                cmd.delta_m = self.clip_to_box(pos + wanted) - pos;
+                cmd.pick = a[4 * i + 3] > self.config.action.pick_threshold;
+            }
+            self.sim.step_frame(&commands);
+        }
+        self.steps += 1;
+        let info = self.info();
+        Ok(Step {
+            obs: self.observation(),
+            reward: info.performance,
+            terminated: false,
+            truncated: self.steps >= self.config.horizon,
+            info,
+        })
+    }
+
+    /// The action space: 8 components in [−1, 1].
+    pub fn action_space(&self) -> BoxSpace {
+        BoxSpace {
+            low: vec![-1.0; ACTION_DIM],
+            high: vec![1.0; ACTION_DIM],
+        }
+    }
+
+    /// The keypoint observation space (unbounded positions, metres).
+    pub fn observation_space(&self) -> BoxSpace {
+        let n = 3 * (self.keypoints.len() + NUM_PICKERS);
+        BoxSpace {
+            low: vec![f32::NEG_INFINITY; n],
+            high: vec![f32::INFINITY; n],
+        }
+    }
+
+    /// The current observation.
+    pub fn observation(&self) -> Observation {
+        let pos = self.sim.positions();
+        let mut keypoints = Vec::with_capacity(3 * (self.keypoints.len() + NUM_PICKERS));
+        let points = self.keypoints.iter().map(|&i| pos[i]);
+        for p in points.chain(self.sim.pickers().iter().map(|p| p.pos)) {
+            keypoints.extend_from_slice(&[p.x, p.y, p.z]);
+        }
+        Observation { keypoints }
+    }
+
+    /// The current diagnostics.
+    pub fn info(&self) -> Info {
+        let perf = self.performance().total;
+        let mut held = [None; NUM_PICKERS];
+        for (h, p) in held.iter_mut().zip(self.sim.pickers()) {
+            *h = p.held;
+        }
+        Info {
+            performance: perf,
+            normalized_performance: self.normalize(perf),
+            held,
+            step: self.steps,
+            variation: self.variation,
+        }
+    }
+
+    /// SoftGym's ClothFold performance of the current state, with its two terms.
+    pub fn performance(&self) -> Performance {
+        performance(
+            self.sim.positions(),
+            self.sim.initial_positions(),
+            &self.pairs,
+            self.config.reward.drag_weight,
+        )
+    }
+
+    /// Maps a performance to the normalised scale (0 at reset, 1 for a perfect fold).
+    pub fn normalize(&self, performance: f32) -> f32 {
+        let p0 = self.initial_performance;
+        if p0 == 0.0 {
+            return 0.0;
+        }
+        (performance - p0) / (0.0 - p0)
+    }
+
+    /// The simulator, read-only (positions, pickers, grid).
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    /// The cloth's frame at this episode's reset.
+    pub fn cloth_frame(&self) -> ClothFrame {
+        self.frame
+    }
+
+    /// Env steps taken in this episode.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// The list of variations (empty when they are off).
+    pub fn variations(&self) -> &[Variation] {
+        &self.variations
+    }
+
+    /// Keypoint particle indices, in observation order.
+    pub fn keypoint_indices(&self) -> &[usize] {
+        &self.keypoints
+    }
+
+    /// Clips a picker centre to the picker box: the configured box around the A-edge midpoint
+    /// in the cloth's frame, shrunk by the picker radius.
+    pub fn clip_to_box(&self, pos: Vec3A) -> Vec3A {
+        let p = &self.config.pickers;
+        let r = self.config.sim.picker.radius_m;
+        let f = &self.frame;
+        let rel = pos - f.a_edge_mid;
+        let [hx, hz] = p.box_half_extent_m;
+        let x = rel.dot(f.x_axis).clamp(-(hx - r), hx - r);
+        let z = rel.dot(f.z_axis).clamp(-(hz - r), hz - r);
+        let y = pos.y.clamp(p.box_height_m[0] + r, p.box_height_m[1] - r);
+        f.a_edge_mid + f.x_axis * x + f.z_axis * z + Vec3A::Y * y
+    }
+
+    /// The axis-aligned box around the (possibly rotated) picker box, passed to the simulator
+    /// as its own outer limit.
+    fn scene_bounds(&self) -> Aabb {
+        let p = &self.config.pickers;
+        let f = &self.frame;
+        let [hx, hz] = p.box_half_extent_m;
+        let ex = (f.x_axis * hx).abs() + (f.z_axis * hz).abs();
+        Aabb {
+            min: Vec3A::new(
+                f.a_edge_mid.x - ex.x,
+                p.box_height_m[0],
+                f.a_edge_mid.z - ex.z,
+            ),
+            max: Vec3A::new(
+                f.a_edge_mid.x + ex.x,
+                p.box_height_m[1],
+                f.a_edge_mid.z + ex.z,
+            ),
+        }
+    }
+}
+
+/// The cloth frame of a freshly built simulation.
+fn cloth_frame(sim: &Sim) -> ClothFrame {
+    let pos = sim.initial_positions();
+    let [c00, c_top, c_right, _] = layout::corners(sim.grid());
+    let flat = |v: Vec3A| Vec3A::new(v.x, 0.0, v.z);
+    let a_edge_mid = flat((pos[c00] + pos[c_top]) * 0.5);
+    ClothFrame {
+        a_edge_mid,
+        x_axis: flat(pos[c_right] - pos[c00]).normalize_or(Vec3A::X),
+        z_axis: flat(pos[c_top] - pos[c00]).normalize_or(Vec3A::Z),
+    }
+}
+
+/// Draws the list of variations from `variations.seed`.
+fn sample_variations(config: &EnvConfig) -> Vec<Variation> {
+    let v = &config.variations;
+    let mut rng = ChaCha8Rng::seed_from_u64(v.seed);
+    (0..v.count)
+        .map(|_| {
+            let [lo, hi] = v.size_range_m;
+            Variation {
+                size_m: [rng.random_range(lo..=hi), rng.random_range(lo..=hi)],
+                rotation_rad: rng.random_range(-v.max_rotation_rad..=v.max_rotation_rad),
+            }
+        })
+        .collect()
+}
+
+fn validate(c: &EnvConfig) -> Result<(), EnvError> {
+    let bad = |name: &'static str, reason: &str| {
+        Err(EnvError::InvalidConfig {
+            name,
+            reason: reason.to_string(),
+        })
+    };
+    if c.action_repeat == 0 {
+        return bad("env.action_repeat", "must be at least 1");
+    }
+    if c.horizon == 0 {
+        return bad("env.horizon", "must be at least 1");
+    }
+    if !(c.action.max_displacement_m.is_finite() && c.action.max_displacement_m > 0.0) {
+        return bad("env.action.max_displacement_m", "must be a positive number");
+    }
+    if !c.action.pick_threshold.is_finite() || c.action.pick_threshold.abs() >= 1.0 {
+        return bad(
+            "env.action.pick_threshold",
+            "must lie strictly inside (-1, 1)",
+        );
+    }
+    let r = c.sim.picker.radius_m;
+    let p = &c.pickers;
+    if p.box_half_extent_m
+        .iter()
+        .any(|&h| !(h.is_finite() && h > r))
+    {
+        return bad(
+            "env.pickers.box_half_extent_m",
+            "each half extent must be larger than the picker radius",
+        );
+    }
+    if !(p.box_height_m[1] - p.box_height_m[0] > 2.0 * r) {
+        return bad(
+            "env.pickers.box_height_m",
+            "the range must be [low, high] with high - low above the picker diameter",
+        );
+    }
+    let [kc, kr] = c.observation.keypoint_grid;
+    if kc < 2 || kr < 2 {
+        return bad(
+            "env.observation.keypoint_grid",
+            "needs at least 2 × 2 points",
+        );
+    }
+    let v = &c.variations;
+    let [lo, hi] = v.size_range_m;
+    if v.count > 0 && !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi) {
+        return bad(
+            "env.variations.size_range_m",
+            "must be [min, max] with 0 < min <= max",
+        );
+    }
+    if !(v.max_rotation_rad.is_finite() && v.max_rotation_rad >= 0.0) {
+        return bad(
+            "env.variations.max_rotation_rad",
+            "must be a non-negative number",
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,61 @@
+//! Running one episode of a policy and summarising it.
+
+use serde::Serialize;
+
+use crate::env::{ClothFoldEnv, EnvError, Step};
+use crate::policy::Policy;
+
+/// What one episode achieved.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EpisodeSummary {
+    /// Env steps taken.
+    pub steps: usize,
+    /// Sum of rewards.
+    #[serde(rename = "return")]
+    pub episode_return: f64,
+    /// Performance after the last step.
+    pub final_performance: f32,
+    /// Normalised performance after the last step.
+    pub final_normalized_performance: f32,
+    /// Best normalised performance reached at any step.
+    pub max_normalized_performance: f32,
+    /// FNV-1a hash of the final particle positions, hex.
+    pub state_hash: String,
+}
+
+/// Resets `env` with `seed`, runs `policy` to the horizon and summarises the episode.
+/// `on_step` sees every step (for recording frames or data).
+pub fn run_episode(
+    env: &mut ClothFoldEnv,
+    policy: &mut dyn Policy,
+    seed: u64,
+    mut on_step: impl FnMut(&ClothFoldEnv, &Step),
+) -> Result<EpisodeSummary, EnvError> {
+    let (_obs, info) = env.reset(seed)?;
+    policy.reset(seed);
+    let mut summary = EpisodeSummary {
+        steps: 0,
+        episode_return: 0.0,
+        final_performance: info.performance,
+        final_normalized_performance: info.normalized_performance,
+        max_normalized_performance: info.normalized_performance,
+        state_hash: String::new(),
+    };
+    loop {
+        let action = policy.act(env);
+        let step = env.step(&action)?;
+        on_step(env, &step);
+        summary.steps += 1;
+        summary.episode_return += f64::from(step.reward);
+        summary.final_performance = step.info.performance;
+        summary.final_normalized_performance = step.info.normalized_performance;
+        summary.max_normalized_performance = summary
+            .max_normalized_performance
+            .max(step.info.normalized_performance);
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    summary.state_hash = format!("{:016x}", env.sim().state_hash());
+    Ok(summary)
+}

@@ -1,0 +1,235 @@
+//! Behaviour of the ClothFold environment as a user of the library sees it.
+
+use foldenv::{
+    ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, PolicyConfig, PolicyKind, make_policy,
+    run_episode,
+};
+use glam::Vec3A;
+use rayon::prelude::*;
+
+/// A coarse cloth that still folds: 16 × 10 particles.
+fn coarse() -> EnvConfig {
+    let mut c = EnvConfig::default();
+    c.sim.cloth.spacing_m = 0.04;
+    c
+}
+
+fn scripted(config: EnvConfig, seed: u64) -> foldenv::EpisodeSummary {
+    let mut env = ClothFoldEnv::new(config).unwrap();
+    let mut policy = make_policy(PolicyKind::Scripted, &PolicyConfig::default());
+    run_episode(&mut env, policy.as_mut(), seed, |_, _| {}).unwrap()
+}
+
+#[test]
+fn scripted_policy_folds_the_default_cloth() {
+    let s = scripted(EnvConfig::default(), 0);
+    assert!(
+        s.final_normalized_performance >= 0.8,
+        "normalized performance {}",
+        s.final_normalized_performance
+    );
+}
+
+#[test]
+fn scripted_policy_folds_a_coarse_cloth() {
+    let s = scripted(coarse(), 0);
+    assert!(
+        s.final_normalized_performance >= 0.8,
+        "normalized performance {}",
+        s.final_normalized_performance
+    );
+}
+
+#[test]
+fn scripted_policy_folds_rotated_and_resized_variations() {
+    let mut config = coarse();
+    config.variations.count = 6;
+    config.variations.seed = 11;
+    let scores: Vec<f32> = (0..6)
+        .into_par_iter()
+        .map(|seed| scripted(config.clone(), seed).final_normalized_performance)
+        .collect();
+    let min = scores.iter().copied().fold(f32::INFINITY, f32::min);
+    assert!(min >= 0.7, "scores {scores:?}");
+}
+
+#[test]
+fn idle_cloth_scores_zero_and_random_does_not_fold() {
+    let mut env = ClothFoldEnv::new(coarse()).unwrap();
+    let mut zero = make_policy(PolicyKind::Zero, &PolicyConfig::default());
+    let s = run_episode(&mut env, zero.as_mut(), 0, |_, _| {}).unwrap();
+    assert!(s.final_normalized_performance.abs() < 0.02, "{s:?}");
+    let mut random = make_policy(PolicyKind::Random, &PolicyConfig::default());
+    let s = run_episode(&mut env, random.as_mut(), 0, |_, _| {}).unwrap();
+    assert!(s.final_normalized_performance < 0.5, "{s:?}");
+}
+
+#[test]
+fn same_seed_same_state_whatever_the_thread_count() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut env = ClothFoldEnv::new(EnvConfig::default()).unwrap();
+            let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
+            run_episode(&mut env, policy.as_mut(), 7, |_, _| {}).unwrap()
+        })
+    };
+    let a = run(1);
+    assert_eq!(a, run(1));
+    assert_eq!(a, run(2));
+}
+
+#[test]
+fn non_finite_actions_are_refused_with_a_clear_error() {
+    let mut env = ClothFoldEnv::new(coarse()).unwrap();
+    let mut action = [0.0f32; 8];
+    action[6] = f32::NAN;
+    let err = env.step(&action).unwrap_err();
+    assert!(matches!(err, EnvError::NonFiniteAction { index: 6, picker: 1, .. }));
+    assert!(err.to_string().contains("dz"), "{err}");
+    action[6] = f32::INFINITY;
+    assert!(env.step(&action).is_err());
+    // The refused steps did not count.
+    assert_eq!(env.steps(), 0);
+}
+
+#[test]
+fn out_of_range_actions_are_clipped() {
+    let run = |scale: f32| {
+        let mut env = ClothFoldEnv::new(coarse()).unwrap();
+        for _ in 0..5 {
+            env.step(&[scale, -scale, 0.5, scale, 0.0, scale, -scale, -scale])
+                .unwrap();
+        }
+        env.sim().state_hash()
+    };
+    assert_eq!(run(1.0), run(7.5));
+}
+
+#[test]
+fn pickers_move_by_the_mapped_displacement_and_stay_in_their_box() {
+    let config = coarse();
+    let mut env = ClothFoldEnv::new(config.clone()).unwrap();
+    let start = env.sim().pickers()[0].pos;
+    env.step(&[0.5, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]).unwrap();
+    let moved = env.sim().pickers()[0].pos - start;
+    // 8 frames × 0.5 × 0.01 m.
+    assert!((moved.x - 0.04).abs() < 1e-5, "{moved}");
+    for _ in 0..60 {
+        env.step(&[1.0, 1.0, -1.0, -1.0, -1.0, -1.0, 1.0, -1.0]).unwrap();
+    }
+    let f = env.cloth_frame();
+    let r = config.sim.picker.radius_m;
+    for p in env.sim().pickers() {
+        let rel = p.pos - f.a_edge_mid;
+        assert!(rel.dot(f.x_axis).abs() <= 0.7 - r + 1e-4, "{}", p.pos);
+        assert!(rel.dot(f.z_axis).abs() <= 0.4 - r + 1e-4, "{}", p.pos);
+        assert!(p.pos.y <= 0.5 - r + 1e-4 && p.pos.y >= r - 1e-4, "{}", p.pos);
+    }
+}
+
+#[test]
+fn keypoint_observation_has_78_floats_or_18_with_corners() {
+    let mut env = ClothFoldEnv::new(coarse()).unwrap();
+    let (obs, info) = env.reset(3).unwrap();
+    assert_eq!(obs.keypoints.len(), 78);
+    assert_eq!(env.observation_space().dim(), 78);
+    assert_eq!(info.step, 0);
+    assert_eq!(info.normalized_performance, 0.0);
+    // The last six floats are the pickers' centres.
+    let p0 = env.sim().pickers()[0].pos;
+    assert_eq!(&obs.keypoints[72..75], &[p0.x, p0.y, p0.z]);
+    let mut config = coarse();
+    config.observation.keypoints = KeypointLayout::Corners;
+    let mut env = ClothFoldEnv::new(config).unwrap();
+    assert_eq!(env.reset(0).unwrap().0.keypoints.len(), 18);
+}
+
+#[test]
+fn pickers_start_above_the_a_edge_midpoint() {
+    let env = ClothFoldEnv::new(coarse()).unwrap();
+    let f = env.cloth_frame();
+    let [p0, p1] = [env.sim().pickers()[0].pos, env.sim().pickers()[1].pos];
+    let mid = (p0 + p1) * 0.5;
+    assert!((mid - (f.a_edge_mid + Vec3A::Y * 0.1)).length() < 1e-5, "{mid}");
+    assert!(((p1 - p0).length() - 0.2).abs() < 1e-5);
+}
+
+#[test]
+fn episode_truncates_at_the_horizon_and_then_refuses_steps() {
+    let mut config = coarse();
+    config.horizon = 3;
+    let mut env = ClothFoldEnv::new(config).unwrap();
+    let a = [0.0; 8];
+    assert!(!env.step(&a).unwrap().truncated);
+    assert!(!env.step(&a).unwrap().truncated);
+    assert!(env.step(&a).unwrap().truncated);
+    assert!(matches!(env.step(&a), Err(EnvError::EpisodeOver { .. })));
+    env.reset(0).unwrap();
+    assert!(env.step(&a).is_ok());
+}
+
+#[test]
+fn bad_configs_are_errors_not_panics() {
+    let mut c = coarse();
+    c.action_repeat = 0;
+    assert!(ClothFoldEnv::new(c).is_err());
+    let mut c = coarse();
+    c.sim.cloth.mass_kg = f32::NAN;
+    assert!(ClothFoldEnv::new(c).is_err());
+    let mut c = coarse();
+    c.variations.count = 3;
+    c.variations.size_range_m = [0.5, 0.2];
+    assert!(ClothFoldEnv::new(c).is_err());
+    let mut c = coarse();
+    c.pickers.box_half_extent_m = [0.01, 0.4];
+    assert!(ClothFoldEnv::new(c).is_err());
+}
+
+/// A thousand random-policy episodes on a coarse cloth: never a NaN, every particle inside
+/// the scene (above the floor, within the pickers' reach plus the cloth's size).
+#[test]
+fn thousand_random_episodes_stay_finite_and_in_bounds() {
+    let mut config = EnvConfig::default();
+    config.sim.cloth.spacing_m = 0.075; // 9 × 6 particles
+    let bad: Vec<String> = (0..1000u64)
+        .into_par_iter()
+        .filter_map(|seed| {
+            let mut env = ClothFoldEnv::new(config.clone()).unwrap();
+            let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
+            let mut problem = None;
+            run_episode(&mut env, policy.as_mut(), seed, |env, step| {
+                if problem.is_some() {
+                    return;
+                }
+                if step.obs.keypoints.iter().any(|v| !v.is_finite()) || !step.reward.is_finite() {
+                    problem = Some(format!("seed {seed}: non-finite observation or reward"));
+                }
+                // A particle can be carried anywhere in the picker box, and the rest of the
+                // cloth hangs within the cloth's diagonal of it.
+                let [sx, sz] = env.config().sim.cloth.size_m;
+                let diag = (sx * sx + sz * sz).sqrt();
+                let [hx, hz] = env.config().pickers.box_half_extent_m;
+                let mid = env.cloth_frame().a_edge_mid;
+                for p in env.sim().positions() {
+                    let rel = *p - mid;
+                    let inside = p.is_finite()
+                        && p.y >= -1e-4
+                        && p.y <= env.config().pickers.box_height_m[1] + diag
+                        && rel.x.abs() <= hx + diag
+                        && rel.z.abs() <= hz + diag;
+                    if !inside {
+                        problem = Some(format!("seed {seed}: particle at {p} left the scene"));
+                        break;
+                    }
+                }
+            })
+            .unwrap();
+            problem
+        })
+        .collect();
+    assert!(bad.is_empty(), "{} episodes went wrong, e.g. {}", bad.len(), bad[0]);
+}

@@ -1,0 +1,155 @@
+//! The whole run's configuration: one struct, TOML files, embedded presets.
+//!
+//! Every field has a documented default in the struct that owns it; a preset file only
+//! lists what differs. Unknown keys are errors that name the key.
+
+use std::path::{Path, PathBuf};
+
+use foldenv::{EnvConfig, PolicyConfig};
+use serde::{Deserialize, Serialize};
+
+/// Everything one clothwm run is made of.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// The ClothFold task (physics included).
+    pub env: EnvConfig,
+    /// The built-in policies' parameters.
+    pub policy: PolicyConfig,
+}
+
+/// The presets shipped with clothwm: name, what it is for, TOML text.
+pub const PRESETS: [(&str, &str, &str); 3] = [
+    (
+        "smoke",
+        "seconds: a tiny cloth and run, for tests",
+        include_str!("../../../configs/smoke.toml"),
+    ),
+    (
+        "quick",
+        "minutes on a laptop: coarse cloth, few rollouts and generations",
+        include_str!("../../../configs/quick.toml"),
+    ),
+    (
+        "paper",
+        "the study's numbers at SoftGym's resolution",
+        include_str!("../../../configs/paper.toml"),
+    ),
+];
+
+/// Errors loading a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, has an unknown key or a value of the wrong type.
+    #[error("invalid config {origin}: {message}")]
+    Parse {
+        /// The file or preset it came from.
+        origin: String,
+        /// The parser's message, naming the key and line.
+        message: String,
+    },
+    /// No preset has this name.
+    #[error("unknown preset `{name}`; available presets: {available}")]
+    UnknownPreset {
+        /// The name asked for.
+        name: String,
+        /// The names that exist.
+        available: String,
+    },
+}
+
+impl Config {
+    /// Parses a TOML document; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })
+    }
+
+    /// Loads a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// One of the embedded presets (`smoke`, `quick`, `paper`).
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        match PRESETS.iter().find(|(n, _, _)| *n == name) {
+            Some((n, _, text)) => Self::from_toml(text, &format!("preset `{n}`")),
+            None => Err(ConfigError::UnknownPreset {
+                name: name.to_string(),
+                available: PRESETS.map(|(n, _, _)| n).join(", "),
+            }),
+        }
+    }
+
+    /// The configuration as TOML (every field, defaults included).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot serialise: {e}\n"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_parses() {
+        for (name, _, _) in PRESETS {
+            Config::preset(name).unwrap_or_else(|e| panic!("{e}"));
+        }
+    }
+
+    #[test]
+    fn presets_differ_in_resolution() {
+        let grid = |n| Config::preset(n).unwrap().env.sim.cloth.grid_dims();
+        let [s, q, p] = [grid("smoke"), grid("quick"), grid("paper")];
+        assert!(s[0] * s[1] < q[0] * q[1] && q[0] * q[1] < p[0] * p[1]);
+        assert_eq!(p, [96, 58], "paper uses SoftGym's resolution");
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_naming_it() {
+        let err = Config::from_toml("[env]\nhorizn = 5\n", "test").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("horizn"), "{msg}");
+    }
+
+    #[test]
+    fn ill_typed_value_is_an_error_naming_the_key() {
+        let err = Config::from_toml("[env]\nhorizon = \"long\"\n", "test").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("horizon"), "{msg}");
+    }
+
+    #[test]
+    fn nested_unknown_key_is_an_error() {
+        let err = Config::from_toml("[env.sim.cloth]\nmass = 1.0\n", "test").unwrap_err();
+        assert!(err.to_string().contains("mass"), "{err}");
+    }
+
+    #[test]
+    fn unknown_preset_lists_the_available_ones() {
+        let err = Config::preset("fast").unwrap_err().to_string();
+        assert!(err.contains("fast") && err.contains("smoke") && err.contains("paper"));
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let cfg = Config::preset("quick").unwrap();
+        let again = Config::from_toml(&cfg.to_toml(), "round trip").unwrap();
+        assert_eq!(cfg, again);
+    }
+}
