@@ -38,19 +38,19 @@ pub fn bench_env(
 ) -> Result<EnvBench, EnvError> {
     let mut pol: Box<dyn Policy + Send> = make_policy(policy, policy_config);
     let mut seed = 0;
-    env.reset(seed)?;
+    let (mut obs, _) = env.reset(seed)?;
     pol.reset(seed);
-    let warm = pol.act(env);
-    env.step(&warm)?;
+    let warm = pol.act(&obs, env);
+    obs = env.step(&warm)?.obs;
     let start = Instant::now();
     for _ in 0..steps {
         if env.steps() >= env.config().horizon {
             seed += 1;
-            env.reset(seed)?;
+            obs = env.reset(seed)?.0;
             pol.reset(seed);
         }
-        let a = pol.act(env);
-        env.step(&a)?;
+        let a = pol.act(&obs, env);
+        obs = env.step(&a)?.obs;
     }
     let secs = start.elapsed().as_secs_f64().max(1e-9);
     let frames = (steps * env.config().action_repeat) as f64;

@@ -7,18 +7,18 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::env::{ACTION_DIM, Action, ClothFoldEnv, NUM_PICKERS};
+use crate::env::{ACTION_DIM, Action, ClothFoldEnv, NUM_PICKERS, Observation};
 use crate::layout;
 
-/// A policy maps the environment's current state to an action.
+/// A policy maps the current observation (and, for oracles, the environment) to an action.
 ///
 /// Environment policies may read the full state (the scripted oracle reads corner
-/// positions); learned controllers read only their observation.
+/// positions); learned controllers read only the observation.
 pub trait Policy {
     /// Called at the start of every episode with that episode's seed.
     fn reset(&mut self, seed: u64);
     /// The action for the current state.
-    fn act(&mut self, env: &ClothFoldEnv) -> Action;
+    fn act(&mut self, obs: &Observation, env: &ClothFoldEnv) -> Action;
 }
 
 /// The built-in policies, by name.
@@ -152,7 +152,7 @@ impl Policy for RandomPolicy {
     fn reset(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
-    fn act(&mut self, _env: &ClothFoldEnv) -> Action {
+    fn act(&mut self, _obs: &Observation, _env: &ClothFoldEnv) -> Action {
         std::array::from_fn(|_| self.rng.random_range(-1.0f32..=1.0))
     }
 }
@@ -182,7 +182,7 @@ impl Policy for BrownianPolicy {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.last = [0.0; ACTION_DIM];
     }
-    fn act(&mut self, _env: &ClothFoldEnv) -> Action {
+    fn act(&mut self, _obs: &Observation, _env: &ClothFoldEnv) -> Action {
         for a in &mut self.last {
             *a = (*a + self.noise.sample(&mut self.rng)).clamp(-1.0, 1.0);
         }
@@ -195,7 +195,7 @@ pub struct ZeroPolicy;
 
 impl Policy for ZeroPolicy {
     fn reset(&mut self, _seed: u64) {}
-    fn act(&mut self, _env: &ClothFoldEnv) -> Action {
+    fn act(&mut self, _obs: &Observation, _env: &ClothFoldEnv) -> Action {
         [0.0; ACTION_DIM]
     }
 }
@@ -248,7 +248,7 @@ impl Policy for ScriptedPolicy {
         self.next_phase(Phase::Approach);
     }
 
-    fn act(&mut self, env: &ClothFoldEnv) -> Action {
+    fn act(&mut self, _obs: &Observation, env: &ClothFoldEnv) -> Action {
         let sim = env.sim();
         let pos = sim.positions();
         let pickers = sim.pickers();

@@ -31,7 +31,7 @@ pub fn run_episode(
     seed: u64,
     mut on_step: impl FnMut(&ClothFoldEnv, &Step),
 ) -> Result<EpisodeSummary, EnvError> {
-    let (_obs, info) = env.reset(seed)?;
+    let (mut obs, info) = env.reset(seed)?;
     policy.reset(seed);
     let mut summary = EpisodeSummary {
         steps: 0,
@@ -42,9 +42,10 @@ pub fn run_episode(
         state_hash: String::new(),
     };
     loop {
-        let action = policy.act(env);
+        let action = policy.act(&obs, env);
         let step = env.step(&action)?;
         on_step(env, &step);
+        obs = step.obs;
         summary.steps += 1;
         summary.episode_return += f64::from(step.reward);
         summary.final_performance = step.info.performance;

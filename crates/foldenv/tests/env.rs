@@ -88,7 +88,14 @@ fn non_finite_actions_are_refused_with_a_clear_error() {
     let mut action = [0.0f32; 8];
     action[6] = f32::NAN;
     let err = env.step(&action).unwrap_err();
-    assert!(matches!(err, EnvError::NonFiniteAction { index: 6, picker: 1, .. }));
+    assert!(matches!(
+        err,
+        EnvError::NonFiniteAction {
+            index: 6,
+            picker: 1,
+            ..
+        }
+    ));
     assert!(err.to_string().contains("dz"), "{err}");
     action[6] = f32::INFINITY;
     assert!(env.step(&action).is_err());
@@ -114,12 +121,14 @@ fn pickers_move_by_the_mapped_displacement_and_stay_in_their_box() {
     let config = coarse();
     let mut env = ClothFoldEnv::new(config.clone()).unwrap();
     let start = env.sim().pickers()[0].pos;
-    env.step(&[0.5, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]).unwrap();
+    env.step(&[0.5, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0])
+        .unwrap();
     let moved = env.sim().pickers()[0].pos - start;
     // 8 frames × 0.5 × 0.01 m.
     assert!((moved.x - 0.04).abs() < 1e-5, "{moved}");
     for _ in 0..60 {
-        env.step(&[1.0, 1.0, -1.0, -1.0, -1.0, -1.0, 1.0, -1.0]).unwrap();
+        env.step(&[1.0, 1.0, -1.0, -1.0, -1.0, -1.0, 1.0, -1.0])
+            .unwrap();
     }
     let f = env.cloth_frame();
     let r = config.sim.picker.radius_m;
@@ -127,7 +136,11 @@ fn pickers_move_by_the_mapped_displacement_and_stay_in_their_box() {
         let rel = p.pos - f.a_edge_mid;
         assert!(rel.dot(f.x_axis).abs() <= 0.7 - r + 1e-4, "{}", p.pos);
         assert!(rel.dot(f.z_axis).abs() <= 0.4 - r + 1e-4, "{}", p.pos);
-        assert!(p.pos.y <= 0.5 - r + 1e-4 && p.pos.y >= r - 1e-4, "{}", p.pos);
+        assert!(
+            p.pos.y <= 0.5 - r + 1e-4 && p.pos.y >= r - 1e-4,
+            "{}",
+            p.pos
+        );
     }
 }
 
@@ -154,7 +167,10 @@ fn pickers_start_above_the_a_edge_midpoint() {
     let f = env.cloth_frame();
     let [p0, p1] = [env.sim().pickers()[0].pos, env.sim().pickers()[1].pos];
     let mid = (p0 + p1) * 0.5;
-    assert!((mid - (f.a_edge_mid + Vec3A::Y * 0.1)).length() < 1e-5, "{mid}");
+    assert!(
+        (mid - (f.a_edge_mid + Vec3A::Y * 0.1)).length() < 1e-5,
+        "{mid}"
+    );
     assert!(((p1 - p0).length() - 0.2).abs() < 1e-5);
 }
 
@@ -231,5 +247,10 @@ fn thousand_random_episodes_stay_finite_and_in_bounds() {
             problem
         })
         .collect();
-    assert!(bad.is_empty(), "{} episodes went wrong, e.g. {}", bad.len(), bad[0]);
+    assert!(
+        bad.is_empty(),
+        "{} episodes went wrong, e.g. {}",
+        bad.len(),
+        bad[0]
+    );
 }

@@ -1,0 +1,158 @@
+//! The `clothwm` binary as a user runs it.
+
+use std::process::{Command, Output};
+
+fn clothwm(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_clothwm"))
+        .args(args)
+        .output()
+        .expect("the clothwm binary runs")
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "clothwm failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
+}
+
+#[test]
+fn rollout_json_reports_the_episode() {
+    let out = clothwm(&[
+        "env", "rollout", "--policy", "scripted", "--preset", "smoke", "--json",
+    ]);
+    let v = json(&out);
+    for key in [
+        "policy",
+        "seed",
+        "particles",
+        "steps",
+        "return",
+        "final_performance",
+        "final_normalized_performance",
+        "max_normalized_performance",
+        "state_hash",
+    ] {
+        assert!(v.get(key).is_some(), "missing `{key}` in {v}");
+    }
+    assert_eq!(v["policy"], "scripted");
+    assert_eq!(v["steps"], 40, "the smoke preset's horizon");
+    assert!(
+        v["final_normalized_performance"].as_f64().unwrap() > 0.5,
+        "{v}"
+    );
+}
+
+#[test]
+fn rollout_is_deterministic_across_runs_and_thread_counts() {
+    let hash = |threads: &str| {
+        let out = clothwm(&[
+            "env",
+            "rollout",
+            "--policy",
+            "random",
+            "--seed",
+            "5",
+            "--preset",
+            "smoke",
+            "--threads",
+            threads,
+            "--json",
+        ]);
+        json(&out)["state_hash"].as_str().unwrap().to_string()
+    };
+    let one = hash("1");
+    assert_eq!(one.len(), 16);
+    assert_eq!(one, hash("1"));
+    assert_eq!(one, hash("2"));
+}
+
+#[test]
+fn cloth_flag_sets_the_resolution() {
+    let v = json(&clothwm(&[
+        "env", "rollout", "--policy", "zero", "--preset", "smoke", "--cloth", "12x7", "--json",
+    ]));
+    assert_eq!(v["particles"], 84);
+}
+
+#[test]
+fn bench_prints_throughput() {
+    let v = json(&clothwm(&[
+        "env",
+        "bench",
+        "--preset",
+        "smoke",
+        "--steps",
+        "10",
+        "--threads",
+        "1",
+        "--json",
+    ]));
+    for key in [
+        "particles",
+        "threads",
+        "env_steps_per_s",
+        "frames_per_s",
+        "ns_per_particle_substep",
+    ] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "`{key}` in {v}");
+    }
+    assert_eq!(v["threads"], 1);
+}
+
+#[test]
+fn bad_inputs_are_clear_errors() {
+    let dir = std::env::temp_dir().join(format!("clothwm-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let typo = dir.join("typo.toml");
+    std::fs::write(&typo, "[env]\nhorizn = 3\n").unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["env", "rollout", "--config", typo.to_str().unwrap()],
+            "horizn",
+        ),
+        (
+            &["env", "rollout", "--config", "/no/such/file.toml"],
+            "/no/such/file.toml",
+        ),
+        (
+            &["env", "rollout", "--preset", "fastest"],
+            "unknown preset `fastest`",
+        ),
+        (
+            &["env", "rollout", "--policy", "clever"],
+            "unknown policy `clever`",
+        ),
+        (
+            &["env", "rollout", "--cloth", "1x9"],
+            "at least 2 particles",
+        ),
+    ];
+    for (args, expected) in cases {
+        let out = clothwm(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(err.contains(expected), "{args:?}: stderr was {err}");
+        assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn every_command_explains_itself() {
+    for args in [
+        &["--help"][..],
+        &["env", "--help"],
+        &["env", "rollout", "--help"],
+        &["env", "bench", "--help"],
+    ] {
+        let out = clothwm(args);
+        assert!(out.status.success(), "{args:?}");
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains("Usage"),
+            "{args:?}"
+        );
+    }
+}
