@@ -1,5 +1,9 @@
-//! `study`: the experiment's configuration and presets, and the study built on them.
+//! `study`: the experiment's configuration and presets, the seven variants, and the study
+//! built on them.
 
 pub mod config;
+pub mod seeds;
+pub mod variants;
 
 pub use config::{Config, ConfigError, PRESETS};
+pub use variants::{VARIANTS, Variant, parse_variants};
