@@ -105,9 +105,7 @@ impl Manifest {
                 source,
             })?;
         json.push(b'\n');
-        let tmp = dir
-            .as_ref()
-            .join(format!(".{MANIFEST_FILE}.tmp-{}", std::process::id()));
+        let tmp = crate::npz::temp_path(&path);
         let io = |path: &Path, action, source| DatasetError::Io {
             path: path.to_path_buf(),
             action,
@@ -380,4 +378,235 @@ fn file_name(path: &Path) -> String {
     path.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{assert_bit_identical, random_rollout};
+
+    fn small(seed: u64) -> Rollout {
+        random_rollout(seed, 4, [2, 2], 8, 6)
+    }
+
+    fn write_dataset(dir: &Path, mode: WriteMode, seeds: &[u64]) -> Result<Manifest> {
+        let writer = DatasetWriter::create(dir, mode)?;
+        for (i, &seed) in seeds.iter().enumerate() {
+            writer.write(i, &small(seed))?;
+        }
+        writer.finish(Manifest::new(7, serde_json::json!({"seeds": seeds})))
+    }
+
+    fn names(dataset: &Dataset) -> Vec<String> {
+        dataset.paths().iter().map(|p| file_name(p)).collect()
+    }
+
+    #[test]
+    fn written_dataset_opens_with_manifest_and_rollouts_in_order() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("data");
+        let manifest = write_dataset(&dir, WriteMode::New, &[1, 2, 3]).expect("write");
+        assert_eq!(manifest.num_rollouts, 3);
+        assert_eq!(
+            manifest.files,
+            [
+                "rollout_000000.npz",
+                "rollout_000001.npz",
+                "rollout_000002.npz"
+            ]
+        );
+        let dataset = Dataset::open(&dir).expect("open");
+        assert_eq!(dataset.manifest(), Some(&manifest));
+        assert_eq!(dataset.len(), 3);
+        for (i, (loaded, seed)) in dataset.iter().zip([1, 2, 3]).enumerate() {
+            let loaded = loaded.expect("readable");
+            assert_bit_identical(&loaded, &small(seed));
+            assert_bit_identical(&dataset.load(i).expect("load"), &small(seed));
+        }
+        assert!(matches!(
+            dataset.load(3),
+            Err(DatasetError::IndexOutOfRange {
+                index: 3,
+                len: 3,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn new_mode_refuses_an_existing_dataset() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let with_manifest = tmp.path().join("a");
+        write_dataset(&with_manifest, WriteMode::New, &[1]).expect("first write");
+        let only_npz = tmp.path().join("b");
+        fs::create_dir(&only_npz).expect("mkdir");
+        small(1).write_npz(only_npz.join("x.npz")).expect("write");
+        for dir in [&with_manifest, &only_npz] {
+            match DatasetWriter::create(dir, WriteMode::New) {
+                Err(err @ DatasetError::DatasetExists { .. }) => {
+                    let text = err.to_string();
+                    assert!(
+                        text.contains("--append") && text.contains("--overwrite"),
+                        "{text}"
+                    );
+                    assert!(text.contains(&dir.display().to_string()), "{text}");
+                }
+                other => panic!("expected DatasetExists, got {other:?}"),
+            }
+        }
+        // A directory with unrelated files only is not a dataset.
+        let other = tmp.path().join("c");
+        fs::create_dir(&other).expect("mkdir");
+        fs::write(other.join("notes.txt"), "hi").expect("write");
+        DatasetWriter::create(&other, WriteMode::New).expect("no dataset there");
+    }
+
+    #[test]
+    fn append_continues_numbering_and_keeps_old_rollouts() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        write_dataset(dir, WriteMode::New, &[1, 2]).expect("first run");
+        let writer = DatasetWriter::create(dir, WriteMode::Append).expect("append");
+        assert_eq!(writer.first_index(), 2);
+        assert_eq!(writer.previous_manifest().map(|m| m.num_rollouts), Some(2));
+        let path = writer.write(0, &small(3)).expect("write");
+        assert!(path.ends_with("rollout_000002.npz"), "{}", path.display());
+        let manifest = writer
+            .finish(Manifest::new(8, serde_json::Value::Null))
+            .expect("finish");
+        assert_eq!(manifest.num_rollouts, 3);
+        let dataset = Dataset::open(dir).expect("open");
+        assert_eq!(names(&dataset), manifest.files);
+        for (loaded, seed) in dataset.iter().zip([1, 2, 3]) {
+            assert_bit_identical(&loaded.expect("readable"), &small(seed));
+        }
+    }
+
+    #[test]
+    fn overwrite_removes_old_rollouts_and_manifest_only() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        write_dataset(dir, WriteMode::New, &[1, 2, 3]).expect("first run");
+        fs::write(dir.join("README.txt"), "keep me").expect("write");
+        let writer = DatasetWriter::create(dir, WriteMode::Overwrite).expect("overwrite");
+        assert_eq!(writer.first_index(), 0);
+        assert!(
+            !dir.join(MANIFEST_FILE).exists(),
+            "manifest removed up front"
+        );
+        writer.write(0, &small(9)).expect("write");
+        writer.finish(Manifest::default()).expect("finish");
+        let dataset = Dataset::open(dir).expect("open");
+        assert_eq!(names(&dataset), ["rollout_000000.npz"]);
+        assert_bit_identical(&dataset.load(0).expect("load"), &small(9));
+        assert!(dir.join("README.txt").exists());
+    }
+
+    #[test]
+    fn an_index_is_written_once() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let writer = DatasetWriter::create(tmp.path(), WriteMode::New).expect("create");
+        writer.write(5, &small(1)).expect("first");
+        assert!(matches!(
+            writer.write(5, &small(2)),
+            Err(DatasetError::RolloutExists { index: 5, .. })
+        ));
+        // The first rollout is untouched.
+        let back = Rollout::read_npz(tmp.path().join("rollout_000005.npz")).expect("read");
+        assert_bit_identical(&back, &small(1));
+    }
+
+    #[test]
+    fn parallel_producers_write_their_own_indices() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let writer = DatasetWriter::create(tmp.path(), WriteMode::New).expect("create");
+        std::thread::scope(|s| {
+            for thread in 0..4 {
+                let writer = &writer;
+                s.spawn(move || {
+                    for i in (thread..12).step_by(4) {
+                        writer.write(i, &small(i as u64)).expect("write");
+                    }
+                });
+            }
+        });
+        let manifest = writer.finish(Manifest::default()).expect("finish");
+        assert_eq!(manifest.num_rollouts, 12);
+        let dataset = Dataset::open(tmp.path()).expect("open");
+        for (i, loaded) in dataset.iter().enumerate() {
+            assert_bit_identical(&loaded.expect("readable"), &small(i as u64));
+        }
+    }
+
+    #[test]
+    fn open_errors_name_the_directory() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let missing = tmp.path().join("nope");
+        match Dataset::open(&missing) {
+            Err(err @ DatasetError::NoDirectory { .. }) => {
+                assert!(err.to_string().contains(&missing.display().to_string()));
+            }
+            other => panic!("expected NoDirectory, got {other:?}"),
+        }
+        fs::write(tmp.path().join(MANIFEST_FILE), "{}").expect("write");
+        assert!(matches!(
+            Dataset::open(tmp.path()),
+            Err(DatasetError::EmptyDataset { .. })
+        ));
+        fs::write(tmp.path().join("a.npz"), b"").expect("write");
+        fs::write(tmp.path().join(MANIFEST_FILE), "{not json").expect("write");
+        assert!(matches!(
+            Dataset::open(tmp.path()),
+            Err(DatasetError::Manifest { .. })
+        ));
+    }
+
+    #[test]
+    fn files_are_listed_by_index_then_by_name() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        for name in [
+            "rollout_1000000.npz",
+            "zeta.npz",
+            "rollout_000010.npz",
+            "rollout_999999.npz",
+            "alpha.npz",
+            "rollout_000002.npz",
+            "notes.txt",
+            ".rollout_000003.npz.tmp-1-0",
+        ] {
+            fs::write(tmp.path().join(name), b"").expect("write");
+        }
+        let dataset = Dataset::open(tmp.path()).expect("open");
+        assert_eq!(
+            names(&dataset),
+            [
+                "rollout_000002.npz",
+                "rollout_000010.npz",
+                "rollout_999999.npz",
+                "rollout_1000000.npz",
+                "alpha.npz",
+                "zeta.npz"
+            ]
+        );
+        let writer = DatasetWriter::create(tmp.path(), WriteMode::Append).expect("append");
+        assert_eq!(writer.first_index(), 1_000_001);
+    }
+
+    #[test]
+    fn manifest_json_round_trips_and_tolerates_unknown_fields() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let mut manifest = Manifest::new(42, serde_json::json!({"env": {"horizon": 100}}));
+        manifest.extra = serde_json::json!({"policy": "random"});
+        manifest.write(tmp.path()).expect("write");
+        assert_eq!(
+            Manifest::read(tmp.path()).expect("read"),
+            Some(manifest.clone())
+        );
+        let mut value: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(tmp.path().join(MANIFEST_FILE)).expect("r"))
+                .expect("json");
+        value["written_by_a_newer_version"] = serde_json::json!(true);
+        fs::write(tmp.path().join(MANIFEST_FILE), value.to_string()).expect("write");
+        assert_eq!(Manifest::read(tmp.path()).expect("read"), Some(manifest));
+    }
 }

@@ -234,7 +234,7 @@ impl Rollout {
             None => Ok(rollout),
             Some(reason) => Err(DatasetError::BadNpy {
                 path: path.to_path_buf(),
-                key: "observations".into(),
+                key: "(rollout layout)".into(),
                 reason,
             }),
         }
@@ -504,7 +504,7 @@ fn io_error(path: &Path, action: &'static str, source: io::Error) -> DatasetErro
 
 /// A temporary name next to `path`, unique within the process (`.name.tmp-PID-N`), that does
 /// not end in `.npz` so that dataset listings skip it.
-fn temp_path(path: &Path) -> PathBuf {
+pub(crate) fn temp_path(path: &Path) -> PathBuf {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     let name = path
