@@ -22,7 +22,7 @@
 //! Reading accepts what numpy writes for these arrays: `np.savez` and `np.savez_compressed`
 //! (zip64 entries included), `.npy` versions 1.0–3.0, `|u1` for images, `|b1` (`?`) for
 //! terminals, `<f4` for floats and also `<f8` (numpy's default float), rounded to the nearest
-//! f32. `actions` may be 1-D (`T`, read as `A = 1`). Big-endian data, other dtypes and
+//! f32 (values beyond the f32 range become ±inf). `actions` may be 1-D (`T`, read as `A = 1`). Big-endian data, other dtypes and
 //! Fortran-order arrays are refused with an error naming the file and the array.
 
 use std::collections::BTreeMap;
@@ -86,9 +86,9 @@ impl Rollout {
             });
         }
         let tmp = temp_path(path);
-        let written = self.write_zip(&tmp, options).and_then(|file| {
+        let written = self.write_zip(&tmp, path, options).and_then(|file| {
             file.sync_all()
-                .map_err(|e| io_error(&tmp, "cannot sync", e))?;
+                .map_err(|e| io_error(path, "cannot sync", e))?;
             drop(file);
             std::fs::rename(&tmp, path).map_err(|e| io_error(path, "cannot rename into place", e))
         });
@@ -99,9 +99,10 @@ impl Rollout {
         written
     }
 
-    /// Writes every array into a new zip at `tmp`; returns the flushed file.
-    fn write_zip(&self, tmp: &Path, options: &NpzOptions) -> Result<File> {
-        let file = File::create(tmp).map_err(|e| io_error(tmp, "cannot create", e))?;
+    /// Writes every array into a new zip at `tmp`; returns the flushed file. Errors name
+    /// `dest`, the file the user asked for (the temporary file is removed on error).
+    fn write_zip(&self, tmp: &Path, dest: &Path, options: &NpzOptions) -> Result<File> {
+        let file = File::create(tmp).map_err(|e| io_error(dest, "cannot create", e))?;
         let mut zip = ZipWriter::new(BufWriter::new(file));
         let entry = if options.compress {
             SimpleFileOptions::default()
@@ -113,10 +114,10 @@ impl Rollout {
         .last_modified_time(DateTime::default())
         .unix_permissions(0o644);
         let zip_err = |source| DatasetError::Zip {
-            path: tmp.to_path_buf(),
+            path: dest.to_path_buf(),
             source,
         };
-        let write_err = |e| io_error(tmp, "cannot write", e);
+        let write_err = |e| io_error(dest, "cannot write", e);
 
         let t = self.len();
         let [h, w] = self.image_hw;
@@ -173,7 +174,7 @@ impl Rollout {
         let buffered = zip.finish().map_err(zip_err)?;
         buffered
             .into_inner()
-            .map_err(|e| io_error(tmp, "cannot write", e.into_error()))
+            .map_err(|e| io_error(dest, "cannot write", e.into_error()))
     }
 
     /// Reads a rollout from a `.npz` written by [`Rollout::write_npz`] or by numpy (module
@@ -632,6 +633,20 @@ mod tests {
         );
         assert!(err.to_string().contains("bad.npz"), "{err}");
         assert_eq!(std::fs::read_dir(dir.path()).expect("list").count(), 0);
+    }
+
+    #[test]
+    fn write_errors_name_the_destination() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("no_such_dir").join("r.npz");
+        let err = random_rollout(8, 2, [2, 2], 8, 3)
+            .write_npz(&path)
+            .expect_err("parent directory is missing");
+        assert!(matches!(err, DatasetError::Io { .. }), "{err:?}");
+        assert!(
+            err.to_string().contains(&path.display().to_string()),
+            "{err}"
+        );
     }
 
     #[test]
