@@ -2,27 +2,54 @@
 //! SoftGym's 96 × 58 cloth and a coarse 49 × 30 one, flat and crumpled, single-threaded; and
 //! the GIF encoder at 256 px.
 //!
-//! `cargo run -p render --release --example bench`
+//! `cargo run -p render --release --example bench` (all), `... --example bench obs [FRAMES]`
+//! (only the 64 px observation at 96 × 58, for profilers).
 
 use std::time::Instant;
 
 use glam::Vec3A;
 use render::{GifWriter, RenderParams, Renderer, Scene, SyntheticCloth};
 
+/// Milliseconds per call of `f`: the fastest of 7 batches of `frames` calls (the machine may
+/// be shared; the minimum is the least disturbed estimate).
 fn time_ms(frames: usize, mut f: impl FnMut()) -> f64 {
     for _ in 0..frames.min(10) {
         f();
     }
-    let start = Instant::now();
-    for _ in 0..frames {
-        f();
-    }
-    start.elapsed().as_secs_f64() * 1e3 / frames as f64
+    (0..7)
+        .map(|_| {
+            let start = Instant::now();
+            for _ in 0..frames {
+                f();
+            }
+            start.elapsed().as_secs_f64() * 1e3 / frames as f64
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 fn main() -> Result<(), render::RenderError> {
     let mut renderer = Renderer::new(&RenderParams::default())?;
     let pickers = [Vec3A::new(-0.3, 0.1, -0.1), Vec3A::new(-0.3, 0.1, 0.1)];
+    if std::env::args().nth(1).as_deref() == Some("obs") {
+        // Only the 64 px observation of the 96 × 58 cloth, for profilers and counters.
+        let cloth = SyntheticCloth::default();
+        let p = cloth.positions();
+        let scene = Scene {
+            positions: &p,
+            grid: cloth.grid(),
+            pickers: &pickers,
+            picker_radius_m: 0.05,
+        };
+        let frames = std::env::args()
+            .nth(2)
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(1000);
+        let ms = time_ms(frames, || {
+            std::hint::black_box(renderer.render(&scene));
+        });
+        println!("96x58 flat 64px: {ms:.3} ms/frame");
+        return Ok(());
+    }
     println!(
         "{:<10} {:<10} {:>10} {:>10}",
         "cloth", "shape", "64px ms", "256px ms"
@@ -46,10 +73,10 @@ fn main() -> Result<(), render::RenderError> {
                 pickers: &pickers,
                 picker_radius_m: 0.05,
             };
-            let small = time_ms(2000, || {
+            let small = time_ms(300, || {
                 std::hint::black_box(renderer.render(&scene));
             });
-            let big = time_ms(200, || {
+            let big = time_ms(30, || {
                 std::hint::black_box(renderer.render_size(&scene, 256, 256).ok());
             });
             println!(
@@ -70,7 +97,7 @@ fn main() -> Result<(), render::RenderError> {
         pickers: &pickers,
         picker_radius_m: 0.05,
     };
-    let t720 = time_ms(10, || {
+    let t720 = time_ms(3, || {
         std::hint::black_box(renderer.render_size(&scene, 720, 720).ok());
     });
     println!("96x58 flat at 720px: {t720:.2} ms/frame");

@@ -575,21 +575,10 @@ impl Renderer {
             return;
         }
         let cam = self.camera.clone();
-        let focal = cam.focal_px(sh);
         for &centre in scene.pickers {
-            let Some((px, py, depth)) = cam.project(centre, sw, sh) else {
+            let Some((x0, y0, x1, y1)) = sphere_bbox(&cam, centre, r, sw, sh) else {
                 continue;
             };
-            if depth <= r + cam.near_m {
-                continue;
-            }
-            // Conservative screen radius: the silhouette's angular radius, widened for the
-            // off-axis stretch of perspective.
-            let radius_px = 1.5 * focal * r / (depth * depth - r * r).sqrt() + 2.0;
-            let x0 = (px - radius_px).floor().max(0.0) as usize;
-            let y0 = (py - radius_px).floor().max(0.0) as usize;
-            let x1 = ((px + radius_px).ceil().min(sw as f32)).max(0.0) as usize;
-            let y1 = ((py + radius_px).ceil().min(sh as f32)).max(0.0) as usize;
             let oc = cam.position - centre;
             let c_term = oc.length_squared() - r * r;
             for y in y0..y1 {
@@ -622,26 +611,58 @@ impl Renderer {
         let lut_max = (LUT_SIZE - 1) as f32;
         self.rgb.clear();
         self.rgb.resize(w * h * 3, 0);
+        let albedo = self.albedo.map(Vec3A::from_array);
         for y in 0..h {
             for x in 0..w {
-                let mut acc = [0.0f32; 3];
+                let mut acc = Vec3A::ZERO;
                 for sy in 0..s {
                     let row = (y * s + sy) * sw + x * s;
                     let ids = &self.surface[row..row + s];
                     let shades = &self.intensity[row..row + s];
                     for (&id, &shade) in ids.iter().zip(shades) {
-                        let a = &self.albedo[id as usize];
-                        acc[0] += a[0] * shade;
-                        acc[1] += a[1] * shade;
-                        acc[2] += a[2] * shade;
+                        acc += albedo[id as usize] * shade;
                     }
                 }
                 let o = (y * w + x) * 3;
-                for (dst, v) in self.rgb[o..o + 3].iter_mut().zip(acc) {
-                    let root = (v * norm).clamp(0.0, 1.0).sqrt();
-                    *dst = self.lut[(root * lut_max + 0.5) as usize];
+                let v = (acc * norm).clamp(Vec3A::ZERO, Vec3A::ONE).to_array();
+                for (dst, v) in self.rgb[o..o + 3].iter_mut().zip(v) {
+                    *dst = self.lut[(v.sqrt() * lut_max + 0.5) as usize];
                 }
             }
         }
     }
+}
+
+/// Sample-index box `[x0, x1) × [y0, y1)` that contains the sphere's image: the box around the
+/// projections of its bounding cube's corners (the projection of a convex set lies in the
+/// convex hull of the projected corners). The whole image when a corner is behind the near
+/// plane; `None` when the box misses the image or the input is not finite.
+fn sphere_bbox(
+    cam: &Camera,
+    centre: Vec3A,
+    r: f32,
+    sw: usize,
+    sh: usize,
+) -> Option<(usize, usize, usize, usize)> {
+    if !centre.is_finite() {
+        return None;
+    }
+    let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for k in 0..8 {
+        let corner = centre
+            + Vec3A::new(
+                if k & 1 == 0 { -r } else { r },
+                if k & 2 == 0 { -r } else { r },
+                if k & 4 == 0 { -r } else { r },
+            );
+        let Some((x, y, _)) = cam.project(corner, sw, sh) else {
+            return Some((0, 0, sw, sh));
+        };
+        (lo_x, lo_y, hi_x, hi_y) = (lo_x.min(x), lo_y.min(y), hi_x.max(x), hi_y.max(y));
+    }
+    let x0 = lo_x.floor().clamp(0.0, sw as f32) as usize;
+    let y0 = lo_y.floor().clamp(0.0, sh as f32) as usize;
+    let x1 = (hi_x.ceil() + 1.0).clamp(0.0, sw as f32) as usize;
+    let y1 = (hi_y.ceil() + 1.0).clamp(0.0, sh as f32) as usize;
+    (x0 < x1 && y0 < y1).then_some((x0, y0, x1, y1))
 }

@@ -508,3 +508,79 @@ fn anti_aliasing_prevents_flicker() {
         no_aa.max_pixel
     );
 }
+
+#[test]
+fn picker_silhouette_has_the_projected_size() {
+    // A sphere's image seen head-on is a disc of radius f · r / sqrt(d² − r²) (d = distance).
+    let params = RenderParams {
+        width: 128,
+        height: 128,
+        ..RenderParams::default()
+    };
+    let cam = Camera::new(&params.camera).unwrap();
+    let mut r = Renderer::new(&params).unwrap();
+    for centre in [
+        Vec3A::new(0.0, 0.06, 0.0),
+        Vec3A::new(0.25, 0.06, 0.3),
+        Vec3A::new(-0.45, 0.06, -0.2),
+    ] {
+        let pickers = [centre];
+        let scene = Scene {
+            positions: &[],
+            grid: [0, 0],
+            pickers: &pickers,
+            picker_radius_m: 0.05,
+        };
+        r.render(&scene);
+        let area_px: f32 = r.coverage(|s| s == Surface::Picker).iter().sum();
+        let d = (centre - cam.position).length();
+        let radius_px = cam.focal_px(128) * 0.05 / (d * d - 0.05 * 0.05).sqrt();
+        // Off-axis spheres project to slightly larger ellipses (by up to 1/cos of the angle).
+        let cos_off = (centre - cam.position).normalize().dot(cam.forward);
+        let disc = std::f32::consts::PI * radius_px * radius_px;
+        assert!(
+            area_px > 0.97 * disc && area_px < 1.03 * disc / cos_off.powi(3),
+            "sphere at {centre:?}: {area_px} px² vs disc {disc}"
+        );
+    }
+}
+
+#[test]
+fn keypoint_overlay_lands_on_projected_points() {
+    let params = RenderParams::default();
+    let cloth = SyntheticCloth::flat(49, 30);
+    let (rgb, r) = render(&params, &cloth, &[]);
+    let mut frame = crate::Frame::new(64, 64, rgb).unwrap();
+    let p = cloth.positions();
+    let points = [p[0], p[48], p[49 * 29]];
+    crate::draw_world_points(&mut frame, r.camera(), &points, [0, 0, 255], 1.5);
+    for q in points {
+        let (x, y, _) = r.camera().project(q, 64, 64).unwrap();
+        let px = frame.pixel(x as usize, y as usize).unwrap();
+        assert!(px[2] > 200 && px[0] < 60, "marker at ({x}, {y}): {px:?}");
+    }
+}
+
+#[test]
+fn large_frames_lower_the_supersample_factor() {
+    let params = RenderParams::default();
+    let cloth = SyntheticCloth::flat(49, 30);
+    let p = cloth.positions();
+    let scene = Scene {
+        positions: &p,
+        grid: cloth.grid(),
+        pickers: &[],
+        picker_radius_m: 0.05,
+    };
+    let mut r = Renderer::new(&params).unwrap();
+    r.render_size(&scene, 256, 256).unwrap();
+    assert_eq!(r.last_supersample(), 4);
+    assert_eq!(r.surfaces().len(), 1024 * 1024);
+    r.render_size(&scene, 720, 720).unwrap();
+    assert_eq!(r.last_supersample(), 2, "720 · 2 ≤ 2048 < 720 · 3");
+    let frame = r.render_frame_size(&scene, 720, 720).unwrap();
+    assert_eq!(
+        (frame.width, frame.height, frame.rgb.len()),
+        (720, 720, 720 * 720 * 3)
+    );
+}
