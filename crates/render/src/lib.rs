@@ -12,6 +12,8 @@
 //! assert_eq!(rgb.len(), 64 * 64 * 3);
 //! ```
 
+#![warn(missing_docs)]
+
 mod camera;
 mod error;
 mod frame;

@@ -492,6 +492,21 @@ impl Renderer {
         if !(va.valid && vb.valid && vc.valid) {
             return;
         }
+        // Sample (i, j) has its centre at (i + 1/2, j + 1/2); most cloth triangles are about
+        // one sample large, so reject those that contain no sample centre first.
+        let half = SUBPIXEL / 2;
+        let min_x = va.x.min(vb.x).min(vc.x);
+        let max_x = va.x.max(vb.x).max(vc.x);
+        let min_y = va.y.min(vb.y).min(vc.y);
+        let max_y = va.y.max(vb.y).max(vc.y);
+        let i0 = ((min_x - half + SUBPIXEL - 1) >> SUBPIXEL_BITS).max(0);
+        let i1 = ((max_x - half) >> SUBPIXEL_BITS).min(sw as i64 - 1);
+        let j0 = ((min_y - half + SUBPIXEL - 1) >> SUBPIXEL_BITS).max(0);
+        let j1 = ((max_y - half) >> SUBPIXEL_BITS).min(sh as i64 - 1);
+        if i0 > i1 || j0 > j1 {
+            return;
+        }
+
         // Signed area in screen space (y down): negative when the front faces the camera.
         let area = (vb.x - va.x) * (vc.y - va.y) - (vb.y - va.y) * (vc.x - va.x);
         if area == 0 {
@@ -509,20 +524,6 @@ impl Renderer {
             (true, true) => Surface::ClothFrontBand,
             (false, true) => Surface::ClothBackBand,
         };
-
-        // Sample (i, j) has its centre at (i + 1/2, j + 1/2).
-        let half = SUBPIXEL / 2;
-        let min_x = va.x.min(vb.x).min(vc.x);
-        let max_x = va.x.max(vb.x).max(vc.x);
-        let min_y = va.y.min(vb.y).min(vc.y);
-        let max_y = va.y.max(vb.y).max(vc.y);
-        let i0 = ((min_x - half + SUBPIXEL - 1).div_euclid(SUBPIXEL)).max(0);
-        let i1 = ((max_x - half).div_euclid(SUBPIXEL)).min(sw as i64 - 1);
-        let j0 = ((min_y - half + SUBPIXEL - 1).div_euclid(SUBPIXEL)).max(0);
-        let j1 = ((max_y - half).div_euclid(SUBPIXEL)).min(sh as i64 - 1);
-        if i0 > i1 || j0 > j1 {
-            return;
-        }
 
         // Edge functions E(p) = (q.x − o.x)(p.y − o.y) − (q.y − o.y)(p.x − o.x) for the edge
         // o → q, positive inside. A sample exactly on an edge belongs to the triangle that owns
