@@ -447,7 +447,6 @@ impl Renderer {
         let guard = GUARD_SAMPLES + sw.max(sh) as f32;
         let ambient = self.params.ambient;
         let diffuse = 1.0 - ambient;
-        self.verts.clear();
         self.verts.resize(nx * nz, ScreenVertex::default());
         for row in 0..nz {
             let (r0, r1) = (row.saturating_sub(1), (row + 1).min(nz - 1));
@@ -460,25 +459,30 @@ impl Renderer {
                 let ndl = n.dot(self.light);
                 let d = p[i] - cam.position;
                 let depth = d.dot(cam.forward);
-                let v = &mut self.verts[i];
-                if !(depth.is_finite() && depth >= cam.near_m) {
-                    continue;
-                }
                 let inv_z = 1.0 / depth;
                 let sx = cx + focal * inv_z * d.dot(cam.right);
                 let sy = cy - focal * inv_z * d.dot(cam.up);
-                if !(sx.abs() < guard && sy.abs() < guard) {
-                    continue;
-                }
-                *v = ScreenVertex {
-                    x: (sx * SUBPIXEL as f32).round() as i64,
-                    y: (sy * SUBPIXEL as f32).round() as i64,
-                    inv_z,
-                    shade: [
-                        ambient + diffuse * ndl.max(0.0),
-                        ambient + diffuse * (-ndl).max(0.0),
-                    ],
-                    valid: ndl.is_finite(),
+                let valid = depth.is_finite()
+                    && depth >= cam.near_m
+                    && sx.abs() < guard
+                    && sy.abs() < guard
+                    && ndl.is_finite();
+                // Snapping truncates towards zero: any fixed rule works, as long as a shared
+                // vertex snaps once for all its triangles (that is what keeps the mesh
+                // watertight), and `as` avoids a libm call per vertex.
+                self.verts[i] = if valid {
+                    ScreenVertex {
+                        x: (sx * SUBPIXEL as f32) as i64,
+                        y: (sy * SUBPIXEL as f32) as i64,
+                        inv_z,
+                        shade: [
+                            ambient + diffuse * ndl.max(0.0),
+                            ambient + diffuse * (-ndl).max(0.0),
+                        ],
+                        valid,
+                    }
+                } else {
+                    ScreenVertex::default()
                 };
             }
         }

@@ -336,6 +336,26 @@ fn bad_scenes_do_not_panic() {
 }
 
 #[test]
+fn cloth_partly_off_screen_is_clipped() {
+    // Shifted right and towards the camera, the cloth leaves the image on two sides.
+    let cloth = SyntheticCloth {
+        offset_m: [0.35, 0.0, 0.45],
+        ..SyntheticCloth::flat(49, 30)
+    };
+    let (_, r) = render(&RenderParams::default(), &cloth, &[]);
+    let cov = r.coverage(Surface::is_cloth);
+    let right_col: f32 = (0..64).map(|y| cov[y * 64 + 63]).sum();
+    let bottom_row: f32 = cov[63 * 64..].iter().sum();
+    assert!(
+        right_col > 5.0 && bottom_row > 5.0,
+        "cloth reaches the borders: {right_col} {bottom_row}"
+    );
+    let poly = polygon_mask(&corners_px(&cloth, r.camera(), 64, 64), 64, 64);
+    let mask: Vec<bool> = cov.iter().map(|&c| c >= 0.5).collect();
+    assert!(iou(&mask, &poly) >= 0.95, "IoU {}", iou(&mask, &poly));
+}
+
+#[test]
 fn sky_appears_only_above_the_horizon() {
     let (rgb, r) = render(&RenderParams::default(), &SyntheticCloth::flat(10, 6), &[]);
     assert!(
@@ -442,10 +462,9 @@ fn anti_aliasing_prevents_flicker() {
 
     // Largest linear contrast between any two surfaces an edge separates (floor, checker,
     // orange, pink; the flat cloth and the floor have the same shading).
-    let r = Renderer::new(&params).unwrap();
-    let shade = r.params().ambient
-        + (1.0 - r.params().ambient) * cam.forward.y.abs().max(0.0) * 0.0
-        + (1.0 - r.params().ambient) * Vec3A::from_array(params.light_dir).normalize().y;
+    // Both face up: intensity = ambient + (1 − ambient) · l_y.
+    let shade =
+        params.ambient + (1.0 - params.ambient) * Vec3A::from_array(params.light_dir).normalize().y;
     let colours = [
         params.floor_rgb,
         params.floor_checker_rgb,
