@@ -1,0 +1,1094 @@
+//! The ask/tell strategy: sampling, ranking, and the CMA-ES updates of Hansen's tutorial
+//! ("The CMA Evolution Strategy: A Tutorial", arXiv:1604.00772, Table 1 / Appendix A),
+//! with positive weights only (μ = ⌊λ/2⌋, no active update).
+
+use std::collections::{HashSet, VecDeque};
+use std::path::Path;
+
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{CmaesConfig, CovarianceMode, Direction};
+use crate::error::CmaesError;
+use crate::stop::StopReason;
+
+/// Strategy parameters derived from (n, λ, covariance model). Never stored: recomputed from the
+/// config so a saved state cannot disagree with them.
+#[derive(Debug, Clone)]
+pub(crate) struct Params {
+    pub(crate) n: usize,
+    pub(crate) lambda: usize,
+    pub(crate) weights: Vec<f64>,
+    pub(crate) mu_eff: f64,
+    pub(crate) cs: f64,
+    pub(crate) ds: f64,
+    pub(crate) cc: f64,
+    pub(crate) c1: f64,
+    pub(crate) cmu: f64,
+    pub(crate) chi_n: f64,
+    /// Evaluations between two eigendecompositions (tutorial: λ / ((c1 + cμ) n 10)).
+    pub(crate) eigen_gap_evals: f64,
+    /// Largest Mahalanobis length an injected step keeps: √n + 2n/(n + 2).
+    pub(crate) clip_norm: f64,
+    /// Generations of best-fitness history that TolFun looks at: 10 + ⌈30 n / λ⌉.
+    pub(crate) history_len: usize,
+    pub(crate) separable: bool,
+}
+
+impl Params {
+    fn new(n: usize, lambda: usize, separable: bool) -> Self {
+        let nf = n as f64;
+        let mu = lambda / 2;
+        let raw: Vec<f64> = (1..=mu)
+            .map(|i| ((lambda as f64 + 1.0) / 2.0).ln() - (i as f64).ln())
+            .collect();
+        let sum: f64 = raw.iter().sum();
+        let weights: Vec<f64> = raw.iter().map(|w| w / sum).collect();
+        let mu_eff = 1.0 / weights.iter().map(|w| w * w).sum::<f64>();
+        let cs = (mu_eff + 2.0) / (nf + mu_eff + 5.0);
+        let ds = 1.0 + 2.0 * (((mu_eff - 1.0) / (nf + 1.0)).sqrt() - 1.0).max(0.0) + cs;
+        let cc = (4.0 + mu_eff / nf) / (nf + 4.0 + 2.0 * mu_eff / nf);
+        let alpha_cov = 2.0;
+        let mut c1 = alpha_cov / ((nf + 1.3).powi(2) + mu_eff);
+        let mut cmu = (1.0 - c1).min(
+            alpha_cov * (mu_eff - 2.0 + 1.0 / mu_eff)
+                / ((nf + 2.0).powi(2) + alpha_cov * mu_eff / 2.0),
+        );
+        if separable {
+            // Ros & Hansen 2008: a diagonal model has n instead of n²/2 free parameters and
+            // can learn (n + 2) / 3 times faster.
+            let speedup = (nf + 2.0) / 3.0;
+            c1 = (c1 * speedup).min(1.0);
+            cmu = (cmu * speedup).min(1.0 - c1);
+        }
+        Self {
+            n,
+            lambda,
+            weights,
+            mu_eff,
+            cs,
+            ds,
+            cc,
+            c1,
+            cmu,
+            chi_n: nf.sqrt() * (1.0 - 1.0 / (4.0 * nf) + 1.0 / (21.0 * nf * nf)),
+            eigen_gap_evals: lambda as f64 / ((c1 + cmu) * nf * 10.0),
+            clip_norm: nf.sqrt() + 2.0 * nf / (nf + 2.0),
+            history_len: 10 + (30.0 * nf / lambda as f64).ceil() as usize,
+            separable,
+        }
+    }
+
+    /// μ, the number of selected candidates.
+    pub(crate) fn mu(&self) -> usize {
+        self.weights.len()
+    }
+}
+
+/// The covariance matrix and what sampling needs from it.
+#[derive(Debug, Clone)]
+pub(crate) enum Covariance {
+    /// C = B D² Bᵀ; B and D are refreshed lazily, at most every `eigen_gap_evals` evaluations.
+    Full {
+        c: DMatrix<f64>,
+        b: DMatrix<f64>,
+        d: DVector<f64>,
+        eigen_evaluations: u64,
+    },
+    /// C = diag(c).
+    Diagonal { c: DVector<f64> },
+}
+
+impl Covariance {
+    /// ‖C^{-1/2} y‖ with the current (possibly lagging) factorisation.
+    fn mahalanobis_norm(&self, y: &DVector<f64>) -> f64 {
+        match self {
+            Self::Full { b, d, .. } => b.tr_mul(y).component_div(d).norm(),
+            Self::Diagonal { c } => y.component_div(&c.map(f64::sqrt)).norm(),
+        }
+    }
+
+    /// C^{-1/2} y.
+    fn inv_sqrt_times(&self, y: &DVector<f64>) -> DVector<f64> {
+        match self {
+            Self::Full { b, d, .. } => b * b.tr_mul(y).component_div(d),
+            Self::Diagonal { c } => y.component_div(&c.map(f64::sqrt)),
+        }
+    }
+
+    /// Standard deviations √C_ii along the coordinates.
+    pub(crate) fn coordinate_std(&self) -> DVector<f64> {
+        match self {
+            Self::Full { c, .. } => c.diagonal().map(f64::sqrt),
+            Self::Diagonal { c } => c.map(f64::sqrt),
+        }
+    }
+
+    /// Square roots of the eigenvalues of C (as of the last decomposition in full mode).
+    pub(crate) fn axis_lengths(&self) -> DVector<f64> {
+        match self {
+            Self::Full { d, .. } => d.clone(),
+            Self::Diagonal { c } => c.map(f64::sqrt),
+        }
+    }
+}
+
+/// An ask/tell CMA-ES. See the crate docs for the algorithm and its conventions.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(into = "CmaesState", try_from = "CmaesState")]
+pub struct Cmaes {
+    pub(crate) config: CmaesConfig,
+    pub(crate) params: Params,
+    pub(crate) mean: DVector<f64>,
+    pub(crate) sigma: f64,
+    pub(crate) ps: DVector<f64>,
+    pub(crate) pc: DVector<f64>,
+    pub(crate) cov: Covariance,
+    pub(crate) generation: u64,
+    pub(crate) evaluations: u64,
+    /// Best finite candidate so far and its fitness, in the caller's sign.
+    pub(crate) best: Option<(Vec<f64>, f64)>,
+    /// Best cost (minimisation sign) of each of the latest generations, for TolFun.
+    pub(crate) best_history: VecDeque<f64>,
+    /// (min, max) cost of the finite fitness values of the latest generation.
+    pub(crate) last_range: Option<(f64, f64)>,
+    /// Set when an update produced a non-finite mean, σ or covariance.
+    pub(crate) breakdown: bool,
+    /// What `ask` returned for `generation` (not saved: it is a pure function of the state).
+    asked: Option<(u64, Vec<Vec<f64>>)>,
+}
+
+impl Cmaes {
+    /// Starts a run at mean `x0` with step size `config.sigma0` and C = I.
+    ///
+    /// Errors: empty or non-finite `x0`, σ0 ≤ 0 or not finite, λ < 2, negative or NaN
+    /// tolerances.
+    pub fn new(x0: &[f64], config: CmaesConfig) -> Result<Self, CmaesError> {
+        if x0.is_empty() {
+            return Err(CmaesError::EmptyStart);
+        }
+        if let Some((index, &value)) = x0.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(CmaesError::NonFiniteStart { index, value });
+        }
+        let params = validated_params(&config, x0.len())?;
+        let n = x0.len();
+        let cov = if params.separable {
+            Covariance::Diagonal {
+                c: DVector::from_element(n, 1.0),
+            }
+        } else {
+            Covariance::Full {
+                c: DMatrix::identity(n, n),
+                b: DMatrix::identity(n, n),
+                d: DVector::from_element(n, 1.0),
+                eigen_evaluations: 0,
+            }
+        };
+        Ok(Self {
+            sigma: config.sigma0,
+            config,
+            params,
+            mean: DVector::from_column_slice(x0),
+            ps: DVector::zeros(n),
+            pc: DVector::zeros(n),
+            cov,
+            generation: 0,
+            evaluations: 0,
+            best: None,
+            best_history: VecDeque::new(),
+            last_range: None,
+            breakdown: false,
+            asked: None,
+        })
+    }
+
+    /// The λ candidates of the current generation. Calling it again before `tell` returns the
+    /// same candidates. With elitism, from generation 1 on the last candidate is the best
+    /// candidate so far.
+    pub fn ask(&mut self) -> Vec<Vec<f64>> {
+        if let Some((generation, candidates)) = &self.asked
+            && *generation == self.generation
+        {
+            return candidates.clone();
+        }
+        let mut candidates = self.sample();
+        if let (Some(slot), Some((x, _))) = (self.elite_slot(), &self.best) {
+            candidates[slot] = x.clone();
+        }
+        self.asked = Some((self.generation, candidates.clone()));
+        candidates
+    }
+
+    /// Which candidate index carries the elite this generation, if any.
+    fn elite_slot(&self) -> Option<usize> {
+        (self.config.elitism && self.generation > 0 && self.best.is_some())
+            .then_some(self.params.lambda - 1)
+    }
+
+    /// λ samples m + σ B D z, z ~ N(0, I), from the generation's own random stream.
+    fn sample(&self) -> Vec<Vec<f64>> {
+        let (n, lambda) = (self.params.n, self.params.lambda);
+        let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed);
+        rng.set_stream(self.generation);
+        let mut z = DMatrix::<f64>::zeros(n, lambda);
+        for value in z.iter_mut() {
+            *value = StandardNormal.sample(&mut rng);
+        }
+        let y = match &self.cov {
+            Covariance::Full { b, d, .. } => {
+                for mut column in z.column_iter_mut() {
+                    column.component_mul_assign(d);
+                }
+                b * z
+            }
+            Covariance::Diagonal { c } => {
+                let std = c.map(f64::sqrt);
+                for mut column in z.column_iter_mut() {
+                    column.component_mul_assign(&std);
+                }
+                z
+            }
+        };
+        y.column_iter()
+            .map(|yk| {
+                yk.iter()
+                    .zip(self.mean.iter())
+                    .map(|(y, m)| m + self.sigma * y)
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Fitness in minimisation sign; non-finite values become +∞ (the worst rank).
+    fn cost(&self, fitness: f64) -> f64 {
+        if !fitness.is_finite() {
+            return f64::INFINITY;
+        }
+        match self.config.direction {
+            Direction::Minimize => fitness,
+            Direction::Maximize => -fitness,
+        }
+    }
+
+    /// Updates the distribution from the evaluated generation.
+    ///
+    /// `candidates` must be λ vectors of dimension n with finite coordinates, normally the
+    /// ones `ask` returned (in any order); `fitness[i]` belongs to `candidates[i]`.
+    /// Candidates that are not what `ask` sampled (the elite, or anything the caller changed
+    /// or supplied) are treated as injected solutions and their steps are clipped (see
+    /// [`CmaesConfig::elitism`]).
+    ///
+    /// Non-finite fitness (NaN, ±∞) marks a candidate infeasible: it ranks below every finite
+    /// value (ties broken by index) and never becomes the best. No error, so one failed
+    /// rollout does not end a run; if every value is non-finite, selection is by index.
+    pub fn tell(&mut self, candidates: &[Vec<f64>], fitness: &[f64]) -> Result<(), CmaesError> {
+        let (n, lambda) = (self.params.n, self.params.lambda);
+        if candidates.len() != lambda {
+            return Err(CmaesError::CandidateCount {
+                expected: lambda,
+                got: candidates.len(),
+            });
+        }
+        if fitness.len() != candidates.len() {
+            return Err(CmaesError::FitnessCount {
+                candidates: candidates.len(),
+                fitness: fitness.len(),
+            });
+        }
+        for (index, x) in candidates.iter().enumerate() {
+            if x.len() != n {
+                return Err(CmaesError::CandidateDimension {
+                    index,
+                    expected: n,
+                    got: x.len(),
+                });
+            }
+            if x.iter().any(|v| !v.is_finite()) {
+                return Err(CmaesError::NonFiniteCandidate { index });
+            }
+        }
+        // A candidate counts as sampled if it is bit for bit one of this generation's own
+        // samples (in any position); everything else is an injected solution.
+        let asked = self.ask();
+        let elite_slot = self.elite_slot();
+        let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<u64>>();
+        let sampled: HashSet<Vec<u64>> = asked
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| Some(*i) != elite_slot)
+            .map(|(_, x)| bits(x))
+            .collect();
+        let injected: Vec<bool> = candidates
+            .iter()
+            .map(|x| !sampled.contains(&bits(x)))
+            .collect();
+
+        let costs: Vec<f64> = fitness.iter().map(|&f| self.cost(f)).collect();
+        let mut order: Vec<usize> = (0..lambda).collect();
+        order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)));
+        self.record_fitness(candidates, fitness, &costs, order[0]);
+
+        // Steps y_i = (x_i − m)/σ of the μ selected candidates, injected ones clipped.
+        let p = &self.params;
+        let mu = p.mu();
+        let mut y_sel = DMatrix::<f64>::zeros(n, mu);
+        for (k, &i) in order.iter().take(mu).enumerate() {
+            let mut y = (DVector::from_column_slice(&candidates[i]) - &self.mean) / self.sigma;
+            if injected[i] {
+                let norm = self.cov.mahalanobis_norm(&y);
+                if norm > p.clip_norm {
+                    y *= p.clip_norm / norm;
+                }
+            }
+            y_sel.set_column(k, &y);
+        }
+        let w = DVector::from_column_slice(&p.weights);
+        let y_w = &y_sel * &w;
+
+        // Mean, evolution paths (tutorial eqs. 41–45).
+        self.mean += self.sigma * &y_w;
+        let ps_gain = (p.cs * (2.0 - p.cs) * p.mu_eff).sqrt();
+        self.ps = (1.0 - p.cs) * &self.ps + ps_gain * self.cov.inv_sqrt_times(&y_w);
+        let ps_norm = self.ps.norm();
+        let bias = (1.0 - (1.0 - p.cs).powf(2.0 * (self.generation as f64 + 1.0))).sqrt();
+        let h_sigma = ps_norm / bias / p.chi_n < 1.4 + 2.0 / (n as f64 + 1.0);
+        let pc_gain = if h_sigma {
+            (p.cc * (2.0 - p.cc) * p.mu_eff).sqrt()
+        } else {
+            0.0
+        };
+        self.pc = (1.0 - p.cc) * &self.pc + pc_gain * &y_w;
+
+        // Covariance: rank-one + rank-μ (eq. 47), with the h_σ correction δ(h_σ).
+        let delta_h = if h_sigma { 0.0 } else { p.cc * (2.0 - p.cc) };
+        let decay = 1.0 - p.c1 - p.cmu + p.c1 * delta_h;
+        let (c1, cmu) = (p.c1, p.cmu);
+        match &mut self.cov {
+            Covariance::Full { c, .. } => {
+                c.ger(c1, &self.pc, &self.pc, decay);
+                let mut weighted = y_sel.clone();
+                for (mut col, wk) in weighted.column_iter_mut().zip(w.iter()) {
+                    col *= *wk;
+                }
+                c.gemm(cmu, &weighted, &y_sel.transpose(), 1.0);
+            }
+            Covariance::Diagonal { c } => {
+                for i in 0..n {
+                    let rank_mu: f64 = (0..mu).map(|k| w[k] * y_sel[(i, k)].powi(2)).sum();
+                    c[i] = decay * c[i] + c1 * self.pc[i] * self.pc[i] + cmu * rank_mu;
+                }
+            }
+        }
+
+        // Step size (CSA, eq. 44).
+        self.sigma *= ((p.cs / p.ds) * (ps_norm / p.chi_n - 1.0)).exp();
+
+        self.generation += 1;
+        self.evaluations += lambda as u64;
+        self.update_eigen_if_due();
+        self.breakdown |= !self.sigma.is_finite()
+            || self.sigma <= 0.0
+            || self.mean.iter().any(|v| !v.is_finite())
+            || self.cov.coordinate_std().iter().any(|v| !v.is_finite());
+        Ok(())
+    }
+
+    /// Best-so-far, per-generation history and fitness range bookkeeping.
+    fn record_fitness(
+        &mut self,
+        candidates: &[Vec<f64>],
+        fitness: &[f64],
+        costs: &[f64],
+        top: usize,
+    ) {
+        if !costs[top].is_finite() {
+            self.last_range = None;
+            return;
+        }
+        let improves = match &self.best {
+            None => true,
+            Some((_, f)) => costs[top] < self.cost(*f),
+        };
+        if improves {
+            self.best = Some((candidates[top].clone(), fitness[top]));
+        }
+        let finite = costs.iter().copied().filter(|c| c.is_finite());
+        let max = finite.fold(f64::NEG_INFINITY, f64::max);
+        self.last_range = Some((costs[top], max));
+        self.best_history.push_back(costs[top]);
+        while self.best_history.len() > self.params.history_len {
+            self.best_history.pop_front();
+        }
+    }
+
+    /// Re-factorises C = B D² Bᵀ once enough evaluations have passed since the last time.
+    fn update_eigen_if_due(&mut self) {
+        let gap = self.params.eigen_gap_evals;
+        let Covariance::Full {
+            c,
+            b,
+            d,
+            eigen_evaluations,
+        } = &mut self.cov
+        else {
+            return;
+        };
+        if ((self.evaluations - *eigen_evaluations) as f64) <= gap {
+            return;
+        }
+        *eigen_evaluations = self.evaluations;
+        let n = c.nrows();
+        for j in 0..n {
+            for i in (j + 1)..n {
+                let v = 0.5 * (c[(i, j)] + c[(j, i)]);
+                c[(i, j)] = v;
+                c[(j, i)] = v;
+            }
+        }
+        if c.iter().any(|v| !v.is_finite()) {
+            self.breakdown = true;
+            return;
+        }
+        let Some(eigen) = SymmetricEigen::try_new(c.clone(), f64::EPSILON, 0) else {
+            self.breakdown = true;
+            return;
+        };
+        let largest = eigen.eigenvalues.max();
+        // Non-positive eigenvalues (rounding) are floored; the condition-number criterion
+        // then reports the degeneracy.
+        let floor = largest * f64::EPSILON * f64::EPSILON;
+        *d = eigen.eigenvalues.map(|v| v.max(floor).sqrt());
+        *b = eigen.eigenvectors;
+    }
+
+    /// The first stopping criterion that holds, if any (see [`StopReason`]).
+    pub fn should_stop(&self) -> Option<StopReason> {
+        crate::stop::check(self)
+    }
+
+    /// Best candidate told so far and its fitness (caller's sign); `None` before the first
+    /// `tell` with a finite fitness.
+    pub fn best(&self) -> Option<(&[f64], f64)> {
+        self.best.as_ref().map(|(x, f)| (x.as_slice(), *f))
+    }
+
+    /// Mean of the search distribution (the current estimate of the optimum).
+    pub fn mean(&self) -> &[f64] {
+        self.mean.as_slice()
+    }
+
+    /// Current overall step size σ.
+    pub fn sigma(&self) -> f64 {
+        self.sigma
+    }
+
+    /// Number of completed `tell`s.
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// Number of candidates told so far (λ per generation).
+    pub fn evaluations(&self) -> u64 {
+        self.evaluations
+    }
+
+    /// Population size λ.
+    pub fn popsize(&self) -> usize {
+        self.params.lambda
+    }
+
+    /// Dimension n.
+    pub fn dim(&self) -> usize {
+        self.params.n
+    }
+
+    /// Whether the diagonal (sep-CMA-ES) model is in use.
+    pub fn is_separable(&self) -> bool {
+        self.params.separable
+    }
+
+    /// The configuration the run was started with.
+    pub fn config(&self) -> &CmaesConfig {
+        &self.config
+    }
+
+    /// Standard deviation σ √C_ii of the search distribution along each coordinate.
+    pub fn coordinate_std(&self) -> Vec<f64> {
+        self.cov
+            .coordinate_std()
+            .iter()
+            .map(|s| s * self.sigma)
+            .collect()
+    }
+
+    /// A serialisable snapshot of the whole run.
+    pub fn state(&self) -> CmaesState {
+        CmaesState::from(self.clone())
+    }
+
+    /// Rebuilds a run from a snapshot; its future trajectory equals the original's.
+    pub fn from_state(state: CmaesState) -> Result<Self, CmaesError> {
+        Self::try_from(state)
+    }
+
+    /// The state as JSON (f64 values round-trip exactly).
+    pub fn to_json(&self) -> Result<String, CmaesError> {
+        Ok(serde_json::to_string(self)?)
+    }
+
+    /// Parses a state written by [`Cmaes::to_json`].
+    pub fn from_json(json: &str) -> Result<Self, CmaesError> {
+        Ok(serde_json::from_str(json)?)
+    }
+
+    /// Writes the state as JSON to `path` (via a temporary file and a rename, so a crash
+    /// never leaves a half-written state).
+    pub fn save(&self, path: &Path) -> Result<(), CmaesError> {
+        let io = |source| CmaesError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".tmp");
+        std::fs::write(&tmp, self.to_json()?).map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    /// Reads a state written by [`Cmaes::save`].
+    pub fn load(path: &Path) -> Result<Self, CmaesError> {
+        let json = std::fs::read_to_string(path).map_err(|source| CmaesError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_json(&json)
+    }
+}
+
+/// Checks the config and derives the strategy parameters for dimension `n`.
+fn validated_params(config: &CmaesConfig, n: usize) -> Result<Params, CmaesError> {
+    let bad = |msg: String| Err(CmaesError::InvalidConfig(msg));
+    if !(config.sigma0.is_finite() && config.sigma0 > 0.0) {
+        return bad(format!(
+            "sigma0 = {} must be positive and finite",
+            config.sigma0
+        ));
+    }
+    let lambda = config
+        .popsize
+        .unwrap_or(4 + (3.0 * (n as f64).ln()).floor() as usize);
+    if lambda < 2 {
+        return bad(format!("popsize = {lambda} must be at least 2"));
+    }
+    let s = &config.stop;
+    for (name, v) in [
+        ("stop.tol_fun", s.tol_fun),
+        ("stop.tol_x", s.tol_x),
+        ("stop.tol_up_sigma", s.tol_up_sigma),
+        ("stop.max_condition", s.max_condition),
+        ("stop.no_effect_axis", s.no_effect_axis),
+        ("stop.no_effect_coord", s.no_effect_coord),
+    ] {
+        if v.is_nan() || v < 0.0 {
+            return bad(format!("{name} = {v} must be a non-negative number"));
+        }
+    }
+    if s.target_fitness.is_some_and(f64::is_nan) {
+        return bad("stop.target_fitness is NaN".into());
+    }
+    let separable = match config.mode {
+        CovarianceMode::Full => false,
+        CovarianceMode::Separable => true,
+        CovarianceMode::Auto => n > config.separable_above_dim,
+    };
+    Ok(Params::new(n, lambda, separable))
+}
+
+/// The saved form of a run: plain vectors (matrices column-major), enough to continue it
+/// exactly. Strategy constants are not saved; they are recomputed from `config`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CmaesState {
+    /// Format version of this struct (currently 1).
+    pub version: u32,
+    /// The run's configuration.
+    pub config: CmaesConfig,
+    /// Distribution mean.
+    pub mean: Vec<f64>,
+    /// Step size σ.
+    pub sigma: f64,
+    /// Conjugate evolution path p_σ.
+    pub ps: Vec<f64>,
+    /// Evolution path p_c.
+    pub pc: Vec<f64>,
+    /// Covariance and its factorisation.
+    pub covariance: CovarianceState,
+    /// Completed generations.
+    pub generation: u64,
+    /// Candidates told.
+    pub evaluations: u64,
+    /// Best candidate so far.
+    pub best_x: Option<Vec<f64>>,
+    /// Its fitness (caller's sign).
+    pub best_fitness: Option<f64>,
+    /// Best cost (minimisation sign) of the latest generations, oldest first.
+    pub best_history: Vec<f64>,
+    /// (min, max) cost of the latest generation.
+    pub last_range: Option<(f64, f64)>,
+    /// Whether the run broke down numerically.
+    pub breakdown: bool,
+}
+
+/// Saved covariance: full matrix with its eigen-factorisation, or the diagonal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum CovarianceState {
+    /// Full model, all matrices n × n column-major.
+    Full {
+        /// C.
+        c: Vec<f64>,
+        /// Eigenvectors B (columns).
+        b: Vec<f64>,
+        /// √eigenvalues D.
+        d: Vec<f64>,
+        /// Evaluation count at the last decomposition.
+        eigen_evaluations: u64,
+    },
+    /// Diagonal model: C_ii.
+    Diagonal {
+        /// C_ii.
+        c: Vec<f64>,
+    },
+}
+
+const STATE_VERSION: u32 = 1;
+
+impl From<Cmaes> for CmaesState {
+    fn from(s: Cmaes) -> Self {
+        let covariance = match s.cov {
+            Covariance::Full {
+                c,
+                b,
+                d,
+                eigen_evaluations,
+            } => CovarianceState::Full {
+                c: c.as_slice().to_vec(),
+                b: b.as_slice().to_vec(),
+                d: d.as_slice().to_vec(),
+                eigen_evaluations,
+            },
+            Covariance::Diagonal { c } => CovarianceState::Diagonal {
+                c: c.as_slice().to_vec(),
+            },
+        };
+        let (best_x, best_fitness) = s.best.map_or((None, None), |(x, f)| (Some(x), Some(f)));
+        Self {
+            version: STATE_VERSION,
+            config: s.config,
+            mean: s.mean.as_slice().to_vec(),
+            sigma: s.sigma,
+            ps: s.ps.as_slice().to_vec(),
+            pc: s.pc.as_slice().to_vec(),
+            covariance,
+            generation: s.generation,
+            evaluations: s.evaluations,
+            best_x,
+            best_fitness,
+            best_history: s.best_history.into(),
+            last_range: s.last_range,
+            breakdown: s.breakdown,
+        }
+    }
+}
+
+impl TryFrom<CmaesState> for Cmaes {
+    type Error = CmaesError;
+
+    fn try_from(s: CmaesState) -> Result<Self, CmaesError> {
+        let bad = |msg: &str| Err(CmaesError::InvalidState(msg.to_string()));
+        if s.version != STATE_VERSION {
+            return bad("unsupported state version");
+        }
+        let n = s.mean.len();
+        if n == 0 {
+            return bad("empty mean");
+        }
+        let params = validated_params(&s.config, n)?;
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if s.ps.len() != n || s.pc.len() != n {
+            return bad("evolution path length differs from the mean's");
+        }
+        if !(finite(&s.mean) && finite(&s.ps) && finite(&s.pc) && s.sigma.is_finite()) {
+            return bad("non-finite mean, sigma or evolution path");
+        }
+        if s.sigma <= 0.0 {
+            return bad("sigma must be positive");
+        }
+        let cov = match s.covariance {
+            CovarianceState::Full {
+                c,
+                b,
+                d,
+                eigen_evaluations,
+            } => {
+                if params.separable {
+                    return bad("full covariance saved but the config selects separable");
+                }
+                if c.len() != n * n || b.len() != n * n || d.len() != n {
+                    return bad("covariance dimensions differ from the mean's");
+                }
+                if !(finite(&c) && finite(&b) && finite(&d)) || d.iter().any(|&v| v <= 0.0) {
+                    return bad("non-finite covariance or non-positive axis length");
+                }
+                Covariance::Full {
+                    c: DMatrix::from_vec(n, n, c),
+                    b: DMatrix::from_vec(n, n, b),
+                    d: DVector::from_vec(d),
+                    eigen_evaluations,
+                }
+            }
+            CovarianceState::Diagonal { c } => {
+                if !params.separable {
+                    return bad("diagonal covariance saved but the config selects full");
+                }
+                if c.len() != n {
+                    return bad("covariance dimensions differ from the mean's");
+                }
+                if !finite(&c) || c.iter().any(|&v| v <= 0.0) {
+                    return bad("non-finite or non-positive variance");
+                }
+                Covariance::Diagonal {
+                    c: DVector::from_vec(c),
+                }
+            }
+        };
+        let best = match (s.best_x, s.best_fitness) {
+            (Some(x), Some(f)) if x.len() == n && finite(&x) && f.is_finite() => Some((x, f)),
+            (None, None) => None,
+            _ => return bad("inconsistent best candidate"),
+        };
+        if !finite(&s.best_history) {
+            return bad("non-finite fitness history");
+        }
+        Ok(Self {
+            config: s.config,
+            params,
+            mean: DVector::from_vec(s.mean),
+            sigma: s.sigma,
+            ps: DVector::from_vec(s.ps),
+            pc: DVector::from_vec(s.pc),
+            cov,
+            generation: s.generation,
+            evaluations: s.evaluations,
+            best,
+            best_history: s.best_history.into(),
+            last_range: s.last_range,
+            breakdown: s.breakdown,
+            asked: None,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::functions::sphere;
+
+    fn minimizing(seed: u64) -> CmaesConfig {
+        CmaesConfig {
+            sigma0: 0.5,
+            direction: Direction::Minimize,
+            seed,
+            ..Default::default()
+        }
+    }
+
+    /// Runs `generations` ask/tell steps of `f`, returning every generation's candidates.
+    fn step(es: &mut Cmaes, f: impl Fn(&[f64]) -> f64, generations: usize) -> Vec<Vec<Vec<f64>>> {
+        (0..generations)
+            .map(|_| {
+                let candidates = es.ask();
+                let fitness: Vec<f64> = candidates.iter().map(|x| f(x)).collect();
+                es.tell(&candidates, &fitness)
+                    .expect("own candidates are valid");
+                candidates
+            })
+            .collect()
+    }
+
+    #[test]
+    fn default_parameters_match_the_tutorial() {
+        let es = Cmaes::new(&[0.0; 10], minimizing(0)).unwrap();
+        let p = &es.params;
+        assert_eq!(p.lambda, 10, "4 + floor(3 ln 10)");
+        assert_eq!(p.mu(), 5);
+        assert!((p.weights.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+        assert!(p.weights.windows(2).all(|w| w[0] > w[1] && w[1] > 0.0));
+        // Values of pycma / the tutorial for n = 10, λ = 10.
+        assert!((p.mu_eff - 3.1672).abs() < 1e-3, "mu_eff {}", p.mu_eff);
+        assert!((p.cs - (p.mu_eff + 2.0) / (p.mu_eff + 15.0)).abs() < 1e-15);
+        assert!((p.c1 - 2.0 / (11.3f64.powi(2) + p.mu_eff)).abs() < 1e-15);
+        assert!(!es.is_separable());
+        let study = CmaesConfig {
+            popsize: Some(3),
+            ..Default::default()
+        };
+        let es = Cmaes::new(&vec![0.0; 2680], study).unwrap();
+        assert!(
+            es.is_separable(),
+            "Auto chooses separable for the study's controllers"
+        );
+        assert_eq!(es.params.mu(), 1);
+        assert_eq!(es.params.cmu, 0.0, "rank-mu vanishes for mu_eff = 1");
+    }
+
+    #[test]
+    fn candidates_are_reproducible_and_ask_is_idempotent() {
+        let mut a = Cmaes::new(&[1.0; 6], minimizing(7)).unwrap();
+        let mut b = Cmaes::new(&[1.0; 6], minimizing(7)).unwrap();
+        assert_eq!(a.ask(), a.ask());
+        assert_eq!(step(&mut a, sphere, 20), step(&mut b, sphere, 20));
+        let mut c = Cmaes::new(&[1.0; 6], minimizing(8)).unwrap();
+        assert_ne!(a.ask(), c.ask(), "another seed samples differently");
+        assert_ne!(step(&mut c, sphere, 1), step(&mut a, sphere, 1));
+    }
+
+    #[test]
+    fn maximizing_negated_sphere_follows_the_minimizing_trajectory() {
+        for mode in [CovarianceMode::Full, CovarianceMode::Separable] {
+            let mut min = Cmaes::new(
+                &[1.0; 8],
+                CmaesConfig {
+                    mode,
+                    ..minimizing(3)
+                },
+            )
+            .unwrap();
+            let max_config = CmaesConfig {
+                mode,
+                direction: Direction::Maximize,
+                ..minimizing(3)
+            };
+            let mut max = Cmaes::new(&[1.0; 8], max_config).unwrap();
+            assert_eq!(
+                step(&mut min, sphere, 40),
+                step(&mut max, |x| -sphere(x), 40)
+            );
+            assert_eq!(min.mean(), max.mean());
+            assert_eq!(min.sigma().to_bits(), max.sigma().to_bits());
+            let (xa, fa) = min.best().unwrap();
+            let (xb, fb) = max.best().unwrap();
+            assert_eq!((xa, fa), (xb, -fb));
+            assert!(fa < 1e-2, "it actually minimised (f(x0) = 8): {fa}");
+        }
+    }
+
+    #[test]
+    fn resumed_run_continues_bit_for_bit() {
+        // n = 200 makes the eigendecomposition lazy (every other generation); the run is cut
+        // where the factorisation is stale, so the saved B, D must be the stale ones.
+        // Elitism (the default) makes the saved best matter too.
+        let cases = [(CovarianceMode::Full, 200), (CovarianceMode::Separable, 40)];
+        for (mode, n) in cases {
+            let config = CmaesConfig {
+                mode,
+                ..minimizing(11)
+            };
+            let f = |x: &[f64]| crate::functions::ellipsoid(x, 1e4);
+            let mut whole = Cmaes::new(&vec![1.0; n], config.clone()).unwrap();
+            let mut first = Cmaes::new(&vec![1.0; n], config).unwrap();
+            let total = 60;
+            let expected = step(&mut whole, f, total);
+            let mut got = step(&mut first, f, 25);
+            let stale = |es: &Cmaes| match &es.cov {
+                Covariance::Full {
+                    eigen_evaluations, ..
+                } => *eigen_evaluations != es.evaluations,
+                Covariance::Diagonal { .. } => true,
+            };
+            while !stale(&first) {
+                got.extend(step(&mut first, f, 1));
+            }
+            let done = got.len();
+            assert!(done < total, "never stale");
+            let json = first.to_json().unwrap();
+            drop(first);
+            let mut resumed = Cmaes::from_json(&json).unwrap();
+            got.extend(step(&mut resumed, f, total - done));
+            assert_eq!(got, expected, "{mode:?}: candidates differ after resume");
+            assert_eq!(resumed.to_json().unwrap(), whole.to_json().unwrap());
+        }
+    }
+
+    #[test]
+    fn save_and_load_through_a_file() {
+        let mut es = Cmaes::new(&[0.5; 5], minimizing(1)).unwrap();
+        step(&mut es, sphere, 5);
+        let dir = std::env::temp_dir().join(format!("cmaes-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("state.json");
+        es.save(&path).unwrap();
+        let mut loaded = Cmaes::load(&path).unwrap();
+        assert_eq!(step(&mut loaded, sphere, 3), step(&mut es, sphere, 3));
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(matches!(Cmaes::load(&path), Err(CmaesError::Io { .. })));
+    }
+
+    #[test]
+    fn elitism_keeps_the_best_and_still_converges() {
+        let mut es = Cmaes::new(&[1.0; 10], minimizing(5)).unwrap();
+        assert!(es.config.elitism, "elitism is the default");
+        let mut previous_best = f64::INFINITY;
+        for generation in 0..400 {
+            let candidates = es.ask();
+            if generation > 0 {
+                let (best, _) = es.best().unwrap();
+                assert_eq!(
+                    candidates.last().unwrap().as_slice(),
+                    best,
+                    "elite re-injected"
+                );
+            }
+            let fitness: Vec<f64> = candidates.iter().map(|x| sphere(x)).collect();
+            es.tell(&candidates, &fitness).unwrap();
+            let (x, f) = es.best().unwrap();
+            assert!(f <= previous_best, "best-so-far got worse");
+            assert_eq!(sphere(x), f, "best fitness belongs to the best candidate");
+            previous_best = f;
+            if f < 1e-8 {
+                break;
+            }
+        }
+        assert!(
+            previous_best < 1e-8,
+            "elitist run did not converge: {previous_best}"
+        );
+        assert!(
+            es.evaluations() <= 1_500,
+            "took {} evaluations",
+            es.evaluations()
+        );
+    }
+
+    #[test]
+    fn injected_far_away_solution_is_clipped() {
+        let mut es = Cmaes::new(&[0.0; 10], minimizing(2)).unwrap();
+        let mut candidates = es.ask();
+        candidates[0] = vec![1e6; 10]; // injected and the best under this fitness
+        let fitness: Vec<f64> = (0..candidates.len()).map(|i| i as f64).collect();
+        let sigma = es.sigma();
+        es.tell(&candidates, &fitness).unwrap();
+        let shift = es.mean().iter().map(|m| m * m).sum::<f64>().sqrt();
+        // Unclipped, the mean would move by w1 · 3.2e6; clipped, the injected step is at most
+        // √n + 2n/(n+2) long and the others are ordinary samples.
+        assert!(
+            shift < sigma * 2.0 * es.params.clip_norm,
+            "mean moved {shift}"
+        );
+        assert!(es.sigma() < 2.0 * sigma, "sigma exploded to {}", es.sigma());
+    }
+
+    #[test]
+    fn non_finite_fitness_ranks_worst() {
+        let mut a = Cmaes::new(&[1.0; 4], minimizing(9)).unwrap();
+        let mut b = a.clone();
+        let candidates = a.ask();
+        let mut fitness: Vec<f64> = candidates.iter().map(|x| sphere(x)).collect();
+        let mut with_nan = fitness.clone();
+        with_nan[0] = f64::NAN;
+        with_nan[1] = f64::NEG_INFINITY; // "better than anything", but not a number to trust
+        fitness[0] = 1e300;
+        fitness[1] = 1e301;
+        a.tell(&candidates, &with_nan).unwrap();
+        b.tell(&candidates, &fitness).unwrap();
+        assert_eq!(
+            a.mean(),
+            b.mean(),
+            "NaN and -inf rank like the worst values"
+        );
+        assert_eq!(a.sigma(), b.sigma());
+        let (x, f) = a.best().unwrap();
+        assert!(f.is_finite() && x != candidates[0].as_slice() && x != candidates[1].as_slice());
+
+        let mut c = Cmaes::new(&[1.0; 4], minimizing(9)).unwrap();
+        let candidates = c.ask();
+        c.tell(&candidates, &vec![f64::NAN; candidates.len()])
+            .unwrap();
+        assert!(c.best().is_none(), "no finite fitness, no best");
+        assert!(c.to_json().is_ok(), "state stays serialisable");
+    }
+
+    #[test]
+    fn bad_input_gives_errors() {
+        let ok = minimizing(0);
+        assert!(matches!(
+            Cmaes::new(&[], ok.clone()),
+            Err(CmaesError::EmptyStart)
+        ));
+        assert!(matches!(
+            Cmaes::new(&[1.0, f64::NAN], ok.clone()),
+            Err(CmaesError::NonFiniteStart { index: 1, .. })
+        ));
+        for sigma0 in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let config = CmaesConfig {
+                sigma0,
+                ..ok.clone()
+            };
+            assert!(matches!(
+                Cmaes::new(&[1.0], config),
+                Err(CmaesError::InvalidConfig(_))
+            ));
+        }
+        for popsize in [0, 1] {
+            let config = CmaesConfig {
+                popsize: Some(popsize),
+                ..ok.clone()
+            };
+            assert!(Cmaes::new(&[1.0], config).is_err());
+        }
+        let mut config = ok.clone();
+        config.stop.tol_fun = f64::NAN;
+        assert!(Cmaes::new(&[1.0], config).is_err());
+
+        let mut es = Cmaes::new(&[1.0; 3], ok).unwrap();
+        let candidates = es.ask();
+        let fitness = vec![0.0; candidates.len()];
+        assert!(matches!(
+            es.tell(&candidates[1..], &fitness[1..]),
+            Err(CmaesError::CandidateCount { .. })
+        ));
+        assert!(matches!(
+            es.tell(&candidates, &fitness[1..]),
+            Err(CmaesError::FitnessCount { .. })
+        ));
+        let mut short = candidates.clone();
+        short[2].pop();
+        assert!(matches!(
+            es.tell(&short, &fitness),
+            Err(CmaesError::CandidateDimension { index: 2, .. })
+        ));
+        let mut nan = candidates.clone();
+        nan[1][0] = f64::NAN;
+        assert!(matches!(
+            es.tell(&nan, &fitness),
+            Err(CmaesError::NonFiniteCandidate { index: 1 })
+        ));
+        assert_eq!(es.generation(), 0, "failed tells change nothing");
+
+        assert!(matches!(Cmaes::from_json("{"), Err(CmaesError::Json(_))));
+        let mut state = es.state();
+        state.pc.pop();
+        assert!(matches!(
+            Cmaes::from_state(state),
+            Err(CmaesError::InvalidState(_))
+        ));
+        let mut state = es.state();
+        state.config.mode = CovarianceMode::Separable;
+        assert!(Cmaes::from_state(state).is_err(), "mode mismatch detected");
+        let mut state = es.state();
+        state.sigma = -1.0;
+        assert!(Cmaes::from_state(state).is_err());
+    }
+}
