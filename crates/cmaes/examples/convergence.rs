@@ -19,7 +19,7 @@ fn main() {
         ("ellipsoid1e6", |x| ellipsoid(x, 1e6), 30, 1.0, 0.5),
         ("rosenbrock", rosenbrock, 30, 0.0, 0.5),
     ];
-    for (name, f, n, x0, sigma0) in problems.into_iter().take(if seeds > 0 { 6 } else { 0 }) {
+    for (name, f, n, x0, sigma0) in problems.into_iter().take(if seeds > 5 { 6 } else { 0 }) {
         let mut evals = Vec::new();
         let mut failures = 0;
         for seed in 0..seeds {

@@ -170,3 +170,233 @@ pub fn ipop<F: FnMut(&[f64]) -> f64>(
         popsizes,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    //! Convergence to f < 1e-8 within budgets a little above the figures published for
+    //! (μ/μ_w, λ)-CMA-ES with default λ (see the crate README for sources and the measured
+    //! distribution over seeds). Start points: x0 = 1 (sphere, ellipsoid), x0 = 0
+    //! (Rosenbrock), σ0 = 0.5.
+    use super::*;
+    use crate::config::{CovarianceMode, StopConfig};
+    use crate::functions::{rastrigin, rosenbrock, sphere};
+
+    fn config(seed: u64, sigma0: f64, elitism: bool) -> CmaesConfig {
+        CmaesConfig {
+            sigma0,
+            elitism,
+            seed,
+            mode: CovarianceMode::Full,
+            stop: StopConfig {
+                target_fitness: Some(1e-8),
+                ..Default::default()
+            },
+            ..Default::default()
+        }
+    }
+
+    /// Ellipsoid with precomputed axis weights (the test function in `functions` recomputes
+    /// them on every call).
+    fn ellipsoid(n: usize, condition: f64) -> impl Fn(&[f64]) -> f64 {
+        let scales: Vec<f64> = (0..n)
+            .map(|i| condition.powf(i as f64 / (n - 1) as f64))
+            .collect();
+        move |x| x.iter().zip(&scales).map(|(v, s)| s * v * v).sum()
+    }
+
+    /// Minimises `f` from `x0` for seeds 0..`seeds`, with and without elitism; every run must
+    /// hit 1e-8 within `budget` evaluations, except runs that `local_minimum` accepts (they
+    /// must end by a local criterion, not by running out of budget).
+    fn assert_solves(
+        name: &str,
+        f: impl Fn(&[f64]) -> f64,
+        x0: &[f64],
+        budget: u64,
+        seeds: u64,
+        local_minimum: impl Fn(f64) -> bool,
+    ) {
+        for elitism in [false, true] {
+            let mut evals = Vec::new();
+            let mut trapped = 0;
+            for seed in 0..seeds {
+                let out = minimize(&f, x0, config(seed, 0.5, elitism), budget).unwrap();
+                assert!(out.evaluations <= budget);
+                if out.best_f >= 1e-8 && local_minimum(out.best_f) && out.stop.is_local() {
+                    trapped += 1;
+                    continue;
+                }
+                assert!(
+                    out.best_f < 1e-8,
+                    "{name} n={} seed {seed} elitism {elitism}: f = {:e} after {} evals ({:?})",
+                    x0.len(),
+                    out.best_f,
+                    out.evaluations,
+                    out.stop
+                );
+                assert_eq!(out.stop, StopReason::TargetFitness);
+                evals.push(out.evaluations);
+            }
+            assert!(
+                trapped <= 1,
+                "{name}: {trapped} of {seeds} runs in a local minimum"
+            );
+            println!(
+                "{name} n={} elitism={elitism}: evaluations {evals:?}, {trapped} in the local \
+                 minimum (budget {budget})",
+                x0.len()
+            );
+        }
+    }
+
+    /// Unimodal functions have no local minimum to accept.
+    fn unimodal(_: f64) -> bool {
+        false
+    }
+
+    /// Rosenbrock in n ≥ 4 has a local minimum near (−1, 1, …, 1) with f ≈ 3.98; default
+    /// CMA-ES ends there in a few per cent of runs (3 of 60 in 10-D, 2 of 60 in 30-D here).
+    fn rosenbrock_local(f: f64) -> bool {
+        (3.9..4.0).contains(&f)
+    }
+
+    #[test]
+    fn sphere_10_and_30() {
+        assert_solves("sphere", sphere, &[1.0; 10], 1_600, 3, unimodal);
+        assert_solves("sphere", sphere, &[1.0; 30], 4_500, 3, unimodal);
+    }
+
+    #[test]
+    fn ellipsoid_condition_1e6_10_and_30() {
+        let (e10, e30) = (ellipsoid(10, 1e6), ellipsoid(30, 1e6));
+        assert_solves("ellipsoid", e10, &[1.0; 10], 7_000, 3, unimodal);
+        assert_solves("ellipsoid", e30, &[1.0; 30], 46_000, 3, unimodal);
+    }
+
+    #[test]
+    fn rosenbrock_10_and_30() {
+        assert_solves(
+            "rosenbrock",
+            rosenbrock,
+            &[0.0; 10],
+            9_000,
+            4,
+            rosenbrock_local,
+        );
+        assert_solves(
+            "rosenbrock",
+            rosenbrock,
+            &[0.0; 30],
+            60_000,
+            4,
+            rosenbrock_local,
+        );
+    }
+
+    #[test]
+    fn separable_solves_1000d_ellipsoid() {
+        let n = 1000;
+        let config = CmaesConfig {
+            mode: CovarianceMode::Auto,
+            separable_above_dim: 500,
+            elitism: false,
+            ..config(0, 0.5, false)
+        };
+        let budget = 450_000;
+        let out = minimize(ellipsoid(n, 1e6), &vec![1.0; n], config, budget).unwrap();
+        println!(
+            "sep ellipsoid n={n}: {} evaluations (budget {budget})",
+            out.evaluations
+        );
+        assert!(out.best_f < 1e-8, "f = {:e} ({:?})", out.best_f, out.stop);
+    }
+
+    #[test]
+    fn ipop_solves_rastrigin() {
+        // σ0 = 2 from x0 = 2.5 (the basin landscape spans [-5, 5]); default λ doubles per
+        // restart. A single default-λ run ends in a local minimum.
+        let ipop_config = IpopConfig::default();
+        for (n, budget) in [(10, 200_000), (30, 1_000_000)] {
+            let config = CmaesConfig {
+                direction: Direction::Minimize,
+                ..config(0, 2.0, false)
+            };
+            let single = minimize(rastrigin, &vec![2.5; n], config.clone(), budget).unwrap();
+            assert!(
+                single.best_f > 0.5,
+                "n={n}: plain CMA-ES should get stuck here"
+            );
+            let out = ipop(rastrigin, &vec![2.5; n], config, &ipop_config, budget).unwrap();
+            println!(
+                "rastrigin n={n}: {} evaluations, popsizes {:?} (budget {budget})",
+                out.evaluations, out.popsizes
+            );
+            assert!(out.best_f < 1e-8, "n={n}: f = {:e}", out.best_f);
+            assert!(out.evaluations <= budget);
+        }
+    }
+
+    #[test]
+    fn budget_is_never_exceeded_and_errors_propagate() {
+        let out = minimize(sphere, &[1.0; 4], config(0, 0.5, true), 25).unwrap();
+        assert!(out.evaluations <= 25 && out.evaluations > 0);
+        assert_eq!(out.stop, StopReason::MaxEvaluations);
+        assert!(minimize(sphere, &[], config(0, 0.5, true), 100).is_err());
+        assert!(matches!(
+            minimize(|_| f64::NAN, &[1.0], config(0, 0.5, true), 100),
+            Err(CmaesError::NoFiniteFitness)
+        ));
+        let bad = IpopConfig {
+            popsize_factor: 0.5,
+            ..Default::default()
+        };
+        assert!(ipop(sphere, &[1.0], config(0, 0.5, true), &bad, 100).is_err());
+    }
+}
+
+#[cfg(test)]
+mod study_tests {
+    use super::*;
+
+    /// The study's setting: 2 680 parameters, λ = 3, elitism, σ0 = 0.1, maximisation, 200
+    /// generations (20 iterations × 10). On a sphere whose optimum is at distance R = σ0 n
+    /// (normalised step size σ n / R = 1, where a (1, 3)-ES progresses) the mean must improve
+    /// and σ stay sane (no blow-up through the re-injected elite). With the optimum much
+    /// closer, σ0 = 0.1 is far too large for n = 2 680, and CSA (c_σ ≈ 1e-3) cannot shrink it
+    /// appreciably within 200 generations.
+    #[test]
+    fn study_setting_makes_progress_on_a_shifted_sphere() {
+        let n = 2680;
+        let shift = 0.1 * (n as f64).sqrt();
+        let f = |x: &[f64]| -x.iter().map(|v| (v - shift).powi(2)).sum::<f64>();
+        let config = CmaesConfig {
+            popsize: Some(3),
+            stop: crate::StopConfig {
+                max_generations: Some(200),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut es = Cmaes::new(&vec![0.0; n], config).unwrap();
+        assert!(es.is_separable());
+        let f0 = f(es.mean());
+        let mut sigmas = Vec::new();
+        while es.should_stop().is_none() {
+            let candidates = es.ask();
+            let fitness: Vec<f64> = candidates.iter().map(|x| f(x)).collect();
+            es.tell(&candidates, &fitness).unwrap();
+            sigmas.push(es.sigma());
+        }
+        let (_, best) = es.best().unwrap();
+        let f_mean = f(es.mean());
+        println!(
+            "study setting: f(mean) {f0} -> {f_mean}, best sample {best}, sigma {:?}",
+            (sigmas[0], sigmas[199])
+        );
+        assert_eq!(es.generation(), 200);
+        assert!(f_mean > f0 && best > f0, "no progress");
+        assert!(
+            sigmas.iter().all(|s| (0.05..0.2).contains(s)),
+            "sigma ran away"
+        );
+    }
+}
