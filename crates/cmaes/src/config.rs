@@ -91,10 +91,12 @@ pub struct CmaesConfig {
     /// Full, separable (diagonal) or automatic covariance model (default `Auto`).
     pub mode: CovarianceMode,
     /// `Auto` switches to the separable model for dimensions above this (default 1000).
-    /// The study's controllers have 2 312 (RGB) and 2 680 (keypoints) parameters, so they run
-    /// separable: there a full covariance is 43–57 MB per matrix, an eigendecomposition takes
-    /// tens of seconds (see `examples/bench.rs`), and its learning rate c1 ≈ 2/n² is too
-    /// small to learn anything within the study's few hundred evaluations.
+    /// Measured by `examples/bench.rs` (README): at n = 1 000 a full generation costs
+    /// ~16 ms plus a 1.3 s eigendecomposition every ~8 generations (λ = 24), at n = 2 680
+    /// ~100 ms plus 27 s every ~21 generations, against 0.4 ms and 1.3 ms separable. The
+    /// study's controllers (2 312 and 2 680 parameters) therefore run separable; there a full
+    /// matrix is 43–57 MB and its learning rate c1 ≈ 2/n² too small to learn anything within
+    /// the study's few hundred evaluations.
     pub separable_above_dim: usize,
     /// Elitism (default true): from the second generation on, the last candidate of each
     /// generation is replaced by the best candidate found so far. It enters the update as an

@@ -173,10 +173,10 @@ pub fn ipop<F: FnMut(&[f64]) -> f64>(
 
 #[cfg(test)]
 mod tests {
-    //! Convergence to f < 1e-8 within budgets a little above the figures published for
-    //! (μ/μ_w, λ)-CMA-ES with default λ (see the crate README for sources and the measured
-    //! distribution over seeds). Start points: x0 = 1 (sphere, ellipsoid), x0 = 0
-    //! (Rosenbrock), σ0 = 0.5.
+    //! Convergence to f < 1e-8 within budgets a little above the usual figures for
+    //! (μ/μ_w, λ)-CMA-ES with default λ and above the largest count measured over 30 seeds
+    //! (`crates/cmaes/README.md`, from `examples/convergence.rs`). Start points: x0 = 1
+    //! (sphere, ellipsoid), x0 = 0 (Rosenbrock), σ0 = 0.5.
     use super::*;
     use crate::config::{CovarianceMode, StopConfig};
     use crate::functions::{rastrigin, rosenbrock, sphere};

@@ -27,6 +27,8 @@
 //! - Elitism re-injects the best-so-far with a clipped step (see [`CmaesConfig::elitism`]).
 //! - Non-finite fitness ranks worst (see [`Cmaes::tell`]).
 
+#![warn(missing_docs)]
+
 mod config;
 mod driver;
 mod error;
