@@ -106,6 +106,11 @@ pub struct CmaesConfig {
     pub elitism: bool,
     /// Whether larger or smaller fitness is better (default `Maximize`, the study's).
     pub direction: Direction,
+    /// Flat-fitness escape (default true, as in Hansen's reference code): when the best
+    /// fitness of a generation equals the ⌈0.7 λ⌉-th best (for λ = 3: all three equal, e.g.
+    /// controllers that never touch the cloth), σ is multiplied by exp(0.2 + c_σ/d_σ) so the
+    /// search can leave the plateau instead of drifting on index order.
+    pub flat_fitness_escape: bool,
     /// Seed of the sampler (default 0). Generation g draws from a `ChaCha8Rng` seeded with
     /// `seed` on stream g, so sampling is a pure function of (seed, generation, state).
     pub seed: u64,
@@ -122,6 +127,7 @@ impl Default for CmaesConfig {
             separable_above_dim: 1000,
             elitism: true,
             direction: Direction::Maximize,
+            flat_fitness_escape: true,
             seed: 0,
             stop: StopConfig::default(),
         }

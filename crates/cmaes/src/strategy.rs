@@ -383,8 +383,13 @@ impl Cmaes {
             }
         }
 
-        // Step size (CSA, eq. 44).
+        // Step size (CSA, eq. 44), plus the flat-fitness escape.
         self.sigma *= ((p.cs / p.ds) * (ps_norm / p.chi_n - 1.0)).exp();
+        let quantile = ((0.7 * lambda as f64).ceil() as usize).clamp(1, lambda) - 1;
+        let flat = costs[order[0]].is_finite() && costs[order[0]] == costs[order[quantile]];
+        if flat && self.config.flat_fitness_escape {
+            self.sigma *= (0.2 + p.cs / p.ds).exp();
+        }
 
         self.generation += 1;
         self.evaluations += lambda as u64;
@@ -1018,6 +1023,20 @@ mod tests {
             .unwrap();
         assert!(c.best().is_none(), "no finite fitness, no best");
         assert!(c.to_json().is_ok(), "state stays serialisable");
+    }
+
+    #[test]
+    fn flat_fitness_increases_sigma() {
+        let mut es = Cmaes::new(&[1.0; 6], minimizing(4)).unwrap();
+        let mut off = es.clone();
+        off.config.flat_fitness_escape = false;
+        let candidates = es.ask();
+        let flat = vec![3.0; candidates.len()];
+        es.tell(&candidates, &flat).unwrap();
+        off.tell(&candidates, &flat).unwrap();
+        let boost = (0.2 + es.params.cs / es.params.ds).exp();
+        assert!((es.sigma() / off.sigma() - boost).abs() < 1e-12);
+        assert!(es.sigma() > es.config.sigma0, "a plateau widens the search");
     }
 
     #[test]
