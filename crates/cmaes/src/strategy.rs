@@ -824,6 +824,13 @@ mod tests {
     }
 
     #[test]
+    fn strategy_can_move_between_threads() {
+        fn assert_send_sync<T: Send + Sync>() {}
+        assert_send_sync::<Cmaes>();
+        assert_send_sync::<CmaesState>();
+    }
+
+    #[test]
     fn default_parameters_match_the_tutorial() {
         let es = Cmaes::new(&[0.0; 10], minimizing(0)).unwrap();
         let p = &es.params;
