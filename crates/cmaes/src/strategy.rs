@@ -843,6 +843,15 @@ mod tests {
         assert!((p.cs - (p.mu_eff + 2.0) / (p.mu_eff + 15.0)).abs() < 1e-15);
         assert!((p.c1 - 2.0 / (11.3f64.powi(2) + p.mu_eff)).abs() < 1e-15);
         assert!(!es.is_separable());
+        let auto = |n: usize| {
+            Cmaes::new(&vec![0.0; n], minimizing(0))
+                .unwrap()
+                .is_separable()
+        };
+        assert!(
+            !auto(1000) && auto(1001),
+            "Auto threshold is separable_above_dim = 1000"
+        );
         let study = CmaesConfig {
             popsize: Some(3),
             ..Default::default()
@@ -944,6 +953,11 @@ mod tests {
         es.save(&path).unwrap();
         let mut loaded = Cmaes::load(&path).unwrap();
         assert_eq!(step(&mut loaded, sphere, 3), step(&mut es, sphere, 3));
+        // Saved between ask and tell: the reloaded run asks the same candidates.
+        let asked = es.ask();
+        es.save(&path).unwrap();
+        let mut loaded = Cmaes::load(&path).unwrap();
+        assert_eq!(loaded.ask(), asked);
         std::fs::remove_dir_all(&dir).unwrap();
         assert!(matches!(Cmaes::load(&path), Err(CmaesError::Io { .. })));
     }
