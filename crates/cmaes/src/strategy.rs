@@ -328,7 +328,11 @@ impl Cmaes {
 
         let costs: Vec<f64> = fitness.iter().map(|&f| self.cost(f)).collect();
         let mut order: Vec<usize> = (0..lambda).collect();
-        order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)));
+        // No NaN among the costs, so partial_cmp is total; unlike total_cmp it ties 0 and −0.
+        order.sort_by(|&a, &b| {
+            let by_cost = costs[a].partial_cmp(&costs[b]);
+            by_cost.unwrap_or(std::cmp::Ordering::Equal).then(a.cmp(&b))
+        });
         self.record_fitness(candidates, fitness, &costs, order[0]);
 
         // Steps y_i = (x_i − m)/σ of the μ selected candidates, injected ones clipped.
