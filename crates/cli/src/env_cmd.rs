@@ -1,8 +1,13 @@
 //! `clothwm env …`: run one episode, or measure the environment's speed.
 
-use anyhow::{Context, Result};
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
-use foldenv::{ClothFoldEnv, PolicyKind, bench::bench_env, make_policy, run_episode};
+use foldenv::{
+    ClothFoldEnv, PolicyKind, VideoEvery, VideoRecorder, bench::bench_env, make_policy, run_episode,
+};
+use render::{GifWriter, write_png};
 use serde::Serialize;
 
 use crate::{ConfigArgs, with_threads};
@@ -34,6 +39,21 @@ pub struct RolloutArgs {
     /// Print one JSON object on stdout instead of a human-readable summary.
     #[arg(long)]
     json: bool,
+    /// Write the episode as an animated GIF here.
+    #[arg(long, value_name = "PATH")]
+    gif: Option<PathBuf>,
+    /// Write the last frame as a PNG here.
+    #[arg(long, value_name = "PATH")]
+    final_png: Option<PathBuf>,
+    /// Side of the GIF / PNG frames in pixels (the observation stays at its configured size).
+    #[arg(long, value_name = "PX", default_value_t = 256)]
+    size: usize,
+    /// GIF frame rate: `frame` takes every physics frame, `step` one frame per env step.
+    #[arg(long, value_name = "EVERY", default_value = "step", value_parser = ["frame", "step"])]
+    gif_every: String,
+    /// Draw the 24 keypoints (cyan) and the pickers' centres (yellow) on the frames.
+    #[arg(long)]
+    keypoints: bool,
 }
 
 /// Arguments of `clothwm env bench`.
@@ -84,21 +104,48 @@ struct RolloutReport {
 
 fn rollout(args: RolloutArgs) -> Result<()> {
     let config = args.source.load()?;
+    if !(8..=4096).contains(&args.size) {
+        bail!(
+            "--size must be between 8 and 4096 pixels, not {}",
+            args.size
+        );
+    }
     let report = with_threads(args.threads, || -> Result<RolloutReport> {
         let mut env =
             ClothFoldEnv::new(config.env.clone()).context("cannot build the environment")?;
         let mut policy = make_policy(args.policy, &config.policy);
         let start = std::time::Instant::now();
-        let mut variation = 0;
-        let summary = run_episode(&mut env, policy.as_mut(), args.seed, |_, step| {
-            variation = step.info.variation;
-        })?;
+        let summary = if args.gif.is_some() || args.final_png.is_some() {
+            let gif = match &args.gif {
+                Some(path) => Some(GifWriter::create(
+                    path,
+                    args.size,
+                    args.size,
+                    gif_delay_cs(&args, &config),
+                )?),
+                None => None,
+            };
+            let every = if args.gif_every == "frame" {
+                VideoEvery::Frame
+            } else {
+                VideoEvery::Step
+            };
+            let mut recorder = VideoRecorder::new(gif, args.size, every, args.keypoints);
+            let summary = run_episode(&mut env, policy.as_mut(), args.seed, &mut recorder)?;
+            let last = recorder.finish()?;
+            if let (Some(path), Some(frame)) = (&args.final_png, last) {
+                write_png(path, &frame)?;
+            }
+            summary
+        } else {
+            run_episode(&mut env, policy.as_mut(), args.seed, &mut ())?
+        };
         Ok(RolloutReport {
             policy: args.policy.name(),
             seed: args.seed,
             particles: env.sim().positions().len(),
             grid: env.sim().grid(),
-            variation,
+            variation: env.info().variation,
             summary,
             wall_s: start.elapsed().as_secs_f64(),
         })
@@ -126,6 +173,17 @@ fn rollout(args: RolloutArgs) -> Result<()> {
         println!("  state hash              {}", s.state_hash);
     }
     Ok(())
+}
+
+/// GIF frame delay so the video plays at simulated speed (GIF delays are in 1/100 s).
+fn gif_delay_cs(args: &RolloutArgs, config: &study::Config) -> u16 {
+    let frame_s = config.env.sim.solver.frame_dt_s;
+    let per_image_s = if args.gif_every == "frame" {
+        frame_s
+    } else {
+        frame_s * config.env.action_repeat as f32
+    };
+    (per_image_s * 100.0).round().clamp(2.0, 1000.0) as u16
 }
 
 fn bench(args: BenchArgs) -> Result<()> {

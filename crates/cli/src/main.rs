@@ -1,5 +1,6 @@
 //! The `clothwm` command line: argument parsing, then a call into the library crates.
 
+mod collect_cmd;
 mod env_cmd;
 
 use std::path::PathBuf;
@@ -22,6 +23,8 @@ enum Command {
     /// The ClothFold environment: run episodes, measure speed.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
+    /// Collect a dataset of rollouts (.npz, World Models layout) with a built-in policy.
+    Collect(collect_cmd::CollectArgs),
     /// Show the configuration a preset or file gives, with every default filled in.
     Config {
         #[command(flatten)]
@@ -89,6 +92,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Collect(args) => collect_cmd::run(args),
         Command::Config { source } => source.load().map(|c| print!("{}", c.to_toml())),
     };
     if let Err(err) = result {

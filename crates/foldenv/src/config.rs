@@ -1,6 +1,7 @@
 //! The task's configuration, each field with its documented default (SoftGym ClothFold).
 
 use clothsim::SimParams;
+use render::RenderParams;
 use serde::{Deserialize, Serialize};
 
 /// Everything that defines a ClothFold task instance.
@@ -23,6 +24,8 @@ pub struct EnvConfig {
     pub observation: ObservationConfig,
     /// Randomised cloth sizes and rotations.
     pub variations: VariationConfig,
+    /// The camera and image of RGB observations (64 × 64 by default).
+    pub render: RenderParams,
 }
 
 /// Mapping from normalised actions in [−1, 1] to picker motion.
@@ -67,10 +70,31 @@ pub struct RewardConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ObservationConfig {
+    /// Which observations are produced. Default `both`.
+    pub mode: ObservationMode,
     /// Which keypoints make up the keypoint vector. Default `grid`.
     pub keypoints: KeypointLayout,
     /// Keypoint grid columns × rows (used by `grid`). Default [6, 4] (the study: 24 points).
     pub keypoint_grid: [usize; 2],
+}
+
+/// Which observations the env produces each step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObservationMode {
+    /// The keypoint vector only (no rendering).
+    Keypoints,
+    /// The RGB image (the keypoint vector is still filled: it costs nothing).
+    Rgb,
+    /// Both.
+    Both,
+}
+
+impl ObservationMode {
+    /// True when the RGB image is rendered.
+    pub fn has_rgb(self) -> bool {
+        !matches!(self, Self::Keypoints)
+    }
 }
 
 /// The particles whose positions form the keypoint observation (followed by the pickers').
@@ -112,6 +136,7 @@ impl Default for EnvConfig {
             reward: RewardConfig::default(),
             observation: ObservationConfig::default(),
             variations: VariationConfig::default(),
+            render: RenderParams::default(),
         }
     }
 }
@@ -145,6 +170,7 @@ impl Default for RewardConfig {
 impl Default for ObservationConfig {
     fn default() -> Self {
         Self {
+            mode: ObservationMode::Both,
             keypoints: KeypointLayout::Grid,
             keypoint_grid: [6, 4],
         }

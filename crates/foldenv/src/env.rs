@@ -4,6 +4,7 @@ use clothsim::{Aabb, PickerCommand, Sim, SimError, SimParams};
 use glam::Vec3A;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use render::{Frame, RenderError, Renderer, Scene};
 
 use crate::config::EnvConfig;
 use crate::layout;
@@ -53,6 +54,9 @@ pub enum EnvError {
     /// The simulator refused its parameters.
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// The renderer refused its parameters or an image size.
+    #[error(transparent)]
+    Render(#[from] RenderError),
 }
 
 /// A box-shaped space: the shape of a vector and its per-component bounds.
@@ -76,6 +80,8 @@ impl BoxSpace {
 pub struct Observation {
     /// Keypoint positions (xyz each) followed by both pickers' centres: 78 floats by default.
     pub keypoints: Vec<f32>,
+    /// The camera image, `H × W × 3` u8 row-major, when the observation mode includes it.
+    pub rgb: Option<Vec<u8>>,
 }
 
 /// Diagnostics after a reset or step.
@@ -133,6 +139,7 @@ pub struct ClothFoldEnv {
     config: EnvConfig,
     variations: Vec<Variation>,
     sim: Sim,
+    renderer: Renderer,
     frame: ClothFrame,
     pairs: Vec<(usize, usize)>,
     keypoints: Vec<usize>,
@@ -147,7 +154,9 @@ impl ClothFoldEnv {
         validate(&config)?;
         let variations = sample_variations(&config);
         let sim = Sim::new(&config.sim)?;
+        let renderer = Renderer::new(&config.render)?;
         let mut env = Self {
+            renderer,
             variations,
             frame: cloth_frame(&sim),
             pairs: Vec::new(),
@@ -194,6 +203,15 @@ impl ClothFoldEnv {
     /// Applies `action` for `action_repeat` frames. Out-of-range components are clipped;
     /// NaN or infinite ones are refused.
     pub fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        self.step_with_frames(action, &mut |_| Ok(()))
+    }
+
+    /// [`step`](Self::step), calling `on_frame` after every physics frame (for videos).
+    pub fn step_with_frames(
+        &mut self,
+        action: &Action,
+        on_frame: &mut dyn FnMut(&mut Self) -> Result<(), EnvError>,
+    ) -> Result<Step, EnvError> {
         if self.steps >= self.config.horizon {
             return Err(EnvError::EpisodeOver {
                 steps: self.steps,
@@ -222,6 +240,7 @@ impl ClothFoldEnv {
                 cmd.pick = a[4 * i + 3] > self.config.action.pick_threshold;
             }
             self.sim.step_frame(&commands);
+            on_frame(self)?;
         }
         self.steps += 1;
         let info = self.info();
@@ -251,15 +270,46 @@ impl ClothFoldEnv {
         }
     }
 
-    /// The current observation.
-    pub fn observation(&self) -> Observation {
+    /// The current observation (renders the image when the mode includes it).
+    pub fn observation(&mut self) -> Observation {
+        let rgb = if self.config.observation.mode.has_rgb() {
+            let pickers = picker_centres(&self.sim);
+            Some(self.renderer.render(&scene(&self.sim, &pickers)).to_vec())
+        } else {
+            None
+        };
+        Observation {
+            keypoints: self.keypoint_vector(),
+            rgb,
+        }
+    }
+
+    /// The RGB observation's `[height, width]`.
+    pub fn image_hw(&self) -> [usize; 2] {
+        [self.config.render.height, self.config.render.width]
+    }
+
+    /// Renders the current state at any size (for videos and pictures).
+    pub fn render_frame(&mut self, width: usize, height: usize) -> Result<Frame, EnvError> {
+        let pickers = picker_centres(&self.sim);
+        let scene = scene(&self.sim, &pickers);
+        Ok(self.renderer.render_frame_size(&scene, width, height)?)
+    }
+
+    /// The renderer (its camera projects world points for overlays).
+    pub fn renderer(&self) -> &Renderer {
+        &self.renderer
+    }
+
+    /// The keypoint vector: keypoint particles' xyz, then the pickers' centres.
+    pub fn keypoint_vector(&self) -> Vec<f32> {
         let pos = self.sim.positions();
         let mut keypoints = Vec::with_capacity(3 * (self.keypoints.len() + NUM_PICKERS));
         let points = self.keypoints.iter().map(|&i| pos[i]);
         for p in points.chain(self.sim.pickers().iter().map(|p| p.pos)) {
             keypoints.extend_from_slice(&[p.x, p.y, p.z]);
         }
-        Observation { keypoints }
+        keypoints
     }
 
     /// The current diagnostics.
@@ -360,6 +410,21 @@ impl ClothFoldEnv {
                 f.a_edge_mid.z + ex.z,
             ),
         }
+    }
+}
+
+/// The pickers' centres.
+fn picker_centres(sim: &Sim) -> Vec<Vec3A> {
+    sim.pickers().iter().map(|p| p.pos).collect()
+}
+
+/// The scene as the renderer sees it.
+fn scene<'a>(sim: &'a Sim, pickers: &'a [Vec3A]) -> Scene<'a> {
+    Scene {
+        positions: sim.positions(),
+        grid: sim.grid(),
+        pickers,
+        picker_radius_m: sim.params().picker.radius_m,
     }
 }
 

@@ -6,14 +6,18 @@
 //! the policies that ship with the task (`random`, `brownian`, `zero`, `scripted`).
 
 pub mod bench;
+pub mod collect;
 pub mod config;
 pub mod env;
 pub mod layout;
 pub mod policy;
+pub mod record;
 pub mod reward;
 pub mod rollout;
+pub mod seeds;
 
 pub use config::{EnvConfig, KeypointLayout};
 pub use env::{ACTION_DIM, Action, ClothFoldEnv, EnvError, Info, NUM_PICKERS, Observation, Step};
 pub use policy::{Policy, PolicyConfig, PolicyKind, make_policy};
+pub use record::{Recorder, RolloutRecorder, VideoEvery, VideoRecorder};
 pub use rollout::{EpisodeSummary, run_episode};

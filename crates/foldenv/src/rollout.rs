@@ -2,8 +2,9 @@
 
 use serde::Serialize;
 
-use crate::env::{ClothFoldEnv, EnvError, Step};
+use crate::env::{ClothFoldEnv, EnvError};
 use crate::policy::Policy;
+use crate::record::Recorder;
 
 /// What one episode achieved.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -24,15 +25,17 @@ pub struct EpisodeSummary {
 }
 
 /// Resets `env` with `seed`, runs `policy` to the horizon and summarises the episode.
-/// `on_step` sees every step (for recording frames or data).
+/// `recorder` watches every step (and every frame, if it asks to).
 pub fn run_episode(
     env: &mut ClothFoldEnv,
     policy: &mut dyn Policy,
     seed: u64,
-    mut on_step: impl FnMut(&ClothFoldEnv, &Step),
+    recorder: &mut dyn Recorder,
 ) -> Result<EpisodeSummary, EnvError> {
     let (mut obs, info) = env.reset(seed)?;
     policy.reset(seed);
+    recorder.on_reset(env, &obs)?;
+    let per_frame = recorder.wants_frames();
     let mut summary = EpisodeSummary {
         steps: 0,
         episode_return: 0.0,
@@ -43,8 +46,12 @@ pub fn run_episode(
     };
     loop {
         let action = policy.act(&obs, env);
-        let step = env.step(&action)?;
-        on_step(env, &step);
+        let step = if per_frame {
+            env.step_with_frames(&action, &mut |env| recorder.on_frame(env))?
+        } else {
+            env.step(&action)?
+        };
+        recorder.on_step(env, &action, &step)?;
         obs = step.obs;
         summary.steps += 1;
         summary.episode_return += f64::from(step.reward);

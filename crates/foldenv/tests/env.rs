@@ -1,8 +1,9 @@
 //! Behaviour of the ClothFold environment as a user of the library sees it.
 
+use foldenv::config::ObservationMode;
 use foldenv::{
-    ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, PolicyConfig, PolicyKind, make_policy,
-    run_episode,
+    Action, ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, PolicyConfig, PolicyKind, Recorder,
+    Step, make_policy, run_episode,
 };
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -17,7 +18,7 @@ fn coarse() -> EnvConfig {
 fn scripted(config: EnvConfig, seed: u64) -> foldenv::EpisodeSummary {
     let mut env = ClothFoldEnv::new(config).unwrap();
     let mut policy = make_policy(PolicyKind::Scripted, &PolicyConfig::default());
-    run_episode(&mut env, policy.as_mut(), seed, |_, _| {}).unwrap()
+    run_episode(&mut env, policy.as_mut(), seed, &mut ()).unwrap()
 }
 
 #[test]
@@ -57,10 +58,10 @@ fn scripted_policy_folds_rotated_and_resized_variations() {
 fn idle_cloth_scores_zero_and_random_does_not_fold() {
     let mut env = ClothFoldEnv::new(coarse()).unwrap();
     let mut zero = make_policy(PolicyKind::Zero, &PolicyConfig::default());
-    let s = run_episode(&mut env, zero.as_mut(), 0, |_, _| {}).unwrap();
+    let s = run_episode(&mut env, zero.as_mut(), 0, &mut ()).unwrap();
     assert!(s.final_normalized_performance.abs() < 0.02, "{s:?}");
     let mut random = make_policy(PolicyKind::Random, &PolicyConfig::default());
-    let s = run_episode(&mut env, random.as_mut(), 0, |_, _| {}).unwrap();
+    let s = run_episode(&mut env, random.as_mut(), 0, &mut ()).unwrap();
     assert!(s.final_normalized_performance < 0.5, "{s:?}");
 }
 
@@ -74,7 +75,7 @@ fn same_seed_same_state_whatever_the_thread_count() {
         pool.install(|| {
             let mut env = ClothFoldEnv::new(EnvConfig::default()).unwrap();
             let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
-            run_episode(&mut env, policy.as_mut(), 7, |_, _| {}).unwrap()
+            run_episode(&mut env, policy.as_mut(), 7, &mut ()).unwrap()
         })
     };
     let a = run(1);
@@ -205,46 +206,63 @@ fn bad_configs_are_errors_not_panics() {
     assert!(ClothFoldEnv::new(c).is_err());
 }
 
+/// Records the first non-finite value or out-of-scene particle of an episode.
+#[derive(Default)]
+struct SceneCheck {
+    problem: Option<String>,
+}
+
+impl Recorder for SceneCheck {
+    fn on_step(
+        &mut self,
+        env: &mut ClothFoldEnv,
+        _a: &Action,
+        step: &Step,
+    ) -> Result<(), EnvError> {
+        if self.problem.is_some() {
+            return Ok(());
+        }
+        if step.obs.keypoints.iter().any(|v| !v.is_finite()) || !step.reward.is_finite() {
+            self.problem = Some("non-finite observation or reward".into());
+        }
+        // A particle can be carried anywhere in the picker box, and the rest of the cloth
+        // hangs within the cloth's diagonal of it.
+        let [sx, sz] = env.config().sim.cloth.size_m;
+        let diag = (sx * sx + sz * sz).sqrt();
+        let [hx, hz] = env.config().pickers.box_half_extent_m;
+        let top = env.config().pickers.box_height_m[1] + diag;
+        let mid = env.cloth_frame().a_edge_mid;
+        for p in env.sim().positions() {
+            let rel = *p - mid;
+            let inside = p.is_finite()
+                && p.y >= -1e-4
+                && p.y <= top
+                && rel.x.abs() <= hx + diag
+                && rel.z.abs() <= hz + diag;
+            if !inside {
+                self.problem = Some(format!("particle at {p} left the scene"));
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A thousand random-policy episodes on a coarse cloth: never a NaN, every particle inside
 /// the scene (above the floor, within the pickers' reach plus the cloth's size).
 #[test]
 fn thousand_random_episodes_stay_finite_and_in_bounds() {
     let mut config = EnvConfig::default();
     config.sim.cloth.spacing_m = 0.075; // 9 × 6 particles
+    config.observation.mode = ObservationMode::Keypoints;
     let bad: Vec<String> = (0..1000u64)
         .into_par_iter()
         .filter_map(|seed| {
             let mut env = ClothFoldEnv::new(config.clone()).unwrap();
             let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
-            let mut problem = None;
-            run_episode(&mut env, policy.as_mut(), seed, |env, step| {
-                if problem.is_some() {
-                    return;
-                }
-                if step.obs.keypoints.iter().any(|v| !v.is_finite()) || !step.reward.is_finite() {
-                    problem = Some(format!("seed {seed}: non-finite observation or reward"));
-                }
-                // A particle can be carried anywhere in the picker box, and the rest of the
-                // cloth hangs within the cloth's diagonal of it.
-                let [sx, sz] = env.config().sim.cloth.size_m;
-                let diag = (sx * sx + sz * sz).sqrt();
-                let [hx, hz] = env.config().pickers.box_half_extent_m;
-                let mid = env.cloth_frame().a_edge_mid;
-                for p in env.sim().positions() {
-                    let rel = *p - mid;
-                    let inside = p.is_finite()
-                        && p.y >= -1e-4
-                        && p.y <= env.config().pickers.box_height_m[1] + diag
-                        && rel.x.abs() <= hx + diag
-                        && rel.z.abs() <= hz + diag;
-                    if !inside {
-                        problem = Some(format!("seed {seed}: particle at {p} left the scene"));
-                        break;
-                    }
-                }
-            })
-            .unwrap();
-            problem
+            let mut check = SceneCheck::default();
+            run_episode(&mut env, policy.as_mut(), seed, &mut check).unwrap();
+            check.problem.map(|p| format!("seed {seed}: {p}"))
         })
         .collect();
     assert!(

@@ -2,7 +2,6 @@
 //! built on them.
 
 pub mod config;
-pub mod seeds;
 pub mod variants;
 
 pub use config::{Config, ConfigError, PRESETS};

@@ -1,6 +1,13 @@
 //! Seeds derived from a base seed and a path of indices, so every rollout, candidate and
 //! model has its own stream that does not depend on the order work is scheduled in.
 
+/// Stream id of dataset collection rollouts.
+pub const STREAM_COLLECT: u64 = 1;
+/// Stream id of controller evaluation rollouts.
+pub const STREAM_EVAL: u64 = 2;
+/// Stream id of model initialisation and training.
+pub const STREAM_MODEL: u64 = 3;
+
 /// SplitMix64's finaliser: a bijective, well-mixing map on 64-bit integers.
 fn mix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);

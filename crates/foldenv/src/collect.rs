@@ -1,0 +1,97 @@
+//! Collecting rollout datasets: many episodes of a built-in policy, in parallel, each from
+//! its own derived seed so the dataset does not depend on the thread count.
+
+use dataset::{DatasetError, DatasetWriter, Manifest};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::EnvConfig;
+use crate::env::{ClothFoldEnv, EnvError};
+use crate::policy::{PolicyConfig, PolicyKind, make_policy};
+use crate::record::RolloutRecorder;
+use crate::rollout::run_episode;
+use crate::seeds;
+
+/// Errors while collecting.
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Writing the dataset failed.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+}
+
+/// What a collection run produced.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CollectSummary {
+    /// Rollouts written by this run.
+    pub rollouts: usize,
+    /// Rollouts in the directory afterwards (more when appending).
+    pub total_rollouts: usize,
+    /// Env steps taken.
+    pub env_steps: usize,
+    /// Mean return of the rollouts written.
+    pub mean_return: f64,
+    /// Mean final normalised performance of the rollouts written.
+    pub mean_final_normalized_performance: f64,
+}
+
+/// The seed of the rollout with (global) index `index` in a dataset collected from `seed`.
+pub fn rollout_seed(seed: u64, index: usize) -> u64 {
+    seeds::derive(seed, &[seeds::STREAM_COLLECT, index as u64])
+}
+
+/// Runs `rollouts` episodes of `policy` and writes each as `.npz` through `writer`, then the
+/// manifest. `on_done` is called after each rollout is written (from any thread).
+pub fn collect(
+    env_config: &EnvConfig,
+    policy: PolicyKind,
+    policy_config: &PolicyConfig,
+    rollouts: usize,
+    seed: u64,
+    writer: DatasetWriter,
+    on_done: &(dyn Fn() + Sync),
+) -> Result<CollectSummary, CollectError> {
+    // Build one env up front so a bad configuration fails before any work.
+    ClothFoldEnv::new(env_config.clone())?;
+    let first = writer.first_index();
+    let results: Vec<(f64, f32, usize)> = (0..rollouts)
+        .into_par_iter()
+        .map_init(
+            || ClothFoldEnv::new(env_config.clone()),
+            |env, i| -> Result<(f64, f32, usize), CollectError> {
+                let env = env.as_mut().map_err(|e| EnvError::InvalidConfig {
+                    name: "env",
+                    reason: e.to_string(),
+                })?;
+                let mut pol = make_policy(policy, policy_config);
+                let mut recorder = RolloutRecorder::new();
+                let s = run_episode(
+                    env,
+                    pol.as_mut(),
+                    rollout_seed(seed, first + i),
+                    &mut recorder,
+                )?;
+                writer.write(i, &recorder.into_rollout())?;
+                on_done();
+                Ok((s.episode_return, s.final_normalized_performance, s.steps))
+            },
+        )
+        .collect::<Result<_, _>>()?;
+    let mut manifest = Manifest::new(seed, serde_json::to_value(env_config).unwrap_or_default());
+    manifest.extra = serde_json::json!({
+        "policy": policy.name(),
+        "seeding": "rollout i uses foldenv::collect::rollout_seed(seed, i)",
+    });
+    let manifest = writer.finish(manifest)?;
+    let n = results.len().max(1) as f64;
+    Ok(CollectSummary {
+        rollouts: results.len(),
+        total_rollouts: manifest.num_rollouts,
+        env_steps: results.iter().map(|r| r.2).sum(),
+        mean_return: results.iter().map(|r| r.0).sum::<f64>() / n,
+        mean_final_normalized_performance: results.iter().map(|r| f64::from(r.1)).sum::<f64>() / n,
+    })
+}
