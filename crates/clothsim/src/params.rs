@@ -5,6 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::SimError;
+
 /// Everything the simulator needs to build and step a cloth scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -46,7 +48,11 @@ pub struct PickerParams {
     pub grasp_margin_m: f32,
 }
 
-/// Placeholder: the solver's parameters are defined in the simulator implementation.
+/// Time stepping and constraint solving (XPBD with small substeps).
+///
+/// One frame of `frame_dt_s` is split into `substeps` substeps; each substep integrates
+/// gravity, runs `iterations` Gauss–Seidel sweeps over the grid constraints (stretch, shear,
+/// bending), resolves self-collision, floor and picker contacts and derives velocities.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SolverParams {
@@ -54,6 +60,63 @@ pub struct SolverParams {
     pub frame_dt_s: f32,
     /// Gravity along y, m/s². Default −9.8.
     pub gravity_mps2: f32,
+    /// Substeps per frame. Default 10: XPBD converges far better with many small steps and
+    /// one iteration each than with few steps and many iterations; 10 keeps a 0.5 kg cloth
+    /// hanging from two corners within a few per cent of strain at both 49 × 30 and 96 × 58.
+    pub substeps: u32,
+    /// Constraint sweeps per substep. Default 1 (the "small steps" form of XPBD).
+    pub iterations: u32,
+    /// Compliance of the stretch constraints (grid neighbours), metres per newton
+    /// (inverse spring stiffness). In a square spring grid the stiffness of one spring equals
+    /// the sheet's 2-D stretch modulus (N/m) whatever the spacing, so this value is
+    /// resolution-independent. Default 1e-6 (1 MN/m: practically inextensible; the
+    /// remaining stretch comes from the finite number of substeps).
+    pub stretch_compliance_m_per_n: f32,
+    /// Compliance of the shear constraints (diagonals), m/N; resolution-independent like
+    /// stretch. Default 1e-5 (a little softer than stretch, as SoftGym's 0.9 vs 0.8 ordering
+    /// of PBD coefficients suggests only loosely: cloth shears more easily than it stretches).
+    pub shear_compliance_m_per_n: f32,
+    /// Compliance of the bending constraints (neighbours two apart), m/N, at the reference
+    /// spacing `bend_reference_spacing_m`. A distance constraint across two edges measures
+    /// curvature κ as a length change ∝ κ²L³, so its energy per area ∝ k κ⁴ L⁴: the compliance
+    /// actually used is this value × (spacing / reference)⁴, which keeps the bending
+    /// behaviour of a coarser grid like the fine one. Default 1e-3.
+    pub bend_compliance_m_per_n: f32,
+    /// Spacing at which `bend_compliance_m_per_n` applies unscaled, metres. Default 0.00625
+    /// (SoftGym's spacing).
+    pub bend_reference_spacing_m: f32,
+    /// Velocity damping rate, 1/s: each substep velocities are scaled by
+    /// `max(0, 1 − damping_per_s · h)`. Default 1.0 (light air drag).
+    pub damping_per_s: f32,
+    /// Coulomb friction coefficient of the floor (position-based, static and kinetic).
+    /// Default 0.75 (SoftGym).
+    pub floor_friction: f32,
+    /// Speed limit of every particle, m/s; keeps the simulation bounded whatever the
+    /// actions. Default 5 (a drop from the top of the picker box reaches 3.1 m/s).
+    pub max_speed_mps: f32,
+    /// Self-collision distance as a multiple of the particle spacing (the smaller of the two
+    /// axes): non-neighbouring particles are kept at least this far apart, and pairs closer
+    /// than it in the rest shape never collide. Default 1.8 (FleX).
+    pub collision_distance_factor: f32,
+    /// Particle radius (floor and picker contact, grasp reach) as a fraction of the
+    /// collision distance. Default 0.5, so a layer on the floor and a layer on another layer
+    /// rest at the same thickness: a flat cloth lies at y = radius, a folded layer at
+    /// y = 3 radius.
+    pub particle_radius_factor: f32,
+    /// Turns self-collision on (default true).
+    pub self_collision: bool,
+    /// Verlet skin of the self-collision neighbour lists, as a multiple of the collision
+    /// distance: candidates are all pairs within collision distance × (1 + skin), and the
+    /// lists are rebuilt (spatial hash, counting sort) only when some particle has moved
+    /// more than half the skin since the last build, so no contact is ever missed.
+    /// Default 0.5.
+    pub collision_skin_factor: f32,
+    /// Rows per constraint block. The grid is cut into blocks of this many rows; each block
+    /// is solved sequentially (Gauss–Seidel), even blocks in parallel and then odd blocks in
+    /// parallel (they share no particles). The partition does not depend on the thread
+    /// count, so results are bit-identical for any number of threads. At least 2.
+    /// Default 4.
+    pub block_rows: u32,
 }
 
 impl Default for SimParams {
@@ -105,6 +168,125 @@ impl Default for SolverParams {
         Self {
             frame_dt_s: 0.01,
             gravity_mps2: -9.8,
+            substeps: 10,
+            iterations: 1,
+            stretch_compliance_m_per_n: 1e-6,
+            shear_compliance_m_per_n: 1e-5,
+            bend_compliance_m_per_n: 1e-3,
+            bend_reference_spacing_m: 0.00625,
+            damping_per_s: 1.0,
+            floor_friction: 0.75,
+            max_speed_mps: 5.0,
+            collision_distance_factor: 1.8,
+            particle_radius_factor: 0.5,
+            self_collision: true,
+            collision_skin_factor: 0.5,
+            block_rows: 4,
         }
+    }
+}
+
+/// Most particles a cloth may have (keeps indices in `u32` and memory bounded).
+pub const MAX_PARTICLES: usize = 1 << 22;
+
+fn finite_positive(name: &'static str, v: f32) -> Result<(), SimError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(SimError::InvalidParam {
+            name,
+            reason: format!("must be finite and > 0, got {v}"),
+        })
+    }
+}
+
+fn finite_non_negative(name: &'static str, v: f32) -> Result<(), SimError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(SimError::InvalidParam {
+            name,
+            reason: format!("must be finite and >= 0, got {v}"),
+        })
+    }
+}
+
+fn in_range(name: &'static str, v: u32, lo: u32, hi: u32) -> Result<(), SimError> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(SimError::InvalidParam {
+            name,
+            reason: format!("must be in {lo}..={hi}, got {v}"),
+        })
+    }
+}
+
+impl SimParams {
+    /// Checks every parameter; the error names the dotted key of the first bad one.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let c = &self.cloth;
+        finite_positive("cloth.size_m", c.size_m[0])?;
+        finite_positive("cloth.size_m", c.size_m[1])?;
+        match c.grid {
+            Some([nx, nz]) => {
+                if nx < 2 || nz < 2 {
+                    return Err(SimError::InvalidParam {
+                        name: "cloth.grid",
+                        reason: format!("needs at least 2 x 2 particles, got {nx} x {nz}"),
+                    });
+                }
+                if nx.saturating_mul(nz) > MAX_PARTICLES {
+                    return Err(SimError::InvalidParam {
+                        name: "cloth.grid",
+                        reason: format!("at most {MAX_PARTICLES} particles, got {nx} x {nz}"),
+                    });
+                }
+            }
+            None => {
+                finite_positive("cloth.spacing_m", c.spacing_m)?;
+                let n = |s: f32| (f64::from(s) / f64::from(c.spacing_m)).round() + 1.0;
+                let (nx, nz) = (n(c.size_m[0]), n(c.size_m[1]));
+                if nx * nz > MAX_PARTICLES as f64 {
+                    return Err(SimError::InvalidParam {
+                        name: "cloth.spacing_m",
+                        reason: format!(
+                            "gives {nx} x {nz} particles, more than {MAX_PARTICLES}"
+                        ),
+                    });
+                }
+            }
+        }
+        if !c.rotation_rad.is_finite() {
+            return Err(SimError::InvalidParam {
+                name: "cloth.rotation_rad",
+                reason: format!("must be finite, got {}", c.rotation_rad),
+            });
+        }
+        finite_positive("cloth.mass_kg", c.mass_kg)?;
+        finite_positive("picker.radius_m", self.picker.radius_m)?;
+        finite_non_negative("picker.grasp_margin_m", self.picker.grasp_margin_m)?;
+        let s = &self.solver;
+        finite_positive("solver.frame_dt_s", s.frame_dt_s)?;
+        if !s.gravity_mps2.is_finite() {
+            return Err(SimError::InvalidParam {
+                name: "solver.gravity_mps2",
+                reason: format!("must be finite, got {}", s.gravity_mps2),
+            });
+        }
+        in_range("solver.substeps", s.substeps, 1, 1000)?;
+        in_range("solver.iterations", s.iterations, 1, 1000)?;
+        finite_non_negative("solver.stretch_compliance_m_per_n", s.stretch_compliance_m_per_n)?;
+        finite_non_negative("solver.shear_compliance_m_per_n", s.shear_compliance_m_per_n)?;
+        finite_non_negative("solver.bend_compliance_m_per_n", s.bend_compliance_m_per_n)?;
+        finite_positive("solver.bend_reference_spacing_m", s.bend_reference_spacing_m)?;
+        finite_non_negative("solver.damping_per_s", s.damping_per_s)?;
+        finite_non_negative("solver.floor_friction", s.floor_friction)?;
+        finite_positive("solver.max_speed_mps", s.max_speed_mps)?;
+        finite_positive("solver.collision_distance_factor", s.collision_distance_factor)?;
+        finite_positive("solver.particle_radius_factor", s.particle_radius_factor)?;
+        finite_non_negative("solver.collision_skin_factor", s.collision_skin_factor)?;
+        in_range("solver.block_rows", s.block_rows, 2, u32::MAX)?;
+        Ok(())
     }
 }

@@ -1,7 +1,25 @@
-//! The simulation state and its step. (API contract; the solver is being written.)
+//! The simulation state and its step: XPBD with small substeps.
+//!
+//! State is flat arrays (`pos`, `prev_pos`, `vel`, `inv_mass`), constraints are flat
+//! index/rest-length arrays (see [`crate::constraints`]). One frame is
+//!
+//! ```text
+//! update pickers (release / grasp, clip the move)
+//! repeat substeps:
+//!     integrate            gravity, damping, speed limit; held particles follow their picker
+//!     solve constraints    stretch → shear → bend, block Gauss–Seidel
+//!     solve self-collision Jacobi pass over the Verlet neighbour lists
+//!     contacts, velocities floor with friction, picker spheres, v = (x − x_prev) / h
+//! ```
 
 use glam::Vec3A;
+use rayon::prelude::*;
 
+use crate::collision::{self, CHUNK, SelfCollision};
+use crate::constraints::Constraints;
+use crate::grid::Grid;
+pub use crate::picker::{Aabb, Picker, PickerCommand};
+use crate::picker::nearest_free_particle;
 use crate::SimParams;
 
 /// Errors building a simulation from parameters.
@@ -17,87 +35,335 @@ pub enum SimError {
     },
 }
 
-/// An axis-aligned box, metres.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Aabb {
-    /// Minimum corner.
-    pub min: Vec3A,
-    /// Maximum corner.
-    pub max: Vec3A,
-}
-
-/// A sphere picker: a solid sphere that pushes the cloth and can hold one particle.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Picker {
-    /// Centre, metres.
-    pub pos: Vec3A,
-    /// The box the centre is clipped to.
-    pub bounds: Aabb,
-    /// The particle held, if any.
-    pub held: Option<usize>,
-}
-
-/// What a picker does during one frame.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct PickerCommand {
-    /// Desired displacement of the centre this frame, metres (clipped to the picker's bounds).
-    pub delta_m: Vec3A,
-    /// Pick flag: grasp (if holding nothing) or keep holding while true; release when false.
-    pub pick: bool,
-}
-
 /// A cloth scene: particles, constraints, pickers.
 pub struct Sim {
-    _private: (),
+    params: SimParams,
+    grid: Grid,
+    /// Particle radius, metres (floor and sphere contact, grasp reach).
+    radius_m: f32,
+    pos: Vec<Vec3A>,
+    prev_pos: Vec<Vec3A>,
+    vel: Vec<Vec3A>,
+    inv_mass: Vec<f32>,
+    /// Inverse mass of a free particle (all particles have the same mass).
+    free_inv_mass: f32,
+    initial_pos: Vec<Vec3A>,
+    constraints: Constraints,
+    self_collision: SelfCollision,
+    pickers: Vec<Picker>,
+    frames: u64,
 }
 
 impl Sim {
     /// Builds a flat cloth on the floor, centred at the origin and rotated about y by
-    /// `params.cloth.rotation_rad`, with no pickers.
+    /// `params.cloth.rotation_rad`, with no pickers. Particle centres rest at
+    /// y = [`Sim::particle_radius_m`], touching the floor y = 0.
     pub fn new(params: &SimParams) -> Result<Self, SimError> {
-        let _ = params;
-        todo!()
+        params.validate()?;
+        let grid = Grid::new(&params.cloth);
+        let s = &params.solver;
+        let collision_distance_m = s.collision_distance_factor * grid.min_spacing_m();
+        let radius_m = s.particle_radius_factor * collision_distance_m;
+        let pos = grid.rest_positions(radius_m, params.cloth.rotation_rad);
+        let n = pos.len();
+        let free_inv_mass = n as f32 / params.cloth.mass_kg;
+        Ok(Self {
+            params: params.clone(),
+            grid,
+            radius_m,
+            prev_pos: pos.clone(),
+            vel: vec![Vec3A::ZERO; n],
+            inv_mass: vec![free_inv_mass; n],
+            free_inv_mass,
+            initial_pos: pos.clone(),
+            pos,
+            constraints: grid.constraints(s.block_rows as usize),
+            self_collision: SelfCollision::new(
+                n,
+                collision_distance_m,
+                s.collision_skin_factor * collision_distance_m,
+            ),
+            pickers: Vec::new(),
+            frames: 0,
+        })
     }
+
     /// Adds a picker at `pos` (clipped to `bounds`, shrunk by the picker radius).
+    ///
+    /// The stored [`Picker::bounds`] is the shrunk box: `bounds.min + r` to `bounds.max − r`
+    /// on every axis (an axis narrower than 2r collapses to its midpoint), so the whole
+    /// sphere stays inside `bounds`.
     pub fn add_picker(&mut self, pos: Vec3A, bounds: Aabb) {
-        let _ = (pos, bounds);
-        todo!()
+        let bounds = bounds.shrunk(self.params.picker.radius_m);
+        self.pickers.push(Picker {
+            pos: bounds.clip(pos),
+            bounds,
+            held: None,
+        });
     }
-    /// Advances one frame (`solver.frame_dt_s`), applying one command per picker.
+
+    /// Advances one frame (`solver.frame_dt_s`), applying one command per picker
+    /// (`commands[k]` drives picker k; a missing command means "stay, release").
+    ///
+    /// Runs on the current rayon pool; called from outside any pool it moves onto a worker
+    /// of the global pool once per frame, so that the many small parallel passes inside
+    /// do not each pay for a cross-thread hand-off.
     pub fn step_frame(&mut self, commands: &[PickerCommand]) {
-        let _ = commands;
-        todo!()
+        if rayon::current_thread_index().is_some() {
+            self.step_frame_on_pool(commands);
+        } else {
+            rayon::scope(|_| self.step_frame_on_pool(commands));
+        }
     }
+
+    /// The frame itself; see the module docs for the stages.
+    fn step_frame_on_pool(&mut self, commands: &[PickerCommand]) {
+        let moves = self.update_pickers(commands);
+        let s = &self.params.solver;
+        let substeps = s.substeps;
+        let h = s.frame_dt_s / substeps as f32;
+        let alpha_tilde = self.alpha_tilde(h);
+        let starts: Vec<Vec3A> = self.pickers.iter().map(|p| p.pos).collect();
+        for step in 0..substeps {
+            let fraction = (step + 1) as f32 / substeps as f32;
+            let centres: Vec<Vec3A> = starts.iter().zip(&moves).map(|(&p, &m)| p + m * fraction).collect();
+            self.integrate(h, &moves, substeps as f32);
+            for _ in 0..self.params.solver.iterations {
+                self.constraints.solve(&mut self.pos, &self.inv_mass, alpha_tilde);
+            }
+            if self.params.solver.self_collision {
+                self.self_collision.refresh(&self.pos, &self.grid);
+                self.self_collision.solve(&self.pos, &self.inv_mass);
+            }
+            self.contacts_and_velocities(h, &centres);
+        }
+        for (picker, (start, m)) in self.pickers.iter_mut().zip(starts.iter().zip(&moves)) {
+            picker.pos = *start + *m;
+        }
+        self.frames += 1;
+    }
+
+    /// Releases and grasps as the pick flags say (grasping from the centre before this
+    /// frame's move) and returns each picker's clipped displacement for this frame.
+    fn update_pickers(&mut self, commands: &[PickerCommand]) -> Vec<Vec3A> {
+        let reach = self.params.picker.radius_m + self.radius_m + self.params.picker.grasp_margin_m;
+        let mut moves = Vec::with_capacity(self.pickers.len());
+        for k in 0..self.pickers.len() {
+            let command = commands.get(k).copied().unwrap_or_default();
+            match (command.pick, self.pickers[k].held) {
+                (false, Some(i)) => {
+                    self.inv_mass[i] = self.free_inv_mass;
+                    self.pickers[k].held = None;
+                }
+                (true, None) => {
+                    let taken: Vec<usize> = self.pickers.iter().filter_map(|p| p.held).collect();
+                    let grabbed = nearest_free_particle(&self.pos, self.pickers[k].pos, reach, &taken);
+                    if let Some(i) = grabbed {
+                        self.inv_mass[i] = 0.0;
+                        self.vel[i] = Vec3A::ZERO;
+                    }
+                    self.pickers[k].held = grabbed;
+                }
+                _ => {}
+            }
+            let picker = &self.pickers[k];
+            let delta = Vec3A::select(command.delta_m.is_finite_mask(), command.delta_m, Vec3A::ZERO);
+            moves.push(picker.bounds.clip(picker.pos + delta) - picker.pos);
+        }
+        moves
+    }
+
+    /// XPBD compliance over h² for each constraint kind; bending compliance is scaled with
+    /// (spacing / reference)⁴ (see [`crate::SolverParams::bend_compliance_m_per_n`]).
+    fn alpha_tilde(&self, h: f32) -> [f32; 3] {
+        let s = &self.params.solver;
+        let bend_scale = (self.grid.min_spacing_m() / s.bend_reference_spacing_m).powi(4);
+        [
+            s.stretch_compliance_m_per_n,
+            s.shear_compliance_m_per_n,
+            s.bend_compliance_m_per_n * bend_scale,
+        ]
+        .map(|alpha| alpha / (h * h))
+    }
+
+    /// Predicts positions: v += g h, damping, speed limit, x += v h. Held particles move
+    /// by their picker's displacement for this substep.
+    fn integrate(&mut self, h: f32, moves: &[Vec3A], substeps: f32) {
+        let s = &self.params.solver;
+        let gravity = Vec3A::new(0.0, s.gravity_mps2 * h, 0.0);
+        let damping = (1.0 - s.damping_per_s * h).max(0.0);
+        let max_speed = s.max_speed_mps;
+        self.pos
+            .par_chunks_mut(CHUNK)
+            .zip(self.prev_pos.par_chunks_mut(CHUNK))
+            .zip(self.vel.par_chunks_mut(CHUNK))
+            .zip(self.inv_mass.par_chunks(CHUNK))
+            .for_each(|(((pos, prev), vel), w)| {
+                for k in 0..pos.len() {
+                    prev[k] = pos[k];
+                    if w[k] > 0.0 {
+                        let v = ((vel[k] + gravity) * damping).clamp_length_max(max_speed);
+                        vel[k] = v;
+                        pos[k] += v * h;
+                    }
+                }
+            });
+        for (picker, m) in self.pickers.iter().zip(moves) {
+            if let Some(i) = picker.held {
+                self.pos[i] += *m / substeps;
+            }
+        }
+    }
+
+    /// Applies the self-collision corrections, the floor (with friction) and the picker
+    /// spheres, then derives velocities from the substep's motion.
+    fn contacts_and_velocities(&mut self, h: f32, centres: &[Vec3A]) {
+        let s = &self.params.solver;
+        let radius = self.radius_m;
+        let friction = s.floor_friction;
+        let max_speed = s.max_speed_mps;
+        let reach = self.params.picker.radius_m + radius;
+        let spheres: Vec<(Vec3A, usize)> = self
+            .pickers
+            .iter()
+            .zip(centres)
+            .map(|(p, &c)| (c, p.held.unwrap_or(usize::MAX)))
+            .collect();
+        let delta: &[Vec3A] = if s.self_collision { &self.self_collision.delta } else { &[] };
+        let inv_h = 1.0 / h;
+        self.pos
+            .par_chunks_mut(CHUNK)
+            .zip(self.prev_pos.par_chunks(CHUNK))
+            .zip(self.vel.par_chunks_mut(CHUNK))
+            .zip(self.inv_mass.par_chunks(CHUNK))
+            .enumerate()
+            .for_each(|(chunk, (((pos, prev), vel), w))| {
+                for k in 0..pos.len() {
+                    let i = chunk * CHUNK + k;
+                    let mut p = pos[k];
+                    if w[k] > 0.0 {
+                        if let Some(d) = delta.get(i) {
+                            p += *d;
+                        }
+                        for &(centre, held) in &spheres {
+                            if held != i {
+                                collision::sphere_contact(&mut p, centre, reach);
+                            }
+                        }
+                        collision::floor_contact(&mut p, prev[k], radius, friction);
+                    } else {
+                        p.y = p.y.max(radius);
+                    }
+                    if !p.is_finite() {
+                        p = prev[k];
+                    }
+                    pos[k] = p;
+                    vel[k] = ((p - prev[k]) * inv_h).clamp_length_max(max_speed);
+                }
+            });
+    }
+
     /// Particle positions, index = row * nx + col.
     pub fn positions(&self) -> &[Vec3A] {
-        todo!()
+        &self.pos
+    }
+    /// Particle velocities, m/s.
+    pub fn velocities(&self) -> &[Vec3A] {
+        &self.vel
     }
     /// Particle positions at construction (the rest layout).
     pub fn initial_positions(&self) -> &[Vec3A] {
-        todo!()
+        &self.initial_pos
     }
     /// Inverse masses (0 = held / infinite mass).
     pub fn inv_mass(&self) -> &[f32] {
-        todo!()
+        &self.inv_mass
     }
     /// The particle grid `[nx, nz]`.
     pub fn grid(&self) -> [usize; 2] {
-        todo!()
+        [self.grid.nx, self.grid.nz]
+    }
+    /// Rest spacing between grid neighbours along x and z, metres.
+    pub fn spacing_m(&self) -> [f32; 2] {
+        self.grid.spacing_m
     }
     /// The pickers.
     pub fn pickers(&self) -> &[Picker] {
-        todo!()
+        &self.pickers
     }
     /// The parameters this scene was built from.
     pub fn params(&self) -> &SimParams {
-        todo!()
+        &self.params
     }
     /// Minimum distance kept between non-neighbouring particles (self-collision), metres.
     pub fn collision_distance_m(&self) -> f32 {
-        todo!()
+        self.self_collision.distance_m
     }
-    /// A 64-bit hash of the positions' bytes (FNV-1a), for determinism checks.
+    /// Particle radius, metres: the flat cloth rests at this height, the floor and picker
+    /// spheres push particle centres to this distance, and it is part of the grasp reach.
+    pub fn particle_radius_m(&self) -> f32 {
+        self.radius_m
+    }
+    /// Distance from a picker's centre within which it can grasp a particle, metres
+    /// (picker radius + particle radius + grasp margin).
+    pub fn grasp_reach_m(&self) -> f32 {
+        self.params.picker.radius_m + self.radius_m + self.params.picker.grasp_margin_m
+    }
+    /// Number of stretch + shear + bending constraints.
+    pub fn constraint_count(&self) -> usize {
+        self.constraints.len()
+    }
+    /// Strain of the stretch constraints, |x_b − x_a| / rest − 1: (mean, max).
+    pub fn stretch_strain(&self) -> (f32, f32) {
+        let (nx, nz) = (self.grid.nx, self.grid.nz);
+        let [sx, sz] = self.grid.spacing_m;
+        let (mut sum, mut max, mut n) = (0.0f64, f32::MIN, 0usize);
+        let mut add = |i: usize, j: usize, rest: f32| {
+            let e = self.pos[i].distance(self.pos[j]) / rest - 1.0;
+            sum += f64::from(e);
+            max = max.max(e);
+            n += 1;
+        };
+        for row in 0..nz {
+            for col in 0..nx {
+                let i = self.grid.index(row, col);
+                if col + 1 < nx {
+                    add(i, i + 1, sx);
+                }
+                if row + 1 < nz {
+                    add(i, i + nx, sz);
+                }
+            }
+        }
+        ((sum / n as f64) as f32, max)
+    }
+    /// The smallest distance between two particles that self-collision keeps apart (rest
+    /// distance at least the collision distance), metres; pairs farther apart than the
+    /// collision distance are not looked at, so the result is at most that distance.
+    pub fn closest_colliding_pair_m(&self) -> f32 {
+        collision::closest_colliding_pair_m(&self.pos, &self.grid, self.collision_distance_m())
+    }
+    /// Frames stepped so far.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+    /// Self-collision neighbour-list rebuilds so far and the current number of candidate
+    /// pairs (each pair counted twice), for benchmarks.
+    pub fn self_collision_stats(&self) -> (u64, usize) {
+        (self.self_collision.rebuilds, self.self_collision.candidate_count())
+    }
+    /// A 64-bit hash of the positions' bytes (FNV-1a), for determinism checks: x, y, z of
+    /// each particle as little-endian f32, in index order.
     pub fn state_hash(&self) -> u64 {
-        todo!()
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for p in &self.pos {
+            for v in [p.x, p.y, p.z] {
+                for byte in v.to_le_bytes() {
+                    h ^= u64::from(byte);
+                    h = h.wrapping_mul(0x0000_0100_0000_01b3);
+                }
+            }
+        }
+        h
     }
 }

@@ -1,0 +1,339 @@
+//! Contacts: the floor (with friction), the picker spheres and self-collision.
+//!
+//! Self-collision keeps non-neighbouring particles at least the collision distance apart.
+//! Candidate pairs come from a spatial hash (Müller's dense hash with a counting sort) and
+//! are kept as Verlet neighbour lists: every pair within collision distance + skin, rebuilt
+//! only once some particle has moved more than half the skin since the last build. Pairs
+//! closer than the collision distance in the rest shape are never candidates. The contacts
+//! are solved as a Jacobi pass (each particle averages the pushes of its contacts, reading
+//! the positions from before the pass), so the result is independent of the thread count.
+
+use glam::Vec3A;
+use rayon::prelude::*;
+
+use crate::grid::Grid;
+
+/// Particles per parallel work item; the result does not depend on it.
+pub(crate) const CHUNK: usize = 512;
+
+/// Pushes a particle above the floor plane y = `radius_m` and applies Coulomb friction to
+/// its horizontal motion this substep (`prev` → `p`): motion shorter than
+/// `friction` × penetration is cancelled, longer motion is shortened by that much.
+#[inline]
+pub(crate) fn floor_contact(p: &mut Vec3A, prev: Vec3A, radius_m: f32, friction: f32) {
+    let penetration = radius_m - p.y;
+    if penetration <= 0.0 {
+        return;
+    }
+    p.y = radius_m;
+    let slide = Vec3A::new(p.x - prev.x, 0.0, p.z - prev.z);
+    let slide_len = slide.length();
+    let limit = friction * penetration;
+    if slide_len <= limit {
+        *p -= slide;
+    } else {
+        *p -= slide * (limit / slide_len);
+    }
+}
+
+/// Pushes a particle out of a solid sphere (centre, `reach_m` = sphere + particle radius).
+#[inline]
+pub(crate) fn sphere_contact(p: &mut Vec3A, centre: Vec3A, reach_m: f32) {
+    let d = *p - centre;
+    let d2 = d.length_squared();
+    if d2 >= reach_m * reach_m {
+        return;
+    }
+    let len = d2.sqrt();
+    *p = if len > 1e-9 {
+        centre + d * (reach_m / len)
+    } else {
+        centre + Vec3A::new(0.0, reach_m, 0.0)
+    };
+}
+
+/// Self-collision state: neighbour lists and the positions they were built from.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct SelfCollision {
+    /// Minimum distance of non-neighbouring particles, metres.
+    pub distance_m: f32,
+    /// Extra search radius of the neighbour lists, metres.
+    pub skin_m: f32,
+    /// CSR offsets: candidates of particle i are `candidates[start[i]..start[i + 1]]`.
+    start: Vec<u32>,
+    /// Candidate partners, both directions stored.
+    candidates: Vec<u32>,
+    /// Positions when the lists were built.
+    built_at: Vec<Vec3A>,
+    /// Per-particle position correction of the last pass.
+    pub delta: Vec<Vec3A>,
+    /// Number of list rebuilds so far (for diagnostics and benchmarks).
+    pub rebuilds: u64,
+}
+
+impl SelfCollision {
+    /// Empty state for `n` particles; lists are built on first use.
+    pub fn new(n: usize, distance_m: f32, skin_m: f32) -> Self {
+        Self {
+            distance_m,
+            skin_m,
+            delta: vec![Vec3A::ZERO; n],
+            ..Self::default()
+        }
+    }
+
+    /// Number of candidate pairs (each counted twice).
+    pub fn candidate_count(&self) -> usize {
+        self.candidates.len()
+    }
+
+    /// Rebuilds the neighbour lists if they are missing or some particle has moved more
+    /// than half the skin since they were built.
+    pub fn refresh(&mut self, pos: &[Vec3A], grid: &Grid) {
+        let stale = self.built_at.len() != pos.len() || {
+            let limit = 0.5 * self.skin_m;
+            let moved = pos
+                .par_chunks(CHUNK)
+                .zip(self.built_at.par_chunks(CHUNK))
+                .map(|(p, q)| {
+                    p.iter()
+                        .zip(q)
+                        .map(|(p, q)| p.distance_squared(*q))
+                        .fold(0.0f32, f32::max)
+                })
+                .reduce(|| 0.0, f32::max);
+            moved > limit * limit
+        };
+        if stale {
+            self.rebuild(pos, grid);
+        }
+    }
+
+    /// Builds the neighbour lists from a spatial hash of the current positions.
+    fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid) {
+        let radius = self.distance_m + self.skin_m;
+        let hash = SpatialHash::new(pos, radius);
+        let min_rest_sq = self.distance_m * self.distance_m;
+        let radius_sq = radius * radius;
+        let lists: Vec<(Vec<u32>, Vec<u32>)> = pos
+            .par_chunks(CHUNK)
+            .enumerate()
+            .map(|(chunk, ps)| {
+                let mut counts = Vec::with_capacity(ps.len());
+                let mut found = Vec::new();
+                for (k, &p) in ps.iter().enumerate() {
+                    let i = chunk * CHUNK + k;
+                    let before = found.len();
+                    hash.for_each_near(p, |j| {
+                        if j != i
+                            && p.distance_squared(pos[j]) < radius_sq
+                            && grid.rest_distance_sq(i, j) >= min_rest_sq
+                        {
+                            found.push(j as u32);
+                        }
+                    });
+                    found[before..].sort_unstable();
+                    counts.push((found.len() - before) as u32);
+                }
+                (counts, found)
+            })
+            .collect();
+        self.start.clear();
+        self.start.push(0);
+        self.candidates.clear();
+        for (counts, found) in lists {
+            for c in counts {
+                let last = *self.start.last().unwrap_or(&0);
+                self.start.push(last + c);
+            }
+            self.candidates.extend_from_slice(&found);
+        }
+        self.built_at.clear();
+        self.built_at.extend_from_slice(pos);
+        self.rebuilds += 1;
+    }
+
+    /// Computes `delta`: for each particle, the mean push over its contacts closer than the
+    /// collision distance, each push split by inverse mass.
+    pub fn solve(&mut self, pos: &[Vec3A], inv_mass: &[f32]) {
+        let d_min = self.distance_m;
+        let (start, candidates) = (&self.start, &self.candidates);
+        self.delta
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(chunk, out)| {
+                for (k, delta) in out.iter_mut().enumerate() {
+                    let i = chunk * CHUNK + k;
+                    *delta = Vec3A::ZERO;
+                    let wi = inv_mass[i];
+                    if wi == 0.0 {
+                        continue;
+                    }
+                    let p = pos[i];
+                    let mut sum = Vec3A::ZERO;
+                    let mut n = 0u32;
+                    for &j in &candidates[start[i] as usize..start[i + 1] as usize] {
+                        let d = p - pos[j as usize];
+                        let d2 = d.length_squared();
+                        if d2 >= d_min * d_min || d2 < 1e-18 {
+                            continue;
+                        }
+                        let len = d2.sqrt();
+                        let share = wi / (wi + inv_mass[j as usize]);
+                        sum += d * ((d_min - len) / len * share);
+                        n += 1;
+                    }
+                    if n > 0 {
+                        *delta = sum / n as f32;
+                    }
+                }
+            });
+    }
+}
+
+/// The smallest distance between two particles that may collide (rest distance at least
+/// `distance_m`), looking only at pairs closer than `distance_m`; `distance_m` if none are.
+pub(crate) fn closest_colliding_pair_m(pos: &[Vec3A], grid: &Grid, distance_m: f32) -> f32 {
+    let hash = SpatialHash::new(pos, distance_m);
+    let min_rest_sq = distance_m * distance_m;
+    let mut best_sq = distance_m * distance_m;
+    for (i, &p) in pos.iter().enumerate() {
+        hash.for_each_near(p, |j| {
+            if j > i && grid.rest_distance_sq(i, j) >= min_rest_sq {
+                best_sq = best_sq.min(p.distance_squared(pos[j]));
+            }
+        });
+    }
+    best_sq.sqrt()
+}
+
+/// Müller's dense spatial hash: cells of `cell_m`, hashed into a table of 2n buckets,
+/// filled by a counting sort.
+struct SpatialHash {
+    cell_m: f32,
+    /// Bucket b holds `entries[first[b]..first[b + 1]]`.
+    first: Vec<u32>,
+    entries: Vec<u32>,
+}
+
+impl SpatialHash {
+    fn new(pos: &[Vec3A], cell_m: f32) -> Self {
+        let size = 2 * pos.len().max(1);
+        let mut hash = Self {
+            cell_m,
+            first: vec![0; size + 1],
+            entries: vec![0; pos.len()],
+        };
+        let buckets: Vec<u32> = pos.iter().map(|&p| hash.bucket(hash.cell(p))).collect();
+        for &b in &buckets {
+            hash.first[b as usize + 1] += 1;
+        }
+        for b in 0..size {
+            hash.first[b + 1] += hash.first[b];
+        }
+        let mut cursor = hash.first.clone();
+        for (i, &b) in buckets.iter().enumerate() {
+            hash.entries[cursor[b as usize] as usize] = i as u32;
+            cursor[b as usize] += 1;
+        }
+        hash
+    }
+
+    fn cell(&self, p: Vec3A) -> [i32; 3] {
+        let c = (p / self.cell_m).floor();
+        [c.x as i32, c.y as i32, c.z as i32]
+    }
+
+    fn bucket(&self, [x, y, z]: [i32; 3]) -> u32 {
+        let h = (x as u32).wrapping_mul(92_837_111)
+            ^ (y as u32).wrapping_mul(689_287_499)
+            ^ (z as u32).wrapping_mul(283_923_481);
+        h % (self.first.len() as u32 - 1)
+    }
+
+    /// Calls `f` with every particle in the 27 cells around `p` (each bucket once).
+    fn for_each_near(&self, p: Vec3A, mut f: impl FnMut(usize)) {
+        let [cx, cy, cz] = self.cell(p);
+        let mut seen = [u32::MAX; 27];
+        let mut n_seen = 0;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let b = self.bucket([cx.wrapping_add(dx), cy.wrapping_add(dy), cz.wrapping_add(dz)]);
+                    if seen[..n_seen].contains(&b) {
+                        continue;
+                    }
+                    seen[n_seen] = b;
+                    n_seen += 1;
+                    let range = self.first[b as usize] as usize..self.first[b as usize + 1] as usize;
+                    for &j in &self.entries[range] {
+                        f(j as usize);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ClothParams;
+
+    #[test]
+    fn floor_contact_lifts_and_holds_by_friction() {
+        let mut p = Vec3A::new(0.001, -0.01, 0.0);
+        floor_contact(&mut p, Vec3A::new(0.0, 0.0, 0.0), 0.005, 0.75);
+        assert_eq!(p.y, 0.005);
+        assert_eq!(p.x, 0.0, "short slide under large penetration is cancelled");
+        let mut p = Vec3A::new(0.1, 0.004, 0.0);
+        floor_contact(&mut p, Vec3A::new(0.0, 0.004, 0.0), 0.005, 0.75);
+        assert!((p.x - (0.1 - 0.75 * 0.001)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn sphere_contact_pushes_to_the_surface() {
+        let mut p = Vec3A::new(0.01, 0.0, 0.0);
+        sphere_contact(&mut p, Vec3A::ZERO, 0.05);
+        assert!((p.length() - 0.05).abs() < 1e-6 && p.x > 0.0);
+        let mut q = Vec3A::new(0.1, 0.0, 0.0);
+        sphere_contact(&mut q, Vec3A::ZERO, 0.05);
+        assert_eq!(q, Vec3A::new(0.1, 0.0, 0.0));
+    }
+
+    #[test]
+    fn neighbour_lists_find_exactly_the_close_non_neighbours() {
+        // Two stacked 6 x 6 sheets built as one 6 x 12 grid folded onto itself.
+        let grid = Grid::new(&ClothParams {
+            size_m: [0.05, 0.11],
+            grid: Some([6, 12]),
+            ..ClothParams::default()
+        });
+        let s = grid.spacing_m[0];
+        let mut pos = grid.rest_positions(0.0, 0.0);
+        for row in 6..12 {
+            for col in 0..6 {
+                let mirror = pos[grid.index(11 - row, col)];
+                pos[grid.index(row, col)] = mirror + Vec3A::new(0.0, 1.5 * s, 0.0);
+            }
+        }
+        let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s);
+        sc.refresh(&pos, &grid);
+        let r = sc.distance_m + sc.skin_m;
+        for i in 0..pos.len() {
+            let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+            for j in 0..pos.len() {
+                let want = i != j
+                    && pos[i].distance_squared(pos[j]) < r * r
+                    && grid.rest_distance_sq(i, j) >= sc.distance_m * sc.distance_m;
+                assert_eq!(listed.contains(&(j as u32)), want, "pair {i} {j}");
+            }
+        }
+        // The layers overlap within the collision distance, so the pass pushes them apart.
+        let w = vec![1.0; pos.len()];
+        sc.solve(&pos, &w);
+        let top = grid.index(8, 2);
+        assert!(sc.delta[top].y > 0.0);
+        assert!(sc.delta[grid.index(3, 2)].y < 0.0);
+    }
+}
