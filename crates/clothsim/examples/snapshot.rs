@@ -14,7 +14,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         (Some(a), Some(b)) => Some([a.parse()?, b.parse()?]),
         _ => None,
     };
-    let out = args.get(2).cloned().unwrap_or_else(|| "target/snapshots".into());
+    let out = args
+        .get(2)
+        .cloned()
+        .unwrap_or_else(|| "target/snapshots".into());
     std::fs::create_dir_all(&out)?;
     let params = SimParams {
         cloth: ClothParams {
@@ -85,7 +88,11 @@ fn save(sim: &Sim, path: &str) -> Result<(), Box<dyn std::error::Error>> {
         }
     };
     for (i, p) in sim.positions().iter().enumerate() {
-        let c = if i % nx < nx / 2 { Rgb([255, 60, 0]) } else { Rgb([230, 80, 150]) };
+        let c = if i % nx < nx / 2 {
+            Rgb([255, 60, 0])
+        } else {
+            Rgb([230, 80, 150])
+        };
         draw(p.x, p.z, 0, c);
         draw(p.x, 0.35 - 2.0 * p.y, w, c);
     }
@@ -93,8 +100,18 @@ fn save(sim: &Sim, path: &str) -> Result<(), Box<dyn std::error::Error>> {
         for a in 0..64 {
             let t = a as f32 / 64.0 * std::f32::consts::TAU;
             let r = sim.params().picker.radius_m;
-            draw(p.pos.x + r * t.cos(), p.pos.z + r * t.sin(), 0, Rgb([200, 200, 200]));
-            draw(p.pos.x + r * t.cos(), 0.35 - 2.0 * (p.pos.y + r * t.sin()), w, Rgb([200, 200, 200]));
+            draw(
+                p.pos.x + r * t.cos(),
+                p.pos.z + r * t.sin(),
+                0,
+                Rgb([200, 200, 200]),
+            );
+            draw(
+                p.pos.x + r * t.cos(),
+                0.35 - 2.0 * (p.pos.y + r * t.sin()),
+                w,
+                Rgb([200, 200, 200]),
+            );
         }
     }
     let tmp = format!("{path}.tmp.png");

@@ -67,16 +67,19 @@ pub(crate) struct SelfCollision {
     built_at: Vec<Vec3A>,
     /// Per-particle position correction of the last pass.
     pub delta: Vec<Vec3A>,
+    /// Pairs closer than this in the rest shape never collide, metres.
+    pub filter_m: f32,
     /// Number of list rebuilds so far (for diagnostics and benchmarks).
     pub rebuilds: u64,
 }
 
 impl SelfCollision {
     /// Empty state for `n` particles; lists are built on first use.
-    pub fn new(n: usize, distance_m: f32, skin_m: f32) -> Self {
+    pub fn new(n: usize, distance_m: f32, skin_m: f32, filter_m: f32) -> Self {
         Self {
             distance_m,
             skin_m,
+            filter_m: filter_m.max(distance_m),
             delta: vec![Vec3A::ZERO; n],
             ..Self::default()
         }
@@ -109,44 +112,107 @@ impl SelfCollision {
         }
     }
 
-    /// Builds the neighbour lists from a spatial hash of the current positions.
+    /// Builds the neighbour lists in two parts that never overlap:
+    ///
+    /// 1. pairs at most [`NEAR_CELLS`] grid steps apart (Chebyshev distance): a fixed set
+    ///    of grid offsets, tested directly, no hashing;
+    /// 2. pairs farther apart in the grid, which can only meet where the cloth folds onto
+    ///    itself: 2 × 2 particle patches are put in a spatial hash by their bounding boxes,
+    ///    and only patch pairs at least two patches apart whose boxes come within the
+    ///    search radius are tested particle by particle.
+    ///
+    /// Pairs whose rest distance is below the filter distance are skipped in both.
     fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid) {
         let radius = self.distance_m + self.skin_m;
-        let hash = SpatialHash::new(pos, radius);
-        let min_rest_sq = self.distance_m * self.distance_m;
         let radius_sq = radius * radius;
-        let lists: Vec<(Vec<u32>, Vec<u32>)> = pos
-            .par_chunks(CHUNK)
-            .enumerate()
-            .map(|(chunk, ps)| {
-                let mut counts = Vec::with_capacity(ps.len());
-                let mut found = Vec::new();
-                for (k, &p) in ps.iter().enumerate() {
-                    let i = chunk * CHUNK + k;
-                    let before = found.len();
-                    hash.for_each_near(p, |j| {
-                        if j != i
-                            && p.distance_squared(pos[j]) < radius_sq
-                            && grid.rest_distance_sq(i, j) >= min_rest_sq
-                        {
-                            found.push(j as u32);
-                        }
-                    });
-                    found[before..].sort_unstable();
-                    counts.push((found.len() - before) as u32);
-                }
-                (counts, found)
+        let filter_sq = self.filter_m * self.filter_m;
+        let (nx, nz) = (grid.nx, grid.nz);
+        let [sx, sz] = grid.spacing_m;
+        let rest_sq = |dr: usize, dc: usize| {
+            let (x, z) = (dc as f32 * sx, dr as f32 * sz);
+            x * x + z * z
+        };
+        let near_cells = NEAR_CELLS as isize;
+        // Offsets in the half plane (dr > 0, or dr == 0 and dc > 0): each pair once.
+        let offsets: Vec<(isize, isize)> = (0..=near_cells)
+            .flat_map(|dr| (-near_cells..=near_cells).map(move |dc| (dr, dc)))
+            .filter(|&(dr, dc)| {
+                (dr > 0 || dc > 0) && rest_sq(dr as usize, dc.unsigned_abs()) >= filter_sq
             })
             .collect();
+        let near: Vec<Vec<[u32; 2]>> = (0..nz)
+            .into_par_iter()
+            .map(|row| {
+                let mut pairs = Vec::new();
+                for col in 0..nx {
+                    let i = row * nx + col;
+                    for &(dr, dc) in &offsets {
+                        let (r, c) = (row as isize + dr, col as isize + dc);
+                        if r < nz as isize && (0..nx as isize).contains(&c) {
+                            let j = r as usize * nx + c as usize;
+                            if pos[i].distance_squared(pos[j]) < radius_sq {
+                                pairs.push([i as u32, j as u32]);
+                            }
+                        }
+                    }
+                }
+                pairs
+            })
+            .collect();
+        let patches = Patches::new(pos, grid);
+        let hash = SpatialHash::new(&patches.centre, patches.max_diagonal_m + radius);
+        let far: Vec<Vec<[u32; 2]>> = (0..patches.len())
+            .into_par_iter()
+            .map(|p| {
+                let mut pairs = Vec::new();
+                let [pr, pc] = patches.coords(p);
+                let mut near_patches = Vec::new();
+                hash.for_each_near(patches.centre[p], |q| {
+                    let [qr, qc] = patches.coords(q);
+                    if q > p
+                        && pr.abs_diff(qr).max(pc.abs_diff(qc)) >= 2
+                        && patches.box_gap_sq(p, q) < radius_sq
+                    {
+                        near_patches.push(q);
+                    }
+                });
+                near_patches.sort_unstable();
+                near_patches.dedup();
+                for q in near_patches {
+                    for i in patches.particles(p, grid) {
+                        for j in patches.particles(q, grid) {
+                            let (dr, dc) = ((i / nx).abs_diff(j / nx), (i % nx).abs_diff(j % nx));
+                            if dr.max(dc) > NEAR_CELLS
+                                && rest_sq(dr, dc) >= filter_sq
+                                && pos[i].distance_squared(pos[j]) < radius_sq
+                            {
+                                pairs.push([i as u32, j as u32]);
+                            }
+                        }
+                    }
+                }
+                pairs
+            })
+            .collect();
+        // Both directions, as CSR.
+        let n = pos.len();
         self.start.clear();
-        self.start.push(0);
+        self.start.resize(n + 1, 0);
+        for &[i, j] in near.iter().chain(&far).flatten() {
+            self.start[i as usize + 1] += 1;
+            self.start[j as usize + 1] += 1;
+        }
+        for k in 0..n {
+            self.start[k + 1] += self.start[k];
+        }
         self.candidates.clear();
-        for (counts, found) in lists {
-            for c in counts {
-                let last = *self.start.last().unwrap_or(&0);
-                self.start.push(last + c);
-            }
-            self.candidates.extend_from_slice(&found);
+        self.candidates.resize(self.start[n] as usize, 0);
+        let mut cursor = self.start.clone();
+        for &[i, j] in near.iter().chain(&far).flatten() {
+            self.candidates[cursor[i as usize] as usize] = j;
+            cursor[i as usize] += 1;
+            self.candidates[cursor[j as usize] as usize] = i;
+            cursor[j as usize] += 1;
         }
         self.built_at.clear();
         self.built_at.extend_from_slice(pos);
@@ -207,6 +273,73 @@ pub(crate) fn closest_colliding_pair_m(pos: &[Vec3A], grid: &Grid, distance_m: f
     best_sq.sqrt()
 }
 
+/// Grid steps (Chebyshev distance) up to which candidate pairs come from fixed offsets
+/// rather than the patch hash; particles of neighbouring 2 × 2 patches are at most this far
+/// apart, so the two parts of a rebuild cover every pair exactly once.
+pub(crate) const NEAR_CELLS: usize = 3;
+
+/// 2 × 2 particle patches of the grid with their bounding boxes.
+struct Patches {
+    /// Patches per row.
+    px: usize,
+    min: Vec<Vec3A>,
+    max: Vec<Vec3A>,
+    centre: Vec<Vec3A>,
+    /// Largest box diagonal, metres.
+    max_diagonal_m: f32,
+}
+
+impl Patches {
+    fn new(pos: &[Vec3A], grid: &Grid) -> Self {
+        let (px, pz) = (grid.nx.div_ceil(2), grid.nz.div_ceil(2));
+        let mut patches = Self {
+            px,
+            min: Vec::with_capacity(px * pz),
+            max: Vec::with_capacity(px * pz),
+            centre: Vec::with_capacity(px * pz),
+            max_diagonal_m: 0.0,
+        };
+        for p in 0..px * pz {
+            let (mut lo, mut hi) = (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN));
+            for i in patches.particles(p, grid) {
+                lo = lo.min(pos[i]);
+                hi = hi.max(pos[i]);
+            }
+            patches.min.push(lo);
+            patches.max.push(hi);
+            patches.centre.push(0.5 * (lo + hi));
+            patches.max_diagonal_m = patches.max_diagonal_m.max(lo.distance(hi));
+        }
+        patches
+    }
+
+    fn len(&self) -> usize {
+        self.centre.len()
+    }
+
+    /// Patch row and column.
+    fn coords(&self, p: usize) -> [usize; 2] {
+        [p / self.px, p % self.px]
+    }
+
+    /// Particles of patch `p`.
+    fn particles(&self, p: usize, grid: &Grid) -> impl Iterator<Item = usize> + use<> {
+        let [pr, pc] = self.coords(p);
+        let nx = grid.nx;
+        let rows = 2 * pr..(2 * pr + 2).min(grid.nz);
+        let cols = 2 * pc..(2 * pc + 2).min(nx);
+        rows.flat_map(move |r| cols.clone().map(move |c| r * nx + c))
+    }
+
+    /// Squared gap between the boxes of patches `p` and `q` (0 if they overlap).
+    fn box_gap_sq(&self, p: usize, q: usize) -> f32 {
+        let gap = (self.min[p] - self.max[q])
+            .max(self.min[q] - self.max[p])
+            .max(Vec3A::ZERO);
+        gap.length_squared()
+    }
+}
+
 /// Müller's dense spatial hash: cells of `cell_m`, hashed into a table of 2n buckets,
 /// filled by a counting sort.
 struct SpatialHash {
@@ -218,7 +351,7 @@ struct SpatialHash {
 
 impl SpatialHash {
     fn new(pos: &[Vec3A], cell_m: f32) -> Self {
-        let size = 2 * pos.len().max(1);
+        let size = (2 * pos.len()).next_power_of_two();
         let mut hash = Self {
             cell_m,
             first: vec![0; size + 1],
@@ -248,25 +381,23 @@ impl SpatialHash {
         let h = (x as u32).wrapping_mul(92_837_111)
             ^ (y as u32).wrapping_mul(689_287_499)
             ^ (z as u32).wrapping_mul(283_923_481);
-        h % (self.first.len() as u32 - 1)
+        h & (self.first.len() as u32 - 2)
     }
 
-    /// Calls `f` with every particle in the 27 cells around `p` (each bucket once).
+    /// Calls `f` with every particle in the 27 cells around `p`. A particle may be passed
+    /// more than once when two of those cells share a bucket; callers deduplicate.
     fn for_each_near(&self, p: Vec3A, mut f: impl FnMut(usize)) {
         let [cx, cy, cz] = self.cell(p);
-        let mut seen = [u32::MAX; 27];
-        let mut n_seen = 0;
-        for dx in -1..=1 {
+        for dz in -1..=1 {
             for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let b = self.bucket([cx.wrapping_add(dx), cy.wrapping_add(dy), cz.wrapping_add(dz)]);
-                    if seen[..n_seen].contains(&b) {
-                        continue;
-                    }
-                    seen[n_seen] = b;
-                    n_seen += 1;
-                    let range = self.first[b as usize] as usize..self.first[b as usize + 1] as usize;
-                    for &j in &self.entries[range] {
+                for dx in -1..=1 {
+                    let b = self.bucket([
+                        cx.wrapping_add(dx),
+                        cy.wrapping_add(dy),
+                        cz.wrapping_add(dz),
+                    ]) as usize;
+                    let (lo, hi) = (self.first[b] as usize, self.first[b + 1] as usize);
+                    for &j in &self.entries[lo..hi] {
                         f(j as usize);
                     }
                 }
@@ -317,18 +448,30 @@ mod tests {
                 pos[grid.index(row, col)] = mirror + Vec3A::new(0.0, 1.5 * s, 0.0);
             }
         }
-        let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s);
-        sc.refresh(&pos, &grid);
-        let r = sc.distance_m + sc.skin_m;
-        for i in 0..pos.len() {
-            let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
-            for j in 0..pos.len() {
-                let want = i != j
-                    && pos[i].distance_squared(pos[j]) < r * r
-                    && grid.rest_distance_sq(i, j) >= sc.distance_m * sc.distance_m;
-                assert_eq!(listed.contains(&(j as u32)), want, "pair {i} {j}");
+        for filter_factor in [0.0, 2.9] {
+            let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, filter_factor * s);
+            sc.refresh(&pos, &grid);
+            let r = sc.distance_m + sc.skin_m;
+            let mut n_listed = 0;
+            for i in 0..pos.len() {
+                let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+                n_listed += listed.len();
+                for j in 0..pos.len() {
+                    let want = i != j
+                        && pos[i].distance_squared(pos[j]) < r * r
+                        && grid.rest_distance_sq(i, j) >= sc.filter_m * sc.filter_m;
+                    let count = listed.iter().filter(|&&k| k as usize == j).count();
+                    assert_eq!(
+                        count,
+                        usize::from(want),
+                        "pair {i} {j}, filter {filter_factor}"
+                    );
+                }
             }
+            assert!(n_listed > 0);
         }
+        let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, 2.9 * s);
+        sc.refresh(&pos, &grid);
         // The layers overlap within the collision distance, so the pass pushes them apart.
         let w = vec![1.0; pos.len()];
         sc.solve(&pos, &w);

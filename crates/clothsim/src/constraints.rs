@@ -89,7 +89,11 @@ impl Constraints {
 
     /// Solves constraints `range` in order on one block's window.
     fn solve_range(&self, range: Range<usize>, pos: &mut [Vec3A], w: &[f32], alpha_tilde: f32) {
-        let (a, b, rest) = (&self.a[range.clone()], &self.b[range.clone()], &self.rest[range]);
+        let (a, b, rest) = (
+            &self.a[range.clone()],
+            &self.b[range.clone()],
+            &self.rest[range],
+        );
         for ((&a, &b), &rest) in a.iter().zip(b).zip(rest) {
             let (a, b) = (a as usize, b as usize);
             let (wa, wb) = (w[a], w[b]);
@@ -126,7 +130,10 @@ mod tests {
         let mut pos = vec![Vec3A::ZERO, Vec3A::new(1.5, 0.0, 0.0)];
         c.solve(&mut pos, &[1.0, 1.0], [0.0; 3]);
         assert!((pos[0].distance(pos[1]) - 1.0).abs() < 1e-6);
-        assert!((pos[0].x + pos[1].x - 1.5).abs() < 1e-6, "centre of mass moved");
+        assert!(
+            (pos[0].x + pos[1].x - 1.5).abs() < 1e-6,
+            "centre of mass moved"
+        );
         // A fixed particle does not move; a compliant constraint only goes part of the way.
         let mut pos = vec![Vec3A::ZERO, Vec3A::new(1.5, 0.0, 0.0)];
         c.solve(&mut pos, &[0.0, 1.0], [1.0, 0.0, 0.0]);

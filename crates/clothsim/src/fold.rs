@@ -55,8 +55,16 @@ impl PickerLayout {
         let p = sim.initial_positions();
         let mid = 0.5 * (p[0] + p[(nz - 1) * nx]);
         let bounds = Aabb {
-            min: Vec3A::new(mid.x - self.half_box_m[0], self.y_range_m[0], mid.z - self.half_box_m[1]),
-            max: Vec3A::new(mid.x + self.half_box_m[0], self.y_range_m[1], mid.z + self.half_box_m[1]),
+            min: Vec3A::new(
+                mid.x - self.half_box_m[0],
+                self.y_range_m[0],
+                mid.z - self.half_box_m[1],
+            ),
+            max: Vec3A::new(
+                mid.x + self.half_box_m[0],
+                self.y_range_m[1],
+                mid.z + self.half_box_m[1],
+            ),
         };
         for dz in [-self.offset_z_m, self.offset_z_m] {
             sim.add_picker(Vec3A::new(mid.x, self.height_m, mid.z + dz), bounds);

@@ -101,7 +101,7 @@ impl Grid {
                     let id = |r: usize, col: usize| self.index(r, col) - offset;
                     match kind {
                         Kind::Stretch => {
-                            for col in 0..nx - 1 {
+                            for col in independent_order(nx - 1, 1) {
                                 c.push(id(row, col), id(row, col + 1), sx);
                             }
                             if row + 1 < nz {
@@ -113,12 +113,14 @@ impl Grid {
                         Kind::Shear if row + 1 < nz => {
                             for col in 0..nx - 1 {
                                 c.push(id(row, col), id(row + 1, col + 1), diag);
+                            }
+                            for col in 0..nx - 1 {
                                 c.push(id(row, col + 1), id(row + 1, col), diag);
                             }
                         }
                         Kind::Shear => {}
                         Kind::Bend => {
-                            for col in 0..nx.saturating_sub(2) {
+                            for col in independent_order(nx.saturating_sub(2), 2) {
                                 c.push(id(row, col), id(row, col + 2), 2.0 * sx);
                             }
                             if row + 2 < nz {
@@ -138,6 +140,15 @@ impl Grid {
     }
 }
 
+/// Columns `0..n` of constraints spanning `span` columns, ordered so that consecutive ones
+/// share no particle (first the columns c with (c / span) even, then the odd ones). The
+/// sweep is still Gauss–Seidel, but the processor can overlap neighbouring constraints
+/// instead of waiting for each square root and division in turn.
+fn independent_order(n: usize, span: usize) -> impl Iterator<Item = usize> {
+    let phase = move |p: usize| (0..n).filter(move |c| (c / span) % 2 == p);
+    phase(0).chain(phase(1))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,7 +164,8 @@ mod tests {
     fn constraint_counts_match_the_spring_grid() {
         let (nx, nz) = (7, 5);
         let c = grid(nx, nz).constraints(2);
-        let count = |k: Kind| -> usize { c.blocks.iter().map(|b| b.ranges[k as usize].len()).sum() };
+        let count =
+            |k: Kind| -> usize { c.blocks.iter().map(|b| b.ranges[k as usize].len()).sum() };
         assert_eq!(count(Kind::Stretch), (nx - 1) * nz + nx * (nz - 1));
         assert_eq!(count(Kind::Shear), 2 * (nx - 1) * (nz - 1));
         assert_eq!(count(Kind::Bend), (nx - 2) * nz + nx * (nz - 2));
@@ -166,11 +178,18 @@ mod tests {
         let c = g.constraints(2);
         for b in &c.blocks {
             for k in 0..c.len() {
-                if (b.ranges.iter().any(|r| r.contains(&k))) {
-                    let (i, j) = (c.a[k] as usize + b.first_particle, c.b[k] as usize + b.first_particle);
+                if b.ranges.iter().any(|r| r.contains(&k)) {
+                    let (i, j) = (
+                        c.a[k] as usize + b.first_particle,
+                        c.b[k] as usize + b.first_particle,
+                    );
                     assert!(i < b.end_particle && j < b.end_particle);
                     let d = rest[i].distance(rest[j]);
-                    assert!((d - c.rest[k]).abs() < 1e-5, "constraint {k}: {d} vs {}", c.rest[k]);
+                    assert!(
+                        (d - c.rest[k]).abs() < 1e-5,
+                        "constraint {k}: {d} vs {}",
+                        c.rest[k]
+                    );
                     assert!((g.rest_distance_sq(i, j) - d * d).abs() < 1e-6);
                 }
             }

@@ -20,4 +20,4 @@ mod picker;
 mod sim;
 
 pub use params::{ClothParams, PickerParams, SimParams, SolverParams};
-pub use sim::{Aabb, Picker, PickerCommand, Sim, SimError};
+pub use sim::{Aabb, Picker, PickerCommand, Sim, SimError, StageTimes};

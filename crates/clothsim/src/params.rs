@@ -98,6 +98,13 @@ pub struct SolverParams {
     /// axes): non-neighbouring particles are kept at least this far apart, and pairs closer
     /// than it in the rest shape never collide. Default 1.8 (FleX).
     pub collision_distance_factor: f32,
+    /// Pairs closer than this many spacings in the rest shape never collide (the filter
+    /// distance is the larger of this and the collision distance). FleX filters pairs closer
+    /// than the collision distance; the default 2.9 also filters the pairs up to two grid
+    /// steps apart (rest distance ≤ 2√2 spacings), which the bending constraints already
+    /// keep apart and which would otherwise be the bulk of the self-collision work on a
+    /// flat cloth. Default 2.9.
+    pub collision_filter_factor: f32,
     /// Particle radius (floor and picker contact, grasp reach) as a fraction of the
     /// collision distance. Default 0.5, so a layer on the floor and a layer on another layer
     /// rest at the same thickness: a flat cloth lies at y = radius, a folded layer at
@@ -111,6 +118,11 @@ pub struct SolverParams {
     /// more than half the skin since the last build, so no contact is ever missed.
     /// Default 0.5.
     pub collision_skin_factor: f32,
+    /// Long-range attachments to held particles (see `tether_slack`). Default true.
+    pub tethers: bool,
+    /// A particle may be at most its rest distance × (1 + slack) from a held particle.
+    /// Default 0.01.
+    pub tether_slack: f32,
     /// Rows per constraint block. The grid is cut into blocks of this many rows; each block
     /// is solved sequentially (Gauss–Seidel), even blocks in parallel and then odd blocks in
     /// parallel (they share no particles). The partition does not depend on the thread
@@ -178,9 +190,12 @@ impl Default for SolverParams {
             floor_friction: 0.75,
             max_speed_mps: 5.0,
             collision_distance_factor: 1.8,
+            collision_filter_factor: 2.9,
             particle_radius_factor: 0.5,
             self_collision: true,
             collision_skin_factor: 0.5,
+            tethers: true,
+            tether_slack: 0.01,
             block_rows: 4,
         }
     }
@@ -250,9 +265,7 @@ impl SimParams {
                 if nx * nz > MAX_PARTICLES as f64 {
                     return Err(SimError::InvalidParam {
                         name: "cloth.spacing_m",
-                        reason: format!(
-                            "gives {nx} x {nz} particles, more than {MAX_PARTICLES}"
-                        ),
+                        reason: format!("gives {nx} x {nz} particles, more than {MAX_PARTICLES}"),
                     });
                 }
             }
@@ -276,16 +289,30 @@ impl SimParams {
         }
         in_range("solver.substeps", s.substeps, 1, 1000)?;
         in_range("solver.iterations", s.iterations, 1, 1000)?;
-        finite_non_negative("solver.stretch_compliance_m_per_n", s.stretch_compliance_m_per_n)?;
-        finite_non_negative("solver.shear_compliance_m_per_n", s.shear_compliance_m_per_n)?;
+        finite_non_negative(
+            "solver.stretch_compliance_m_per_n",
+            s.stretch_compliance_m_per_n,
+        )?;
+        finite_non_negative(
+            "solver.shear_compliance_m_per_n",
+            s.shear_compliance_m_per_n,
+        )?;
         finite_non_negative("solver.bend_compliance_m_per_n", s.bend_compliance_m_per_n)?;
-        finite_positive("solver.bend_reference_spacing_m", s.bend_reference_spacing_m)?;
+        finite_positive(
+            "solver.bend_reference_spacing_m",
+            s.bend_reference_spacing_m,
+        )?;
         finite_non_negative("solver.damping_per_s", s.damping_per_s)?;
         finite_non_negative("solver.floor_friction", s.floor_friction)?;
         finite_positive("solver.max_speed_mps", s.max_speed_mps)?;
-        finite_positive("solver.collision_distance_factor", s.collision_distance_factor)?;
+        finite_positive(
+            "solver.collision_distance_factor",
+            s.collision_distance_factor,
+        )?;
+        finite_non_negative("solver.collision_filter_factor", s.collision_filter_factor)?;
         finite_positive("solver.particle_radius_factor", s.particle_radius_factor)?;
         finite_non_negative("solver.collision_skin_factor", s.collision_skin_factor)?;
+        finite_non_negative("solver.tether_slack", s.tether_slack)?;
         in_range("solver.block_rows", s.block_rows, 2, u32::MAX)?;
         Ok(())
     }

@@ -85,19 +85,26 @@ mod tests {
     fn shrunk_box_clips_and_collapses() {
         let b = Aabb {
             min: Vec3A::new(-1.0, 0.0, -0.4),
-            max: Vec3A::new(1.0, 0.5, 0.04),
+            max: Vec3A::new(1.0, 0.5, -0.35),
         }
         .shrunk(0.05);
         assert_eq!(b.min.x, -0.95);
         assert_eq!(b.max.y, 0.45);
-        assert!((b.min.z - (-0.18)).abs() < 1e-6 && b.min.z == b.max.z);
-        assert_eq!(b.clip(Vec3A::new(2.0, -1.0, 0.0)), Vec3A::new(0.95, 0.05, b.min.z));
+        assert!((b.min.z - (-0.375)).abs() < 1e-6 && b.min.z == b.max.z);
+        assert_eq!(
+            b.clip(Vec3A::new(2.0, -1.0, 0.0)),
+            Vec3A::new(0.95, 0.05, b.min.z)
+        );
         assert_eq!(b.clip(Vec3A::new(f32::NAN, 0.2, f32::INFINITY)).x, -0.95);
     }
 
     #[test]
     fn nearest_free_particle_skips_taken_and_far() {
-        let pos = [Vec3A::ZERO, Vec3A::new(0.1, 0.0, 0.0), Vec3A::new(0.2, 0.0, 0.0)];
+        let pos = [
+            Vec3A::ZERO,
+            Vec3A::new(0.1, 0.0, 0.0),
+            Vec3A::new(0.2, 0.0, 0.0),
+        ];
         let c = Vec3A::new(0.04, 0.0, 0.0);
         assert_eq!(nearest_free_particle(&pos, c, 0.1, &[]), Some(0));
         assert_eq!(nearest_free_particle(&pos, c, 0.1, &[0]), Some(1));

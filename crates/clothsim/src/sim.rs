@@ -15,12 +15,12 @@
 use glam::Vec3A;
 use rayon::prelude::*;
 
+use crate::SimParams;
 use crate::collision::{self, CHUNK, SelfCollision};
 use crate::constraints::Constraints;
 use crate::grid::Grid;
-pub use crate::picker::{Aabb, Picker, PickerCommand};
 use crate::picker::nearest_free_particle;
-use crate::SimParams;
+pub use crate::picker::{Aabb, Picker, PickerCommand};
 
 /// Errors building a simulation from parameters.
 #[derive(Debug, thiserror::Error)]
@@ -52,6 +52,68 @@ pub struct Sim {
     self_collision: SelfCollision,
     pickers: Vec<Picker>,
     frames: u64,
+    clock: StageClock,
+}
+
+/// Stages of a substep, for profiling.
+#[derive(Clone, Copy, Debug)]
+enum Stage {
+    Integrate,
+    Constraints,
+    Tethers,
+    NeighbourLists,
+    SelfCollision,
+    Contacts,
+}
+
+/// Wall-clock seconds spent in each stage of the substeps since profiling was turned on
+/// (see [`Sim::set_profiling`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// Gravity, damping and prediction.
+    pub integrate_s: f64,
+    /// Stretch, shear and bending constraints.
+    pub constraints_s: f64,
+    /// Long-range attachments to held particles.
+    pub tethers_s: f64,
+    /// Checking and rebuilding the self-collision neighbour lists.
+    pub neighbour_lists_s: f64,
+    /// The self-collision pass.
+    pub self_collision_s: f64,
+    /// Floor, spheres and velocity update.
+    pub contacts_s: f64,
+}
+
+/// Accumulates [`StageTimes`] when enabled.
+#[derive(Clone, Debug, Default)]
+struct StageClock {
+    enabled: bool,
+    last: Option<std::time::Instant>,
+    times: StageTimes,
+}
+
+impl StageClock {
+    fn start(&mut self) {
+        if self.enabled {
+            self.last = Some(std::time::Instant::now());
+        }
+    }
+
+    fn lap(&mut self, stage: Stage) {
+        let Some(last) = self.last else { return };
+        let now = std::time::Instant::now();
+        let dt = (now - last).as_secs_f64();
+        self.last = Some(now);
+        let t = &mut self.times;
+        *match stage {
+            Stage::Integrate => &mut t.integrate_s,
+            Stage::Constraints => &mut t.constraints_s,
+            Stage::Tethers => &mut t.tethers_s,
+            Stage::NeighbourLists => &mut t.neighbour_lists_s,
+            Stage::SelfCollision => &mut t.self_collision_s,
+            Stage::Contacts => &mut t.contacts_s,
+        } += dt;
+    }
 }
 
 impl Sim {
@@ -82,9 +144,11 @@ impl Sim {
                 n,
                 collision_distance_m,
                 s.collision_skin_factor * collision_distance_m,
+                s.collision_filter_factor * grid.min_spacing_m(),
             ),
             pickers: Vec::new(),
             frames: 0,
+            clock: StageClock::default(),
         })
     }
 
@@ -124,22 +188,36 @@ impl Sim {
         let h = s.frame_dt_s / substeps as f32;
         let alpha_tilde = self.alpha_tilde(h);
         let starts: Vec<Vec3A> = self.pickers.iter().map(|p| p.pos).collect();
+        self.clock.start();
         for step in 0..substeps {
             let fraction = (step + 1) as f32 / substeps as f32;
-            let centres: Vec<Vec3A> = starts.iter().zip(&moves).map(|(&p, &m)| p + m * fraction).collect();
+            let centres: Vec<Vec3A> = starts
+                .iter()
+                .zip(&moves)
+                .map(|(&p, &m)| p + m * fraction)
+                .collect();
             self.integrate(h, &moves, substeps as f32);
+            self.clock.lap(Stage::Integrate);
             for _ in 0..self.params.solver.iterations {
-                self.constraints.solve(&mut self.pos, &self.inv_mass, alpha_tilde);
+                self.constraints
+                    .solve(&mut self.pos, &self.inv_mass, alpha_tilde);
             }
+            self.clock.lap(Stage::Constraints);
+            self.solve_tethers();
+            self.clock.lap(Stage::Tethers);
             if self.params.solver.self_collision {
                 self.self_collision.refresh(&self.pos, &self.grid);
+                self.clock.lap(Stage::NeighbourLists);
                 self.self_collision.solve(&self.pos, &self.inv_mass);
+                self.clock.lap(Stage::SelfCollision);
             }
             self.contacts_and_velocities(h, &centres);
+            self.clock.lap(Stage::Contacts);
         }
         for (picker, (start, m)) in self.pickers.iter_mut().zip(starts.iter().zip(&moves)) {
             picker.pos = *start + *m;
         }
+        self.clock.last = None;
         self.frames += 1;
     }
 
@@ -157,7 +235,8 @@ impl Sim {
                 }
                 (true, None) => {
                     let taken: Vec<usize> = self.pickers.iter().filter_map(|p| p.held).collect();
-                    let grabbed = nearest_free_particle(&self.pos, self.pickers[k].pos, reach, &taken);
+                    let grabbed =
+                        nearest_free_particle(&self.pos, self.pickers[k].pos, reach, &taken);
                     if let Some(i) = grabbed {
                         self.inv_mass[i] = 0.0;
                         self.vel[i] = Vec3A::ZERO;
@@ -167,7 +246,11 @@ impl Sim {
                 _ => {}
             }
             let picker = &self.pickers[k];
-            let delta = Vec3A::select(command.delta_m.is_finite_mask(), command.delta_m, Vec3A::ZERO);
+            let delta = Vec3A::select(
+                command.delta_m.is_finite_mask(),
+                command.delta_m,
+                Vec3A::ZERO,
+            );
             moves.push(picker.bounds.clip(picker.pos + delta) - picker.pos);
         }
         moves
@@ -215,6 +298,41 @@ impl Sim {
         }
     }
 
+    /// Long-range attachments (tethers): a particle can be no farther from a held particle
+    /// than their rest distance × (1 + `tether_slack`), since the geodesic distance on an
+    /// inextensible cloth bounds the straight one. Held particles have infinite mass, so
+    /// each particle is projected on its own (no pairs), which makes the hanging cloth
+    /// converge far faster than the grid constraints alone.
+    fn solve_tethers(&mut self) {
+        let s = &self.params.solver;
+        if !s.tethers {
+            return;
+        }
+        let scale = 1.0 + s.tether_slack;
+        let grid = self.grid;
+        for picker in &self.pickers {
+            let Some(a) = picker.held else { continue };
+            let anchor = self.pos[a];
+            let (ra, ca) = ((a / grid.nx) as f32, (a % grid.nx) as f32);
+            self.pos
+                .par_chunks_mut(grid.nx)
+                .zip(self.inv_mass.par_chunks(grid.nx))
+                .enumerate()
+                .for_each(|(row, (pos, w))| {
+                    let dz = (row as f32 - ra) * grid.spacing_m[1];
+                    for (col, (p, &w)) in pos.iter_mut().zip(w).enumerate() {
+                        let dx = (col as f32 - ca) * grid.spacing_m[0];
+                        let limit = (dx * dx + dz * dz).sqrt() * scale;
+                        let d = *p - anchor;
+                        let d2 = d.length_squared();
+                        if w > 0.0 && d2 > limit * limit {
+                            *p = anchor + d * (limit / d2.sqrt());
+                        }
+                    }
+                });
+        }
+    }
+
     /// Applies the self-collision corrections, the floor (with friction) and the picker
     /// spheres, then derives velocities from the substep's motion.
     fn contacts_and_velocities(&mut self, h: f32, centres: &[Vec3A]) {
@@ -229,7 +347,11 @@ impl Sim {
             .zip(centres)
             .map(|(p, &c)| (c, p.held.unwrap_or(usize::MAX)))
             .collect();
-        let delta: &[Vec3A] = if s.self_collision { &self.self_collision.delta } else { &[] };
+        let delta: &[Vec3A] = if s.self_collision {
+            &self.self_collision.delta
+        } else {
+            &[]
+        };
         let inv_h = 1.0 / h;
         self.pos
             .par_chunks_mut(CHUNK)
@@ -343,6 +465,18 @@ impl Sim {
     pub fn closest_colliding_pair_m(&self) -> f32 {
         collision::closest_colliding_pair_m(&self.pos, &self.grid, self.collision_distance_m())
     }
+    /// Turns per-stage timing on or off (off by default; it only reads the clock a few
+    /// times per substep and never changes the results). Turning it on resets the times.
+    pub fn set_profiling(&mut self, enabled: bool) {
+        self.clock = StageClock {
+            enabled,
+            ..StageClock::default()
+        };
+    }
+    /// Time spent per stage since profiling was turned on.
+    pub fn stage_times(&self) -> StageTimes {
+        self.clock.times
+    }
     /// Frames stepped so far.
     pub fn frames(&self) -> u64 {
         self.frames
@@ -350,7 +484,10 @@ impl Sim {
     /// Self-collision neighbour-list rebuilds so far and the current number of candidate
     /// pairs (each pair counted twice), for benchmarks.
     pub fn self_collision_stats(&self) -> (u64, usize) {
-        (self.self_collision.rebuilds, self.self_collision.candidate_count())
+        (
+            self.self_collision.rebuilds,
+            self.self_collision.candidate_count(),
+        )
     }
     /// A 64-bit hash of the positions' bytes (FNV-1a), for determinism checks: x, y, z of
     /// each particle as little-endian f32, in index order.
