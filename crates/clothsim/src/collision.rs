@@ -221,7 +221,7 @@ impl SelfCollision {
 
     /// Computes `delta`: for each particle, the mean push over its contacts closer than the
     /// collision distance, each push split by inverse mass.
-    pub fn solve(&mut self, pos: &[Vec3A], inv_mass: &[f32]) {
+    pub fn solve(&mut self, pos: &[Vec3A], inv_mass: &[f32], relaxation: f32) {
         let d_min = self.distance_m;
         let (start, candidates) = (&self.start, &self.candidates);
         self.delta
@@ -250,27 +250,37 @@ impl SelfCollision {
                         n += 1;
                     }
                     if n > 0 {
-                        *delta = sum / n as f32;
+                        *delta = sum * (relaxation / n as f32);
                     }
                 }
             });
     }
 }
 
-/// The smallest distance between two particles that may collide (rest distance at least
-/// `distance_m`), looking only at pairs closer than `distance_m`; `distance_m` if none are.
-pub(crate) fn closest_colliding_pair_m(pos: &[Vec3A], grid: &Grid, distance_m: f32) -> f32 {
-    let hash = SpatialHash::new(pos, distance_m);
-    let min_rest_sq = distance_m * distance_m;
-    let mut best_sq = distance_m * distance_m;
+/// The closest pair of particles whose rest distance is at least `min_rest_m`, among
+/// pairs closer than `search_m`: (i, j, distance) with i < j, or `None`.
+pub(crate) fn closest_pair(
+    pos: &[Vec3A],
+    grid: &Grid,
+    min_rest_m: f32,
+    search_m: f32,
+) -> Option<(usize, usize, f32)> {
+    let hash = SpatialHash::new(pos, search_m);
+    let min_rest_sq = min_rest_m * min_rest_m;
+    let mut best: Option<(usize, usize, f32)> = None;
     for (i, &p) in pos.iter().enumerate() {
         hash.for_each_near(p, |j| {
-            if j > i && grid.rest_distance_sq(i, j) >= min_rest_sq {
-                best_sq = best_sq.min(p.distance_squared(pos[j]));
+            let d2 = p.distance_squared(pos[j]);
+            if j > i
+                && d2 < search_m * search_m
+                && grid.rest_distance_sq(i, j) >= min_rest_sq
+                && best.is_none_or(|b| d2 < b.2)
+            {
+                best = Some((i, j, d2));
             }
         });
     }
-    best_sq.sqrt()
+    best.map(|(i, j, d2)| (i, j, d2.sqrt()))
 }
 
 /// Grid steps (Chebyshev distance) up to which candidate pairs come from fixed offsets
@@ -474,7 +484,7 @@ mod tests {
         sc.refresh(&pos, &grid);
         // The layers overlap within the collision distance, so the pass pushes them apart.
         let w = vec![1.0; pos.len()];
-        sc.solve(&pos, &w);
+        sc.solve(&pos, &w, 1.0);
         let top = grid.index(8, 2);
         assert!(sc.delta[top].y > 0.0);
         assert!(sc.delta[grid.index(3, 2)].y < 0.0);

@@ -9,8 +9,9 @@
 //!    particle radius + half the grasp margin: within reach, but not pushing it), pick off;
 //! 3. grasp: one frame with the pick flag on;
 //! 4. lift: straight up to `lift_height_m`;
-//! 5. carry: horizontally to above the B corner;
-//! 6. lower: until the held particle is one collision distance above the B corner;
+//! 5. carry: horizontally to above the B corner, stopping `carry_inset_m` short of it;
+//! 6. lower: until the held particle is `release_drop_m` above its final place, one
+//!    collision distance above the (inset) B corner;
 //! 7. release: one frame with the pick flag off;
 //! 8. retreat: straight up to `hover_height_m`, then wait `settle_frames`.
 //!
@@ -83,6 +84,15 @@ pub struct FoldParams {
     pub hover_height_m: f32,
     /// Height of the picker centres while carrying, metres. Default 0.15.
     pub lift_height_m: f32,
+    /// Height above its final layer position (one collision distance over the B corner)
+    /// at which the held particle is let go, metres. Dropping from a little above keeps
+    /// the picker sphere from pressing the cloth near the corner into the layer below.
+    /// Default 0.02.
+    pub release_drop_m: f32,
+    /// How far short of the B corner (towards the A corner) each held corner is carried,
+    /// metres: the crease of the fold uses up some cloth, and carrying the corner all the
+    /// way would drag the lower half along the floor. Default 0.03.
+    pub carry_inset_m: f32,
     /// Frames to wait after the retreat. Default 60.
     pub settle_frames: u32,
 }
@@ -93,6 +103,8 @@ impl Default for FoldParams {
             max_step_m: 0.01,
             hover_height_m: 0.1,
             lift_height_m: 0.15,
+            release_drop_m: 0.02,
+            carry_inset_m: 0.03,
             settle_frames: 60,
         }
     }
@@ -122,13 +134,14 @@ impl FoldScript {
         let [nx, nz] = sim.grid();
         let p = sim.initial_positions();
         let a = [p[0], p[(nz - 1) * nx]];
-        let b = [p[nx - 1], p[nz * nx - 1]];
+        let inset = |b: Vec3A, a: Vec3A| b + (a - b).normalize_or_zero() * params.carry_inset_m;
+        let b = [inset(p[nx - 1], a[0]), inset(p[nz * nx - 1], a[1])];
         let clearance = sim.params().picker.radius_m
             + sim.particle_radius_m()
             + 0.5 * sim.params().picker.grasp_margin_m;
         let above = |c: [Vec3A; 2], y: f32| c.iter().map(|c| Vec3A::new(c.x, y, c.z)).collect();
         let at = |c: [Vec3A; 2], dy: f32| c.iter().map(|c| *c + Vec3A::new(0.0, dy, 0.0)).collect();
-        let layer = sim.collision_distance_m();
+        let layer = sim.collision_distance_m() + params.release_drop_m;
         let w = |targets, pick, wait_frames| Waypoint {
             targets,
             pick,

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::SimError;
 
 /// Everything the simulator needs to build and step a cloth scene.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimParams {
     /// The cloth: size, resolution, mass and stiffness.
@@ -60,9 +60,10 @@ pub struct SolverParams {
     pub frame_dt_s: f32,
     /// Gravity along y, m/s². Default −9.8.
     pub gravity_mps2: f32,
-    /// Substeps per frame. Default 10: XPBD converges far better with many small steps and
-    /// one iteration each than with few steps and many iterations; 10 keeps a 0.5 kg cloth
-    /// hanging from two corners within a few per cent of strain at both 49 × 30 and 96 × 58.
+    /// Substeps per frame. Default 8: XPBD converges far better with many small steps and
+    /// one iteration each than with few steps and many iterations; with the tethers 8
+    /// keeps a 0.5 kg cloth hanging from two corners within a few per cent of strain and a
+    /// scripted fold's layers above 80% of the collision distance at 49 × 30 and 96 × 58.
     pub substeps: u32,
     /// Constraint sweeps per substep. Default 1 (the "small steps" form of XPBD).
     pub iterations: u32,
@@ -98,13 +99,17 @@ pub struct SolverParams {
     /// axes): non-neighbouring particles are kept at least this far apart, and pairs closer
     /// than it in the rest shape never collide. Default 1.8 (FleX).
     pub collision_distance_factor: f32,
-    /// Pairs closer than this many spacings in the rest shape never collide (the filter
-    /// distance is the larger of this and the collision distance). FleX filters pairs closer
-    /// than the collision distance; the default 2.9 also filters the pairs up to two grid
-    /// steps apart (rest distance ≤ 2√2 spacings), which the bending constraints already
-    /// keep apart and which would otherwise be the bulk of the self-collision work on a
-    /// flat cloth. Default 2.9.
+    /// Pairs closer than this many spacings in the rest shape never collide; the filter
+    /// distance is the larger of this and the collision distance, so the default 0 gives
+    /// FleX's rule (pairs closer than the collision distance at rest are filtered). 2.9
+    /// also filters pairs up to two grid steps apart, which the bending constraints keep
+    /// apart anyway: about 2× less self-collision work on a flat cloth, but the corner
+    /// under a picker may then crumple to half the collision distance. Default 0.
     pub collision_filter_factor: f32,
+    /// Over-relaxation of the self-collision pass: each particle moves by this factor times
+    /// the mean push of its contacts (Jacobi averaging under-corrects a particle pressed
+    /// by several others). Default 1.5.
+    pub collision_relaxation: f32,
     /// Particle radius (floor and picker contact, grasp reach) as a fraction of the
     /// collision distance. Default 0.5, so a layer on the floor and a layer on another layer
     /// rest at the same thickness: a flat cloth lies at y = radius, a folded layer at
@@ -129,16 +134,6 @@ pub struct SolverParams {
     /// count, so results are bit-identical for any number of threads. At least 2.
     /// Default 4.
     pub block_rows: u32,
-}
-
-impl Default for SimParams {
-    fn default() -> Self {
-        Self {
-            cloth: ClothParams::default(),
-            picker: PickerParams::default(),
-            solver: SolverParams::default(),
-        }
-    }
 }
 
 impl Default for ClothParams {
@@ -180,7 +175,7 @@ impl Default for SolverParams {
         Self {
             frame_dt_s: 0.01,
             gravity_mps2: -9.8,
-            substeps: 10,
+            substeps: 8,
             iterations: 1,
             stretch_compliance_m_per_n: 1e-6,
             shear_compliance_m_per_n: 1e-5,
@@ -190,7 +185,8 @@ impl Default for SolverParams {
             floor_friction: 0.75,
             max_speed_mps: 5.0,
             collision_distance_factor: 1.8,
-            collision_filter_factor: 2.9,
+            collision_filter_factor: 0.0,
+            collision_relaxation: 1.5,
             particle_radius_factor: 0.5,
             self_collision: true,
             collision_skin_factor: 0.5,
@@ -310,6 +306,7 @@ impl SimParams {
             s.collision_distance_factor,
         )?;
         finite_non_negative("solver.collision_filter_factor", s.collision_filter_factor)?;
+        finite_positive("solver.collision_relaxation", s.collision_relaxation)?;
         finite_positive("solver.particle_radius_factor", s.particle_radius_factor)?;
         finite_non_negative("solver.collision_skin_factor", s.collision_skin_factor)?;
         finite_non_negative("solver.tether_slack", s.tether_slack)?;

@@ -208,7 +208,11 @@ impl Sim {
             if self.params.solver.self_collision {
                 self.self_collision.refresh(&self.pos, &self.grid);
                 self.clock.lap(Stage::NeighbourLists);
-                self.self_collision.solve(&self.pos, &self.inv_mass);
+                self.self_collision.solve(
+                    &self.pos,
+                    &self.inv_mass,
+                    self.params.solver.collision_relaxation,
+                );
                 self.clock.lap(Stage::SelfCollision);
             }
             self.contacts_and_velocities(h, &centres);
@@ -459,11 +463,19 @@ impl Sim {
         }
         ((sum / n as f64) as f32, max)
     }
-    /// The smallest distance between two particles that self-collision keeps apart (rest
-    /// distance at least the collision distance), metres; pairs farther apart than the
-    /// collision distance are not looked at, so the result is at most that distance.
+    /// The closest pair of particles whose rest distance is at least the collision
+    /// distance (the pairs FleX would collide), among pairs closer than the collision
+    /// distance: (i, j, distance in metres) with i < j, or `None` if no such pair is closer
+    /// than the collision distance. A diagnostic (spatial hash, O(n)), not used by the step.
+    pub fn closest_colliding_pair(&self) -> Option<(usize, usize, f32)> {
+        let d = self.collision_distance_m();
+        collision::closest_pair(&self.pos, &self.grid, d, d)
+    }
+    /// Distance of [`Sim::closest_colliding_pair`], or the collision distance if there is
+    /// none, metres.
     pub fn closest_colliding_pair_m(&self) -> f32 {
-        collision::closest_colliding_pair_m(&self.pos, &self.grid, self.collision_distance_m())
+        self.closest_colliding_pair()
+            .map_or(self.collision_distance_m(), |(_, _, d)| d)
     }
     /// Turns per-stage timing on or off (off by default; it only reads the clock a few
     /// times per substep and never changes the results). Turning it on resets the times.
@@ -504,3 +516,6 @@ impl Sim {
         h
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,380 @@
+//! Scene-level tests of the simulator: rest, hanging, folding, robustness, picking,
+//! determinism and parameter validation.
+
+use glam::Vec3A;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::*;
+use crate::fold::{FoldParams, FoldScript, PickerLayout};
+use crate::{ClothParams, SolverParams};
+
+fn params(nx: usize, nz: usize) -> SimParams {
+    SimParams {
+        cloth: ClothParams {
+            grid: Some([nx, nz]),
+            ..ClothParams::default()
+        },
+        ..SimParams::default()
+    }
+}
+
+fn hold(sim: &Sim, target_y: f32) -> Vec<PickerCommand> {
+    sim.pickers()
+        .iter()
+        .map(|p| PickerCommand {
+            delta_m: Vec3A::new(0.0, (target_y - p.pos.y).clamp(-0.01, 0.01), 0.0),
+            pick: true,
+        })
+        .collect()
+}
+
+#[test]
+fn cloth_at_rest_stays_at_rest() {
+    let mut sim = Sim::new(&params(20, 12)).unwrap();
+    for _ in 0..200 {
+        sim.step_frame(&[]);
+    }
+    let moved = sim
+        .positions()
+        .iter()
+        .zip(sim.initial_positions())
+        .map(|(p, q)| p.distance(*q))
+        .fold(0.0f32, f32::max);
+    assert!(moved < 1e-5, "moved {moved} m");
+    let r = sim.particle_radius_m();
+    assert!(sim.positions().iter().all(|p| p.y >= r - 1e-6));
+}
+
+/// Two pickers grab the corners of the row-0 edge and lift the cloth clear of the floor.
+fn hanging_strain(nx: usize, nz: usize) -> (f32, Sim) {
+    let mut sim = Sim::new(&params(nx, nz)).unwrap();
+    let p = sim.initial_positions().to_vec();
+    let bounds = Aabb {
+        min: Vec3A::new(-1.0, 0.0, -1.0),
+        max: Vec3A::new(1.0, 0.7, 1.0),
+    };
+    let above = sim.params().picker.radius_m + sim.particle_radius_m() + 0.002;
+    for corner in [p[0], p[nx - 1]] {
+        sim.add_picker(corner + Vec3A::new(0.0, above, 0.0), bounds);
+    }
+    for _ in 0..400 {
+        let c = hold(&sim, 0.6);
+        sim.step_frame(&c);
+    }
+    assert!(sim.pickers().iter().all(|p| p.held.is_some()));
+    let top = sim.positions()[0].y;
+    let lowest = sim.positions().iter().map(|p| p.y).fold(f32::MAX, f32::min);
+    assert!(
+        lowest > 0.05 && top - lowest > 0.3,
+        "not hanging: {lowest}..{top}"
+    );
+    (sim.stretch_strain().1, sim)
+}
+
+#[test]
+fn cloth_held_by_two_corners_stretches_little() {
+    let (strain, _) = hanging_strain(49, 30);
+    assert!(strain <= 0.05, "max edge strain {strain}");
+}
+
+#[test]
+fn scripted_fold_keeps_layers_apart_and_folds_a_over_b() {
+    let mut sim = Sim::new(&SimParams::default()).unwrap();
+    PickerLayout::default().add_pickers(&mut sim);
+    let mut script = FoldScript::new(&sim, &FoldParams::default());
+    let cd = sim.collision_distance_m();
+    let mut frames = 0;
+    while let Some(c) = script.next_commands(&sim) {
+        sim.step_frame(&c);
+        frames += 1;
+        let closest = sim.closest_colliding_pair_m();
+        assert!(
+            closest >= 0.8 * cd,
+            "frame {frames}: pair at {closest} < 0.8 × {cd}"
+        );
+        assert!(frames < 1000, "script did not finish");
+    }
+    let [nx, nz] = sim.grid();
+    let pos = sim.positions();
+    let init = sim.initial_positions();
+    let half = |i: usize| i % nx < nx / 2;
+    // Wherever an A particle and a B particle are within a spacing of each other
+    // horizontally, the A particle is the upper one.
+    let s = sim.spacing_m()[0];
+    let (mut a_count, mut stacked, mut pairs, mut a_on_top) = (0, 0, 0, 0);
+    for a in (0..pos.len()).filter(|&i| half(i)) {
+        a_count += 1;
+        let mut over_b = false;
+        for b in (0..pos.len()).filter(|&i| i % nx >= nx - nx / 2) {
+            let d = pos[a] - pos[b];
+            if d.x * d.x + d.z * d.z < s * s {
+                over_b = true;
+                pairs += 1;
+                a_on_top += usize::from(d.y > 0.0);
+            }
+        }
+        stacked += usize::from(over_b);
+    }
+    assert!(
+        2 * stacked > a_count,
+        "only {stacked} of {a_count} A particles over B"
+    );
+    assert!(
+        a_on_top as f32 >= 0.99 * pairs as f32,
+        "A on top in {a_on_top} of {pairs}"
+    );
+    // The A half lies over its mirror image: the mean distance between mirrored particles
+    // is under 30% of the flat cloth's (a perfect fold would make it ~ one layer).
+    let (mut gap, mut gap0) = (0.0, 0.0);
+    for row in 0..nz {
+        for col in 0..nx / 2 {
+            let (a, b) = (row * nx + col, row * nx + nx - 1 - col);
+            gap += pos[a].distance(pos[b]);
+            gap0 += init[a].distance(init[b]);
+        }
+    }
+    assert!(
+        gap / gap0 < 0.3,
+        "mean A-B distance {} of the flat cloth's",
+        gap / gap0
+    );
+    assert!(sim.pickers().iter().all(|p| p.held.is_none()));
+}
+
+#[test]
+fn random_commands_never_break_the_cloth() {
+    let mut sim = Sim::new(&params(12, 8)).unwrap();
+    PickerLayout::default().add_pickers(&mut sim);
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut pick = [false; 2];
+    // A particle is at most (1 + tether slack) × its rest distance from a held particle,
+    // which is within grasp reach of its picker; a free cloth stops by friction.
+    let size = sim.params().cloth.size_m;
+    let reach = 1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m();
+    for frame in 0..3000 {
+        if frame % 8 == 0 {
+            pick = [rng.random_bool(0.5), rng.random_bool(0.5)];
+        }
+        let c: Vec<PickerCommand> = pick
+            .iter()
+            .map(|&pick| PickerCommand {
+                delta_m: Vec3A::new(
+                    rng.random_range(-0.01..=0.01),
+                    rng.random_range(-0.01..=0.01),
+                    rng.random_range(-0.01..=0.01),
+                ),
+                pick,
+            })
+            .collect();
+        sim.step_frame(&c);
+        let b = sim.pickers()[0].bounds;
+        for p in sim.positions() {
+            assert!(p.is_finite(), "frame {frame}");
+            assert!(p.y >= 0.0, "frame {frame}: below the floor {p}");
+            assert!(p.y <= b.max.y + reach, "frame {frame}: too high {p}");
+            assert!(
+                p.x >= b.min.x - reach && p.x <= b.max.x + reach,
+                "frame {frame}: {p}"
+            );
+            assert!(
+                p.z >= b.min.z - reach && p.z <= b.max.z + reach,
+                "frame {frame}: {p}"
+            );
+        }
+    }
+    assert!(
+        sim.velocities()
+            .iter()
+            .all(|v| v.length() <= sim.params().solver.max_speed_mps + 1e-3)
+    );
+}
+
+#[test]
+fn picking_grabs_the_nearest_free_particle_in_reach() {
+    let mut sim = Sim::new(&params(10, 6)).unwrap();
+    let p = sim.initial_positions().to_vec();
+    let bounds = Aabb {
+        min: Vec3A::splat(-1.0),
+        max: Vec3A::splat(1.0),
+    };
+    let reach = sim.grasp_reach_m();
+    // Picker 0 just within reach of particle 11, nearer to it than to any other.
+    let dir = Vec3A::new(0.0, 1.0, 0.0);
+    sim.add_picker(p[11] + dir * (reach * 0.99), bounds);
+    // Picker 1 out of reach of everything.
+    sim.add_picker(Vec3A::new(0.0, 0.5, 0.0), bounds);
+    let grab = [PickerCommand {
+        delta_m: Vec3A::ZERO,
+        pick: true,
+    }; 2];
+    sim.step_frame(&grab);
+    assert_eq!(sim.pickers()[0].held, Some(11));
+    assert_eq!(sim.pickers()[1].held, None);
+    assert_eq!(sim.inv_mass()[11], 0.0);
+    // Picker 1 moves next to particle 11 (held by picker 0): it gets the nearest other one.
+    let target = p[11] + dir * (reach * 0.5);
+    let mut c = grab;
+    c[1] = PickerCommand {
+        delta_m: target - sim.pickers()[1].pos,
+        pick: false,
+    };
+    // The move is larger than one action, but the sim clips only to bounds.
+    sim.step_frame(&c);
+    sim.step_frame(&grab);
+    let held1 = sim.pickers()[1].held.expect("picker 1 grabbed nothing");
+    assert_ne!(held1, 11);
+    let centre = sim.pickers()[1].pos;
+    let d = |i: usize| sim.positions()[i].distance(centre);
+    for i in (0..p.len()).filter(|&i| i != 11 && i != held1) {
+        assert!(d(held1) <= d(i), "particle {i} is nearer than {held1}");
+    }
+    // Releasing restores the inverse mass.
+    let release = [PickerCommand::default(); 2];
+    sim.step_frame(&release);
+    assert!(sim.pickers().iter().all(|p| p.held.is_none()));
+    let free = sim.inv_mass()[0];
+    assert!(free > 0.0);
+    assert_eq!(sim.inv_mass()[11], free);
+    assert_eq!(sim.inv_mass()[held1], free);
+}
+
+#[test]
+fn held_particle_follows_the_picker_displacement() {
+    let mut sim = Sim::new(&params(10, 6)).unwrap();
+    let p = sim.initial_positions().to_vec();
+    let bounds = Aabb {
+        min: Vec3A::splat(-1.0),
+        max: Vec3A::splat(1.0),
+    };
+    sim.add_picker(
+        p[0] + Vec3A::new(0.0, sim.grasp_reach_m() * 0.9, 0.0),
+        bounds,
+    );
+    let c = [PickerCommand {
+        delta_m: Vec3A::new(0.004, 0.01, -0.003),
+        pick: true,
+    }];
+    sim.step_frame(&c);
+    let offset = sim.positions()[0] - sim.pickers()[0].pos;
+    for _ in 0..20 {
+        sim.step_frame(&c);
+    }
+    let now = sim.positions()[0] - sim.pickers()[0].pos;
+    assert!(
+        now.distance(offset) < 1e-5,
+        "held particle drifted: {offset} -> {now}"
+    );
+}
+
+fn fold_hash(nx: usize, nz: usize, frames: usize) -> u64 {
+    let mut sim = Sim::new(&params(nx, nz)).unwrap();
+    PickerLayout::default().add_pickers(&mut sim);
+    let mut script = FoldScript::new(&sim, &FoldParams::default());
+    for _ in 0..frames {
+        let Some(c) = script.next_commands(&sim) else {
+            break;
+        };
+        sim.step_frame(&c);
+    }
+    sim.state_hash()
+}
+
+#[test]
+fn same_commands_give_the_same_state_whatever_the_threads() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| fold_hash(40, 25, 110))
+    };
+    let one = run(1);
+    assert_eq!(one, run(1));
+    assert_eq!(one, run(2));
+    assert_eq!(one, run(3));
+    assert_ne!(
+        one,
+        Sim::new(&params(40, 25)).unwrap().state_hash(),
+        "nothing moved"
+    );
+}
+
+#[test]
+fn state_hash_is_fnv1a_of_the_xyz_bytes() {
+    let sim = Sim::new(&params(3, 2)).unwrap();
+    let mut bytes = Vec::new();
+    for p in sim.positions() {
+        for v in [p.x, p.y, p.z] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    let mut h: u64 = 0xcbf29ce484222325;
+    for b in bytes {
+        h = (h ^ u64::from(b)).wrapping_mul(0x100000001b3);
+    }
+    assert_eq!(sim.state_hash(), h);
+}
+
+#[test]
+fn bad_params_are_errors_naming_the_key() {
+    type Edit = fn(&mut SimParams);
+    let cases: Vec<(&str, Edit)> = vec![
+        ("cloth.mass_kg", |p| p.cloth.mass_kg = 0.0),
+        ("cloth.mass_kg", |p| p.cloth.mass_kg = f32::NAN),
+        ("cloth.size_m", |p| p.cloth.size_m = [-1.0, 0.3]),
+        ("cloth.size_m", |p| p.cloth.size_m = [0.6, f32::INFINITY]),
+        ("cloth.spacing_m", |p| p.cloth.spacing_m = 0.0),
+        ("cloth.spacing_m", |p| p.cloth.spacing_m = 1e-9),
+        ("cloth.grid", |p| p.cloth.grid = Some([1, 5])),
+        ("cloth.grid", |p| p.cloth.grid = Some([usize::MAX, 5])),
+        ("cloth.rotation_rad", |p| p.cloth.rotation_rad = f32::NAN),
+        ("picker.radius_m", |p| p.picker.radius_m = -0.05),
+        ("picker.grasp_margin_m", |p| {
+            p.picker.grasp_margin_m = f32::NAN
+        }),
+        ("solver.frame_dt_s", |p| p.solver.frame_dt_s = 0.0),
+        ("solver.gravity_mps2", |p| p.solver.gravity_mps2 = f32::NAN),
+        ("solver.substeps", |p| p.solver.substeps = 0),
+        ("solver.iterations", |p| p.solver.iterations = 0),
+        ("solver.stretch_compliance_m_per_n", |p| {
+            p.solver.stretch_compliance_m_per_n = -1.0
+        }),
+        ("solver.max_speed_mps", |p| p.solver.max_speed_mps = 0.0),
+        ("solver.collision_distance_factor", |p| {
+            p.solver.collision_distance_factor = f32::NAN
+        }),
+        ("solver.block_rows", |p| p.solver.block_rows = 1),
+    ];
+    for (key, edit) in cases {
+        let mut p = SimParams::default();
+        edit(&mut p);
+        match Sim::new(&p) {
+            Err(SimError::InvalidParam { name, .. }) => assert_eq!(name, key),
+            Ok(_) => panic!("{key}: accepted {p:?}"),
+        }
+    }
+    assert!(Sim::new(&SimParams::default()).is_ok());
+    assert_eq!(SolverParams::default().frame_dt_s, 0.01);
+}
+
+#[test]
+fn bad_commands_and_bounds_do_not_panic() {
+    let mut sim = Sim::new(&params(6, 4)).unwrap();
+    sim.add_picker(
+        Vec3A::new(f32::NAN, 0.1, 0.0),
+        Aabb {
+            min: Vec3A::new(1.0, f32::NAN, -1.0),
+            max: Vec3A::new(-1.0, 0.5, 1.0),
+        },
+    );
+    let c = [PickerCommand {
+        delta_m: Vec3A::new(f32::INFINITY, f32::NAN, 1e30),
+        pick: true,
+    }];
+    for _ in 0..5 {
+        sim.step_frame(&c);
+    }
+    assert!(sim.positions().iter().all(|p| p.is_finite()));
+    assert!(sim.pickers()[0].pos.is_finite());
+}
