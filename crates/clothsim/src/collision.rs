@@ -1,0 +1,492 @@
+//! Contacts: the floor (with friction), the picker spheres and self-collision.
+//!
+//! Self-collision keeps non-neighbouring particles at least the collision distance apart.
+//! Candidate pairs come from a spatial hash (Müller's dense hash with a counting sort) and
+//! are kept as Verlet neighbour lists: every pair within collision distance + skin, rebuilt
+//! only once some particle has moved more than half the skin since the last build. Pairs
+//! closer than the collision distance in the rest shape are never candidates. The contacts
+//! are solved as a Jacobi pass (each particle averages the pushes of its contacts, reading
+//! the positions from before the pass), so the result is independent of the thread count.
+
+use glam::Vec3A;
+use rayon::prelude::*;
+
+use crate::grid::Grid;
+
+/// Particles per parallel work item; the result does not depend on it.
+pub(crate) const CHUNK: usize = 512;
+
+/// Pushes a particle above the floor plane y = `radius_m` and applies Coulomb friction to
+/// its horizontal motion this substep (`prev` → `p`): motion shorter than
+/// `friction` × penetration is cancelled, longer motion is shortened by that much.
+#[inline]
+pub(crate) fn floor_contact(p: &mut Vec3A, prev: Vec3A, radius_m: f32, friction: f32) {
+    let penetration = radius_m - p.y;
+    if penetration <= 0.0 {
+        return;
+    }
+    p.y = radius_m;
+    let slide = Vec3A::new(p.x - prev.x, 0.0, p.z - prev.z);
+    let slide_len = slide.length();
+    let limit = friction * penetration;
+    if slide_len <= limit {
+        *p -= slide;
+    } else {
+        *p -= slide * (limit / slide_len);
+    }
+}
+
+/// Pushes a particle out of a solid sphere (centre, `reach_m` = sphere + particle radius).
+#[inline]
+pub(crate) fn sphere_contact(p: &mut Vec3A, centre: Vec3A, reach_m: f32) {
+    let d = *p - centre;
+    let d2 = d.length_squared();
+    if d2 >= reach_m * reach_m {
+        return;
+    }
+    let len = d2.sqrt();
+    *p = if len > 1e-9 {
+        centre + d * (reach_m / len)
+    } else {
+        centre + Vec3A::new(0.0, reach_m, 0.0)
+    };
+}
+
+/// Self-collision state: neighbour lists and the positions they were built from.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct SelfCollision {
+    /// Minimum distance of non-neighbouring particles, metres.
+    pub distance_m: f32,
+    /// Extra search radius of the neighbour lists, metres.
+    pub skin_m: f32,
+    /// CSR offsets: candidates of particle i are `candidates[start[i]..start[i + 1]]`.
+    start: Vec<u32>,
+    /// Candidate partners, both directions stored.
+    candidates: Vec<u32>,
+    /// Positions when the lists were built.
+    built_at: Vec<Vec3A>,
+    /// Per-particle position correction of the last pass.
+    pub delta: Vec<Vec3A>,
+    /// Pairs closer than this in the rest shape never collide, metres.
+    pub filter_m: f32,
+    /// Number of list rebuilds so far (for diagnostics and benchmarks).
+    pub rebuilds: u64,
+}
+
+impl SelfCollision {
+    /// Empty state for `n` particles; lists are built on first use.
+    pub fn new(n: usize, distance_m: f32, skin_m: f32, filter_m: f32) -> Self {
+        Self {
+            distance_m,
+            skin_m,
+            filter_m: filter_m.max(distance_m),
+            delta: vec![Vec3A::ZERO; n],
+            ..Self::default()
+        }
+    }
+
+    /// Number of candidate pairs (each counted twice).
+    pub fn candidate_count(&self) -> usize {
+        self.candidates.len()
+    }
+
+    /// Rebuilds the neighbour lists if they are missing or some particle has moved more
+    /// than half the skin since they were built.
+    pub fn refresh(&mut self, pos: &[Vec3A], grid: &Grid) {
+        let stale = self.built_at.len() != pos.len() || {
+            let limit = 0.5 * self.skin_m;
+            let moved = pos
+                .par_chunks(CHUNK)
+                .zip(self.built_at.par_chunks(CHUNK))
+                .map(|(p, q)| {
+                    p.iter()
+                        .zip(q)
+                        .map(|(p, q)| p.distance_squared(*q))
+                        .fold(0.0f32, f32::max)
+                })
+                .reduce(|| 0.0, f32::max);
+            moved > limit * limit
+        };
+        if stale {
+            self.rebuild(pos, grid);
+        }
+    }
+
+    /// Builds the neighbour lists in two parts that never overlap:
+    ///
+    /// 1. pairs at most [`NEAR_CELLS`] grid steps apart (Chebyshev distance): a fixed set
+    ///    of grid offsets, tested directly, no hashing;
+    /// 2. pairs farther apart in the grid, which can only meet where the cloth folds onto
+    ///    itself: 2 × 2 particle patches are put in a spatial hash by their bounding boxes,
+    ///    and only patch pairs at least two patches apart whose boxes come within the
+    ///    search radius are tested particle by particle.
+    ///
+    /// Pairs whose rest distance is below the filter distance are skipped in both.
+    fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid) {
+        let radius = self.distance_m + self.skin_m;
+        let radius_sq = radius * radius;
+        let filter_sq = self.filter_m * self.filter_m;
+        let (nx, nz) = (grid.nx, grid.nz);
+        let [sx, sz] = grid.spacing_m;
+        let rest_sq = |dr: usize, dc: usize| {
+            let (x, z) = (dc as f32 * sx, dr as f32 * sz);
+            x * x + z * z
+        };
+        let near_cells = NEAR_CELLS as isize;
+        // Offsets in the half plane (dr > 0, or dr == 0 and dc > 0): each pair once.
+        let offsets: Vec<(isize, isize)> = (0..=near_cells)
+            .flat_map(|dr| (-near_cells..=near_cells).map(move |dc| (dr, dc)))
+            .filter(|&(dr, dc)| {
+                (dr > 0 || dc > 0) && rest_sq(dr as usize, dc.unsigned_abs()) >= filter_sq
+            })
+            .collect();
+        let near: Vec<Vec<[u32; 2]>> = (0..nz)
+            .into_par_iter()
+            .map(|row| {
+                let mut pairs = Vec::new();
+                for col in 0..nx {
+                    let i = row * nx + col;
+                    for &(dr, dc) in &offsets {
+                        let (r, c) = (row as isize + dr, col as isize + dc);
+                        if r < nz as isize && (0..nx as isize).contains(&c) {
+                            let j = r as usize * nx + c as usize;
+                            if pos[i].distance_squared(pos[j]) < radius_sq {
+                                pairs.push([i as u32, j as u32]);
+                            }
+                        }
+                    }
+                }
+                pairs
+            })
+            .collect();
+        let patches = Patches::new(pos, grid);
+        let hash = SpatialHash::new(&patches.centre, patches.max_diagonal_m + radius);
+        let far: Vec<Vec<[u32; 2]>> = (0..patches.len())
+            .into_par_iter()
+            .map(|p| {
+                let mut pairs = Vec::new();
+                let [pr, pc] = patches.coords(p);
+                let mut near_patches = Vec::new();
+                hash.for_each_near(patches.centre[p], |q| {
+                    let [qr, qc] = patches.coords(q);
+                    if q > p
+                        && pr.abs_diff(qr).max(pc.abs_diff(qc)) >= 2
+                        && patches.box_gap_sq(p, q) < radius_sq
+                    {
+                        near_patches.push(q);
+                    }
+                });
+                near_patches.sort_unstable();
+                near_patches.dedup();
+                for q in near_patches {
+                    for i in patches.particles(p, grid) {
+                        for j in patches.particles(q, grid) {
+                            let (dr, dc) = ((i / nx).abs_diff(j / nx), (i % nx).abs_diff(j % nx));
+                            if dr.max(dc) > NEAR_CELLS
+                                && rest_sq(dr, dc) >= filter_sq
+                                && pos[i].distance_squared(pos[j]) < radius_sq
+                            {
+                                pairs.push([i as u32, j as u32]);
+                            }
+                        }
+                    }
+                }
+                pairs
+            })
+            .collect();
+        // Both directions, as CSR.
+        let n = pos.len();
+        self.start.clear();
+        self.start.resize(n + 1, 0);
+        for &[i, j] in near.iter().chain(&far).flatten() {
+            self.start[i as usize + 1] += 1;
+            self.start[j as usize + 1] += 1;
+        }
+        for k in 0..n {
+            self.start[k + 1] += self.start[k];
+        }
+        self.candidates.clear();
+        self.candidates.resize(self.start[n] as usize, 0);
+        let mut cursor = self.start.clone();
+        for &[i, j] in near.iter().chain(&far).flatten() {
+            self.candidates[cursor[i as usize] as usize] = j;
+            cursor[i as usize] += 1;
+            self.candidates[cursor[j as usize] as usize] = i;
+            cursor[j as usize] += 1;
+        }
+        self.built_at.clear();
+        self.built_at.extend_from_slice(pos);
+        self.rebuilds += 1;
+    }
+
+    /// Computes `delta`: for each particle, the mean push over its contacts closer than the
+    /// collision distance, each push split by inverse mass.
+    pub fn solve(&mut self, pos: &[Vec3A], inv_mass: &[f32], relaxation: f32) {
+        let d_min = self.distance_m;
+        let (start, candidates) = (&self.start, &self.candidates);
+        self.delta
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(chunk, out)| {
+                for (k, delta) in out.iter_mut().enumerate() {
+                    let i = chunk * CHUNK + k;
+                    *delta = Vec3A::ZERO;
+                    let wi = inv_mass[i];
+                    if wi == 0.0 {
+                        continue;
+                    }
+                    let p = pos[i];
+                    let mut sum = Vec3A::ZERO;
+                    let mut n = 0u32;
+                    for &j in &candidates[start[i] as usize..start[i + 1] as usize] {
+                        let d = p - pos[j as usize];
+                        let d2 = d.length_squared();
+                        if d2 >= d_min * d_min || d2 < 1e-18 {
+                            continue;
+                        }
+                        let len = d2.sqrt();
+                        let share = wi / (wi + inv_mass[j as usize]);
+                        sum += d * ((d_min - len) / len * share);
+                        n += 1;
+                    }
+                    if n > 0 {
+                        *delta = sum * (relaxation / n as f32);
+                    }
+                }
+            });
+    }
+}
+
+/// The closest pair of particles whose rest distance is at least `min_rest_m`, among
+/// pairs closer than `search_m`: (i, j, distance) with i < j, or `None`.
+pub(crate) fn closest_pair(
+    pos: &[Vec3A],
+    grid: &Grid,
+    min_rest_m: f32,
+    search_m: f32,
+) -> Option<(usize, usize, f32)> {
+    let hash = SpatialHash::new(pos, search_m);
+    let min_rest_sq = min_rest_m * min_rest_m;
+    let mut best: Option<(usize, usize, f32)> = None;
+    for (i, &p) in pos.iter().enumerate() {
+        hash.for_each_near(p, |j| {
+            let d2 = p.distance_squared(pos[j]);
+            if j > i
+                && d2 < search_m * search_m
+                && grid.rest_distance_sq(i, j) >= min_rest_sq
+                && best.is_none_or(|b| d2 < b.2)
+            {
+                best = Some((i, j, d2));
+            }
+        });
+    }
+    best.map(|(i, j, d2)| (i, j, d2.sqrt()))
+}
+
+/// Grid steps (Chebyshev distance) up to which candidate pairs come from fixed offsets
+/// rather than the patch hash; particles of neighbouring 2 × 2 patches are at most this far
+/// apart, so the two parts of a rebuild cover every pair exactly once.
+pub(crate) const NEAR_CELLS: usize = 3;
+
+/// 2 × 2 particle patches of the grid with their bounding boxes.
+struct Patches {
+    /// Patches per row.
+    px: usize,
+    min: Vec<Vec3A>,
+    max: Vec<Vec3A>,
+    centre: Vec<Vec3A>,
+    /// Largest box diagonal, metres.
+    max_diagonal_m: f32,
+}
+
+impl Patches {
+    fn new(pos: &[Vec3A], grid: &Grid) -> Self {
+        let (px, pz) = (grid.nx.div_ceil(2), grid.nz.div_ceil(2));
+        let mut patches = Self {
+            px,
+            min: Vec::with_capacity(px * pz),
+            max: Vec::with_capacity(px * pz),
+            centre: Vec::with_capacity(px * pz),
+            max_diagonal_m: 0.0,
+        };
+        for p in 0..px * pz {
+            let (mut lo, mut hi) = (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN));
+            for i in patches.particles(p, grid) {
+                lo = lo.min(pos[i]);
+                hi = hi.max(pos[i]);
+            }
+            patches.min.push(lo);
+            patches.max.push(hi);
+            patches.centre.push(0.5 * (lo + hi));
+            patches.max_diagonal_m = patches.max_diagonal_m.max(lo.distance(hi));
+        }
+        patches
+    }
+
+    fn len(&self) -> usize {
+        self.centre.len()
+    }
+
+    /// Patch row and column.
+    fn coords(&self, p: usize) -> [usize; 2] {
+        [p / self.px, p % self.px]
+    }
+
+    /// Particles of patch `p`.
+    fn particles(&self, p: usize, grid: &Grid) -> impl Iterator<Item = usize> + use<> {
+        let [pr, pc] = self.coords(p);
+        let nx = grid.nx;
+        let rows = 2 * pr..(2 * pr + 2).min(grid.nz);
+        let cols = 2 * pc..(2 * pc + 2).min(nx);
+        rows.flat_map(move |r| cols.clone().map(move |c| r * nx + c))
+    }
+
+    /// Squared gap between the boxes of patches `p` and `q` (0 if they overlap).
+    fn box_gap_sq(&self, p: usize, q: usize) -> f32 {
+        let gap = (self.min[p] - self.max[q])
+            .max(self.min[q] - self.max[p])
+            .max(Vec3A::ZERO);
+        gap.length_squared()
+    }
+}
+
+/// Müller's dense spatial hash: cells of `cell_m`, hashed into a table of 2n buckets,
+/// filled by a counting sort.
+struct SpatialHash {
+    cell_m: f32,
+    /// Bucket b holds `entries[first[b]..first[b + 1]]`.
+    first: Vec<u32>,
+    entries: Vec<u32>,
+}
+
+impl SpatialHash {
+    fn new(pos: &[Vec3A], cell_m: f32) -> Self {
+        let size = (2 * pos.len()).next_power_of_two();
+        let mut hash = Self {
+            cell_m,
+            first: vec![0; size + 1],
+            entries: vec![0; pos.len()],
+        };
+        let buckets: Vec<u32> = pos.iter().map(|&p| hash.bucket(hash.cell(p))).collect();
+        for &b in &buckets {
+            hash.first[b as usize + 1] += 1;
+        }
+        for b in 0..size {
+            hash.first[b + 1] += hash.first[b];
+        }
+        let mut cursor = hash.first.clone();
+        for (i, &b) in buckets.iter().enumerate() {
+            hash.entries[cursor[b as usize] as usize] = i as u32;
+            cursor[b as usize] += 1;
+        }
+        hash
+    }
+
+    fn cell(&self, p: Vec3A) -> [i32; 3] {
+        let c = (p / self.cell_m).floor();
+        [c.x as i32, c.y as i32, c.z as i32]
+    }
+
+    fn bucket(&self, [x, y, z]: [i32; 3]) -> u32 {
+        let h = (x as u32).wrapping_mul(92_837_111)
+            ^ (y as u32).wrapping_mul(689_287_499)
+            ^ (z as u32).wrapping_mul(283_923_481);
+        h & (self.first.len() as u32 - 2)
+    }
+
+    /// Calls `f` with every particle in the 27 cells around `p`. A particle may be passed
+    /// more than once when two of those cells share a bucket; callers deduplicate.
+    fn for_each_near(&self, p: Vec3A, mut f: impl FnMut(usize)) {
+        let [cx, cy, cz] = self.cell(p);
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let b = self.bucket([
+                        cx.wrapping_add(dx),
+                        cy.wrapping_add(dy),
+                        cz.wrapping_add(dz),
+                    ]) as usize;
+                    let (lo, hi) = (self.first[b] as usize, self.first[b + 1] as usize);
+                    for &j in &self.entries[lo..hi] {
+                        f(j as usize);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ClothParams;
+
+    #[test]
+    fn floor_contact_lifts_and_holds_by_friction() {
+        let mut p = Vec3A::new(0.001, -0.01, 0.0);
+        floor_contact(&mut p, Vec3A::new(0.0, 0.0, 0.0), 0.005, 0.75);
+        assert_eq!(p.y, 0.005);
+        assert_eq!(p.x, 0.0, "short slide under large penetration is cancelled");
+        let mut p = Vec3A::new(0.1, 0.004, 0.0);
+        floor_contact(&mut p, Vec3A::new(0.0, 0.004, 0.0), 0.005, 0.75);
+        assert!((p.x - (0.1 - 0.75 * 0.001)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn sphere_contact_pushes_to_the_surface() {
+        let mut p = Vec3A::new(0.01, 0.0, 0.0);
+        sphere_contact(&mut p, Vec3A::ZERO, 0.05);
+        assert!((p.length() - 0.05).abs() < 1e-6 && p.x > 0.0);
+        let mut q = Vec3A::new(0.1, 0.0, 0.0);
+        sphere_contact(&mut q, Vec3A::ZERO, 0.05);
+        assert_eq!(q, Vec3A::new(0.1, 0.0, 0.0));
+    }
+
+    #[test]
+    fn neighbour_lists_find_exactly_the_close_non_neighbours() {
+        // Two stacked 6 x 6 sheets built as one 6 x 12 grid folded onto itself.
+        let grid = Grid::new(&ClothParams {
+            size_m: [0.05, 0.11],
+            grid: Some([6, 12]),
+            ..ClothParams::default()
+        });
+        let s = grid.spacing_m[0];
+        let mut pos = grid.rest_positions(0.0, 0.0);
+        for row in 6..12 {
+            for col in 0..6 {
+                let mirror = pos[grid.index(11 - row, col)];
+                pos[grid.index(row, col)] = mirror + Vec3A::new(0.0, 1.5 * s, 0.0);
+            }
+        }
+        for filter_factor in [0.0, 2.9] {
+            let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, filter_factor * s);
+            sc.refresh(&pos, &grid);
+            let r = sc.distance_m + sc.skin_m;
+            let mut n_listed = 0;
+            for i in 0..pos.len() {
+                let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+                n_listed += listed.len();
+                for j in 0..pos.len() {
+                    let want = i != j
+                        && pos[i].distance_squared(pos[j]) < r * r
+                        && grid.rest_distance_sq(i, j) >= sc.filter_m * sc.filter_m;
+                    let count = listed.iter().filter(|&&k| k as usize == j).count();
+                    assert_eq!(
+                        count,
+                        usize::from(want),
+                        "pair {i} {j}, filter {filter_factor}"
+                    );
+                }
+            }
+            assert!(n_listed > 0);
+        }
+        let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, 2.9 * s);
+        sc.refresh(&pos, &grid);
+        // The layers overlap within the collision distance, so the pass pushes them apart.
+        let w = vec![1.0; pos.len()];
+        sc.solve(&pos, &w, 1.0);
+        let top = grid.index(8, 2);
+        assert!(sc.delta[top].y > 0.0);
+        assert!(sc.delta[grid.index(3, 2)].y < 0.0);
+    }
+}
