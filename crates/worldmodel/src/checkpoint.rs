@@ -1,0 +1,350 @@
+//! Checkpoints: weights as safetensors (through burn-store's `SafetensorsStore`) plus a JSON
+//! sidecar with the architecture id, its shape-defining config, every tensor's shape, the
+//! training config and metrics, and for resumable checkpoints the training state.
+//!
+//! Files of a checkpoint called `name` in `dir`:
+//! - `name.safetensors`: the weights, keyed by module path (`enc1.weight`, ...);
+//! - `name.json`: [`CheckpointInfo`];
+//! - `name.optim.bpk` (resumable checkpoints only): the Adam state in burn's burnpack format.
+//!
+//! Every file is written to a temporary name in the same directory and renamed into place.
+//! The sidecar is written last, so a checkpoint whose sidecar exists is complete.
+
+use crate::{Result, WmError};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::optim::ModuleOptimizer;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::{Bytes, Device, Tensor};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Version of the sidecar layout.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The JSON sidecar of a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointInfo {
+    /// Sidecar layout version ([`FORMAT_VERSION`]).
+    pub format_version: u32,
+    /// Architecture id, e.g. `vae-conv64-v1` or `mdrnn-lstm-gmm-v1`.
+    pub architecture: String,
+    /// Shape-defining configuration (latent size, hidden size, ...).
+    pub arch: serde_json::Value,
+    /// Tensor shapes by module path.
+    pub tensors: BTreeMap<String, Vec<usize>>,
+    /// Parameter ids in visiting order, restored on load so a saved optimizer state matches.
+    pub param_ids: Vec<u64>,
+    /// Full training configuration.
+    pub config: serde_json::Value,
+    /// Training metrics at the time of saving.
+    pub metrics: serde_json::Value,
+    /// Training progress, for resuming (absent in final checkpoints).
+    pub train_state: Option<TrainState>,
+}
+
+impl CheckpointInfo {
+    /// A sidecar for `module`, collecting its tensor shapes and parameter ids.
+    pub fn new<M: Module>(
+        architecture: &str,
+        arch: serde_json::Value,
+        config: serde_json::Value,
+        metrics: serde_json::Value,
+        module: &M,
+    ) -> Self {
+        let (tensors, param_ids) = module_layout(module);
+        Self {
+            format_version: FORMAT_VERSION,
+            architecture: architecture.to_string(),
+            arch,
+            tensors,
+            param_ids,
+            config,
+            metrics,
+            train_state: None,
+        }
+    }
+}
+
+/// Training progress stored in resumable checkpoints, and the plateau / early-stopping logic.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainState {
+    /// Epochs completed.
+    pub epoch: usize,
+    /// Current learning rate.
+    pub learning_rate: f64,
+    /// Best held-out loss so far (infinite before the first epoch).
+    pub best_loss: f64,
+    /// Epoch (from 1) of the best held-out loss.
+    pub best_epoch: usize,
+    /// Epochs since the best held-out loss (early stopping counter).
+    pub epochs_since_best: usize,
+    /// Epochs without improvement since the last learning-rate change (plateau counter).
+    pub plateau_count: usize,
+}
+
+impl TrainState {
+    /// Fresh state at learning rate `lr`.
+    pub fn new(lr: f64) -> Self {
+        Self {
+            epoch: 0,
+            learning_rate: lr,
+            best_loss: f64::INFINITY,
+            best_epoch: 0,
+            epochs_since_best: 0,
+            plateau_count: 0,
+        }
+    }
+
+    /// Records an epoch's held-out loss; returns true when it is a new best. After more than
+    /// `patience` epochs without improvement the learning rate is multiplied by `factor`
+    /// (PyTorch `ReduceLROnPlateau` semantics, mode min, threshold 0).
+    pub fn record(&mut self, loss: f64, patience: usize, factor: f64) -> bool {
+        if loss < self.best_loss {
+            self.best_loss = loss;
+            self.best_epoch = self.epoch;
+            self.epochs_since_best = 0;
+            self.plateau_count = 0;
+            true
+        } else {
+            self.epochs_since_best += 1;
+            self.plateau_count += 1;
+            if self.plateau_count > patience {
+                self.learning_rate *= factor;
+                self.plateau_count = 0;
+            }
+            false
+        }
+    }
+}
+
+/// Path of a checkpoint's weights file.
+pub fn weights_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.safetensors"))
+}
+
+/// Path of a checkpoint's sidecar.
+pub fn info_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.json"))
+}
+
+fn optim_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.optim.bpk"))
+}
+
+/// True when a complete checkpoint `name` exists in `dir`.
+pub fn exists(dir: &Path, name: &str) -> bool {
+    info_path(dir, name).is_file() && weights_path(dir, name).is_file()
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(|e| WmError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        WmError::io(path, e)
+    })
+}
+
+/// Saves `module` as checkpoint `name` in `dir` (created if missing).
+pub fn save_module<M: Module>(
+    module: &M,
+    dir: &Path,
+    name: &str,
+    info: &CheckpointInfo,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| WmError::io(dir, e))?;
+    let path = weights_path(dir, name);
+    let mut store =
+        SafetensorsStore::from_bytes(None).metadata("architecture", info.architecture.clone());
+    module
+        .save_into(&mut store)
+        .map_err(|e| WmError::checkpoint(&path, format!("serialising weights: {e}")))?;
+    let bytes = store
+        .get_bytes()
+        .map_err(|e| WmError::checkpoint(&path, format!("serialising weights: {e}")))?;
+    write_atomic(&path, &bytes)?;
+    let json = serde_json::to_vec_pretty(info)
+        .map_err(|e| WmError::checkpoint(info_path(dir, name), e.to_string()))?;
+    write_atomic(&info_path(dir, name), &json)
+}
+
+/// Reads and parses the sidecar of checkpoint `name`.
+pub fn read_info(dir: &Path, name: &str) -> Result<CheckpointInfo> {
+    if !dir.is_dir() {
+        return Err(WmError::checkpoint(
+            dir,
+            "checkpoint directory does not exist",
+        ));
+    }
+    let path = info_path(dir, name);
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| WmError::checkpoint(&path, format!("cannot read sidecar: {e}")))?;
+    serde_json::from_str(&text)
+        .map_err(|e| WmError::checkpoint(&path, format!("corrupt sidecar: {e}")))
+}
+
+/// Errors unless the sidecar names `architecture`.
+pub fn check_architecture(
+    info: &CheckpointInfo,
+    dir: &Path,
+    name: &str,
+    architecture: &str,
+) -> Result<()> {
+    if info.architecture != architecture {
+        return Err(WmError::checkpoint(
+            weights_path(dir, name),
+            format!(
+                "holds a '{}' model, expected '{}'",
+                info.architecture, architecture
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Loads checkpoint `name` into `module` (which fixes the expected shapes), after checking
+/// the architecture id, the shape-defining config `expected_arch` and every tensor's shape.
+/// Restores the saved parameter ids so that a saved optimizer state applies.
+pub fn load_module<M: Module>(
+    module: M,
+    dir: &Path,
+    name: &str,
+    architecture: &str,
+    expected_arch: &serde_json::Value,
+    _device: &Device,
+) -> Result<(M, CheckpointInfo)> {
+    let info = read_info(dir, name)?;
+    let path = weights_path(dir, name);
+    check_architecture(&info, dir, name, architecture)?;
+    if &info.arch != expected_arch {
+        return Err(WmError::checkpoint(
+            &path,
+            format!(
+                "architecture config mismatch: file has {}, expected {}",
+                info.arch, expected_arch
+            ),
+        ));
+    }
+    let (shapes, _) = module_layout(&module);
+    if shapes != info.tensors {
+        let mut diffs = Vec::new();
+        for (k, v) in &shapes {
+            match info.tensors.get(k) {
+                None => diffs.push(format!("{k} missing from file")),
+                Some(f) if f != v => diffs.push(format!("{k}: file {f:?}, model {v:?}")),
+                _ => {}
+            }
+        }
+        for k in info.tensors.keys().filter(|k| !shapes.contains_key(*k)) {
+            diffs.push(format!("{k} not in model"));
+        }
+        return Err(WmError::checkpoint(
+            &path,
+            format!("tensor shape mismatch: {}", diffs.join("; ")),
+        ));
+    }
+    let bytes = std::fs::read(&path)
+        .map_err(|e| WmError::checkpoint(&path, format!("cannot read weights: {e}")))?;
+    let mut store = SafetensorsStore::from_bytes(Some(bytes));
+    let mut module = module;
+    let result = module
+        .load_from(&mut store)
+        .map_err(|e| WmError::checkpoint(&path, format!("cannot load weights: {e}")))?;
+    if !result.errors.is_empty() || !result.missing.is_empty() {
+        let mut msgs: Vec<String> = result.errors.iter().map(|e| e.to_string()).collect();
+        msgs.extend(
+            result
+                .missing
+                .iter()
+                .map(|(p, why)| format!("{p} missing ({why})")),
+        );
+        return Err(WmError::checkpoint(&path, msgs.join("; ")));
+    }
+    if info.param_ids.len() == shapes.len() {
+        module = module.map(&mut IdRestorer {
+            ids: &info.param_ids,
+            next: 0,
+        });
+    }
+    Ok((module, info))
+}
+
+/// Saves an optimizer's state next to checkpoint `name`.
+pub fn save_optimizer(optim: &ModuleOptimizer, dir: &Path, name: &str) -> Result<()> {
+    let path = optim_path(dir, name);
+    let bytes = optim
+        .into_bytes()
+        .map_err(|e| WmError::checkpoint(&path, format!("serialising optimizer: {e:?}")))?;
+    write_atomic(&path, &bytes)
+}
+
+/// Loads the optimizer state saved next to checkpoint `name` (the module must have been
+/// loaded with [`load_module`] so its parameter ids match). A missing file keeps `optim`.
+pub fn load_optimizer(optim: ModuleOptimizer, dir: &Path, name: &str) -> Result<ModuleOptimizer> {
+    let path = optim_path(dir, name);
+    if !path.is_file() {
+        return Ok(optim);
+    }
+    let bytes = std::fs::read(&path)
+        .map_err(|e| WmError::checkpoint(&path, format!("cannot read: {e}")))?;
+    optim
+        .from_bytes(Bytes::from_bytes_vec(bytes))
+        .map_err(|e| WmError::checkpoint(&path, format!("corrupt optimizer state: {e:?}")))
+}
+
+/// Tensor shapes by path and parameter ids in visiting order.
+pub fn module_layout<M: Module>(module: &M) -> (BTreeMap<String, Vec<usize>>, Vec<u64>) {
+    let mut v = LayoutVisitor::default();
+    module.visit(&mut v);
+    (v.shapes, v.ids)
+}
+
+#[derive(Default)]
+struct LayoutVisitor {
+    path: Vec<String>,
+    shapes: BTreeMap<String, Vec<usize>>,
+    ids: Vec<u64>,
+}
+
+impl ModuleVisitor for LayoutVisitor {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let key = self
+            .path
+            .iter()
+            .filter(|s| !s.is_empty())
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(".");
+        self.shapes.insert(key, param.lazy_shape().to_vec());
+        self.ids.push(param.id.val());
+    }
+}
+
+struct IdRestorer<'a> {
+    ids: &'a [u64],
+    next: usize,
+}
+
+impl ModuleMapper for IdRestorer<'_> {
+    fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if let Some(&id) = self.ids.get(self.next) {
+            param.id = ParamId::from(id);
+        }
+        self.next += 1;
+        param
+    }
+}

@@ -1,0 +1,1131 @@
+//! M: the MDN-RNN. An LSTM over `[state, action]` and a mixture-density head with `K`
+//! diagonal Gaussians over the next state, plus reward (regression) and done (logit) heads.
+//!
+//! The state is either a VAE latent (32-d) or a standardised keypoint vector (78-d): the
+//! dimension is a parameter ([`MdrnnConfig::latent_dim`]).
+//!
+//! Loss of one step, as in ctallec's `mdrnn.py`:
+//! `(gmm_nll + reward_weight · mse + done_weight · bce) / (latent_dim + 2)`, where `gmm_nll`
+//! is the negative log-likelihood of the next state under the mixture (log-sum-exp over the
+//! components, summed over the state dimensions). Dividing by `latent_dim + 2` normalises the
+//! loss per predicted dimension so the learning rate does not depend on the state size.
+//! Metrics report the GMM NLL per state dimension (nats), comparable across state sizes.
+//!
+//! Training uses a burn module with its own fused LSTM ([`Mdrnn`]); rollouts use a plain-Rust
+//! copy of the weights ([`MdrnnCell`]), which steps batch 1 without tensor overheads.
+
+use crate::checkpoint::{self, CheckpointInfo, TrainState};
+use crate::init::{param, uniform};
+use crate::vae::{linear, to_vec};
+use crate::{EpochProgress, Result, WmError};
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::activation::{log_softmax, relu, sigmoid, tanh};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::seq::SliceRandom;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::time::Instant;
+
+/// Architecture id written into checkpoints.
+pub const ARCHITECTURE: &str = "mdrnn-lstm-gmm-v1";
+/// Log-sigmas are clamped to `[-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT]` (σ between 9e-4 and 1 100)
+/// so the log-likelihood stays finite in f32 whatever the network outputs.
+pub const LOG_SIGMA_LIMIT: f32 = 7.0;
+const HALF_LN_2PI: f32 = 0.918_938_5;
+
+/// Configuration of the MDN-RNN and its training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MdrnnConfig {
+    /// State dimension: 32 for VAE latents, 78 for keypoints (default 32).
+    pub latent_dim: usize,
+    /// Action dimension (default 8).
+    pub action_dim: usize,
+    /// LSTM hidden size (default 256).
+    pub hidden_dim: usize,
+    /// Gaussians in the mixture (default 5).
+    pub gaussians: usize,
+    /// Steps per training sequence, the BPTT length (default 32).
+    pub seq_len: usize,
+    /// Sequences per batch (default 16).
+    pub batch_size: usize,
+    /// Start offsets of the sequences cut from an episode are `0, stride, 2·stride, ...`
+    /// (default 8).
+    pub window_stride: usize,
+    /// Adam learning rate at the start (default 1e-3).
+    pub learning_rate: f64,
+    /// Maximum number of epochs (default 30).
+    pub max_epochs: usize,
+    /// Epochs without a new best test loss before the learning rate is multiplied by
+    /// `lr_decay_factor` (default 5).
+    pub plateau_patience: usize,
+    /// Factor applied to the learning rate on a plateau (default 0.5).
+    pub lr_decay_factor: f64,
+    /// Epochs without a new best test loss before training stops (default 30).
+    pub early_stop_patience: usize,
+    /// Weight of the reward MSE in the loss (default 1.0).
+    pub reward_weight: f64,
+    /// Weight of the done BCE in the loss (default 1.0).
+    pub done_weight: f64,
+    /// Seed of initialisation and shuffling (default 0).
+    pub seed: u64,
+    /// Continue from `mdrnn_last.*` in the checkpoint directory when present (default false).
+    pub resume: bool,
+}
+
+impl Default for MdrnnConfig {
+    fn default() -> Self {
+        Self {
+            latent_dim: 32,
+            action_dim: crate::ACTION_DIM,
+            hidden_dim: 256,
+            gaussians: 5,
+            seq_len: 32,
+            batch_size: 16,
+            window_stride: 8,
+            learning_rate: 1e-3,
+            max_epochs: 30,
+            plateau_patience: 5,
+            lr_decay_factor: 0.5,
+            early_stop_patience: 30,
+            reward_weight: 1.0,
+            done_weight: 1.0,
+            seed: 0,
+            resume: false,
+        }
+    }
+}
+
+impl MdrnnConfig {
+    /// Checks every value is in range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(WmError::Config(format!("mdrnn: {m}")));
+        if self.latent_dim == 0
+            || self.action_dim == 0
+            || self.hidden_dim == 0
+            || self.gaussians == 0
+        {
+            return bad("latent_dim, action_dim, hidden_dim and gaussians must be > 0");
+        }
+        if self.seq_len == 0 || self.batch_size == 0 || self.window_stride == 0 {
+            return bad("seq_len, batch_size and window_stride must be > 0");
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad("learning_rate must be finite and > 0");
+        }
+        if !(self.lr_decay_factor > 0.0 && self.lr_decay_factor <= 1.0) {
+            return bad("lr_decay_factor must be in (0, 1]");
+        }
+        if !(self.reward_weight.is_finite() && self.done_weight.is_finite()) {
+            return bad("loss weights must be finite");
+        }
+        Ok(())
+    }
+
+    /// Shape-defining part, stored in checkpoints.
+    pub fn arch(&self) -> MdrnnArch {
+        MdrnnArch {
+            latent_dim: self.latent_dim,
+            action_dim: self.action_dim,
+            hidden_dim: self.hidden_dim,
+            gaussians: self.gaussians,
+        }
+    }
+}
+
+/// Shape-defining configuration of an MDN-RNN.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MdrnnArch {
+    /// State dimension.
+    pub latent_dim: usize,
+    /// Action dimension.
+    pub action_dim: usize,
+    /// LSTM hidden size.
+    pub hidden_dim: usize,
+    /// Mixture components.
+    pub gaussians: usize,
+}
+
+impl MdrnnArch {
+    /// Width of the head output: `(2 · latent + 1) · gaussians + 2`.
+    pub fn head_dim(&self) -> usize {
+        (2 * self.latent_dim + 1) * self.gaussians + 2
+    }
+}
+
+/// One LSTM layer with fused gate weights, gate order (input, forget, output, cell).
+#[derive(Module, Debug)]
+pub struct FusedLstm {
+    /// Input weights `[input, 4 · hidden]`.
+    w_ih: Param<Tensor<2>>,
+    /// Recurrent weights `[hidden, 4 · hidden]`.
+    w_hh: Param<Tensor<2>>,
+    /// Gate bias `[4 · hidden]`.
+    bias: Param<Tensor<1>>,
+}
+
+/// The MDN-RNN as a burn module (for training).
+#[derive(Module, Debug)]
+pub struct Mdrnn {
+    lstm: FusedLstm,
+    head: Linear,
+}
+
+/// Head outputs for `N` steps.
+#[derive(Clone, Debug)]
+pub struct MdnOutput {
+    /// Component means `[N, K, L]`.
+    pub mus: Tensor<3>,
+    /// Component log-sigmas `[N, K, L]` (clamped to ±[`LOG_SIGMA_LIMIT`]).
+    pub log_sigmas: Tensor<3>,
+    /// Log mixture weights `[N, K]` (log-softmax of the logits).
+    pub log_pi: Tensor<2>,
+    /// Predicted reward `[N]`.
+    pub reward: Tensor<1>,
+    /// Done logit `[N]`.
+    pub done_logit: Tensor<1>,
+}
+
+impl Mdrnn {
+    /// A freshly initialised MDN-RNN (PyTorch-style uniform init, `±1/sqrt(hidden)` for the
+    /// LSTM, drawn from `seed`). This is also the "untrained" M of the ablations.
+    pub fn new(arch: MdrnnArch, seed: u64, device: &Device) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (i, h) = (arch.latent_dim + arch.action_dim, arch.hidden_dim);
+        let b = 1.0 / (h as f32).sqrt();
+        let w_ih = param(uniform(&mut rng, i * 4 * h, b), [i, 4 * h], device);
+        let w_hh = param(uniform(&mut rng, h * 4 * h, b), [h, 4 * h], device);
+        // PyTorch has two bias vectors per gate; their sum is one vector in [-2b, 2b].
+        let bias = param(
+            (0..4 * h)
+                .map(|_| rng.random_range(-b..b) + rng.random_range(-b..b))
+                .collect(),
+            [4 * h],
+            device,
+        );
+        let head = linear(&mut rng, h, arch.head_dim(), device);
+        Self {
+            lstm: FusedLstm { w_ih, w_hh, bias },
+            head,
+        }
+    }
+
+    /// Shape-defining configuration, read from the weights.
+    pub fn arch(&self, action_dim: usize) -> MdrnnArch {
+        let [i, _] = self.lstm.w_ih.dims();
+        let [h, _] = self.lstm.w_hh.dims();
+        let [_, out] = self.head.weight.dims();
+        let gaussians = (out - 2) / (2 * (i - action_dim) + 1);
+        MdrnnArch {
+            latent_dim: i - action_dim,
+            action_dim,
+            hidden_dim: h,
+            gaussians,
+        }
+    }
+
+    /// Runs the LSTM over sequences from a zero state: states `[B, T, L]`, actions
+    /// `[B, T, A]`; returns the head outputs for the `B · T` steps (row `b · T + t`).
+    pub fn forward(&self, states: Tensor<3>, actions: Tensor<3>, arch: MdrnnArch) -> MdnOutput {
+        let [b, t, _] = states.dims();
+        let h_dim = arch.hidden_dim;
+        let device = states.device();
+        let x = Tensor::cat(vec![states, actions], 2);
+        let in_dim = arch.latent_dim + arch.action_dim;
+        // Input projection of all steps at once, one matmul.
+        let xp = (x.reshape([b * t, in_dim]).matmul(self.lstm.w_ih.val())
+            + self.lstm.bias.val().unsqueeze_dim::<2>(0))
+        .reshape([b, t, 4 * h_dim]);
+        let w_hh = self.lstm.w_hh.val();
+        let mut h = Tensor::<2>::zeros([b, h_dim], &device);
+        let mut c = Tensor::<2>::zeros([b, h_dim], &device);
+        let mut hs = Vec::with_capacity(t);
+        for step in 0..t {
+            let gates =
+                xp.clone().narrow(1, step, 1).reshape([b, 4 * h_dim]) + h.matmul(w_hh.clone());
+            let ifo = sigmoid(gates.clone().narrow(1, 0, 3 * h_dim));
+            let g = tanh(gates.narrow(1, 3 * h_dim, h_dim));
+            let i = ifo.clone().narrow(1, 0, h_dim);
+            let f = ifo.clone().narrow(1, h_dim, h_dim);
+            let o = ifo.narrow(1, 2 * h_dim, h_dim);
+            c = f * c + i * g;
+            h = o * tanh(c.clone());
+            hs.push(h.clone());
+        }
+        let hs: Tensor<3> = Tensor::stack(hs, 1);
+        self.head_outputs(hs.reshape([b * t, h_dim]), arch)
+    }
+
+    fn head_outputs(&self, h: Tensor<2>, arch: MdrnnArch) -> MdnOutput {
+        let [n, _] = h.dims();
+        let (k, l) = (arch.gaussians, arch.latent_dim);
+        let out = self.head.forward(h);
+        let mus = out.clone().narrow(1, 0, k * l).reshape([n, k, l]);
+        let log_sigmas = out
+            .clone()
+            .narrow(1, k * l, k * l)
+            .reshape([n, k, l])
+            .clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
+        let log_pi = log_softmax(out.clone().narrow(1, 2 * k * l, k), 1);
+        let reward = out.clone().narrow(1, 2 * k * l + k, 1).reshape([n]);
+        let done_logit = out.narrow(1, 2 * k * l + k + 1, 1).reshape([n]);
+        MdnOutput {
+            mus,
+            log_sigmas,
+            log_pi,
+            reward,
+            done_logit,
+        }
+    }
+
+    /// A plain-Rust copy of the weights for fast single-step inference in rollouts.
+    pub fn to_cell(&self, action_dim: usize) -> Result<MdrnnCell> {
+        Ok(MdrnnCell {
+            arch: self.arch(action_dim),
+            w_ih: to_vec(self.lstm.w_ih.val())?,
+            w_hh: to_vec(self.lstm.w_hh.val())?,
+            bias: to_vec(self.lstm.bias.val())?,
+            head_w: to_vec(self.head.weight.val())?,
+            head_b: match &self.head.bias {
+                Some(b) => to_vec(b.val())?,
+                None => vec![0.0; self.arch(action_dim).head_dim()],
+            },
+        })
+    }
+}
+
+/// GMM negative log-likelihood of `target` `[N, L]` under the mixtures (`mus`, `log_sigmas`
+/// `[N, K, L]`, `log_pi` `[N, K]` normalised log weights), summed over the `L` dimensions and
+/// averaged over the `N` rows. Log-sum-exp over the components subtracts the (detached)
+/// maximum, so extreme log-likelihoods neither overflow nor give NaN.
+pub fn gmm_nll(
+    target: Tensor<2>,
+    mus: Tensor<3>,
+    log_sigmas: Tensor<3>,
+    log_pi: Tensor<2>,
+) -> Tensor<1> {
+    let [n, l] = target.dims();
+    let [_, k, _] = mus.dims();
+    let z = target.unsqueeze_dim::<3>(1);
+    let log_sigmas = log_sigmas.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
+    let scaled = (z - mus) * log_sigmas.clone().neg().exp();
+    // Per-component log-likelihood [N, K]: sum over dims of -s²/2 - log σ - ln(2π)/2.
+    let ll = (scaled.square().mul_scalar(-0.5) - log_sigmas)
+        .sum_dim(2)
+        .reshape([n, k])
+        .sub_scalar(HALF_LN_2PI * l as f32);
+    let x = ll + log_pi;
+    let m = x.clone().max_dim(1).detach();
+    let lse = (x - m.clone()).exp().sum_dim(1).log() + m;
+    lse.mean().neg()
+}
+
+/// Binary cross-entropy with logits, averaged: `max(x,0) − x·y + ln(1 + e^{−|x|})`.
+fn bce_with_logits(logits: Tensor<1>, targets: Tensor<1>) -> Tensor<1> {
+    let stable = logits.clone().abs().neg().exp().add_scalar(1.0).log();
+    (relu(logits.clone()) - logits * targets + stable).mean()
+}
+
+/// One episode as sequences for M: states `(T + 1) × L` (the state before the first step, then
+/// after each step), actions `T × A`, rewards `T`, dones `T` (1.0 where the episode ended).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SequenceEpisode {
+    /// States, `(T + 1) × L` row-major.
+    pub states: Vec<f32>,
+    /// Actions, `T × A` row-major.
+    pub actions: Vec<f32>,
+    /// Rewards, `T`.
+    pub rewards: Vec<f32>,
+    /// Done flags as 0.0 / 1.0, `T`.
+    pub dones: Vec<f32>,
+}
+
+impl SequenceEpisode {
+    /// Number of steps `T`.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// True when there are no steps.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Builds an episode from a rollout's standardised keypoints.
+    pub fn from_keypoints(rollout: &dataset::Rollout, standardizer: &Standardizer) -> Result<Self> {
+        let k = rollout.keypoint_dim;
+        if k != standardizer.dim()
+            || rollout.keypoints.len() != rollout.len() * k
+            || rollout.initial_keypoints.len() != k
+        {
+            return Err(WmError::Data(format!(
+                "rollout keypoints do not match dimension {} of the standardizer",
+                standardizer.dim()
+            )));
+        }
+        let mut states = rollout.initial_keypoints.clone();
+        states.extend_from_slice(&rollout.keypoints);
+        standardizer.apply_in_place(&mut states);
+        Self::from_states(states, rollout)
+    }
+
+    /// Builds an episode from precomputed states (e.g. VAE latents of the initial observation
+    /// and of each observation, `(T + 1) × L`) and the rollout's actions, rewards and dones.
+    pub fn from_states(states: Vec<f32>, rollout: &dataset::Rollout) -> Result<Self> {
+        let t = rollout.len();
+        if rollout.actions.len() != t * rollout.action_dim
+            || rollout.terminals.len() != t
+            || states.len() % (t + 1) != 0
+        {
+            return Err(WmError::Data(
+                "rollout arrays have inconsistent lengths".into(),
+            ));
+        }
+        Ok(Self {
+            states,
+            actions: rollout.actions.clone(),
+            rewards: rollout.rewards.clone(),
+            dones: rollout
+                .terminals
+                .iter()
+                .map(|&d| if d { 1.0 } else { 0.0 })
+                .collect(),
+        })
+    }
+
+    fn check(&self, l: usize, a: usize) -> Result<()> {
+        let t = self.len();
+        if self.states.len() != (t + 1) * l || self.actions.len() != t * a || self.dones.len() != t
+        {
+            return Err(WmError::Data(format!(
+                "episode arrays do not match {t} steps of state dim {l} and action dim {a}"
+            )));
+        }
+        if self
+            .states
+            .iter()
+            .chain(&self.actions)
+            .chain(&self.rewards)
+            .any(|v| !v.is_finite())
+        {
+            return Err(WmError::Data(
+                "episode contains NaN or infinite values".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Per-dimension mean and standard deviation of a dataset, for keypoint states.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Standardizer {
+    /// Mean per dimension.
+    pub mean: Vec<f32>,
+    /// Standard deviation per dimension (dimensions with a spread below 1e-6 get 1.0, so
+    /// constant inputs map to 0 rather than to NaN).
+    pub std: Vec<f32>,
+}
+
+impl Standardizer {
+    /// Fits mean and std over rows of `dim` values (`data.len()` must be a multiple of `dim`).
+    pub fn fit(data: &[f32], dim: usize) -> Result<Self> {
+        if dim == 0 || data.is_empty() || data.len() % dim != 0 {
+            return Err(WmError::Data(format!(
+                "cannot fit a standardizer of dim {dim} on {} values",
+                data.len()
+            )));
+        }
+        let n = (data.len() / dim) as f64;
+        let mut mean = vec![0f64; dim];
+        for row in data.chunks(dim) {
+            for (m, &v) in mean.iter_mut().zip(row) {
+                *m += v as f64;
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= n);
+        let mut var = vec![0f64; dim];
+        for row in data.chunks(dim) {
+            for ((s, &v), m) in var.iter_mut().zip(row).zip(&mean) {
+                *s += (v as f64 - m).powi(2);
+            }
+        }
+        let std = var
+            .iter()
+            .map(|s| {
+                let sd = (s / n).sqrt();
+                if sd.is_finite() && sd > 1e-6 {
+                    sd as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        if mean.iter().any(|m| !m.is_finite()) {
+            return Err(WmError::Data(
+                "standardizer data contains NaN or infinite values".into(),
+            ));
+        }
+        Ok(Self {
+            mean: mean.into_iter().map(|m| m as f32).collect(),
+            std,
+        })
+    }
+
+    /// Fits on the keypoints (initial and per step) of rollouts.
+    pub fn fit_rollouts(rollouts: &[dataset::Rollout]) -> Result<Self> {
+        let dim = rollouts.first().map(|r| r.keypoint_dim).unwrap_or(0);
+        let mut data = Vec::new();
+        for r in rollouts {
+            data.extend_from_slice(&r.initial_keypoints);
+            data.extend_from_slice(&r.keypoints);
+        }
+        Self::fit(&data, dim)
+    }
+
+    /// Dimension.
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// Standardises rows of `dim` values in place: `(x − mean) / std`.
+    pub fn apply_in_place(&self, data: &mut [f32]) {
+        for row in data.chunks_mut(self.dim().max(1)) {
+            for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
+                *v = (*v - m) / s;
+            }
+        }
+    }
+
+    /// Undoes [`apply_in_place`](Self::apply_in_place).
+    pub fn invert_in_place(&self, data: &mut [f32]) {
+        for row in data.chunks_mut(self.dim().max(1)) {
+            for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
+                *v = *v * s + m;
+            }
+        }
+    }
+}
+
+/// Result of [`train_mdrnn`]. NLLs are GMM negative log-likelihoods of the next state in nats
+/// per state dimension (lower is better; can be negative for a sharp density).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MdrnnMetrics {
+    /// Training GMM NLL per dimension, mean over the last epoch.
+    pub train_nll: f64,
+    /// Held-out GMM NLL per dimension of the returned (best) model.
+    pub test_nll: f64,
+    /// Held-out NLL per dimension of the baseline "next state = this state" under a diagonal
+    /// Gaussian whose per-dimension variance is fitted to the training deltas.
+    pub baseline_nll: f64,
+    /// Held-out total loss (the training objective) of the returned model.
+    pub test_loss: f64,
+    /// Held-out reward MSE of the returned model.
+    pub test_reward_mse: f64,
+    /// Epochs run in total, including those before a resume.
+    pub epochs: usize,
+    /// Epoch (from 1) of the best test loss.
+    pub best_epoch: usize,
+    /// Training throughput over this run, sequences per second.
+    pub sequences_per_s: f64,
+    /// Per-epoch training loss.
+    pub train_loss_history: Vec<f64>,
+    /// Per-epoch test loss.
+    pub test_loss_history: Vec<f64>,
+    /// Epoch the run resumed from (0 when it started from scratch).
+    pub resumed_from_epoch: usize,
+}
+
+/// A window of an episode: (episode index, start step).
+type Window = (usize, usize);
+
+fn windows(episodes: &[SequenceEpisode], seq_len: usize, stride: usize) -> Vec<Window> {
+    let mut out = Vec::new();
+    for (e, ep) in episodes.iter().enumerate() {
+        if ep.len() >= seq_len {
+            let mut s = 0;
+            while s + seq_len <= ep.len() {
+                out.push((e, s));
+                s += stride;
+            }
+        }
+    }
+    out
+}
+
+/// A batch assembled on the host.
+struct Batch {
+    states: Vec<f32>,
+    actions: Vec<f32>,
+    next: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<f32>,
+    b: usize,
+}
+
+fn assemble(episodes: &[SequenceEpisode], wins: &[Window], cfg: &MdrnnConfig) -> Batch {
+    let (l, a, t) = (cfg.latent_dim, cfg.action_dim, cfg.seq_len);
+    let b = wins.len();
+    let mut batch = Batch {
+        states: Vec::with_capacity(b * t * l),
+        actions: Vec::with_capacity(b * t * a),
+        next: Vec::with_capacity(b * t * l),
+        rewards: Vec::with_capacity(b * t),
+        dones: Vec::with_capacity(b * t),
+        b,
+    };
+    for &(e, s) in wins {
+        let ep = &episodes[e];
+        batch
+            .states
+            .extend_from_slice(&ep.states[s * l..(s + t) * l]);
+        batch
+            .next
+            .extend_from_slice(&ep.states[(s + 1) * l..(s + t + 1) * l]);
+        batch
+            .actions
+            .extend_from_slice(&ep.actions[s * a..(s + t) * a]);
+        batch.rewards.extend_from_slice(&ep.rewards[s..s + t]);
+        batch.dones.extend_from_slice(&ep.dones[s..s + t]);
+    }
+    batch
+}
+
+/// Loss terms of a batch: (total, gmm nll summed over dims, reward mse, done bce).
+fn batch_loss(
+    model: &Mdrnn,
+    batch: &Batch,
+    cfg: &MdrnnConfig,
+    device: &Device,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>, Tensor<1>) {
+    let (l, a, t, b) = (cfg.latent_dim, cfg.action_dim, cfg.seq_len, batch.b);
+    let arch = cfg.arch();
+    let mk3 = |v: &[f32], d: usize| {
+        Tensor::<3>::from_data(TensorData::new(v.to_vec(), [b, t, d]), device)
+    };
+    let out = model.forward(mk3(&batch.states, l), mk3(&batch.actions, a), arch);
+    let next = Tensor::<2>::from_data(TensorData::new(batch.next.clone(), [b * t, l]), device);
+    let rewards = Tensor::<1>::from_data(TensorData::new(batch.rewards.clone(), [b * t]), device);
+    let dones = Tensor::<1>::from_data(TensorData::new(batch.dones.clone(), [b * t]), device);
+    let nll = gmm_nll(next, out.mus, out.log_sigmas, out.log_pi);
+    let mse = (out.reward - rewards).square().mean();
+    let bce = bce_with_logits(out.done_logit, dones);
+    let total = (nll.clone()
+        + mse.clone().mul_scalar(cfg.reward_weight)
+        + bce.clone().mul_scalar(cfg.done_weight))
+    .div_scalar((l + 2) as f64);
+    (total, nll, mse, bce)
+}
+
+/// Held-out metrics: (total loss, gmm nll per dim, reward mse), averaged over windows.
+fn evaluate(
+    model: &Mdrnn,
+    episodes: &[SequenceEpisode],
+    wins: &[Window],
+    cfg: &MdrnnConfig,
+    device: &Device,
+) -> Result<(f64, f64, f64)> {
+    let model = model.valid();
+    let (mut tot, mut nll, mut mse, mut n) = (0.0, 0.0, 0.0, 0.0);
+    for chunk in wins.chunks(cfg.batch_size.max(64)) {
+        let batch = assemble(episodes, chunk, cfg);
+        let (t, g, m, _) = batch_loss(&model, &batch, cfg, device);
+        let w = chunk.len() as f64;
+        tot += scalar(t)? * w;
+        nll += scalar(g)? * w;
+        mse += scalar(m)? * w;
+        n += w;
+    }
+    Ok((tot / n, nll / n / cfg.latent_dim as f64, mse / n))
+}
+
+fn scalar(t: Tensor<1>) -> Result<f64> {
+    let v = t.into_scalar::<f32>() as f64;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(WmError::Diverged(format!("mdrnn loss {v}")))
+    }
+}
+
+/// Per-dimension variance of the one-step deltas over the training windows' steps.
+fn delta_variance(episodes: &[SequenceEpisode], wins: &[Window], cfg: &MdrnnConfig) -> Vec<f64> {
+    let l = cfg.latent_dim;
+    let mut var = vec![0f64; l];
+    let mut n = 0usize;
+    for &(e, s) in wins {
+        let st = &episodes[e].states;
+        for step in s..s + cfg.seq_len {
+            for d in 0..l {
+                let delta = (st[(step + 1) * l + d] - st[step * l + d]) as f64;
+                var[d] += delta * delta;
+            }
+            n += 1;
+        }
+    }
+    var.iter()
+        .map(|v| (v / n.max(1) as f64).max(1e-8))
+        .collect()
+}
+
+/// NLL per dimension of "next = this" under N(0, var) deltas, over the windows' steps.
+fn baseline_nll(
+    episodes: &[SequenceEpisode],
+    wins: &[Window],
+    cfg: &MdrnnConfig,
+    var: &[f64],
+) -> f64 {
+    let l = cfg.latent_dim;
+    let (mut sum, mut n) = (0.0, 0usize);
+    for &(e, s) in wins {
+        let st = &episodes[e].states;
+        for step in s..s + cfg.seq_len {
+            for d in 0..l {
+                let delta = (st[(step + 1) * l + d] - st[step * l + d]) as f64;
+                sum += 0.5 * (2.0 * std::f64::consts::PI * var[d]).ln()
+                    + delta * delta / (2.0 * var[d]);
+            }
+            n += 1;
+        }
+    }
+    sum / (n.max(1) * l) as f64
+}
+
+/// Trains an MDN-RNN on sequences cut from `train` episodes, early-stopping on `test`.
+///
+/// Windows of `seq_len` steps start every `window_stride` steps of each episode (episodes
+/// shorter than `seq_len` are skipped); each window runs from a zero LSTM state with full
+/// backpropagation through time. Checkpoints as [`crate::train_vae`], with names `mdrnn`
+/// (best) and `mdrnn_last` (resumable). Returns the best model (on `device`) and metrics.
+pub fn train_mdrnn(
+    config: &MdrnnConfig,
+    train: &[SequenceEpisode],
+    test: &[SequenceEpisode],
+    device: &Device,
+    progress: &mut dyn FnMut(&EpochProgress),
+    checkpoint_dir: Option<&Path>,
+) -> Result<(Mdrnn, MdrnnMetrics)> {
+    config.validate()?;
+    for ep in train.iter().chain(test) {
+        ep.check(config.latent_dim, config.action_dim)?;
+    }
+    let train_w = windows(train, config.seq_len, config.window_stride);
+    let test_w = windows(test, config.seq_len, config.window_stride);
+    if train_w.is_empty() || test_w.is_empty() {
+        return Err(WmError::Data(format!(
+            "mdrnn training needs episodes of at least seq_len = {} steps in both splits (got {} and {} windows)",
+            config.seq_len,
+            train_w.len(),
+            test_w.len()
+        )));
+    }
+    let var = delta_variance(train, &train_w, config);
+    let baseline = baseline_nll(test, &test_w, config, &var);
+
+    let arch = config.arch();
+    let arch_json = serde_json::to_value(arch).unwrap_or_default();
+    let config_json = serde_json::to_value(config).unwrap_or_default();
+    let ad_device = device.clone().autodiff();
+    let mut model = Mdrnn::new(arch, config.seed, &ad_device);
+    let mut optim = AdamConfig::new().init();
+    let mut state = TrainState::new(config.learning_rate);
+    let mut best: Option<(Mdrnn, (f64, f64))> = None;
+    let mut history: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+
+    if config.resume
+        && let Some(dir) = checkpoint_dir
+        && checkpoint::exists(dir, "mdrnn_last")
+    {
+        let (m, info) = checkpoint::load_module(
+            model,
+            dir,
+            "mdrnn_last",
+            ARCHITECTURE,
+            &arch_json,
+            &ad_device,
+        )?;
+        model = m;
+        optim = checkpoint::load_optimizer(optim, dir, "mdrnn_last")?;
+        state = info.train_state.clone().unwrap_or(state);
+        let hist = |k: &str| {
+            info.metrics
+                .get(k)
+                .and_then(|v| serde_json::from_value(v.clone()).ok())
+        };
+        history.0 = hist("train_loss_history").unwrap_or_default();
+        history.1 = hist("test_loss_history").unwrap_or_default();
+        if checkpoint::exists(dir, "mdrnn") {
+            let (b, binfo) = checkpoint::load_module(
+                Mdrnn::new(arch, config.seed, device),
+                dir,
+                "mdrnn",
+                ARCHITECTURE,
+                &arch_json,
+                device,
+            )?;
+            let get = |k: &str| {
+                binfo
+                    .metrics
+                    .get(k)
+                    .and_then(|v| v.as_f64())
+                    .unwrap_or(f64::NAN)
+            };
+            best = Some((b, (get("test_nll"), get("test_reward_mse"))));
+        }
+    }
+    let resumed_from = state.epoch;
+    let mut order = train_w.clone();
+    let (mut seqs, mut train_s) = (0usize, 0.0f64);
+    let mut last_nll = f64::NAN;
+
+    let make_metrics = |state: &TrainState,
+                        best: &Option<(Mdrnn, (f64, f64))>,
+                        last_nll: f64,
+                        history: &(Vec<f64>, Vec<f64>),
+                        seqs: usize,
+                        train_s: f64| {
+        let (test_nll, test_mse) = best.as_ref().map(|b| b.1).unwrap_or((f64::NAN, f64::NAN));
+        MdrnnMetrics {
+            train_nll: last_nll,
+            test_nll,
+            baseline_nll: baseline,
+            test_loss: state.best_loss,
+            test_reward_mse: test_mse,
+            epochs: state.epoch,
+            best_epoch: state.best_epoch,
+            sequences_per_s: seqs as f64 / train_s.max(1e-9),
+            train_loss_history: history.0.clone(),
+            test_loss_history: history.1.clone(),
+            resumed_from_epoch: resumed_from,
+        }
+    };
+
+    while state.epoch < config.max_epochs
+        && state.epochs_since_best < config.early_stop_patience.max(1)
+    {
+        let t0 = Instant::now();
+        // Seeded per epoch, so a resumed run shuffles exactly as an uninterrupted one would.
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::vae::epoch_seed(config.seed, state.epoch));
+        order.clone_from(&train_w);
+        order.shuffle(&mut rng);
+        let (mut sum_loss, mut sum_nll) = (0.0, 0.0);
+        for chunk in order.chunks(config.batch_size) {
+            let batch = assemble(train, chunk, config);
+            let (loss, nll, _, _) = batch_loss(&model, &batch, config, &ad_device);
+            let w = chunk.len() as f64;
+            sum_loss += scalar(loss.clone())? * w;
+            sum_nll += scalar(nll)? * w;
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(state.learning_rate, model, grads);
+        }
+        train_s += t0.elapsed().as_secs_f64();
+        seqs += order.len();
+        state.epoch += 1;
+        let n = order.len() as f64;
+        last_nll = sum_nll / n / config.latent_dim as f64;
+        let (test_loss, test_nll, test_mse) = evaluate(&model, test, &test_w, config, &ad_device)?;
+        history.0.push(sum_loss / n);
+        history.1.push(test_loss);
+        let lr_used = state.learning_rate;
+        let improved = state.record(test_loss, config.plateau_patience, config.lr_decay_factor);
+        if improved || best.is_none() {
+            best = Some((model.valid(), (test_nll, test_mse)));
+        }
+        let metrics = make_metrics(&state, &best, last_nll, &history, seqs, train_s);
+        if let Some(dir) = checkpoint_dir {
+            let mj = serde_json::to_value(&metrics).unwrap_or_default();
+            if improved && let Some((b, _)) = &best {
+                let info = CheckpointInfo::new(
+                    ARCHITECTURE,
+                    arch_json.clone(),
+                    config_json.clone(),
+                    mj.clone(),
+                    b,
+                );
+                checkpoint::save_module(b, dir, "mdrnn", &info)?;
+            }
+            let mut info = CheckpointInfo::new(
+                ARCHITECTURE,
+                arch_json.clone(),
+                config_json.clone(),
+                mj,
+                &model,
+            );
+            info.train_state = Some(state.clone());
+            checkpoint::save_module(&model, dir, "mdrnn_last", &info)?;
+            checkpoint::save_optimizer(&optim, dir, "mdrnn_last")?;
+        }
+        progress(&EpochProgress {
+            epoch: state.epoch,
+            max_epochs: config.max_epochs,
+            train_loss: sum_loss / n,
+            test_loss,
+            learning_rate: lr_used,
+            epoch_s: t0.elapsed().as_secs_f64(),
+        });
+    }
+    let metrics = make_metrics(&state, &best, last_nll, &history, seqs, train_s);
+    let model = best
+        .map(|b| b.0)
+        .unwrap_or_else(|| model.valid())
+        .to_device(device);
+    Ok((model, metrics))
+}
+
+/// Saves an MDN-RNN as checkpoint `name` in `dir`.
+pub fn save_mdrnn(
+    model: &Mdrnn,
+    config: &MdrnnConfig,
+    dir: &Path,
+    name: &str,
+    metrics: Option<&MdrnnMetrics>,
+) -> Result<()> {
+    let info = CheckpointInfo::new(
+        ARCHITECTURE,
+        serde_json::to_value(config.arch()).unwrap_or_default(),
+        serde_json::to_value(config).unwrap_or_default(),
+        metrics
+            .and_then(|m| serde_json::to_value(m).ok())
+            .unwrap_or_default(),
+        model,
+    );
+    checkpoint::save_module(model, dir, name, &info)
+}
+
+/// Loads an MDN-RNN checkpoint that must have the shape `expected`.
+pub fn load_mdrnn(
+    dir: &Path,
+    name: &str,
+    expected: MdrnnArch,
+    device: &Device,
+) -> Result<(Mdrnn, CheckpointInfo)> {
+    let arch_json = serde_json::to_value(expected).unwrap_or_default();
+    checkpoint::load_module(
+        Mdrnn::new(expected, 0, device),
+        dir,
+        name,
+        ARCHITECTURE,
+        &arch_json,
+        device,
+    )
+}
+
+/// LSTM state of a batch of rollouts, plain Rust.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LstmState {
+    /// Hidden state `B × H`, row-major; this is the `h` the controller sees.
+    pub h: Vec<f32>,
+    /// Cell state `B × H`.
+    pub c: Vec<f32>,
+    /// Batch size `B`.
+    pub batch: usize,
+}
+
+/// Mixture over the next state for one batch element.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mixture {
+    /// Means `K × L`.
+    pub means: Vec<f32>,
+    /// Log-sigmas `K × L` (clamped to ±[`LOG_SIGMA_LIMIT`]).
+    pub log_sigmas: Vec<f32>,
+    /// Normalised log weights `K`.
+    pub log_pi: Vec<f32>,
+    /// Predicted reward.
+    pub reward: f32,
+    /// Done logit (done probability is its sigmoid).
+    pub done_logit: f32,
+}
+
+impl Mixture {
+    /// Negative log-likelihood of `z` (summed over dimensions), computed on the host with the
+    /// same log-sum-exp as [`gmm_nll`].
+    pub fn nll(&self, z: &[f32]) -> f32 {
+        let l = z.len();
+        let k = self.log_pi.len();
+        let lls: Vec<f32> = (0..k)
+            .map(|c| {
+                let mut ll = self.log_pi[c] - HALF_LN_2PI * l as f32;
+                for d in 0..l {
+                    let ls = self.log_sigmas[c * l + d].clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
+                    let s = (z[d] - self.means[c * l + d]) * (-ls).exp();
+                    ll += -0.5 * s * s - ls;
+                }
+                ll
+            })
+            .collect();
+        let m = lls.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        -(m + lls.iter().map(|v| (v - m).exp()).sum::<f32>().ln())
+    }
+}
+
+/// Plain-Rust MDN-RNN for single-step inference in rollouts (no burn, no allocation beyond
+/// the outputs). Built from a trained [`Mdrnn`] with [`Mdrnn::to_cell`], or seeded random for
+/// the "untrained" ablations with [`MdrnnCell::untrained`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct MdrnnCell {
+    arch: MdrnnArch,
+    w_ih: Vec<f32>,
+    w_hh: Vec<f32>,
+    bias: Vec<f32>,
+    head_w: Vec<f32>,
+    head_b: Vec<f32>,
+}
+
+fn sigmoid_f(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `out += x · W` for a row-major `W` of `x.len()` rows of `out.len()` columns.
+fn axpy_rows(out: &mut [f32], x: &[f32], w: &[f32]) {
+    let n = out.len();
+    for (i, &xi) in x.iter().enumerate() {
+        if xi == 0.0 {
+            continue;
+        }
+        let row = &w[i * n..(i + 1) * n];
+        for (o, &wv) in out.iter_mut().zip(row) {
+            *o += xi * wv;
+        }
+    }
+}
+
+impl MdrnnCell {
+    /// The MDN-RNN at its seeded random initialisation ("untrained" M), identical to
+    /// `Mdrnn::new(arch, seed, ..).to_cell(..)`.
+    pub fn untrained(arch: MdrnnArch, seed: u64) -> Result<Self> {
+        Mdrnn::new(arch, seed, &Device::flex()).to_cell(arch.action_dim)
+    }
+
+    /// Shape of the model.
+    pub fn arch(&self) -> MdrnnArch {
+        self.arch
+    }
+
+    /// Zero state for `batch` rollouts.
+    pub fn initial_state(&self, batch: usize) -> LstmState {
+        let h = self.arch.hidden_dim;
+        LstmState {
+            h: vec![0.0; batch * h],
+            c: vec![0.0; batch * h],
+            batch,
+        }
+    }
+
+    /// One step for a batch: states `z` (`B × L`), actions `a` (`B × A`). Returns the mixture
+    /// over each next state and the new LSTM state (whose `h` is the controller's input).
+    pub fn step(
+        &self,
+        z: &[f32],
+        a: &[f32],
+        state: &LstmState,
+    ) -> Result<(Vec<Mixture>, LstmState)> {
+        let MdrnnArch {
+            latent_dim: l,
+            action_dim: ad,
+            hidden_dim: hd,
+            gaussians: k,
+        } = self.arch;
+        let b = state.batch;
+        if z.len() != b * l
+            || a.len() != b * ad
+            || state.h.len() != b * hd
+            || state.c.len() != b * hd
+        {
+            return Err(WmError::Data(format!(
+                "mdrnn step: expected {b}×{l} states, {b}×{ad} actions and {b}×{hd} LSTM state"
+            )));
+        }
+        let mut next = LstmState {
+            h: vec![0.0; b * hd],
+            c: vec![0.0; b * hd],
+            batch: b,
+        };
+        let mut mixtures = Vec::with_capacity(b);
+        let mut gates = vec![0f32; 4 * hd];
+        let mut out = vec![0f32; self.arch.head_dim()];
+        for i in 0..b {
+            gates.copy_from_slice(&self.bias);
+            axpy_rows(&mut gates, &z[i * l..(i + 1) * l], &self.w_ih[..l * 4 * hd]);
+            axpy_rows(
+                &mut gates,
+                &a[i * ad..(i + 1) * ad],
+                &self.w_ih[l * 4 * hd..],
+            );
+            axpy_rows(&mut gates, &state.h[i * hd..(i + 1) * hd], &self.w_hh);
+            let (h_new, c_new) = (
+                &mut next.h[i * hd..(i + 1) * hd],
+                &mut next.c[i * hd..(i + 1) * hd],
+            );
+            let c_old = &state.c[i * hd..(i + 1) * hd];
+            for j in 0..hd {
+                let ig = sigmoid_f(gates[j]);
+                let fg = sigmoid_f(gates[hd + j]);
+                let og = sigmoid_f(gates[2 * hd + j]);
+                let g = gates[3 * hd + j].tanh();
+                let c = fg * c_old[j] + ig * g;
+                c_new[j] = c;
+                h_new[j] = og * c.tanh();
+            }
+            out.copy_from_slice(&self.head_b);
+            axpy_rows(&mut out, h_new, &self.head_w);
+            let logits = &out[2 * k * l..2 * k * l + k];
+            let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
+            mixtures.push(Mixture {
+                means: out[..k * l].to_vec(),
+                log_sigmas: out[k * l..2 * k * l]
+                    .iter()
+                    .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
+                    .collect(),
+                log_pi: logits.iter().map(|v| v - lse).collect(),
+                reward: out[2 * k * l + k],
+                done_logit: out[2 * k * l + k + 1],
+            });
+        }
+        Ok((mixtures, next))
+    }
+}
+
+/// Samples a next state from a mixture at temperature `tau` (World Models): component
+/// weights `softmax(log_pi / tau)`, then the component's Gaussian with σ scaled by `sqrt(tau)`.
+/// `tau = 0` (or below) returns the mean of the most likely component.
+pub fn sample_next(mixture: &Mixture, tau: f32, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let k = mixture.log_pi.len();
+    let l = mixture.means.len() / k.max(1);
+    let comp = if tau <= 0.0 || !tau.is_finite() {
+        (0..k)
+            .max_by(|&a, &b| mixture.log_pi[a].total_cmp(&mixture.log_pi[b]))
+            .unwrap_or(0)
+    } else {
+        let scaled: Vec<f32> = mixture.log_pi.iter().map(|v| v / tau).collect();
+        let m = scaled.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let w: Vec<f32> = scaled.iter().map(|v| (v - m).exp()).collect();
+        let total: f32 = w.iter().sum();
+        let mut u = rng.random::<f32>() * total;
+        let mut c = k - 1;
+        for (i, wi) in w.iter().enumerate() {
+            if u < *wi {
+                c = i;
+                break;
+            }
+            u -= wi;
+        }
+        c
+    };
+    let scale = if tau > 0.0 && tau.is_finite() {
+        tau.sqrt()
+    } else {
+        0.0
+    };
+    (0..l)
+        .map(|d| {
+            let eps: f32 = StandardNormal.sample(rng);
+            mixture.means[comp * l + d] + mixture.log_sigmas[comp * l + d].exp() * scale * eps
+        })
+        .collect()
+}
