@@ -1129,3 +1129,382 @@ pub fn sample_next(mixture: &Mixture, tau: f32, rng: &mut ChaCha8Rng) -> Vec<f32
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t2(v: Vec<f32>, s: [usize; 2]) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(v, s), &Device::flex())
+    }
+    fn t3(v: Vec<f32>, s: [usize; 3]) -> Tensor<3> {
+        Tensor::from_data(TensorData::new(v, s), &Device::flex())
+    }
+
+    #[test]
+    fn gmm_nll_matches_hand_computed_single_gaussian() {
+        // z = 1.5, mu = 0.5, sigma = 2: NLL = ln(2π)/2 + ln 2 + 1/(2·4).
+        let expected = 0.5 * (2.0 * std::f64::consts::PI).ln() + 2f64.ln() + 0.125;
+        let nll = gmm_nll(
+            t2(vec![1.5], [1, 1]),
+            t3(vec![0.5], [1, 1, 1]),
+            t3(vec![2f32.ln()], [1, 1, 1]),
+            t2(vec![0.0], [1, 1]),
+        );
+        let v = nll.into_scalar::<f32>() as f64;
+        assert!((v - expected).abs() < 1e-5, "{v} vs {expected}");
+    }
+
+    #[test]
+    fn gmm_nll_matches_host_mixture_for_two_components() {
+        let mix = Mixture {
+            means: vec![0.0, 1.0, -1.0, 2.0],
+            log_sigmas: vec![0.1, -0.3, 0.5, 0.0],
+            log_pi: vec![0.3f32.ln(), 0.7f32.ln()],
+            reward: 0.0,
+            done_logit: 0.0,
+        };
+        let z = [0.4f32, 1.3];
+        // Direct sum of the two weighted Gaussian densities.
+        let dens = |c: usize| -> f64 {
+            (0..2)
+                .map(|d| {
+                    let s = (mix.log_sigmas[c * 2 + d] as f64).exp();
+                    let u = (z[d] as f64 - mix.means[c * 2 + d] as f64) / s;
+                    (-0.5 * u * u).exp() / (s * (2.0 * std::f64::consts::PI).sqrt())
+                })
+                .product()
+        };
+        let expected = -(0.3 * dens(0) + 0.7 * dens(1)).ln();
+        assert!((mix.nll(&z) as f64 - expected).abs() < 1e-5);
+        let nll = gmm_nll(
+            t2(z.to_vec(), [1, 2]),
+            t3(mix.means.clone(), [1, 2, 2]),
+            t3(mix.log_sigmas.clone(), [1, 2, 2]),
+            t2(mix.log_pi.clone(), [1, 2]),
+        );
+        assert!((nll.into_scalar::<f32>() as f64 - expected).abs() < 1e-5);
+    }
+
+    #[test]
+    fn gmm_nll_is_finite_for_extreme_values() {
+        let logits = t2(vec![1e4, -1e4, 3e4, -3e4], [2, 2]);
+        let log_pi = log_softmax(logits, 1);
+        let mus = t3(vec![1e6, -1e6, 0.0, 5e5, 1e6, -1e6, 0.0, 5e5], [2, 2, 2]);
+        let log_sigmas = t3(
+            vec![-1e3, 1e3, -80.0, 80.0, 1e3, -1e3, 80.0, -80.0],
+            [2, 2, 2],
+        );
+        let target = t2(vec![-1e6, 1e6, 3.0, -3.0], [2, 2]);
+        let v = gmm_nll(target, mus, log_sigmas, log_pi).into_scalar::<f32>();
+        assert!(v.is_finite(), "{v}");
+        let mix = Mixture {
+            means: vec![1e6, -1e6, 0.0, 5e5],
+            log_sigmas: vec![-1e3, 1e3, -80.0, 80.0],
+            log_pi: vec![0.0, -2e4],
+            reward: 0.0,
+            done_logit: 0.0,
+        };
+        assert!(mix.nll(&[-1e6, 1e6]).is_finite());
+    }
+
+    /// z_{t+1} = 0.8·z_t + A·a_t + small noise, with random actions (the decay keeps the state
+    /// bounded, so held-out episodes stay in the training range).
+    fn linear_system(episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut arng = ChaCha8Rng::seed_from_u64(99);
+        let a_mat: Vec<f32> = (0..l * 8).map(|_| arng.random_range(-0.3..0.3)).collect();
+        (0..episodes)
+            .map(|_| {
+                let mut states: Vec<f32> = (0..l).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let mut actions = Vec::new();
+                for t in 0..steps {
+                    let a: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    for d in 0..l {
+                        let drive: f32 = (0..8).map(|j| a_mat[d * 8 + j] * a[j]).sum();
+                        let noise: f32 = StandardNormal.sample(&mut rng);
+                        let v = 0.8 * states[t * l + d] + drive + 0.01 * noise;
+                        states.push(v);
+                    }
+                    actions.extend(a);
+                }
+                SequenceEpisode {
+                    states,
+                    actions,
+                    rewards: vec![0.5; steps],
+                    dones: (0..steps)
+                        .map(|t| if t + 1 == steps { 1.0 } else { 0.0 })
+                        .collect(),
+                }
+            })
+            .collect()
+    }
+
+    fn small_config(l: usize) -> MdrnnConfig {
+        MdrnnConfig {
+            latent_dim: l,
+            hidden_dim: 32,
+            gaussians: 3,
+            seq_len: 16,
+            window_stride: 4,
+            learning_rate: 3e-3,
+            max_epochs: 6,
+            seed: 3,
+            ..MdrnnConfig::default()
+        }
+    }
+
+    #[test]
+    fn learns_a_linear_system_far_below_the_baseline() {
+        let l = 4;
+        let train = linear_system(64, 32, l, 1);
+        let test = linear_system(16, 32, l, 2);
+        let mut seen = 0;
+        let cfg = MdrnnConfig {
+            max_epochs: 15,
+            hidden_dim: 64,
+            ..small_config(l)
+        };
+        let (_, m) = train_mdrnn(
+            &cfg,
+            &train,
+            &test,
+            &Device::flex(),
+            &mut |_| seen += 1,
+            None,
+        )
+        .unwrap();
+        assert_eq!(seen, m.epochs);
+        assert!(m.baseline_nll.is_finite() && m.test_nll.is_finite());
+        assert!(
+            m.test_nll < m.baseline_nll - 1.0,
+            "test {} vs baseline {}",
+            m.test_nll,
+            m.baseline_nll
+        );
+        assert!(m.train_loss_history.last().unwrap() < &m.train_loss_history[0]);
+    }
+
+    #[test]
+    fn cell_matches_the_training_forward() {
+        let arch = MdrnnArch {
+            latent_dim: 5,
+            action_dim: 8,
+            hidden_dim: 16,
+            gaussians: 3,
+        };
+        let device = Device::flex();
+        let model = Mdrnn::new(arch, 7, &device);
+        let ep = &linear_system(1, 6, 5, 4)[0];
+        let out = model.forward(
+            t3(ep.states[..6 * 5].to_vec(), [1, 6, 5]),
+            t3(ep.actions.clone(), [1, 6, 8]),
+            arch,
+        );
+        let mus = to_vec(out.mus).unwrap();
+        let log_pi = to_vec(out.log_pi).unwrap();
+        let reward = to_vec(out.reward).unwrap();
+        let cell = model.to_cell(8).unwrap();
+        assert_eq!(cell, MdrnnCell::untrained(arch, 7).unwrap());
+        let mut state = cell.initial_state(1);
+        for t in 0..6 {
+            let (mix, next) = cell
+                .step(
+                    &ep.states[t * 5..(t + 1) * 5],
+                    &ep.actions[t * 8..(t + 1) * 8],
+                    &state,
+                )
+                .unwrap();
+            state = next;
+            for (a, b) in mix[0].means.iter().zip(&mus[t * 15..(t + 1) * 15]) {
+                assert!((a - b).abs() < 1e-4, "step {t}: {a} vs {b}");
+            }
+            for (a, b) in mix[0].log_pi.iter().zip(&log_pi[t * 3..(t + 1) * 3]) {
+                assert!((a - b).abs() < 1e-4);
+            }
+            assert!((mix[0].reward - reward[t]).abs() < 1e-4);
+        }
+        assert!(cell.step(&[0.0; 4], &[0.0; 8], &state).is_err());
+    }
+
+    #[test]
+    fn batched_steps_equal_single_steps_and_sampling_follows_tau() {
+        let arch = MdrnnArch {
+            latent_dim: 3,
+            action_dim: 8,
+            hidden_dim: 8,
+            gaussians: 2,
+        };
+        let cell = MdrnnCell::untrained(arch, 1).unwrap();
+        let z = [0.1, -0.2, 0.3, 1.0, 0.5, -0.5];
+        let a: Vec<f32> = (0..16).map(|i| (i as f32 * 0.37).sin()).collect();
+        let (mix2, st2) = cell.step(&z, &a, &cell.initial_state(2)).unwrap();
+        let (mix1, st1) = cell.step(&z[3..], &a[8..], &cell.initial_state(1)).unwrap();
+        assert_eq!(mix2[1], mix1[0]);
+        assert_eq!(st2.h[8..], st1.h[..]);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mean_comp = (0..2)
+            .max_by(|&x, &y| mix1[0].log_pi[x].total_cmp(&mix1[0].log_pi[y]))
+            .unwrap();
+        assert_eq!(
+            sample_next(&mix1[0], 0.0, &mut rng),
+            mix1[0].means[mean_comp * 3..mean_comp * 3 + 3].to_vec()
+        );
+        let s1 = sample_next(&mix1[0], 1.0, &mut ChaCha8Rng::seed_from_u64(5));
+        assert_eq!(
+            s1,
+            sample_next(&mix1[0], 1.0, &mut ChaCha8Rng::seed_from_u64(5))
+        );
+        assert!(s1.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn standardizer_centres_and_scales() {
+        let data: Vec<f32> = (0..300)
+            .map(|i| {
+                if i % 3 == 2 {
+                    7.0
+                } else {
+                    (i as f32 * 0.7).sin() * 3.0 + 2.0
+                }
+            })
+            .collect();
+        let s = Standardizer::fit(&data, 3).unwrap();
+        let mut x = data.clone();
+        s.apply_in_place(&mut x);
+        for d in 0..2 {
+            let col: Vec<f32> = x.iter().skip(d).step_by(3).copied().collect();
+            let mean = col.iter().sum::<f32>() / col.len() as f32;
+            let var = col.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / col.len() as f32;
+            assert!(
+                mean.abs() < 1e-4 && (var - 1.0).abs() < 1e-3,
+                "dim {d}: {mean} {var}"
+            );
+        }
+        // The constant dimension maps to 0, not NaN.
+        assert!(x.iter().skip(2).step_by(3).all(|v| *v == 0.0));
+        s.invert_in_place(&mut x);
+        assert!(x.iter().zip(&data).all(|(a, b)| (a - b).abs() < 1e-4));
+        assert!(Standardizer::fit(&data[..4], 3).is_err());
+        assert!(Standardizer::fit(&[f32::NAN, 1.0], 1).is_err());
+    }
+
+    #[test]
+    fn checkpoint_round_trip_and_wrong_model_errors() {
+        let device = Device::flex();
+        let dir = std::env::temp_dir().join(format!("wm-mdrnn-ckpt-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = MdrnnConfig {
+            latent_dim: 6,
+            hidden_dim: 16,
+            ..MdrnnConfig::default()
+        };
+        let model = Mdrnn::new(config.arch(), 4, &device);
+        save_mdrnn(&model, &config, &dir, "m", None).unwrap();
+        let (loaded, _) = load_mdrnn(&dir, "m", config.arch(), &device).unwrap();
+        assert_eq!(loaded.to_cell(8).unwrap(), model.to_cell(8).unwrap());
+        // Another hidden size is refused, naming the mismatch.
+        let other = MdrnnArch {
+            hidden_dim: 32,
+            ..config.arch()
+        };
+        let err = load_mdrnn(&dir, "m", other, &device)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("m.safetensors") && err.contains("hidden_dim"),
+            "{err}"
+        );
+        // An MDN-RNN file is not a VAE.
+        let err = crate::vae::load_vae(&dir, "m", None, &device)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("m.safetensors")
+                && err.contains(ARCHITECTURE)
+                && err.contains(crate::vae::ARCHITECTURE),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn training_is_deterministic_and_resumes() {
+        let l = 3;
+        let train = linear_system(6, 20, l, 1);
+        let test = linear_system(2, 20, l, 2);
+        let cfg = MdrnnConfig {
+            max_epochs: 3,
+            ..small_config(l)
+        };
+        let device = Device::flex();
+        let run = |threads: usize, cfg: &MdrnnConfig, dir: Option<&Path>| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                train_mdrnn(cfg, &train, &test, &device, &mut |_| {}, dir)
+                    .unwrap()
+                    .1
+            })
+        };
+        let a = run(2, &cfg, None);
+        let b = run(2, &cfg, None);
+        let c = run(1, &cfg, None);
+        assert_eq!(a.train_loss_history, b.train_loss_history);
+        assert_eq!(a.train_loss_history, c.train_loss_history, "1 vs 2 threads");
+        let dir = std::env::temp_dir().join(format!("wm-mdrnn-resume-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        run(
+            2,
+            &MdrnnConfig {
+                max_epochs: 2,
+                ..cfg.clone()
+            },
+            Some(&dir),
+        );
+        let r = run(
+            2,
+            &MdrnnConfig {
+                resume: true,
+                ..cfg.clone()
+            },
+            Some(&dir),
+        );
+        assert_eq!(r.resumed_from_epoch, 2);
+        let (x, y) = (a.train_loss_history[2], r.train_loss_history[2]);
+        assert!(
+            (x - y).abs() <= 1e-6 * x.abs(),
+            "epoch 3: straight {x}, resumed {y}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn rejects_bad_episodes() {
+        let mut eps = linear_system(2, 20, 3, 1);
+        eps[0].states[5] = f32::NAN;
+        let r = train_mdrnn(
+            &small_config(3),
+            &eps,
+            &eps,
+            &Device::flex(),
+            &mut |_| {},
+            None,
+        );
+        assert!(matches!(r, Err(WmError::Data(_))));
+        let short = linear_system(2, 5, 3, 1);
+        assert!(
+            train_mdrnn(
+                &small_config(3),
+                &short,
+                &short,
+                &Device::flex(),
+                &mut |_| {},
+                None
+            )
+            .is_err()
+        );
+    }
+}
