@@ -1,0 +1,30 @@
+//! Writes a synthetic run (all seven variants, two seeds) and its report, to develop and look
+//! at the report without running the study.
+//!
+//! `cargo run -p study --release --example synthetic_report -- [RUN_DIR] [SEED]`
+//! (defaults: `target/synthetic-run`, seed 0). Open `RUN_DIR/report/index.html`.
+
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let dir = PathBuf::from(args.next().unwrap_or_else(|| "target/synthetic-run".into()));
+    let seed: u64 = match args.next() {
+        Some(s) => s.parse()?,
+        None => 0,
+    };
+    study::report::synthetic::write_synthetic_run(&dir, seed)?;
+    let out = study::report::write_report(&dir)?;
+    println!("report: {}", out.index_html.display());
+    println!("        {}", out.report_md.display());
+    for f in &out.figures {
+        println!("figure: {}", f.png.display());
+    }
+    for f in &out.findings {
+        println!("finding: {} -> {}", f.title, f.verdict.label());
+    }
+    for n in &out.notes {
+        println!("note: {n}");
+    }
+    Ok(())
+}

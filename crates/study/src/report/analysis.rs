@@ -1,0 +1,323 @@
+//! What the report computes from a run: per-seed summaries, curves aggregated across seeds,
+//! and per-variant summary rows.
+//!
+//! Conventions (the report states them too):
+//! - generations are indexed by line order in `metrics.jsonl` (0, 1, 2, ... across
+//!   iterations), not by the `generation` field;
+//! - "best so far" is the running maximum of the recorded `best_so_far_*` fields, so a curve
+//!   never decreases even if a record does (a note is added when one does);
+//! - across seeds, generation g is aggregated over the seeds that reached g; the env-step
+//!   x coordinate is the mean of those seeds' `env_steps`.
+
+use super::config::ReportConfig;
+use super::run::{RunData, SeedRun, VariantRun};
+use super::stats::{MeanCi, mean_ci95};
+use super::variants::VariantInfo;
+
+/// Curves of one seed, one entry per generation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeedCurves {
+    /// The seed.
+    pub seed: u64,
+    /// Cumulative real env steps at each generation.
+    pub env_steps: Vec<u64>,
+    /// Cumulative wall time at each generation, seconds.
+    pub wall_s: Vec<f64>,
+    /// Running maximum of `best_so_far_return`.
+    pub best_so_far_return: Vec<f64>,
+    /// Running maximum of `best_so_far_normalized_performance`.
+    pub best_so_far_norm: Vec<f64>,
+    /// The generation's mean return over candidates.
+    pub mean_return: Vec<f64>,
+    /// The generation's 95% interval over candidates (low, high), from the file.
+    pub mean_return_ci: Vec<(f64, f64)>,
+}
+
+/// One aggregated point: generation index, mean env steps there, and the value across seeds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CurvePoint {
+    /// Generation index (line order).
+    pub generation: usize,
+    /// Mean over the contributing seeds of cumulative real env steps.
+    pub env_steps: f64,
+    /// Mean and 95% interval across seeds.
+    pub value: MeanCi,
+}
+
+/// A variant's curves: per seed and aggregated across seeds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VariantCurves {
+    /// The variant.
+    pub info: &'static VariantInfo,
+    /// Each seed's own curves.
+    pub seeds: Vec<SeedCurves>,
+    /// Best-so-far return across seeds.
+    pub best_so_far_return: Vec<CurvePoint>,
+    /// Best-so-far normalised performance across seeds.
+    pub best_so_far_norm: Vec<CurvePoint>,
+    /// Generation mean return: across seeds when there are two or more; for one seed the
+    /// interval is the file's interval over that generation's candidates.
+    pub mean_return: Vec<CurvePoint>,
+}
+
+/// Running maximum, so that "best so far" never decreases.
+fn running_max(xs: impl Iterator<Item = f64>) -> Vec<f64> {
+    let mut best = f64::NEG_INFINITY;
+    xs.map(|x| {
+        if x > best {
+            best = x;
+        }
+        best
+    })
+    .collect()
+}
+
+/// Whether a recorded series ever decreases (a contract violation worth a note).
+fn decreases(xs: impl Iterator<Item = f64>) -> bool {
+    let mut prev = f64::NEG_INFINITY;
+    xs.into_iter().any(|x| {
+        let d = x < prev;
+        prev = x;
+        d
+    })
+}
+
+/// A seed's curves, and notes about records whose best-so-far decreased.
+pub fn seed_curves(seed: &SeedRun, notes: &mut Vec<String>) -> SeedCurves {
+    let r = &seed.records;
+    if decreases(r.iter().map(|g| g.best_so_far_return))
+        || decreases(r.iter().map(|g| g.best_so_far_normalized_performance))
+    {
+        notes.push(format!(
+            "{}: a best_so_far field decreases; the report uses its running maximum",
+            seed.dir.display()
+        ));
+    }
+    SeedCurves {
+        seed: seed.seed,
+        env_steps: r.iter().map(|g| g.env_steps).collect(),
+        wall_s: r.iter().map(|g| g.wall_s).collect(),
+        best_so_far_return: running_max(r.iter().map(|g| g.best_so_far_return)),
+        best_so_far_norm: running_max(r.iter().map(|g| g.best_so_far_normalized_performance)),
+        mean_return: r.iter().map(|g| g.mean_return).collect(),
+        mean_return_ci: r.iter().map(|g| (g.ci95_low, g.ci95_high)).collect(),
+    }
+}
+
+fn aggregate(seeds: &[SeedCurves], pick: impl Fn(&SeedCurves) -> &[f64]) -> Vec<CurvePoint> {
+    let len = seeds.iter().map(|s| pick(s).len()).max().unwrap_or(0);
+    (0..len)
+        .filter_map(|g| {
+            let here: Vec<&SeedCurves> = seeds.iter().filter(|s| pick(s).len() > g).collect();
+            let values: Vec<f64> = here.iter().map(|s| pick(s)[g]).collect();
+            let steps: Vec<f64> = here.iter().map(|s| s.env_steps[g] as f64).collect();
+            let value = mean_ci95(&values)?;
+            Some(CurvePoint {
+                generation: g,
+                env_steps: steps.iter().sum::<f64>() / steps.len() as f64,
+                value,
+            })
+        })
+        .collect()
+}
+
+/// All curves of a variant.
+pub fn variant_curves(variant: &VariantRun, notes: &mut Vec<String>) -> VariantCurves {
+    let seeds: Vec<SeedCurves> = variant
+        .seeds
+        .iter()
+        .map(|s| seed_curves(s, notes))
+        .collect();
+    let mut mean_return = aggregate(&seeds, |s| &s.mean_return);
+    if let [only] = seeds.as_slice() {
+        for p in &mut mean_return {
+            let (low, high) = only.mean_return_ci[p.generation];
+            p.value.low = low;
+            p.value.high = high;
+        }
+    }
+    VariantCurves {
+        info: variant.info,
+        best_so_far_return: aggregate(&seeds, |s| &s.best_so_far_return),
+        best_so_far_norm: aggregate(&seeds, |s| &s.best_so_far_norm),
+        mean_return,
+        seeds,
+    }
+}
+
+/// One seed's end-of-run numbers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeedSummary {
+    /// The seed.
+    pub seed: u64,
+    /// Best return reached.
+    pub best_return: f64,
+    /// Best normalised performance reached.
+    pub best_norm: f64,
+    /// Real env steps when the best-so-far normalised performance first reached the threshold
+    /// (see [`threshold_for`]).
+    pub steps_to_threshold: u64,
+    /// Wall time at that generation, seconds.
+    pub wall_to_threshold_s: f64,
+    /// The controller's parameter count (last record).
+    pub param_count: u64,
+    /// Generations recorded.
+    pub generations: usize,
+}
+
+/// The level a seed must reach to count as "converged": `fraction` × its final best
+/// normalised performance when that is positive; the final value itself otherwise (90% of a
+/// negative number would lie above it).
+pub fn threshold_for(final_best: f64, fraction: f64) -> f64 {
+    if final_best > 0.0 {
+        fraction * final_best
+    } else {
+        final_best
+    }
+}
+
+/// A seed's summary from its curves; `None` for a seed with no generations.
+pub fn seed_summary(c: &SeedCurves, param_count: u64, cfg: &ReportConfig) -> Option<SeedSummary> {
+    let best_norm = *c.best_so_far_norm.last()?;
+    let best_return = *c.best_so_far_return.last()?;
+    let threshold = threshold_for(best_norm, cfg.threshold_fraction);
+    let g = c
+        .best_so_far_norm
+        .iter()
+        .position(|&v| v >= threshold)
+        .unwrap_or(c.best_so_far_norm.len() - 1);
+    Some(SeedSummary {
+        seed: c.seed,
+        best_return,
+        best_norm,
+        steps_to_threshold: c.env_steps[g],
+        wall_to_threshold_s: c.wall_s[g],
+        param_count,
+        generations: c.best_so_far_norm.len(),
+    })
+}
+
+/// A variant's row of the summary table: mean ± 95% CI over seeds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VariantSummary {
+    /// The variant.
+    pub info: &'static VariantInfo,
+    /// Each seed's numbers.
+    pub seeds: Vec<SeedSummary>,
+    /// Best return across seeds.
+    pub best_return: MeanCi,
+    /// Best normalised performance across seeds.
+    pub best_norm: MeanCi,
+    /// Real env steps to reach the threshold, across seeds.
+    pub steps_to_threshold: MeanCi,
+    /// Wall time to reach the threshold (seconds), across seeds.
+    pub wall_to_threshold_s: MeanCi,
+    /// Smallest and largest parameter count over seeds (equal unless seeds differ).
+    pub param_count: (u64, u64),
+    /// The seed whose best normalised performance is highest (ties: the lowest seed).
+    pub best_seed: u64,
+}
+
+/// Everything the report shows, computed once.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Analysis {
+    /// Curves per variant, in SPEC order.
+    pub curves: Vec<VariantCurves>,
+    /// Summary rows per variant, in SPEC order.
+    pub summaries: Vec<VariantSummary>,
+    /// Notes found while analysing.
+    pub notes: Vec<String>,
+}
+
+impl Analysis {
+    /// The summary row of a variant, if the run has it.
+    pub fn summary(&self, id: &str) -> Option<&VariantSummary> {
+        self.summaries.iter().find(|s| s.info.id == id)
+    }
+}
+
+/// Computes curves and summaries for every variant of the run.
+pub fn analyse(run: &RunData, cfg: &ReportConfig) -> Analysis {
+    let mut notes = Vec::new();
+    let mut curves = Vec::new();
+    let mut summaries = Vec::new();
+    for variant in &run.variants {
+        let vc = variant_curves(variant, &mut notes);
+        let seeds: Vec<SeedSummary> = vc
+            .seeds
+            .iter()
+            .zip(&variant.seeds)
+            .filter_map(|(c, s)| {
+                let params = s.records.last().map_or(0, |r| r.param_count);
+                seed_summary(c, params, cfg)
+            })
+            .collect();
+        let col = |f: fn(&SeedSummary) -> f64| {
+            let xs: Vec<f64> = seeds.iter().map(f).collect();
+            mean_ci95(&xs).unwrap_or(MeanCi {
+                mean: f64::NAN,
+                low: f64::NAN,
+                high: f64::NAN,
+                n: 0,
+            })
+        };
+        let best_seed = seeds
+            .iter()
+            .fold(None::<&SeedSummary>, |best, s| match best {
+                Some(b) if b.best_norm >= s.best_norm || s.best_norm.is_nan() => Some(b),
+                _ => Some(s),
+            })
+            .map_or(0, |s| s.seed);
+        summaries.push(VariantSummary {
+            info: variant.info,
+            best_return: col(|s| s.best_return),
+            best_norm: col(|s| s.best_norm),
+            steps_to_threshold: col(|s| s.steps_to_threshold as f64),
+            wall_to_threshold_s: col(|s| s.wall_to_threshold_s),
+            param_count: (
+                seeds.iter().map(|s| s.param_count).min().unwrap_or(0),
+                seeds.iter().map(|s| s.param_count).max().unwrap_or(0),
+            ),
+            best_seed,
+            seeds,
+        });
+        curves.push(vc);
+    }
+    Analysis {
+        curves,
+        summaries,
+        notes,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn running_max_never_decreases() {
+        let xs = [1.0, 0.5, 2.0, 1.5, 3.0];
+        assert_eq!(running_max(xs.into_iter()), vec![1.0, 1.0, 2.0, 2.0, 3.0]);
+        assert!(decreases(xs.into_iter()));
+        assert!(!decreases([1.0, 1.0, 2.0].into_iter()));
+    }
+
+    #[test]
+    fn threshold_first_crossing() {
+        let c = SeedCurves {
+            seed: 3,
+            env_steps: vec![100, 200, 300, 400],
+            wall_s: vec![1.0, 2.0, 3.0, 4.0],
+            best_so_far_return: vec![-5.0, -4.0, -3.0, -3.0],
+            best_so_far_norm: vec![0.1, 0.5, 0.95, 1.0],
+            mean_return: vec![0.0; 4],
+            mean_return_ci: vec![(0.0, 0.0); 4],
+        };
+        let s = seed_summary(&c, 42, &ReportConfig::default()).unwrap();
+        assert_eq!(s.steps_to_threshold, 300);
+        assert_eq!(s.wall_to_threshold_s, 3.0);
+        assert_eq!(s.best_norm, 1.0);
+        assert_eq!(s.best_return, -3.0);
+        assert_eq!(threshold_for(-0.2, 0.9), -0.2);
+    }
+}

@@ -1,0 +1,190 @@
+//! The study report: reads a run directory (see [`run`] for the on-disk contract) and writes
+//! `RUN/report/` — `report.md`, a self-contained `index.html` and every figure as PNG and SVG.
+//!
+//! Pipeline: [`load_run`] → [`analysis::analyse`] (curves, summaries) →
+//! [`findings::evaluate_findings`] → figures ([`figures`], [`montage`]) → documents
+//! ([`document`]). Every file is written atomically (temporary file, then rename).
+//!
+//! ```no_run
+//! let out = study::report::write_report(std::path::Path::new("runs/quick-0")).unwrap();
+//! println!("open {}", out.index_html.display());
+//! ```
+
+pub mod analysis;
+pub mod config;
+pub mod document;
+pub mod error;
+pub mod figures;
+pub mod findings;
+pub mod io;
+pub mod montage;
+pub mod run;
+pub mod stats;
+pub mod synthetic;
+pub mod variants;
+
+use std::path::{Path, PathBuf};
+
+pub use analysis::{Analysis, analyse};
+pub use config::ReportConfig;
+pub use error::ReportError;
+pub use findings::{Finding, Verdict, evaluate_findings};
+pub use run::{GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run};
+
+use figures::{LearningCurve, RenderedFigure, SampleEfficiency, XAxis, render};
+use montage::{Tile, load_tile_image, render_montage};
+
+/// The files of one figure.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FigureFiles {
+    /// File stem (`learning_curve_kp-wm`, `sample_efficiency_rgb_env_steps`, `final_states`).
+    pub name: String,
+    /// The PNG.
+    pub png: PathBuf,
+    /// The SVG.
+    pub svg: PathBuf,
+}
+
+/// What [`write_report`] wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReportOutputs {
+    /// `RUN/report/`.
+    pub dir: PathBuf,
+    /// `RUN/report/report.md`.
+    pub report_md: PathBuf,
+    /// `RUN/report/index.html`.
+    pub index_html: PathBuf,
+    /// Every figure, in the order the documents show them.
+    pub figures: Vec<FigureFiles>,
+    /// Everything skipped or noticed on the way (also listed in the documents).
+    pub notes: Vec<String>,
+    /// The findings as judged on this run.
+    pub findings: Vec<Finding>,
+}
+
+/// Writes the report of the run in `run_dir` into `run_dir/report/` with default settings.
+pub fn write_report(run_dir: &Path) -> Result<ReportOutputs, ReportError> {
+    write_report_with(run_dir, &ReportConfig::default())
+}
+
+/// Writes the report of the run in `run_dir` into `run_dir/report/`.
+pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOutputs, ReportError> {
+    let run = load_run(run_dir)?;
+    let analysis = analyse(&run, cfg);
+    let findings = evaluate_findings(&analysis);
+    let mut notes: Vec<String> = run.notes.iter().chain(&analysis.notes).cloned().collect();
+    let figures = build_figures(&run, &analysis, cfg, &mut notes)?;
+
+    let dir = run_dir.join("report");
+    let mut figure_files = Vec::new();
+    for f in &figures {
+        let png = dir.join(format!("{}.png", f.name));
+        let svg = dir.join(format!("{}.svg", f.name));
+        io::write_atomic(&png, &f.png)?;
+        io::write_atomic(&svg, f.svg.as_bytes())?;
+        figure_files.push(FigureFiles {
+            name: f.name.clone(),
+            png,
+            svg,
+        });
+    }
+    let mut html_notes = Vec::new();
+    let doc = document::Doc {
+        run: &run,
+        analysis: &analysis,
+        findings: &findings,
+        figures: &figures,
+        notes: &notes,
+        cfg,
+    };
+    let html = document::html(&doc, &mut html_notes);
+    let md = document::markdown(&doc);
+    notes.extend(html_notes);
+    let report_md = dir.join("report.md");
+    let index_html = dir.join("index.html");
+    io::write_atomic(&report_md, md.as_bytes())?;
+    io::write_atomic(&index_html, html.as_bytes())?;
+    Ok(ReportOutputs {
+        dir,
+        report_md,
+        index_html,
+        figures: figure_files,
+        notes,
+        findings: findings.to_vec(),
+    })
+}
+
+/// All figures of a run: a learning curve per variant, four sample-efficiency plots (two per
+/// group present) and the final-state montage.
+pub fn build_figures(
+    run: &RunData,
+    analysis: &Analysis,
+    cfg: &ReportConfig,
+    notes: &mut Vec<String>,
+) -> Result<Vec<RenderedFigure>, ReportError> {
+    let mut out = Vec::new();
+    for c in &analysis.curves {
+        out.push(render(
+            &LearningCurve {
+                curves: c,
+                font_px: cfg.font_px,
+            },
+            cfg,
+        )?);
+    }
+    let oracle = run.oracle.as_ref().map(|o| o.normalized_performance);
+    for group in document::groups_present(analysis) {
+        for x in [XAxis::Generations, XAxis::EnvSteps] {
+            let plot = SampleEfficiency {
+                group,
+                curves: analysis
+                    .curves
+                    .iter()
+                    .filter(|c| c.info.group == group)
+                    .collect(),
+                x,
+                oracle,
+                font_px: cfg.font_px,
+            };
+            out.push(render(&plot, cfg)?);
+        }
+    }
+    let mut tiles = Vec::new();
+    for s in &analysis.summaries {
+        let seed = run
+            .variant(s.info.id)
+            .and_then(|v| v.seeds.iter().find(|x| x.seed == s.best_seed));
+        let image = seed
+            .and_then(|x| x.best_final_png.as_ref())
+            .and_then(|p| load_tile_image(p, cfg.montage_tile_px, notes));
+        let best = s
+            .seeds
+            .iter()
+            .find(|x| x.seed == s.best_seed)
+            .map_or(f64::NAN, |x| x.best_norm);
+        tiles.push(Tile {
+            title: s.info.id.to_string(),
+            detail: format!("seed {}, norm. perf. {best:.3}", s.best_seed),
+            rgb: s.info.rgb,
+            image,
+        });
+    }
+    if let Some(o) = &run.oracle {
+        tiles.push(Tile {
+            title: "scripted oracle".into(),
+            detail: format!("norm. perf. {:.3}", o.normalized_performance),
+            rgb: (0, 0, 0),
+            image: o
+                .final_png
+                .as_ref()
+                .and_then(|p| load_tile_image(p, cfg.montage_tile_px, notes)),
+        });
+    }
+    if !tiles.is_empty() {
+        out.push(render_montage(&tiles, cfg.montage_tile_px)?);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests;

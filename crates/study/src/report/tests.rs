@@ -1,0 +1,230 @@
+//! End-to-end tests of the report on synthetic runs.
+
+use std::fs;
+
+use super::synthetic::{SyntheticSpec, write_synthetic_run, write_synthetic_run_with};
+use super::*;
+
+fn synthetic(seed: u64) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("temp dir");
+    write_synthetic_run(dir.path(), seed).expect("synthetic run");
+    dir
+}
+
+#[test]
+fn load_run_reads_every_record() {
+    let dir = synthetic(7);
+    let run = load_run(dir.path()).unwrap();
+    let spec = SyntheticSpec::default();
+    assert_eq!(run.variants.len(), 7);
+    let per_seed = (spec.iterations * spec.generations_per_iteration) as usize;
+    for v in &run.variants {
+        assert_eq!(v.seeds.iter().map(|s| s.seed).collect::<Vec<_>>(), spec.seeds);
+        for s in &v.seeds {
+            assert_eq!(s.records.len(), per_seed, "{} seed {}", v.info.id, s.seed);
+            // Every line of the file became a record, in order.
+            let text = fs::read_to_string(s.dir.join("metrics.jsonl")).unwrap();
+            assert_eq!(text.lines().count(), s.records.len());
+            let gens: Vec<u64> = s.records.iter().map(|r| r.generation).collect();
+            let expect: Vec<u64> = (0..spec.iterations)
+                .flat_map(|_| 0..u64::from(spec.generations_per_iteration))
+                .collect();
+            assert_eq!(gens, expect);
+            assert!(s.records.iter().all(|r| r.candidate_returns.len() == spec.population as usize));
+            assert!(s.best_final_png.is_some() && s.best_gif.is_some());
+        }
+    }
+    assert!(run.oracle.as_ref().unwrap().final_png.is_some());
+    assert!(run.variant("rgb-wm").unwrap().seeds[0].vae_reconstructions.is_some());
+    assert!(run.variant("kp-wm").unwrap().seeds[0].mdrnn_predictions.is_some());
+    assert!(run.notes.is_empty(), "{:?}", run.notes);
+}
+
+#[test]
+fn synthetic_run_is_deterministic_per_seed() {
+    let (a, b, c) = (synthetic(3), synthetic(3), synthetic(4));
+    let read = |d: &tempfile::TempDir| fs::read(d.path().join("kp-wm/seed-1/metrics.jsonl")).unwrap();
+    assert_eq!(read(&a), read(&b));
+    assert_ne!(read(&a), read(&c));
+}
+
+#[test]
+fn best_so_far_never_decreases_in_figure_data() {
+    let dir = synthetic(11);
+    let mut run = load_run(dir.path()).unwrap();
+    // Make one record's best-so-far drop, as a buggy pipeline might: the curve must not.
+    let rec = &mut run.variants[0].seeds[0].records[5];
+    rec.best_so_far_return -= 100.0;
+    rec.best_so_far_normalized_performance -= 1.0;
+    let analysis = analyse(&run, &ReportConfig::default());
+    assert!(analysis.notes.iter().any(|n| n.contains("decreases")));
+    for c in &analysis.curves {
+        let mono = |xs: &[f64]| xs.windows(2).all(|w| w[1] >= w[0]);
+        for s in &c.seeds {
+            assert!(mono(&s.best_so_far_return), "{}", c.info.id);
+            assert!(mono(&s.best_so_far_norm), "{}", c.info.id);
+        }
+        let means = |pts: &[analysis::CurvePoint]| pts.iter().map(|p| p.value.mean).collect::<Vec<_>>();
+        assert!(mono(&means(&c.best_so_far_return)));
+        assert!(mono(&means(&c.best_so_far_norm)));
+    }
+}
+
+#[test]
+fn write_report_writes_every_file() {
+    let dir = synthetic(1);
+    let out = write_report(dir.path()).unwrap();
+    // 7 learning curves, 2 groups × 2 axes, 1 montage.
+    assert_eq!(out.figures.len(), 7 + 4 + 1);
+    for f in &out.figures {
+        for p in [&f.png, &f.svg] {
+            let len = fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+            assert!(len > 1000, "{} is {len} bytes", p.display());
+        }
+        let png = image::open(&f.png).unwrap();
+        assert!(png.width() > 100 && png.height() > 100);
+        let svg = fs::read_to_string(&f.svg).unwrap();
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{}", f.name);
+    }
+    for p in [&out.report_md, &out.index_html] {
+        assert!(fs::metadata(p).unwrap().len() > 1000, "{}", p.display());
+    }
+    // No temporary files left behind.
+    for e in fs::read_dir(&out.dir).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(!name.contains(".tmp-"), "{name}");
+    }
+    let md = fs::read_to_string(&out.report_md).unwrap();
+    for v in variants::VARIANTS {
+        assert!(md.contains(&format!("learning_curve_{}.png", v.id)));
+        assert!(md.contains(v.id));
+    }
+    assert!(md.contains("scripted oracle"));
+}
+
+#[test]
+fn index_html_is_self_contained() {
+    let dir = synthetic(2);
+    let out = write_report(dir.path()).unwrap();
+    let html = fs::read_to_string(&out.index_html).unwrap();
+    assert!(!html.contains("src=\"http"));
+    assert!(!html.contains("href=\"http"));
+    assert!(!html.contains("url("));
+    let srcs: Vec<&str> = html.split("src=\"").skip(1).collect();
+    // 12 figures + 7 variant GIFs + the oracle GIF + 3 VAE + 2 MDN-RNN images.
+    assert_eq!(srcs.len(), 12 + 8 + 5);
+    for s in &srcs {
+        assert!(s.starts_with("data:image/"), "not embedded: {}", &s[..40.min(s.len())]);
+    }
+    assert_eq!(html.matches("data:image/gif;base64,").count(), 8);
+}
+
+#[test]
+fn malformed_metrics_line_names_file_and_line() {
+    let dir = synthetic(5);
+    let path = dir.path().join("cnn/seed-1/metrics.jsonl");
+    let text = fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    lines[2] = lines[2].replace("\"mean_return\"", "\"mean_retrun\"");
+    fs::write(&path, lines.join("\n") + "\n").unwrap();
+    match load_run(dir.path()) {
+        Err(ReportError::MetricsLine { path: p, line, message }) => {
+            assert_eq!(p, path);
+            assert_eq!(line, 3);
+            assert!(message.contains("mean_return"), "{message}");
+        }
+        other => panic!("expected a metrics error, got {other:?}"),
+    }
+    let err = load_run(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("cnn/seed-1/metrics.jsonl:3"), "{err}");
+
+    // Broken JSON in the middle, with the file ending in a newline: an error too.
+    lines[2] = "{\"variant\": \"cnn\", ".into();
+    fs::write(&path, lines.join("\n") + "\n").unwrap();
+    assert!(matches!(load_run(dir.path()), Err(ReportError::MetricsLine { line: 3, .. })));
+}
+
+#[test]
+fn truncated_last_line_is_skipped_with_a_note() {
+    let dir = synthetic(6);
+    let path = dir.path().join("kp-only/seed-0/metrics.jsonl");
+    let text = fs::read_to_string(&path).unwrap();
+    let n = text.lines().count();
+    // Cut the file in the middle of its last record, as a killed writer would.
+    let cut = text.trim_end().len() - 40;
+    fs::write(&path, &text[..cut]).unwrap();
+    let run = load_run(dir.path()).unwrap();
+    assert_eq!(run.variant("kp-only").unwrap().seeds[0].records.len(), n - 1);
+    assert!(run.notes.iter().any(|m| m.contains("truncated") && m.contains(&format!(":{n}:"))));
+    // The same broken line followed by a newline is not a truncation but an error.
+    fs::write(&path, format!("{}\n", &text[..cut])).unwrap();
+    assert!(matches!(load_run(dir.path()), Err(ReportError::MetricsLine { line, .. }) if line == n));
+}
+
+#[test]
+fn two_variant_run_reports_and_marks_untested_findings() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SyntheticSpec {
+        variants: vec!["kp-wm".into(), "kp-rnn-untrained".into()],
+        oracle: false,
+        ..SyntheticSpec::default()
+    };
+    write_synthetic_run_with(dir.path(), 9, &spec).unwrap();
+    let out = write_report(dir.path()).unwrap();
+    // Two learning curves, the keypoint group's two plots, the montage.
+    assert_eq!(out.figures.len(), 2 + 2 + 1);
+    assert_eq!(out.findings[0].verdict, Verdict::NotTested);
+    assert_eq!(out.findings[1].verdict, Verdict::NotTested);
+    assert_ne!(out.findings[2].verdict, Verdict::NotTested);
+    assert_eq!(out.findings[2].comparisons[0].verdict, out.findings[2].verdict);
+    assert_eq!(out.findings[2].comparisons[1].verdict, Verdict::NotTested);
+    let md = fs::read_to_string(&out.report_md).unwrap();
+    assert_eq!(md.matches("not tested in this run").count() >= 2, true);
+    assert!(md.contains("oracle.json missing"));
+    let html = fs::read_to_string(&out.index_html).unwrap();
+    assert!(html.contains("not tested in this run"));
+}
+
+#[test]
+fn missing_images_are_notes_not_errors() {
+    let dir = synthetic(8);
+    fs::remove_file(dir.path().join("rgb-wm/seed-0/best/final.png")).unwrap();
+    fs::remove_file(dir.path().join("rgb-wm/seed-1/best/final.png")).unwrap();
+    fs::remove_file(dir.path().join("kp-wm/seed-0/mdrnn/predictions.png")).unwrap();
+    fs::write(dir.path().join("oracle/final.png"), b"not a png").unwrap();
+    let out = write_report(dir.path()).unwrap();
+    assert!(out.notes.iter().any(|n| n.contains("rgb-wm/seed-0/best/final.png")));
+    assert!(out.notes.iter().any(|n| n.contains("predictions.png")));
+    assert!(out.notes.iter().any(|n| n.contains("cannot decode")));
+    assert!(out.figures.iter().any(|f| f.name == "final_states"));
+}
+
+#[test]
+fn summary_matches_hand_computed_seed_values() {
+    let dir = synthetic(12);
+    let run = load_run(dir.path()).unwrap();
+    let a = analyse(&run, &ReportConfig::default());
+    let s = a.summary("vae-only").unwrap();
+    let v = run.variant("vae-only").unwrap();
+    let finals: Vec<f64> = v
+        .seeds
+        .iter()
+        .map(|s| s.records.iter().map(|r| r.best_so_far_normalized_performance).fold(f64::MIN, f64::max))
+        .collect();
+    let ci = stats::mean_ci95(&finals).unwrap();
+    assert_eq!(s.best_norm, ci);
+    // The threshold generation is the first whose best-so-far reaches 90% of the final.
+    for (seed, sum) in v.seeds.iter().zip(&s.seeds) {
+        let fin = finals[seed.seed as usize];
+        let g = seed
+            .records
+            .iter()
+            .position(|r| r.best_so_far_normalized_performance >= 0.9 * fin)
+            .unwrap();
+        assert_eq!(sum.steps_to_threshold, seed.records[g].env_steps);
+        if g > 0 {
+            assert!(seed.records[g - 1].best_so_far_normalized_performance < 0.9 * fin);
+        }
+    }
+    assert_eq!(s.param_count, (264, 264));
+}
