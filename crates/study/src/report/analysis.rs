@@ -58,6 +58,9 @@ pub struct VariantCurves {
     /// Generation mean return: across seeds when there are two or more; for one seed the
     /// interval is the file's interval over that generation's candidates.
     pub mean_return: Vec<CurvePoint>,
+    /// Generation indices where a new iteration (or loop) begins, after the first, taken from
+    /// the seed with the most generations.
+    pub iteration_starts: Vec<usize>,
 }
 
 /// Running maximum, so that "best so far" never decreases.
@@ -136,8 +139,22 @@ pub fn variant_curves(variant: &VariantRun, notes: &mut Vec<String>) -> VariantC
             p.value.high = high;
         }
     }
+    let iteration_starts = variant
+        .seeds
+        .iter()
+        .max_by_key(|s| s.records.len())
+        .map(|s| {
+            s.records
+                .windows(2)
+                .enumerate()
+                .filter(|(_, w)| w[1].iteration != w[0].iteration)
+                .map(|(i, _)| i + 1)
+                .collect()
+        })
+        .unwrap_or_default();
     VariantCurves {
         info: variant.info,
+        iteration_starts,
         best_so_far_return: aggregate(&seeds, |s| &s.best_so_far_return),
         best_so_far_norm: aggregate(&seeds, |s| &s.best_so_far_norm),
         mean_return,

@@ -69,7 +69,7 @@ pub fn render_sized(plot: &impl Plot, w: u32, h: u32) -> Result<RenderedFigure, 
     };
     let mut buf = vec![255u8; w as usize * h as usize * 3];
     {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let root = super::text_backend::CleanTextBitmap::with_buffer(&mut buf, (w, h)).into_drawing_area();
         plot.draw(&root).map_err(fail)?;
         root.present().map_err(|e| fail(e.to_string()))?;
     }
@@ -154,6 +154,89 @@ fn band_points(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Decimals for y tick labels so that ticks read cleanly for the range shown.
+fn y_decimals(y0: f64, y1: f64) -> usize {
+    let range = (y1 - y0).abs();
+    if range >= 20.0 {
+        0
+    } else if range >= 2.0 {
+        1
+    } else {
+        2
+    }
+}
+
+/// What a legend entry looks like.
+#[derive(Clone, Copy, Debug)]
+enum Swatch {
+    /// A solid line of the given width.
+    Line(RGBAColor, u32),
+    /// A translucent band.
+    Band(RGBAColor),
+    /// A dashed line.
+    Dashed(RGBAColor),
+}
+
+/// The legend, drawn below the plot in columns so it never hides data.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: &[(String, Swatch)],
+    fonts: Fonts,
+    columns: usize,
+    left_px: i32,
+) -> Result<(), String> {
+    let (w, _) = area.dim_in_pixel();
+    let row_h = (fonts.base as i32 * 3) / 2;
+    let col_w = (w as i32 - left_px) / columns as i32;
+    let style = TextStyle::from(fonts.legend().into_font())
+        .color(&BLACK)
+        .pos(plotters::style::text_anchor::Pos::new(
+            plotters::style::text_anchor::HPos::Left,
+            plotters::style::text_anchor::VPos::Center,
+        ));
+    for (i, (label, swatch)) in entries.iter().enumerate() {
+        let x = left_px + (i % columns) as i32 * col_w;
+        let y = 8 + (i / columns) as i32 * row_h + row_h / 2;
+        match *swatch {
+            Swatch::Line(c, width) => area
+                .draw(&PathElement::new([(x, y), (x + 30, y)], c.stroke_width(width)))
+                .map_err(err)?,
+            Swatch::Band(c) => area
+                .draw(&Rectangle::new([(x, y - 7), (x + 30, y + 7)], c.filled()))
+                .map_err(err)?,
+            Swatch::Dashed(c) => {
+                for k in 0..3 {
+                    let x0 = x + k * 11;
+                    area.draw(&PathElement::new([(x0, y), (x0 + 7, y)], c.stroke_width(2)))
+                        .map_err(err)?;
+                }
+            }
+        }
+        area.draw(&Text::new(label.clone(), (x + 40, y), style.clone()))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// Splits a figure into title, plot and legend areas.
+fn layout<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    fonts: Fonts,
+    legend_rows: usize,
+) -> Result<(DrawingArea<DB, Shift>, DrawingArea<DB, Shift>), String> {
+    root.fill(&WHITE).map_err(err)?;
+    let body = root
+        .margin(10, 0, 0, 0)
+        .titled(title, fonts.title().into_font().color(&BLACK))
+        .map_err(err)?;
+    let (_, h) = body.dim_in_pixel();
+    let legend_h = legend_rows as u32 * (fonts.base * 3 / 2) + 16;
+    Ok(body.split_vertically(h.saturating_sub(legend_h)))
+}
+
+const GRID: RGBColor = RGBColor(222, 222, 222);
+
 /// Learning curve of one variant: best-so-far return (mean over seeds, 95% band across
 /// seeds, each seed thin) and the generation mean return ± 95% band, against generations.
 pub struct LearningCurve<'a> {
@@ -172,9 +255,43 @@ impl Plot for LearningCurve<'_> {
         let c = self.curves;
         let fonts = Fonts { base: self.font_px };
         let colour = variant_colour(c.info);
-        let grey = RGBColor(90, 90, 90);
-        root.fill(&WHITE).map_err(err)?;
+        let grey = RGBColor(80, 80, 80);
         let n_seeds = c.seeds.len();
+        let multi = n_seeds >= 2;
+
+        let mut legend: Vec<(String, Swatch)> = vec![(
+            if multi { "best so far, mean over seeds" } else { "best so far" }.into(),
+            Swatch::Line(colour.to_rgba(), 3),
+        )];
+        if multi {
+            legend.push(("best so far, 95% CI across seeds".into(), Swatch::Band(colour.mix(0.25))));
+            legend.push(("best so far, individual seeds".into(), Swatch::Line(colour.mix(0.6), 1)));
+        }
+        legend.push((
+            if multi { "generation mean return, mean over seeds" } else { "generation mean return" }.into(),
+            Swatch::Line(grey.to_rgba(), 2),
+        ));
+        legend.push((
+            if multi {
+                "generation mean, 95% CI across seeds"
+            } else {
+                "generation mean, 95% CI over candidates"
+            }
+            .into(),
+            Swatch::Band(grey.mix(0.25)),
+        ));
+        if !c.iteration_starts.is_empty() {
+            legend.push(("start of an iteration / loop".into(), Swatch::Dashed(RGBColor(150, 150, 150).to_rgba())));
+        }
+        let title = format!(
+            "{} ({}): learning curve, {} seed{}",
+            c.info.id,
+            c.info.label,
+            n_seeds,
+            if n_seeds == 1 { "" } else { "s" }
+        );
+        let (plot, legend_area) = layout(root, &title, fonts, legend.len().div_ceil(2))?;
+
         let x_max = c.best_so_far_return.len().saturating_sub(1).max(1) as f64;
         let (y0, y1) = y_range(
             c.best_so_far_return
@@ -189,124 +306,92 @@ impl Plot for LearningCurve<'_> {
                         .collect::<Vec<_>>()
                 })),
         );
-        let title = format!(
-            "{} ({}): learning curve, {} seed{}",
-            c.info.id,
-            c.info.label,
-            n_seeds,
-            if n_seeds == 1 { "" } else { "s" }
-        );
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, fonts.title())
-            .margin(18)
-            .x_label_area_size(fonts.base * 3)
-            .y_label_area_size(fonts.base * 4)
+        let y_label_px = fonts.base * 4;
+        let mut chart = ChartBuilder::on(&plot)
+            .margin_left(12)
+            .margin_right(28)
+            .margin_top(8)
+            .x_label_area_size(fonts.base * 5 / 2)
+            .y_label_area_size(y_label_px)
             .build_cartesian_2d(0f64..x_max, y0..y1)
             .map_err(err)?;
+        let dec = y_decimals(y0, y1);
         chart
             .configure_mesh()
             .x_desc("CMA-ES generation")
             .y_desc("return (episode reward sum)")
             .label_style(fonts.tick())
             .axis_desc_style(fonts.label())
-            .light_line_style(RGBColor(235, 235, 235))
-            .bold_line_style(RGBColor(215, 215, 215))
+            .light_line_style(TRANSPARENT)
+            .bold_line_style(GRID)
             .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_label_formatter(&|y| format!("{y:.1}"))
+            .y_label_formatter(&|y| format!("{y:.dec$}"))
             .draw()
             .map_err(err)?;
 
+        for &g in &c.iteration_starts {
+            let x = g as f64 - 0.5;
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(x, y0), (x, y1)],
+                    6,
+                    5,
+                    RGBColor(150, 150, 150).stroke_width(1),
+                ))
+                .map_err(err)?;
+        }
         let tri = |pts: &[CurvePoint]| -> Vec<(f64, f64, f64)> {
             pts.iter()
                 .map(|p| (p.generation as f64, p.value.low, p.value.high))
                 .collect()
         };
-        let band_label = if n_seeds >= 2 {
-            "95% CI across seeds"
-        } else {
-            "95% CI over candidates"
-        };
         // Generation mean: band, per-seed thin lines, mean line.
         chart
             .draw_series(std::iter::once(Polygon::new(
                 band_points(&tri(&c.mean_return)),
-                grey.mix(0.18).filled(),
+                grey.mix(0.16).filled(),
             )))
-            .map_err(err)?
-            .label(format!("generation mean, {band_label}"))
-            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], grey.mix(0.25).filled()));
-        if n_seeds >= 2 {
+            .map_err(err)?;
+        if multi {
             for s in &c.seeds {
                 chart
                     .draw_series(LineSeries::new(
                         s.mean_return.iter().enumerate().map(|(g, &v)| (g as f64, v)),
-                        grey.mix(0.45).stroke_width(1),
+                        grey.mix(0.4).stroke_width(1),
                     ))
                     .map_err(err)?;
             }
         }
         chart
             .draw_series(LineSeries::new(
-                c.mean_return
-                    .iter()
-                    .map(|p| (p.generation as f64, p.value.mean)),
+                c.mean_return.iter().map(|p| (p.generation as f64, p.value.mean)),
                 grey.stroke_width(2),
             ))
-            .map_err(err)?
-            .label("generation mean return")
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], grey.stroke_width(2)));
+            .map_err(err)?;
         // Best so far: band across seeds, per-seed thin lines, mean line.
-        if n_seeds >= 2 {
+        if multi {
             chart
                 .draw_series(std::iter::once(Polygon::new(
                     band_points(&tri(&c.best_so_far_return)),
                     colour.mix(0.2).filled(),
                 )))
-                .map_err(err)?
-                .label("best so far, 95% CI across seeds")
-                .legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], colour.mix(0.25).filled())
-                });
-            for (i, s) in c.seeds.iter().enumerate() {
-                let series = chart
+                .map_err(err)?;
+            for s in &c.seeds {
+                chart
                     .draw_series(LineSeries::new(
-                        s.best_so_far_return
-                            .iter()
-                            .enumerate()
-                            .map(|(g, &v)| (g as f64, v)),
-                        colour.mix(0.55).stroke_width(1),
+                        s.best_so_far_return.iter().enumerate().map(|(g, &v)| (g as f64, v)),
+                        colour.mix(0.6).stroke_width(1),
                     ))
                     .map_err(err)?;
-                if i == 0 {
-                    series.label("best so far, individual seeds").legend(move |(x, y)| {
-                        PathElement::new([(x, y), (x + 20, y)], colour.mix(0.55).stroke_width(1))
-                    });
-                }
             }
         }
         chart
             .draw_series(LineSeries::new(
-                c.best_so_far_return
-                    .iter()
-                    .map(|p| (p.generation as f64, p.value.mean)),
+                c.best_so_far_return.iter().map(|p| (p.generation as f64, p.value.mean)),
                 colour.stroke_width(3),
             ))
-            .map_err(err)?
-            .label(if n_seeds >= 2 {
-                "best so far (mean over seeds)"
-            } else {
-                "best so far"
-            })
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(3)));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font(fonts.legend())
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .draw()
             .map_err(err)?;
-        Ok(())
+        draw_legend(&legend_area, &legend, fonts, 2, y_label_px as i32 + 12)
     }
 }
 
@@ -361,7 +446,32 @@ impl Plot for SampleEfficiency<'_> {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
         let fonts = Fonts { base: self.font_px };
-        root.fill(&WHITE).map_err(err)?;
+        let oracle = self.oracle.filter(|o| o.is_finite());
+        let mut legend: Vec<(String, Swatch)> = self
+            .curves
+            .iter()
+            .map(|c| {
+                (
+                    format!("{} ({}), {} seed{}", c.info.id, c.info.label, c.seeds.len(),
+                        if c.seeds.len() == 1 { "" } else { "s" }),
+                    Swatch::Line(variant_colour(c.info).to_rgba(), 3),
+                )
+            })
+            .collect();
+        if let Some(o) = oracle {
+            legend.push((format!("scripted oracle ({o:.2})"), Swatch::Dashed(BLACK.to_rgba())));
+        }
+        legend.push(("bands: 95% CI across seeds".into(), Swatch::Band(RGBColor(120, 120, 120).mix(0.25))));
+        let title = format!(
+            "{} variants: best normalised performance vs {}",
+            self.group.label(),
+            match self.x {
+                XAxis::Generations => "generations",
+                XAxis::EnvSteps => "real env steps",
+            }
+        );
+        let (plot, legend_area) = layout(root, &title, fonts, legend.len().div_ceil(2))?;
+
         let xs = self
             .curves
             .iter()
@@ -372,73 +482,63 @@ impl Plot for SampleEfficiency<'_> {
                 .iter()
                 .flat_map(|c| c.best_so_far_norm.iter())
                 .flat_map(|p| [p.value.low, p.value.high])
-                .chain(self.oracle)
+                .chain(oracle)
                 .chain(std::iter::once(0.0)),
         );
         let x_desc = match self.x {
             XAxis::Generations => "CMA-ES generation",
-            XAxis::EnvSteps => "real env steps (incl. random-data rollouts)",
+            XAxis::EnvSteps => "real env steps (random-data rollouts included)",
         };
-        let title = format!(
-            "{} variants: best normalised performance vs {}",
-            self.group.label(),
-            match self.x {
-                XAxis::Generations => "generations",
-                XAxis::EnvSteps => "real env steps",
-            }
-        );
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, fonts.title())
-            .margin(18)
-            .x_label_area_size(fonts.base * 3)
-            .y_label_area_size(fonts.base * 4)
+        let y_label_px = fonts.base * 4;
+        let mut chart = ChartBuilder::on(&plot)
+            .margin_left(12)
+            .margin_right(28)
+            .margin_top(8)
+            .x_label_area_size(fonts.base * 5 / 2)
+            .y_label_area_size(y_label_px)
             .build_cartesian_2d(0f64..x_max, y0..y1)
             .map_err(err)?;
         let x_fmt = |x: &f64| match self.x {
             XAxis::Generations => format!("{x:.0}"),
             XAxis::EnvSteps => format_steps(*x),
         };
+        let dec = y_decimals(y0, y1);
         chart
             .configure_mesh()
             .x_desc(x_desc)
             .y_desc("best-so-far normalised performance")
             .label_style(fonts.tick())
             .axis_desc_style(fonts.label())
-            .light_line_style(RGBColor(235, 235, 235))
-            .bold_line_style(RGBColor(215, 215, 215))
+            .light_line_style(TRANSPARENT)
+            .bold_line_style(GRID)
             .x_label_formatter(&x_fmt)
-            .y_label_formatter(&|y| format!("{y:.2}"))
+            .y_label_formatter(&|y| format!("{y:.dec$}"))
             .draw()
             .map_err(err)?;
         for c in &self.curves {
-            let colour = variant_colour(c.info);
-            let pts: Vec<(f64, f64, f64)> = c
-                .best_so_far_norm
-                .iter()
-                .map(|p| (self.x_of(p), p.value.low, p.value.high))
-                .collect();
             if c.seeds.len() >= 2 {
+                let pts: Vec<(f64, f64, f64)> = c
+                    .best_so_far_norm
+                    .iter()
+                    .map(|p| (self.x_of(p), p.value.low, p.value.high))
+                    .collect();
                 chart
                     .draw_series(std::iter::once(Polygon::new(
                         band_points(&pts),
-                        colour.mix(0.18).filled(),
+                        variant_colour(c.info).mix(0.14).filled(),
                     )))
                     .map_err(err)?;
             }
+        }
+        for c in &self.curves {
             chart
                 .draw_series(LineSeries::new(
-                    c.best_so_far_norm
-                        .iter()
-                        .map(|p| (self.x_of(p), p.value.mean)),
-                    colour.stroke_width(3),
+                    c.best_so_far_norm.iter().map(|p| (self.x_of(p), p.value.mean)),
+                    variant_colour(c.info).stroke_width(3),
                 ))
-                .map_err(err)?
-                .label(format!("{} ({}), n={}", c.info.id, c.info.label, c.seeds.len()))
-                .legend(move |(x, y)| {
-                    PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(3))
-                });
+                .map_err(err)?;
         }
-        if let Some(o) = self.oracle.filter(|o| o.is_finite()) {
+        if let Some(o) = oracle {
             chart
                 .draw_series(DashedLineSeries::new(
                     [(0.0, o), (x_max, o)],
@@ -446,19 +546,9 @@ impl Plot for SampleEfficiency<'_> {
                     6,
                     BLACK.stroke_width(2),
                 ))
-                .map_err(err)?
-                .label(format!("scripted oracle ({o:.2})"))
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+                .map_err(err)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font(fonts.legend())
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .draw()
-            .map_err(err)?;
-        Ok(())
+        draw_legend(&legend_area, &legend, fonts, 2, y_label_px as i32 + 12)
     }
 }
 

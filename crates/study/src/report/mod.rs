@@ -21,6 +21,7 @@ pub mod montage;
 pub mod run;
 pub mod stats;
 pub mod synthetic;
+pub mod text_backend;
 pub mod variants;
 
 use std::path::{Path, PathBuf};

@@ -107,7 +107,7 @@ pub fn render_montage(tiles: &[Tile], tile_px: u32) -> Result<RenderedFigure, Re
     let (w, h) = (lay.width, lay.height);
     let mut buf = img.into_raw();
     {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let root = super::text_backend::CleanTextBitmap::with_buffer(&mut buf, (w, h)).into_drawing_area();
         let e = |e: DrawingAreaErrorKind<_>| fail(e.to_string());
         let centre = Pos::new(HPos::Center, VPos::Top);
         root.draw(&Text::new(
