@@ -16,7 +16,7 @@ pub struct ReportConfig {
     /// Side of one tile of the final-state montage, pixels (images are resized to it).
     /// Default 256, the size of `best/final.png`.
     pub montage_tile_px: u32,
-    /// Base font size of figure text (axis labels; titles are 1.25×), pixels. Default 22.
+    /// Base font size of figure text (axis labels; titles are 1.25×), pixels. Default 26.
     pub font_px: u32,
 }
 
@@ -27,7 +27,7 @@ impl Default for ReportConfig {
             figure_width_px: 960,
             figure_height_px: 600,
             montage_tile_px: 256,
-            font_px: 22,
+            font_px: 26,
         }
     }
 }

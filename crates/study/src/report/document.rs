@@ -35,7 +35,13 @@ pub fn fmt_ci(ci: &MeanCi, decimals: usize) -> String {
     if ci.n == 0 || ci.mean.is_nan() {
         "–".into()
     } else if ci.has_interval() {
-        format!("{:.*} ± {:.*}", decimals, ci.mean, decimals, ci.half_width())
+        format!(
+            "{:.*} ± {:.*}",
+            decimals,
+            ci.mean,
+            decimals,
+            ci.half_width()
+        )
     } else {
         format!("{:.*} (1 seed)", decimals, ci.mean)
     }
@@ -53,12 +59,37 @@ fn fmt_ci_with(ci: &MeanCi, f: impl Fn(f64) -> String) -> String {
 
 /// Seconds as `42 s`, `12.5 min` or `3.2 h`.
 pub fn fmt_duration(s: f64) -> String {
+    let (div, unit, dec) = duration_unit(s);
+    format!("{:.*} {unit}", dec, s / div)
+}
+
+/// The unit a duration of `s` seconds reads best in: (seconds per unit, name, decimals).
+fn duration_unit(s: f64) -> (f64, &'static str, usize) {
     if s.abs() >= 7200.0 {
-        format!("{:.1} h", s / 3600.0)
+        (3600.0, "h", 1)
     } else if s.abs() >= 120.0 {
-        format!("{:.1} min", s / 60.0)
+        (60.0, "min", 1)
     } else {
-        format!("{s:.0} s")
+        (1.0, "s", 0)
+    }
+}
+
+/// A duration mean ± half-width, both in the mean's unit (`4.4 ± 8.7 min`).
+fn fmt_duration_ci(ci: &MeanCi) -> String {
+    if ci.n == 0 || ci.mean.is_nan() {
+        return "–".into();
+    }
+    let (div, unit, dec) = duration_unit(ci.mean);
+    if ci.has_interval() {
+        format!(
+            "{:.*} ± {:.*} {unit}",
+            dec,
+            ci.mean / div,
+            dec,
+            ci.half_width() / div
+        )
+    } else {
+        format!("{:.*} {unit} (1 seed)", dec, ci.mean / div)
     }
 }
 
@@ -78,8 +109,11 @@ fn fmt_params(s: &VariantSummary) -> String {
     }
 }
 
+/// A table row: an optional colour swatch for the first cell, then the cells.
+type Row = (Option<(u8, u8, u8)>, Vec<String>);
+
 /// The columns of the summary table, one row per variant.
-fn summary_rows(doc: &Doc) -> (Vec<String>, Vec<(Option<(u8, u8, u8)>, Vec<String>)>) {
+fn summary_rows(doc: &Doc) -> (Vec<String>, Vec<Row>) {
     let pct = (doc.cfg.threshold_fraction * 100.0).round();
     let header = vec![
         "variant".into(),
@@ -111,7 +145,7 @@ fn summary_rows(doc: &Doc) -> (Vec<String>, Vec<(Option<(u8, u8, u8)>, Vec<Strin
                     fmt_ci(&s.best_return, 2),
                     fmt_ci(&s.best_norm, 3),
                     fmt_ci_with(&s.steps_to_threshold, format_steps),
-                    fmt_ci_with(&s.wall_to_threshold_s, fmt_duration),
+                    fmt_duration_ci(&s.wall_to_threshold_s),
                     fmt_params(s),
                 ],
             )
@@ -160,10 +194,10 @@ const FINDING_HEADER: [&str; 5] = [
 
 fn run_facts(run: &RunData) -> Vec<(String, String)> {
     let m = &run.meta;
-    let name = run
-        .dir
-        .file_name()
-        .map_or_else(|| run.dir.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let name = run.dir.file_name().map_or_else(
+        || run.dir.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
     let duration = m
         .finished_unix_s
         .map_or("unfinished (no finish time in run.json)".into(), |f| {
@@ -241,7 +275,10 @@ fn model_images(doc: &Doc) -> Vec<(String, String, &'static str)> {
         if let Some((seed, p)) = pick(|s| s.mdrnn_predictions.as_ref()) {
             out.push((
                 p.display().to_string(),
-                format!("MDN-RNN one-step predictions against ground truth, {} seed {seed}", v.info.id),
+                format!(
+                    "MDN-RNN one-step predictions against ground truth, {} seed {seed}",
+                    v.info.id
+                ),
                 "mdrnn",
             ));
         }
@@ -259,10 +296,16 @@ fn from_report_dir(run: &RunData, path: &Path) -> String {
 
 fn md_table(header: &[String], rows: &[Vec<String>]) -> String {
     let esc = |s: &String| s.replace('|', "\\|");
-    let mut out = format!("| {} |\n", header.iter().map(esc).collect::<Vec<_>>().join(" | "));
+    let mut out = format!(
+        "| {} |\n",
+        header.iter().map(esc).collect::<Vec<_>>().join(" | ")
+    );
     out.push_str(&format!("|{}\n", "---|".repeat(header.len())));
     for r in rows {
-        out.push_str(&format!("| {} |\n", r.iter().map(esc).collect::<Vec<_>>().join(" | ")));
+        out.push_str(&format!(
+            "| {} |\n",
+            r.iter().map(esc).collect::<Vec<_>>().join(" | ")
+        ));
     }
     out
 }
@@ -275,7 +318,11 @@ fn figure_caption(name: &str) -> String {
         );
     }
     if let Some(rest) = name.strip_prefix("sample_efficiency_") {
-        let group = if rest.starts_with("kp") { "keypoint" } else { "RGB" };
+        let group = if rest.starts_with("kp") {
+            "keypoint"
+        } else {
+            "RGB"
+        };
         let axis = if rest.ends_with("env_steps") {
             "cumulative real env steps (random-data rollouts included)"
         } else {
@@ -306,7 +353,11 @@ pub fn markdown(doc: &Doc) -> String {
             f.verdict.label(),
             f.study
         ));
-        if f.verdict != Verdict::NotTested || f.comparisons.iter().any(|c| c.a_ci.is_some() || c.b_ci.is_some()) {
+        if f.verdict != Verdict::NotTested
+            || f.comparisons
+                .iter()
+                .any(|c| c.a_ci.is_some() || c.b_ci.is_some())
+        {
             let header: Vec<String> = FINDING_HEADER.iter().map(|s| s.to_string()).collect();
             md.push_str(&md_table(&header, &finding_rows(f)));
             md.push('\n');
@@ -328,7 +379,9 @@ pub fn markdown(doc: &Doc) -> String {
     }
     md.push_str("## Rollouts of the best controllers\n\n");
     for v in &doc.run.variants {
-        if let Some(gif) = best_seed(doc, v.info.id).and_then(|s| s.best_gif.as_ref().map(|g| (s.seed, g))) {
+        if let Some(gif) =
+            best_seed(doc, v.info.id).and_then(|s| s.best_gif.as_ref().map(|g| (s.seed, g)))
+        {
             md.push_str(&format!(
                 "- {} (seed {}): ![{} rollout]({})\n",
                 v.info.id,
@@ -339,7 +392,10 @@ pub fn markdown(doc: &Doc) -> String {
         }
     }
     if let Some(g) = doc.run.oracle.as_ref().and_then(|o| o.gif.as_ref()) {
-        md.push_str(&format!("- scripted oracle: ![oracle rollout]({})\n", from_report_dir(doc.run, g)));
+        md.push_str(&format!(
+            "- scripted oracle: ![oracle rollout]({})\n",
+            from_report_dir(doc.run, g)
+        ));
     }
     let images = model_images(doc);
     if !images.is_empty() {
@@ -379,6 +435,8 @@ dl.facts dt { color: #666; } dl.facts dd { margin: 0; }
 table { border-collapse: collapse; font-size: 13.5px; margin: 8px 0 10px; }
 th, td { border-bottom: 1px solid #e3e3e3; padding: 5px 10px; text-align: right; }
 th { background: #f3f3f3; font-weight: 600; } td:first-child, th:first-child { text-align: left; }
+td:not(:first-child) { white-space: nowrap; font-variant-numeric: tabular-nums; }
+td:first-child { min-width: 250px; }
 .swatch { display: inline-block; width: 12px; height: 12px; border-radius: 2px; margin-right: 6px; vertical-align: -1px; }
 .verdict { display: inline-block; padding: 1px 8px; border-radius: 10px; font-size: 13px; font-weight: 600; }
 .supported { background: #d8f0dc; color: #1e6b2c; } .not-supported { background: #f8d7d5; color: #8f1d17; }
@@ -387,8 +445,8 @@ th { background: #f3f3f3; font-weight: 600; } td:first-child, th:first-child { t
 .grid2 { display: grid; grid-template-columns: 1fr 1fr; gap: 14px; }
 figure { margin: 10px 0; } figure img { width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 12.5px; color: #444; margin-top: 4px; }
-.gifs { display: grid; grid-template-columns: repeat(4, 1fr); gap: 12px; }
-.gifs figure img { image-rendering: auto; }
+.gifs { display: grid; grid-template-columns: repeat(auto-fill, minmax(220px, 1fr)); gap: 12px; }
+.gifs figure img { max-width: 280px; }
 .wide img { max-width: 100%; width: auto; }
 ul.notes { font-size: 13px; color: #444; } pre { background: #f5f5f5; padding: 10px; font-size: 12px; overflow-x: auto; }
 "#;
@@ -400,7 +458,7 @@ fn data_uri(mime: &str, bytes: &[u8]) -> String {
     )
 }
 
-fn html_table(header: &[String], rows: &[(Option<(u8, u8, u8)>, Vec<String>)]) -> String {
+fn html_table(header: &[String], rows: &[Row]) -> String {
     let mut out = String::from("<table><thead><tr>");
     for h in header {
         out.push_str(&format!("<th>{}</th>", xml_escape(h)));
@@ -452,9 +510,15 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
          <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n<title>clothwm study report</title>\n<style>",
     );
     h.push_str(CSS);
-    h.push_str("</style></head><body><main>\n<h1>clothwm study report</h1>\n<dl class=\"facts\">\n");
+    h.push_str(
+        "</style></head><body><main>\n<h1>clothwm study report</h1>\n<dl class=\"facts\">\n",
+    );
     for (k, v) in run_facts(doc.run) {
-        h.push_str(&format!("<dt>{}</dt><dd>{}</dd>\n", xml_escape(&k), xml_escape(&v)));
+        h.push_str(&format!(
+            "<dt>{}</dt><dd>{}</dd>\n",
+            xml_escape(&k),
+            xml_escape(&v)
+        ));
     }
     h.push_str("</dl>\n<h2>Findings of the study, judged on this run</h2>\n");
     for (i, f) in doc.findings.iter().enumerate() {
@@ -466,10 +530,12 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
             xml_escape(f.study)
         ));
         let header: Vec<String> = FINDING_HEADER.iter().map(|s| s.to_string()).collect();
-        let rows: Vec<(Option<(u8, u8, u8)>, Vec<String>)> =
-            finding_rows(f).into_iter().map(|r| (None, r)).collect();
+        let rows: Vec<Row> = finding_rows(f).into_iter().map(|r| (None, r)).collect();
         h.push_str(&html_table(&header, &rows));
-        h.push_str(&format!("<p class=\"rule\"><b>Rule:</b> {}</p>\n", xml_escape(f.rule)));
+        h.push_str(&format!(
+            "<p class=\"rule\"><b>Rule:</b> {}</p>\n",
+            xml_escape(f.rule)
+        ));
     }
     h.push_str("<h2>Summary <small>(mean ± 95% CI over seeds)</small></h2>\n");
     let (header, mut rows) = summary_rows(doc);
@@ -546,15 +612,26 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
     let images = model_images(doc);
     if !images.is_empty() {
         h.push_str("<h2>World-model diagnostics</h2>\n");
-        for (path, caption, _) in &images {
-            if let Some(src) = embed_file(Path::new(path), "image/png", extra_notes) {
-                h.push_str(&format!(
-                    "<figure class=\"wide\"><img alt=\"{c}\" src=\"{src}\"><figcaption>{c} \
-                     (<code>{p}</code>)</figcaption></figure>\n",
-                    c = xml_escape(caption),
-                    p = xml_escape(&from_report_dir(doc.run, Path::new(path))),
-                ));
+        for (kind, heading) in [
+            ("vae", "VAE reconstructions"),
+            ("mdrnn", "MDN-RNN one-step predictions against ground truth"),
+        ] {
+            let of_kind: Vec<_> = images.iter().filter(|(_, _, k)| *k == kind).collect();
+            if of_kind.is_empty() {
+                continue;
             }
+            h.push_str(&format!("<h3>{heading}</h3>\n<div class=\"grid2\">\n"));
+            for (path, caption, _) in of_kind {
+                if let Some(src) = embed_file(Path::new(path), "image/png", extra_notes) {
+                    h.push_str(&format!(
+                        "<figure><img class=\"diag\" alt=\"{c}\" src=\"{src}\"><figcaption>{c} \
+                         (<code>{p}</code>)</figcaption></figure>\n",
+                        c = xml_escape(caption),
+                        p = xml_escape(&from_report_dir(doc.run, Path::new(path))),
+                    ));
+                }
+            }
+            h.push_str("</div>\n");
         }
     }
     h.push_str("<h2>Conventions</h2>\n<ul class=\"notes\">\n");

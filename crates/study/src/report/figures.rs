@@ -69,7 +69,8 @@ pub fn render_sized(plot: &impl Plot, w: u32, h: u32) -> Result<RenderedFigure, 
     };
     let mut buf = vec![255u8; w as usize * h as usize * 3];
     {
-        let root = super::text_backend::CleanTextBitmap::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let root =
+            super::text_backend::CleanTextBitmap::with_buffer(&mut buf, (w, h)).into_drawing_area();
         plot.draw(&root).map_err(fail)?;
         root.present().map_err(|e| fail(e.to_string()))?;
     }
@@ -199,7 +200,10 @@ fn draw_legend<DB: DrawingBackend>(
         let y = 8 + (i / columns) as i32 * row_h + row_h / 2;
         match *swatch {
             Swatch::Line(c, width) => area
-                .draw(&PathElement::new([(x, y), (x + 30, y)], c.stroke_width(width)))
+                .draw(&PathElement::new(
+                    [(x, y), (x + 30, y)],
+                    c.stroke_width(width),
+                ))
                 .map_err(err)?,
             Swatch::Band(c) => area
                 .draw(&Rectangle::new([(x, y - 7), (x + 30, y + 7)], c.filled()))
@@ -218,21 +222,47 @@ fn draw_legend<DB: DrawingBackend>(
     Ok(())
 }
 
-/// Splits a figure into title, plot and legend areas.
+/// The plot area, the legend area and the legend's column count.
+type Areas<DB> = (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>, usize);
+
+/// Splits a figure into title, plot and legend areas; returns the legend's column count too
+/// (two when every label fits half the width, else one).
 fn layout<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
     fonts: Fonts,
-    legend_rows: usize,
-) -> Result<(DrawingArea<DB, Shift>, DrawingArea<DB, Shift>), String> {
+    legend: &[(String, Swatch)],
+) -> Result<Areas<DB>, String> {
     root.fill(&WHITE).map_err(err)?;
+    let (w, _) = root.dim_in_pixel();
+    let half = (w.saturating_sub(fonts.base * 4 + 12)) / 2;
+    let font = TextStyle::from(fonts.legend().into_font());
+    let mut columns = 2;
+    for (label, _) in legend {
+        let (lw, _) = root.estimate_text_size(label, &font).map_err(err)?;
+        if lw + 48 > half {
+            columns = 1;
+        }
+    }
+    // The title shrinks to fit the width (long variant labels).
+    let mut title_px = fonts.title().1;
+    while title_px > 12 {
+        let style = TextStyle::from(("sans-serif", title_px).into_font());
+        let (tw, _) = root.estimate_text_size(title, &style).map_err(err)?;
+        if tw + 24 <= w {
+            break;
+        }
+        title_px -= 1;
+    }
     let body = root
         .margin(10, 0, 0, 0)
-        .titled(title, fonts.title().into_font().color(&BLACK))
+        .titled(title, ("sans-serif", title_px).into_font().color(&BLACK))
         .map_err(err)?;
     let (_, h) = body.dim_in_pixel();
-    let legend_h = legend_rows as u32 * (fonts.base * 3 / 2) + 16;
-    Ok(body.split_vertically(h.saturating_sub(legend_h)))
+    let rows = legend.len().div_ceil(columns) as u32;
+    let legend_h = rows * (fonts.base * 3 / 2) + 16;
+    let (plot, legend_area) = body.split_vertically(h.saturating_sub(legend_h));
+    Ok((plot, legend_area, columns))
 }
 
 const GRID: RGBColor = RGBColor(222, 222, 222);
@@ -260,15 +290,31 @@ impl Plot for LearningCurve<'_> {
         let multi = n_seeds >= 2;
 
         let mut legend: Vec<(String, Swatch)> = vec![(
-            if multi { "best so far, mean over seeds" } else { "best so far" }.into(),
+            if multi {
+                "best so far, mean over seeds"
+            } else {
+                "best so far"
+            }
+            .into(),
             Swatch::Line(colour.to_rgba(), 3),
         )];
         if multi {
-            legend.push(("best so far, 95% CI across seeds".into(), Swatch::Band(colour.mix(0.25))));
-            legend.push(("best so far, individual seeds".into(), Swatch::Line(colour.mix(0.6), 1)));
+            legend.push((
+                "best so far, 95% CI across seeds".into(),
+                Swatch::Band(colour.mix(0.25)),
+            ));
+            legend.push((
+                "best so far, individual seeds".into(),
+                Swatch::Line(colour.mix(0.6), 1),
+            ));
         }
         legend.push((
-            if multi { "generation mean return, mean over seeds" } else { "generation mean return" }.into(),
+            if multi {
+                "generation mean return, mean over seeds"
+            } else {
+                "generation mean return"
+            }
+            .into(),
             Swatch::Line(grey.to_rgba(), 2),
         ));
         legend.push((
@@ -281,7 +327,10 @@ impl Plot for LearningCurve<'_> {
             Swatch::Band(grey.mix(0.25)),
         ));
         if !c.iteration_starts.is_empty() {
-            legend.push(("start of an iteration / loop".into(), Swatch::Dashed(RGBColor(150, 150, 150).to_rgba())));
+            legend.push((
+                "start of an iteration / loop".into(),
+                Swatch::Dashed(RGBColor(150, 150, 150).to_rgba()),
+            ));
         }
         let title = format!(
             "{} ({}): learning curve, {} seed{}",
@@ -290,7 +339,7 @@ impl Plot for LearningCurve<'_> {
             n_seeds,
             if n_seeds == 1 { "" } else { "s" }
         );
-        let (plot, legend_area) = layout(root, &title, fonts, legend.len().div_ceil(2))?;
+        let (plot, legend_area, columns) = layout(root, &title, fonts, &legend)?;
 
         let x_max = c.best_so_far_return.len().saturating_sub(1).max(1) as f64;
         let (y0, y1) = y_range(
@@ -356,7 +405,10 @@ impl Plot for LearningCurve<'_> {
             for s in &c.seeds {
                 chart
                     .draw_series(LineSeries::new(
-                        s.mean_return.iter().enumerate().map(|(g, &v)| (g as f64, v)),
+                        s.mean_return
+                            .iter()
+                            .enumerate()
+                            .map(|(g, &v)| (g as f64, v)),
                         grey.mix(0.4).stroke_width(1),
                     ))
                     .map_err(err)?;
@@ -364,7 +416,9 @@ impl Plot for LearningCurve<'_> {
         }
         chart
             .draw_series(LineSeries::new(
-                c.mean_return.iter().map(|p| (p.generation as f64, p.value.mean)),
+                c.mean_return
+                    .iter()
+                    .map(|p| (p.generation as f64, p.value.mean)),
                 grey.stroke_width(2),
             ))
             .map_err(err)?;
@@ -379,7 +433,10 @@ impl Plot for LearningCurve<'_> {
             for s in &c.seeds {
                 chart
                     .draw_series(LineSeries::new(
-                        s.best_so_far_return.iter().enumerate().map(|(g, &v)| (g as f64, v)),
+                        s.best_so_far_return
+                            .iter()
+                            .enumerate()
+                            .map(|(g, &v)| (g as f64, v)),
                         colour.mix(0.6).stroke_width(1),
                     ))
                     .map_err(err)?;
@@ -387,11 +444,19 @@ impl Plot for LearningCurve<'_> {
         }
         chart
             .draw_series(LineSeries::new(
-                c.best_so_far_return.iter().map(|p| (p.generation as f64, p.value.mean)),
+                c.best_so_far_return
+                    .iter()
+                    .map(|p| (p.generation as f64, p.value.mean)),
                 colour.stroke_width(3),
             ))
             .map_err(err)?;
-        draw_legend(&legend_area, &legend, fonts, 2, y_label_px as i32 + 12)
+        draw_legend(
+            &legend_area,
+            &legend,
+            fonts,
+            columns,
+            y_label_px as i32 + 12,
+        )
     }
 }
 
@@ -452,16 +517,27 @@ impl Plot for SampleEfficiency<'_> {
             .iter()
             .map(|c| {
                 (
-                    format!("{} ({}), {} seed{}", c.info.id, c.info.label, c.seeds.len(),
-                        if c.seeds.len() == 1 { "" } else { "s" }),
+                    format!(
+                        "{} ({}), {} seed{}",
+                        c.info.id,
+                        c.info.label,
+                        c.seeds.len(),
+                        if c.seeds.len() == 1 { "" } else { "s" }
+                    ),
                     Swatch::Line(variant_colour(c.info).to_rgba(), 3),
                 )
             })
             .collect();
         if let Some(o) = oracle {
-            legend.push((format!("scripted oracle ({o:.2})"), Swatch::Dashed(BLACK.to_rgba())));
+            legend.push((
+                format!("scripted oracle ({o:.2})"),
+                Swatch::Dashed(BLACK.to_rgba()),
+            ));
         }
-        legend.push(("bands: 95% CI across seeds".into(), Swatch::Band(RGBColor(120, 120, 120).mix(0.25))));
+        legend.push((
+            "bands: 95% CI across seeds".into(),
+            Swatch::Band(RGBColor(120, 120, 120).mix(0.25)),
+        ));
         let title = format!(
             "{} variants: best normalised performance vs {}",
             self.group.label(),
@@ -470,7 +546,7 @@ impl Plot for SampleEfficiency<'_> {
                 XAxis::EnvSteps => "real env steps",
             }
         );
-        let (plot, legend_area) = layout(root, &title, fonts, legend.len().div_ceil(2))?;
+        let (plot, legend_area, columns) = layout(root, &title, fonts, &legend)?;
 
         let xs = self
             .curves
@@ -533,7 +609,9 @@ impl Plot for SampleEfficiency<'_> {
         for c in &self.curves {
             chart
                 .draw_series(LineSeries::new(
-                    c.best_so_far_norm.iter().map(|p| (self.x_of(p), p.value.mean)),
+                    c.best_so_far_norm
+                        .iter()
+                        .map(|p| (self.x_of(p), p.value.mean)),
                     variant_colour(c.info).stroke_width(3),
                 ))
                 .map_err(err)?;
@@ -548,7 +626,13 @@ impl Plot for SampleEfficiency<'_> {
                 ))
                 .map_err(err)?;
         }
-        draw_legend(&legend_area, &legend, fonts, 2, y_label_px as i32 + 12)
+        draw_legend(
+            &legend_area,
+            &legend,
+            fonts,
+            columns,
+            y_label_px as i32 + 12,
+        )
     }
 }
 

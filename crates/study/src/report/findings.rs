@@ -193,7 +193,11 @@ pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
             "The keypoint models reached a better policy than the RGB models; keypoints increased the best model's \
              performance by about 50%.",
             Question::ABeatsB,
-            &[("kp-wm", "rgb-wm"), ("kp-only", "vae-only"), ("kp-only", "cnn")],
+            &[
+                ("kp-wm", "rgb-wm"),
+                ("kp-only", "vae-only"),
+                ("kp-only", "cnn"),
+            ],
         ),
         finding(
             analysis,
@@ -209,7 +213,10 @@ pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
             "With an untrained RNN both models reached about the same performance on similar timescales; the \
              presence or absence of the RNN gave no notable gains.",
             Question::NoDifference,
-            &[("kp-wm", "kp-rnn-untrained"), ("rgb-wm", "rgb-rnn-untrained")],
+            &[
+                ("kp-wm", "kp-rnn-untrained"),
+                ("rgb-wm", "rgb-rnn-untrained"),
+            ],
         ),
     ]
 }
@@ -230,19 +237,40 @@ mod tests {
     #[test]
     fn beats_rule() {
         let q = Question::ABeatsB;
-        assert_eq!(judge(q, ci(0.8, 0.05, 3), ci(0.5, 0.05, 3)), Verdict::Supported);
-        assert_eq!(judge(q, ci(0.6, 0.1, 3), ci(0.5, 0.1, 3)), Verdict::Inconclusive);
-        assert_eq!(judge(q, ci(0.4, 0.01, 3), ci(0.5, 0.01, 3)), Verdict::NotSupported);
+        assert_eq!(
+            judge(q, ci(0.8, 0.05, 3), ci(0.5, 0.05, 3)),
+            Verdict::Supported
+        );
+        assert_eq!(
+            judge(q, ci(0.6, 0.1, 3), ci(0.5, 0.1, 3)),
+            Verdict::Inconclusive
+        );
+        assert_eq!(
+            judge(q, ci(0.4, 0.01, 3), ci(0.5, 0.01, 3)),
+            Verdict::NotSupported
+        );
         // One seed: no interval, so at best inconclusive.
-        assert_eq!(judge(q, ci(0.9, 0.0, 1), ci(0.1, 0.0, 1)), Verdict::Inconclusive);
+        assert_eq!(
+            judge(q, ci(0.9, 0.0, 1), ci(0.1, 0.0, 1)),
+            Verdict::Inconclusive
+        );
     }
 
     #[test]
     fn same_rule() {
         let q = Question::NoDifference;
-        assert_eq!(judge(q, ci(0.50, 0.1, 3), ci(0.55, 0.1, 3)), Verdict::Supported);
-        assert_eq!(judge(q, ci(0.2, 0.05, 3), ci(0.6, 0.05, 3)), Verdict::NotSupported);
-        assert_eq!(judge(q, ci(0.50, 0.06, 3), ci(0.60, 0.06, 3)), Verdict::Inconclusive);
+        assert_eq!(
+            judge(q, ci(0.50, 0.1, 3), ci(0.55, 0.1, 3)),
+            Verdict::Supported
+        );
+        assert_eq!(
+            judge(q, ci(0.2, 0.05, 3), ci(0.6, 0.05, 3)),
+            Verdict::NotSupported
+        );
+        assert_eq!(
+            judge(q, ci(0.50, 0.06, 3), ci(0.60, 0.06, 3)),
+            Verdict::Inconclusive
+        );
     }
 
     #[test]

@@ -78,7 +78,10 @@ impl Layout {
     fn origin(&self, i: usize) -> (u32, u32) {
         let i = i as u32;
         let (c, r) = (i % self.cols, i / self.cols);
-        (PAD + c * (self.tile + PAD), HEADER + r * (self.tile + LABEL + PAD))
+        (
+            PAD + c * (self.tile + PAD),
+            HEADER + r * (self.tile + LABEL + PAD),
+        )
     }
 }
 
@@ -107,7 +110,8 @@ pub fn render_montage(tiles: &[Tile], tile_px: u32) -> Result<RenderedFigure, Re
     let (w, h) = (lay.width, lay.height);
     let mut buf = img.into_raw();
     {
-        let root = super::text_backend::CleanTextBitmap::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let root =
+            super::text_backend::CleanTextBitmap::with_buffer(&mut buf, (w, h)).into_drawing_area();
         let e = |e: DrawingAreaErrorKind<_>| fail(e.to_string());
         let centre = Pos::new(HPos::Center, VPos::Top);
         root.draw(&Text::new(
@@ -120,13 +124,19 @@ pub fn render_montage(tiles: &[Tile], tile_px: u32) -> Result<RenderedFigure, Re
             let (x, y) = lay.origin(i);
             let (x, y, s) = (x as i32, y as i32, tile_px as i32);
             let c = RGBColor(t.rgb.0, t.rgb.1, t.rgb.2);
-            root.draw(&Rectangle::new([(x, y + s), (x + s, y + s + 6)], c.filled()))
-                .map_err(e)?;
+            root.draw(&Rectangle::new(
+                [(x, y + s), (x + s, y + s + 6)],
+                c.filled(),
+            ))
+            .map_err(e)?;
             if t.image.is_none() {
                 root.draw(&Text::new(
                     "no image",
                     (x + s / 2, y + s / 2 - 10),
-                    ("sans-serif", 20).into_font().color(&RGBColor(110, 110, 110)).pos(centre),
+                    ("sans-serif", 20)
+                        .into_font()
+                        .color(&RGBColor(110, 110, 110))
+                        .pos(centre),
                 ))
                 .map_err(e)?;
             }
@@ -139,7 +149,10 @@ pub fn render_montage(tiles: &[Tile], tile_px: u32) -> Result<RenderedFigure, Re
             root.draw(&Text::new(
                 t.detail.as_str(),
                 (x + s / 2, y + s + 38),
-                ("sans-serif", 16).into_font().color(&RGBColor(70, 70, 70)).pos(centre),
+                ("sans-serif", 16)
+                    .into_font()
+                    .color(&RGBColor(70, 70, 70))
+                    .pos(centre),
             ))
             .map_err(e)?;
         }
@@ -214,7 +227,10 @@ mod tests {
             let lay = Layout::new(n, 100);
             for i in 0..n {
                 let (x, y) = lay.origin(i);
-                assert!(x + 100 <= lay.width && y + 100 + LABEL <= lay.height, "n={n} i={i}");
+                assert!(
+                    x + 100 <= lay.width && y + 100 + LABEL <= lay.height,
+                    "n={n} i={i}"
+                );
             }
         }
         assert_eq!(xml_escape("a<b & \"c\">"), "a&lt;b &amp; &quot;c&quot;&gt;");

@@ -250,7 +250,10 @@ fn load_seeds(
     for (seed, sdir) in seed_dirs {
         let metrics = sdir.join("metrics.jsonl");
         if !metrics.is_file() {
-            notes.push(format!("{}: no metrics.jsonl, seed skipped", sdir.display()));
+            notes.push(format!(
+                "{}: no metrics.jsonl, seed skipped",
+                sdir.display()
+            ));
             continue;
         }
         let records = read_metrics(&metrics, info.id, seed, notes)?;

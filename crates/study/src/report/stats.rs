@@ -108,7 +108,11 @@ mod tests {
         let xs = [2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0];
         assert_eq!(mean(&xs), Some(5.0));
         // Population std is 2; the sample std is sqrt(32/7).
-        assert!(close(sample_std(&xs).unwrap(), (32.0f64 / 7.0).sqrt(), 1e-12));
+        assert!(close(
+            sample_std(&xs).unwrap(),
+            (32.0f64 / 7.0).sqrt(),
+            1e-12
+        ));
         assert_eq!(mean(&[]), None);
         assert_eq!(sample_std(&[1.0]), None);
     }

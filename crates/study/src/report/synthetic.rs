@@ -103,7 +103,10 @@ pub fn write_synthetic_run_with(
             "gif": "oracle/rollout.gif",
         });
         write_atomic(&dir.join("oracle.json"), oracle.to_string().as_bytes())?;
-        write_png(&dir.join("oracle/final.png"), &cloth_frame(256, 0.88, (90, 90, 90)))?;
+        write_png(
+            &dir.join("oracle/final.png"),
+            &cloth_frame(256, 0.88, (90, 90, 90)),
+        )?;
         write_gif(&dir.join("oracle/rollout.gif"), 0.88, (90, 90, 90))?;
     }
     for (vi, id) in spec.variants.iter().enumerate() {
@@ -124,7 +127,10 @@ fn write_seed(
 ) -> Result<(), ReportError> {
     let (asymptote, rate, params) = model(id);
     let asymptote = asymptote + rng.random_range(-0.04..0.04);
-    let iterative = matches!(id, "kp-wm" | "rgb-wm" | "kp-rnn-untrained" | "rgb-rnn-untrained");
+    let iterative = matches!(
+        id,
+        "kp-wm" | "rgb-wm" | "kp-rnn-untrained" | "rgb-rnn-untrained"
+    );
     let needs_random = iterative || id == "vae-only";
     let rgb = !id.starts_with("kp");
     let steps_per_gen =
@@ -183,10 +189,16 @@ fn write_seed(
     let sdir = dir.join(id).join(format!("seed-{seed}"));
     write_atomic(&sdir.join("metrics.jsonl"), lines.as_bytes())?;
     let colour = variant_info(id).map_or((128, 128, 128), |v| v.rgb);
-    write_png(&sdir.join("best/final.png"), &cloth_frame(256, best_norm, colour))?;
+    write_png(
+        &sdir.join("best/final.png"),
+        &cloth_frame(256, best_norm, colour),
+    )?;
     write_gif(&sdir.join("best/rollout.gif"), best_norm, colour)?;
     if matches!(id, "rgb-wm" | "rgb-rnn-untrained" | "vae-only") {
-        write_png(&sdir.join("vae/reconstructions.png"), &strip(2, colour, rng))?;
+        write_png(
+            &sdir.join("vae/reconstructions.png"),
+            &strip(2, colour, rng),
+        )?;
     }
     if matches!(id, "kp-wm" | "rgb-wm") {
         write_png(&sdir.join("mdrnn/predictions.png"), &strip(3, colour, rng))?;

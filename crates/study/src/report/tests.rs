@@ -19,7 +19,10 @@ fn load_run_reads_every_record() {
     assert_eq!(run.variants.len(), 7);
     let per_seed = (spec.iterations * spec.generations_per_iteration) as usize;
     for v in &run.variants {
-        assert_eq!(v.seeds.iter().map(|s| s.seed).collect::<Vec<_>>(), spec.seeds);
+        assert_eq!(
+            v.seeds.iter().map(|s| s.seed).collect::<Vec<_>>(),
+            spec.seeds
+        );
         for s in &v.seeds {
             assert_eq!(s.records.len(), per_seed, "{} seed {}", v.info.id, s.seed);
             // Every line of the file became a record, in order.
@@ -30,20 +33,33 @@ fn load_run_reads_every_record() {
                 .flat_map(|_| 0..u64::from(spec.generations_per_iteration))
                 .collect();
             assert_eq!(gens, expect);
-            assert!(s.records.iter().all(|r| r.candidate_returns.len() == spec.population as usize));
+            assert!(
+                s.records
+                    .iter()
+                    .all(|r| r.candidate_returns.len() == spec.population as usize)
+            );
             assert!(s.best_final_png.is_some() && s.best_gif.is_some());
         }
     }
     assert!(run.oracle.as_ref().unwrap().final_png.is_some());
-    assert!(run.variant("rgb-wm").unwrap().seeds[0].vae_reconstructions.is_some());
-    assert!(run.variant("kp-wm").unwrap().seeds[0].mdrnn_predictions.is_some());
+    assert!(
+        run.variant("rgb-wm").unwrap().seeds[0]
+            .vae_reconstructions
+            .is_some()
+    );
+    assert!(
+        run.variant("kp-wm").unwrap().seeds[0]
+            .mdrnn_predictions
+            .is_some()
+    );
     assert!(run.notes.is_empty(), "{:?}", run.notes);
 }
 
 #[test]
 fn synthetic_run_is_deterministic_per_seed() {
     let (a, b, c) = (synthetic(3), synthetic(3), synthetic(4));
-    let read = |d: &tempfile::TempDir| fs::read(d.path().join("kp-wm/seed-1/metrics.jsonl")).unwrap();
+    let read =
+        |d: &tempfile::TempDir| fs::read(d.path().join("kp-wm/seed-1/metrics.jsonl")).unwrap();
     assert_eq!(read(&a), read(&b));
     assert_ne!(read(&a), read(&c));
 }
@@ -64,7 +80,8 @@ fn best_so_far_never_decreases_in_figure_data() {
             assert!(mono(&s.best_so_far_return), "{}", c.info.id);
             assert!(mono(&s.best_so_far_norm), "{}", c.info.id);
         }
-        let means = |pts: &[analysis::CurvePoint]| pts.iter().map(|p| p.value.mean).collect::<Vec<_>>();
+        let means =
+            |pts: &[analysis::CurvePoint]| pts.iter().map(|p| p.value.mean).collect::<Vec<_>>();
         assert!(mono(&means(&c.best_so_far_return)));
         assert!(mono(&means(&c.best_so_far_norm)));
     }
@@ -84,7 +101,11 @@ fn write_report_writes_every_file() {
         let png = image::open(&f.png).unwrap();
         assert!(png.width() > 100 && png.height() > 100);
         let svg = fs::read_to_string(&f.svg).unwrap();
-        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{}", f.name);
+        assert!(
+            svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+            "{}",
+            f.name
+        );
     }
     for p in [&out.report_md, &out.index_html] {
         assert!(fs::metadata(p).unwrap().len() > 1000, "{}", p.display());
@@ -114,7 +135,11 @@ fn index_html_is_self_contained() {
     // 12 figures + 7 variant GIFs + the oracle GIF + 3 VAE + 2 MDN-RNN images.
     assert_eq!(srcs.len(), 12 + 8 + 5);
     for s in &srcs {
-        assert!(s.starts_with("data:image/"), "not embedded: {}", &s[..40.min(s.len())]);
+        assert!(
+            s.starts_with("data:image/"),
+            "not embedded: {}",
+            &s[..40.min(s.len())]
+        );
     }
     assert_eq!(html.matches("data:image/gif;base64,").count(), 8);
 }
@@ -128,7 +153,11 @@ fn malformed_metrics_line_names_file_and_line() {
     lines[2] = lines[2].replace("\"mean_return\"", "\"mean_retrun\"");
     fs::write(&path, lines.join("\n") + "\n").unwrap();
     match load_run(dir.path()) {
-        Err(ReportError::MetricsLine { path: p, line, message }) => {
+        Err(ReportError::MetricsLine {
+            path: p,
+            line,
+            message,
+        }) => {
             assert_eq!(p, path);
             assert_eq!(line, 3);
             assert!(message.contains("mean_return"), "{message}");
@@ -141,7 +170,10 @@ fn malformed_metrics_line_names_file_and_line() {
     // Broken JSON in the middle, with the file ending in a newline: an error too.
     lines[2] = "{\"variant\": \"cnn\", ".into();
     fs::write(&path, lines.join("\n") + "\n").unwrap();
-    assert!(matches!(load_run(dir.path()), Err(ReportError::MetricsLine { line: 3, .. })));
+    assert!(matches!(
+        load_run(dir.path()),
+        Err(ReportError::MetricsLine { line: 3, .. })
+    ));
 }
 
 #[test]
@@ -154,11 +186,20 @@ fn truncated_last_line_is_skipped_with_a_note() {
     let cut = text.trim_end().len() - 40;
     fs::write(&path, &text[..cut]).unwrap();
     let run = load_run(dir.path()).unwrap();
-    assert_eq!(run.variant("kp-only").unwrap().seeds[0].records.len(), n - 1);
-    assert!(run.notes.iter().any(|m| m.contains("truncated") && m.contains(&format!(":{n}:"))));
+    assert_eq!(
+        run.variant("kp-only").unwrap().seeds[0].records.len(),
+        n - 1
+    );
+    assert!(
+        run.notes
+            .iter()
+            .any(|m| m.contains("truncated") && m.contains(&format!(":{n}:")))
+    );
     // The same broken line followed by a newline is not a truncation but an error.
     fs::write(&path, format!("{}\n", &text[..cut])).unwrap();
-    assert!(matches!(load_run(dir.path()), Err(ReportError::MetricsLine { line, .. }) if line == n));
+    assert!(
+        matches!(load_run(dir.path()), Err(ReportError::MetricsLine { line, .. }) if line == n)
+    );
 }
 
 #[test]
@@ -176,10 +217,13 @@ fn two_variant_run_reports_and_marks_untested_findings() {
     assert_eq!(out.findings[0].verdict, Verdict::NotTested);
     assert_eq!(out.findings[1].verdict, Verdict::NotTested);
     assert_ne!(out.findings[2].verdict, Verdict::NotTested);
-    assert_eq!(out.findings[2].comparisons[0].verdict, out.findings[2].verdict);
+    assert_eq!(
+        out.findings[2].comparisons[0].verdict,
+        out.findings[2].verdict
+    );
     assert_eq!(out.findings[2].comparisons[1].verdict, Verdict::NotTested);
     let md = fs::read_to_string(&out.report_md).unwrap();
-    assert_eq!(md.matches("not tested in this run").count() >= 2, true);
+    assert!(md.matches("not tested in this run").count() >= 2);
     assert!(md.contains("oracle.json missing"));
     let html = fs::read_to_string(&out.index_html).unwrap();
     assert!(html.contains("not tested in this run"));
@@ -193,7 +237,11 @@ fn missing_images_are_notes_not_errors() {
     fs::remove_file(dir.path().join("kp-wm/seed-0/mdrnn/predictions.png")).unwrap();
     fs::write(dir.path().join("oracle/final.png"), b"not a png").unwrap();
     let out = write_report(dir.path()).unwrap();
-    assert!(out.notes.iter().any(|n| n.contains("rgb-wm/seed-0/best/final.png")));
+    assert!(
+        out.notes
+            .iter()
+            .any(|n| n.contains("rgb-wm/seed-0/best/final.png"))
+    );
     assert!(out.notes.iter().any(|n| n.contains("predictions.png")));
     assert!(out.notes.iter().any(|n| n.contains("cannot decode")));
     assert!(out.figures.iter().any(|f| f.name == "final_states"));
@@ -209,7 +257,12 @@ fn summary_matches_hand_computed_seed_values() {
     let finals: Vec<f64> = v
         .seeds
         .iter()
-        .map(|s| s.records.iter().map(|r| r.best_so_far_normalized_performance).fold(f64::MIN, f64::max))
+        .map(|s| {
+            s.records
+                .iter()
+                .map(|r| r.best_so_far_normalized_performance)
+                .fold(f64::MIN, f64::max)
+        })
         .collect();
     let ci = stats::mean_ci95(&finals).unwrap();
     assert_eq!(s.best_norm, ci);

@@ -85,7 +85,11 @@ impl DrawingBackend for CleanTextBitmap<'_> {
         self.inner.present()
     }
 
-    fn draw_pixel(&mut self, p: BackendCoord, c: BackendColor) -> Result<(), DrawingErrorKind<Error>> {
+    fn draw_pixel(
+        &mut self,
+        p: BackendCoord,
+        c: BackendColor,
+    ) -> Result<(), DrawingErrorKind<Error>> {
         self.inner.draw_pixel(p, c)
     }
 
@@ -222,6 +226,10 @@ mod tests {
         assert!(b.width_px > 2.0 * a.width_px);
         assert!((a.height_px - 20.0).abs() < 1.0);
         // Pen positions strictly increase.
-        assert!(a.glyphs.windows(2).all(|w| w[1].position.x > w[0].position.x));
+        assert!(
+            a.glyphs
+                .windows(2)
+                .all(|w| w[1].position.x > w[0].position.x)
+        );
     }
 }
