@@ -281,3 +281,89 @@ fn summary_matches_hand_computed_seed_values() {
     }
     assert_eq!(s.param_count, (264, 264));
 }
+
+#[test]
+fn single_seed_run_has_no_intervals() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SyntheticSpec {
+        seeds: vec![0],
+        ..SyntheticSpec::default()
+    };
+    write_synthetic_run_with(dir.path(), 21, &spec).unwrap();
+    let run = load_run(dir.path()).unwrap();
+    let a = analyse(&run, &ReportConfig::default());
+    for s in &a.summaries {
+        assert!(!s.best_norm.has_interval(), "{}", s.info.id);
+    }
+    // With one seed the generation-mean band is the logged interval over candidates.
+    let recs = &run.variant("cnn").unwrap().seeds[0].records;
+    let curve = a.curves.iter().find(|c| c.info.id == "cnn").unwrap();
+    for (p, r) in curve.mean_return.iter().zip(recs) {
+        assert_eq!((p.value.low, p.value.high), (r.ci95_low, r.ci95_high));
+    }
+    let f = evaluate_findings(&a);
+    // No intervals: nothing can be "supported".
+    assert!(f.iter().all(|x| x.verdict != Verdict::Supported));
+    assert_eq!(f[2].verdict, Verdict::Inconclusive);
+    let out = write_report(dir.path()).unwrap();
+    assert_eq!(out.figures.len(), 12);
+    assert!(
+        fs::read_to_string(out.report_md)
+            .unwrap()
+            .contains("(1 seed)")
+    );
+}
+
+#[test]
+fn seeds_of_unequal_length_aggregate_over_those_present() {
+    let dir = synthetic(13);
+    let path = dir.path().join("vae-only/seed-1/metrics.jsonl");
+    let text = fs::read_to_string(&path).unwrap();
+    let kept: String = text.lines().take(12).map(|l| format!("{l}\n")).collect();
+    fs::write(&path, kept).unwrap();
+    let run = load_run(dir.path()).unwrap();
+    let a = analyse(&run, &ReportConfig::default());
+    let c = a.curves.iter().find(|c| c.info.id == "vae-only").unwrap();
+    assert_eq!(c.best_so_far_norm.len(), 30);
+    for p in &c.best_so_far_norm {
+        assert_eq!(
+            p.value.n,
+            if p.generation < 12 { 2 } else { 1 },
+            "g {}",
+            p.generation
+        );
+    }
+    let only_seed0 = &run.variant("vae-only").unwrap().seeds[0].records;
+    assert_eq!(
+        c.best_so_far_norm[20].env_steps,
+        only_seed0[20].env_steps as f64
+    );
+}
+
+#[test]
+fn empty_run_still_reports_and_tests_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SyntheticSpec {
+        variants: vec![],
+        oracle: false,
+        ..SyntheticSpec::default()
+    };
+    write_synthetic_run_with(dir.path(), 0, &spec).unwrap();
+    let out = write_report(dir.path()).unwrap();
+    assert!(out.figures.is_empty());
+    assert!(out.findings.iter().all(|f| f.verdict == Verdict::NotTested));
+    assert!(fs::metadata(&out.index_html).unwrap().len() > 0);
+}
+
+#[test]
+fn missing_run_json_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = load_run(dir.path()).unwrap_err();
+    assert!(matches!(&err, ReportError::Io { path, .. } if path.ends_with("run.json")));
+    fs::write(dir.path().join("run.json"), "{\"preset\": 3}").unwrap();
+    let err = load_run(dir.path()).unwrap_err().to_string();
+    assert!(
+        err.contains("run.json") && err.contains("invalid JSON"),
+        "{err}"
+    );
+}
