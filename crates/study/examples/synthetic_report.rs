@@ -1,8 +1,8 @@
 //! Writes a synthetic run (all seven variants, two seeds) and its report, to develop and look
 //! at the report without running the study.
 //!
-//! `cargo run -p study --release --example synthetic_report -- [RUN_DIR] [SEED]`
-//! (defaults: `target/synthetic-run`, seed 0). Open `RUN_DIR/report/index.html`.
+//! `cargo run -p study --release --example synthetic_report -- [RUN_DIR] [SEED] [N_SEEDS]`
+//! (defaults: `target/synthetic-run`, seed 0, 2 seeds). Open `RUN_DIR/report/index.html`.
 
 use std::path::PathBuf;
 
@@ -13,7 +13,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(s) => s.parse()?,
         None => 0,
     };
-    study::report::synthetic::write_synthetic_run(&dir, seed)?;
+    let n_seeds: u64 = match args.next() {
+        Some(s) => s.parse()?,
+        None => 2,
+    };
+    let spec = study::report::synthetic::SyntheticSpec {
+        seeds: (0..n_seeds).collect(),
+        ..Default::default()
+    };
+    study::report::synthetic::write_synthetic_run_with(&dir, seed, &spec)?;
     let out = study::report::write_report(&dir)?;
     println!("report: {}", out.index_html.display());
     println!("        {}", out.report_md.display());

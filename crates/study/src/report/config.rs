@@ -11,7 +11,7 @@ pub struct ReportConfig {
     pub threshold_fraction: f64,
     /// Width of a line-plot figure, pixels. Default 960.
     pub figure_width_px: u32,
-    /// Height of a line-plot figure, pixels. Default 600.
+    /// Height of a line-plot figure, pixels. Default 660.
     pub figure_height_px: u32,
     /// Side of one tile of the final-state montage, pixels (images are resized to it).
     /// Default 256, the size of `best/final.png`.
@@ -25,7 +25,7 @@ impl Default for ReportConfig {
         Self {
             threshold_fraction: 0.9,
             figure_width_px: 960,
-            figure_height_px: 600,
+            figure_height_px: 660,
             montage_tile_px: 256,
             font_px: 26,
         }

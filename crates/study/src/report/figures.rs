@@ -183,12 +183,10 @@ fn draw_legend<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     entries: &[(String, Swatch)],
     fonts: Fonts,
-    columns: usize,
-    left_px: i32,
+    column_x: &[i32],
 ) -> Result<(), String> {
-    let (w, _) = area.dim_in_pixel();
+    let columns = column_x.len().max(1);
     let row_h = (fonts.base as i32 * 3) / 2;
-    let col_w = (w as i32 - left_px) / columns as i32;
     let style = TextStyle::from(fonts.legend().into_font())
         .color(&BLACK)
         .pos(plotters::style::text_anchor::Pos::new(
@@ -196,7 +194,7 @@ fn draw_legend<DB: DrawingBackend>(
             plotters::style::text_anchor::VPos::Center,
         ));
     for (i, (label, swatch)) in entries.iter().enumerate() {
-        let x = left_px + (i % columns) as i32 * col_w;
+        let x = column_x.get(i % columns).copied().unwrap_or(0);
         let y = 8 + (i / columns) as i32 * row_h + row_h / 2;
         match *swatch {
             Swatch::Line(c, width) => area
@@ -222,26 +220,50 @@ fn draw_legend<DB: DrawingBackend>(
     Ok(())
 }
 
-/// The plot area, the legend area and the legend's column count.
-type Areas<DB> = (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>, usize);
+/// The plot area, the legend area and the legend's column positions (pixels from the left).
+type Areas<DB> = (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>, Vec<i32>);
 
-/// Splits a figure into title, plot and legend areas; returns the legend's column count too
-/// (two when every label fits half the width, else one).
+/// Splits a figure into title, plot and legend areas. The legend takes as many columns (up
+/// to three, filled row by row) as fit the width, each column as wide as its longest label.
 fn layout<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
     fonts: Fonts,
     legend: &[(String, Swatch)],
+    left_px: i32,
 ) -> Result<Areas<DB>, String> {
     root.fill(&WHITE).map_err(err)?;
     let (w, _) = root.dim_in_pixel();
-    let half = (w.saturating_sub(fonts.base * 4 + 12)) / 2;
     let font = TextStyle::from(fonts.legend().into_font());
-    let mut columns = 2;
+    let mut widths = Vec::with_capacity(legend.len());
     for (label, _) in legend {
         let (lw, _) = root.estimate_text_size(label, &font).map_err(err)?;
-        if lw + 48 > half {
-            columns = 1;
+        widths.push(lw as i32 + 40 + 28);
+    }
+    let available = w as i32 - left_px;
+    let mut column_x = vec![left_px];
+    for columns in (2..=3usize).rev() {
+        let col_w: Vec<i32> = (0..columns)
+            .map(|c| {
+                widths
+                    .iter()
+                    .skip(c)
+                    .step_by(columns)
+                    .copied()
+                    .max()
+                    .unwrap_or(0)
+            })
+            .collect();
+        if legend.len() >= columns && col_w.iter().sum::<i32>() <= available {
+            column_x = col_w
+                .iter()
+                .scan(left_px, |x, cw| {
+                    let here = *x;
+                    *x += cw;
+                    Some(here)
+                })
+                .collect();
+            break;
         }
     }
     // The title shrinks to fit the width (long variant labels).
@@ -259,10 +281,10 @@ fn layout<DB: DrawingBackend>(
         .titled(title, ("sans-serif", title_px).into_font().color(&BLACK))
         .map_err(err)?;
     let (_, h) = body.dim_in_pixel();
-    let rows = legend.len().div_ceil(columns) as u32;
+    let rows = legend.len().div_ceil(column_x.len()) as u32;
     let legend_h = rows * (fonts.base * 3 / 2) + 16;
     let (plot, legend_area) = body.split_vertically(h.saturating_sub(legend_h));
-    Ok((plot, legend_area, columns))
+    Ok((plot, legend_area, column_x))
 }
 
 const GRID: RGBColor = RGBColor(222, 222, 222);
@@ -339,7 +361,9 @@ impl Plot for LearningCurve<'_> {
             n_seeds,
             if n_seeds == 1 { "" } else { "s" }
         );
-        let (plot, legend_area, columns) = layout(root, &title, fonts, &legend)?;
+        let y_label_px = fonts.base * 4;
+        let (plot, legend_area, column_x) =
+            layout(root, &title, fonts, &legend, y_label_px as i32 + 12)?;
 
         let x_max = c.best_so_far_return.len().saturating_sub(1).max(1) as f64;
         let (y0, y1) = y_range(
@@ -355,7 +379,6 @@ impl Plot for LearningCurve<'_> {
                         .collect::<Vec<_>>()
                 })),
         );
-        let y_label_px = fonts.base * 4;
         let mut chart = ChartBuilder::on(&plot)
             .margin_left(12)
             .margin_right(28)
@@ -450,13 +473,7 @@ impl Plot for LearningCurve<'_> {
                 colour.stroke_width(3),
             ))
             .map_err(err)?;
-        draw_legend(
-            &legend_area,
-            &legend,
-            fonts,
-            columns,
-            y_label_px as i32 + 12,
-        )
+        draw_legend(&legend_area, &legend, fonts, &column_x)
     }
 }
 
@@ -512,20 +529,20 @@ impl Plot for SampleEfficiency<'_> {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
         let fonts = Fonts { base: self.font_px };
         let oracle = self.oracle.filter(|o| o.is_finite());
+        // Seed counts go in the band entry when equal across variants, else per label.
+        let counts: Vec<usize> = self.curves.iter().map(|c| c.seeds.len()).collect();
+        let same_n = counts.windows(2).all(|w| w[0] == w[1]);
         let mut legend: Vec<(String, Swatch)> = self
             .curves
             .iter()
             .map(|c| {
-                (
-                    format!(
-                        "{} ({}), {} seed{}",
-                        c.info.id,
-                        c.info.label,
-                        c.seeds.len(),
-                        if c.seeds.len() == 1 { "" } else { "s" }
-                    ),
-                    Swatch::Line(variant_colour(c.info).to_rgba(), 3),
-                )
+                let n = c.seeds.len();
+                let label = if same_n {
+                    format!("{} ({})", c.info.id, c.info.label)
+                } else {
+                    format!("{} ({}), n = {n}", c.info.id, c.info.label)
+                };
+                (label, Swatch::Line(variant_colour(c.info).to_rgba(), 3))
             })
             .collect();
         if let Some(o) = oracle {
@@ -534,19 +551,26 @@ impl Plot for SampleEfficiency<'_> {
                 Swatch::Dashed(BLACK.to_rgba()),
             ));
         }
-        legend.push((
-            "bands: 95% CI across seeds".into(),
-            Swatch::Band(RGBColor(120, 120, 120).mix(0.25)),
-        ));
+        let band = match (same_n, counts.first()) {
+            (true, Some(1)) => "single seed: no band".to_string(),
+            (true, Some(n)) => format!("95% CI across {n} seeds"),
+            _ => "95% CI across seeds".to_string(),
+        };
+        legend.push((band, Swatch::Band(RGBColor(120, 120, 120).mix(0.25))));
         let title = format!(
-            "{} variants: best normalised performance vs {}",
-            self.group.label(),
+            "{} variants: sample efficiency, per {}",
+            match self.group {
+                Group::Keypoint => "Keypoint",
+                Group::Rgb => "RGB",
+            },
             match self.x {
-                XAxis::Generations => "generations",
-                XAxis::EnvSteps => "real env steps",
+                XAxis::Generations => "generation",
+                XAxis::EnvSteps => "real env step",
             }
         );
-        let (plot, legend_area, columns) = layout(root, &title, fonts, &legend)?;
+        let y_label_px = fonts.base * 4;
+        let (plot, legend_area, column_x) =
+            layout(root, &title, fonts, &legend, y_label_px as i32 + 12)?;
 
         let xs = self
             .curves
@@ -565,7 +589,6 @@ impl Plot for SampleEfficiency<'_> {
             XAxis::Generations => "CMA-ES generation",
             XAxis::EnvSteps => "real env steps (random-data rollouts included)",
         };
-        let y_label_px = fonts.base * 4;
         let mut chart = ChartBuilder::on(&plot)
             .margin_left(12)
             .margin_right(28)
@@ -582,7 +605,7 @@ impl Plot for SampleEfficiency<'_> {
         chart
             .configure_mesh()
             .x_desc(x_desc)
-            .y_desc("best-so-far normalised performance")
+            .y_desc("best normalised performance so far")
             .label_style(fonts.tick())
             .axis_desc_style(fonts.label())
             .light_line_style(TRANSPARENT)
@@ -626,13 +649,7 @@ impl Plot for SampleEfficiency<'_> {
                 ))
                 .map_err(err)?;
         }
-        draw_legend(
-            &legend_area,
-            &legend,
-            fonts,
-            columns,
-            y_label_px as i32 + 12,
-        )
+        draw_legend(&legend_area, &legend, fonts, &column_x)
     }
 }
 

@@ -367,3 +367,32 @@ fn missing_run_json_is_an_error_naming_it() {
         "{err}"
     );
 }
+
+#[test]
+fn each_variant_has_its_colour_in_every_figure_it_appears_in() {
+    let dir = synthetic(14);
+    let out = write_report(dir.path()).unwrap();
+    let has_colour = |name: &str, rgb: (u8, u8, u8)| {
+        let f = out.figures.iter().find(|f| f.name == name).unwrap();
+        let img = image::open(&f.png).unwrap().to_rgb8();
+        img.pixels()
+            .filter(|p| p.0 == [rgb.0, rgb.1, rgb.2])
+            .count()
+            > 50
+    };
+    for v in variants::VARIANTS {
+        let group = format!("sample_efficiency_{}_env_steps", v.group.slug());
+        assert!(
+            has_colour(&format!("learning_curve_{}", v.id), v.rgb),
+            "{}",
+            v.id
+        );
+        assert!(has_colour(&group, v.rgb), "{} in {group}", v.id);
+        assert!(has_colour("final_states", v.rgb), "{} bar", v.id);
+    }
+    // And not in the other group's plot.
+    assert!(!has_colour(
+        "sample_efficiency_rgb_env_steps",
+        variants::VARIANTS[0].rgb
+    ));
+}
