@@ -63,22 +63,28 @@ pub struct VariantCurves {
     pub iteration_starts: Vec<usize>,
 }
 
-/// Running maximum, so that "best so far" never decreases.
+/// Running maximum, so that "best so far" never decreases. NaN values are skipped; entries
+/// before the first finite value are NaN (nothing to plot yet).
 fn running_max(xs: impl Iterator<Item = f64>) -> Vec<f64> {
     let mut best = f64::NEG_INFINITY;
     xs.map(|x| {
         if x > best {
             best = x;
         }
-        best
+        if best == f64::NEG_INFINITY {
+            f64::NAN
+        } else {
+            best
+        }
     })
     .collect()
 }
 
-/// Whether a recorded series ever decreases (a contract violation worth a note).
+/// Whether a recorded series ever decreases (a contract violation worth a note); NaN values
+/// are skipped.
 fn decreases(xs: impl Iterator<Item = f64>) -> bool {
     let mut prev = f64::NEG_INFINITY;
-    xs.into_iter().any(|x| {
+    xs.filter(|x| !x.is_nan()).any(|x| {
         let d = x < prev;
         prev = x;
         d
@@ -88,6 +94,31 @@ fn decreases(xs: impl Iterator<Item = f64>) -> bool {
 /// A seed's curves, and notes about records whose best-so-far decreased.
 pub fn seed_curves(seed: &SeedRun, notes: &mut Vec<String>) -> SeedCurves {
     let r = &seed.records;
+    let non_finite = r
+        .iter()
+        .flat_map(|g| {
+            [
+                g.mean_return,
+                g.ci95_low,
+                g.ci95_high,
+                g.best_return,
+                g.best_so_far_return,
+            ]
+            .into_iter()
+            .chain([
+                g.best_normalized_performance,
+                g.best_so_far_normalized_performance,
+            ])
+            .chain(g.candidate_returns.iter().copied())
+        })
+        .filter(|x| !x.is_finite())
+        .count();
+    if non_finite > 0 {
+        notes.push(format!(
+            "{}: {non_finite} value(s) are null/NaN; statistics and curves leave them out",
+            seed.dir.display()
+        ));
+    }
     if decreases(r.iter().map(|g| g.best_so_far_return))
         || decreases(r.iter().map(|g| g.best_so_far_normalized_performance))
     {

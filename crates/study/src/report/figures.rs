@@ -147,7 +147,14 @@ impl Fonts {
     }
 }
 
+/// The outline of a band through (x, low, high) points; points with a non-finite value are
+/// left out.
 fn band_points(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
+    let points: Vec<(f64, f64, f64)> = points
+        .iter()
+        .copied()
+        .filter(|(x, lo, hi)| x.is_finite() && lo.is_finite() && hi.is_finite())
+        .collect();
     points
         .iter()
         .map(|&(x, _, hi)| (x, hi))
@@ -431,7 +438,8 @@ impl Plot for LearningCurve<'_> {
                         s.mean_return
                             .iter()
                             .enumerate()
-                            .map(|(g, &v)| (g as f64, v)),
+                            .map(|(g, &v)| (g as f64, v))
+                            .filter(|(_, v)| v.is_finite()),
                         grey.mix(0.4).stroke_width(1),
                     ))
                     .map_err(err)?;
@@ -459,7 +467,8 @@ impl Plot for LearningCurve<'_> {
                         s.best_so_far_return
                             .iter()
                             .enumerate()
-                            .map(|(g, &v)| (g as f64, v)),
+                            .map(|(g, &v)| (g as f64, v))
+                            .filter(|(_, v)| v.is_finite()),
                         colour.mix(0.6).stroke_width(1),
                     ))
                     .map_err(err)?;

@@ -10,6 +10,8 @@
 //! is taken to be a record cut off by a killed run: it is skipped and a note says so. Missing
 //! images, seeds without metrics and empty metrics files are notes, never errors. Unknown
 //! extra fields in records are ignored, so the pipeline may log more than the report reads.
+//! A float field written as `null` (how serde_json writes NaN) is read as NaN; a present
+//! field is still required — a missing one is an error.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -74,27 +76,51 @@ pub struct GenerationRecord {
     /// generations by line order).
     pub generation: u64,
     /// Each candidate's mean return over its rollouts.
+    #[serde(deserialize_with = "vec_f64_or_null")]
     pub candidate_returns: Vec<f64>,
     /// Mean return over this generation's candidates.
+    #[serde(deserialize_with = "f64_or_null")]
     pub mean_return: f64,
     /// Lower end of the 95% t-interval of `mean_return` over candidates.
+    #[serde(deserialize_with = "f64_or_null")]
     pub ci95_low: f64,
     /// Upper end of the 95% t-interval of `mean_return` over candidates.
+    #[serde(deserialize_with = "f64_or_null")]
     pub ci95_high: f64,
     /// Best candidate's return in this generation.
+    #[serde(deserialize_with = "f64_or_null")]
     pub best_return: f64,
     /// Best return so far (never decreases).
+    #[serde(deserialize_with = "f64_or_null")]
     pub best_so_far_return: f64,
     /// Normalised performance of this generation's best candidate.
+    #[serde(deserialize_with = "f64_or_null")]
     pub best_normalized_performance: f64,
     /// Best normalised performance so far.
+    #[serde(deserialize_with = "f64_or_null")]
     pub best_so_far_normalized_performance: f64,
     /// Cumulative real env steps, including the random-data rollouts before training.
     pub env_steps: u64,
     /// Cumulative wall time of this variant and seed, seconds.
+    #[serde(deserialize_with = "f64_or_null")]
     pub wall_s: f64,
     /// The controller's parameter count.
     pub param_count: u64,
+}
+
+/// A float that may be written as `null`: serde_json writes NaN and infinities as `null`, so
+/// a diverged rollout's NaN return arrives as `null`. It is read back as NaN (the statistics
+/// leave non-finite values out) instead of failing the whole run.
+fn f64_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// [`f64_or_null`] for each element of a list.
+fn vec_f64_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    Ok(Vec::<Option<f64>>::deserialize(d)?
+        .into_iter()
+        .map(|x| x.unwrap_or(f64::NAN))
+        .collect())
 }
 
 /// One seed of one variant.

@@ -396,3 +396,49 @@ fn each_variant_has_its_colour_in_every_figure_it_appears_in() {
         variants::VARIANTS[0].rgb
     ));
 }
+
+#[test]
+fn null_floats_read_as_nan_and_do_not_break_the_report() {
+    let dir = synthetic(15);
+    let path = dir.path().join("rgb-wm/seed-0/metrics.jsonl");
+    let text = fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // A diverged first generation: serde_json writes NaN as null.
+    for key in [
+        "mean_return",
+        "ci95_low",
+        "ci95_high",
+        "best_return",
+        "best_so_far_return",
+    ] {
+        lines[0][key] = serde_json::Value::Null;
+    }
+    lines[0]["best_normalized_performance"] = serde_json::Value::Null;
+    lines[0]["best_so_far_normalized_performance"] = serde_json::Value::Null;
+    lines[3]["candidate_returns"][0] = serde_json::Value::Null;
+    let body: String = lines.iter().map(|v| format!("{v}\n")).collect();
+    fs::write(&path, body).unwrap();
+    let run = load_run(dir.path()).unwrap();
+    let rec = &run.variant("rgb-wm").unwrap().seeds[0].records;
+    assert!(rec[0].mean_return.is_nan() && rec[3].candidate_returns[0].is_nan());
+    let a = analyse(&run, &ReportConfig::default());
+    assert!(a.notes.iter().any(|n| n.contains("null/NaN")));
+    let s = a.summary("rgb-wm").unwrap();
+    assert!(s.best_norm.mean.is_finite() && s.best_return.mean.is_finite());
+    let c = a.curves.iter().find(|c| c.info.id == "rgb-wm").unwrap();
+    // Generation 0 is averaged over the one seed with a finite value.
+    assert_eq!(c.best_so_far_return[0].value.n, 1);
+    write_report(dir.path()).unwrap();
+
+    // A missing field is still an error.
+    lines[1].as_object_mut().unwrap().remove("env_steps");
+    let body: String = lines.iter().map(|v| format!("{v}\n")).collect();
+    fs::write(&path, body).unwrap();
+    assert!(matches!(
+        load_run(dir.path()),
+        Err(ReportError::MetricsLine { line: 2, .. })
+    ));
+}
