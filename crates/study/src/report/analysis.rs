@@ -275,6 +275,8 @@ pub struct Analysis {
     pub summaries: Vec<VariantSummary>,
     /// Notes found while analysing.
     pub notes: Vec<String>,
+    /// The convergence threshold used ([`ReportConfig::threshold_fraction`]).
+    pub threshold_fraction: f64,
 }
 
 impl Analysis {
@@ -335,6 +337,7 @@ pub fn analyse(run: &RunData, cfg: &ReportConfig) -> Analysis {
         curves,
         summaries,
         notes,
+        threshold_fraction: cfg.threshold_fraction,
     }
 }
 

@@ -362,6 +362,9 @@ pub fn markdown(doc: &Doc) -> String {
             md.push_str(&md_table(&header, &finding_rows(f)));
             md.push('\n');
         }
+        for c in &f.context {
+            md.push_str(&format!("{c}\n\n"));
+        }
         md.push_str(&format!("*Rule:* {}\n\n", f.rule));
     }
     md.push_str("## Summary (mean ± 95% CI over seeds)\n\n");
@@ -532,6 +535,9 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
         let header: Vec<String> = FINDING_HEADER.iter().map(|s| s.to_string()).collect();
         let rows: Vec<Row> = finding_rows(f).into_iter().map(|r| (None, r)).collect();
         h.push_str(&html_table(&header, &rows));
+        for c in &f.context {
+            h.push_str(&format!("<p class=\"study\">{}</p>\n", xml_escape(c)));
+        }
         h.push_str(&format!(
             "<p class=\"rule\"><b>Rule:</b> {}</p>\n",
             xml_escape(f.rule)

@@ -16,7 +16,9 @@
 //!   when none of its pairs has both variants in the run.
 
 use super::analysis::{Analysis, VariantSummary};
+use super::figures::format_steps;
 use super::stats::MeanCi;
+use super::variants::variant_order;
 
 /// How a run bears on a finding.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -88,6 +90,9 @@ pub struct Finding {
     pub comparisons: Vec<Comparison>,
     /// The combined verdict.
     pub verdict: Verdict,
+    /// Further numbers shown with the finding but not part of the verdict (relative
+    /// differences, sample efficiency).
+    pub context: Vec<String>,
 }
 
 const RULE_BEATS: &str = "Per pair, on each seed's best normalised performance (mean over seeds, 95% t-interval): \
@@ -172,9 +177,53 @@ fn finding(
         .iter()
         .map(|&(a, b)| compare(analysis, q, a, b))
         .collect();
+    let mut context = Vec::new();
+    if q == Question::ABeatsB {
+        let diffs: Vec<String> = comparisons
+            .iter()
+            .filter_map(|c| {
+                c.relative_difference_pct()
+                    .map(|p| format!("{p:+.0}% ({} vs {})", c.a, c.b))
+            })
+            .collect();
+        if !diffs.is_empty() {
+            context.push(format!(
+                "Relative difference of mean best normalised performance in this run: {}.",
+                diffs.join(", ")
+            ));
+        }
+    }
+    let mut ids: Vec<&str> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
+    ids.sort_by_key(|id| variant_order(id));
+    ids.dedup();
+    let steps: Vec<String> = ids
+        .iter()
+        .filter_map(|id| analysis.summary(id))
+        .map(|s| {
+            let c = &s.steps_to_threshold;
+            if c.has_interval() {
+                format!(
+                    "{} {} ± {}",
+                    s.info.id,
+                    format_steps(c.mean),
+                    format_steps(c.half_width())
+                )
+            } else {
+                format!("{} {}", s.info.id, format_steps(c.mean))
+            }
+        })
+        .collect();
+    if !steps.is_empty() {
+        context.push(format!(
+            "Sample efficiency (not part of the verdict): real env steps until {:.0}% of the seed's own final best — {}.",
+            analysis.threshold_fraction * 100.0,
+            steps.join("; ")
+        ));
+    }
     Finding {
         title,
         study,
+        context,
         rule: match q {
             Question::ABeatsB => RULE_BEATS,
             Question::NoDifference => RULE_SAME,
