@@ -31,3 +31,73 @@ impl Default for ReportConfig {
         }
     }
 }
+
+impl ReportConfig {
+    /// Checks that the settings can produce a report: a threshold in (0, 1], figures of at
+    /// least 320 × 240 and at most 8192 pixels a side, fonts of 8–96 px, tiles of 16–2048 px.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.threshold_fraction > 0.0 && self.threshold_fraction <= 1.0) {
+            return Err(format!(
+                "threshold_fraction must be in (0, 1], got {}",
+                self.threshold_fraction
+            ));
+        }
+        if !(320..=8192).contains(&self.figure_width_px)
+            || !(240..=8192).contains(&self.figure_height_px)
+        {
+            return Err(format!(
+                "figure size must be 320–8192 × 240–8192 px, got {} × {}",
+                self.figure_width_px, self.figure_height_px
+            ));
+        }
+        if !(8..=96).contains(&self.font_px) {
+            return Err(format!("font_px must be 8–96, got {}", self.font_px));
+        }
+        if !(16..=2048).contains(&self.montage_tile_px) {
+            return Err(format!(
+                "montage_tile_px must be 16–2048, got {}",
+                self.montage_tile_px
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_bad_values_are_rejected() {
+        assert_eq!(ReportConfig::default().validate(), Ok(()));
+        let bad = [
+            ReportConfig {
+                threshold_fraction: f64::NAN,
+                ..Default::default()
+            },
+            ReportConfig {
+                threshold_fraction: 0.0,
+                ..Default::default()
+            },
+            ReportConfig {
+                figure_width_px: 0,
+                ..Default::default()
+            },
+            ReportConfig {
+                font_px: 0,
+                ..Default::default()
+            },
+            ReportConfig {
+                montage_tile_px: 1,
+                ..Default::default()
+            },
+        ];
+        for cfg in bad {
+            assert!(cfg.validate().is_err(), "{cfg:?}");
+        }
+        let from_toml: ReportConfig = toml::from_str("font_px = 30").unwrap();
+        assert_eq!(from_toml.font_px, 30);
+        assert_eq!(from_toml.threshold_fraction, 0.9);
+        assert!(toml::from_str::<ReportConfig>("fontpx = 30").is_err());
+    }
+}

@@ -32,6 +32,9 @@ pub enum ReportError {
         /// What is wrong with it.
         message: String,
     },
+    /// The report settings are out of range.
+    #[error("invalid report settings: {0}")]
+    Config(String),
     /// A figure could not be drawn or encoded.
     #[error("cannot draw figure {name}: {message}")]
     Figure {

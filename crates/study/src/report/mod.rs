@@ -70,6 +70,7 @@ pub fn write_report(run_dir: &Path) -> Result<ReportOutputs, ReportError> {
 
 /// Writes the report of the run in `run_dir` into `run_dir/report/`.
 pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOutputs, ReportError> {
+    cfg.validate().map_err(ReportError::Config)?;
     let run = load_run(run_dir)?;
     let analysis = analyse(&run, cfg);
     let findings = evaluate_findings(&analysis);
