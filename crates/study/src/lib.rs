@@ -2,6 +2,7 @@
 //! built on them.
 
 pub mod config;
+pub mod report;
 pub mod variants;
 
 pub use config::{Config, ConfigError, PRESETS};
