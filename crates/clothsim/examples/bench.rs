@@ -1,14 +1,21 @@
 //! Speed of the simulator on a cloth being folded: the scripted fold (grasp, lift, carry,
 //! lower, release, settle) run back to back on fresh cloths.
 //!
-//! `cargo run -p clothsim --release --example bench -- [nx nz] [threads] [frames]`
-//! (default 96 58 1 800). Prints frames/s, env steps/s (8 frames per step), ns per
+//! `scenario=random` runs the data-collection random policy instead (uniform actions,
+//! repeated for 8 frames, 800-frame episodes).
+//!
+//! `cargo run -p clothsim --release --example bench -- [nx nz] [threads] [frames] [key=value..]`
+//! (default 96 58 1 800; overrides: substeps, collision_filter_factor, collision_skin_factor,
+//! self_collision, block_rows). Prints frames/s, env steps/s (8 frames per step), ns per
 //! particle per substep (wall clock, and process CPU time), and where the time goes.
 
 use std::time::Instant;
 
 use clothsim::fold::{FoldParams, FoldScript, PickerLayout};
-use clothsim::{ClothParams, Sim, SimParams, StageTimes};
+use clothsim::{ClothParams, PickerCommand, Sim, SimParams, StageTimes};
+use glam::Vec3A;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 fn cpu_time_s() -> f64 {
     let mut t = libc::timespec {
@@ -30,13 +37,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .unwrap_or(default))
     };
     let (nx, nz, threads, frames) = (arg(0, 96)?, arg(1, 58)?, arg(2, 1)?, arg(3, 800)?);
-    let params = SimParams {
+    let mut params = SimParams {
         cloth: ClothParams {
             grid: Some([nx, nz]),
             ..ClothParams::default()
         },
         ..SimParams::default()
     };
+    // Optional overrides: key=value after the positional arguments.
+    let mut random = false;
+    for kv in args.iter().skip(4) {
+        let (key, value) = kv.split_once('=').ok_or("expected key=value")?;
+        let s = &mut params.solver;
+        match key {
+            "scenario" => random = value == "random",
+            "substeps" => s.substeps = value.parse()?,
+            "collision_filter_factor" => s.collision_filter_factor = value.parse()?,
+            "collision_skin_factor" => s.collision_skin_factor = value.parse()?,
+            "self_collision" => s.self_collision = value.parse()?,
+            "block_rows" => s.block_rows = value.parse()?,
+            _ => return Err(format!("unknown solver override {key}").into()),
+        }
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()?;
@@ -50,8 +72,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             PickerLayout::default().add_pickers(&mut sim);
             sim.set_profiling(true);
             let mut script = FoldScript::new(&sim, &FoldParams::default());
+            if random {
+                // The random policy of data collection: uniform deltas and pick flags,
+                // each action repeated for 8 frames, 100 env steps per episode.
+                let mut rng = ChaCha8Rng::seed_from_u64(folds as u64);
+                let mut c = Vec::new();
+                for frame in 0..800 {
+                    if done == frames {
+                        break;
+                    }
+                    if frame % 8 == 0 {
+                        c = (0..2)
+                            .map(|_| PickerCommand {
+                                delta_m: Vec3A::new(
+                                    rng.random_range(-0.01..=0.01),
+                                    rng.random_range(-0.01..=0.01),
+                                    rng.random_range(-0.01..=0.01),
+                                ),
+                                pick: rng.random_bool(0.5),
+                            })
+                            .collect();
+                    }
+                    sim.step_frame(&c);
+                    done += 1;
+                }
+            }
             while let Some(c) = script.next_commands(&sim) {
-                if done == frames {
+                if done == frames || random {
                     break;
                 }
                 sim.step_frame(&c);
@@ -72,8 +119,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let substeps = f64::from(params.solver.substeps);
         let per = |s: f64| s / (done as f64 * substeps * (nx * nz) as f64) * 1e9;
         println!(
-            "{nx}x{nz} ({} particles), {threads} thread(s), {done} frames ({folds} folds), {} substeps",
+            "{nx}x{nz} ({} particles), {threads} thread(s), {done} frames ({folds} {}), {} substeps",
             nx * nz,
+            if random { "random episodes" } else { "folds" },
             params.solver.substeps
         );
         println!(

@@ -90,22 +90,40 @@ impl SelfCollision {
         self.candidates.len()
     }
 
-    /// Rebuilds the neighbour lists if they are missing or some particle has moved more
-    /// than half the skin since they were built.
+    /// Rebuilds the neighbour lists if they are missing or the particles have moved
+    /// relative to each other by more than the skin since they were built.
+    ///
+    /// With d_i the displacement of particle i since the build and t any vector, a pair's
+    /// distance has changed by at most |d_i − d_j| ≤ |d_i − t| + |d_j − t|; taking t as the
+    /// centre of the displacements' bounding box, the lists stay valid while every
+    /// |d_i − t| ≤ skin / 2. A cloth carried as a whole does not trigger rebuilds, and
+    /// half of it carried over the other half triggers them half as often as a bound on
+    /// |d_i| alone would.
     pub fn refresh(&mut self, pos: &[Vec3A], grid: &Grid) {
         let stale = self.built_at.len() != pos.len() || {
             let limit = 0.5 * self.skin_m;
-            let moved = pos
-                .par_chunks(CHUNK)
-                .zip(self.built_at.par_chunks(CHUNK))
+            let moves = || pos.par_chunks(CHUNK).zip(self.built_at.par_chunks(CHUNK));
+            let (lo, hi) = moves()
+                .map(|(p, q)| {
+                    p.iter().zip(q).fold(
+                        (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
+                        |(lo, hi), (p, q)| (lo.min(*p - *q), hi.max(*p - *q)),
+                    )
+                })
+                .reduce(
+                    || (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
+                    |a, b| (a.0.min(b.0), a.1.max(b.1)),
+                );
+            let centre = 0.5 * (lo + hi);
+            let spread = moves()
                 .map(|(p, q)| {
                     p.iter()
                         .zip(q)
-                        .map(|(p, q)| p.distance_squared(*q))
+                        .map(|(p, q)| (*p - *q - centre).length_squared())
                         .fold(0.0f32, f32::max)
                 })
                 .reduce(|| 0.0, f32::max);
-            moved > limit * limit
+            spread > limit * limit
         };
         if stale {
             self.rebuild(pos, grid);
@@ -179,9 +197,10 @@ impl SelfCollision {
                 near_patches.sort_unstable();
                 near_patches.dedup();
                 for q in near_patches {
-                    for i in patches.particles(p, grid) {
-                        for j in patches.particles(q, grid) {
-                            let (dr, dc) = ((i / nx).abs_diff(j / nx), (i % nx).abs_diff(j % nx));
+                    for (ri, ci) in patches.cells(p, grid) {
+                        for (rj, cj) in patches.cells(q, grid) {
+                            let (i, j) = (ri * nx + ci, rj * nx + cj);
+                            let (dr, dc) = (ri.abs_diff(rj), ci.abs_diff(cj));
                             if dr.max(dc) > NEAR_CELLS
                                 && rest_sq(dr, dc) >= filter_sq
                                 && pos[i].distance_squared(pos[j]) < radius_sq
@@ -221,7 +240,18 @@ impl SelfCollision {
 
     /// Computes `delta`: for each particle, the mean push over its contacts closer than the
     /// collision distance, each push split by inverse mass.
-    pub fn solve(&mut self, pos: &[Vec3A], inv_mass: &[f32], relaxation: f32) {
+    ///
+    /// Friction (Coulomb, position-based as in FleX): the relative tangential motion of a
+    /// touching pair during this substep (`pos − prev`) is cancelled up to `friction` ×
+    /// penetration.
+    pub fn solve(
+        &mut self,
+        pos: &[Vec3A],
+        prev: &[Vec3A],
+        inv_mass: &[f32],
+        relaxation: f32,
+        friction: f32,
+    ) {
         let d_min = self.distance_m;
         let (start, candidates) = (&self.start, &self.candidates);
         self.delta
@@ -244,9 +274,20 @@ impl SelfCollision {
                         if d2 >= d_min * d_min || d2 < 1e-18 {
                             continue;
                         }
+                        let j = j as usize;
                         let len = d2.sqrt();
-                        let share = wi / (wi + inv_mass[j as usize]);
-                        sum += d * ((d_min - len) / len * share);
+                        let normal = d / len;
+                        let share = wi / (wi + inv_mass[j]);
+                        let penetration = d_min - len;
+                        let mut push = normal * (penetration * share);
+                        let slide = (p - prev[i]) - (pos[j] - prev[j]);
+                        let tangent = slide - normal * slide.dot(normal);
+                        let t_len = tangent.length();
+                        let limit = friction * penetration;
+                        if t_len > 1e-12 {
+                            push -= tangent * (t_len.min(limit) / t_len * share);
+                        }
+                        sum += push;
                         n += 1;
                     }
                     if n > 0 {
@@ -290,8 +331,8 @@ pub(crate) const NEAR_CELLS: usize = 3;
 
 /// 2 × 2 particle patches of the grid with their bounding boxes.
 struct Patches {
-    /// Patches per row.
-    px: usize,
+    /// Patch row and column of each patch.
+    coords: Vec<[u32; 2]>,
     min: Vec<Vec3A>,
     max: Vec<Vec3A>,
     centre: Vec<Vec3A>,
@@ -303,7 +344,9 @@ impl Patches {
     fn new(pos: &[Vec3A], grid: &Grid) -> Self {
         let (px, pz) = (grid.nx.div_ceil(2), grid.nz.div_ceil(2));
         let mut patches = Self {
-            px,
+            coords: (0..px * pz)
+                .map(|p| [(p / px) as u32, (p % px) as u32])
+                .collect(),
             min: Vec::with_capacity(px * pz),
             max: Vec::with_capacity(px * pz),
             centre: Vec::with_capacity(px * pz),
@@ -329,16 +372,22 @@ impl Patches {
 
     /// Patch row and column.
     fn coords(&self, p: usize) -> [usize; 2] {
-        [p / self.px, p % self.px]
+        let [r, c] = self.coords[p];
+        [r as usize, c as usize]
     }
 
     /// Particles of patch `p`.
     fn particles(&self, p: usize, grid: &Grid) -> impl Iterator<Item = usize> + use<> {
-        let [pr, pc] = self.coords(p);
         let nx = grid.nx;
+        self.cells(p, grid).map(move |(r, c)| r * nx + c)
+    }
+
+    /// Grid (row, column) of the particles of patch `p`.
+    fn cells(&self, p: usize, grid: &Grid) -> impl Iterator<Item = (usize, usize)> + use<> {
+        let [pr, pc] = self.coords(p);
         let rows = 2 * pr..(2 * pr + 2).min(grid.nz);
-        let cols = 2 * pc..(2 * pc + 2).min(nx);
-        rows.flat_map(move |r| cols.clone().map(move |c| r * nx + c))
+        let cols = 2 * pc..(2 * pc + 2).min(grid.nx);
+        rows.flat_map(move |r| cols.clone().map(move |c| (r, c)))
     }
 
     /// Squared gap between the boxes of patches `p` and `q` (0 if they overlap).
@@ -484,7 +533,7 @@ mod tests {
         sc.refresh(&pos, &grid);
         // The layers overlap within the collision distance, so the pass pushes them apart.
         let w = vec![1.0; pos.len()];
-        sc.solve(&pos, &w, 1.0);
+        sc.solve(&pos, &pos, &w, 1.0, 0.0);
         let top = grid.index(8, 2);
         assert!(sc.delta[top].y > 0.0);
         assert!(sc.delta[grid.index(3, 2)].y < 0.0);

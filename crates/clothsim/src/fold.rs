@@ -8,12 +8,14 @@
 //! 2. descend: to `grasp_clearance` above the corner particle (distance picker radius +
 //!    particle radius + half the grasp margin: within reach, but not pushing it), pick off;
 //! 3. grasp: one frame with the pick flag on;
-//! 4. lift: straight up to `lift_height_m`;
-//! 5. carry: horizontally to above the B corner, stopping `carry_inset_m` short of it;
-//! 6. lower: until the held particle is `release_drop_m` above its final place, one
-//!    collision distance above the (inset) B corner;
-//! 7. release: one frame with the pick flag off;
-//! 8. retreat: straight up to `hover_height_m`, then wait `settle_frames`.
+//! 4. carry: along a half ellipse over the fold line (the column midway between the
+//!    corners) in `arc_segments` straight pieces, as if turning the A half over like a
+//!    page: horizontal semi-axis = half the A–B corner distance (less `carry_inset_m`,
+//!    so the crease is not dragged), height `arc_height_factor` × that; the arc ends
+//!    with the held particle `release_drop_m` above its final place, one collision
+//!    distance above the (inset) B corner;
+//! 5. release: one frame with the pick flag off;
+//! 6. retreat: straight up to `hover_height_m`, then wait `settle_frames`.
 //!
 //! Each frame a picker moves towards its waypoint by at most `max_step_m` per axis.
 
@@ -82,8 +84,12 @@ pub struct FoldParams {
     /// Height of the picker centres when approaching and after retreating, metres.
     /// Default 0.1.
     pub hover_height_m: f32,
-    /// Height of the picker centres while carrying, metres. Default 0.15.
-    pub lift_height_m: f32,
+    /// Height of the carrying arc over its horizontal semi-axis. Default 1.0 (a half
+    /// circle: the A half stays taut from the crease to the corner, so neither drags the
+    /// B half along the floor nor falls in a heap).
+    pub arc_height_factor: f32,
+    /// Straight pieces of the carrying arc. Default 12.
+    pub arc_segments: u32,
     /// Height above its final layer position (one collision distance over the B corner)
     /// at which the held particle is let go, metres. Dropping from a little above keeps
     /// the picker sphere from pressing the cloth near the corner into the layer below.
@@ -102,7 +108,8 @@ impl Default for FoldParams {
         Self {
             max_step_m: 0.01,
             hover_height_m: 0.1,
-            lift_height_m: 0.15,
+            arc_height_factor: 1.0,
+            arc_segments: 12,
             release_drop_m: 0.02,
             carry_inset_m: 0.03,
             settle_frames: 60,
@@ -147,16 +154,33 @@ impl FoldScript {
             pick,
             wait_frames,
         };
-        let waypoints = vec![
+        let mut waypoints = vec![
             w(above(a, params.hover_height_m), false, 0),
             w(at(a, clearance), false, 0),
             w(at(a, clearance), true, 1),
-            w(above(a, params.lift_height_m), true, 0),
-            w(above(b, params.lift_height_m), true, 0),
-            w(at(b, clearance + layer), true, 0),
-            w(at(b, clearance + layer), false, 1),
-            w(above(b, params.hover_height_m), false, params.settle_frames),
         ];
+        let n = params.arc_segments.max(1);
+        for k in 1..=n {
+            let t = k as f32 / n as f32;
+            let (sin, cos) = (std::f32::consts::PI * t).sin_cos();
+            let targets = a
+                .iter()
+                .zip(&b)
+                .map(|(&a, &b)| {
+                    let centre = 0.5 * (a + b);
+                    let half = a - centre;
+                    let rise = half.length() * params.arc_height_factor * sin;
+                    centre + half * cos + Vec3A::new(0.0, rise + clearance + layer * t, 0.0)
+                })
+                .collect();
+            waypoints.push(w(targets, true, 0));
+        }
+        waypoints.push(w(at(b, clearance + layer), false, 1));
+        waypoints.push(w(
+            above(b, params.hover_height_m),
+            false,
+            params.settle_frames,
+        ));
         Self {
             max_step_m: params.max_step_m,
             waypoints,

@@ -108,8 +108,14 @@ pub struct SolverParams {
     pub collision_filter_factor: f32,
     /// Over-relaxation of the self-collision pass: each particle moves by this factor times
     /// the mean push of its contacts (Jacobi averaging under-corrects a particle pressed
-    /// by several others). Default 1.5.
+    /// by several others). Default 2.0: the smallest layer separation of the scripted fold
+    /// was 0.79 / 0.82 of the collision distance at 1.5 and 0.84 / 0.85 at 2.0 (96 × 58 /
+    /// 49 × 30).
     pub collision_relaxation: f32,
+    /// Coulomb friction coefficient between touching particles (layer on layer),
+    /// position-based like the floor's. Default 0.3: without it a collapsing fold slides
+    /// its free edge out over the lower layer.
+    pub self_friction: f32,
     /// Particle radius (floor and picker contact, grasp reach) as a fraction of the
     /// collision distance. Default 0.5, so a layer on the floor and a layer on another layer
     /// rest at the same thickness: a flat cloth lies at y = radius, a folded layer at
@@ -126,7 +132,8 @@ pub struct SolverParams {
     /// Long-range attachments to held particles (see `tether_slack`). Default true.
     pub tethers: bool,
     /// A particle may be at most its rest distance × (1 + slack) from a held particle.
-    /// Default 0.01.
+    /// Default 0.005: with 0.01 a 96 × 58 cloth hanging from two corners reached 6.6 % edge
+    /// strain, with 0.005 3.7 % (49 × 30: 2.9 % and 1.4 %).
     pub tether_slack: f32,
     /// Rows per constraint block. The grid is cut into blocks of this many rows; each block
     /// is solved sequentially (Gauss–Seidel), even blocks in parallel and then odd blocks in
@@ -186,12 +193,13 @@ impl Default for SolverParams {
             max_speed_mps: 5.0,
             collision_distance_factor: 1.8,
             collision_filter_factor: 0.0,
-            collision_relaxation: 1.5,
+            collision_relaxation: 2.0,
+            self_friction: 0.3,
             particle_radius_factor: 0.5,
             self_collision: true,
             collision_skin_factor: 0.5,
             tethers: true,
-            tether_slack: 0.01,
+            tether_slack: 0.005,
             block_rows: 4,
         }
     }
@@ -307,6 +315,7 @@ impl SimParams {
         )?;
         finite_non_negative("solver.collision_filter_factor", s.collision_filter_factor)?;
         finite_positive("solver.collision_relaxation", s.collision_relaxation)?;
+        finite_non_negative("solver.self_friction", s.self_friction)?;
         finite_positive("solver.particle_radius_factor", s.particle_radius_factor)?;
         finite_non_negative("solver.collision_skin_factor", s.collision_skin_factor)?;
         finite_non_negative("solver.tether_slack", s.tether_slack)?;

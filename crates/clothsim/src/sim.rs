@@ -208,10 +208,13 @@ impl Sim {
             if self.params.solver.self_collision {
                 self.self_collision.refresh(&self.pos, &self.grid);
                 self.clock.lap(Stage::NeighbourLists);
+                let s = &self.params.solver;
                 self.self_collision.solve(
                     &self.pos,
+                    &self.prev_pos,
                     &self.inv_mass,
-                    self.params.solver.collision_relaxation,
+                    s.collision_relaxation,
+                    s.self_friction,
                 );
                 self.clock.lap(Stage::SelfCollision);
             }
