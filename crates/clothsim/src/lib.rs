@@ -6,6 +6,23 @@
 //!
 //! Units are SI throughout: metres, seconds, kilograms. Y is up; the floor is y = 0.
 //!
+//! # The model
+//!
+//! - Particles on a flat `nx × nz` grid (index = row · nx + col, rows along z), equal
+//!   masses, resting at y = particle radius (half the collision distance) on the floor.
+//! - XPBD distance constraints from the grid (stretch, shear, bending) with physical
+//!   compliances, solved with small substeps (default 8 per 0.01 s frame, 1 iteration):
+//!   block Gauss–Seidel over fixed row blocks, even blocks then odd blocks in parallel.
+//! - Long-range attachments (tethers) to held particles, so a hanging cloth does not sag
+//!   from iteration-limited stretch.
+//! - Self-collision between pairs farther apart than the collision distance in the rest
+//!   shape (1.8 × spacing, FleX), on Verlet neighbour lists that are rebuilt only when the
+//!   particles have moved relative to each other by half the skin; Jacobi pass with
+//!   over-relaxation and Coulomb friction.
+//! - Floor (friction 0.75) and solid picker spheres; picking as SoftGym does it.
+//! - Deterministic for any thread count: every parallel pass writes disjoint data, the work
+//!   partition is fixed by the grid, reductions are exact (min/max).
+//!
 //! Modules, in the order a frame uses them: [`params`] (every number), `grid` (rest layout
 //! and constraints), `constraints` (XPBD distance constraints), `collision` (floor, spheres,
 //! self-collision), `picker` (grasp and release), `sim` (the step), [`fold`] (a scripted
