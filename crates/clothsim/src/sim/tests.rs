@@ -378,3 +378,22 @@ fn bad_commands_and_bounds_do_not_panic() {
     assert!(sim.positions().iter().all(|p| p.is_finite()));
     assert!(sim.pickers()[0].pos.is_finite());
 }
+
+#[test]
+fn smallest_grids_step_without_trouble() {
+    for grid in [[2, 2], [2, 7], [7, 2], [3, 3]] {
+        let mut sim = Sim::new(&params(grid[0], grid[1])).unwrap();
+        PickerLayout::default().add_pickers(&mut sim);
+        let c = [PickerCommand {
+            delta_m: Vec3A::new(0.0, -0.01, 0.0),
+            pick: true,
+        }; 2];
+        for _ in 0..60 {
+            sim.step_frame(&c);
+        }
+        assert!(
+            sim.positions().iter().all(|p| p.is_finite() && p.y >= 0.0),
+            "{grid:?}"
+        );
+    }
+}
