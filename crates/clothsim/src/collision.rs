@@ -161,16 +161,22 @@ impl SelfCollision {
         let near: Vec<Vec<[u32; 2]>> = (0..nz)
             .into_par_iter()
             .map(|row| {
+                // Offset by offset, so that each test walks two contiguous row slices.
                 let mut pairs = Vec::new();
-                for col in 0..nx {
-                    let i = row * nx + col;
-                    for &(dr, dc) in &offsets {
-                        let (r, c) = (row as isize + dr, col as isize + dc);
-                        if r < nz as isize && (0..nx as isize).contains(&c) {
-                            let j = r as usize * nx + c as usize;
-                            if pos[i].distance_squared(pos[j]) < radius_sq {
-                                pairs.push([i as u32, j as u32]);
-                            }
+                for &(dr, dc) in &offsets {
+                    let r = row + dr as usize;
+                    if r >= nz || dc.unsigned_abs() >= nx {
+                        continue;
+                    }
+                    let (c0, c1) = (dc.min(0).unsigned_abs(), nx - dc.max(0) as usize);
+                    let first = row * nx + c0;
+                    let a = &pos[first..row * nx + c1];
+                    let other = (r * nx + c0) as isize + dc;
+                    let b = &pos[other as usize..other as usize + a.len()];
+                    for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
+                        if pa.distance_squared(*pb) < radius_sq {
+                            let i = first + k;
+                            pairs.push([i as u32, (other as usize + k) as u32]);
                         }
                     }
                 }
