@@ -15,7 +15,11 @@
 //!    with the held particle `release_drop_m` above its final place, one collision
 //!    distance above the (inset) B corner;
 //! 5. release: one frame with the pick flag off;
-//! 6. retreat: straight up to `hover_height_m`, then wait `settle_frames`.
+//! 6. retreat: straight up to `hover_height_m` (at least 3 cm above the release point),
+//!    then wait `settle_frames`.
+//!
+//! [`FoldScript::phase`] counts these waypoints from 0: approach 0, descend 1, grasp 2,
+//! arc pieces 3 ..= 2 + `arc_segments`, release, retreat.
 //!
 //! Each frame a picker moves towards its waypoint by at most `max_step_m` per axis.
 
@@ -176,11 +180,8 @@ impl FoldScript {
             waypoints.push(w(targets, true, 0));
         }
         waypoints.push(w(at(b, clearance + layer), false, 1));
-        waypoints.push(w(
-            above(b, params.hover_height_m),
-            false,
-            params.settle_frames,
-        ));
+        let retreat = params.hover_height_m.max(b[0].y + clearance + layer + 0.03);
+        waypoints.push(w(above(b, retreat), false, params.settle_frames));
         Self {
             max_step_m: params.max_step_m,
             waypoints,
@@ -194,8 +195,8 @@ impl FoldScript {
         self.current >= self.waypoints.len()
     }
 
-    /// Index of the current waypoint (0-based, see the module docs), or the waypoint count
-    /// when done.
+    /// Index of the current waypoint (0-based, see the module docs), or the number of
+    /// waypoints when done.
     pub fn phase(&self) -> usize {
         self.current
     }
