@@ -2,6 +2,7 @@
 
 mod collect_cmd;
 mod env_cmd;
+mod study_cmd;
 
 use std::path::PathBuf;
 
@@ -25,6 +26,11 @@ enum Command {
     Env(env_cmd::EnvCommand),
     /// Collect a dataset of rollouts (.npz, World Models layout) with a built-in policy.
     Collect(collect_cmd::CollectArgs),
+    /// Run the study: train the variants, record metrics and pictures, write the report
+    /// (with no arguments: the `quick` preset, all seven variants, into runs/quick).
+    Experiment(study_cmd::ExperimentArgs),
+    /// Write the report (report.md, index.html, figures) of a run directory.
+    Report(study_cmd::ReportArgs),
     /// Show the configuration a preset or file gives, with every default filled in.
     Config {
         #[command(flatten)]
@@ -93,6 +99,8 @@ fn main() {
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Collect(args) => collect_cmd::run(args),
+        Command::Experiment(args) => study_cmd::experiment(args),
+        Command::Report(args) => study_cmd::report(args),
         Command::Config { source } => source.load().map(|c| print!("{}", c.to_toml())),
     };
     if let Err(err) = result {

@@ -5,8 +5,12 @@
 
 use std::path::{Path, PathBuf};
 
+use cmaes::CmaesConfig;
 use foldenv::{EnvConfig, PolicyConfig};
 use serde::{Deserialize, Serialize};
+use worldmodel::{CnnControllerConfig, MdrnnConfig, VaeConfig};
+
+use crate::report::ReportConfig;
 
 /// Everything one clothwm run is made of.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -16,6 +20,65 @@ pub struct Config {
     pub env: EnvConfig,
     /// The built-in policies' parameters.
     pub policy: PolicyConfig,
+    /// The study's procedure: data, iterations, generations, rollouts.
+    pub study: StudyConfig,
+    /// V: the convolutional VAE and its training.
+    pub vae: VaeConfig,
+    /// M: the MDN-RNN and its training (`latent_dim` is set from the state per variant).
+    pub mdrnn: MdrnnConfig,
+    /// C for variant 7: the CNN controller on raw pixels.
+    pub cnn: CnnControllerConfig,
+    /// The evolution strategy that trains C.
+    pub cmaes: CmaesConfig,
+    /// Figures and tables of the report.
+    pub report: ReportConfig,
+}
+
+/// The study's procedure (SPEC §3). Defaults are the study's numbers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StudyConfig {
+    /// Rollouts of the random policy collected before training. Default 1 500.
+    pub random_rollouts: usize,
+    /// Iterations of the iterative procedure (variants 1–4). Default 20.
+    pub iterations: usize,
+    /// CMA-ES generations per iteration, and per loop of variants 5–7. Default 10.
+    pub generations_per_iteration: usize,
+    /// Loops of variants 5–7 (each `generations_per_iteration` generations). Default 40.
+    pub loops: usize,
+    /// Rollouts per candidate; its return is their mean. Default 4 (the study).
+    pub rollouts_per_candidate: usize,
+    /// Earlier rollouts drawn at random into each retraining set. Default 50.
+    pub carry_over_rollouts: usize,
+    /// Seeds per variant when `--seeds` is not given. Default 2.
+    pub seeds: usize,
+    /// Base seed; seed k of a run uses `base_seed + k`. Default 0.
+    pub base_seed: u64,
+    /// Device the VAE and MDN-RNN train on (`cpu`, or `cuda:N` with the `cuda` feature).
+    /// Default `cpu`.
+    pub device: String,
+    /// Side of the pictures and GIFs of best rollouts, pixels. Default 256.
+    pub video_size_px: usize,
+    /// Fraction of the data held out when training V and M. Default 0.1.
+    pub holdout_fraction: f64,
+}
+
+impl Default for StudyConfig {
+    fn default() -> Self {
+        Self {
+            random_rollouts: 1500,
+            iterations: 20,
+            generations_per_iteration: 10,
+            loops: 40,
+            rollouts_per_candidate: 4,
+            carry_over_rollouts: 50,
+            seeds: 2,
+            base_seed: 0,
+            device: "cpu".to_string(),
+            video_size_px: 256,
+            holdout_fraction: 0.1,
+        }
+    }
 }
 
 /// The presets shipped with clothwm: name, what it is for, TOML text.

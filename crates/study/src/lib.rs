@@ -2,6 +2,7 @@
 //! built on them.
 
 pub mod config;
+pub mod experiment;
 pub mod report;
 pub mod variants;
 

@@ -247,6 +247,22 @@ impl Vae {
         Ok(out)
     }
 
+    /// Decodes latents (`N × latent` row-major) to u8 HWC images.
+    pub fn decode_latents(&self, z: &[f32]) -> Result<Vec<u8>> {
+        let l = self.latent_dim();
+        if l == 0 || z.len() % l != 0 {
+            return Err(WmError::Data(format!(
+                "{} latent values are not a whole number of {l}-d latents",
+                z.len()
+            )));
+        }
+        let n = z.len() / l;
+        let device = self.device();
+        let t = Tensor::from_data(TensorData::new(z.to_vec(), [n, l]), &device);
+        let y = to_vec(self.valid().decode(t))?;
+        Ok(tensor_to_images(&y, n))
+    }
+
     /// Reconstructs u8 HWC images through the latent mean: returns u8 HWC images.
     pub fn reconstruct_images(&self, images: &[u8]) -> Result<Vec<u8>> {
         let n = image_count(images)?;

@@ -16,13 +16,13 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::error::ReportError;
 use super::variants::{VARIANTS, VariantInfo};
 
 /// `RUN/run.json`: what was run.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunMeta {
     /// Version of clothwm that produced the run.
     pub clothwm_version: String,
@@ -64,7 +64,7 @@ pub struct Oracle {
 }
 
 /// One CMA-ES generation of one variant and seed: one line of `metrics.jsonl`.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GenerationRecord {
     /// Variant id; must match the directory.
     pub variant: String,

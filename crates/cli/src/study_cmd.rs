@@ -1,0 +1,158 @@
+//! `clothwm experiment` and `clothwm report`.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use study::Config;
+use study::experiment::{ExperimentOptions, Progress, run_experiment};
+
+use crate::with_threads;
+
+/// Arguments of `clothwm experiment`.
+#[derive(Args)]
+pub struct ExperimentArgs {
+    /// Preset: smoke (seconds, for tests), quick (minutes, all seven variants on a laptop) or
+    /// paper (the study's numbers).
+    #[arg(long, value_name = "NAME", conflicts_with = "config")]
+    preset: Option<String>,
+    /// A TOML config file instead of a preset.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Comma-separated variant ids, or `all`: kp-wm, rgb-wm, kp-rnn-untrained,
+    /// rgb-rnn-untrained, kp-only, vae-only, cnn.
+    #[arg(long, default_value = "all")]
+    variants: String,
+    /// Seeds per variant (default: the config's `study.seeds`).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Run directory (default: runs/PRESET).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Continue the run in the output directory where it stopped.
+    #[arg(long)]
+    resume: bool,
+    /// Rayon threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print a JSON summary on stdout at the end.
+    #[arg(long)]
+    json: bool,
+    /// Stop after this many generations, as if interrupted (to test --resume).
+    #[arg(long, hide = true)]
+    stop_after_generations: Option<u64>,
+}
+
+struct Bars {
+    multi: MultiProgress,
+    total: ProgressBar,
+    status: ProgressBar,
+    start: Instant,
+    quiet: bool,
+}
+
+impl Progress for Bars {
+    fn set_total(&self, total: u64) {
+        self.total.set_length(total);
+    }
+    fn advance(&self, n: u64) {
+        self.total.inc(n);
+    }
+    fn line(&self, text: &str) {
+        if self.quiet {
+            return;
+        }
+        let line = format!("[{:>6.0} s] {text}", self.start.elapsed().as_secs_f64());
+        if std::io::stderr().is_terminal() {
+            let _ = self.multi.println(line);
+        } else {
+            eprintln!("{line}");
+        }
+    }
+    fn status(&self, text: &str) {
+        self.status.set_message(text.to_string());
+    }
+}
+
+/// Runs `clothwm experiment`.
+pub fn experiment(args: ExperimentArgs) -> Result<()> {
+    let (preset, config) = match (&args.preset, &args.config) {
+        (_, Some(path)) => (path.display().to_string(), Config::load(path)?),
+        (Some(name), None) => (name.clone(), Config::preset(name)?),
+        (None, None) => ("quick".to_string(), Config::preset("quick")?),
+    };
+    let variants = study::parse_variants(&args.variants)?;
+    let seeds = args.seeds.unwrap_or(config.study.seeds);
+    let out = args.out.clone().unwrap_or_else(|| {
+        let name = std::path::Path::new(&preset)
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_else(|| "run".into());
+        PathBuf::from("runs").join(name)
+    });
+    let opts = ExperimentOptions {
+        preset,
+        variants,
+        seeds,
+        out,
+        resume: args.resume,
+        stop_after_generations: args.stop_after_generations,
+    };
+    let multi = MultiProgress::new();
+    if args.json {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let total = multi.add(ProgressBar::new(0)).with_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] [{bar:30}] {pos}/{len} generations  ETA {eta}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let status = multi.add(ProgressBar::new_spinner());
+    status.enable_steady_tick(std::time::Duration::from_millis(200));
+    let bars = Bars {
+        multi,
+        total,
+        status,
+        start: Instant::now(),
+        quiet: args.json,
+    };
+    let summary = with_threads(args.threads, || run_experiment(&config, &opts, &bars))?
+        .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
+    bars.status.finish_and_clear();
+    bars.total.finish_and_clear();
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "done in {:.1} s: {} generations; report: {}",
+            summary.wall_s,
+            summary.generations_run,
+            summary.report_html.display()
+        );
+    }
+    Ok(())
+}
+
+/// Arguments of `clothwm report`.
+#[derive(Args)]
+pub struct ReportArgs {
+    /// The run directory (written by `clothwm experiment`).
+    run: PathBuf,
+}
+
+/// Runs `clothwm report`.
+pub fn report(args: ReportArgs) -> Result<()> {
+    let out = study::report::write_report(&args.run)
+        .with_context(|| format!("cannot write the report of {}", args.run.display()))?;
+    for note in &out.notes {
+        eprintln!("note: {note}");
+    }
+    println!("{}", out.index_html.display());
+    println!("{}", out.report_md.display());
+    Ok(())
+}

@@ -1,0 +1,209 @@
+//! `clothwm experiment` end to end on the smoke preset, as a user runs it.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+const VARIANTS: [&str; 7] = [
+    "kp-wm",
+    "rgb-wm",
+    "kp-rnn-untrained",
+    "rgb-rnn-untrained",
+    "kp-only",
+    "vae-only",
+    "cnn",
+];
+
+fn clothwm(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_clothwm"))
+        .args(args)
+        .output()
+        .expect("the clothwm binary runs")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("clothwm-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn metrics(run: &Path, variant: &str) -> Vec<Value> {
+    let text = std::fs::read_to_string(run.join(variant).join("seed-0/metrics.jsonl"))
+        .unwrap_or_else(|e| panic!("{variant}: {e}"));
+    text.lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+/// The metrics without wall-clock fields, for comparing runs.
+fn without_time(mut rows: Vec<Value>) -> Vec<Value> {
+    for r in &mut rows {
+        r.as_object_mut().unwrap().remove("wall_s");
+    }
+    rows
+}
+
+fn run_smoke(out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "experiment",
+        "--preset",
+        "smoke",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    clothwm(&args)
+}
+
+#[test]
+fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
+    let out = temp_dir("smoke");
+    let done = run_smoke(&out, &["--json"]);
+    assert!(
+        done.status.success(),
+        "experiment failed: {}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let summary: Value = serde_json::from_slice(&done.stdout).expect("JSON summary");
+    assert!(
+        summary["report_html"]
+            .as_str()
+            .unwrap()
+            .ends_with("index.html")
+    );
+
+    // The report and every figure exist.
+    let report = out.join("report");
+    let mut files = vec![
+        "report.md".to_string(),
+        "index.html".into(),
+        "final_states.png".into(),
+        "final_states.svg".into(),
+    ];
+    for group in ["kp", "rgb"] {
+        for axis in ["generations", "env_steps"] {
+            files.push(format!("sample_efficiency_{group}_{axis}.png"));
+            files.push(format!("sample_efficiency_{group}_{axis}.svg"));
+        }
+    }
+    for v in VARIANTS {
+        files.push(format!("learning_curve_{v}.png"));
+        files.push(format!("learning_curve_{v}.svg"));
+    }
+    for f in &files {
+        let len = std::fs::metadata(report.join(f))
+            .map(|m| m.len())
+            .unwrap_or(0);
+        assert!(len > 0, "{f} is missing or empty");
+    }
+    let html = std::fs::read_to_string(report.join("index.html")).unwrap();
+    assert!(
+        !html.contains("src=\"http"),
+        "the page must be self-contained"
+    );
+    for v in VARIANTS {
+        assert!(html.contains(v), "{v} missing from the page");
+        let best = out.join(v).join("seed-0/best");
+        assert!(
+            best.join("final.png").exists() && best.join("rollout.gif").exists(),
+            "{v}"
+        );
+    }
+
+    // Metrics are finite and consistent.
+    let config: Value = {
+        let text = std::fs::read_to_string(out.join("run.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    assert_eq!(config["preset"], "smoke");
+    let (popsize, rollouts, horizon) = (3u64, 1u64, 16u64); // configs/smoke.toml
+    let random_steps = 6 * horizon;
+    for v in VARIANTS {
+        let rows = metrics(&out, v);
+        assert_eq!(
+            rows.len(),
+            4,
+            "{v}: 2 iterations (or loops) × 2 generations"
+        );
+        let mut best = f64::NEG_INFINITY;
+        let mut steps = if v == "cnn" { 0 } else { random_steps };
+        for r in &rows {
+            for key in [
+                "mean_return",
+                "best_return",
+                "best_so_far_return",
+                "best_so_far_normalized_performance",
+            ] {
+                assert!(
+                    r[key].as_f64().is_some_and(f64::is_finite),
+                    "{v}: {key} in {r}"
+                );
+            }
+            let b = r["best_so_far_return"].as_f64().unwrap();
+            assert!(b >= best, "{v}: best so far decreased");
+            assert!(b >= r["best_return"].as_f64().unwrap());
+            best = b;
+            steps += popsize * rollouts * horizon;
+            assert_eq!(
+                r["env_steps"].as_u64(),
+                Some(steps),
+                "{v}: env steps do not add up"
+            );
+            assert_eq!(
+                r["candidate_returns"].as_array().unwrap().len(),
+                popsize as usize
+            );
+        }
+    }
+
+    // Interrupted after 9 generations and resumed: the same metrics, generation for generation.
+    let part = temp_dir("smoke-resume");
+    let stopped = run_smoke(&part, &["--stop-after-generations", "9"]);
+    assert!(!stopped.status.success());
+    assert!(String::from_utf8_lossy(&stopped.stderr).contains("--resume"));
+    let refused = run_smoke(&part, &[]);
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("already holds a run"));
+    let resumed = run_smoke(&part, &["--resume"]);
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    for v in VARIANTS {
+        assert_eq!(
+            without_time(metrics(&out, v)),
+            without_time(metrics(&part, v)),
+            "{v}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&part);
+}
+
+#[test]
+fn bad_study_arguments_fail_before_any_work() {
+    let out = temp_dir("bad-args");
+    let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
+    std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
+    let cases: [(Vec<&str>, &str); 3] = [
+        (
+            vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
+            "unknown variant `rgb-vm`",
+        ),
+        (vec!["--preset", "huge"], "unknown preset `huge`"),
+        (vec!["--config", typo.to_str().unwrap()], "iteratons"),
+    ];
+    for (extra, expected) in cases {
+        let mut args = vec!["experiment", "--out", out.to_str().unwrap()];
+        args.extend(extra);
+        let o = clothwm(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(expected),
+            "{args:?}: {err}"
+        );
+        assert!(!out.exists(), "{args:?} started work");
+    }
+    let _ = std::fs::remove_file(&typo);
+}

@@ -1,0 +1,234 @@
+//! The agent in the real environment: V encodes each observation, C picks the action from
+//! [z, h], and M advances its memory h — for a whole generation of rollouts at once, stepped
+//! in lockstep so V and M run batched while the physics runs in parallel.
+
+use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, Observation, Recorder};
+use rayon::prelude::*;
+use worldmodel::{
+    CnnController, CnnControllerConfig, LinearController, MdrnnCell, Standardizer, Vae,
+};
+
+use super::ExperimentError;
+
+/// V: how an observation becomes the controller's state.
+pub enum Perception {
+    /// The keypoint vector, standardised with dataset statistics.
+    Keypoints(Standardizer),
+    /// The VAE's latent mean of the RGB observation.
+    Vae(Box<Vae>),
+    /// Raw pixels (the CNN controller reads the image itself; the state is empty).
+    Pixels,
+}
+
+impl Perception {
+    /// Dimension of the state z.
+    pub fn state_dim(&self) -> usize {
+        match self {
+            Self::Keypoints(s) => s.dim(),
+            Self::Vae(v) => v.latent_dim(),
+            Self::Pixels => 0,
+        }
+    }
+
+    /// True when observations must include the image.
+    pub fn needs_rgb(&self) -> bool {
+        !matches!(self, Self::Keypoints(_))
+    }
+
+    /// Encodes a batch of observations: `n × state_dim`, row-major.
+    pub fn encode(&self, obs: &[Observation]) -> Result<Vec<f32>, ExperimentError> {
+        match self {
+            Self::Keypoints(s) => {
+                let mut out: Vec<f32> = obs
+                    .iter()
+                    .flat_map(|o| o.keypoints.iter().copied())
+                    .collect();
+                s.apply_in_place(&mut out);
+                Ok(out)
+            }
+            Self::Vae(vae) => {
+                let mut images = Vec::with_capacity(obs.len() * 64 * 64 * 3);
+                for o in obs {
+                    images
+                        .extend_from_slice(o.rgb.as_deref().ok_or(ExperimentError::MissingImage)?);
+                }
+                Ok(vae.encode_images(&images, obs.len().max(1))?)
+            }
+            Self::Pixels => Ok(Vec::new()),
+        }
+    }
+}
+
+/// M: the memory the controller gets.
+pub enum Memory {
+    /// No memory: h is empty.
+    None,
+    /// An MDN-RNN (trained or at its random initialisation); h is its LSTM hidden state.
+    Rnn(MdrnnCell),
+}
+
+impl Memory {
+    /// Dimension of h.
+    pub fn hidden_dim(&self) -> usize {
+        match self {
+            Self::None => 0,
+            Self::Rnn(cell) => cell.arch().hidden_dim,
+        }
+    }
+}
+
+/// C's architecture.
+#[derive(Clone, Debug)]
+pub enum Brain {
+    /// Linear on [z, h] with tanh.
+    Linear {
+        /// `dim z + dim h`.
+        input_dim: usize,
+    },
+    /// The small CNN on raw pixels.
+    Cnn(CnnControllerConfig),
+}
+
+impl Brain {
+    /// Number of parameters.
+    pub fn num_params(&self) -> Result<usize, ExperimentError> {
+        Ok(match self {
+            Self::Linear { input_dim } => LinearController::num_params_for(*input_dim),
+            Self::Cnn(cfg) => cfg.num_params()?,
+        })
+    }
+
+    /// Initial parameters (the network's seeded random initialisation).
+    pub fn initial_params(&self, seed: u64) -> Result<Vec<f32>, ExperimentError> {
+        Ok(match self {
+            Self::Linear { input_dim } => LinearController::random(*input_dim, seed).params(),
+            Self::Cnn(cfg) => CnnController::random(cfg.clone(), seed)?.params(),
+        })
+    }
+
+    fn build(&self, params: &[f32]) -> Result<Controller, ExperimentError> {
+        Ok(match self {
+            Self::Linear { input_dim } => {
+                Controller::Linear(LinearController::from_params(*input_dim, params)?)
+            }
+            Self::Cnn(cfg) => {
+                let mut c = CnnController::random(cfg.clone(), 0)?;
+                c.set_params(params)?;
+                Controller::Cnn(c)
+            }
+        })
+    }
+}
+
+enum Controller {
+    Linear(LinearController),
+    Cnn(CnnController),
+}
+
+/// The outcome of one rollout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeOutcome {
+    /// Sum of rewards.
+    pub episode_return: f64,
+    /// Normalised performance after the last step.
+    pub final_normalized_performance: f32,
+    /// Env steps taken.
+    pub steps: usize,
+}
+
+/// Runs one rollout per entry of `seeds`; rollout `i` uses controller parameters
+/// `params[i / per_candidate]`. `recorders[i]` watches rollout `i`.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate<R: Recorder + Send>(
+    env_config: &EnvConfig,
+    perception: &Perception,
+    memory: &Memory,
+    brain: &Brain,
+    params: &[Vec<f32>],
+    per_candidate: usize,
+    seeds: &[u64],
+    recorders: &mut [R],
+) -> Result<Vec<EpisodeOutcome>, ExperimentError> {
+    let n = seeds.len();
+    assert_eq!(recorders.len(), n, "one recorder per rollout");
+    assert_eq!(
+        params.len() * per_candidate,
+        n,
+        "per_candidate rollouts per candidate"
+    );
+    let controllers: Vec<Controller> = params
+        .iter()
+        .map(|p| brain.build(p))
+        .collect::<Result<_, _>>()?;
+    let mut envs: Vec<ClothFoldEnv> = (0..n)
+        .into_par_iter()
+        .map(|_| ClothFoldEnv::new(env_config.clone()))
+        .collect::<Result<_, _>>()?;
+    let mut obs: Vec<Observation> = envs
+        .par_iter_mut()
+        .zip(seeds.par_iter())
+        .zip(recorders.par_iter_mut())
+        .map(|((env, &seed), rec)| {
+            let (obs, _) = env.reset(seed)?;
+            rec.on_reset(env, &obs)?;
+            Ok(obs)
+        })
+        .collect::<Result<_, ExperimentError>>()?;
+    let (zd, hd) = (perception.state_dim(), memory.hidden_dim());
+    let mut lstm = match memory {
+        Memory::Rnn(cell) => Some(cell.initial_state(n)),
+        Memory::None => None,
+    };
+    let mut outcomes = vec![
+        EpisodeOutcome {
+            episode_return: 0.0,
+            final_normalized_performance: 0.0,
+            steps: 0,
+        };
+        n
+    ];
+    for _ in 0..env_config.horizon {
+        let z = perception.encode(&obs)?;
+        let h: &[f32] = lstm.as_ref().map(|s| s.h.as_slice()).unwrap_or(&[]);
+        let mut actions = vec![0.0f32; n * ACTION_DIM];
+        actions
+            .par_chunks_mut(ACTION_DIM)
+            .enumerate()
+            .try_for_each(|(i, out)| -> Result<(), ExperimentError> {
+                let a = match &controllers[i / per_candidate] {
+                    Controller::Linear(c) => {
+                        c.act_zh(&z[i * zd..(i + 1) * zd], &h[i * hd..(i + 1) * hd])
+                    }
+                    Controller::Cnn(c) => {
+                        c.act(obs[i].rgb.as_deref().ok_or(ExperimentError::MissingImage)?)?
+                    }
+                };
+                out.copy_from_slice(&a);
+                Ok(())
+            })?;
+        if let (Memory::Rnn(cell), Some(state)) = (memory, &lstm) {
+            let (_, next) = cell.step(&z, &actions, state)?;
+            lstm = Some(next);
+        }
+        obs = envs
+            .par_iter_mut()
+            .zip(recorders.par_iter_mut())
+            .zip(actions.par_chunks(ACTION_DIM))
+            .zip(outcomes.par_iter_mut())
+            .map(|(((env, rec), a), out)| {
+                let action: [f32; ACTION_DIM] = a.try_into().expect("ACTION_DIM chunk");
+                let step = if rec.wants_frames() {
+                    env.step_with_frames(&action, &mut |e| rec.on_frame(e))?
+                } else {
+                    env.step(&action)?
+                };
+                rec.on_step(env, &action, &step)?;
+                out.episode_return += f64::from(step.reward);
+                out.final_normalized_performance = step.info.normalized_performance;
+                out.steps += 1;
+                Ok(step.obs)
+            })
+            .collect::<Result<_, ExperimentError>>()?;
+    }
+    Ok(outcomes)
+}

@@ -1,0 +1,787 @@
+//! The study (SPEC §3): random data, then for each variant and seed the iterative procedure
+//! (variants 1–4) or the one-shot loops (variants 5–7), metrics after every generation,
+//! pictures of the best controllers, and the report.
+//!
+//! Run directory layout (what [`crate::report`] reads):
+//! ```text
+//! RUN/run.json, RUN/config.toml, RUN/oracle.json, RUN/oracle/{final.png,rollout.gif}
+//! RUN/shared/seed-K/random/           the random-policy rollouts of seed K (.npz)
+//! RUN/shared/seed-K/vae-0/            V trained on them (shared by the RGB variants)
+//! RUN/VARIANT/seed-K/metrics.{jsonl,csv}, state.json
+//! RUN/VARIANT/seed-K/models/iter-NN/  V and M of each iteration
+//! RUN/VARIANT/seed-K/rollouts/iter-NN/  every rollout of each iteration (variants 1–4)
+//! RUN/VARIANT/seed-K/best/{final.png,rollout.gif,params.json}
+//! RUN/VARIANT/seed-K/vae/reconstructions.png, mdrnn/predictions.png
+//! ```
+
+pub mod agent;
+pub mod models;
+pub mod pictures;
+pub mod records;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use cmaes::Cmaes;
+use dataset::{DatasetWriter, WriteMode};
+use foldenv::config::ObservationMode;
+use foldenv::seeds::{self, STREAM_EVAL, STREAM_MODEL};
+use foldenv::{EnvConfig, PolicyKind, RolloutRecorder, collect};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use worldmodel::{Device, MdrnnCell, Standardizer};
+
+use crate::config::Config;
+use crate::report::run::{GenerationRecord, RunMeta};
+use crate::report::stats::mean_ci95;
+use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
+use agent::{Brain, Memory, Perception, evaluate};
+use records::{SeedState, append_record, truncate_lines, write_atomic};
+
+/// Errors of a study run. Each names what failed and, where it helps, the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// A file or directory could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A file of a run is unreadable.
+    #[error("{0}: {1}; delete it (or the run directory) to start afresh")]
+    Corrupt(PathBuf, String),
+    /// The run directory holds a run; `--resume` continues it.
+    #[error("{0} already holds a run; pass --resume to continue it, or choose another --out")]
+    RunExists(PathBuf),
+    /// The configuration cannot be run.
+    #[error("invalid study config: {0}")]
+    Config(String),
+    /// The run stopped early on request (`stop_after_generations`).
+    #[error("stopped early as asked; continue with --resume --out {0}")]
+    Interrupted(PathBuf),
+    /// An RGB variant ran on observations without images.
+    #[error("an RGB variant needs image observations, and one had none")]
+    MissingImage,
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] foldenv::EnvError),
+    /// Collecting the random data failed.
+    #[error(transparent)]
+    Collect(#[from] foldenv::collect::CollectError),
+    /// A dataset could not be read or written.
+    #[error(transparent)]
+    Dataset(#[from] dataset::DatasetError),
+    /// A world-model part failed.
+    #[error(transparent)]
+    Model(#[from] worldmodel::WmError),
+    /// The evolution strategy failed.
+    #[error(transparent)]
+    Cmaes(#[from] cmaes::CmaesError),
+    /// Rendering or writing a picture failed.
+    #[error(transparent)]
+    Render(#[from] render::RenderError),
+    /// Writing the report failed.
+    #[error(transparent)]
+    Report(#[from] crate::report::ReportError),
+}
+
+impl ExperimentError {
+    fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}
+
+impl From<std::io::Error> for ExperimentError {
+    fn from(source: std::io::Error) -> Self {
+        Self::Io {
+            path: PathBuf::new(),
+            source,
+        }
+    }
+}
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct ExperimentOptions {
+    /// Name of the preset the config came from (for run.json).
+    pub preset: String,
+    /// Variants to train, in the study's order.
+    pub variants: Vec<Variant>,
+    /// Number of seeds.
+    pub seeds: usize,
+    /// Run directory.
+    pub out: PathBuf,
+    /// Continue a run in `out`.
+    pub resume: bool,
+    /// Stop (as if interrupted) once this many generations have run in this call; for
+    /// testing `resume`. `None` runs to the end.
+    pub stop_after_generations: Option<u64>,
+}
+
+/// Receives progress: one line per generation, and ticks of the whole run.
+pub trait Progress: Sync {
+    /// Total units of work (generations) of the run.
+    fn set_total(&self, total: u64);
+    /// `n` units of work done.
+    fn advance(&self, n: u64);
+    /// A line worth printing (a generation's summary, a training stage).
+    fn line(&self, text: &str);
+    /// What is being done right now.
+    fn status(&self, text: &str);
+}
+
+/// What a finished run produced.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// Generations run by this call (fewer after a resume).
+    pub generations_run: u64,
+    /// Wall time of this call, seconds.
+    pub wall_s: f64,
+    /// The report's index.html.
+    pub report_html: PathBuf,
+}
+
+/// Runs the study and writes its report.
+pub fn run_experiment(
+    config: &Config,
+    opts: &ExperimentOptions,
+    progress: &dyn Progress,
+) -> Result<RunSummary, ExperimentError> {
+    validate(config, opts)?;
+    let start = Instant::now();
+    let out = &opts.out;
+    let meta_path = out.join("run.json");
+    if meta_path.exists() && !opts.resume {
+        return Err(ExperimentError::RunExists(out.clone()));
+    }
+    std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, e))?;
+    let device = worldmodel::parse_device(&config.study.device)?;
+    let seeds: Vec<u64> = (0..opts.seeds as u64)
+        .map(|k| config.study.base_seed + k)
+        .collect();
+    let mut meta = RunMeta {
+        clothwm_version: env!("CARGO_PKG_VERSION").to_string(),
+        preset: opts.preset.clone(),
+        variants: opts.variants.iter().map(|v| v.id.to_string()).collect(),
+        seeds: seeds.clone(),
+        config_toml: config.to_toml(),
+        started_unix_s: unix_now(),
+        finished_unix_s: None,
+    };
+    if opts.resume && meta_path.exists() {
+        let text =
+            std::fs::read_to_string(&meta_path).map_err(|e| ExperimentError::io(&meta_path, e))?;
+        let old: RunMeta = serde_json::from_str(&text)
+            .map_err(|e| ExperimentError::Corrupt(meta_path.clone(), e.to_string()))?;
+        if old.config_toml != meta.config_toml {
+            return Err(ExperimentError::Config(format!(
+                "{} was started with a different configuration; resume it with the same preset/config, or choose another --out",
+                out.display()
+            )));
+        }
+        meta.started_unix_s = old.started_unix_s;
+    }
+    write_json(&meta_path, &meta)?;
+    write_atomic(&out.join("config.toml"), meta.config_toml.as_bytes())?;
+
+    let per_seed: u64 = opts
+        .variants
+        .iter()
+        .map(|v| total_generations(config, v) as u64)
+        .sum();
+    progress.set_total(per_seed * seeds.len() as u64);
+
+    pictures::oracle(config, out, progress)?;
+    let mut budget = Budget {
+        left: opts.stop_after_generations,
+    };
+    let mut generations_run = 0;
+    for &seed in &seeds {
+        let shared = Shared::prepare(config, opts, out, seed, &device, progress)?;
+        for variant in &opts.variants {
+            generations_run += run_variant(
+                config,
+                variant,
+                seed,
+                &shared,
+                out,
+                &device,
+                progress,
+                &mut budget,
+            )?;
+            if budget.exhausted() {
+                return Err(ExperimentError::Interrupted(out.clone()));
+            }
+        }
+    }
+    meta.finished_unix_s = Some(unix_now());
+    write_json(&meta_path, &meta)?;
+    progress.status("writing the report");
+    let report = crate::report::write_report_with(out, &config.report)?;
+    Ok(RunSummary {
+        dir: out.clone(),
+        generations_run,
+        wall_s: start.elapsed().as_secs_f64(),
+        report_html: report.index_html,
+    })
+}
+
+fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentError> {
+    let s = &config.study;
+    let bad = |m: &str| Err(ExperimentError::Config(m.to_string()));
+    if opts.variants.is_empty() {
+        return bad("no variants to run");
+    }
+    if opts.seeds == 0 {
+        return bad("--seeds must be at least 1");
+    }
+    if s.iterations == 0 || s.generations_per_iteration == 0 || s.loops == 0 {
+        return bad(
+            "study.iterations, study.generations_per_iteration and study.loops must be at least 1",
+        );
+    }
+    if s.rollouts_per_candidate == 0 {
+        return bad("study.rollouts_per_candidate must be at least 1");
+    }
+    if s.random_rollouts < 2 {
+        return bad("study.random_rollouts must be at least 2 (V and M hold some out)");
+    }
+    if !(s.holdout_fraction > 0.0 && s.holdout_fraction < 1.0) {
+        return bad("study.holdout_fraction must lie strictly between 0 and 1");
+    }
+    if !(16..=2048).contains(&s.video_size_px) {
+        return bad("study.video_size_px must be between 16 and 2048");
+    }
+    let r = &config.env.render;
+    if (r.width, r.height) != (64, 64) {
+        return bad("env.render must be 64 × 64: V and the CNN controller read 64 × 64 images");
+    }
+    config.report.validate().map_err(ExperimentError::Config)?;
+    ClothFoldEnv::new(config.env.clone())?;
+    Ok(())
+}
+
+use foldenv::ClothFoldEnv;
+
+/// Generations a variant runs in total.
+pub fn total_generations(config: &Config, variant: &Variant) -> usize {
+    let s = &config.study;
+    let outer = match variant.procedure {
+        Procedure::Iterative => s.iterations,
+        Procedure::OneShot => s.loops,
+    };
+    outer * s.generations_per_iteration
+}
+
+/// What the variants of one seed share: the random data, its keypoint statistics, and V
+/// trained on it.
+struct Shared {
+    random: Vec<PathBuf>,
+    random_steps: u64,
+    standardizer: Standardizer,
+    vae0_dir: PathBuf,
+}
+
+impl Shared {
+    fn prepare(
+        config: &Config,
+        opts: &ExperimentOptions,
+        out: &Path,
+        seed: u64,
+        device: &Device,
+        progress: &dyn Progress,
+    ) -> Result<Self, ExperimentError> {
+        let dir = out.join("shared").join(format!("seed-{seed}"));
+        let random_dir = dir.join("random");
+        let n = config.study.random_rollouts;
+        let complete = dataset::Dataset::open(&random_dir)
+            .ok()
+            .filter(|d| d.manifest().is_some() && d.len() == n);
+        if complete.is_none() {
+            progress.status(&format!("seed {seed}: collecting {n} random rollouts"));
+            std::fs::create_dir_all(&random_dir)
+                .map_err(|e| ExperimentError::io(&random_dir, e))?;
+            let writer = DatasetWriter::create(&random_dir, WriteMode::Overwrite)?;
+            let mut env = config.env.clone();
+            env.observation.mode = ObservationMode::Both;
+            collect::collect(
+                &env,
+                PolicyKind::Random,
+                &config.policy,
+                n,
+                seed,
+                writer,
+                &|| {},
+            )?;
+        }
+        let data = dataset::Dataset::open(&random_dir)?;
+        let random: Vec<PathBuf> = data.paths().to_vec();
+        let rollouts = models::load_rollouts(&random)?;
+        let standardizer = Standardizer::fit_rollouts(&rollouts)?;
+        let random_steps = rollouts.iter().map(|r| r.len() as u64).sum();
+        let vae0_dir = dir.join("vae-0");
+        if opts.variants.iter().any(|v| v.state == StateKind::Vae) {
+            progress.status(&format!("seed {seed}: training V on the random rollouts"));
+            let cfg = vae_config(config, seed, 0);
+            std::fs::create_dir_all(&vae0_dir).map_err(|e| ExperimentError::io(&vae0_dir, e))?;
+            models::train_or_load_vae(
+                &cfg,
+                &rollouts,
+                config.study.holdout_fraction,
+                device,
+                &vae0_dir,
+                &mut |p| {
+                    progress.status(&format!(
+                        "seed {seed}: V epoch {}/{}: test loss {:.1}",
+                        p.epoch, p.max_epochs, p.test_loss
+                    ))
+                },
+            )?;
+        }
+        Ok(Self {
+            random,
+            random_steps,
+            standardizer,
+            vae0_dir,
+        })
+    }
+}
+
+fn vae_config(config: &Config, seed: u64, iteration: usize) -> worldmodel::VaeConfig {
+    let mut c = config.vae.clone();
+    c.seed = seeds::derive(seed, &[STREAM_MODEL, 1, iteration as u64]);
+    c.resume = false;
+    c
+}
+
+fn mdrnn_config(
+    config: &Config,
+    seed: u64,
+    iteration: usize,
+    latent_dim: usize,
+) -> worldmodel::MdrnnConfig {
+    let mut c = config.mdrnn.clone();
+    c.latent_dim = latent_dim;
+    c.action_dim = foldenv::ACTION_DIM;
+    c.seed = seeds::derive(seed, &[STREAM_MODEL, 2, iteration as u64]);
+    c.resume = false;
+    c
+}
+
+/// V, M and C's shape for one iteration of one variant.
+struct Models {
+    perception: Perception,
+    memory: Memory,
+    brain: Brain,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn models_for(
+    config: &Config,
+    variant: &Variant,
+    seed: u64,
+    iteration: usize,
+    shared: &Shared,
+    training_data: &[PathBuf],
+    dir: &Path,
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<Models, ExperimentError> {
+    let iter_dir = dir.join("models").join(format!("iter-{iteration:02}"));
+    let tag = format!("{} seed {seed} iteration {iteration}", variant.id);
+    let retrain = variant.procedure == Procedure::Iterative && iteration > 0;
+    let needs_data =
+        variant.memory == MemoryKind::Trained || (variant.state == StateKind::Vae && retrain);
+    let rollouts = if needs_data {
+        progress.status(&format!("{tag}: loading {} rollouts", training_data.len()));
+        models::load_rollouts(training_data)?
+    } else {
+        Vec::new()
+    };
+    let holdout = config.study.holdout_fraction;
+    let perception = match variant.state {
+        StateKind::Keypoints => Perception::Keypoints(shared.standardizer.clone()),
+        StateKind::Pixels => Perception::Pixels,
+        StateKind::Vae => {
+            let vae = if retrain {
+                progress.status(&format!("{tag}: training V"));
+                let vdir = iter_dir.join("vae");
+                std::fs::create_dir_all(&vdir).map_err(|e| ExperimentError::io(&vdir, e))?;
+                models::train_or_load_vae(
+                    &vae_config(config, seed, iteration),
+                    &rollouts,
+                    holdout,
+                    device,
+                    &vdir,
+                    &mut |p| {
+                        progress.status(&format!(
+                            "{tag}: V epoch {}/{}: test loss {:.1}",
+                            p.epoch, p.max_epochs, p.test_loss
+                        ))
+                    },
+                )?
+            } else {
+                worldmodel::load_vae(&shared.vae0_dir, "vae", Some(config.vae.latent_dim), device)?
+                    .0
+            };
+            Perception::Vae(Box::new(vae))
+        }
+    };
+    let zd = perception.state_dim();
+    let memory = match variant.memory {
+        MemoryKind::None => Memory::None,
+        MemoryKind::Untrained => {
+            let arch = mdrnn_config(config, seed, 0, zd).arch();
+            Memory::Rnn(MdrnnCell::untrained(
+                arch,
+                seeds::derive(seed, &[STREAM_MODEL, 3]),
+            )?)
+        }
+        MemoryKind::Trained => {
+            progress.status(&format!("{tag}: training M"));
+            let vae = match &perception {
+                Perception::Vae(v) => Some(v.as_ref()),
+                _ => None,
+            };
+            let eps = models::episodes(&rollouts, vae, &shared.standardizer)?;
+            let mdir = iter_dir.join("mdrnn");
+            std::fs::create_dir_all(&mdir).map_err(|e| ExperimentError::io(&mdir, e))?;
+            let cfg = mdrnn_config(config, seed, iteration, zd);
+            let m = models::train_or_load_mdrnn(&cfg, &eps, holdout, device, &mdir, &mut |p| {
+                progress.status(&format!(
+                    "{tag}: M epoch {}/{}: test loss {:.3}",
+                    p.epoch, p.max_epochs, p.test_loss
+                ))
+            })?;
+            if iteration + 1 == config.study.iterations
+                || !dir.join("mdrnn/predictions.png").exists()
+            {
+                pictures::mdrnn_predictions(
+                    &m,
+                    vae,
+                    &shared.standardizer,
+                    &rollouts,
+                    config,
+                    &dir.join("mdrnn"),
+                )?;
+            }
+            Memory::Rnn(m.to_cell(foldenv::ACTION_DIM)?)
+        }
+    };
+    if let Perception::Vae(vae) = &perception {
+        let imgs = if rollouts.is_empty() {
+            models::load_rollouts(&shared.random[..shared.random.len().min(8)])?
+        } else {
+            rollouts
+        };
+        pictures::vae_reconstructions(vae, &imgs, &dir.join("vae"))?;
+    }
+    let brain = match variant.state {
+        StateKind::Pixels => Brain::Cnn(config.cnn.clone()),
+        _ => Brain::Linear {
+            input_dim: zd + memory.hidden_dim(),
+        },
+    };
+    Ok(Models {
+        perception,
+        memory,
+        brain,
+    })
+}
+
+/// How many more generations may run before the run stops as if interrupted.
+struct Budget {
+    left: Option<u64>,
+}
+
+impl Budget {
+    fn exhausted(&self) -> bool {
+        self.left == Some(0)
+    }
+    fn spend(&mut self) {
+        if let Some(n) = &mut self.left {
+            *n = n.saturating_sub(1);
+        }
+    }
+}
+
+/// Runs (or resumes) one variant and seed; returns the generations run by this call.
+#[allow(clippy::too_many_arguments)]
+fn run_variant(
+    config: &Config,
+    variant: &Variant,
+    seed: u64,
+    shared: &Shared,
+    out: &Path,
+    device: &Device,
+    progress: &dyn Progress,
+    budget: &mut Budget,
+) -> Result<u64, ExperimentError> {
+    let dir = out.join(variant.id).join(format!("seed-{seed}"));
+    std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
+    let s = &config.study;
+    let outer = match variant.procedure {
+        Procedure::Iterative => s.iterations,
+        Procedure::OneShot => s.loops,
+    };
+    let uses_data = variant.state != StateKind::Pixels;
+    let loaded = SeedState::load(&dir)?;
+    if let Some(st) = &loaded
+        && st.finished
+    {
+        progress.advance(st.generations as u64);
+        return Ok(0);
+    }
+    let mut env_config: EnvConfig = config.env.clone();
+    env_config.observation.mode = match variant.state {
+        StateKind::Keypoints => ObservationMode::Keypoints,
+        _ => ObservationMode::Both,
+    };
+    let record_rollouts = variant.procedure == Procedure::Iterative;
+    let mut models: Option<(usize, Models)> = None;
+    let mut state = match loaded {
+        Some(st) => {
+            truncate_lines(&dir.join("metrics.jsonl"), st.generations)?;
+            truncate_lines(&dir.join("metrics.csv"), st.generations + 1)?;
+            progress.advance(st.generations as u64);
+            st
+        }
+        None => {
+            let _ = std::fs::remove_file(dir.join("metrics.jsonl"));
+            let _ = std::fs::remove_file(dir.join("metrics.csv"));
+            let m = models_for(
+                config,
+                variant,
+                seed,
+                0,
+                shared,
+                &shared.random,
+                &dir,
+                device,
+                progress,
+            )?;
+            let x0 = m
+                .brain
+                .initial_params(seeds::derive(seed, &[STREAM_MODEL, 4]))?;
+            let mut cma = config.cmaes.clone();
+            cma.seed = seeds::derive(seed, &[STREAM_MODEL, 5]);
+            let x0: Vec<f64> = x0.iter().map(|&v| f64::from(v)).collect();
+            let st = SeedState {
+                iteration: 0,
+                generation_in_iteration: 0,
+                generations: 0,
+                es: Cmaes::new(&x0, cma)?,
+                env_steps: if uses_data { shared.random_steps } else { 0 },
+                wall_s: 0.0,
+                best_return: f64::NEG_INFINITY,
+                best_normalized_performance: f64::NEG_INFINITY,
+                best_params: x0.iter().map(|&v| v as f32).collect(),
+                training_data: shared.random.clone(),
+                all_data: shared.random.clone(),
+                finished: false,
+            };
+            models = Some((0, m));
+            st
+        }
+    };
+    let param_count = state.es.dim() as u64;
+    let mut generations_run = 0;
+    while state.iteration < outer {
+        let it = state.iteration;
+        // One-shot variants keep the models of iteration 0 for every loop.
+        let model_iter = if variant.procedure == Procedure::Iterative {
+            it
+        } else {
+            0
+        };
+        if models.as_ref().is_none_or(|(i, _)| *i != model_iter) {
+            let m = models_for(
+                config,
+                variant,
+                seed,
+                model_iter,
+                shared,
+                &state.training_data,
+                &dir,
+                device,
+                progress,
+            )?;
+            models = Some((model_iter, m));
+        }
+        let m = &models.as_ref().expect("models built above").1;
+        let rollout_dir = dir.join("rollouts").join(format!("iter-{it:02}"));
+        while state.generation_in_iteration < s.generations_per_iteration {
+            if budget.exhausted() {
+                return Ok(generations_run);
+            }
+            budget.spend();
+            let t0 = Instant::now();
+            let g = state.generations;
+            let candidates = state.es.ask();
+            let params: Vec<Vec<f32>> = candidates
+                .iter()
+                .map(|c| c.iter().map(|&v| v as f32).collect())
+                .collect();
+            let k = s.rollouts_per_candidate;
+            let seeds_g: Vec<u64> = (0..params.len() * k)
+                .map(|i| {
+                    seeds::derive(
+                        seed,
+                        &[STREAM_EVAL, g as u64, (i / k) as u64, (i % k) as u64],
+                    )
+                })
+                .collect();
+            let mut recorders: Vec<RolloutRecorder> =
+                (0..seeds_g.len()).map(|_| RolloutRecorder::new()).collect();
+            let outcomes = evaluate(
+                &env_config,
+                &m.perception,
+                &m.memory,
+                &m.brain,
+                &params,
+                k,
+                &seeds_g,
+                &mut recorders,
+            )?;
+            if record_rollouts {
+                std::fs::create_dir_all(&rollout_dir)
+                    .map_err(|e| ExperimentError::io(&rollout_dir, e))?;
+                for (i, rec) in recorders.into_iter().enumerate() {
+                    let path = rollout_dir.join(format!("gen{g:04}_r{i:03}.npz"));
+                    rec.into_rollout().write_npz(&path)?;
+                    state.all_data.push(path);
+                }
+            }
+            let returns: Vec<f64> = outcomes
+                .chunks(k)
+                .map(|c| c.iter().map(|o| o.episode_return).sum::<f64>() / k as f64)
+                .collect();
+            let norms: Vec<f64> = outcomes
+                .chunks(k)
+                .map(|c| {
+                    c.iter()
+                        .map(|o| f64::from(o.final_normalized_performance))
+                        .sum::<f64>()
+                        / k as f64
+                })
+                .collect();
+            state.es.tell(&candidates, &returns)?;
+            let best = (0..returns.len())
+                .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
+                .expect("at least one candidate");
+            if returns[best] > state.best_return {
+                state.best_return = returns[best];
+                state.best_params = params[best].clone();
+            }
+            state.best_normalized_performance = norms
+                .iter()
+                .copied()
+                .fold(state.best_normalized_performance, f64::max);
+            state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
+            state.wall_s += t0.elapsed().as_secs_f64();
+            let ci = mean_ci95(&returns);
+            let record = GenerationRecord {
+                variant: variant.id.to_string(),
+                seed,
+                iteration: it as u64,
+                generation: g as u64,
+                mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
+                ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
+                ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
+                candidate_returns: returns.clone(),
+                best_return: returns[best],
+                best_so_far_return: state.best_return,
+                best_normalized_performance: norms[best],
+                best_so_far_normalized_performance: state.best_normalized_performance,
+                env_steps: state.env_steps,
+                wall_s: state.wall_s,
+                param_count,
+            };
+            append_record(&dir, &record)?;
+            state.generations += 1;
+            state.generation_in_iteration += 1;
+            state.save(&dir)?;
+            generations_run += 1;
+            progress.advance(1);
+            progress.line(&format!(
+                "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  mean {:>9.3}  norm {:>6.3}  env steps {:>9}  {:>7.1} s",
+                variant.id, g, state.best_return, record.mean_return, state.best_normalized_performance, state.env_steps, state.wall_s
+            ));
+        }
+        // Next iteration's data: this iteration's rollouts plus some drawn from all earlier.
+        if record_rollouts {
+            let new: Vec<PathBuf> = state
+                .all_data
+                .iter()
+                .filter(|p| p.starts_with(&rollout_dir))
+                .cloned()
+                .collect();
+            let mut earlier: Vec<PathBuf> = state
+                .all_data
+                .iter()
+                .filter(|p| !p.starts_with(&rollout_dir))
+                .cloned()
+                .collect();
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seeds::derive(seed, &[STREAM_MODEL, 6, it as u64]));
+            earlier.shuffle(&mut rng);
+            earlier.truncate(s.carry_over_rollouts);
+            state.training_data = new.into_iter().chain(earlier).collect();
+        }
+        state.iteration += 1;
+        state.generation_in_iteration = 0;
+        state.save(&dir)?;
+    }
+    progress.status(&format!(
+        "{} seed {seed}: recording the best controller",
+        variant.id
+    ));
+    let m = match models {
+        Some((_, m)) => m,
+        None => models_for(
+            config,
+            variant,
+            seed,
+            outer - 1,
+            shared,
+            &state.training_data,
+            &dir,
+            device,
+            progress,
+        )?,
+    };
+    pictures::best_rollout(
+        config,
+        &env_config,
+        &m.perception,
+        &m.memory,
+        &m.brain,
+        &state.best_params,
+        seed,
+        &dir.join("best"),
+    )?;
+    state.finished = true;
+    state.save(&dir)?;
+    Ok(generations_run)
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ExperimentError> {
+    let json = serde_json::to_vec_pretty(value)
+        .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()))?;
+    write_atomic(path, &json)
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}

@@ -1,0 +1,119 @@
+//! Training V and M on rollouts stored on disk.
+
+use std::path::{Path, PathBuf};
+
+use dataset::Rollout;
+use worldmodel::vae::holdout_split;
+use worldmodel::{
+    Device, EpochProgress, Mdrnn, MdrnnConfig, SequenceEpisode, Standardizer, Vae, VaeConfig,
+    load_mdrnn, load_vae, train_mdrnn, train_vae,
+};
+
+use super::ExperimentError;
+
+/// Loads the rollouts at `paths`.
+pub fn load_rollouts(paths: &[PathBuf]) -> Result<Vec<Rollout>, ExperimentError> {
+    use rayon::prelude::*;
+    Ok(paths
+        .par_iter()
+        .map(Rollout::read_npz)
+        .collect::<Result<_, _>>()?)
+}
+
+/// Every image of the rollouts (the initial observation and one per step), `N × 64 × 64 × 3`.
+pub fn all_images(rollouts: &[Rollout]) -> Vec<u8> {
+    let mut out = Vec::new();
+    for r in rollouts {
+        out.extend_from_slice(&r.initial_observation);
+        out.extend_from_slice(&r.observations);
+    }
+    out
+}
+
+fn split_images(images: &[u8], fraction: f64, seed: u64) -> (Vec<u8>, Vec<u8>) {
+    const LEN: usize = 64 * 64 * 3;
+    let n = images.len() / LEN;
+    let (train, test) = holdout_split(n, fraction, seed);
+    let gather = |idx: &[usize]| -> Vec<u8> {
+        idx.iter()
+            .flat_map(|&i| images[i * LEN..(i + 1) * LEN].iter().copied())
+            .collect()
+    };
+    (gather(&train), gather(&test))
+}
+
+/// Trains V on the rollouts' images into `dir` (checkpoint `vae`), or loads it when `dir`
+/// already holds a finished one.
+pub fn train_or_load_vae(
+    config: &VaeConfig,
+    rollouts: &[Rollout],
+    holdout: f64,
+    device: &Device,
+    dir: &Path,
+    progress: &mut dyn FnMut(&EpochProgress),
+) -> Result<Vae, ExperimentError> {
+    let done = dir.join("done");
+    if done.exists() {
+        return Ok(load_vae(dir, "vae", Some(config.latent_dim), device)?.0);
+    }
+    let images = all_images(rollouts);
+    if images.is_empty() {
+        return Err(ExperimentError::MissingImage);
+    }
+    let (train, test) = split_images(&images, holdout, config.seed);
+    let (vae, _metrics) = train_vae(config, &train, &test, device, progress, Some(dir))?;
+    // Keep exactly what a later resume would load.
+    worldmodel::save_vae(&vae, dir, "vae", config, None)?;
+    std::fs::write(&done, b"")?;
+    Ok(load_vae(dir, "vae", Some(config.latent_dim), device)?.0)
+}
+
+/// The states M learns on: V's latents of every observation, or standardised keypoints.
+pub fn episodes(
+    rollouts: &[Rollout],
+    vae: Option<&Vae>,
+    standardizer: &Standardizer,
+) -> Result<Vec<SequenceEpisode>, ExperimentError> {
+    rollouts
+        .iter()
+        .map(|r| match vae {
+            Some(v) => {
+                let mut images = r.initial_observation.clone();
+                images.extend_from_slice(&r.observations);
+                let states = v.encode_images(&images, 256)?;
+                Ok(SequenceEpisode::from_states(states, r)?)
+            }
+            None => Ok(SequenceEpisode::from_keypoints(r, standardizer)?),
+        })
+        .collect()
+}
+
+/// Trains M on the episodes into `dir` (checkpoint `mdrnn`), or loads it when done.
+pub fn train_or_load_mdrnn(
+    config: &MdrnnConfig,
+    episodes: &[SequenceEpisode],
+    holdout: f64,
+    device: &Device,
+    dir: &Path,
+    progress: &mut dyn FnMut(&EpochProgress),
+) -> Result<Mdrnn, ExperimentError> {
+    let done = dir.join("done");
+    if done.exists() {
+        return Ok(load_mdrnn(dir, "mdrnn", config.arch(), device)?.0);
+    }
+    let (train_idx, test_idx) = holdout_split(episodes.len(), holdout, config.seed);
+    let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
+        idx.iter().map(|&i| episodes[i].clone()).collect()
+    };
+    let (model, _metrics) = train_mdrnn(
+        config,
+        &pick(&train_idx),
+        &pick(&test_idx),
+        device,
+        progress,
+        Some(dir),
+    )?;
+    worldmodel::save_mdrnn(&model, config, dir, "mdrnn", None)?;
+    std::fs::write(&done, b"")?;
+    Ok(load_mdrnn(dir, "mdrnn", config.arch(), device)?.0)
+}
