@@ -558,6 +558,7 @@ fn run_variant(
         None => {
             let _ = std::fs::remove_file(dir.join("metrics.jsonl"));
             let _ = std::fs::remove_file(dir.join("metrics.csv"));
+            let t_models = Instant::now();
             let m = models_for(
                 config,
                 variant,
@@ -581,7 +582,7 @@ fn run_variant(
                 generations: 0,
                 es: Cmaes::new(&x0, cma)?,
                 env_steps: if uses_data { shared.random_steps } else { 0 },
-                wall_s: 0.0,
+                wall_s: t_models.elapsed().as_secs_f64(),
                 best_return: f64::NEG_INFINITY,
                 best_normalized_performance: f64::NEG_INFINITY,
                 best_params: x0.iter().map(|&v| v as f32).collect(),
@@ -604,6 +605,7 @@ fn run_variant(
             0
         };
         if models.as_ref().is_none_or(|(i, _)| *i != model_iter) {
+            let t_models = Instant::now();
             let m = models_for(
                 config,
                 variant,
@@ -616,6 +618,9 @@ fn run_variant(
                 progress,
             )?;
             models = Some((model_iter, m));
+            // Training V and M is part of the variant's wall time (after a resume, loading
+            // them is counted instead: a small understatement of that run's time).
+            state.wall_s += t_models.elapsed().as_secs_f64();
         }
         let m = &models.as_ref().expect("models built above").1;
         let rollout_dir = dir.join("rollouts").join(format!("iter-{it:02}"));
