@@ -380,7 +380,7 @@ impl SequenceEpisode {
         let t = rollout.len();
         if rollout.actions.len() != t * rollout.action_dim
             || rollout.terminals.len() != t
-            || states.len() % (t + 1) != 0
+            || !states.len().is_multiple_of(t + 1)
         {
             return Err(WmError::Data(
                 "rollout arrays have inconsistent lengths".into(),
@@ -435,7 +435,7 @@ pub struct Standardizer {
 impl Standardizer {
     /// Fits mean and std over rows of `dim` values (`data.len()` must be a multiple of `dim`).
     pub fn fit(data: &[f32], dim: usize) -> Result<Self> {
-        if dim == 0 || data.is_empty() || data.len() % dim != 0 {
+        if dim == 0 || data.is_empty() || !data.len().is_multiple_of(dim) {
             return Err(WmError::Data(format!(
                 "cannot fit a standardizer of dim {dim} on {} values",
                 data.len()
@@ -950,9 +950,11 @@ impl Mixture {
         let lls: Vec<f32> = (0..k)
             .map(|c| {
                 let mut ll = self.log_pi[c] - HALF_LN_2PI * l as f32;
-                for d in 0..l {
-                    let ls = self.log_sigmas[c * l + d].clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
-                    let s = (z[d] - self.means[c * l + d]) * (-ls).exp();
+                let means = &self.means[c * l..(c + 1) * l];
+                let log_sigmas = &self.log_sigmas[c * l..(c + 1) * l];
+                for ((zd, m), ls) in z.iter().zip(means).zip(log_sigmas) {
+                    let ls = ls.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
+                    let s = (zd - m) * (-ls).exp();
                     ll += -0.5 * s * s - ls;
                 }
                 ll
@@ -981,13 +983,33 @@ fn sigmoid_f(x: f32) -> f32 {
 }
 
 /// `out += x · W` for a row-major `W` of `x.len()` rows of `out.len()` columns.
+///
+/// Element-wise multiply-adds in a fixed order (no reduction is reordered and Rust never
+/// fuses a multiply and an add), so the AVX2 path gives bit-identical results to the
+/// portable one; it only processes 8 lanes at a time.
 fn axpy_rows(out: &mut [f32], x: &[f32], w: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { axpy_rows_avx2(out, x, w) };
+        return;
+    }
+    axpy_rows_portable(out, x, w);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn axpy_rows_avx2(out: &mut [f32], x: &[f32], w: &[f32]) {
+    axpy_rows_portable(out, x, w);
+}
+
+#[inline(always)]
+fn axpy_rows_portable(out: &mut [f32], x: &[f32], w: &[f32]) {
     let n = out.len();
-    for (i, &xi) in x.iter().enumerate() {
+    for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
         if xi == 0.0 {
             continue;
         }
-        let row = &w[i * n..(i + 1) * n];
         for (o, &wv) in out.iter_mut().zip(row) {
             *o += xi * wv;
         }
@@ -1506,5 +1528,23 @@ mod tests {
             )
             .is_err()
         );
+    }
+}
+
+#[cfg(test)]
+mod kernel_tests {
+    #[test]
+    fn vector_and_portable_axpy_agree_bitwise() {
+        let (rows, cols) = (37, 1029);
+        let x: Vec<f32> = (0..rows).map(|i| ((i * 7) as f32 * 0.31).sin()).collect();
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|i| ((i * 13) as f32 * 0.017).cos())
+            .collect();
+        let mut a = vec![0.25f32; cols];
+        let mut b = a.clone();
+        super::axpy_rows(&mut a, &x, &w);
+        super::axpy_rows_portable(&mut b, &x, &w);
+        assert_eq!(a, b);
+        assert!(a.iter().any(|v| *v != 0.25));
     }
 }

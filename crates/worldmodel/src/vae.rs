@@ -247,6 +247,30 @@ impl Vae {
         Ok(out)
     }
 
+    /// Latent means of a rollout's initial observation and of each observation after a step:
+    /// `(T + 1) × latent`, the states [`crate::SequenceEpisode::from_states`] expects.
+    pub fn encode_rollout(
+        &self,
+        rollout: &dataset::Rollout,
+        batch_size: usize,
+    ) -> Result<Vec<f32>> {
+        if rollout.image_hw != [IMAGE_SIZE, IMAGE_SIZE] {
+            return Err(WmError::Data(format!(
+                "rollout images are {:?}, the VAE needs 64x64",
+                rollout.image_hw
+            )));
+        }
+        let mut images = Vec::with_capacity((rollout.len() + 1) * IMAGE_LEN);
+        images.extend_from_slice(&rollout.initial_observation);
+        images.extend_from_slice(&rollout.observations);
+        if images.len() != (rollout.len() + 1) * IMAGE_LEN {
+            return Err(WmError::Data(
+                "rollout observations do not match its length".into(),
+            ));
+        }
+        self.encode_images(&images, batch_size)
+    }
+
     /// Reconstructs u8 HWC images through the latent mean: returns u8 HWC images.
     pub fn reconstruct_images(&self, images: &[u8]) -> Result<Vec<u8>> {
         let n = image_count(images)?;
@@ -272,7 +296,7 @@ pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
 
 /// Number of whole 64 × 64 × 3 images in a byte buffer (error if not a whole number).
 pub fn image_count(images: &[u8]) -> Result<usize> {
-    if images.len() % IMAGE_LEN != 0 {
+    if !images.len().is_multiple_of(IMAGE_LEN) {
         return Err(WmError::Data(format!(
             "image buffer of {} bytes is not a whole number of 64x64x3 images",
             images.len()
@@ -728,6 +752,17 @@ mod tests {
         assert!(v.iter().all(|p| (0.0..=1.0).contains(p)));
         let latents = vae.encode_images(&synthetic_images(3, 2), 2).unwrap();
         assert_eq!(latents.len(), 3 * 32);
+        let imgs = synthetic_images(3, 2);
+        let mut rollout = dataset::Rollout {
+            initial_observation: imgs[..IMAGE_LEN].to_vec(),
+            observations: imgs[IMAGE_LEN..].to_vec(),
+            image_hw: [64, 64],
+            rewards: vec![0.0; 2],
+            ..Default::default()
+        };
+        assert_eq!(vae.encode_rollout(&rollout, 2).unwrap(), latents);
+        rollout.image_hw = [32, 32];
+        assert!(vae.encode_rollout(&rollout, 2).is_err());
         assert!(vae.encode_images(&[0u8; 100], 2).is_err());
     }
 
