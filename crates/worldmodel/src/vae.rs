@@ -224,8 +224,8 @@ impl Vae {
     /// Decodes latents `[B, latent]` to images `[B, 3, 64, 64]` in [0, 1].
     pub fn decode(&self, z: Tensor<2>) -> Tensor<4> {
         let [b, _] = z.dims();
-        let x = relu(self.fc_dec.forward(z)).reshape([b, ENC_FLAT, 1, 1]);
-        let x = relu(self.dec1.forward(x));
+        let x = relu(self.fc_dec.forward(z));
+        let x = relu(dense_transposed_conv(&self.dec1, x));
         let x = relu(self.dec2.forward(x));
         let x = relu(self.dec3.forward(x));
         sigmoid(self.dec4.forward(x))
@@ -284,6 +284,22 @@ impl Vae {
 
     fn device(&self) -> Device {
         self.fc_mu.weight.device()
+    }
+}
+
+/// A stride-2 transposed convolution applied to a 1 × 1 input is a dense layer: output
+/// `[b, co, ky, kx] = Σ_ci x[b, ci] · W[ci, co, ky, kx] + bias[co]`. This computes it as one
+/// matmul with the convolution's own weights (same parameters and checkpoint layout as
+/// `dec1`), which burn-flex runs about an order of magnitude faster than its generic
+/// transposed convolution for this shape. `x` is `[B, C_in]`; returns `[B, C_out, k, k]`.
+fn dense_transposed_conv(conv: &ConvTranspose2d, x: Tensor<2>) -> Tensor<4> {
+    let [b, _] = x.dims();
+    let [cin, cout, kh, kw] = conv.weight.dims();
+    let y = x.matmul(conv.weight.val().reshape([cin, cout * kh * kw]));
+    let y = y.reshape([b, cout, kh, kw]);
+    match &conv.bias {
+        Some(bias) => y + bias.val().reshape([1, cout, 1, 1]),
+        None => y,
     }
 }
 
@@ -764,6 +780,22 @@ mod tests {
         rollout.image_hw = [32, 32];
         assert!(vae.encode_rollout(&rollout, 2).is_err());
         assert!(vae.encode_images(&[0u8; 100], 2).is_err());
+    }
+
+    #[test]
+    fn dense_path_equals_the_transposed_convolution() {
+        let device = Device::flex();
+        let vae = Vae::new(8, 3, &device);
+        let x: Vec<f32> = (0..2 * ENC_FLAT)
+            .map(|i| ((i * 7) as f32 * 0.01).sin())
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(x, [2, ENC_FLAT]), &device);
+        let reference = to_vec(vae.dec1.forward(x.clone().reshape([2, ENC_FLAT, 1, 1]))).unwrap();
+        let dense = dense_transposed_conv(&vae.dec1, x);
+        assert_eq!(dense.dims(), [2, 128, 5, 5]);
+        for (a, b) in to_vec(dense).unwrap().iter().zip(&reference) {
+            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+        }
     }
 
     #[test]
