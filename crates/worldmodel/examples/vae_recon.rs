@@ -3,7 +3,7 @@
 //!
 //! `cargo run -p worldmodel --release --example vae_recon -- [out.png] [epochs] [images]`
 
-use worldmodel::bench::synthetic_images;
+use worldmodel::bench::synthetic_images_sized;
 use worldmodel::vae::{IMAGE_LEN, IMAGE_SIZE};
 use worldmodel::{Device, VaeConfig, train_vae};
 
@@ -16,8 +16,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let epochs: usize = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(10);
     let n: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(512);
     let device = Device::flex();
-    let train = synthetic_images(n, 1);
-    let test = synthetic_images(64, 2);
+    let train = synthetic_images_sized(n, 16..40, 1);
+    let test = synthetic_images_sized(64, 16..40, 2);
     let config = VaeConfig {
         max_epochs: epochs,
         ..VaeConfig::default()

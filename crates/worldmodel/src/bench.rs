@@ -76,12 +76,22 @@ pub struct BenchReport {
     pub cnn_controller_params: usize,
 }
 
-/// Synthetic u8 HWC images: a coloured rectangle at a random position on a grey floor.
+/// Synthetic u8 HWC images: a coloured rectangle (sides 12 to 27 pixels) at a random position
+/// on a grey floor.
 pub fn synthetic_images(n: usize, seed: u64) -> Vec<u8> {
+    synthetic_images_sized(n, 12..28, seed)
+}
+
+/// Like [`synthetic_images`] with rectangle sides drawn from `sides` (pixels, within 1..64).
+pub fn synthetic_images_sized(n: usize, sides: std::ops::Range<usize>, seed: u64) -> Vec<u8> {
+    let sides = sides.start.clamp(1, 63)..sides.end.clamp(2, 64).max(sides.start.clamp(1, 63) + 1);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = vec![0u8; n * IMAGE_LEN];
     for img in out.chunks_mut(IMAGE_LEN) {
-        let (w, h) = (rng.random_range(12..28usize), rng.random_range(12..28usize));
+        let (w, h) = (
+            rng.random_range(sides.clone()),
+            rng.random_range(sides.clone()),
+        );
         let (x0, y0) = (rng.random_range(0..64 - w), rng.random_range(0..64 - h));
         let colour = [
             rng.random_range(150..=255u8),

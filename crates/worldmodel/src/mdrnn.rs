@@ -985,24 +985,8 @@ fn sigmoid_f(x: f32) -> f32 {
 /// `out += x · W` for a row-major `W` of `x.len()` rows of `out.len()` columns.
 ///
 /// Element-wise multiply-adds in a fixed order (no reduction is reordered and Rust never
-/// fuses a multiply and an add), so the AVX2 path gives bit-identical results to the
-/// portable one; it only processes 8 lanes at a time.
-fn axpy_rows(out: &mut [f32], x: &[f32], w: &[f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        unsafe { axpy_rows_avx2(out, x, w) };
-        return;
-    }
-    axpy_rows_portable(out, x, w);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn axpy_rows_avx2(out: &mut [f32], x: &[f32], w: &[f32]) {
-    axpy_rows_portable(out, x, w);
-}
-
+/// fuses a multiply and an add), so the AVX2 build of this loop ([`rows_acc`]) gives
+/// bit-identical results to the portable one; it only processes 8 lanes at a time.
 #[inline(always)]
 fn axpy_rows_portable(out: &mut [f32], x: &[f32], w: &[f32]) {
     let n = out.len();
@@ -1012,6 +996,38 @@ fn axpy_rows_portable(out: &mut [f32], x: &[f32], w: &[f32]) {
         }
         for (o, &wv) in out.iter_mut().zip(row) {
             *o += xi * wv;
+        }
+    }
+}
+
+/// `out[b] += x[b][off..off + len] · W` for every batch row `b`, with `x` rows of `stride`
+/// values and `W` row-major with `len` rows of `out.len() / B` columns. Each weight row is
+/// loaded once and applied to all rows; per output the accumulation order is the same as
+/// [`axpy_rows_portable`] on that row alone, so batching does not change any bit.
+fn rows_acc(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { rows_acc_avx2(out, x, stride, off, len, w) };
+        return;
+    }
+    rows_acc_portable(out, x, stride, off, len, w);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn rows_acc_avx2(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    rows_acc_portable(out, x, stride, off, len, w);
+}
+
+#[inline(always)]
+fn rows_acc_portable(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    let batch = x.len() / stride.max(1);
+    let n = out.len() / batch.max(1);
+    for (i, row) in w.chunks_exact(n).take(len).enumerate() {
+        for bi in 0..batch {
+            let xi = x[bi * stride + off + i];
+            axpy_rows_portable(&mut out[bi * n..(bi + 1) * n], &[xi], row);
         }
     }
 }
@@ -1067,46 +1083,42 @@ impl MdrnnCell {
             c: vec![0.0; b * hd],
             batch: b,
         };
-        let mut mixtures = Vec::with_capacity(b);
-        let mut gates = vec![0f32; 4 * hd];
-        let mut out = vec![0f32; self.arch.head_dim()];
+        // Gate pre-activations of the whole batch, `B × 4H`; every weight row is read once
+        // per step and applied to all batch elements.
+        let mut gates: Vec<f32> = self.bias.repeat(b);
+        rows_acc(&mut gates, z, l, 0, l, &self.w_ih[..l * 4 * hd]);
+        rows_acc(&mut gates, a, ad, 0, ad, &self.w_ih[l * 4 * hd..]);
+        rows_acc(&mut gates, &state.h, hd, 0, hd, &self.w_hh);
         for i in 0..b {
-            gates.copy_from_slice(&self.bias);
-            axpy_rows(&mut gates, &z[i * l..(i + 1) * l], &self.w_ih[..l * 4 * hd]);
-            axpy_rows(
-                &mut gates,
-                &a[i * ad..(i + 1) * ad],
-                &self.w_ih[l * 4 * hd..],
-            );
-            axpy_rows(&mut gates, &state.h[i * hd..(i + 1) * hd], &self.w_hh);
-            let (h_new, c_new) = (
-                &mut next.h[i * hd..(i + 1) * hd],
-                &mut next.c[i * hd..(i + 1) * hd],
-            );
+            let g_i = &gates[i * 4 * hd..(i + 1) * 4 * hd];
             let c_old = &state.c[i * hd..(i + 1) * hd];
             for j in 0..hd {
-                let ig = sigmoid_f(gates[j]);
-                let fg = sigmoid_f(gates[hd + j]);
-                let og = sigmoid_f(gates[2 * hd + j]);
-                let g = gates[3 * hd + j].tanh();
+                let ig = sigmoid_f(g_i[j]);
+                let fg = sigmoid_f(g_i[hd + j]);
+                let og = sigmoid_f(g_i[2 * hd + j]);
+                let g = g_i[3 * hd + j].tanh();
                 let c = fg * c_old[j] + ig * g;
-                c_new[j] = c;
-                h_new[j] = og * c.tanh();
+                next.c[i * hd + j] = c;
+                next.h[i * hd + j] = og * c.tanh();
             }
-            out.copy_from_slice(&self.head_b);
-            axpy_rows(&mut out, h_new, &self.head_w);
-            let logits = &out[2 * k * l..2 * k * l + k];
+        }
+        let head_dim = self.arch.head_dim();
+        let mut out: Vec<f32> = self.head_b.repeat(b);
+        rows_acc(&mut out, &next.h, hd, 0, hd, &self.head_w);
+        let mut mixtures = Vec::with_capacity(b);
+        for o in out.chunks_exact(head_dim) {
+            let logits = &o[2 * k * l..2 * k * l + k];
             let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
             let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
             mixtures.push(Mixture {
-                means: out[..k * l].to_vec(),
-                log_sigmas: out[k * l..2 * k * l]
+                means: o[..k * l].to_vec(),
+                log_sigmas: o[k * l..2 * k * l]
                     .iter()
                     .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
                     .collect(),
                 log_pi: logits.iter().map(|v| v - lse).collect(),
-                reward: out[2 * k * l + k],
-                done_logit: out[2 * k * l + k + 1],
+                reward: o[2 * k * l + k],
+                done_logit: o[2 * k * l + k + 1],
             });
         }
         Ok((mixtures, next))
@@ -1542,7 +1554,7 @@ mod kernel_tests {
             .collect();
         let mut a = vec![0.25f32; cols];
         let mut b = a.clone();
-        super::axpy_rows(&mut a, &x, &w);
+        super::rows_acc(&mut a, &x, rows, 0, rows, &w);
         super::axpy_rows_portable(&mut b, &x, &w);
         assert_eq!(a, b);
         assert!(a.iter().any(|v| *v != 0.25));

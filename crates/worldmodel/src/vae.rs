@@ -223,7 +223,6 @@ impl Vae {
 
     /// Decodes latents `[B, latent]` to images `[B, 3, 64, 64]` in [0, 1].
     pub fn decode(&self, z: Tensor<2>) -> Tensor<4> {
-        let [b, _] = z.dims();
         let x = relu(self.fc_dec.forward(z));
         let x = relu(dense_transposed_conv(&self.dec1, x));
         let x = relu(self.dec2.forward(x));
@@ -818,9 +817,12 @@ mod tests {
     #[test]
     fn training_reduces_loss_and_reconstruction_error() {
         let device = Device::flex();
-        let train = synthetic_images(96, 1);
+        let train = synthetic_images(128, 1);
         let test = synthetic_images(16, 2);
-        let config = tiny_config();
+        let config = VaeConfig {
+            max_epochs: 4,
+            ..tiny_config()
+        };
         let before = recon_error(&Vae::new(32, config.seed, &device), &test);
         let mut epochs_seen = Vec::new();
         let (model, m) = train_vae(
@@ -832,8 +834,8 @@ mod tests {
             None,
         )
         .unwrap();
-        assert_eq!(epochs_seen, vec![1, 2, 3]);
-        assert_eq!(m.epochs, 3);
+        assert_eq!(epochs_seen, vec![1, 2, 3, 4]);
+        assert_eq!(m.epochs, 4);
         let (first, last) = (
             m.train_loss_history[0],
             *m.train_loss_history.last().unwrap(),
