@@ -8,6 +8,7 @@ use burn::nn::conv::{Conv2dConfig, ConvTranspose2dConfig};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Distribution, Tensor};
 use std::time::Instant;
+use worldmodel::adam::{AdamParams, HostAdam};
 use worldmodel::bench::synthetic_images;
 use worldmodel::vae::{Vae, images_to_tensor, vae_loss};
 
@@ -24,7 +25,7 @@ fn main() {
     let b = 32;
     let imgs = synthetic_images(b, 0);
     let mut vae = Vae::new(32, 0, &ad);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = HostAdam::new(AdamParams::default());
     let (mut t_fwd, mut t_bwd, mut t_opt) = (0.0, 0.0, 0.0);
     for i in 0..=reps {
         let t0 = Instant::now();
@@ -35,7 +36,7 @@ fn main() {
         let t1 = Instant::now();
         let grads = GradientsParams::from_grads(loss.backward(), &vae);
         let t2 = Instant::now();
-        vae = optim.step(1e-3, vae.clone(), grads);
+        vae = optim.step(1e-3, vae.clone(), grads).unwrap();
         let _ = vae.num_params();
         let t3 = Instant::now();
         if i > 0 {
@@ -44,6 +45,26 @@ fn main() {
             t_opt += (t3 - t2).as_secs_f64();
         }
     }
+    // burn's own Adam on the same gradients, for comparison with the fused host Adam.
+    let mut burn_adam = AdamConfig::new().init();
+    let mut t_burn = 0.0;
+    for i in 0..=reps {
+        let x = images_to_tensor(&imgs, None, &ad);
+        let (mu, logvar) = vae.encode(x.clone());
+        let (loss, _, _) = vae_loss(vae.decode(mu.clone()), x, mu, logvar);
+        let grads = GradientsParams::from_grads(loss.backward(), &vae);
+        let t0 = Instant::now();
+        vae = burn_adam.step(1e-3, vae.clone(), grads);
+        let _ = vae.num_params();
+        if i > 0 {
+            t_burn += t0.elapsed().as_secs_f64();
+        }
+    }
+    println!(
+        "adam step: fused host {:.1} ms, burn {:.1} ms",
+        t_opt * 1e3 / reps as f64,
+        t_burn * 1e3 / reps as f64
+    );
     let r = reps as f64 * 1e-3;
     println!(
         "batch {b}: forward {:.1} ms, backward {:.1} ms, adam {:.1} ms ({:.0} img/s)",

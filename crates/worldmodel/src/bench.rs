@@ -1,10 +1,11 @@
 //! Throughput benchmarks of V, M and C on synthetic data (`clothwm bench models --json`).
 
+use crate::adam::{AdamParams, HostAdam};
 use crate::controller::{CnnController, CnnControllerConfig, LinearController};
 use crate::mdrnn::{Mdrnn, MdrnnCell, MdrnnConfig, SequenceEpisode};
 use crate::vae::{IMAGE_LEN, Vae, images_to_tensor, vae_loss};
 use crate::{Result, WmError};
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -128,7 +129,7 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
     // V training.
     let images = synthetic_images(bs, config.seed);
     let mut vae = Vae::new(32, config.seed, &ad);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = HostAdam::new(AdamParams::default());
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let vae_step_s = time_it(config.vae_train_batches, || {
         let x = images_to_tensor(&images, None, &ad);
@@ -142,7 +143,7 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
             return Err(WmError::Diverged("bench vae loss".into()));
         }
         let grads = GradientsParams::from_grads(loss.backward(), &vae);
-        vae = optim.step(1e-3, vae.clone(), grads);
+        vae = optim.step(1e-3, vae.clone(), grads)?;
         Ok(())
     })?;
 
@@ -167,7 +168,7 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
         dones: vec![0.0; t],
     };
     let mut mdrnn = Mdrnn::new(arch, config.seed, &ad);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = HostAdam::new(AdamParams::default());
     let b = mc.batch_size;
     let st = Tensor::<3>::from_data(
         TensorData::new(
@@ -189,7 +190,7 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
         let loss = crate::mdrnn::gmm_nll(nx.clone(), out.mus, out.log_sigmas, out.log_pi)
             + out.reward.square().mean();
         let grads = GradientsParams::from_grads(loss.backward(), &mdrnn);
-        mdrnn = optim.step(1e-3, mdrnn.clone(), grads);
+        mdrnn = optim.step(1e-3, mdrnn.clone(), grads)?;
         Ok(())
     })?;
 

@@ -5,16 +5,16 @@
 //! Files of a checkpoint called `name` in `dir`:
 //! - `name.safetensors`: the weights, keyed by module path (`enc1.weight`, ...);
 //! - `name.json`: [`CheckpointInfo`];
-//! - `name.optim.bpk` (resumable checkpoints only): the Adam state in burn's burnpack format.
+//! - `name.adam_m.*`, `name.adam_v.*` (resumable checkpoints only): the Adam moments, laid
+//!   out like the model (see [`crate::adam::HostAdam`]).
 //!
 //! Every file is written to a temporary name in the same directory and renamed into place.
 //! The sidecar is written last, so a checkpoint whose sidecar exists is complete.
 
 use crate::{Result, WmError};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
-use burn::optim::ModuleOptimizer;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
-use burn::tensor::{Bytes, Device, Tensor};
+use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -130,10 +130,6 @@ pub fn info_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.json"))
 }
 
-fn optim_path(dir: &Path, name: &str) -> PathBuf {
-    dir.join(format!("{name}.optim.bpk"))
-}
-
 /// True when a complete checkpoint `name` exists in `dir`.
 pub fn exists(dir: &Path, name: &str) -> bool {
     info_path(dir, name).is_file() && weights_path(dir, name).is_file()
@@ -219,7 +215,6 @@ pub fn load_module<M: Module>(
     name: &str,
     architecture: &str,
     expected_arch: &serde_json::Value,
-    _device: &Device,
 ) -> Result<(M, CheckpointInfo)> {
     let info = read_info(dir, name)?;
     let path = weights_path(dir, name);
@@ -275,29 +270,6 @@ pub fn load_module<M: Module>(
         });
     }
     Ok((module, info))
-}
-
-/// Saves an optimizer's state next to checkpoint `name`.
-pub fn save_optimizer(optim: &ModuleOptimizer, dir: &Path, name: &str) -> Result<()> {
-    let path = optim_path(dir, name);
-    let bytes = optim
-        .into_bytes()
-        .map_err(|e| WmError::checkpoint(&path, format!("serialising optimizer: {e:?}")))?;
-    write_atomic(&path, &bytes)
-}
-
-/// Loads the optimizer state saved next to checkpoint `name` (the module must have been
-/// loaded with [`load_module`] so its parameter ids match). A missing file keeps `optim`.
-pub fn load_optimizer(optim: ModuleOptimizer, dir: &Path, name: &str) -> Result<ModuleOptimizer> {
-    let path = optim_path(dir, name);
-    if !path.is_file() {
-        return Ok(optim);
-    }
-    let bytes = std::fs::read(&path)
-        .map_err(|e| WmError::checkpoint(&path, format!("cannot read: {e}")))?;
-    optim
-        .from_bytes(Bytes::from_bytes_vec(bytes))
-        .map_err(|e| WmError::checkpoint(&path, format!("corrupt optimizer state: {e:?}")))
 }
 
 /// Tensor shapes by path and parameter ids in visiting order.

@@ -13,6 +13,7 @@
 //! through `ChaCha8Rng`; weights are initialised on the host so they never depend on a
 //! backend's global random state.
 
+pub mod adam;
 pub mod bench;
 pub mod checkpoint;
 pub mod controller;

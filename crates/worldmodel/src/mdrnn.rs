@@ -14,13 +14,14 @@
 //! Training uses a burn module with its own fused LSTM ([`Mdrnn`]); rollouts use a plain-Rust
 //! copy of the weights ([`MdrnnCell`]), which steps batch 1 without tensor overheads.
 
+use crate::adam::{AdamParams, HostAdam};
 use crate::checkpoint::{self, CheckpointInfo, TrainState};
 use crate::init::{param, uniform};
 use crate::vae::{linear, to_vec};
 use crate::{EpochProgress, Result, WmError};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_softmax, relu, sigmoid, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::seq::SliceRandom;
@@ -732,7 +733,7 @@ pub fn train_mdrnn(
     let config_json = serde_json::to_value(config).unwrap_or_default();
     let ad_device = device.clone().autodiff();
     let mut model = Mdrnn::new(arch, config.seed, &ad_device);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = HostAdam::new(AdamParams::default());
     let mut state = TrainState::new(config.learning_rate);
     let mut best: Option<(Mdrnn, (f64, f64))> = None;
     let mut history: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
@@ -741,16 +742,10 @@ pub fn train_mdrnn(
         && let Some(dir) = checkpoint_dir
         && checkpoint::exists(dir, "mdrnn_last")
     {
-        let (m, info) = checkpoint::load_module(
-            model,
-            dir,
-            "mdrnn_last",
-            ARCHITECTURE,
-            &arch_json,
-            &ad_device,
-        )?;
+        let (m, info) =
+            checkpoint::load_module(model, dir, "mdrnn_last", ARCHITECTURE, &arch_json)?;
         model = m;
-        optim = checkpoint::load_optimizer(optim, dir, "mdrnn_last")?;
+        optim = HostAdam::load(AdamParams::default(), &model, dir, "mdrnn_last")?;
         state = info.train_state.clone().unwrap_or(state);
         let hist = |k: &str| {
             info.metrics
@@ -766,7 +761,6 @@ pub fn train_mdrnn(
                 "mdrnn",
                 ARCHITECTURE,
                 &arch_json,
-                device,
             )?;
             let get = |k: &str| {
                 binfo
@@ -821,7 +815,7 @@ pub fn train_mdrnn(
             sum_loss += scalar(loss.clone())? * w;
             sum_nll += scalar(nll)? * w;
             let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(state.learning_rate, model, grads);
+            model = optim.step(state.learning_rate, model, grads)?;
         }
         train_s += t0.elapsed().as_secs_f64();
         seqs += order.len();
@@ -858,7 +852,7 @@ pub fn train_mdrnn(
             );
             info.train_state = Some(state.clone());
             checkpoint::save_module(&model, dir, "mdrnn_last", &info)?;
-            checkpoint::save_optimizer(&optim, dir, "mdrnn_last")?;
+            optim.save(&model, dir, "mdrnn_last")?;
         }
         progress(&EpochProgress {
             epoch: state.epoch,
@@ -911,7 +905,6 @@ pub fn load_mdrnn(
         name,
         ARCHITECTURE,
         &arch_json,
-        device,
     )
 }
 
@@ -991,12 +984,24 @@ fn sigmoid_f(x: f32) -> f32 {
 fn axpy_rows_portable(out: &mut [f32], x: &[f32], w: &[f32]) {
     let n = out.len();
     for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
-        if xi == 0.0 {
-            continue;
-        }
         for (o, &wv) in out.iter_mut().zip(row) {
             *o += xi * wv;
         }
+    }
+}
+
+/// [`axpy_rows_portable`] for four rows at once: keeps each output in a register across the
+/// four multiply-adds, in the same order, so the result is bit-identical with a quarter of
+/// the loads and stores of `out`.
+#[inline(always)]
+fn axpy4_portable(out: &mut [f32], x: [f32; 4], w: &[f32]) {
+    let n = out.len();
+    let (r0, rest) = w.split_at(n);
+    let (r1, rest) = rest.split_at(n);
+    let (r2, r3) = rest.split_at(n);
+    let [x0, x1, x2, x3] = x;
+    for ((((o, a), b), c), d) in out.iter_mut().zip(r0).zip(r1).zip(r2).zip(r3) {
+        *o = *o + x0 * a + x1 * b + x2 * c + x3 * d;
     }
 }
 
@@ -1024,7 +1029,20 @@ fn rows_acc_avx2(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usi
 fn rows_acc_portable(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
     let batch = x.len() / stride.max(1);
     let n = out.len() / batch.max(1);
-    for (i, row) in w.chunks_exact(n).take(len).enumerate() {
+    let blocks = len / 4;
+    for blk in 0..blocks {
+        let rows = &w[blk * 4 * n..(blk + 1) * 4 * n];
+        for bi in 0..batch {
+            let xs = &x[bi * stride + off + blk * 4..];
+            axpy4_portable(
+                &mut out[bi * n..(bi + 1) * n],
+                [xs[0], xs[1], xs[2], xs[3]],
+                rows,
+            );
+        }
+    }
+    for i in blocks * 4..len {
+        let row = &w[i * n..(i + 1) * n];
         for bi in 0..batch {
             let xi = x[bi * stride + off + i];
             axpy_rows_portable(&mut out[bi * n..(bi + 1) * n], &[xi], row);

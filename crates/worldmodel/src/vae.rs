@@ -8,13 +8,14 @@
 //! sigmoid at the end), 1 → 5 → 13 → 30 → 64 pixels.
 //! Loss per image: summed squared error over the 64 · 64 · 3 values + KL divergence to N(0, I).
 
+use crate::adam::{AdamParams, HostAdam};
 use crate::checkpoint::{self, CheckpointInfo, TrainState};
 use crate::init::torch_uniform;
 use crate::{EpochProgress, Result, WmError};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Initializer, Linear, LinearConfig};
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
@@ -494,7 +495,7 @@ pub fn train_vae(
     }
     let ad_device = device.clone().autodiff();
     let mut model = Vae::new(config.latent_dim, config.seed, &ad_device);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = HostAdam::new(AdamParams::default());
     let mut state = TrainState::new(config.learning_rate);
     let mut best: Option<Vae> = None;
     let mut history = (Vec::new(), Vec::new());
@@ -504,16 +505,10 @@ pub fn train_vae(
         && let Some(dir) = checkpoint_dir
         && checkpoint::exists(dir, "vae_last")
     {
-        let (m, info) = checkpoint::load_module(
-            model,
-            dir,
-            "vae_last",
-            ARCHITECTURE,
-            &arch_json(config),
-            &ad_device,
-        )?;
+        let (m, info) =
+            checkpoint::load_module(model, dir, "vae_last", ARCHITECTURE, &arch_json(config))?;
         model = m;
-        optim = checkpoint::load_optimizer(optim, dir, "vae_last")?;
+        optim = HostAdam::load(AdamParams::default(), &model, dir, "vae_last")?;
         state = info.train_state.clone().unwrap_or(state);
         if let Some(h) = info
             .metrics
@@ -536,7 +531,6 @@ pub fn train_vae(
                 "vae",
                 ARCHITECTURE,
                 &arch_json(config),
-                device,
             )?;
             best = Some(b);
         }
@@ -589,7 +583,7 @@ pub fn train_vae(
             }
             sum_loss += value * b as f64;
             let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(state.learning_rate, model, grads);
+            model = optim.step(state.learning_rate, model, grads)?;
         }
         let epoch_train_s = t0.elapsed().as_secs_f64();
         train_time_s += epoch_train_s;
@@ -641,7 +635,7 @@ pub fn train_vae(
             );
             info.train_state = Some(state.clone());
             checkpoint::save_module(&model, dir, "vae_last", &info)?;
-            checkpoint::save_optimizer(&optim, dir, "vae_last")?;
+            optim.save(&model, dir, "vae_last")?;
         }
         progress(&EpochProgress {
             epoch: state.epoch,
@@ -727,7 +721,7 @@ pub fn load_vae(
     };
     let model = Vae::new(arch.latent_dim, 0, device);
     let expected = serde_json::to_value(&arch).unwrap_or_default();
-    checkpoint::load_module(model, dir, name, ARCHITECTURE, &expected, device)
+    checkpoint::load_module(model, dir, name, ARCHITECTURE, &expected)
 }
 
 #[cfg(test)]
