@@ -899,6 +899,17 @@ mod tests {
         let (loaded, info) = load_vae(&dir, "v", Some(32), &device).unwrap();
         assert_eq!(info.architecture, ARCHITECTURE);
         assert_eq!(
+            info.tensors.get("enc1.weight"),
+            Some(&vec![32, 3, 4, 4]),
+            "{:?}",
+            info.tensors.keys()
+        );
+        assert_eq!(
+            info.tensors.get("dec1.weight"),
+            Some(&vec![1024, 128, 5, 5])
+        );
+        assert_eq!(info.tensors.len(), 22);
+        assert_eq!(
             vae.encode_images(&img, 2).unwrap(),
             loaded.encode_images(&img, 2).unwrap()
         );
@@ -935,6 +946,15 @@ mod tests {
                 .latent_dim(),
             16
         );
+
+        // A truncated weights file is an error, not a panic.
+        let w = checkpoint::weights_path(&dir, "v");
+        let bytes = std::fs::read(&w).unwrap();
+        std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+        let err = load_vae(&dir, "v", Some(32), &device)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("v.safetensors"), "{err}");
 
         // Missing file and missing directory.
         let err = load_vae(&dir, "nope", None, &device)
