@@ -7,6 +7,10 @@
 //! - [`controller`]: C, a linear and a small CNN controller in plain Rust, with their
 //!   parameters as one flat vector for CMA-ES.
 //!
+//! Training uses [`adam::HostAdam`] (Adam fused into one host pass per parameter, about
+//! twice as fast as burn's tensor-op Adam on the CPU) and writes resumable checkpoints
+//! ([`checkpoint`]: safetensors + JSON sidecar).
+//!
 //! Tensors run on a burn 0.22 [`Device`] chosen at run time from a string ([`parse_device`]):
 //! `cpu` (burn's pure-Rust Flex backend, the default build), `cubecl-cpu` (feature
 //! `cubecl-cpu`) and `cuda:N` (feature `cuda`). All randomness comes from explicit seeds
