@@ -237,6 +237,10 @@ pub struct CnnController {
     config: CnnControllerConfig,
     dims: CnnDims,
     params: Vec<f32>,
+    /// Conv weights transposed to `[ky][kx][c][out]`, so the inner loop runs over output
+    /// channels (one SIMD vector for 8 channels); rebuilt by `set_params`.
+    w1t: Vec<f32>,
+    w2t: Vec<f32>,
 }
 
 impl CnnController {
@@ -256,11 +260,36 @@ impl CnnController {
             let b = 1.0 / (fan_in as f32).sqrt();
             params.extend((0..count).map(|_| rng.random_range(-b..b)));
         }
-        Ok(Self {
+        let mut c = Self {
             config,
             dims,
             params,
-        })
+            w1t: Vec::new(),
+            w2t: Vec::new(),
+        };
+        c.transpose_weights();
+        Ok(c)
+    }
+
+    fn transpose_weights(&mut self) {
+        let cfg = &self.config;
+        let n_k1 = cfg.conv1_kernel * cfg.conv1_kernel * 3;
+        let n_k2 = cfg.conv2_kernel * cfg.conv2_kernel * cfg.conv1_channels;
+        let (c1, c2) = (cfg.conv1_channels, cfg.conv2_channels);
+        let w1 = &self.params[..c1 * n_k1];
+        let w2_start = c1 * n_k1 + c1;
+        let w2 = &self.params[w2_start..w2_start + c2 * n_k2];
+        let t = |w: &[f32], outs: usize, n: usize| {
+            let mut out = vec![0f32; w.len()];
+            for o in 0..outs {
+                for p in 0..n {
+                    out[p * outs + o] = w[o * n + p];
+                }
+            }
+            out
+        };
+        self.w1t = t(w1, c1, n_k1);
+        self.w2t = t(w2, c2, n_k2);
     }
 
     /// The configuration.
@@ -293,6 +322,7 @@ impl CnnController {
             ));
         }
         self.params.copy_from_slice(params);
+        self.transpose_weights();
         Ok(())
     }
 
@@ -312,9 +342,9 @@ impl CnnController {
         let (c2, k2) = (cfg.conv2_channels, cfg.conv2_kernel);
         let n_k1 = k1 * k1 * 3;
         let n_k2 = k2 * k2 * c1;
-        let (w1, rest) = self.params.split_at(c1 * n_k1);
+        let (_, rest) = self.params.split_at(c1 * n_k1);
         let (b1, rest) = rest.split_at(c1);
-        let (w2, rest) = rest.split_at(c2 * n_k2);
+        let (_, rest) = rest.split_at(c2 * n_k2);
         let (b2, rest) = rest.split_at(c2);
         let (wl, bl) = rest.split_at(ACTION_DIM * d.flat);
 
@@ -332,10 +362,7 @@ impl CnnController {
                     }
                 }
                 let out = &mut a1[(oy * d.c1_out + ox) * c1..][..c1];
-                for (o, (w, b)) in out.iter_mut().zip(w1.chunks_exact(n_k1).zip(b1)) {
-                    let acc: f32 = w.iter().zip(&patch[..n_k1]).map(|(a, b)| a * b).sum();
-                    *o = (acc + b).max(0.0);
-                }
+                channel_mac(out, b1, &patch[..n_k1], &self.w1t);
             }
         }
         let p1 = max_pool_hwc(&a1, d.c1_out, c1, cfg.pool1, d.p1_out);
@@ -350,10 +377,7 @@ impl CnnController {
                     p += k2 * c1;
                 }
                 let out = &mut a2[(oy * d.c2_out + ox) * c2..][..c2];
-                for (o, (w, b)) in out.iter_mut().zip(w2.chunks_exact(n_k2).zip(b2)) {
-                    let acc: f32 = w.iter().zip(&patch[..n_k2]).map(|(a, b)| a * b).sum();
-                    *o = (acc + b).max(0.0);
-                }
+                channel_mac(out, b2, &patch[..n_k2], &self.w2t);
             }
         }
         let p2 = max_pool_hwc(&a2, d.c2_out, c2, cfg.pool2, d.p2_out);
@@ -373,6 +397,21 @@ impl CnnController {
             *o = (acc + b).tanh();
         }
         Ok(out)
+    }
+}
+
+/// `out[o] = relu(bias[o] + Σ_p patch[p] · wt[p][o])` with the sum over `p` in order and the
+/// inner loop over output channels (vectorisable); `wt` is `[patch][out]`.
+fn channel_mac(out: &mut [f32], bias: &[f32], patch: &[f32], wt: &[f32]) {
+    let n = out.len();
+    out.copy_from_slice(bias);
+    for (&x, row) in patch.iter().zip(wt.chunks_exact(n)) {
+        for (o, &w) in out.iter_mut().zip(row) {
+            *o += x * w;
+        }
+    }
+    for o in out.iter_mut() {
+        *o = o.max(0.0);
     }
 }
 
