@@ -236,19 +236,20 @@ impl Mdrnn {
         let [b, t, _] = states.dims();
         let h_dim = arch.hidden_dim;
         let device = states.device();
-        let x = Tensor::cat(vec![states, actions], 2);
+        // The inputs carry no gradient, so slicing them per step is a plain copy; projecting
+        // each step separately keeps every tracked tensor small (slicing one big projection
+        // of all steps costs a full-size zero fill per step in the backward pass).
+        let x = Tensor::cat(vec![states, actions], 2).detach();
         let in_dim = arch.latent_dim + arch.action_dim;
-        // Input projection of all steps at once, one matmul.
-        let xp = (x.reshape([b * t, in_dim]).matmul(self.lstm.w_ih.val())
-            + self.lstm.bias.val().unsqueeze_dim::<2>(0))
-        .reshape([b, t, 4 * h_dim]);
+        let w_ih = self.lstm.w_ih.val();
+        let bias = self.lstm.bias.val().unsqueeze_dim::<2>(0);
         let w_hh = self.lstm.w_hh.val();
         let mut h = Tensor::<2>::zeros([b, h_dim], &device);
         let mut c = Tensor::<2>::zeros([b, h_dim], &device);
         let mut hs = Vec::with_capacity(t);
         for step in 0..t {
-            let gates =
-                xp.clone().narrow(1, step, 1).reshape([b, 4 * h_dim]) + h.matmul(w_hh.clone());
+            let x_t = x.clone().narrow(1, step, 1).reshape([b, in_dim]);
+            let gates = x_t.matmul(w_ih.clone()) + bias.clone() + h.matmul(w_hh.clone());
             let ifo = sigmoid(gates.clone().narrow(1, 0, 3 * h_dim));
             let g = tanh(gates.narrow(1, 3 * h_dim, h_dim));
             let i = ifo.clone().narrow(1, 0, h_dim);
