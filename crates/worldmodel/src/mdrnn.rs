@@ -14,13 +14,14 @@
 //! Training uses a burn module with its own fused LSTM ([`Mdrnn`]); rollouts use a plain-Rust
 //! copy of the weights ([`MdrnnCell`]), which steps batch 1 without tensor overheads.
 
+use crate::adam::{AdamParams, HostAdam};
 use crate::checkpoint::{self, CheckpointInfo, TrainState};
 use crate::init::{param, uniform};
 use crate::vae::{linear, to_vec};
 use crate::{EpochProgress, Result, WmError};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_softmax, relu, sigmoid, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::seq::SliceRandom;
@@ -235,19 +236,20 @@ impl Mdrnn {
         let [b, t, _] = states.dims();
         let h_dim = arch.hidden_dim;
         let device = states.device();
-        let x = Tensor::cat(vec![states, actions], 2);
+        // The inputs carry no gradient, so slicing them per step is a plain copy; projecting
+        // each step separately keeps every tracked tensor small (slicing one big projection
+        // of all steps costs a full-size zero fill per step in the backward pass).
+        let x = Tensor::cat(vec![states, actions], 2).detach();
         let in_dim = arch.latent_dim + arch.action_dim;
-        // Input projection of all steps at once, one matmul.
-        let xp = (x.reshape([b * t, in_dim]).matmul(self.lstm.w_ih.val())
-            + self.lstm.bias.val().unsqueeze_dim::<2>(0))
-        .reshape([b, t, 4 * h_dim]);
+        let w_ih = self.lstm.w_ih.val();
+        let bias = self.lstm.bias.val().unsqueeze_dim::<2>(0);
         let w_hh = self.lstm.w_hh.val();
         let mut h = Tensor::<2>::zeros([b, h_dim], &device);
         let mut c = Tensor::<2>::zeros([b, h_dim], &device);
         let mut hs = Vec::with_capacity(t);
         for step in 0..t {
-            let gates =
-                xp.clone().narrow(1, step, 1).reshape([b, 4 * h_dim]) + h.matmul(w_hh.clone());
+            let x_t = x.clone().narrow(1, step, 1).reshape([b, in_dim]);
+            let gates = x_t.matmul(w_ih.clone()) + bias.clone() + h.matmul(w_hh.clone());
             let ifo = sigmoid(gates.clone().narrow(1, 0, 3 * h_dim));
             let g = tanh(gates.narrow(1, 3 * h_dim, h_dim));
             let i = ifo.clone().narrow(1, 0, h_dim);
@@ -380,7 +382,7 @@ impl SequenceEpisode {
         let t = rollout.len();
         if rollout.actions.len() != t * rollout.action_dim
             || rollout.terminals.len() != t
-            || states.len() % (t + 1) != 0
+            || !states.len().is_multiple_of(t + 1)
         {
             return Err(WmError::Data(
                 "rollout arrays have inconsistent lengths".into(),
@@ -435,7 +437,7 @@ pub struct Standardizer {
 impl Standardizer {
     /// Fits mean and std over rows of `dim` values (`data.len()` must be a multiple of `dim`).
     pub fn fit(data: &[f32], dim: usize) -> Result<Self> {
-        if dim == 0 || data.is_empty() || data.len() % dim != 0 {
+        if dim == 0 || data.is_empty() || !data.len().is_multiple_of(dim) {
             return Err(WmError::Data(format!(
                 "cannot fit a standardizer of dim {dim} on {} values",
                 data.len()
@@ -732,7 +734,7 @@ pub fn train_mdrnn(
     let config_json = serde_json::to_value(config).unwrap_or_default();
     let ad_device = device.clone().autodiff();
     let mut model = Mdrnn::new(arch, config.seed, &ad_device);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = HostAdam::new(AdamParams::default());
     let mut state = TrainState::new(config.learning_rate);
     let mut best: Option<(Mdrnn, (f64, f64))> = None;
     let mut history: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
@@ -741,16 +743,10 @@ pub fn train_mdrnn(
         && let Some(dir) = checkpoint_dir
         && checkpoint::exists(dir, "mdrnn_last")
     {
-        let (m, info) = checkpoint::load_module(
-            model,
-            dir,
-            "mdrnn_last",
-            ARCHITECTURE,
-            &arch_json,
-            &ad_device,
-        )?;
+        let (m, info) =
+            checkpoint::load_module(model, dir, "mdrnn_last", ARCHITECTURE, &arch_json)?;
         model = m;
-        optim = checkpoint::load_optimizer(optim, dir, "mdrnn_last")?;
+        optim = HostAdam::load(AdamParams::default(), &model, dir, "mdrnn_last")?;
         state = info.train_state.clone().unwrap_or(state);
         let hist = |k: &str| {
             info.metrics
@@ -766,7 +762,6 @@ pub fn train_mdrnn(
                 "mdrnn",
                 ARCHITECTURE,
                 &arch_json,
-                device,
             )?;
             let get = |k: &str| {
                 binfo
@@ -821,7 +816,7 @@ pub fn train_mdrnn(
             sum_loss += scalar(loss.clone())? * w;
             sum_nll += scalar(nll)? * w;
             let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(state.learning_rate, model, grads);
+            model = optim.step(state.learning_rate, model, grads)?;
         }
         train_s += t0.elapsed().as_secs_f64();
         seqs += order.len();
@@ -858,7 +853,7 @@ pub fn train_mdrnn(
             );
             info.train_state = Some(state.clone());
             checkpoint::save_module(&model, dir, "mdrnn_last", &info)?;
-            checkpoint::save_optimizer(&optim, dir, "mdrnn_last")?;
+            optim.save(&model, dir, "mdrnn_last")?;
         }
         progress(&EpochProgress {
             epoch: state.epoch,
@@ -911,7 +906,6 @@ pub fn load_mdrnn(
         name,
         ARCHITECTURE,
         &arch_json,
-        device,
     )
 }
 
@@ -950,9 +944,11 @@ impl Mixture {
         let lls: Vec<f32> = (0..k)
             .map(|c| {
                 let mut ll = self.log_pi[c] - HALF_LN_2PI * l as f32;
-                for d in 0..l {
-                    let ls = self.log_sigmas[c * l + d].clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
-                    let s = (z[d] - self.means[c * l + d]) * (-ls).exp();
+                let means = &self.means[c * l..(c + 1) * l];
+                let log_sigmas = &self.log_sigmas[c * l..(c + 1) * l];
+                for ((zd, m), ls) in z.iter().zip(means).zip(log_sigmas) {
+                    let ls = ls.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
+                    let s = (zd - m) * (-ls).exp();
                     ll += -0.5 * s * s - ls;
                 }
                 ll
@@ -981,15 +977,76 @@ fn sigmoid_f(x: f32) -> f32 {
 }
 
 /// `out += x · W` for a row-major `W` of `x.len()` rows of `out.len()` columns.
-fn axpy_rows(out: &mut [f32], x: &[f32], w: &[f32]) {
+///
+/// Element-wise multiply-adds in a fixed order (no reduction is reordered and Rust never
+/// fuses a multiply and an add), so the AVX2 build of this loop ([`rows_acc`]) gives
+/// bit-identical results to the portable one; it only processes 8 lanes at a time.
+#[inline(always)]
+fn axpy_rows_portable(out: &mut [f32], x: &[f32], w: &[f32]) {
     let n = out.len();
-    for (i, &xi) in x.iter().enumerate() {
-        if xi == 0.0 {
-            continue;
-        }
-        let row = &w[i * n..(i + 1) * n];
+    for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
         for (o, &wv) in out.iter_mut().zip(row) {
             *o += xi * wv;
+        }
+    }
+}
+
+/// [`axpy_rows_portable`] for four rows at once: keeps each output in a register across the
+/// four multiply-adds, in the same order, so the result is bit-identical with a quarter of
+/// the loads and stores of `out`.
+#[inline(always)]
+fn axpy4_portable(out: &mut [f32], x: [f32; 4], w: &[f32]) {
+    let n = out.len();
+    let (r0, rest) = w.split_at(n);
+    let (r1, rest) = rest.split_at(n);
+    let (r2, r3) = rest.split_at(n);
+    let [x0, x1, x2, x3] = x;
+    for ((((o, a), b), c), d) in out.iter_mut().zip(r0).zip(r1).zip(r2).zip(r3) {
+        *o = *o + x0 * a + x1 * b + x2 * c + x3 * d;
+    }
+}
+
+/// `out[b] += x[b][off..off + len] · W` for every batch row `b`, with `x` rows of `stride`
+/// values and `W` row-major with `len` rows of `out.len() / B` columns. Each weight row is
+/// loaded once and applied to all rows; per output the accumulation order is the same as
+/// [`axpy_rows_portable`] on that row alone, so batching does not change any bit.
+fn rows_acc(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { rows_acc_avx2(out, x, stride, off, len, w) };
+        return;
+    }
+    rows_acc_portable(out, x, stride, off, len, w);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn rows_acc_avx2(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    rows_acc_portable(out, x, stride, off, len, w);
+}
+
+#[inline(always)]
+fn rows_acc_portable(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    let batch = x.len() / stride.max(1);
+    let n = out.len() / batch.max(1);
+    let blocks = len / 4;
+    for blk in 0..blocks {
+        let rows = &w[blk * 4 * n..(blk + 1) * 4 * n];
+        for bi in 0..batch {
+            let xs = &x[bi * stride + off + blk * 4..];
+            axpy4_portable(
+                &mut out[bi * n..(bi + 1) * n],
+                [xs[0], xs[1], xs[2], xs[3]],
+                rows,
+            );
+        }
+    }
+    for i in blocks * 4..len {
+        let row = &w[i * n..(i + 1) * n];
+        for bi in 0..batch {
+            let xi = x[bi * stride + off + i];
+            axpy_rows_portable(&mut out[bi * n..(bi + 1) * n], &[xi], row);
         }
     }
 }
@@ -1045,46 +1102,42 @@ impl MdrnnCell {
             c: vec![0.0; b * hd],
             batch: b,
         };
-        let mut mixtures = Vec::with_capacity(b);
-        let mut gates = vec![0f32; 4 * hd];
-        let mut out = vec![0f32; self.arch.head_dim()];
+        // Gate pre-activations of the whole batch, `B × 4H`; every weight row is read once
+        // per step and applied to all batch elements.
+        let mut gates: Vec<f32> = self.bias.repeat(b);
+        rows_acc(&mut gates, z, l, 0, l, &self.w_ih[..l * 4 * hd]);
+        rows_acc(&mut gates, a, ad, 0, ad, &self.w_ih[l * 4 * hd..]);
+        rows_acc(&mut gates, &state.h, hd, 0, hd, &self.w_hh);
         for i in 0..b {
-            gates.copy_from_slice(&self.bias);
-            axpy_rows(&mut gates, &z[i * l..(i + 1) * l], &self.w_ih[..l * 4 * hd]);
-            axpy_rows(
-                &mut gates,
-                &a[i * ad..(i + 1) * ad],
-                &self.w_ih[l * 4 * hd..],
-            );
-            axpy_rows(&mut gates, &state.h[i * hd..(i + 1) * hd], &self.w_hh);
-            let (h_new, c_new) = (
-                &mut next.h[i * hd..(i + 1) * hd],
-                &mut next.c[i * hd..(i + 1) * hd],
-            );
+            let g_i = &gates[i * 4 * hd..(i + 1) * 4 * hd];
             let c_old = &state.c[i * hd..(i + 1) * hd];
             for j in 0..hd {
-                let ig = sigmoid_f(gates[j]);
-                let fg = sigmoid_f(gates[hd + j]);
-                let og = sigmoid_f(gates[2 * hd + j]);
-                let g = gates[3 * hd + j].tanh();
+                let ig = sigmoid_f(g_i[j]);
+                let fg = sigmoid_f(g_i[hd + j]);
+                let og = sigmoid_f(g_i[2 * hd + j]);
+                let g = g_i[3 * hd + j].tanh();
                 let c = fg * c_old[j] + ig * g;
-                c_new[j] = c;
-                h_new[j] = og * c.tanh();
+                next.c[i * hd + j] = c;
+                next.h[i * hd + j] = og * c.tanh();
             }
-            out.copy_from_slice(&self.head_b);
-            axpy_rows(&mut out, h_new, &self.head_w);
-            let logits = &out[2 * k * l..2 * k * l + k];
+        }
+        let head_dim = self.arch.head_dim();
+        let mut out: Vec<f32> = self.head_b.repeat(b);
+        rows_acc(&mut out, &next.h, hd, 0, hd, &self.head_w);
+        let mut mixtures = Vec::with_capacity(b);
+        for o in out.chunks_exact(head_dim) {
+            let logits = &o[2 * k * l..2 * k * l + k];
             let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
             let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
             mixtures.push(Mixture {
-                means: out[..k * l].to_vec(),
-                log_sigmas: out[k * l..2 * k * l]
+                means: o[..k * l].to_vec(),
+                log_sigmas: o[k * l..2 * k * l]
                     .iter()
                     .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
                     .collect(),
                 log_pi: logits.iter().map(|v| v - lse).collect(),
-                reward: out[2 * k * l + k],
-                done_logit: out[2 * k * l + k + 1],
+                reward: o[2 * k * l + k],
+                done_logit: o[2 * k * l + k + 1],
             });
         }
         Ok((mixtures, next))
@@ -1506,5 +1559,23 @@ mod tests {
             )
             .is_err()
         );
+    }
+}
+
+#[cfg(test)]
+mod kernel_tests {
+    #[test]
+    fn vector_and_portable_axpy_agree_bitwise() {
+        let (rows, cols) = (37, 1029);
+        let x: Vec<f32> = (0..rows).map(|i| ((i * 7) as f32 * 0.31).sin()).collect();
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|i| ((i * 13) as f32 * 0.017).cos())
+            .collect();
+        let mut a = vec![0.25f32; cols];
+        let mut b = a.clone();
+        super::rows_acc(&mut a, &x, rows, 0, rows, &w);
+        super::axpy_rows_portable(&mut b, &x, &w);
+        assert_eq!(a, b);
+        assert!(a.iter().any(|v| *v != 0.25));
     }
 }

@@ -8,13 +8,14 @@
 //! sigmoid at the end), 1 → 5 → 13 → 30 → 64 pixels.
 //! Loss per image: summed squared error over the 64 · 64 · 3 values + KL divergence to N(0, I).
 
+use crate::adam::{AdamParams, HostAdam};
 use crate::checkpoint::{self, CheckpointInfo, TrainState};
 use crate::init::torch_uniform;
 use crate::{EpochProgress, Result, WmError};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Initializer, Linear, LinearConfig};
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
@@ -223,9 +224,8 @@ impl Vae {
 
     /// Decodes latents `[B, latent]` to images `[B, 3, 64, 64]` in [0, 1].
     pub fn decode(&self, z: Tensor<2>) -> Tensor<4> {
-        let [b, _] = z.dims();
-        let x = relu(self.fc_dec.forward(z)).reshape([b, ENC_FLAT, 1, 1]);
-        let x = relu(self.dec1.forward(x));
+        let x = relu(self.fc_dec.forward(z));
+        let x = relu(dense_transposed_conv(&self.dec1, x));
         let x = relu(self.dec2.forward(x));
         let x = relu(self.dec3.forward(x));
         sigmoid(self.dec4.forward(x))
@@ -263,6 +263,30 @@ impl Vae {
         Ok(tensor_to_images(&y, n))
     }
 
+    /// Latent means of a rollout's initial observation and of each observation after a step:
+    /// `(T + 1) × latent`, the states [`crate::SequenceEpisode::from_states`] expects.
+    pub fn encode_rollout(
+        &self,
+        rollout: &dataset::Rollout,
+        batch_size: usize,
+    ) -> Result<Vec<f32>> {
+        if rollout.image_hw != [IMAGE_SIZE, IMAGE_SIZE] {
+            return Err(WmError::Data(format!(
+                "rollout images are {:?}, the VAE needs 64x64",
+                rollout.image_hw
+            )));
+        }
+        let mut images = Vec::with_capacity((rollout.len() + 1) * IMAGE_LEN);
+        images.extend_from_slice(&rollout.initial_observation);
+        images.extend_from_slice(&rollout.observations);
+        if images.len() != (rollout.len() + 1) * IMAGE_LEN {
+            return Err(WmError::Data(
+                "rollout observations do not match its length".into(),
+            ));
+        }
+        self.encode_images(&images, batch_size)
+    }
+
     /// Reconstructs u8 HWC images through the latent mean: returns u8 HWC images.
     pub fn reconstruct_images(&self, images: &[u8]) -> Result<Vec<u8>> {
         let n = image_count(images)?;
@@ -279,6 +303,22 @@ impl Vae {
     }
 }
 
+/// A stride-2 transposed convolution applied to a 1 × 1 input is a dense layer: output
+/// `[b, co, ky, kx] = Σ_ci x[b, ci] · W[ci, co, ky, kx] + bias[co]`. This computes it as one
+/// matmul with the convolution's own weights (same parameters and checkpoint layout as
+/// `dec1`), which burn-flex runs about an order of magnitude faster than its generic
+/// transposed convolution for this shape. `x` is `[B, C_in]`; returns `[B, C_out, k, k]`.
+fn dense_transposed_conv(conv: &ConvTranspose2d, x: Tensor<2>) -> Tensor<4> {
+    let [b, _] = x.dims();
+    let [cin, cout, kh, kw] = conv.weight.dims();
+    let y = x.matmul(conv.weight.val().reshape([cin, cout * kh * kw]));
+    let y = y.reshape([b, cout, kh, kw]);
+    match &conv.bias {
+        Some(bias) => y + bias.val().reshape([1, cout, 1, 1]),
+        None => y,
+    }
+}
+
 /// Reads a float tensor back to the host.
 pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
     t.into_data()
@@ -288,7 +328,7 @@ pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
 
 /// Number of whole 64 × 64 × 3 images in a byte buffer (error if not a whole number).
 pub fn image_count(images: &[u8]) -> Result<usize> {
-    if images.len() % IMAGE_LEN != 0 {
+    if !images.len().is_multiple_of(IMAGE_LEN) {
         return Err(WmError::Data(format!(
             "image buffer of {} bytes is not a whole number of 64x64x3 images",
             images.len()
@@ -471,7 +511,7 @@ pub fn train_vae(
     }
     let ad_device = device.clone().autodiff();
     let mut model = Vae::new(config.latent_dim, config.seed, &ad_device);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = HostAdam::new(AdamParams::default());
     let mut state = TrainState::new(config.learning_rate);
     let mut best: Option<Vae> = None;
     let mut history = (Vec::new(), Vec::new());
@@ -481,16 +521,10 @@ pub fn train_vae(
         && let Some(dir) = checkpoint_dir
         && checkpoint::exists(dir, "vae_last")
     {
-        let (m, info) = checkpoint::load_module(
-            model,
-            dir,
-            "vae_last",
-            ARCHITECTURE,
-            &arch_json(config),
-            &ad_device,
-        )?;
+        let (m, info) =
+            checkpoint::load_module(model, dir, "vae_last", ARCHITECTURE, &arch_json(config))?;
         model = m;
-        optim = checkpoint::load_optimizer(optim, dir, "vae_last")?;
+        optim = HostAdam::load(AdamParams::default(), &model, dir, "vae_last")?;
         state = info.train_state.clone().unwrap_or(state);
         if let Some(h) = info
             .metrics
@@ -513,7 +547,6 @@ pub fn train_vae(
                 "vae",
                 ARCHITECTURE,
                 &arch_json(config),
-                device,
             )?;
             best = Some(b);
         }
@@ -566,7 +599,7 @@ pub fn train_vae(
             }
             sum_loss += value * b as f64;
             let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(state.learning_rate, model, grads);
+            model = optim.step(state.learning_rate, model, grads)?;
         }
         let epoch_train_s = t0.elapsed().as_secs_f64();
         train_time_s += epoch_train_s;
@@ -618,7 +651,7 @@ pub fn train_vae(
             );
             info.train_state = Some(state.clone());
             checkpoint::save_module(&model, dir, "vae_last", &info)?;
-            checkpoint::save_optimizer(&optim, dir, "vae_last")?;
+            optim.save(&model, dir, "vae_last")?;
         }
         progress(&EpochProgress {
             epoch: state.epoch,
@@ -704,7 +737,7 @@ pub fn load_vae(
     };
     let model = Vae::new(arch.latent_dim, 0, device);
     let expected = serde_json::to_value(&arch).unwrap_or_default();
-    checkpoint::load_module(model, dir, name, ARCHITECTURE, &expected, device)
+    checkpoint::load_module(model, dir, name, ARCHITECTURE, &expected)
 }
 
 #[cfg(test)]
@@ -744,7 +777,34 @@ mod tests {
         assert!(v.iter().all(|p| (0.0..=1.0).contains(p)));
         let latents = vae.encode_images(&synthetic_images(3, 2), 2).unwrap();
         assert_eq!(latents.len(), 3 * 32);
+        let imgs = synthetic_images(3, 2);
+        let mut rollout = dataset::Rollout {
+            initial_observation: imgs[..IMAGE_LEN].to_vec(),
+            observations: imgs[IMAGE_LEN..].to_vec(),
+            image_hw: [64, 64],
+            rewards: vec![0.0; 2],
+            ..Default::default()
+        };
+        assert_eq!(vae.encode_rollout(&rollout, 2).unwrap(), latents);
+        rollout.image_hw = [32, 32];
+        assert!(vae.encode_rollout(&rollout, 2).is_err());
         assert!(vae.encode_images(&[0u8; 100], 2).is_err());
+    }
+
+    #[test]
+    fn dense_path_equals_the_transposed_convolution() {
+        let device = Device::flex();
+        let vae = Vae::new(8, 3, &device);
+        let x: Vec<f32> = (0..2 * ENC_FLAT)
+            .map(|i| ((i * 7) as f32 * 0.01).sin())
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(x, [2, ENC_FLAT]), &device);
+        let reference = to_vec(vae.dec1.forward(x.clone().reshape([2, ENC_FLAT, 1, 1]))).unwrap();
+        let dense = dense_transposed_conv(&vae.dec1, x);
+        assert_eq!(dense.dims(), [2, 128, 5, 5]);
+        for (a, b) in to_vec(dense).unwrap().iter().zip(&reference) {
+            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+        }
     }
 
     #[test]
@@ -767,9 +827,12 @@ mod tests {
     #[test]
     fn training_reduces_loss_and_reconstruction_error() {
         let device = Device::flex();
-        let train = synthetic_images(96, 1);
+        let train = synthetic_images(128, 1);
         let test = synthetic_images(16, 2);
-        let config = tiny_config();
+        let config = VaeConfig {
+            max_epochs: 4,
+            ..tiny_config()
+        };
         let before = recon_error(&Vae::new(32, config.seed, &device), &test);
         let mut epochs_seen = Vec::new();
         let (model, m) = train_vae(
@@ -781,8 +844,8 @@ mod tests {
             None,
         )
         .unwrap();
-        assert_eq!(epochs_seen, vec![1, 2, 3]);
-        assert_eq!(m.epochs, 3);
+        assert_eq!(epochs_seen, vec![1, 2, 3, 4]);
+        assert_eq!(m.epochs, 4);
         let (first, last) = (
             m.train_loss_history[0],
             *m.train_loss_history.last().unwrap(),
@@ -852,6 +915,17 @@ mod tests {
         let (loaded, info) = load_vae(&dir, "v", Some(32), &device).unwrap();
         assert_eq!(info.architecture, ARCHITECTURE);
         assert_eq!(
+            info.tensors.get("enc1.weight"),
+            Some(&vec![32, 3, 4, 4]),
+            "{:?}",
+            info.tensors.keys()
+        );
+        assert_eq!(
+            info.tensors.get("dec1.weight"),
+            Some(&vec![1024, 128, 5, 5])
+        );
+        assert_eq!(info.tensors.len(), 22);
+        assert_eq!(
             vae.encode_images(&img, 2).unwrap(),
             loaded.encode_images(&img, 2).unwrap()
         );
@@ -888,6 +962,15 @@ mod tests {
                 .latent_dim(),
             16
         );
+
+        // A truncated weights file is an error, not a panic.
+        let w = checkpoint::weights_path(&dir, "v");
+        let bytes = std::fs::read(&w).unwrap();
+        std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+        let err = load_vae(&dir, "v", Some(32), &device)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("v.safetensors"), "{err}");
 
         // Missing file and missing directory.
         let err = load_vae(&dir, "nope", None, &device)

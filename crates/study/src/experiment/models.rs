@@ -77,12 +77,7 @@ pub fn episodes(
     rollouts
         .iter()
         .map(|r| match vae {
-            Some(v) => {
-                let mut images = r.initial_observation.clone();
-                images.extend_from_slice(&r.observations);
-                let states = v.encode_images(&images, 256)?;
-                Ok(SequenceEpisode::from_states(states, r)?)
-            }
+            Some(v) => Ok(SequenceEpisode::from_states(v.encode_rollout(r, 256)?, r)?),
             None => Ok(SequenceEpisode::from_keypoints(r, standardizer)?),
         })
         .collect()
