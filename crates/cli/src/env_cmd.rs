@@ -187,8 +187,10 @@ fn gif_delay_cs(args: &RolloutArgs, config: &study::Config) -> u16 {
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let config = args.source.load()?;
-    let _ = args.no_render;
+    let mut config = args.source.load()?;
+    if args.no_render {
+        config.env.observation.mode = foldenv::config::ObservationMode::Keypoints;
+    }
     let report = with_threads(args.threads, || -> Result<_> {
         let mut env =
             ClothFoldEnv::new(config.env.clone()).context("cannot build the environment")?;
@@ -203,14 +205,17 @@ fn bench(args: BenchArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} particles, {} thread(s), {} policy: {:.1} env steps/s, {:.0} frames/s, {:.1} ns per particle-substep ({:.2} ms per step)",
+            "{} particles, {} thread(s), {} policy, rendering {}: {:.1} env steps/s, {:.0} frames/s, {:.1} ns per particle-substep ({:.2} ms per step); render 64 px {:.2} ms, 256 px {:.2} ms",
             report.particles,
             report.threads,
             report.policy,
+            if report.render { "on" } else { "off" },
             report.env_steps_per_s,
             report.frames_per_s,
             report.ns_per_particle_substep,
-            report.step_ms
+            report.step_ms,
+            report.render_ms_64,
+            report.render_ms_256
         );
     }
     Ok(())

@@ -26,6 +26,14 @@ pub struct EnvBench {
     pub ns_per_particle_substep: f64,
     /// Wall time per env step, milliseconds.
     pub step_ms: f64,
+    /// True when the timed steps rendered the RGB observation.
+    pub render: bool,
+    /// Time to render the 64 × 64 observation of a mid-episode state, milliseconds.
+    pub render_ms_64: f64,
+    /// Time to render a 256 × 256 frame of the same state, milliseconds.
+    pub render_ms_256: f64,
+    /// `render_ms_64` as a fraction of a (physics-only) env step.
+    pub render_fraction_of_step: f64,
 }
 
 /// Times `steps` env steps of `policy` (episodes repeat as needed), after one untimed
@@ -53,6 +61,18 @@ pub fn bench_env(
         obs = env.step(&a)?.obs;
     }
     let secs = start.elapsed().as_secs_f64().max(1e-9);
+    let render_ms = |env: &mut ClothFoldEnv, size: usize| -> Result<f64, EnvError> {
+        env.render_frame(size, size)?; // warm the buffers for this size
+        let reps = 20;
+        let t = Instant::now();
+        for _ in 0..reps {
+            env.render_frame(size, size)?;
+        }
+        Ok(t.elapsed().as_secs_f64() * 1e3 / reps as f64)
+    };
+    let (render_ms_64, render_ms_256) = (render_ms(env, 64)?, render_ms(env, 256)?);
+    let rendered = env.config().observation.mode.has_rgb();
+    let physics_step_ms = secs * 1e3 / steps as f64 - if rendered { render_ms_64 } else { 0.0 };
     let frames = (steps * env.config().action_repeat) as f64;
     let particles = env.sim().positions().len();
     let substeps = env.sim().params().solver.substeps as f64;
@@ -65,5 +85,9 @@ pub fn bench_env(
         frames_per_s: frames / secs,
         ns_per_particle_substep: secs * 1e9 / (frames * substeps * particles as f64),
         step_ms: secs * 1e3 / steps as f64,
+        render: rendered,
+        render_ms_64,
+        render_ms_256,
+        render_fraction_of_step: render_ms_64 / physics_step_ms.max(1e-9),
     })
 }

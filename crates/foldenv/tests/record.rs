@@ -1,0 +1,121 @@
+//! Observations as images, recorders and dataset collection.
+
+use dataset::{Dataset, DatasetWriter, Rollout, WriteMode};
+use foldenv::collect::collect;
+use foldenv::config::ObservationMode;
+use foldenv::{
+    ClothFoldEnv, EnvConfig, PolicyConfig, PolicyKind, RolloutRecorder, VideoEvery, VideoRecorder,
+    make_policy, run_episode,
+};
+
+fn small() -> EnvConfig {
+    let mut c = EnvConfig::default();
+    c.sim.cloth.spacing_m = 0.04;
+    c.horizon = 12;
+    c
+}
+
+#[test]
+fn rgb_observations_follow_the_mode() {
+    let mut env = ClothFoldEnv::new(small()).unwrap();
+    let (obs, _) = env.reset(0).unwrap();
+    assert_eq!(obs.rgb.as_ref().map(Vec::len), Some(64 * 64 * 3));
+    let mut c = small();
+    c.observation.mode = ObservationMode::Keypoints;
+    let mut env = ClothFoldEnv::new(c).unwrap();
+    assert!(env.reset(0).unwrap().0.rgb.is_none());
+    let mut c = small();
+    c.render.width = 32;
+    c.render.height = 48;
+    let mut env = ClothFoldEnv::new(c).unwrap();
+    let (obs, _) = env.reset(0).unwrap();
+    assert_eq!(obs.rgb.unwrap().len(), 32 * 48 * 3);
+    assert_eq!(env.image_hw(), [48, 32]);
+}
+
+#[test]
+fn the_rollout_recorder_makes_a_valid_dataset_rollout() {
+    let mut env = ClothFoldEnv::new(small()).unwrap();
+    let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
+    let mut rec = RolloutRecorder::new();
+    let summary = run_episode(&mut env, policy.as_mut(), 4, &mut rec).unwrap();
+    let r: Rollout = rec.into_rollout();
+    assert_eq!(r.layout_problem(), None);
+    assert_eq!(r.len(), 12);
+    assert_eq!(r.image_hw, [64, 64]);
+    assert_eq!(r.keypoint_dim, 78);
+    assert_eq!(
+        r.terminals.iter().filter(|&&t| t).count(),
+        1,
+        "only the last step ends"
+    );
+    let total: f64 = r.rewards.iter().map(|&x| f64::from(x)).sum();
+    assert!((total - summary.episode_return).abs() < 1e-4);
+    // It round-trips through .npz bit for bit.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("r.npz");
+    r.write_npz(&path).unwrap();
+    assert_eq!(Rollout::read_npz(&path).unwrap(), r);
+}
+
+#[test]
+fn videos_take_a_frame_per_step_or_per_physics_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    for (every, frames) in [(VideoEvery::Step, 13), (VideoEvery::Frame, 1 + 12 * 8)] {
+        let path = dir.path().join("v.gif");
+        let gif = render::GifWriter::create(&path, 32, 32, 8).unwrap();
+        let mut rec = VideoRecorder::new(Some(gif), 32, every, true);
+        let mut env = ClothFoldEnv::new(small()).unwrap();
+        let mut policy = make_policy(PolicyKind::Scripted, &PolicyConfig::default());
+        run_episode(&mut env, policy.as_mut(), 0, &mut rec).unwrap();
+        assert!(rec.finish().unwrap().is_some());
+        let mut decoder = gif::DecodeOptions::new()
+            .read_info(std::fs::File::open(&path).unwrap())
+            .unwrap();
+        let mut n = 0;
+        while decoder.read_next_frame().unwrap().is_some() {
+            n += 1;
+        }
+        assert_eq!(n, frames, "{every:?}");
+    }
+}
+
+fn collect_into(dir: &std::path::Path, threads: usize) -> Vec<Vec<u8>> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let writer = DatasetWriter::create(dir, WriteMode::New).unwrap();
+        collect(
+            &small(),
+            PolicyKind::Random,
+            &PolicyConfig::default(),
+            5,
+            9,
+            writer,
+            &|| {},
+        )
+        .unwrap()
+    });
+    let data = Dataset::open(dir).unwrap();
+    data.paths()
+        .iter()
+        .map(|p| std::fs::read(p).unwrap())
+        .collect()
+}
+
+#[test]
+fn collected_datasets_do_not_depend_on_the_thread_count() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let one = collect_into(a.path(), 1);
+    assert_eq!(one.len(), 5);
+    assert_eq!(one, collect_into(b.path(), 2));
+    // The rollouts differ from each other (each has its own seed).
+    assert_ne!(one[0], one[1]);
+    // A second collection into the same directory is refused.
+    let err = DatasetWriter::create(a.path(), WriteMode::New)
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("--append"), "{err}");
+}
