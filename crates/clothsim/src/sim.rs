@@ -342,6 +342,16 @@ impl Sim {
 
     /// Applies the self-collision corrections, the floor (with friction) and the picker
     /// spheres, then derives velocities from the substep's motion.
+    ///
+    /// A held particle may sit deep inside its picker's sphere (it keeps its offset from
+    /// the centre, and the floor stops it while the picker presses on down). A particle at
+    /// rest distance r from it stays within about r of it, so the sphere can push it out to
+    /// the contact distance (picker radius + particle radius) only if r is at least that
+    /// distance: pushing the nearer ones stretched the edges around the grasp by 100 % and
+    /// more, and the stored energy flung the cloth away on release (worst on coarse grids,
+    /// where those edges are a large part of the cloth). So the sphere of a picker does not
+    /// act on particles closer than the contact distance to its held particle in the rest
+    /// shape (its grip).
     fn contacts_and_velocities(&mut self, h: f32, centres: &[Vec3A]) {
         let s = &self.params.solver;
         let radius = self.radius_m;
@@ -360,6 +370,7 @@ impl Sim {
             &[]
         };
         let inv_h = 1.0 / h;
+        let grid = self.grid;
         self.pos
             .par_chunks_mut(CHUNK)
             .zip(self.prev_pos.par_chunks(CHUNK))
@@ -375,7 +386,13 @@ impl Sim {
                             p += *d;
                         }
                         for &(centre, held) in &spheres {
-                            if held != i {
+                            // The cloth within `reach` (rest distance) of the held particle
+                            // is in the picker's grip: the sphere cannot push it out to
+                            // `reach` while the held particle sits inside it, so it does not
+                            // push it at all (see `contacts_and_velocities`).
+                            let gripped = held != usize::MAX
+                                && grid.rest_distance_sq(i, held) < reach * reach;
+                            if !gripped {
                                 collision::sphere_contact(&mut p, centre, reach);
                             }
                         }

@@ -284,8 +284,13 @@ impl Policy for ScriptedPolicy {
                 }
                 if pickers.iter().all(|p| p.held.is_some()) || timed_out {
                     for i in 0..NUM_PICKERS {
-                        let b = pos[b_corners[i]];
-                        let above_b = b + Vec3A::Y * c.release_gap_m;
+                        // Carry so that the held particle (not the picker centre, which
+                        // holds it at an offset) ends one layer plus the gap above B.
+                        let offset = pickers[i]
+                            .held
+                            .map_or(Vec3A::ZERO, |h| pickers[i].pos - pos[h]);
+                        let layer = sim.collision_distance_m() + c.release_gap_m;
+                        let above_b = pos[b_corners[i]] + Vec3A::Y * layer + offset;
                         self.carry[i] = (pickers[i].pos, above_b);
                     }
                     self.next_phase(Phase::Carry(0));
