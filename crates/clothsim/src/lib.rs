@@ -34,6 +34,7 @@ pub mod fold;
 mod grid;
 pub mod params;
 mod picker;
+mod refine;
 mod sim;
 
 pub use params::{ClothParams, PickerParams, SimParams, SolverParams};

@@ -95,10 +95,24 @@ pub struct SolverParams {
     /// Speed limit of every particle, m/s; keeps the simulation bounded whatever the
     /// actions. Default 5 (a drop from the top of the picker box reaches 3.1 m/s).
     pub max_speed_mps: f32,
-    /// Self-collision distance as a multiple of the particle spacing (the smaller of the two
-    /// axes): non-neighbouring particles are kept at least this far apart, and pairs closer
-    /// than it in the rest shape never collide. Default 1.8 (FleX).
+    /// Self-collision distance as a multiple of the spacing of the collision points (the
+    /// particles, or a refinement of their grid, see `collision_max_spacing_m`; the smaller
+    /// of the two axes): non-neighbouring points are kept at least this far apart, and pairs
+    /// closer than it in the rest shape never collide. Default 1.8 (FleX).
     pub collision_distance_factor: f32,
+    /// Largest spacing of the self-collision points, metres. Self-collision acts between
+    /// points of a grid that refines the particle grid by an integer factor f =
+    /// ceil(spacing / this) (the particles and points bilinearly interpolated between them;
+    /// their pushes go back to the particles with the interpolation weights). The
+    /// collision distance is `collision_distance_factor` × the points' spacing, so a coarse
+    /// cloth gets a thin cloth's layer thickness without its layers slipping through the
+    /// gaps between particles (a point-to-point distance shorter than about 0.7 × the
+    /// point spacing lets a layer pass through a cell). Default 1.0 (no refinement at any
+    /// usual resolution): with 0.0125 (16 × 10 refined 4×, a 1.8 cm collision distance
+    /// instead of 7.2 cm) the scripted fold's layers come within 1–2 cm, but the lowered
+    /// half drags the lower one along at 25 × 16 and 33 × 20, so this is not yet the
+    /// default.
+    pub collision_max_spacing_m: f32,
     /// Pairs closer than this many spacings in the rest shape never collide; the filter
     /// distance is the larger of this and the collision distance, so the default 0 gives
     /// FleX's rule (pairs closer than the collision distance at rest are filtered). 2.9
@@ -192,6 +206,7 @@ impl Default for SolverParams {
             floor_friction: 0.75,
             max_speed_mps: 5.0,
             collision_distance_factor: 1.8,
+            collision_max_spacing_m: 1.0,
             collision_filter_factor: 0.0,
             collision_relaxation: 2.0,
             self_friction: 0.3,
@@ -313,6 +328,7 @@ impl SimParams {
             "solver.collision_distance_factor",
             s.collision_distance_factor,
         )?;
+        finite_positive("solver.collision_max_spacing_m", s.collision_max_spacing_m)?;
         finite_non_negative("solver.collision_filter_factor", s.collision_filter_factor)?;
         finite_positive("solver.collision_relaxation", s.collision_relaxation)?;
         finite_non_negative("solver.self_friction", s.self_friction)?;

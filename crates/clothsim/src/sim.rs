@@ -21,6 +21,7 @@ use crate::constraints::Constraints;
 use crate::grid::Grid;
 use crate::picker::nearest_free_particle;
 pub use crate::picker::{Aabb, Picker, PickerCommand};
+use crate::refine::Refinement;
 
 /// Errors building a simulation from parameters.
 #[derive(Debug, thiserror::Error)]
@@ -49,10 +50,25 @@ pub struct Sim {
     free_inv_mass: f32,
     initial_pos: Vec<Vec3A>,
     constraints: Constraints,
+    /// The self-collision points (the particle grid refined for coarse cloths).
+    refinement: Refinement,
+    /// Collision points' positions, previous positions and inverse masses (refined only).
+    collision_points: CollisionPoints,
     self_collision: SelfCollision,
     pickers: Vec<Picker>,
     frames: u64,
     clock: StageClock,
+}
+
+/// Scratch buffers of the refined self-collision points.
+#[derive(Clone, Debug, Default)]
+struct CollisionPoints {
+    pos: Vec<Vec3A>,
+    prev: Vec<Vec3A>,
+    inv_mass: Vec<f32>,
+    /// Per-particle correction spread back from the points.
+    delta: Vec<Vec3A>,
+    weight: Vec<f32>,
 }
 
 /// Stages of a substep, for profiling.
@@ -124,7 +140,18 @@ impl Sim {
         params.validate()?;
         let grid = Grid::new(&params.cloth);
         let s = &params.solver;
-        let collision_distance_m = s.collision_distance_factor * grid.min_spacing_m();
+        let refinement = Refinement::new(grid, s.collision_max_spacing_m);
+        if refinement.fine.nx.saturating_mul(refinement.fine.nz) > crate::params::MAX_PARTICLES {
+            return Err(SimError::InvalidParam {
+                name: "solver.collision_max_spacing_m",
+                reason: format!(
+                    "refines the grid to more than {} collision points",
+                    crate::params::MAX_PARTICLES
+                ),
+            });
+        }
+        let collision_distance_m = s.collision_distance_factor * refinement.fine.min_spacing_m();
+        let n_points = refinement.fine.len();
         let radius_m = s.particle_radius_factor * collision_distance_m;
         let pos = grid.rest_positions(radius_m, params.cloth.rotation_rad);
         let n = pos.len();
@@ -141,11 +168,13 @@ impl Sim {
             pos,
             constraints: grid.constraints(s.block_rows as usize),
             self_collision: SelfCollision::new(
-                n,
+                n_points,
                 collision_distance_m,
                 s.collision_skin_factor * collision_distance_m,
-                s.collision_filter_factor * grid.min_spacing_m(),
+                s.collision_filter_factor * refinement.fine.min_spacing_m(),
             ),
+            refinement,
+            collision_points: CollisionPoints::default(),
             pickers: Vec::new(),
             frames: 0,
             clock: StageClock::default(),
@@ -206,17 +235,7 @@ impl Sim {
             self.solve_tethers();
             self.clock.lap(Stage::Tethers);
             if self.params.solver.self_collision {
-                self.self_collision.refresh(&self.pos, &self.grid);
-                self.clock.lap(Stage::NeighbourLists);
-                let s = &self.params.solver;
-                self.self_collision.solve(
-                    &self.pos,
-                    &self.prev_pos,
-                    &self.inv_mass,
-                    s.collision_relaxation,
-                    s.self_friction,
-                );
-                self.clock.lap(Stage::SelfCollision);
+                self.solve_self_collision();
             }
             self.contacts_and_velocities(h, &centres);
             self.clock.lap(Stage::Contacts);
@@ -226,6 +245,44 @@ impl Sim {
         }
         self.clock.last = None;
         self.frames += 1;
+    }
+
+    /// Self-collision: refreshes the neighbour lists and computes the corrections, on the
+    /// particles or on the refined collision points (whose corrections are spread back to
+    /// the particles).
+    fn solve_self_collision(&mut self) {
+        let s = &self.params.solver;
+        let (relaxation, friction) = (s.collision_relaxation, s.self_friction);
+        if self.refinement.factor == 1 {
+            self.self_collision.refresh(&self.pos, &self.grid);
+            self.clock.lap(Stage::NeighbourLists);
+            self.self_collision.solve(
+                &self.pos,
+                &self.prev_pos,
+                &self.inv_mass,
+                relaxation,
+                friction,
+            );
+            self.clock.lap(Stage::SelfCollision);
+            return;
+        }
+        let (r, c) = (&self.refinement, &mut self.collision_points);
+        r.interpolate(&self.pos, &mut c.pos);
+        r.interpolate(&self.prev_pos, &mut c.prev);
+        r.point_inv_mass(&self.inv_mass, &mut c.inv_mass);
+        self.self_collision.refresh(&c.pos, &r.fine);
+        self.clock.lap(Stage::NeighbourLists);
+        self.self_collision
+            .solve(&c.pos, &c.prev, &c.inv_mass, relaxation, friction);
+        c.delta.resize(self.pos.len(), Vec3A::ZERO);
+        r.spread(
+            &self.self_collision.delta,
+            &c.inv_mass,
+            &self.inv_mass,
+            &mut c.delta,
+            &mut c.weight,
+        );
+        self.clock.lap(Stage::SelfCollision);
     }
 
     /// Releases and grasps as the pick flags say (grasping from the centre before this
@@ -364,10 +421,10 @@ impl Sim {
             .zip(centres)
             .map(|(p, &c)| (c, p.held.unwrap_or(usize::MAX)))
             .collect();
-        let delta: &[Vec3A] = if s.self_collision {
-            &self.self_collision.delta
-        } else {
-            &[]
+        let delta: &[Vec3A] = match (s.self_collision, self.refinement.factor) {
+            (false, _) => &[],
+            (true, 1) => &self.self_collision.delta,
+            (true, _) => &self.collision_points.delta,
         };
         let inv_h = 1.0 / h;
         let grid = self.grid;
@@ -483,13 +540,16 @@ impl Sim {
         }
         ((sum / n as f64) as f32, max)
     }
-    /// The closest pair of particles whose rest distance is at least the collision
-    /// distance (the pairs FleX would collide), among pairs closer than the collision
-    /// distance: (i, j, distance in metres) with i < j, or `None` if no such pair is closer
+    /// The closest pair of self-collision points (the particles, or the refined points of
+    /// a coarse grid, see [`crate::SolverParams::collision_max_spacing_m`]) whose rest
+    /// distance is at least the collision distance (the pairs FleX would collide), among
+    /// pairs closer than the collision distance: (i, j, distance in metres) with i < j, or `None` if no such pair is closer
     /// than the collision distance. A diagnostic (spatial hash, O(n)), not used by the step.
     pub fn closest_colliding_pair(&self) -> Option<(usize, usize, f32)> {
         let d = self.collision_distance_m();
-        collision::closest_pair(&self.pos, &self.grid, d, d)
+        let mut points = Vec::new();
+        self.refinement.interpolate(&self.pos, &mut points);
+        collision::closest_pair(&points, &self.refinement.fine, d, d)
     }
     /// Distance of [`Sim::closest_colliding_pair`], or the collision distance if there is
     /// none, metres.

@@ -221,11 +221,13 @@ fn picking_grabs_the_nearest_free_particle_in_reach() {
     };
     // The move is larger than one action, but the sim clips only to bounds.
     sim.step_frame(&c);
+    // The grasp test uses the positions before the frame (the spheres move the cloth during it).
+    let before = sim.positions().to_vec();
     sim.step_frame(&grab);
     let held1 = sim.pickers()[1].held.expect("picker 1 grabbed nothing");
     assert_ne!(held1, 11);
     let centre = sim.pickers()[1].pos;
-    let d = |i: usize| sim.positions()[i].distance(centre);
+    let d = |i: usize| before[i].distance(centre);
     for i in (0..p.len()).filter(|&i| i != 11 && i != held1) {
         assert!(d(held1) <= d(i), "particle {i} is nearer than {held1}");
     }
@@ -396,4 +398,96 @@ fn smallest_grids_step_without_trouble() {
             "{grid:?}"
         );
     }
+}
+
+/// Runs `frames` of commands from `next` on a 16 × 10 cloth (0.04 m spacing) with SoftGym's
+/// pickers and checks every frame that the cloth stays in the scene: finite, never below
+/// the floor by more than 1 mm, within the pickers' reach of their box, and (with
+/// `check_strain`, unless both pickers hold particles, which can pull the cloth apart)
+/// without edges stretched by more than 30 %.
+fn coarse_run(
+    check_strain: bool,
+    mut next: impl FnMut(&Sim, usize) -> Option<Vec<PickerCommand>>,
+) -> Sim {
+    let mut sim = Sim::new(&params(16, 10)).unwrap();
+    PickerLayout::default().add_pickers(&mut sim);
+    let size = sim.params().cloth.size_m;
+    let reach = 1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m();
+    let mut frame = 0;
+    while let Some(c) = next(&sim, frame) {
+        sim.step_frame(&c);
+        frame += 1;
+        let b = sim.pickers()[0].bounds;
+        for p in sim.positions() {
+            assert!(p.is_finite(), "frame {frame}");
+            assert!(p.y >= -1e-3, "frame {frame}: below the floor {p}");
+            assert!(p.y <= b.max.y + reach, "frame {frame}: too high {p}");
+            assert!(
+                p.x >= b.min.x - reach && p.x <= b.max.x + reach,
+                "frame {frame}: left the scene {p}"
+            );
+            assert!(
+                p.z >= b.min.z - reach && p.z <= b.max.z + reach,
+                "frame {frame}: left the scene {p}"
+            );
+        }
+        if check_strain && sim.pickers().iter().filter(|p| p.held.is_some()).count() < 2 {
+            let (_, strain) = sim.stretch_strain();
+            assert!(strain < 0.3, "frame {frame}: edge strain {strain}");
+        }
+    }
+    sim
+}
+
+#[test]
+fn coarse_cloth_folds_without_tearing_or_leaving_the_scene() {
+    let mut script: Option<FoldScript> = None;
+    let sim = coarse_run(true, |sim, _| {
+        script
+            .get_or_insert_with(|| FoldScript::new(sim, &FoldParams::default()))
+            .next_commands(sim)
+    });
+    let [nx, nz] = sim.grid();
+    let (pos, init) = (sim.positions(), sim.initial_positions());
+    let (mut gap, mut gap0) = (0.0, 0.0);
+    for row in 0..nz {
+        for col in 0..nx / 2 {
+            let (a, b) = (row * nx + col, row * nx + nx - 1 - col);
+            gap += pos[a].distance(pos[b]);
+            gap0 += init[a].distance(init[b]);
+        }
+    }
+    assert!(
+        gap / gap0 < 0.5,
+        "mean A-B distance {} of the flat cloth's",
+        gap / gap0
+    );
+}
+
+#[test]
+fn coarse_cloth_survives_random_commands() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut pick = [false; 2];
+    // No strain bound here: a picker pressed down to the floor beside the cloth still
+    // carves a hole of its contact radius into it.
+    coarse_run(false, |_, frame| {
+        if frame >= 2400 {
+            return None;
+        }
+        if frame % 8 == 0 {
+            pick = [rng.random_bool(0.5), rng.random_bool(0.5)];
+        }
+        Some(
+            pick.iter()
+                .map(|&pick| PickerCommand {
+                    delta_m: Vec3A::new(
+                        rng.random_range(-0.01..=0.01),
+                        rng.random_range(-0.01..=0.01),
+                        rng.random_range(-0.01..=0.01),
+                    ),
+                    pick,
+                })
+                .collect(),
+        )
+    });
 }
