@@ -304,6 +304,93 @@ impl SelfCollision {
     }
 }
 
+impl SelfCollision {
+    /// The contacts of refined collision points (see [`crate::refine`]) as constraints on
+    /// the particles: for a pair u, v closer than the collision distance along n, corner k
+    /// has gradient g_k = b_ku n or −b_kv n (pairs sharing a corner are skipped), and
+    /// moves by w_k g_k · penetration / Σ w |g|²; friction likewise along the relative
+    /// slide, up to `friction` × penetration. Each particle takes `relaxation` × the mean
+    /// of the moves its contacts ask for (Jacobi), written to `out` (one per particle;
+    /// `count` is scratch). Sequential, in pair order: deterministic.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_refined(
+        &self,
+        points: &[Vec3A],
+        points_prev: &[Vec3A],
+        inv_mass: &[f32],
+        refinement: &crate::refine::Refinement,
+        relaxation: f32,
+        friction: f32,
+        out: &mut [Vec3A],
+        count: &mut Vec<u32>,
+    ) {
+        let d_min = self.distance_m;
+        out.fill(Vec3A::ZERO);
+        count.clear();
+        count.resize(out.len(), 0);
+        let mut corners: Vec<(usize, f32)> = Vec::with_capacity(8);
+        for u in 0..points.len() {
+            for &v in &self.candidates[self.start[u] as usize..self.start[u + 1] as usize] {
+                let v = v as usize;
+                if v <= u {
+                    continue;
+                }
+                let d = points[u] - points[v];
+                let d2 = d.length_squared();
+                if d2 >= d_min * d_min || d2 < 1e-18 {
+                    continue;
+                }
+                let len = d2.sqrt();
+                let normal = d / len;
+                let penetration = d_min - len;
+                corners.clear();
+                for (k, b) in refinement.weights(u) {
+                    if b != 0.0 {
+                        corners.push((k, b));
+                    }
+                }
+                let mut shared = false;
+                for (k, b) in refinement.weights(v) {
+                    if b == 0.0 {
+                        continue;
+                    }
+                    shared |= corners.iter().any(|c| c.0 == k);
+                    corners.push((k, -b));
+                }
+                if shared {
+                    // Points of one cell, or of cells sharing a particle: the grid
+                    // constraints keep those apart; pushing them through shared corners
+                    // amplifies the push and fed in-plane oscillations.
+                    continue;
+                }
+                let denom: f32 = corners.iter().map(|&(k, g)| inv_mass[k] * g * g).sum();
+                if denom <= 1e-12 {
+                    continue;
+                }
+                let slide = (points[u] - points_prev[u]) - (points[v] - points_prev[v]);
+                let tangent = slide - normal * slide.dot(normal);
+                let t_len = tangent.length();
+                let mut step = normal * penetration;
+                if t_len > 1e-12 {
+                    step -= tangent * (t_len.min(friction * penetration) / t_len);
+                }
+                let step = step / denom;
+                for &(k, g) in &corners {
+                    if inv_mass[k] > 0.0 && g != 0.0 {
+                        out[k] += step * (inv_mass[k] * g);
+                        count[k] += 1;
+                    }
+                }
+            }
+        }
+        for (o, &n) in out.iter_mut().zip(count.iter()) {
+            if n > 0 {
+                *o *= relaxation / n as f32;
+            }
+        }
+    }
+}
+
 /// The closest pair of particles whose rest distance is at least `min_rest_m`, among
 /// pairs closer than `search_m`: (i, j, distance) with i < j, or `None`.
 pub(crate) fn closest_pair(

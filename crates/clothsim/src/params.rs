@@ -102,16 +102,15 @@ pub struct SolverParams {
     pub collision_distance_factor: f32,
     /// Largest spacing of the self-collision points, metres. Self-collision acts between
     /// points of a grid that refines the particle grid by an integer factor f =
-    /// ceil(spacing / this) (the particles and points bilinearly interpolated between them;
-    /// their pushes go back to the particles with the interpolation weights). The
-    /// collision distance is `collision_distance_factor` × the points' spacing, so a coarse
-    /// cloth gets a thin cloth's layer thickness without its layers slipping through the
-    /// gaps between particles (a point-to-point distance shorter than about 0.7 × the
-    /// point spacing lets a layer pass through a cell). Default 1.0 (no refinement at any
-    /// usual resolution): with 0.0125 (16 × 10 refined 4×, a 1.8 cm collision distance
-    /// instead of 7.2 cm) the scripted fold's layers come within 1–2 cm, but the lowered
-    /// half drags the lower one along at 25 × 16 and 33 × 20, so this is not yet the
-    /// default.
+    /// ceil(spacing / this) (the smaller spacing; the particles and points bilinearly
+    /// interpolated between them, a contact being a constraint on the corners of the two
+    /// points' cells). The collision distance is `collision_distance_factor` × the points'
+    /// spacing, so a coarse cloth gets a thin cloth's layer thickness without its layers
+    /// slipping through the gaps between particles (a point-to-point distance shorter than
+    /// about 0.7 × the point spacing lets a layer pass through a cell). Default 0.0125:
+    /// 49 × 30 and finer grids collide their particles directly; 16 × 10 (0.04 m) is
+    /// refined 4× and collides at 1.8 cm instead of 7.2 cm, which took the scripted fold's
+    /// final normalised performance there from −0.19 to 0.86.
     pub collision_max_spacing_m: f32,
     /// Pairs closer than this many spacings in the rest shape never collide; the filter
     /// distance is the larger of this and the collision distance, so the default 0 gives
@@ -206,7 +205,7 @@ impl Default for SolverParams {
             floor_friction: 0.75,
             max_speed_mps: 5.0,
             collision_distance_factor: 1.8,
-            collision_max_spacing_m: 1.0,
+            collision_max_spacing_m: 0.0125,
             collision_filter_factor: 0.0,
             collision_relaxation: 2.0,
             self_friction: 0.3,

@@ -65,10 +65,9 @@ pub struct Sim {
 struct CollisionPoints {
     pos: Vec<Vec3A>,
     prev: Vec<Vec3A>,
-    inv_mass: Vec<f32>,
-    /// Per-particle correction spread back from the points.
+    /// Per-particle correction from the points' contacts.
     delta: Vec<Vec3A>,
-    weight: Vec<f32>,
+    count: Vec<u32>,
 }
 
 /// Stages of a substep, for profiling.
@@ -269,18 +268,18 @@ impl Sim {
         let (r, c) = (&self.refinement, &mut self.collision_points);
         r.interpolate(&self.pos, &mut c.pos);
         r.interpolate(&self.prev_pos, &mut c.prev);
-        r.point_inv_mass(&self.inv_mass, &mut c.inv_mass);
         self.self_collision.refresh(&c.pos, &r.fine);
         self.clock.lap(Stage::NeighbourLists);
-        self.self_collision
-            .solve(&c.pos, &c.prev, &c.inv_mass, relaxation, friction);
         c.delta.resize(self.pos.len(), Vec3A::ZERO);
-        r.spread(
-            &self.self_collision.delta,
-            &c.inv_mass,
+        self.self_collision.solve_refined(
+            &c.pos,
+            &c.prev,
             &self.inv_mass,
+            r,
+            relaxation,
+            friction,
             &mut c.delta,
-            &mut c.weight,
+            &mut c.count,
         );
         self.clock.lap(Stage::SelfCollision);
     }

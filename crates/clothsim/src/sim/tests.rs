@@ -191,8 +191,9 @@ fn random_commands_never_break_the_cloth() {
 }
 
 #[test]
+/// A grid fine enough that the grasp reach spans more than a spacing.
 fn picking_grabs_the_nearest_free_particle_in_reach() {
-    let mut sim = Sim::new(&params(10, 6)).unwrap();
+    let mut sim = Sim::new(&params(24, 16)).unwrap();
     let p = sim.initial_positions().to_vec();
     let bounds = Aabb {
         min: Vec3A::splat(-1.0),
