@@ -71,6 +71,11 @@ pub(crate) struct SelfCollision {
     pub filter_m: f32,
     /// Number of list rebuilds so far (for diagnostics and benchmarks).
     pub rebuilds: u64,
+    /// Refinement factor of the points' grid (1: the particles). Refined points are
+    /// grouped by the particle cell they interpolate, and only points of cells at least
+    /// two cells apart (sharing no particle) are candidates: the grid constraints keep
+    /// the others apart.
+    pub cell_factor: usize,
 }
 
 impl SelfCollision {
@@ -81,7 +86,16 @@ impl SelfCollision {
             skin_m,
             filter_m: filter_m.max(distance_m),
             delta: vec![Vec3A::ZERO; n],
+            cell_factor: 1,
             ..Self::default()
+        }
+    }
+
+    /// The same for points of a grid refined by `cell_factor` (see the field).
+    pub fn with_cell_factor(self, cell_factor: usize) -> Self {
+        Self {
+            cell_factor: cell_factor.max(1),
+            ..self
         }
     }
 
@@ -158,7 +172,9 @@ impl SelfCollision {
                 (dr > 0 || dc > 0) && rest_sq(dr as usize, dc.unsigned_abs()) >= filter_sq
             })
             .collect();
-        let near: Vec<Vec<[u32; 2]>> = (0..nz)
+        let refined = self.cell_factor > 1;
+        let near_rows = if refined { 0 } else { nz };
+        let near: Vec<Vec<[u32; 2]>> = (0..near_rows)
             .into_par_iter()
             .map(|row| {
                 // Offset by offset, so that each test walks two contiguous row slices.
@@ -183,7 +199,7 @@ impl SelfCollision {
                 pairs
             })
             .collect();
-        let patches = Patches::new(pos, grid);
+        let patches = Patches::new(pos, grid, self.cell_factor);
         let hash = SpatialHash::new(&patches.centre, patches.max_diagonal_m + radius);
         let far: Vec<Vec<[u32; 2]>> = (0..patches.len())
             .into_par_iter()
@@ -193,8 +209,11 @@ impl SelfCollision {
                 let mut near_patches = Vec::new();
                 hash.for_each_near(patches.centre[p], |q| {
                     let [qr, qc] = patches.coords(q);
+                    let [cr, cc] = patches.cell(p);
+                    let [dr, dc] = patches.cell(q);
                     if q > p
                         && pr.abs_diff(qr).max(pc.abs_diff(qc)) >= 2
+                        && (!refined || cr.abs_diff(dr).max(cc.abs_diff(dc)) >= 2)
                         && patches.box_gap_sq(p, q) < radius_sq
                     {
                         near_patches.push(q);
@@ -207,7 +226,7 @@ impl SelfCollision {
                         for (rj, cj) in patches.cells(q, grid) {
                             let (i, j) = (ri * nx + ci, rj * nx + cj);
                             let (dr, dc) = (ri.abs_diff(rj), ci.abs_diff(cj));
-                            if dr.max(dc) > NEAR_CELLS
+                            if (refined || dr.max(dc) > NEAR_CELLS)
                                 && rest_sq(dr, dc) >= filter_sq
                                 && pos[i].distance_squared(pos[j]) < radius_sq
                             {
@@ -422,10 +441,19 @@ pub(crate) fn closest_pair(
 /// apart, so the two parts of a rebuild cover every pair exactly once.
 pub(crate) const NEAR_CELLS: usize = 3;
 
-/// 2 × 2 particle patches of the grid with their bounding boxes.
+/// Particle patches of the grid with their bounding boxes: 2 × 2 particles, or for a
+/// grid refined by f > 1 the f × f points of each particle cell (the last row and column
+/// of cells also take the grid's last line). Smaller patches of refined grids (2 × 2
+/// points in a cell) found the same pairs 1.7× slower at 16 × 10.
 struct Patches {
     /// Patch row and column of each patch.
     coords: Vec<[u32; 2]>,
+    /// Points per patch along each axis.
+    size: usize,
+    /// Patches along z and x.
+    count: [usize; 2],
+    /// Refinement factor (1: particles, patches are not tied to cells).
+    cell_factor: usize,
     min: Vec<Vec3A>,
     max: Vec<Vec3A>,
     centre: Vec<Vec3A>,
@@ -434,12 +462,21 @@ struct Patches {
 }
 
 impl Patches {
-    fn new(pos: &[Vec3A], grid: &Grid) -> Self {
-        let (px, pz) = (grid.nx.div_ceil(2), grid.nz.div_ceil(2));
+    fn new(pos: &[Vec3A], grid: &Grid, cell_factor: usize) -> Self {
+        let f = cell_factor.max(1);
+        let (size, px, pz) = if f > 1 {
+            let n = |n: usize| ((n - 1) / f).max(1);
+            (f, n(grid.nx), n(grid.nz))
+        } else {
+            (2, grid.nx.div_ceil(2), grid.nz.div_ceil(2))
+        };
         let mut patches = Self {
             coords: (0..px * pz)
                 .map(|p| [(p / px) as u32, (p % px) as u32])
                 .collect(),
+            size,
+            count: [pz, px],
+            cell_factor: f,
             min: Vec::with_capacity(px * pz),
             max: Vec::with_capacity(px * pz),
             centre: Vec::with_capacity(px * pz),
@@ -478,9 +515,27 @@ impl Patches {
     /// Grid (row, column) of the particles of patch `p`.
     fn cells(&self, p: usize, grid: &Grid) -> impl Iterator<Item = (usize, usize)> + use<> {
         let [pr, pc] = self.coords(p);
-        let rows = 2 * pr..(2 * pr + 2).min(grid.nz);
-        let cols = 2 * pc..(2 * pc + 2).min(grid.nx);
+        let size = self.size;
+        let span = |k: usize, count: usize, n: usize| {
+            let end = if k + 1 == count {
+                n
+            } else {
+                (size * (k + 1)).min(n)
+            };
+            size * k..end
+        };
+        let rows = span(pr, self.count[0], grid.nz);
+        let cols = span(pc, self.count[1], grid.nx);
         rows.flat_map(move |r| cols.clone().map(move |c| (r, c)))
+    }
+
+    /// The particle cell (row, column) a patch of a refined grid lies in.
+    fn cell(&self, p: usize) -> [usize; 2] {
+        let [pr, pc] = self.coords(p);
+        [
+            pr * self.size / self.cell_factor,
+            pc * self.size / self.cell_factor,
+        ]
     }
 
     /// Squared gap between the boxes of patches `p` and `q` (0 if they overlap).
@@ -630,5 +685,51 @@ mod tests {
         let top = grid.index(8, 2);
         assert!(sc.delta[top].y > 0.0);
         assert!(sc.delta[grid.index(3, 2)].y < 0.0);
+    }
+
+    #[test]
+    fn refined_neighbour_lists_pair_exactly_the_points_of_cells_two_apart() {
+        // A 5 x 10 particle grid folded onto itself, refined 3x.
+        let grid = Grid::new(&ClothParams {
+            size_m: [0.16, 0.36],
+            grid: Some([5, 10]),
+            ..ClothParams::default()
+        });
+        let s = grid.spacing_m[0];
+        let mut pos = grid.rest_positions(0.0, 0.0);
+        for row in 5..10 {
+            for col in 0..5 {
+                let mirror = pos[grid.index(9 - row, col)];
+                pos[grid.index(row, col)] = mirror + Vec3A::new(0.0, 0.4 * s, 0.0);
+            }
+        }
+        for f in [2, 3] {
+            let r = crate::refine::Refinement::new(grid, s / f as f32);
+            assert_eq!(r.factor, f);
+            let mut points = Vec::new();
+            r.interpolate(&pos, &mut points);
+            let fs = r.fine.min_spacing_m();
+            let mut sc =
+                SelfCollision::new(points.len(), 1.8 * fs, 0.9 * fs, 0.0).with_cell_factor(f);
+            sc.refresh(&points, &r.fine);
+            let radius = sc.distance_m + sc.skin_m;
+            let cell = |u: usize| {
+                let c = |k: usize, n: usize| (k / f).min(n - 2);
+                [c(u / r.fine.nx, grid.nz), c(u % r.fine.nx, grid.nx)]
+            };
+            let mut n_listed = 0;
+            for u in 0..points.len() {
+                let listed = &sc.candidates[sc.start[u] as usize..sc.start[u + 1] as usize];
+                n_listed += listed.len();
+                for v in 0..points.len() {
+                    let ([a, b], [c, d]) = (cell(u), cell(v));
+                    let want = points[u].distance_squared(points[v]) < radius * radius
+                        && a.abs_diff(c).max(b.abs_diff(d)) >= 2;
+                    let count = listed.iter().filter(|&&k| k as usize == v).count();
+                    assert_eq!(count, usize::from(want), "factor {f}: pair {u} {v}");
+                }
+            }
+            assert!(n_listed > 0);
+        }
     }
 }

@@ -171,7 +171,8 @@ impl Sim {
                 collision_distance_m,
                 s.collision_skin_factor * collision_distance_m,
                 s.collision_filter_factor * refinement.fine.min_spacing_m(),
-            ),
+            )
+            .with_cell_factor(refinement.factor),
             refinement,
             collision_points: CollisionPoints::default(),
             pickers: Vec::new(),
