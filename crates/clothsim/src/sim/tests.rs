@@ -404,14 +404,29 @@ fn smallest_grids_step_without_trouble() {
 /// Runs `frames` of commands from `next` on a 16 × 10 cloth (0.04 m spacing) with SoftGym's
 /// pickers and checks every frame that the cloth stays in the scene: finite, never below
 /// the floor by more than 1 mm, within the pickers' reach of their box, and (with
-/// `check_strain`, unless both pickers hold particles, which can pull the cloth apart)
-/// without edges stretched by more than 30 %.
+/// `check_strain`, for commands that do not pull two held particles apart) without edges
+/// stretched by more than 30 %.
+/// With `above_corners` the pickers start 5 cm above the A corners instead of SoftGym's
+/// places.
 fn coarse_run(
     check_strain: bool,
+    above_corners: bool,
     mut next: impl FnMut(&Sim, usize) -> Option<Vec<PickerCommand>>,
 ) -> Sim {
     let mut sim = Sim::new(&params(16, 10)).unwrap();
-    PickerLayout::default().add_pickers(&mut sim);
+    if above_corners {
+        let [nx, nz] = sim.grid();
+        let p = sim.initial_positions().to_vec();
+        let bounds = Aabb {
+            min: Vec3A::new(-1.0, 0.0, -1.0),
+            max: Vec3A::new(1.0, 0.5, 1.0),
+        };
+        for corner in [p[0], p[(nz - 1) * nx]] {
+            sim.add_picker(corner + Vec3A::new(0.0, 0.05, 0.0), bounds);
+        }
+    } else {
+        PickerLayout::default().add_pickers(&mut sim);
+    }
     let size = sim.params().cloth.size_m;
     let reach = 1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m();
     let mut frame = 0;
@@ -432,7 +447,7 @@ fn coarse_run(
                 "frame {frame}: left the scene {p}"
             );
         }
-        if check_strain && sim.pickers().iter().filter(|p| p.held.is_some()).count() < 2 {
+        if check_strain {
             let (_, strain) = sim.stretch_strain();
             assert!(strain < 0.3, "frame {frame}: edge strain {strain}");
         }
@@ -443,7 +458,7 @@ fn coarse_run(
 #[test]
 fn coarse_cloth_folds_without_tearing_or_leaving_the_scene() {
     let mut script: Option<FoldScript> = None;
-    let sim = coarse_run(true, |sim, _| {
+    let sim = coarse_run(true, false, |sim, _| {
         script
             .get_or_insert_with(|| FoldScript::new(sim, &FoldParams::default()))
             .next_commands(sim)
@@ -463,6 +478,63 @@ fn coarse_cloth_folds_without_tearing_or_leaving_the_scene() {
         "mean A-B distance {} of the flat cloth's",
         gap / gap0
     );
+    // The folded cloth is as thin as a fine one's (two layers of a 1–2 cm collision
+    // distance), not two layers of 1.8 × the 4 cm spacing (the A half at ~11 cm).
+    let a_height = (0..pos.len())
+        .filter(|i| i % nx < nx / 2)
+        .map(|i| pos[i].y)
+        .sum::<f32>()
+        / (nz * (nx / 2)) as f32;
+    assert!(a_height < 0.045, "A half at a mean height of {a_height} m");
+    // The thin layers did not pass through each other: over B, A is on top.
+    let s = sim.spacing_m()[0];
+    let (mut pairs, mut a_on_top) = (0, 0);
+    for a in (0..pos.len()).filter(|&i| i % nx < nx / 2) {
+        for b in (0..pos.len()).filter(|&i| i % nx >= nx - nx / 2) {
+            let d = pos[a] - pos[b];
+            if d.x * d.x + d.z * d.z < 0.25 * s * s {
+                pairs += 1;
+                a_on_top += usize::from(d.y > 0.0);
+            }
+        }
+    }
+    assert!(
+        pairs > 0 && a_on_top == pairs,
+        "A on top in {a_on_top} of {pairs}"
+    );
+}
+
+#[test]
+fn coarse_cloth_grasped_by_a_pressing_picker_is_not_torn() {
+    // Both pickers descend onto the A corners with the pick flag on and keep pressing down
+    // to the bottom of their box (the held corners stop at the floor, deep inside the
+    // spheres), then lift the cloth. (A picker pressed to the floor where it holds nothing
+    // still carves a hole of its contact radius into the cloth.)
+    coarse_run(true, true, |sim, frame| {
+        if frame >= 60 {
+            return None;
+        }
+        let [nx, nz] = sim.grid();
+        let p = sim.initial_positions();
+        Some(
+            sim.pickers()
+                .iter()
+                .zip([p[0], p[(nz - 1) * nx]])
+                .map(|(picker, corner)| {
+                    let target = if frame < 30 {
+                        Vec3A::new(corner.x, 0.0, corner.z)
+                    } else {
+                        Vec3A::new(corner.x, 0.3, corner.z)
+                    };
+                    PickerCommand {
+                        delta_m: (target - picker.pos)
+                            .clamp(Vec3A::splat(-0.01), Vec3A::splat(0.01)),
+                        pick: true,
+                    }
+                })
+                .collect(),
+        )
+    });
 }
 
 #[test]
@@ -471,7 +543,7 @@ fn coarse_cloth_survives_random_commands() {
     let mut pick = [false; 2];
     // No strain bound here: a picker pressed down to the floor beside the cloth still
     // carves a hole of its contact radius into it.
-    coarse_run(false, |_, frame| {
+    coarse_run(false, false, |_, frame| {
         if frame >= 2400 {
             return None;
         }
