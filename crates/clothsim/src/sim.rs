@@ -428,6 +428,10 @@ impl Sim {
         };
         let inv_h = 1.0 / h;
         let grid = self.grid;
+        // On refined grids a tangle left by extreme actions (layers pulled through each
+        // other) is pushed at forever; with elastic pushes that kept a 9 × 6 cloth moving
+        // at the speed limit.
+        let inelastic = self.refinement.factor > 1;
         self.pos
             .par_chunks_mut(CHUNK)
             .zip(self.prev_pos.par_chunks(CHUNK))
@@ -461,7 +465,16 @@ impl Sim {
                         p = prev[k];
                     }
                     pos[k] = p;
-                    vel[k] = ((p - prev[k]) * inv_h).clamp_length_max(max_speed);
+                    let mut motion = p - prev[k];
+                    if inelastic {
+                        // Refined contacts are perfectly inelastic: a push stops the
+                        // approach but leaves no velocity along itself.
+                        if let Some(d) = delta.get(i).filter(|d| **d != Vec3A::ZERO) {
+                            let normal = d.normalize();
+                            motion -= normal * motion.dot(normal).max(0.0);
+                        }
+                    }
+                    vel[k] = (motion * inv_h).clamp_length_max(max_speed);
                 }
             });
     }
