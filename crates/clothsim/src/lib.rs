@@ -18,14 +18,19 @@
 //! - Self-collision between pairs farther apart than the collision distance in the rest
 //!   shape (1.8 × spacing, FleX), on Verlet neighbour lists that are rebuilt only when the
 //!   particles have moved relative to each other by half the skin; Jacobi pass with
-//!   over-relaxation and Coulomb friction.
+//!   over-relaxation and Coulomb friction. Grids coarser than 0.0125 m collide points of a
+//!   refined grid interpolated from the particles instead (`refine`), so a coarse cloth is
+//!   as thin as a fine one.
+//! - Picker spheres do not push the cloth within their grip (closer than the contact
+//!   distance to the held particle in the rest shape).
 //! - Floor (friction 0.75) and solid picker spheres; picking as SoftGym does it.
 //! - Deterministic for any thread count: every parallel pass writes disjoint data, the work
 //!   partition is fixed by the grid, reductions are exact (min/max).
 //!
 //! Modules, in the order a frame uses them: [`params`] (every number), `grid` (rest layout
 //! and constraints), `constraints` (XPBD distance constraints), `collision` (floor, spheres,
-//! self-collision), `picker` (grasp and release), `sim` (the step), [`fold`] (a scripted
+//! self-collision), `picker` (grasp and release), `refine` (self-collision points of coarse grids),
+//! `sim` (the step), [`fold`] (a scripted
 //! two-picker fold used by tests and benchmarks).
 
 mod collision;
