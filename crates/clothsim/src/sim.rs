@@ -21,6 +21,7 @@ use crate::constraints::Constraints;
 use crate::grid::Grid;
 use crate::picker::nearest_free_particle;
 pub use crate::picker::{Aabb, Picker, PickerCommand};
+use crate::refine::Refinement;
 
 /// Errors building a simulation from parameters.
 #[derive(Debug, thiserror::Error)]
@@ -49,10 +50,24 @@ pub struct Sim {
     free_inv_mass: f32,
     initial_pos: Vec<Vec3A>,
     constraints: Constraints,
+    /// The self-collision points (the particle grid refined for coarse cloths).
+    refinement: Refinement,
+    /// Collision points' positions, previous positions and inverse masses (refined only).
+    collision_points: CollisionPoints,
     self_collision: SelfCollision,
     pickers: Vec<Picker>,
     frames: u64,
     clock: StageClock,
+}
+
+/// Scratch buffers of the refined self-collision points.
+#[derive(Clone, Debug, Default)]
+struct CollisionPoints {
+    pos: Vec<Vec3A>,
+    prev: Vec<Vec3A>,
+    /// Per-particle correction from the points' contacts.
+    delta: Vec<Vec3A>,
+    count: Vec<u32>,
 }
 
 /// Stages of a substep, for profiling.
@@ -124,7 +139,18 @@ impl Sim {
         params.validate()?;
         let grid = Grid::new(&params.cloth);
         let s = &params.solver;
-        let collision_distance_m = s.collision_distance_factor * grid.min_spacing_m();
+        let refinement = Refinement::new(grid, s.collision_max_spacing_m);
+        if refinement.fine.nx.saturating_mul(refinement.fine.nz) > crate::params::MAX_PARTICLES {
+            return Err(SimError::InvalidParam {
+                name: "solver.collision_max_spacing_m",
+                reason: format!(
+                    "refines the grid to more than {} collision points",
+                    crate::params::MAX_PARTICLES
+                ),
+            });
+        }
+        let collision_distance_m = s.collision_distance_factor * refinement.fine.min_spacing_m();
+        let n_points = refinement.fine.len();
         let radius_m = s.particle_radius_factor * collision_distance_m;
         let pos = grid.rest_positions(radius_m, params.cloth.rotation_rad);
         let n = pos.len();
@@ -141,11 +167,14 @@ impl Sim {
             pos,
             constraints: grid.constraints(s.block_rows as usize),
             self_collision: SelfCollision::new(
-                n,
+                n_points,
                 collision_distance_m,
                 s.collision_skin_factor * collision_distance_m,
-                s.collision_filter_factor * grid.min_spacing_m(),
-            ),
+                s.collision_filter_factor * refinement.fine.min_spacing_m(),
+            )
+            .with_cell_factor(refinement.factor),
+            refinement,
+            collision_points: CollisionPoints::default(),
             pickers: Vec::new(),
             frames: 0,
             clock: StageClock::default(),
@@ -206,17 +235,7 @@ impl Sim {
             self.solve_tethers();
             self.clock.lap(Stage::Tethers);
             if self.params.solver.self_collision {
-                self.self_collision.refresh(&self.pos, &self.grid);
-                self.clock.lap(Stage::NeighbourLists);
-                let s = &self.params.solver;
-                self.self_collision.solve(
-                    &self.pos,
-                    &self.prev_pos,
-                    &self.inv_mass,
-                    s.collision_relaxation,
-                    s.self_friction,
-                );
-                self.clock.lap(Stage::SelfCollision);
+                self.solve_self_collision();
             }
             self.contacts_and_velocities(h, &centres);
             self.clock.lap(Stage::Contacts);
@@ -226,6 +245,44 @@ impl Sim {
         }
         self.clock.last = None;
         self.frames += 1;
+    }
+
+    /// Self-collision: refreshes the neighbour lists and computes the corrections, on the
+    /// particles or on the refined collision points (whose corrections are spread back to
+    /// the particles).
+    fn solve_self_collision(&mut self) {
+        let s = &self.params.solver;
+        let (relaxation, friction) = (s.collision_relaxation, s.self_friction);
+        if self.refinement.factor == 1 {
+            self.self_collision.refresh(&self.pos, &self.grid);
+            self.clock.lap(Stage::NeighbourLists);
+            self.self_collision.solve(
+                &self.pos,
+                &self.prev_pos,
+                &self.inv_mass,
+                relaxation,
+                friction,
+            );
+            self.clock.lap(Stage::SelfCollision);
+            return;
+        }
+        let (r, c) = (&self.refinement, &mut self.collision_points);
+        r.interpolate(&self.pos, &mut c.pos);
+        r.interpolate(&self.prev_pos, &mut c.prev);
+        self.self_collision.refresh(&c.pos, &r.fine);
+        self.clock.lap(Stage::NeighbourLists);
+        c.delta.resize(self.pos.len(), Vec3A::ZERO);
+        self.self_collision.solve_refined(
+            &c.pos,
+            &c.prev,
+            &self.inv_mass,
+            r,
+            relaxation,
+            friction,
+            &mut c.delta,
+            &mut c.count,
+        );
+        self.clock.lap(Stage::SelfCollision);
     }
 
     /// Releases and grasps as the pick flags say (grasping from the centre before this
@@ -342,6 +399,16 @@ impl Sim {
 
     /// Applies the self-collision corrections, the floor (with friction) and the picker
     /// spheres, then derives velocities from the substep's motion.
+    ///
+    /// A held particle may sit deep inside its picker's sphere (it keeps its offset from
+    /// the centre, and the floor stops it while the picker presses on down). A particle at
+    /// rest distance r from it stays within about r of it, so the sphere can push it out to
+    /// the contact distance (picker radius + particle radius) only if r is at least that
+    /// distance: pushing the nearer ones stretched the edges around the grasp by 100 % and
+    /// more, and the stored energy flung the cloth away on release (worst on coarse grids,
+    /// where those edges are a large part of the cloth). So the sphere of a picker does not
+    /// act on particles closer than the contact distance to its held particle in the rest
+    /// shape (its grip).
     fn contacts_and_velocities(&mut self, h: f32, centres: &[Vec3A]) {
         let s = &self.params.solver;
         let radius = self.radius_m;
@@ -354,12 +421,17 @@ impl Sim {
             .zip(centres)
             .map(|(p, &c)| (c, p.held.unwrap_or(usize::MAX)))
             .collect();
-        let delta: &[Vec3A] = if s.self_collision {
-            &self.self_collision.delta
-        } else {
-            &[]
+        let delta: &[Vec3A] = match (s.self_collision, self.refinement.factor) {
+            (false, _) => &[],
+            (true, 1) => &self.self_collision.delta,
+            (true, _) => &self.collision_points.delta,
         };
         let inv_h = 1.0 / h;
+        let grid = self.grid;
+        // On refined grids a tangle left by extreme actions (layers pulled through each
+        // other) is pushed at forever; with elastic pushes that kept a 9 × 6 cloth moving
+        // at the speed limit.
+        let inelastic = self.refinement.factor > 1;
         self.pos
             .par_chunks_mut(CHUNK)
             .zip(self.prev_pos.par_chunks(CHUNK))
@@ -375,7 +447,13 @@ impl Sim {
                             p += *d;
                         }
                         for &(centre, held) in &spheres {
-                            if held != i {
+                            // The cloth within `reach` (rest distance) of the held particle
+                            // is in the picker's grip: the sphere cannot push it out to
+                            // `reach` while the held particle sits inside it, so it does not
+                            // push it at all (see `contacts_and_velocities`).
+                            let gripped = held != usize::MAX
+                                && grid.rest_distance_sq(i, held) < reach * reach;
+                            if !gripped {
                                 collision::sphere_contact(&mut p, centre, reach);
                             }
                         }
@@ -387,7 +465,16 @@ impl Sim {
                         p = prev[k];
                     }
                     pos[k] = p;
-                    vel[k] = ((p - prev[k]) * inv_h).clamp_length_max(max_speed);
+                    let mut motion = p - prev[k];
+                    if inelastic {
+                        // Refined contacts are perfectly inelastic: a push stops the
+                        // approach but leaves no velocity along itself.
+                        if let Some(d) = delta.get(i).filter(|d| **d != Vec3A::ZERO) {
+                            let normal = d.normalize();
+                            motion -= normal * motion.dot(normal).max(0.0);
+                        }
+                    }
+                    vel[k] = (motion * inv_h).clamp_length_max(max_speed);
                 }
             });
     }
@@ -466,13 +553,16 @@ impl Sim {
         }
         ((sum / n as f64) as f32, max)
     }
-    /// The closest pair of particles whose rest distance is at least the collision
-    /// distance (the pairs FleX would collide), among pairs closer than the collision
-    /// distance: (i, j, distance in metres) with i < j, or `None` if no such pair is closer
+    /// The closest pair of self-collision points (the particles, or the refined points of
+    /// a coarse grid, see [`crate::SolverParams::collision_max_spacing_m`]) whose rest
+    /// distance is at least the collision distance (the pairs FleX would collide), among
+    /// pairs closer than the collision distance: (i, j, distance in metres) with i < j, or `None` if no such pair is closer
     /// than the collision distance. A diagnostic (spatial hash, O(n)), not used by the step.
     pub fn closest_colliding_pair(&self) -> Option<(usize, usize, f32)> {
         let d = self.collision_distance_m();
-        collision::closest_pair(&self.pos, &self.grid, d, d)
+        let mut points = Vec::new();
+        self.refinement.interpolate(&self.pos, &mut points);
+        collision::closest_pair(&points, &self.refinement.fine, d, d)
     }
     /// Distance of [`Sim::closest_colliding_pair`], or the collision distance if there is
     /// none, metres.

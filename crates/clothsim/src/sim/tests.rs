@@ -191,8 +191,9 @@ fn random_commands_never_break_the_cloth() {
 }
 
 #[test]
+/// A grid fine enough that the grasp reach spans more than a spacing.
 fn picking_grabs_the_nearest_free_particle_in_reach() {
-    let mut sim = Sim::new(&params(10, 6)).unwrap();
+    let mut sim = Sim::new(&params(24, 16)).unwrap();
     let p = sim.initial_positions().to_vec();
     let bounds = Aabb {
         min: Vec3A::splat(-1.0),
@@ -221,11 +222,13 @@ fn picking_grabs_the_nearest_free_particle_in_reach() {
     };
     // The move is larger than one action, but the sim clips only to bounds.
     sim.step_frame(&c);
+    // The grasp test uses the positions before the frame (the spheres move the cloth during it).
+    let before = sim.positions().to_vec();
     sim.step_frame(&grab);
     let held1 = sim.pickers()[1].held.expect("picker 1 grabbed nothing");
     assert_ne!(held1, 11);
     let centre = sim.pickers()[1].pos;
-    let d = |i: usize| sim.positions()[i].distance(centre);
+    let d = |i: usize| before[i].distance(centre);
     for i in (0..p.len()).filter(|&i| i != 11 && i != held1) {
         assert!(d(held1) <= d(i), "particle {i} is nearer than {held1}");
     }
@@ -396,4 +399,168 @@ fn smallest_grids_step_without_trouble() {
             "{grid:?}"
         );
     }
+}
+
+/// Runs `frames` of commands from `next` on a 16 × 10 cloth (0.04 m spacing) with SoftGym's
+/// pickers and checks every frame that the cloth stays in the scene: finite, never below
+/// the floor by more than 1 mm, within the pickers' reach of their box, and (with
+/// `check_strain`, for commands that do not pull two held particles apart) without edges
+/// stretched by more than 30 %.
+/// With `above_corners` the pickers start 5 cm above the A corners instead of SoftGym's
+/// places.
+fn coarse_run(
+    check_strain: bool,
+    above_corners: bool,
+    mut next: impl FnMut(&Sim, usize) -> Option<Vec<PickerCommand>>,
+) -> Sim {
+    let mut sim = Sim::new(&params(16, 10)).unwrap();
+    if above_corners {
+        let [nx, nz] = sim.grid();
+        let p = sim.initial_positions().to_vec();
+        let bounds = Aabb {
+            min: Vec3A::new(-1.0, 0.0, -1.0),
+            max: Vec3A::new(1.0, 0.5, 1.0),
+        };
+        for corner in [p[0], p[(nz - 1) * nx]] {
+            sim.add_picker(corner + Vec3A::new(0.0, 0.05, 0.0), bounds);
+        }
+    } else {
+        PickerLayout::default().add_pickers(&mut sim);
+    }
+    let size = sim.params().cloth.size_m;
+    let reach = 1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m();
+    let mut frame = 0;
+    while let Some(c) = next(&sim, frame) {
+        sim.step_frame(&c);
+        frame += 1;
+        let b = sim.pickers()[0].bounds;
+        for p in sim.positions() {
+            assert!(p.is_finite(), "frame {frame}");
+            assert!(p.y >= -1e-3, "frame {frame}: below the floor {p}");
+            assert!(p.y <= b.max.y + reach, "frame {frame}: too high {p}");
+            assert!(
+                p.x >= b.min.x - reach && p.x <= b.max.x + reach,
+                "frame {frame}: left the scene {p}"
+            );
+            assert!(
+                p.z >= b.min.z - reach && p.z <= b.max.z + reach,
+                "frame {frame}: left the scene {p}"
+            );
+        }
+        if check_strain {
+            let (_, strain) = sim.stretch_strain();
+            assert!(strain < 0.3, "frame {frame}: edge strain {strain}");
+        }
+    }
+    sim
+}
+
+#[test]
+fn coarse_cloth_folds_without_tearing_or_leaving_the_scene() {
+    let mut script: Option<FoldScript> = None;
+    let sim = coarse_run(true, false, |sim, _| {
+        script
+            .get_or_insert_with(|| FoldScript::new(sim, &FoldParams::default()))
+            .next_commands(sim)
+    });
+    let [nx, nz] = sim.grid();
+    let (pos, init) = (sim.positions(), sim.initial_positions());
+    let (mut gap, mut gap0) = (0.0, 0.0);
+    for row in 0..nz {
+        for col in 0..nx / 2 {
+            let (a, b) = (row * nx + col, row * nx + nx - 1 - col);
+            gap += pos[a].distance(pos[b]);
+            gap0 += init[a].distance(init[b]);
+        }
+    }
+    assert!(
+        gap / gap0 < 0.5,
+        "mean A-B distance {} of the flat cloth's",
+        gap / gap0
+    );
+    // The folded cloth is as thin as a fine one's (two layers of a 1–2 cm collision
+    // distance), not two layers of 1.8 × the 4 cm spacing (the A half at ~11 cm).
+    let a_height = (0..pos.len())
+        .filter(|i| i % nx < nx / 2)
+        .map(|i| pos[i].y)
+        .sum::<f32>()
+        / (nz * (nx / 2)) as f32;
+    assert!(a_height < 0.045, "A half at a mean height of {a_height} m");
+    // The thin layers did not pass through each other: over B, A is on top.
+    let s = sim.spacing_m()[0];
+    let (mut pairs, mut a_on_top) = (0, 0);
+    for a in (0..pos.len()).filter(|&i| i % nx < nx / 2) {
+        for b in (0..pos.len()).filter(|&i| i % nx >= nx - nx / 2) {
+            let d = pos[a] - pos[b];
+            if d.x * d.x + d.z * d.z < 0.25 * s * s {
+                pairs += 1;
+                a_on_top += usize::from(d.y > 0.0);
+            }
+        }
+    }
+    assert!(
+        pairs > 0 && a_on_top == pairs,
+        "A on top in {a_on_top} of {pairs}"
+    );
+}
+
+#[test]
+fn coarse_cloth_grasped_by_a_pressing_picker_is_not_torn() {
+    // Both pickers descend onto the A corners with the pick flag on and keep pressing down
+    // to the bottom of their box (the held corners stop at the floor, deep inside the
+    // spheres), then lift the cloth. (A picker pressed to the floor where it holds nothing
+    // still carves a hole of its contact radius into the cloth.)
+    coarse_run(true, true, |sim, frame| {
+        if frame >= 60 {
+            return None;
+        }
+        let [nx, nz] = sim.grid();
+        let p = sim.initial_positions();
+        Some(
+            sim.pickers()
+                .iter()
+                .zip([p[0], p[(nz - 1) * nx]])
+                .map(|(picker, corner)| {
+                    let target = if frame < 30 {
+                        Vec3A::new(corner.x, 0.0, corner.z)
+                    } else {
+                        Vec3A::new(corner.x, 0.3, corner.z)
+                    };
+                    PickerCommand {
+                        delta_m: (target - picker.pos)
+                            .clamp(Vec3A::splat(-0.01), Vec3A::splat(0.01)),
+                        pick: true,
+                    }
+                })
+                .collect(),
+        )
+    });
+}
+
+#[test]
+fn coarse_cloth_survives_random_commands() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut pick = [false; 2];
+    // No strain bound here: a picker pressed down to the floor beside the cloth still
+    // carves a hole of its contact radius into it.
+    coarse_run(false, false, |_, frame| {
+        if frame >= 2400 {
+            return None;
+        }
+        if frame % 8 == 0 {
+            pick = [rng.random_bool(0.5), rng.random_bool(0.5)];
+        }
+        Some(
+            pick.iter()
+                .map(|&pick| PickerCommand {
+                    delta_m: Vec3A::new(
+                        rng.random_range(-0.01..=0.01),
+                        rng.random_range(-0.01..=0.01),
+                        rng.random_range(-0.01..=0.01),
+                    ),
+                    pick,
+                })
+                .collect(),
+        )
+    });
 }
