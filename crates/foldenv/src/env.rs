@@ -489,7 +489,8 @@ fn validate(c: &EnvConfig) -> Result<(), EnvError> {
             "each half extent must be larger than the picker radius",
         );
     }
-    if !(p.box_height_m[1] - p.box_height_m[0] > 2.0 * r) {
+    let span = p.box_height_m[1] - p.box_height_m[0];
+    if span.is_nan() || span <= 2.0 * r {
         return bad(
             "env.pickers.box_height_m",
             "the range must be [low, high] with high - low above the picker diameter",

@@ -250,7 +250,7 @@ impl Vae {
     /// Decodes latents (`N × latent` row-major) to u8 HWC images.
     pub fn decode_latents(&self, z: &[f32]) -> Result<Vec<u8>> {
         let l = self.latent_dim();
-        if l == 0 || z.len() % l != 0 {
+        if l == 0 || !z.len().is_multiple_of(l) {
             return Err(WmError::Data(format!(
                 "{} latent values are not a whole number of {l}-d latents",
                 z.len()
