@@ -1,8 +1,10 @@
 //! The `clothwm` command line: argument parsing, then a call into the library crates.
 
+mod bench_cmd;
 mod collect_cmd;
 mod env_cmd;
 mod study_cmd;
+mod train_cmd;
 
 use std::path::PathBuf;
 
@@ -31,6 +33,12 @@ enum Command {
     Experiment(study_cmd::ExperimentArgs),
     /// Write the report (report.md, index.html, figures) of a run directory.
     Report(study_cmd::ReportArgs),
+    /// Train one model on its own: V (vae), M (mdrnn) or C (controller, CMA-ES in the env).
+    #[command(subcommand)]
+    Train(train_cmd::TrainCommand),
+    /// Measure throughputs (models: V, M and C).
+    #[command(subcommand)]
+    Bench(bench_cmd::BenchCommand),
     /// Show the configuration a preset or file gives, with every default filled in.
     Config {
         #[command(flatten)]
@@ -101,6 +109,8 @@ fn main() {
         Command::Collect(args) => collect_cmd::run(args),
         Command::Experiment(args) => study_cmd::experiment(args),
         Command::Report(args) => study_cmd::report(args),
+        Command::Train(cmd) => train_cmd::run(cmd),
+        Command::Bench(cmd) => bench_cmd::run(cmd),
         Command::Config { source } => source.load().map(|c| print!("{}", c.to_toml())),
     };
     if let Err(err) = result {

@@ -130,9 +130,20 @@ pub fn vae_reconstructions(
         .iter()
         .flat_map(|&i| images[i * LEN..(i + 1) * LEN].iter().copied())
         .collect();
-    let recon = vae.reconstruct_images(&originals)?;
+    image_reconstructions(vae, &originals, dir)
+}
+
+/// `images` (64×64 RGB, one after another; at most 8 are shown) in the top row and V's
+/// reconstructions of them in the bottom row, in `dir/reconstructions.png`.
+pub fn image_reconstructions(vae: &Vae, images: &[u8], dir: &Path) -> Result<(), ExperimentError> {
+    const LEN: usize = 64 * 64 * 3;
+    let originals = &images[..images.len().min(8 * LEN) / LEN * LEN];
+    if originals.is_empty() {
+        return Ok(());
+    }
+    let recon = vae.reconstruct_images(originals)?;
     let mut tiles = Vec::new();
-    for src in [&originals, &recon] {
+    for src in [originals, &recon[..]] {
         for chunk in src.chunks(LEN) {
             tiles.push(image_frame(chunk)?.upscale_nearest(3));
         }
@@ -140,7 +151,7 @@ pub fn vae_reconstructions(
     mkdir(dir)?;
     write_png(
         dir.join("reconstructions.png"),
-        &montage(&tiles, 8, 4, [255, 255, 255])?,
+        &montage(&tiles, originals.len() / LEN, 4, [255, 255, 255])?,
     )?;
     Ok(())
 }

@@ -1,0 +1,267 @@
+//! `clothwm train vae|mdrnn|controller`: train V, M or C on its own, outside the study.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use study::train::{self, ControllerOptions, EpochProgress, MemorySource, StateSource};
+
+use crate::{ConfigArgs, with_threads};
+
+/// The model to train.
+#[derive(Subcommand)]
+pub enum TrainCommand {
+    /// V: the convolutional VAE, on every image of a dataset (a held-out split by the
+    /// config's `study.holdout_fraction`). Writes the checkpoint (vae.safetensors + vae.json,
+    /// vae_last.* to resume), losses.csv (one row per epoch) and reconstructions.png
+    /// (held-out frames over their reconstructions) into --out.
+    Vae(VaeArgs),
+    /// M: the MDN-RNN, on a dataset's episodes with states from a trained VAE (vae:DIR) or
+    /// standardised keypoints (the standardizer is saved as standardizer.json in --out).
+    /// Reports train_nll, test_nll and baseline_nll (a single Gaussian M must beat).
+    Mdrnn(MdrnnArgs),
+    /// C: CMA-ES on the controller in the real environment (the config's env). Writes
+    /// metrics.csv/metrics.jsonl (per generation: every candidate's mean return, best-so-far,
+    /// mean and 95% CI), best.json (best parameters) and state.json (the CMA-ES state, saved
+    /// every generation so --resume continues exactly).
+    Controller(ControllerArgs),
+}
+
+/// Options every training command takes.
+#[derive(Args)]
+pub struct Common {
+    /// Output directory (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Compute device: cpu or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Rayon threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON object with the results on stdout (and no progress bar).
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    source: ConfigArgs,
+}
+
+/// Arguments of `clothwm train vae`.
+#[derive(Args)]
+pub struct VaeArgs {
+    /// Dataset directory (rollout_*.npz with 64×64 RGB observations).
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// Maximum epochs (default: the config's vae.max_epochs); early stopping may end sooner.
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[command(flatten)]
+    common: Common,
+}
+
+/// Arguments of `clothwm train mdrnn`.
+#[derive(Args)]
+pub struct MdrnnArgs {
+    /// Dataset directory (rollout_*.npz).
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// The state M models: vae:DIR (latents of the VAE trained into DIR) or keypoints.
+    #[arg(long, value_name = "vae:DIR|keypoints")]
+    state: StateSource,
+    /// Maximum epochs (default: the config's mdrnn.max_epochs).
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[command(flatten)]
+    common: Common,
+}
+
+/// Arguments of `clothwm train controller`.
+#[derive(Args)]
+pub struct ControllerArgs {
+    /// The state z: vae:DIR, keypoints (standardised; see --data) or pixels (CNN controller).
+    #[arg(long, value_name = "vae:DIR|keypoints|pixels")]
+    state: StateSource,
+    /// The memory h: mdrnn:DIR (trained by `train mdrnn`), untrained (random MDN-RNN) or none.
+    #[arg(long, value_name = "mdrnn:DIR|untrained|none", default_value = "none")]
+    memory: MemorySource,
+    /// Dataset to fit the keypoint standardizer on; needed for --state keypoints unless
+    /// --memory mdrnn:DIR holds one.
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
+    /// Generations to run (in total, when resuming).
+    #[arg(long, default_value_t = 20)]
+    generations: usize,
+    /// Candidates per generation (default: the config's cmaes.popsize, else 16).
+    #[arg(long)]
+    popsize: Option<usize>,
+    /// Rollouts per candidate (default: the config's study.rollouts_per_candidate).
+    #[arg(long)]
+    rollouts_per_candidate: Option<usize>,
+    /// Seed of the search: initial parameters, CMA-ES and evaluation episodes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[command(flatten)]
+    common: Common,
+}
+
+fn epoch_bar(total: usize, what: &str, json: bool) -> ProgressBar {
+    let bar = ProgressBar::new(total as u64).with_style(
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} {what} [{{bar:30}}] epoch {{pos}}/{{len}}  {{msg}}  ETA {{eta}}"
+        ))
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    if json {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    bar
+}
+
+fn on_epoch(bar: &ProgressBar) -> impl FnMut(&EpochProgress) + '_ {
+    move |p| {
+        bar.set_length(p.max_epochs as u64);
+        bar.set_position(p.epoch as u64);
+        bar.set_message(format!(
+            "train {:.4}  test {:.4}  lr {:.1e}",
+            p.train_loss, p.test_loss, p.learning_rate
+        ));
+    }
+}
+
+/// Runs `clothwm train ...`.
+pub fn run(cmd: TrainCommand) -> Result<()> {
+    match cmd {
+        TrainCommand::Vae(a) => {
+            let c = &a.common;
+            let mut config = c.source.load()?;
+            if let Some(e) = a.epochs {
+                config.vae.max_epochs = e;
+            }
+            let device = train::parse_device(&c.device)?;
+            let bar = epoch_bar(config.vae.max_epochs, "training V", c.json);
+            let s = with_threads(c.threads, || {
+                train::train_vae(
+                    &config,
+                    &a.data,
+                    &c.out,
+                    c.resume,
+                    &device,
+                    &mut on_epoch(&bar),
+                )
+            })??;
+            bar.finish_and_clear();
+            if c.json {
+                println!("{}", serde_json::to_string(&s)?);
+            } else {
+                println!(
+                    "V: {} epochs, train loss {:.2}, test loss {:.2}, {:.0} images/s ({} train / {} held-out images); {} and {} in {:.1} s",
+                    s.epochs,
+                    s.train_loss,
+                    s.test_loss,
+                    s.images_per_s,
+                    s.train_images,
+                    s.test_images,
+                    s.checkpoint.display(),
+                    s.reconstructions.display(),
+                    s.wall_s
+                );
+            }
+        }
+        TrainCommand::Mdrnn(a) => {
+            let c = &a.common;
+            let mut config = c.source.load()?;
+            if let Some(e) = a.epochs {
+                config.mdrnn.max_epochs = e;
+            }
+            let device = train::parse_device(&c.device)?;
+            let bar = epoch_bar(config.mdrnn.max_epochs, "training M", c.json);
+            let s = with_threads(c.threads, || {
+                train::train_mdrnn(
+                    &config,
+                    &a.data,
+                    &a.state,
+                    &c.out,
+                    c.resume,
+                    &device,
+                    &mut on_epoch(&bar),
+                )
+            })??;
+            bar.finish_and_clear();
+            if c.json {
+                println!("{}", serde_json::to_string(&s)?);
+            } else {
+                println!(
+                    "M: {} epochs on {}-dim states, NLL train {:.4}, test {:.4} (single-Gaussian baseline {:.4}), {:.1} sequences/s; {} in {:.1} s",
+                    s.epochs,
+                    s.state_dim,
+                    s.train_nll,
+                    s.test_nll,
+                    s.baseline_nll,
+                    s.sequences_per_s,
+                    s.checkpoint.display(),
+                    s.wall_s
+                );
+            }
+        }
+        TrainCommand::Controller(a) => {
+            let c = &a.common;
+            let config = c.source.load()?;
+            let device = train::parse_device(&c.device)?;
+            let options = ControllerOptions {
+                state: a.state.clone(),
+                memory: a.memory.clone(),
+                data: a.data.clone(),
+                generations: a.generations,
+                popsize: a.popsize.or(config.cmaes.popsize).unwrap_or(16),
+                rollouts_per_candidate: a
+                    .rollouts_per_candidate
+                    .unwrap_or(config.study.rollouts_per_candidate),
+                seed: a.seed,
+            };
+            let bar = ProgressBar::new(a.generations as u64).with_style(
+                ProgressStyle::with_template(
+                    "{spinner} CMA-ES [{bar:30}] generation {pos}/{len}  {msg}  ETA {eta}",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+            if c.json {
+                bar.set_draw_target(ProgressDrawTarget::hidden());
+            }
+            bar.enable_steady_tick(std::time::Duration::from_millis(200));
+            let s = with_threads(c.threads, || {
+                train::train_controller(&config, &options, &c.out, c.resume, &device, &mut |g| {
+                    bar.set_position(g.generation as u64 + 1);
+                    bar.set_message(format!(
+                        "mean {:.3}  best {:.3}  best so far {:.3}",
+                        g.mean_return, g.best_return, g.best_so_far_return
+                    ));
+                })
+            })??;
+            bar.finish_and_clear();
+            if c.json {
+                println!("{}", serde_json::to_string(&s)?);
+            } else {
+                println!(
+                    "C: {} generations ({} this call), {} parameters, best mean return {:.4} (normalized performance {:.3}), last generation's mean {:.4}, {} env steps; {} in {:.1} s",
+                    s.generations,
+                    s.generations_run,
+                    s.param_count,
+                    s.best_return,
+                    s.best_normalized_performance,
+                    s.last_mean_return,
+                    s.env_steps,
+                    s.best_params.display(),
+                    s.wall_s
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,866 @@
+//! Training V, M and C one at a time, outside the study: what `clothwm train vae|mdrnn|controller`
+//! and `clothwm bench models` run. It reuses the study's glue ([`crate::experiment::models`],
+//! [`crate::experiment::agent`], [`crate::experiment::records`]) so a model trained here is
+//! the same as one the study trains with the same config.
+//!
+//! Output directory layouts:
+//! ```text
+//! vae:        vae.{safetensors,json} (best), vae_last.* (resume), losses.csv, reconstructions.png, done
+//! mdrnn:      mdrnn.{safetensors,json}, mdrnn_last.*, losses.csv, state.json, standardizer.json (keypoints), done
+//! controller: metrics.{csv,jsonl}, state.json (CMA-ES, resumable), options.json, best.json,
+//!             standardizer.json (keypoints)
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use cmaes::Cmaes;
+use dataset::{Dataset, Rollout};
+use foldenv::config::ObservationMode;
+use foldenv::seeds::{self, STREAM_EVAL, STREAM_MODEL};
+use foldenv::{ACTION_DIM, ClothFoldEnv};
+use serde::{Deserialize, Serialize};
+use worldmodel::checkpoint;
+use worldmodel::vae::{gather_images, holdout_split};
+use worldmodel::{MdrnnArch, MdrnnCell, SequenceEpisode, Standardizer, Vae};
+
+pub use worldmodel::{BenchConfig, BenchReport, Device, EpochProgress, parse_device};
+
+use crate::config::Config;
+use crate::experiment::ExperimentError;
+use crate::experiment::agent::{Brain, Memory, Perception, evaluate};
+use crate::experiment::records::{SeedState, append_record, truncate_lines, write_atomic};
+use crate::experiment::{models, pictures};
+use crate::report::run::GenerationRecord;
+use crate::report::stats::mean_ci95;
+
+/// Bytes of one 64×64 RGB image, the only size V takes.
+const IMAGE_LEN: usize = 64 * 64 * 3;
+
+/// Errors of the training commands: bad input (named file or directory and what is wrong),
+/// or a failure of the study's parts.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The input cannot be used; the message names the file or option.
+    #[error("{0}")]
+    Input(String),
+    /// A part of the study failed.
+    #[error(transparent)]
+    Study(#[from] ExperimentError),
+}
+
+macro_rules! via_experiment {
+    ($($t:ty),*) => {$(
+        impl From<$t> for TrainError {
+            fn from(e: $t) -> Self {
+                Self::Study(e.into())
+            }
+        }
+    )*};
+}
+via_experiment!(
+    worldmodel::WmError,
+    dataset::DatasetError,
+    cmaes::CmaesError,
+    foldenv::EnvError,
+    render::RenderError
+);
+
+/// Result type of this module.
+pub type Result<T> = std::result::Result<T, TrainError>;
+
+/// Where the controller's (or M's) state z comes from, as written on the command line
+/// (`vae:DIR`, `keypoints`, `pixels`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StateSource {
+    /// V's latent mean, from the VAE checkpoint in the directory.
+    Vae(PathBuf),
+    /// Standardised keypoints.
+    Keypoints,
+    /// Raw pixels (controllers only: the CNN controller).
+    Pixels,
+}
+
+impl std::str::FromStr for StateSource {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "keypoints" => Ok(Self::Keypoints),
+            "pixels" => Ok(Self::Pixels),
+            _ => match s.strip_prefix("vae:") {
+                Some(dir) if !dir.is_empty() => Ok(Self::Vae(PathBuf::from(dir))),
+                _ => Err(format!(
+                    "`{s}` is not a state; use vae:DIR (a trained VAE), keypoints or pixels"
+                )),
+            },
+        }
+    }
+}
+
+/// The controller's memory h, as written on the command line (`mdrnn:DIR`, `untrained`, `none`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MemorySource {
+    /// The trained MDN-RNN in the directory.
+    Mdrnn(PathBuf),
+    /// An MDN-RNN at its seeded random initialisation (the config's architecture).
+    Untrained,
+    /// No memory.
+    None,
+}
+
+impl std::str::FromStr for MemorySource {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "untrained" => Ok(Self::Untrained),
+            "none" => Ok(Self::None),
+            _ => match s.strip_prefix("mdrnn:") {
+                Some(dir) if !dir.is_empty() => Ok(Self::Mdrnn(PathBuf::from(dir))),
+                _ => Err(format!(
+                    "`{s}` is not a memory; use mdrnn:DIR (a trained MDN-RNN), untrained or none"
+                )),
+            },
+        }
+    }
+}
+
+/// Opens the dataset in `dir` and loads every rollout.
+pub fn load_dataset(dir: &Path) -> Result<Vec<Rollout>> {
+    if !dir.is_dir() {
+        return Err(TrainError::Input(format!(
+            "dataset directory {} does not exist",
+            dir.display()
+        )));
+    }
+    let ds = Dataset::open(dir)?;
+    if ds.is_empty() {
+        return Err(TrainError::Input(format!(
+            "{} holds no rollouts (rollout_*.npz)",
+            dir.display()
+        )));
+    }
+    Ok(models::load_rollouts(ds.paths())?)
+}
+
+/// Errors naming the rollout file unless every rollout has 64×64 RGB images (V's input).
+fn check_images(rollouts: &[Rollout], dir: &Path) -> Result<()> {
+    let ds = Dataset::open(dir)?;
+    for (r, path) in rollouts.iter().zip(ds.paths()) {
+        if !r.has_images() || r.image_hw != [64, 64] {
+            return Err(TrainError::Input(format!(
+                "{}: images are {}×{}, the VAE needs 64×64 RGB observations (collect with an RGB observation mode and 64-pixel images)",
+                path.display(),
+                r.image_hw[0],
+                r.image_hw[1]
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Errors with [`ExperimentError::RunExists`] when `out` holds checkpoint `name` and the
+/// caller did not ask to resume.
+fn check_fresh(out: &Path, names: &[&str], resume: bool) -> Result<()> {
+    if !resume && names.iter().any(|n| out.join(n).exists()) {
+        return Err(ExperimentError::RunExists(out.to_path_buf()).into());
+    }
+    std::fs::create_dir_all(out).map_err(|e| io(out, e))
+}
+
+fn io(path: &Path, source: std::io::Error) -> TrainError {
+    ExperimentError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+    .into()
+}
+
+fn to_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let bytes = serde_json::to_vec_pretty(value)
+        .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()))?;
+    Ok(write_atomic(path, &bytes)?)
+}
+
+fn from_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| io(path, e))?;
+    serde_json::from_str(&text)
+        .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()).into())
+}
+
+/// The per-epoch loss log `losses.csv`, rewritten atomically after every epoch. On a resume
+/// the rows of epochs before the resumed one are kept.
+struct LossLog {
+    path: PathBuf,
+    rows: Vec<(usize, String)>,
+}
+
+impl LossLog {
+    const HEADER: &'static str = "epoch,train_loss,test_loss,learning_rate,epoch_s\n";
+
+    fn open(out: &Path, resume: bool) -> Self {
+        let path = out.join("losses.csv");
+        let rows = if resume {
+            std::fs::read_to_string(&path)
+                .unwrap_or_default()
+                .lines()
+                .skip(1)
+                .filter_map(|l| Some((l.split(',').next()?.parse().ok()?, format!("{l}\n"))))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self { path, rows }
+    }
+
+    fn record(&mut self, p: &EpochProgress) -> Result<()> {
+        self.rows.retain(|(e, _)| *e < p.epoch);
+        self.rows.push((
+            p.epoch,
+            format!(
+                "{},{},{},{},{:.3}\n",
+                p.epoch, p.train_loss, p.test_loss, p.learning_rate, p.epoch_s
+            ),
+        ));
+        let mut text = String::from(Self::HEADER);
+        self.rows.iter().for_each(|(_, r)| text.push_str(r));
+        Ok(write_atomic(&self.path, text.as_bytes())?)
+    }
+}
+
+/// What `train vae` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct VaeSummary {
+    /// Mean training loss of the last epoch (per image: summed squared error + KL).
+    pub train_loss: f64,
+    /// Held-out loss of the best model.
+    pub test_loss: f64,
+    /// Epochs run in total (including those before a resume).
+    pub epochs: usize,
+    /// Training throughput, images per second.
+    pub images_per_s: f64,
+    /// Training and held-out images.
+    pub train_images: usize,
+    /// Held-out images.
+    pub test_images: usize,
+    /// The best model's checkpoint (`vae.safetensors`).
+    pub checkpoint: PathBuf,
+    /// Originals vs reconstructions of held-out frames.
+    pub reconstructions: PathBuf,
+    /// Wall time of this call, seconds.
+    pub wall_s: f64,
+}
+
+/// Trains V on every image of the dataset in `data` (held-out split by
+/// `config.study.holdout_fraction`) into `out`.
+pub fn train_vae(
+    config: &Config,
+    data: &Path,
+    out: &Path,
+    resume: bool,
+    device: &Device,
+    progress: &mut dyn FnMut(&EpochProgress),
+) -> Result<VaeSummary> {
+    let t0 = Instant::now();
+    let rollouts = load_dataset(data)?;
+    check_images(&rollouts, data)?;
+    check_fresh(out, &["vae_last.json", "vae.json"], resume)?;
+    let mut cfg = config.vae.clone();
+    cfg.resume = resume;
+    let images = models::all_images(&rollouts);
+    let n = images.len() / IMAGE_LEN;
+    let (train_idx, test_idx) = holdout_split(n, config.study.holdout_fraction, cfg.seed);
+    let train = gather_images(&images, &train_idx);
+    let test = gather_images(&images, &test_idx);
+    let mut log = LossLog::open(out, resume);
+    let mut log_err = None;
+    let (vae, metrics) = worldmodel::train_vae(
+        &cfg,
+        &train,
+        &test,
+        device,
+        &mut |p| {
+            if let Err(e) = log.record(p) {
+                log_err.get_or_insert(e);
+            }
+            progress(p)
+        },
+        Some(out),
+    )?;
+    if let Some(e) = log_err {
+        return Err(e);
+    }
+    let held_out: Vec<usize> = (0..8).map(|i| i * (test_idx.len() - 1) / 7).collect();
+    pictures::image_reconstructions(&vae, &gather_images(&test, &held_out), out)?;
+    write_atomic(&out.join("done"), b"")?;
+    Ok(VaeSummary {
+        train_loss: metrics.train_loss,
+        test_loss: metrics.test_loss,
+        epochs: metrics.epochs,
+        images_per_s: metrics.images_per_s,
+        train_images: train_idx.len(),
+        test_images: test_idx.len(),
+        checkpoint: checkpoint::weights_path(out, "vae"),
+        reconstructions: out.join("reconstructions.png"),
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Loads the VAE checkpoint `vae` in `dir`; the error names the file, and says so when the
+/// directory holds another model.
+pub fn load_vae_dir(dir: &Path, device: &Device) -> Result<Vae> {
+    if !dir.is_dir() {
+        return Err(TrainError::Input(format!(
+            "VAE directory {} does not exist",
+            dir.display()
+        )));
+    }
+    let sidecar = checkpoint::info_path(dir, "vae");
+    if !sidecar.exists() {
+        let other = ["mdrnn", "mdrnn_last"]
+            .iter()
+            .map(|n| checkpoint::info_path(dir, n))
+            .find(|p| p.exists());
+        return Err(TrainError::Input(match other {
+            Some(p) => format!(
+                "{} is missing: {} holds an MDN-RNN checkpoint ({}), not a VAE; pass the directory of `clothwm train vae`",
+                sidecar.display(),
+                dir.display(),
+                p.display()
+            ),
+            None => format!(
+                "{} is missing: {} holds no VAE checkpoint; train one with `clothwm train vae`",
+                sidecar.display(),
+                dir.display()
+            ),
+        }));
+    }
+    Ok(worldmodel::load_vae(dir, "vae", None, device)?.0)
+}
+
+/// How M's states were made, saved as `state.json` next to an MDN-RNN trained here.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MdrnnStateInfo {
+    /// The state source M was trained on.
+    pub state: StateSource,
+    /// Dimension of the state.
+    pub state_dim: usize,
+}
+
+/// What `train mdrnn` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct MdrnnSummary {
+    /// Mean next-state negative log-likelihood per dimension on the training episodes.
+    pub train_nll: f64,
+    /// The same on held-out episodes.
+    pub test_nll: f64,
+    /// NLL of a single Gaussian fitted to the next states: what M must beat.
+    pub baseline_nll: f64,
+    /// Epochs run in total.
+    pub epochs: usize,
+    /// Training throughput, sequences per second.
+    pub sequences_per_s: f64,
+    /// Dimension of the state.
+    pub state_dim: usize,
+    /// The best model's checkpoint (`mdrnn.safetensors`).
+    pub checkpoint: PathBuf,
+    /// Wall time of this call, seconds.
+    pub wall_s: f64,
+}
+
+/// Trains M on the dataset's episodes, with states from `state`, into `out`.
+pub fn train_mdrnn(
+    config: &Config,
+    data: &Path,
+    state: &StateSource,
+    out: &Path,
+    resume: bool,
+    device: &Device,
+    progress: &mut dyn FnMut(&EpochProgress),
+) -> Result<MdrnnSummary> {
+    let t0 = Instant::now();
+    let rollouts = load_dataset(data)?;
+    let vae = match state {
+        StateSource::Vae(dir) => {
+            check_images(&rollouts, data)?;
+            Some(load_vae_dir(dir, device)?)
+        }
+        StateSource::Keypoints => None,
+        StateSource::Pixels => {
+            return Err(TrainError::Input(
+                "the MDN-RNN needs a vector state: use --state vae:DIR or keypoints".into(),
+            ));
+        }
+    };
+    check_fresh(out, &["mdrnn_last.json", "mdrnn.json"], resume)?;
+    let standardizer_path = out.join("standardizer.json");
+    let standardizer = if vae.is_none() && resume && standardizer_path.exists() {
+        from_json(&standardizer_path)?
+    } else {
+        Standardizer::fit_rollouts(&rollouts)?
+    };
+    if vae.is_none() {
+        to_json(&standardizer_path, &standardizer)?;
+    }
+    let episodes = models::episodes(&rollouts, vae.as_ref(), &standardizer)?;
+    let state_dim = match &vae {
+        Some(v) => v.latent_dim(),
+        None => standardizer.dim(),
+    };
+    let mut cfg = config.mdrnn.clone();
+    cfg.latent_dim = state_dim;
+    cfg.action_dim = ACTION_DIM;
+    cfg.resume = resume;
+    to_json(
+        &out.join("state.json"),
+        &MdrnnStateInfo {
+            state: state.clone(),
+            state_dim,
+        },
+    )?;
+    let (train_idx, test_idx) =
+        holdout_split(episodes.len(), config.study.holdout_fraction, cfg.seed);
+    let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
+        idx.iter().map(|&i| episodes[i].clone()).collect()
+    };
+    let mut log = LossLog::open(out, resume);
+    let mut log_err = None;
+    let (_, metrics) = worldmodel::train_mdrnn(
+        &cfg,
+        &pick(&train_idx),
+        &pick(&test_idx),
+        device,
+        &mut |p| {
+            if let Err(e) = log.record(p) {
+                log_err.get_or_insert(e);
+            }
+            progress(p)
+        },
+        Some(out),
+    )?;
+    if let Some(e) = log_err {
+        return Err(e);
+    }
+    write_atomic(&out.join("done"), b"")?;
+    Ok(MdrnnSummary {
+        train_nll: metrics.train_nll,
+        test_nll: metrics.test_nll,
+        baseline_nll: metrics.baseline_nll,
+        epochs: metrics.epochs,
+        sequences_per_s: metrics.sequences_per_s,
+        state_dim,
+        checkpoint: checkpoint::weights_path(out, "mdrnn"),
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Loads the MDN-RNN `mdrnn` in `dir` as a step-by-step cell (architecture from its sidecar).
+fn load_mdrnn_cell(dir: &Path, device: &Device) -> Result<MdrnnCell> {
+    let info = checkpoint::read_info(dir, "mdrnn")?;
+    let sidecar = checkpoint::info_path(dir, "mdrnn");
+    checkpoint::check_architecture(&info, dir, "mdrnn", worldmodel::mdrnn::ARCHITECTURE)?;
+    let arch: MdrnnArch = serde_json::from_value(info.arch.clone())
+        .map_err(|e| ExperimentError::Corrupt(sidecar, format!("bad mdrnn arch: {e}")))?;
+    let (m, _) = worldmodel::load_mdrnn(dir, "mdrnn", arch, device)?;
+    Ok(m.to_cell(ACTION_DIM)?)
+}
+
+/// What `train controller` searches with.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControllerOptions {
+    /// The state z.
+    pub state: StateSource,
+    /// The memory h.
+    pub memory: MemorySource,
+    /// Dataset to fit the keypoint standardizer on (keypoint state without an MDN-RNN dir).
+    pub data: Option<PathBuf>,
+    /// Generations to run in total.
+    pub generations: usize,
+    /// Candidates per generation.
+    pub popsize: usize,
+    /// Rollouts per candidate; a candidate's fitness is its mean return.
+    pub rollouts_per_candidate: usize,
+    /// Seed of the search (initial parameters, CMA-ES, evaluation episodes).
+    pub seed: u64,
+}
+
+/// One generation, as `train controller` reports it.
+#[derive(Clone, Debug, Serialize)]
+pub struct GenerationSummary {
+    /// Generation index (0-based).
+    pub generation: usize,
+    /// Total generations.
+    pub generations: usize,
+    /// Mean over candidates of their mean return.
+    pub mean_return: f64,
+    /// Best candidate's mean return this generation.
+    pub best_return: f64,
+    /// Best mean return so far.
+    pub best_so_far_return: f64,
+}
+
+/// What `train controller` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct ControllerSummary {
+    /// Generations run in total.
+    pub generations: usize,
+    /// Generations run by this call.
+    pub generations_run: usize,
+    /// Best mean return of any candidate.
+    pub best_return: f64,
+    /// Best mean final normalised performance of any candidate.
+    pub best_normalized_performance: f64,
+    /// Mean return of the last generation.
+    pub last_mean_return: f64,
+    /// Controller parameters.
+    pub param_count: usize,
+    /// Real env steps taken.
+    pub env_steps: u64,
+    /// The best parameters (`best.json`).
+    pub best_params: PathBuf,
+    /// Wall time, seconds (all calls).
+    pub wall_s: f64,
+}
+
+fn perception_for(
+    options: &ControllerOptions,
+    out: &Path,
+    resume: bool,
+    device: &Device,
+) -> Result<Perception> {
+    Ok(match &options.state {
+        StateSource::Vae(dir) => Perception::Vae(Box::new(load_vae_dir(dir, device)?)),
+        StateSource::Pixels => Perception::Pixels,
+        StateSource::Keypoints => {
+            let own = out.join("standardizer.json");
+            let s: Standardizer = if resume && own.exists() {
+                from_json(&own)?
+            } else if let Some(data) = &options.data {
+                Standardizer::fit_rollouts(&load_dataset(data)?)?
+            } else if let MemorySource::Mdrnn(dir) = &options.memory {
+                let p = dir.join("standardizer.json");
+                if !p.exists() {
+                    return Err(TrainError::Input(format!(
+                        "{} is missing (the MDN-RNN was not trained on keypoints?); pass --data DIR to fit the keypoint standardizer",
+                        p.display()
+                    )));
+                }
+                from_json(&p)?
+            } else {
+                return Err(TrainError::Input(
+                    "a keypoint state needs --data DIR (or --memory mdrnn:DIR trained on keypoints) for the standardizer".into(),
+                ));
+            };
+            to_json(&own, &s)?;
+            Perception::Keypoints(s)
+        }
+    })
+}
+
+fn memory_for(
+    config: &Config,
+    options: &ControllerOptions,
+    state_dim: usize,
+    device: &Device,
+) -> Result<Memory> {
+    if options.state == StateSource::Pixels && options.memory != MemorySource::None {
+        return Err(TrainError::Input(
+            "the pixel (CNN) controller takes no memory: use --memory none".into(),
+        ));
+    }
+    Ok(match &options.memory {
+        MemorySource::None => Memory::None,
+        MemorySource::Untrained => {
+            let mut cfg = config.mdrnn.clone();
+            cfg.latent_dim = state_dim;
+            cfg.action_dim = ACTION_DIM;
+            Memory::Rnn(MdrnnCell::untrained(
+                cfg.arch(),
+                seeds::derive(options.seed, &[STREAM_MODEL, 3]),
+            )?)
+        }
+        MemorySource::Mdrnn(dir) => {
+            let cell = load_mdrnn_cell(dir, device)?;
+            if cell.arch().latent_dim != state_dim {
+                return Err(TrainError::Input(format!(
+                    "{}: the MDN-RNN takes states of dimension {}, but --state gives {state_dim}; train it on the same state",
+                    checkpoint::weights_path(dir, "mdrnn").display(),
+                    cell.arch().latent_dim
+                )));
+            }
+            Memory::Rnn(cell)
+        }
+    })
+}
+
+/// Runs CMA-ES on C in the real environment (the config's env) into `out`, or continues
+/// it with `resume`. `progress` hears about every generation.
+pub fn train_controller(
+    config: &Config,
+    options: &ControllerOptions,
+    out: &Path,
+    resume: bool,
+    device: &Device,
+    progress: &mut dyn FnMut(&GenerationSummary),
+) -> Result<ControllerSummary> {
+    if options.generations == 0 || options.popsize < 2 || options.rollouts_per_candidate == 0 {
+        return Err(TrainError::Input(
+            "need --generations >= 1, --popsize >= 2 and --rollouts-per-candidate >= 1".into(),
+        ));
+    }
+    check_fresh(out, &["state.json"], resume)?;
+    let options_path = out.join("options.json");
+    if resume && options_path.exists() {
+        let mut saved: ControllerOptions = from_json(&options_path)?;
+        saved.generations = options.generations;
+        saved.data = options.data.clone();
+        if &saved != options {
+            return Err(TrainError::Input(format!(
+                "{} was written with other options ({saved:?}); resume with the same --state, --memory, --popsize, --rollouts-per-candidate and --seed",
+                options_path.display()
+            )));
+        }
+    }
+    to_json(&options_path, options)?;
+    let perception = perception_for(options, out, resume, device)?;
+    let zd = perception.state_dim();
+    let memory = memory_for(config, options, zd, device)?;
+    let brain = match options.state {
+        StateSource::Pixels => Brain::Cnn(config.cnn.clone()),
+        _ => Brain::Linear {
+            input_dim: zd + memory.hidden_dim(),
+        },
+    };
+    let param_count = brain.num_params()?;
+    let mut env_config = config.env.clone();
+    env_config.observation.mode = if perception.needs_rgb() {
+        ObservationMode::Both
+    } else {
+        ObservationMode::Keypoints
+    };
+    let seed = options.seed;
+    let mut state = match SeedState::load(out)? {
+        Some(s) if resume => s,
+        _ => {
+            let x0: Vec<f64> = brain
+                .initial_params(seeds::derive(seed, &[STREAM_MODEL, 4]))?
+                .into_iter()
+                .map(f64::from)
+                .collect();
+            let mut cma = config.cmaes.clone();
+            cma.seed = seeds::derive(seed, &[STREAM_MODEL, 5]);
+            cma.popsize = Some(options.popsize);
+            SeedState {
+                iteration: 0,
+                generation_in_iteration: 0,
+                generations: 0,
+                es: Cmaes::new(&x0, cma)?,
+                env_steps: 0,
+                wall_s: 0.0,
+                best_return: f64::NEG_INFINITY,
+                best_normalized_performance: f64::NEG_INFINITY,
+                best_params: Vec::new(),
+                training_data: Vec::new(),
+                all_data: Vec::new(),
+                finished: false,
+            }
+        }
+    };
+    // Drop rows written after the last saved state (an interrupted generation).
+    truncate_lines(&out.join("metrics.jsonl"), state.generations)?;
+    truncate_lines(&out.join("metrics.csv"), state.generations + 1)?;
+    let k = options.rollouts_per_candidate;
+    let mut generations_run = 0;
+    let mut last_mean = f64::NAN;
+    while state.generations < options.generations {
+        let t0 = Instant::now();
+        let g = state.generations;
+        let candidates = state.es.ask();
+        let params: Vec<Vec<f32>> = candidates
+            .iter()
+            .map(|c| c.iter().map(|&v| v as f32).collect())
+            .collect();
+        let seeds_g: Vec<u64> = (0..params.len() * k)
+            .map(|i| {
+                seeds::derive(
+                    seed,
+                    &[STREAM_EVAL, g as u64, (i / k) as u64, (i % k) as u64],
+                )
+            })
+            .collect();
+        let mut recorders = vec![(); seeds_g.len()];
+        let outcomes = evaluate(
+            &env_config,
+            &perception,
+            &memory,
+            &brain,
+            &params,
+            k,
+            &seeds_g,
+            &mut recorders,
+        )?;
+        let mean_of = |f: &dyn Fn(&crate::experiment::agent::EpisodeOutcome) -> f64| -> Vec<f64> {
+            outcomes
+                .chunks(k)
+                .map(|c| c.iter().map(f).sum::<f64>() / k as f64)
+                .collect()
+        };
+        let returns = mean_of(&|o| o.episode_return);
+        let norms = mean_of(&|o| f64::from(o.final_normalized_performance));
+        state.es.tell(&candidates, &returns)?;
+        let best = (0..returns.len())
+            .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
+            .expect("popsize >= 2");
+        if returns[best] > state.best_return {
+            state.best_return = returns[best];
+            state.best_params = params[best].clone();
+        }
+        state.best_normalized_performance = norms
+            .iter()
+            .copied()
+            .fold(state.best_normalized_performance, f64::max);
+        state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
+        state.wall_s += t0.elapsed().as_secs_f64();
+        let ci = mean_ci95(&returns);
+        last_mean = ci.as_ref().map_or(f64::NAN, |c| c.mean);
+        let record = GenerationRecord {
+            variant: "controller".into(),
+            seed,
+            iteration: 0,
+            generation: g as u64,
+            mean_return: last_mean,
+            ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
+            ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
+            candidate_returns: returns.clone(),
+            best_return: returns[best],
+            best_so_far_return: state.best_return,
+            best_normalized_performance: norms[best],
+            best_so_far_normalized_performance: state.best_normalized_performance,
+            env_steps: state.env_steps,
+            wall_s: state.wall_s,
+            param_count: param_count as u64,
+        };
+        append_record(out, &record)?;
+        to_json(
+            &out.join("best.json"),
+            &serde_json::json!({
+                "generation": g,
+                "best_return": state.best_return,
+                "param_count": param_count,
+                "params": state.best_params,
+            }),
+        )?;
+        state.generations += 1;
+        state.generation_in_iteration += 1;
+        state.finished = state.generations >= options.generations;
+        state.save(out)?;
+        generations_run += 1;
+        progress(&GenerationSummary {
+            generation: g,
+            generations: options.generations,
+            mean_return: last_mean,
+            best_return: returns[best],
+            best_so_far_return: state.best_return,
+        });
+    }
+    Ok(ControllerSummary {
+        generations: state.generations,
+        generations_run,
+        best_return: state.best_return,
+        best_normalized_performance: state.best_normalized_performance,
+        last_mean_return: last_mean,
+        param_count,
+        env_steps: state.env_steps,
+        best_params: out.join("best.json"),
+        wall_s: state.wall_s,
+    })
+}
+
+/// What `bench models` reports: V, M and C throughputs plus a real-env controller rollout.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelsBench {
+    /// V and M on synthetic data ([`worldmodel::bench_models`]).
+    #[serde(flatten)]
+    pub models: BenchReport,
+    /// Env steps per second of linear keypoint controllers rolling out in the env
+    /// (through [`evaluate`], the study's lockstep evaluation).
+    pub controller_rollout_steps_per_s: f64,
+    /// Rollouts run for that figure.
+    pub controller_rollouts: usize,
+}
+
+/// Measures [`ModelsBench`]: `rollouts` linear keypoint-controller rollouts in `config`'s env.
+pub fn bench_models(
+    config: &Config,
+    bench: &BenchConfig,
+    rollouts: usize,
+    device: &Device,
+) -> Result<ModelsBench> {
+    let models = worldmodel::bench_models(bench, device)?;
+    let mut env_config = config.env.clone();
+    env_config.observation.mode = ObservationMode::Keypoints;
+    let (obs, _) = ClothFoldEnv::new(env_config.clone())?.reset(0)?;
+    let standardizer = Standardizer::fit(&obs.keypoints, obs.keypoints.len())?;
+    let brain = Brain::Linear {
+        input_dim: standardizer.dim(),
+    };
+    let perception = Perception::Keypoints(standardizer);
+    let n = rollouts.max(1);
+    let params: Vec<Vec<f32>> = (0..n)
+        .map(|i| brain.initial_params(i as u64))
+        .collect::<std::result::Result<_, ExperimentError>>()?;
+    let seeds_r: Vec<u64> = (0..n as u64).collect();
+    let mut recorders = vec![(); n];
+    let t0 = Instant::now();
+    let outcomes = evaluate(
+        &env_config,
+        &perception,
+        &Memory::None,
+        &brain,
+        &params,
+        1,
+        &seeds_r,
+        &mut recorders,
+    )?;
+    let steps: usize = outcomes.iter().map(|o| o.steps).sum();
+    Ok(ModelsBench {
+        models,
+        controller_rollout_steps_per_s: steps as f64 / t0.elapsed().as_secs_f64(),
+        controller_rollouts: n,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sources_parse_and_reject() {
+        assert_eq!("keypoints".parse(), Ok(StateSource::Keypoints));
+        assert_eq!("vae:a/b".parse(), Ok(StateSource::Vae("a/b".into())));
+        assert!("vae:".parse::<StateSource>().is_err());
+        assert!("latent".parse::<StateSource>().is_err());
+        assert_eq!("mdrnn:m".parse(), Ok(MemorySource::Mdrnn("m".into())));
+        assert_eq!("none".parse(), Ok(MemorySource::None));
+        assert!("rnn".parse::<MemorySource>().is_err());
+    }
+
+    #[test]
+    fn missing_vae_dir_is_a_clear_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = load_vae_dir(&dir.path().join("nope"), &parse_device("cpu").unwrap())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("nope") && err.contains("does not exist"),
+            "{err}"
+        );
+        std::fs::write(dir.path().join("mdrnn.json"), "{}").unwrap();
+        let err = load_vae_dir(dir.path(), &parse_device("cpu").unwrap())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("vae.json") && err.contains("MDN-RNN"), "{err}");
+    }
+}
