@@ -88,8 +88,8 @@ pub struct ControllerArgs {
     /// The memory h: mdrnn:DIR (trained by `train mdrnn`), untrained (random MDN-RNN) or none.
     #[arg(long, value_name = "mdrnn:DIR|untrained|none", default_value = "none")]
     memory: MemorySource,
-    /// Dataset to fit the keypoint standardizer on; needed for --state keypoints unless
-    /// --memory mdrnn:DIR holds one.
+    /// Dataset to fit the keypoint standardizer on, for --state keypoints; with --memory
+    /// mdrnn:DIR the MDN-RNN's own standardizer (DIR/standardizer.json) is used instead.
     #[arg(long, value_name = "DIR")]
     data: Option<PathBuf>,
     /// Generations to run (in total, when resuming).

@@ -236,6 +236,16 @@ fn train_controller_is_monotone_thread_independent_and_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A 64×64 RGB image subsampled to 32×32.
+fn shrink(img: &[u8]) -> Vec<u8> {
+    (0..32 * 32)
+        .flat_map(|p| {
+            let (y, x) = (p / 32 * 2, p % 32 * 2);
+            img[(y * 64 + x) * 3..(y * 64 + x) * 3 + 3].to_vec()
+        })
+        .collect()
+}
+
 #[test]
 fn bad_inputs_are_clear_errors() {
     let dir = temp_dir("bad");
@@ -302,14 +312,6 @@ fn bad_inputs_are_clear_errors() {
     let small = dir.join("small");
     std::fs::create_dir_all(&small).unwrap();
     let mut r = dataset::Rollout::read_npz(data.join("rollout_000000.npz")).unwrap();
-    let shrink = |img: &[u8]| -> Vec<u8> {
-        (0..32 * 32)
-            .flat_map(|p| {
-                let (y, x) = (p / 32 * 2, p % 32 * 2);
-                img[(y * 64 + x) * 3..(y * 64 + x) * 3 + 3].to_vec()
-            })
-            .collect()
-    };
     r.initial_observation = shrink(&r.initial_observation);
     r.observations = r
         .observations

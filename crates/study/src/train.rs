@@ -454,6 +454,17 @@ pub fn train_mdrnn(
     })
 }
 
+/// True when two state sources are the same (VAE directories compared as canonical paths).
+fn same_state(a: &StateSource, b: &StateSource) -> bool {
+    match (a, b) {
+        (StateSource::Vae(x), StateSource::Vae(y)) => {
+            let canon = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+            canon(x) == canon(y)
+        }
+        _ => a == b,
+    }
+}
+
 /// Loads the MDN-RNN `mdrnn` in `dir` as a step-by-step cell (architecture from its sidecar).
 fn load_mdrnn_cell(dir: &Path, device: &Device) -> Result<MdrnnCell> {
     let info = checkpoint::read_info(dir, "mdrnn")?;
@@ -533,19 +544,22 @@ fn perception_for(
         StateSource::Pixels => Perception::Pixels,
         StateSource::Keypoints => {
             let own = out.join("standardizer.json");
+            // M must see the states it was trained on, so its standardizer comes first.
+            let from_mdrnn = match &options.memory {
+                MemorySource::Mdrnn(dir) => Some(dir.join("standardizer.json")),
+                _ => None,
+            };
             let s: Standardizer = if resume && own.exists() {
                 from_json(&own)?
+            } else if let Some(p) = from_mdrnn.as_ref().filter(|p| p.exists()) {
+                from_json(p)?
+            } else if let Some(p) = from_mdrnn {
+                return Err(TrainError::Input(format!(
+                    "{} is missing: the MDN-RNN was not trained on keypoints",
+                    p.display()
+                )));
             } else if let Some(data) = &options.data {
                 Standardizer::fit_rollouts(&load_dataset(data)?)?
-            } else if let MemorySource::Mdrnn(dir) = &options.memory {
-                let p = dir.join("standardizer.json");
-                if !p.exists() {
-                    return Err(TrainError::Input(format!(
-                        "{} is missing (the MDN-RNN was not trained on keypoints?); pass --data DIR to fit the keypoint standardizer",
-                        p.display()
-                    )));
-                }
-                from_json(&p)?
             } else {
                 return Err(TrainError::Input(
                     "a keypoint state needs --data DIR (or --memory mdrnn:DIR trained on keypoints) for the standardizer".into(),
@@ -580,6 +594,18 @@ fn memory_for(
             )?)
         }
         MemorySource::Mdrnn(dir) => {
+            let info_path = dir.join("state.json");
+            if info_path.exists() {
+                let info: MdrnnStateInfo = from_json(&info_path)?;
+                if !same_state(&info.state, &options.state) {
+                    return Err(TrainError::Input(format!(
+                        "{}: the MDN-RNN was trained on state {:?}, but --state is {:?}",
+                        info_path.display(),
+                        info.state,
+                        options.state
+                    )));
+                }
+            }
             let cell = load_mdrnn_cell(dir, device)?;
             if cell.arch().latent_dim != state_dim {
                 return Err(TrainError::Input(format!(
