@@ -6,7 +6,7 @@
 //! Output directory layouts:
 //! ```text
 //! vae:        vae.{safetensors,json} (best), vae_last.* (resume), losses.csv, reconstructions.png, done
-//! mdrnn:      mdrnn.{safetensors,json}, mdrnn_last.*, losses.csv, state.json, standardizer.json (keypoints), done
+//! mdrnn:      mdrnn.{safetensors,json}, mdrnn_last.*, losses.csv, state_source.json, standardizer.json (keypoints), done
 //! controller: metrics.{csv,jsonl}, state.json (CMA-ES, resumable), options.json, best.json,
 //!             standardizer.json (keypoints)
 //! ```
@@ -337,7 +337,7 @@ pub fn load_vae_dir(dir: &Path, device: &Device) -> Result<Vae> {
     Ok(worldmodel::load_vae(dir, "vae", None, device)?.0)
 }
 
-/// How M's states were made, saved as `state.json` next to an MDN-RNN trained here.
+/// How M's states were made, saved as `state_source.json` next to an MDN-RNN trained here.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MdrnnStateInfo {
@@ -412,7 +412,7 @@ pub fn train_mdrnn(
     cfg.action_dim = ACTION_DIM;
     cfg.resume = resume;
     to_json(
-        &out.join("state.json"),
+        &out.join("state_source.json"),
         &MdrnnStateInfo {
             state: state.clone(),
             state_dim,
@@ -594,7 +594,7 @@ fn memory_for(
             )?)
         }
         MemorySource::Mdrnn(dir) => {
-            let info_path = dir.join("state.json");
+            let info_path = dir.join("state_source.json");
             if info_path.exists() {
                 let info: MdrnnStateInfo = from_json(&info_path)?;
                 if !same_state(&info.state, &options.state) {
