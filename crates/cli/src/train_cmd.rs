@@ -95,7 +95,8 @@ pub struct ControllerArgs {
     /// Generations to run (in total, when resuming).
     #[arg(long, default_value_t = 20)]
     generations: usize,
-    /// Candidates per generation (default: the config's cmaes.popsize, else 16).
+    /// Candidates per generation (default: the config's cmaes.popsize, else CMA-ES's
+    /// 4 + 3 ln(parameters)).
     #[arg(long)]
     popsize: Option<usize>,
     /// Rollouts per candidate (default: the config's study.rollouts_per_candidate).
@@ -218,7 +219,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 memory: a.memory.clone(),
                 data: a.data.clone(),
                 generations: a.generations,
-                popsize: a.popsize.or(config.cmaes.popsize).unwrap_or(16),
+                popsize: a.popsize,
                 rollouts_per_candidate: a
                     .rollouts_per_candidate
                     .unwrap_or(config.study.rollouts_per_candidate),

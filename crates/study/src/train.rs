@@ -487,8 +487,9 @@ pub struct ControllerOptions {
     pub data: Option<PathBuf>,
     /// Generations to run in total.
     pub generations: usize,
-    /// Candidates per generation.
-    pub popsize: usize,
+    /// Candidates per generation (`None`: the config's `cmaes.popsize`, else CMA-ES's default
+    /// 4 + 3 ln n).
+    pub popsize: Option<usize>,
     /// Rollouts per candidate; a candidate's fitness is its mean return.
     pub rollouts_per_candidate: usize,
     /// Seed of the search (initial parameters, CMA-ES, evaluation episodes).
@@ -629,7 +630,10 @@ pub fn train_controller(
     device: &Device,
     progress: &mut dyn FnMut(&GenerationSummary),
 ) -> Result<ControllerSummary> {
-    if options.generations == 0 || options.popsize < 2 || options.rollouts_per_candidate == 0 {
+    if options.generations == 0
+        || options.popsize.is_some_and(|p| p < 2)
+        || options.rollouts_per_candidate == 0
+    {
         return Err(TrainError::Input(
             "need --generations >= 1, --popsize >= 2 and --rollouts-per-candidate >= 1".into(),
         ));
@@ -675,7 +679,7 @@ pub fn train_controller(
                 .collect();
             let mut cma = config.cmaes.clone();
             cma.seed = seeds::derive(seed, &[STREAM_MODEL, 5]);
-            cma.popsize = Some(options.popsize);
+            cma.popsize = options.popsize.or(cma.popsize);
             SeedState {
                 iteration: 0,
                 generation_in_iteration: 0,
@@ -736,7 +740,9 @@ pub fn train_controller(
         state.es.tell(&candidates, &returns)?;
         let best = (0..returns.len())
             .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
-            .expect("popsize >= 2");
+            .ok_or_else(|| {
+                TrainError::Input("CMA-ES proposed no candidates (cmaes.popsize)".into())
+            })?;
         if returns[best] > state.best_return {
             state.best_return = returns[best];
             state.best_params = params[best].clone();
