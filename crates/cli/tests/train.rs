@@ -354,3 +354,90 @@ fn help_explains_the_commands() {
         }
     }
 }
+
+#[test]
+fn vae_states_flow_into_mdrnn_and_controller() {
+    let dir = temp_dir("vae-chain");
+    let data = smoke_data(&dir);
+    let (v, mv, mk) = (dir.join("v"), dir.join("mv"), dir.join("mk"));
+    let vae = json(&clothwm(&[
+        "train",
+        "vae",
+        "--preset",
+        "smoke",
+        "--data",
+        s(&data),
+        "--out",
+        s(&v),
+        "--json",
+    ]));
+    let vae_state = format!("vae:{}", s(&v));
+    let m = json(&clothwm(&[
+        "train",
+        "mdrnn",
+        "--preset",
+        "smoke",
+        "--data",
+        s(&data),
+        "--state",
+        &vae_state,
+        "--out",
+        s(&mv),
+        "--json",
+    ]));
+    for key in ["train_nll", "test_nll", "baseline_nll"] {
+        finite(&m, key);
+    }
+    let sidecar: Value =
+        serde_json::from_str(&std::fs::read_to_string(v.join("vae.json")).unwrap()).unwrap();
+    assert_eq!(m["state_dim"], sidecar["arch"]["latent_dim"], "{vae}");
+    let c = json(&clothwm(&[
+        "train",
+        "controller",
+        "--preset",
+        "smoke",
+        "--state",
+        &vae_state,
+        "--memory",
+        &format!("mdrnn:{}", s(&mv)),
+        "--generations",
+        "1",
+        "--popsize",
+        "2",
+        "--out",
+        s(&dir.join("c")),
+        "--json",
+    ]));
+    finite(&c, "best_return");
+    // An MDN-RNN trained on keypoints cannot serve a VAE-state controller.
+    json(&clothwm(&[
+        "train",
+        "mdrnn",
+        "--preset",
+        "smoke",
+        "--data",
+        s(&data),
+        "--state",
+        "keypoints",
+        "--out",
+        s(&mk),
+        "--json",
+    ]));
+    let err = failure(&clothwm(&[
+        "train",
+        "controller",
+        "--preset",
+        "smoke",
+        "--state",
+        &vae_state,
+        "--memory",
+        &format!("mdrnn:{}", s(&mk)),
+        "--out",
+        s(&dir.join("c2")),
+    ]));
+    assert!(
+        err.contains("state_source.json") && err.contains("Keypoints"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
