@@ -21,7 +21,7 @@ fn json(out: &Output) -> serde_json::Value {
 #[test]
 fn rollout_json_reports_the_episode() {
     let out = clothwm(&[
-        "env", "rollout", "--policy", "scripted", "--preset", "smoke", "--json",
+        "env", "rollout", "--policy", "scripted", "--preset", "quick", "--json",
     ]);
     let v = json(&out);
     for key in [
@@ -38,9 +38,9 @@ fn rollout_json_reports_the_episode() {
         assert!(v.get(key).is_some(), "missing `{key}` in {v}");
     }
     assert_eq!(v["policy"], "scripted");
-    assert_eq!(v["steps"], 40, "the smoke preset's horizon");
+    assert_eq!(v["steps"], 50, "the quick preset's horizon");
     assert!(
-        v["final_normalized_performance"].as_f64().unwrap() > 0.5,
+        v["final_normalized_performance"].as_f64().unwrap() >= 0.8,
         "{v}"
     );
 }
