@@ -254,6 +254,7 @@ impl Recorder for SceneCheck {
 fn thousand_random_episodes_stay_finite_and_in_bounds() {
     let mut config = EnvConfig::default();
     config.sim.cloth.spacing_m = 0.075; // 9 × 6 particles
+    config.horizon = 50; // 400 frames each: 400 000 frames in all
     config.observation.mode = ObservationMode::Keypoints;
     let bad: Vec<String> = (0..1000u64)
         .into_par_iter()
