@@ -17,7 +17,7 @@ use std::time::Instant;
 use cmaes::Cmaes;
 use dataset::{Dataset, Rollout};
 use foldenv::config::ObservationMode;
-use foldenv::seeds::{self, STREAM_EVAL, STREAM_MODEL};
+use foldenv::seeds::{self, STREAM_MODEL};
 use foldenv::{ACTION_DIM, ClothFoldEnv};
 use serde::{Deserialize, Serialize};
 use worldmodel::checkpoint;
@@ -30,9 +30,7 @@ use crate::config::Config;
 use crate::experiment::ExperimentError;
 use crate::experiment::agent::{Brain, Memory, Perception, evaluate};
 use crate::experiment::records::{SeedState, append_record, truncate_lines, write_atomic};
-use crate::experiment::{models, pictures};
-use crate::report::run::GenerationRecord;
-use crate::report::stats::mean_ci95;
+use crate::experiment::{Models, models, pictures, run_generation};
 
 /// Bytes of one 64×64 RGB image, the only size V takes.
 const IMAGE_LEN: usize = 64 * 64 * 3;
@@ -662,8 +660,13 @@ pub fn train_controller(
         },
     };
     let param_count = brain.num_params()?;
+    let models = Models {
+        perception,
+        memory,
+        brain,
+    };
     let mut env_config = config.env.clone();
-    env_config.observation.mode = if perception.needs_rgb() {
+    env_config.observation.mode = if models.perception.needs_rgb() {
         ObservationMode::Both
     } else {
         ObservationMode::Keypoints
@@ -672,7 +675,8 @@ pub fn train_controller(
     let mut state = match SeedState::load(out)? {
         Some(s) if resume => s,
         _ => {
-            let x0: Vec<f64> = brain
+            let x0: Vec<f64> = models
+                .brain
                 .initial_params(seeds::derive(seed, &[STREAM_MODEL, 4]))?
                 .into_iter()
                 .map(f64::from)
@@ -703,75 +707,18 @@ pub fn train_controller(
     let mut generations_run = 0;
     let mut last_mean = f64::NAN;
     while state.generations < options.generations {
-        let t0 = Instant::now();
         let g = state.generations;
-        let candidates = state.es.ask();
-        let params: Vec<Vec<f32>> = candidates
-            .iter()
-            .map(|c| c.iter().map(|&v| v as f32).collect())
-            .collect();
-        let seeds_g: Vec<u64> = (0..params.len() * k)
-            .map(|i| {
-                seeds::derive(
-                    seed,
-                    &[STREAM_EVAL, g as u64, (i / k) as u64, (i % k) as u64],
-                )
-            })
-            .collect();
-        let mut recorders = vec![(); seeds_g.len()];
-        let outcomes = evaluate(
+        let record = run_generation(
             &env_config,
-            &perception,
-            &memory,
-            &brain,
-            &params,
-            k,
-            &seeds_g,
-            &mut recorders,
-        )?;
-        let mean_of = |f: &dyn Fn(&crate::experiment::agent::EpisodeOutcome) -> f64| -> Vec<f64> {
-            outcomes
-                .chunks(k)
-                .map(|c| c.iter().map(f).sum::<f64>() / k as f64)
-                .collect()
-        };
-        let returns = mean_of(&|o| o.episode_return);
-        let norms = mean_of(&|o| f64::from(o.final_normalized_performance));
-        state.es.tell(&candidates, &returns)?;
-        let best = (0..returns.len())
-            .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
-            .ok_or_else(|| {
-                TrainError::Input("CMA-ES proposed no candidates (cmaes.popsize)".into())
-            })?;
-        if returns[best] > state.best_return {
-            state.best_return = returns[best];
-            state.best_params = params[best].clone();
-        }
-        state.best_normalized_performance = norms
-            .iter()
-            .copied()
-            .fold(state.best_normalized_performance, f64::max);
-        state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
-        state.wall_s += t0.elapsed().as_secs_f64();
-        let ci = mean_ci95(&returns);
-        last_mean = ci.as_ref().map_or(f64::NAN, |c| c.mean);
-        let record = GenerationRecord {
-            variant: "controller".into(),
+            &models,
+            &mut state,
             seed,
-            iteration: 0,
-            generation: g as u64,
-            mean_return: last_mean,
-            ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
-            ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
-            candidate_returns: returns.clone(),
-            best_return: returns[best],
-            best_so_far_return: state.best_return,
-            best_normalized_performance: norms[best],
-            best_so_far_normalized_performance: state.best_normalized_performance,
-            env_steps: state.env_steps,
-            wall_s: state.wall_s,
-            param_count: param_count as u64,
-        };
+            k,
+            ("controller", 0),
+            &mut Vec::new(),
+            || (),
+        )?;
+        last_mean = record.mean_return;
         append_record(out, &record)?;
         to_json(
             &out.join("best.json"),
@@ -791,7 +738,7 @@ pub fn train_controller(
             generation: g,
             generations: options.generations,
             mean_return: last_mean,
-            best_return: returns[best],
+            best_return: record.best_return,
             best_so_far_return: state.best_return,
         });
     }

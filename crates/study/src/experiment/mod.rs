@@ -378,10 +378,13 @@ fn mdrnn_config(
 }
 
 /// V, M and C's shape for one iteration of one variant.
-struct Models {
-    perception: Perception,
-    memory: Memory,
-    brain: Brain,
+pub struct Models {
+    /// V.
+    pub perception: Perception,
+    /// M.
+    pub memory: Memory,
+    /// C's architecture.
+    pub brain: Brain,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -594,7 +597,6 @@ fn run_variant(
             st
         }
     };
-    let param_count = state.es.dim() as u64;
     let mut generations_run = 0;
     while state.iteration < outer {
         let it = state.iteration;
@@ -629,33 +631,17 @@ fn run_variant(
                 return Ok(generations_run);
             }
             budget.spend();
-            let t0 = Instant::now();
             let g = state.generations;
-            let candidates = state.es.ask();
-            let params: Vec<Vec<f32>> = candidates
-                .iter()
-                .map(|c| c.iter().map(|&v| v as f32).collect())
-                .collect();
-            let k = s.rollouts_per_candidate;
-            let seeds_g: Vec<u64> = (0..params.len() * k)
-                .map(|i| {
-                    seeds::derive(
-                        seed,
-                        &[STREAM_EVAL, g as u64, (i / k) as u64, (i % k) as u64],
-                    )
-                })
-                .collect();
-            let mut recorders: Vec<RolloutRecorder> =
-                (0..seeds_g.len()).map(|_| RolloutRecorder::new()).collect();
-            let outcomes = evaluate(
+            let mut recorders: Vec<RolloutRecorder> = Vec::new();
+            let record = run_generation(
                 &env_config,
-                &m.perception,
-                &m.memory,
-                &m.brain,
-                &params,
-                k,
-                &seeds_g,
+                m,
+                &mut state,
+                seed,
+                s.rollouts_per_candidate,
+                (variant.id, it),
                 &mut recorders,
+                RolloutRecorder::new,
             )?;
             if record_rollouts {
                 std::fs::create_dir_all(&rollout_dir)
@@ -666,51 +652,6 @@ fn run_variant(
                     state.all_data.push(path);
                 }
             }
-            let returns: Vec<f64> = outcomes
-                .chunks(k)
-                .map(|c| c.iter().map(|o| o.episode_return).sum::<f64>() / k as f64)
-                .collect();
-            let norms: Vec<f64> = outcomes
-                .chunks(k)
-                .map(|c| {
-                    c.iter()
-                        .map(|o| f64::from(o.final_normalized_performance))
-                        .sum::<f64>()
-                        / k as f64
-                })
-                .collect();
-            state.es.tell(&candidates, &returns)?;
-            let best = (0..returns.len())
-                .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
-                .expect("at least one candidate");
-            if returns[best] > state.best_return {
-                state.best_return = returns[best];
-                state.best_params = params[best].clone();
-            }
-            state.best_normalized_performance = norms
-                .iter()
-                .copied()
-                .fold(state.best_normalized_performance, f64::max);
-            state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
-            state.wall_s += t0.elapsed().as_secs_f64();
-            let ci = mean_ci95(&returns);
-            let record = GenerationRecord {
-                variant: variant.id.to_string(),
-                seed,
-                iteration: it as u64,
-                generation: g as u64,
-                mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
-                ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
-                ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
-                candidate_returns: returns.clone(),
-                best_return: returns[best],
-                best_so_far_return: state.best_return,
-                best_normalized_performance: norms[best],
-                best_so_far_normalized_performance: state.best_normalized_performance,
-                env_steps: state.env_steps,
-                wall_s: state.wall_s,
-                param_count,
-            };
             append_record(&dir, &record)?;
             state.generations += 1;
             state.generation_in_iteration += 1;
@@ -777,6 +718,93 @@ fn run_variant(
     state.finished = true;
     state.save(&dir)?;
     Ok(generations_run)
+}
+
+/// Runs one CMA-ES generation in the real env and folds it into `state`: asks for
+/// candidates, runs `per_candidate` rollouts of each (seeded from (generation, candidate,
+/// rollout)) watched by `recorders` (refilled with `new_recorder`), tells the returns, updates the
+/// bests, step and time counters, and returns the generation's record. `tag` is the
+/// (variant id, iteration) the record carries.
+#[allow(clippy::too_many_arguments)]
+pub fn run_generation<R: foldenv::Recorder + Send>(
+    env_config: &EnvConfig,
+    models: &Models,
+    state: &mut SeedState,
+    seed: u64,
+    per_candidate: usize,
+    tag: (&str, usize),
+    recorders: &mut Vec<R>,
+    new_recorder: impl Fn() -> R,
+) -> Result<GenerationRecord, ExperimentError> {
+    let t0 = Instant::now();
+    let g = state.generations;
+    let k = per_candidate;
+    let candidates = state.es.ask();
+    let params: Vec<Vec<f32>> = candidates
+        .iter()
+        .map(|c| c.iter().map(|&v| v as f32).collect())
+        .collect();
+    let seeds_g: Vec<u64> = (0..params.len() * k)
+        .map(|i| {
+            seeds::derive(
+                seed,
+                &[STREAM_EVAL, g as u64, (i / k) as u64, (i % k) as u64],
+            )
+        })
+        .collect();
+    recorders.clear();
+    recorders.extend((0..seeds_g.len()).map(|_| new_recorder()));
+    let outcomes = evaluate(
+        env_config,
+        &models.perception,
+        &models.memory,
+        &models.brain,
+        &params,
+        k,
+        &seeds_g,
+        recorders,
+    )?;
+    let mean_of = |f: &dyn Fn(&agent::EpisodeOutcome) -> f64| -> Vec<f64> {
+        outcomes
+            .chunks(k)
+            .map(|c| c.iter().map(f).sum::<f64>() / k as f64)
+            .collect()
+    };
+    let returns = mean_of(&|o| o.episode_return);
+    let norms = mean_of(&|o| f64::from(o.final_normalized_performance));
+    state.es.tell(&candidates, &returns)?;
+    let best = (0..returns.len())
+        .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
+        .ok_or_else(|| ExperimentError::Config("CMA-ES proposed no candidates".into()))?;
+    if returns[best] > state.best_return {
+        state.best_return = returns[best];
+        state.best_params = params[best].clone();
+    }
+    state.best_normalized_performance = norms
+        .iter()
+        .copied()
+        .fold(state.best_normalized_performance, f64::max);
+    state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
+    state.wall_s += t0.elapsed().as_secs_f64();
+    let ci = mean_ci95(&returns);
+    let best_return = returns[best];
+    Ok(GenerationRecord {
+        variant: tag.0.to_string(),
+        seed,
+        iteration: tag.1 as u64,
+        generation: g as u64,
+        mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
+        ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
+        ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
+        candidate_returns: returns,
+        best_return,
+        best_so_far_return: state.best_return,
+        best_normalized_performance: norms[best],
+        best_so_far_normalized_performance: state.best_normalized_performance,
+        env_steps: state.env_steps,
+        wall_s: state.wall_s,
+        param_count: state.es.dim() as u64,
+    })
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ExperimentError> {
