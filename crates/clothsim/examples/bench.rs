@@ -6,7 +6,7 @@
 //!
 //! `cargo run -p clothsim --release --example bench -- [nx nz] [threads] [frames] [key=value..]`
 //! (default 96 58 1 800; overrides: substeps, collision_filter_factor, collision_skin_factor,
-//! self_collision, block_rows). Prints frames/s, env steps/s (8 frames per step), ns per
+//! collision_patch_skin_factor, self_collision, block_rows). Prints frames/s, env steps/s (8 frames per step), ns per
 //! particle per substep (wall clock, and process CPU time), and where the time goes.
 
 use std::time::Instant;
@@ -54,6 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "substeps" => s.substeps = value.parse()?,
             "collision_filter_factor" => s.collision_filter_factor = value.parse()?,
             "collision_skin_factor" => s.collision_skin_factor = value.parse()?,
+            "collision_patch_skin_factor" => s.collision_patch_skin_factor = value.parse()?,
             "self_collision" => s.self_collision = value.parse()?,
             "block_rows" => s.block_rows = value.parse()?,
             _ => return Err(format!("unknown solver override {key}").into()),
@@ -64,7 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build()?;
     pool.install(|| -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         let mut times = StageTimes::default();
-        let (mut rebuilds, mut done, mut folds) = (0u64, 0usize, 0usize);
+        let (mut rebuilds, mut searches, mut done, mut folds) = (0u64, 0u64, 0usize, 0usize);
         let (wall0, cpu0) = (Instant::now(), cpu_time_s());
         let mut hash = 0;
         while done < frames {
@@ -113,6 +114,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             times.self_collision_s += t.self_collision_s;
             times.contacts_s += t.contacts_s;
             rebuilds += sim.self_collision_stats().0;
+            searches += sim.self_collision_patch_searches();
             hash = sim.state_hash();
         }
         let (wall, cpu) = (wall0.elapsed().as_secs_f64(), cpu_time_s() - cpu0);
@@ -132,10 +134,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             per(wall)
         );
         println!(
-            "  process CPU {:.3} ms/frame = {:.1} ns/particle/substep; {:.2} neighbour-list rebuilds/frame",
+            "  process CPU {:.3} ms/frame = {:.1} ns/particle/substep; {:.2} neighbour-list rebuilds/frame, {:.2} patch-pair searches/frame",
             cpu / done as f64 * 1e3,
             per(cpu),
-            rebuilds as f64 / done as f64
+            rebuilds as f64 / done as f64,
+            searches as f64 / done as f64
         );
         let stages = [
             ("integrate", times.integrate_s),

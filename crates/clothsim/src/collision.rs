@@ -65,6 +65,15 @@ pub(crate) struct SelfCollision {
     candidates: Vec<u32>,
     /// Positions when the lists were built.
     built_at: Vec<Vec3A>,
+    /// Extra search radius of the cached patch pairs, metres (see [`Self::refresh`]).
+    pub patch_skin_m: f32,
+    /// Cached pairs of patches (p < q, ascending) that may hold far pairs: boxes within
+    /// the search radius + `patch_skin_m` when built.
+    patch_pairs: Vec<[u32; 2]>,
+    /// Positions when `patch_pairs` was built.
+    patch_built_at: Vec<Vec3A>,
+    /// Number of patch-pair searches so far (for diagnostics and benchmarks).
+    pub patch_rebuilds: u64,
     /// Per-particle position correction of the last pass.
     pub delta: Vec<Vec3A>,
     /// Pairs closer than this in the rest shape never collide, metres.
@@ -91,6 +100,14 @@ impl SelfCollision {
         }
     }
 
+    /// The same with cached patch pairs of skin `patch_skin_m` (see [`Self::refresh`]).
+    pub fn with_patch_skin(self, patch_skin_m: f32) -> Self {
+        Self {
+            patch_skin_m: patch_skin_m.max(0.0),
+            ..self
+        }
+    }
+
     /// The same for points of a grid refined by `cell_factor` (see the field).
     pub fn with_cell_factor(self, cell_factor: usize) -> Self {
         Self {
@@ -113,34 +130,24 @@ impl SelfCollision {
     /// |d_i − t| ≤ skin / 2. A cloth carried as a whole does not trigger rebuilds, and
     /// half of it carried over the other half triggers them half as often as a bound on
     /// |d_i| alone would.
+    ///
+    /// The far pairs (see [`Self::rebuild`]) are searched among cached patch pairs: pairs
+    /// of patches whose boxes came within the search radius + `patch_skin_m` when the
+    /// cache was built. By the same argument the cache stays complete while every
+    /// particle's displacement since then is within `patch_skin_m` / 2 of a common
+    /// centre; it is searched anew (spatial hash) only when that fails, so most list
+    /// rebuilds only test the cached patch pairs.
     pub fn refresh(&mut self, pos: &[Vec3A], grid: &Grid) {
         let stale = self.built_at.len() != pos.len() || {
             let limit = 0.5 * self.skin_m;
-            let moves = || pos.par_chunks(CHUNK).zip(self.built_at.par_chunks(CHUNK));
-            let (lo, hi) = moves()
-                .map(|(p, q)| {
-                    p.iter().zip(q).fold(
-                        (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
-                        |(lo, hi), (p, q)| (lo.min(*p - *q), hi.max(*p - *q)),
-                    )
-                })
-                .reduce(
-                    || (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
-                    |a, b| (a.0.min(b.0), a.1.max(b.1)),
-                );
-            let centre = 0.5 * (lo + hi);
-            let spread = moves()
-                .map(|(p, q)| {
-                    p.iter()
-                        .zip(q)
-                        .map(|(p, q)| (*p - *q - centre).length_squared())
-                        .fold(0.0f32, f32::max)
-                })
-                .reduce(|| 0.0, f32::max);
-            spread > limit * limit
+            displacement_spread_sq(pos, &self.built_at) > limit * limit
         };
         if stale {
-            self.rebuild(pos, grid);
+            let patch_stale = self.patch_built_at.len() != pos.len() || {
+                let limit = 0.5 * self.patch_skin_m;
+                displacement_spread_sq(pos, &self.patch_built_at) > limit * limit
+            };
+            self.rebuild(pos, grid, patch_stale);
         }
     }
 
@@ -153,8 +160,9 @@ impl SelfCollision {
     ///    and only patch pairs at least two patches apart whose boxes come within the
     ///    search radius are tested particle by particle.
     ///
-    /// Pairs whose rest distance is below the filter distance are skipped in both.
-    fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid) {
+    /// Pairs whose rest distance is below the filter distance are skipped in both. The
+    /// patch pairs of part 2 come from the cache, searched anew first if `patch_stale`.
+    fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid, patch_stale: bool) {
         let radius = self.distance_m + self.skin_m;
         let radius_sq = radius * radius;
         let filter_sq = self.filter_m * self.filter_m;
@@ -200,37 +208,31 @@ impl SelfCollision {
             })
             .collect();
         let patches = Patches::new(pos, grid, self.cell_factor);
-        let hash = SpatialHash::new(&patches.centre, patches.max_diagonal_m + radius);
-        let far: Vec<Vec<[u32; 2]>> = (0..patches.len())
-            .into_par_iter()
-            .map(|p| {
+        if patch_stale {
+            self.patch_pairs = patches.close_pairs(radius + self.patch_skin_m);
+            self.patch_built_at.clear();
+            self.patch_built_at.extend_from_slice(pos);
+            self.patch_rebuilds += 1;
+        }
+        let far: Vec<Vec<[u32; 2]>> = self
+            .patch_pairs
+            .par_chunks(FAR_CHUNK)
+            .map(|chunk| {
                 let mut pairs = Vec::new();
-                let [pr, pc] = patches.coords(p);
-                let mut near_patches = Vec::new();
-                hash.for_each_near(patches.centre[p], |q| {
-                    let [qr, qc] = patches.coords(q);
-                    let [cr, cc] = patches.cell(p);
-                    let [dr, dc] = patches.cell(q);
-                    if q > p
-                        && pr.abs_diff(qr).max(pc.abs_diff(qc)) >= 2
-                        && (!refined || cr.abs_diff(dr).max(cc.abs_diff(dc)) >= 2)
-                        && patches.box_gap_sq(p, q) < radius_sq
-                    {
-                        near_patches.push(q);
+                for &[p, q] in chunk {
+                    let (p, q) = (p as usize, q as usize);
+                    if patches.box_gap_sq(p, q) >= radius_sq {
+                        continue;
                     }
-                });
-                near_patches.sort_unstable();
-                near_patches.dedup();
-                for q in near_patches {
-                    for (ri, ci) in patches.cells(p, grid) {
-                        for (rj, cj) in patches.cells(q, grid) {
-                            let (i, j) = (ri * nx + ci, rj * nx + cj);
-                            let (dr, dc) = (ri.abs_diff(rj), ci.abs_diff(cj));
+                    for &[ri, ci, i] in patches.members(p) {
+                        let pi = pos[i as usize];
+                        for &[rj, cj, j] in patches.members(q) {
+                            let (dr, dc) = (ri.abs_diff(rj) as usize, ci.abs_diff(cj) as usize);
                             if (refined || dr.max(dc) > NEAR_CELLS)
+                                && pi.distance_squared(pos[j as usize]) < radius_sq
                                 && rest_sq(dr, dc) >= filter_sq
-                                && pos[i].distance_squared(pos[j]) < radius_sq
                             {
-                                pairs.push([i as u32, j as u32]);
+                                pairs.push([i, j]);
                             }
                         }
                     }
@@ -454,6 +456,9 @@ struct Patches {
     count: [usize; 2],
     /// Refinement factor (1: particles, patches are not tied to cells).
     cell_factor: usize,
+    /// Points of patch p: `members[start[p]..start[p + 1]]`, each (row, column, index).
+    start: Vec<u32>,
+    members: Vec<[u32; 3]>,
     min: Vec<Vec3A>,
     max: Vec<Vec3A>,
     centre: Vec<Vec3A>,
@@ -477,17 +482,23 @@ impl Patches {
             size,
             count: [pz, px],
             cell_factor: f,
+            start: Vec::with_capacity(px * pz + 1),
+            members: Vec::with_capacity(pos.len()),
             min: Vec::with_capacity(px * pz),
             max: Vec::with_capacity(px * pz),
             centre: Vec::with_capacity(px * pz),
             max_diagonal_m: 0.0,
         };
+        patches.start.push(0);
         for p in 0..px * pz {
             let (mut lo, mut hi) = (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN));
-            for i in patches.particles(p, grid) {
+            for (r, c) in patches.cells(p, grid) {
+                let i = r * grid.nx + c;
                 lo = lo.min(pos[i]);
                 hi = hi.max(pos[i]);
+                patches.members.push([r as u32, c as u32, i as u32]);
             }
+            patches.start.push(patches.members.len() as u32);
             patches.min.push(lo);
             patches.max.push(hi);
             patches.centre.push(0.5 * (lo + hi));
@@ -500,16 +511,54 @@ impl Patches {
         self.centre.len()
     }
 
+    /// Pairs (p, q), p < q, ascending, of patches at least two patches apart (for a
+    /// refined grid: in cells at least two cells apart) whose boxes come within
+    /// `radius_m`.
+    fn close_pairs(&self, radius_m: f32) -> Vec<[u32; 2]> {
+        let hash = SpatialHash::new(&self.centre, self.max_diagonal_m + radius_m);
+        let radius_sq = radius_m * radius_m;
+        let refined = self.cell_factor > 1;
+        let per_patch: Vec<Vec<[u32; 2]>> = (0..self.len())
+            .into_par_iter()
+            .map(|p| {
+                let [pr, pc] = self.coords(p);
+                let [cr, cc] = self.cell(p);
+                let mut near = Vec::new();
+                hash.for_each_near(self.centre[p], |q| {
+                    if q <= p {
+                        return;
+                    }
+                    let [qr, qc] = self.coords(q);
+                    if pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2 {
+                        return;
+                    }
+                    if refined {
+                        let [dr, dc] = self.cell(q);
+                        if cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2 {
+                            return;
+                        }
+                    }
+                    if self.box_gap_sq(p, q) < radius_sq {
+                        near.push([p as u32, q as u32]);
+                    }
+                });
+                near.sort_unstable();
+                near.dedup();
+                near
+            })
+            .collect();
+        per_patch.concat()
+    }
+
     /// Patch row and column.
     fn coords(&self, p: usize) -> [usize; 2] {
         let [r, c] = self.coords[p];
         [r as usize, c as usize]
     }
 
-    /// Particles of patch `p`.
-    fn particles(&self, p: usize, grid: &Grid) -> impl Iterator<Item = usize> + use<> {
-        let nx = grid.nx;
-        self.cells(p, grid).map(move |(r, c)| r * nx + c)
+    /// Points of patch `p`: (row, column, index).
+    fn members(&self, p: usize) -> &[[u32; 3]] {
+        &self.members[self.start[p] as usize..self.start[p + 1] as usize]
     }
 
     /// Grid (row, column) of the particles of patch `p`.
@@ -545,6 +594,36 @@ impl Patches {
             .max(Vec3A::ZERO);
         gap.length_squared()
     }
+}
+
+/// Cached patch pairs per parallel work item of a list rebuild; the result does not
+/// depend on it.
+const FAR_CHUNK: usize = 256;
+
+/// The largest squared distance of a displacement `pos − built_at` from the centre of
+/// their bounding box (see [`SelfCollision::refresh`]).
+fn displacement_spread_sq(pos: &[Vec3A], built_at: &[Vec3A]) -> f32 {
+    let moves = || pos.par_chunks(CHUNK).zip(built_at.par_chunks(CHUNK));
+    let (lo, hi) = moves()
+        .map(|(p, q)| {
+            p.iter().zip(q).fold(
+                (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
+                |(lo, hi), (p, q)| (lo.min(*p - *q), hi.max(*p - *q)),
+            )
+        })
+        .reduce(
+            || (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
+            |a, b| (a.0.min(b.0), a.1.max(b.1)),
+        );
+    let centre = 0.5 * (lo + hi);
+    moves()
+        .map(|(p, q)| {
+            p.iter()
+                .zip(q)
+                .map(|(p, q)| (*p - *q - centre).length_squared())
+                .fold(0.0f32, f32::max)
+        })
+        .reduce(|| 0.0, f32::max)
 }
 
 /// Müller's dense spatial hash: cells of `cell_m`, hashed into a table of 2n buckets,

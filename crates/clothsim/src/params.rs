@@ -142,6 +142,12 @@ pub struct SolverParams {
     /// more than half the skin since the last build, so no contact is ever missed.
     /// Default 0.5.
     pub collision_skin_factor: f32,
+    /// Skin of the cached patch pairs the far self-collision pairs are searched among, as a
+    /// multiple of the collision distance: patch pairs within collision distance ×
+    /// (1 + skin + patch skin) are kept and searched anew (spatial hash) only when some
+    /// particle has moved more than half the patch skin since, so most list rebuilds only
+    /// test the cached pairs. It changes speed only, never the contacts. Default 2.0.
+    pub collision_patch_skin_factor: f32,
     /// Long-range attachments to held particles (see `tether_slack`). Default true.
     pub tethers: bool,
     /// A particle may be at most its rest distance × (1 + slack) from a held particle.
@@ -212,6 +218,7 @@ impl Default for SolverParams {
             particle_radius_factor: 0.5,
             self_collision: true,
             collision_skin_factor: 0.5,
+            collision_patch_skin_factor: 2.0,
             tethers: true,
             tether_slack: 0.005,
             block_rows: 4,
@@ -333,6 +340,10 @@ impl SimParams {
         finite_non_negative("solver.self_friction", s.self_friction)?;
         finite_positive("solver.particle_radius_factor", s.particle_radius_factor)?;
         finite_non_negative("solver.collision_skin_factor", s.collision_skin_factor)?;
+        finite_non_negative(
+            "solver.collision_patch_skin_factor",
+            s.collision_patch_skin_factor,
+        )?;
         finite_non_negative("solver.tether_slack", s.tether_slack)?;
         in_range("solver.block_rows", s.block_rows, 2, u32::MAX)?;
         Ok(())

@@ -172,6 +172,7 @@ impl Sim {
                 s.collision_skin_factor * collision_distance_m,
                 s.collision_filter_factor * refinement.fine.min_spacing_m(),
             )
+            .with_patch_skin(s.collision_patch_skin_factor * collision_distance_m)
             .with_cell_factor(refinement.factor),
             refinement,
             collision_points: CollisionPoints::default(),
@@ -593,6 +594,10 @@ impl Sim {
             self.self_collision.rebuilds,
             self.self_collision.candidate_count(),
         )
+    }
+    /// Searches of the self-collision patch pairs (spatial hash) so far, for benchmarks.
+    pub fn self_collision_patch_searches(&self) -> u64 {
+        self.self_collision.patch_rebuilds
     }
     /// A 64-bit hash of the positions' bytes (FNV-1a), for determinism checks: x, y, z of
     /// each particle as little-endian f32, in index order.
