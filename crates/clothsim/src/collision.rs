@@ -439,8 +439,9 @@ pub(crate) fn closest_pair(
 }
 
 /// Grid steps (Chebyshev distance) up to which candidate pairs come from fixed offsets
-/// rather than the patch hash; particles of neighbouring 2 × 2 patches are at most this far
-/// apart, so the two parts of a rebuild cover every pair exactly once.
+/// rather than the patch hash; particles of neighbouring 2 × 2 patches (the last row and
+/// column of an odd grid: 1 wide) are at most this far apart, so the two parts of a
+/// rebuild cover every pair exactly once.
 pub(crate) const NEAR_CELLS: usize = 3;
 
 /// Particle patches of the grid with their bounding boxes: 2 × 2 particles, or for a
@@ -764,6 +765,79 @@ mod tests {
         let top = grid.index(8, 2);
         assert!(sc.delta[top].y > 0.0);
         assert!(sc.delta[grid.index(3, 2)].y < 0.0);
+    }
+
+    /// Asserts that the lists hold exactly the pairs within the search radius whose rest
+    /// distance passes the filter.
+    fn assert_lists_exact(sc: &SelfCollision, pos: &[Vec3A], grid: &Grid) {
+        let r = sc.distance_m + sc.skin_m;
+        for i in 0..pos.len() {
+            let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+            for j in 0..pos.len() {
+                let want = i != j
+                    && pos[i].distance_squared(pos[j]) < r * r
+                    && grid.rest_distance_sq(i, j) >= sc.filter_m * sc.filter_m;
+                let count = listed.iter().filter(|&&k| k as usize == j).count();
+                assert_eq!(count, usize::from(want), "pair {i} {j}");
+            }
+        }
+    }
+
+    #[test]
+    fn cached_patch_pairs_keep_the_lists_exact_on_a_crumpling_grid() {
+        // An odd 9 x 7 grid squeezed while its far rows are lifted, step by step: pairs
+        // four columns apart come within the search radius, and the patch cache must
+        // follow.
+        let grid = Grid::new(&ClothParams {
+            size_m: [0.08, 0.06],
+            grid: Some([9, 7]),
+            ..ClothParams::default()
+        });
+        let s = grid.spacing_m[0];
+        let rest = grid.rest_positions(0.0, 0.0);
+        let d = 1.8 * s;
+        let mut lists: Vec<SelfCollision> = [0.0, 0.5, 2.0]
+            .iter()
+            .map(|&k| SelfCollision::new(rest.len(), d, 0.5 * d, 0.0).with_patch_skin(k * d))
+            .collect();
+        for step in 0..=20 {
+            let t = step as f32 / 20.0;
+            let pos: Vec<Vec3A> = rest
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let row = i / grid.nx;
+                    let lift = if row >= 4 { t * 0.5 * d } else { 0.0 };
+                    Vec3A::new(p.x * (1.0 - 0.5 * t), p.y + lift, p.z * (1.0 - 0.6 * t))
+                })
+                .collect();
+            for sc in &mut lists {
+                let before = sc.rebuilds;
+                sc.refresh(&pos, &grid);
+                if sc.rebuilds > before {
+                    assert_lists_exact(sc, &pos, &grid);
+                }
+                // Between rebuilds every pair in contact is still listed.
+                for i in 0..pos.len() {
+                    let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+                    for j in 0..pos.len() {
+                        let apart_at_rest =
+                            grid.rest_distance_sq(i, j) >= sc.filter_m * sc.filter_m;
+                        if i != j && apart_at_rest && pos[i].distance(pos[j]) < d {
+                            assert!(listed.contains(&(j as u32)), "step {step}: {i} {j}");
+                        }
+                    }
+                }
+            }
+            // The cache changes when the far pairs are searched, never what is found.
+            assert_eq!(lists[0].candidates, lists[2].candidates, "step {step}");
+            assert_eq!(lists[1].candidates, lists[2].candidates, "step {step}");
+        }
+        assert!(
+            lists[2].patch_rebuilds < lists[2].rebuilds,
+            "the cache was never reused"
+        );
+        assert!(lists[2].candidate_count() > 0);
     }
 
     #[test]
