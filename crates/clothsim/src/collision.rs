@@ -295,13 +295,13 @@ impl SelfCollision {
                     let p = pos[i];
                     let mut sum = Vec3A::ZERO;
                     let mut n = 0u32;
-                    for &j in &candidates[start[i] as usize..start[i + 1] as usize] {
-                        let d = p - pos[j as usize];
+                    let listed = &candidates[start[i] as usize..start[i + 1] as usize];
+                    for_each_near_candidate(p, pos, listed, d_min * d_min, |j| {
+                        let d = p - pos[j];
                         let d2 = d.length_squared();
                         if d2 >= d_min * d_min || d2 < 1e-18 {
-                            continue;
+                            return;
                         }
-                        let j = j as usize;
                         let len = d2.sqrt();
                         let normal = d / len;
                         let share = wi / (wi + inv_mass[j]);
@@ -316,7 +316,7 @@ impl SelfCollision {
                         }
                         sum += push;
                         n += 1;
-                    }
+                    });
                     if n > 0 {
                         *delta = sum * (relaxation / n as f32);
                     }
@@ -408,6 +408,42 @@ impl SelfCollision {
             if n > 0 {
                 *o *= relaxation / n as f32;
             }
+        }
+    }
+}
+
+/// Calls `f(j)`, in list order, for each candidate `j` in `listed` whose squared distance
+/// from `p` is below `limit_sq`, and possibly for a few within a relative 1e-5 above it
+/// (a prefilter: `f` tests the distance itself). Four candidates are tested at once (as
+/// the rows of a transposed 4 × 4 matrix, SIMD in glam); contacts are rare among the
+/// candidates, so this test is most of the pass.
+#[inline]
+fn for_each_near_candidate(
+    p: Vec3A,
+    pos: &[Vec3A],
+    listed: &[u32],
+    limit_sq: f32,
+    mut f: impl FnMut(usize),
+) {
+    let limit_sq = limit_sq * (1.0 + 1e-5);
+    let quads = listed.chunks_exact(4);
+    let rest = quads.remainder();
+    let limit = glam::Vec4::splat(limit_sq);
+    for quad in quads {
+        let d = |q: u32| (p - pos[q as usize]).extend(0.0);
+        // Columns are the four differences; the rows of the transpose are x, y and z of
+        // the four pairs.
+        let t = glam::Mat4::from_cols(d(quad[0]), d(quad[1]), d(quad[2]), d(quad[3])).transpose();
+        let dist_sq = t.x_axis * t.x_axis + t.y_axis * t.y_axis + t.z_axis * t.z_axis;
+        let mut close = dist_sq.cmplt(limit).bitmask();
+        while close != 0 {
+            f(quad[close.trailing_zeros() as usize] as usize);
+            close &= close - 1;
+        }
+    }
+    for &j in rest {
+        if (p - pos[j as usize]).length_squared() < limit_sq {
+            f(j as usize);
         }
     }
 }
