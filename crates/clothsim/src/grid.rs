@@ -136,6 +136,7 @@ impl Grid {
             c.blocks.push(block);
             first_row = end_row;
         }
+        c.finish();
         c
     }
 }

@@ -452,6 +452,10 @@ impl Sim {
                             // is in the picker's grip: the sphere cannot push it out to
                             // `reach` while the held particle sits inside it, so it does not
                             // push it at all (see `contacts_and_velocities`).
+                            // (The cheap test first: most particles are far from it.)
+                            if p.distance_squared(centre) >= reach * reach {
+                                continue;
+                            }
                             let gripped = held != usize::MAX
                                 && grid.rest_distance_sq(i, held) < reach * reach;
                             if !gripped {
