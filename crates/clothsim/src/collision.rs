@@ -74,6 +74,11 @@ pub(crate) struct SelfCollision {
     patch_built_at: Vec<Vec3A>,
     /// Number of patch-pair searches so far (for diagnostics and benchmarks).
     pub patch_rebuilds: u64,
+    /// Scratch of the rebuilds: near pairs by row, far pairs by chunk of patch pairs, CSR
+    /// cursors.
+    near_pairs: Vec<Vec<[u32; 2]>>,
+    far_pairs: Vec<Vec<[u32; 2]>>,
+    cursor: Vec<u32>,
     /// Per-particle position correction of the last pass.
     pub delta: Vec<Vec3A>,
     /// Pairs closer than this in the rest shape never collide, metres.
@@ -182,31 +187,33 @@ impl SelfCollision {
             .collect();
         let refined = self.cell_factor > 1;
         let near_rows = if refined { 0 } else { nz };
-        let near: Vec<Vec<[u32; 2]>> = (0..near_rows)
-            .into_par_iter()
-            .map(|row| {
-                // Offset by offset, so that each test walks two contiguous row slices.
-                let mut pairs = Vec::new();
-                for &(dr, dc) in &offsets {
-                    let r = row + dr as usize;
-                    if r >= nz || dc.unsigned_abs() >= nx {
-                        continue;
-                    }
-                    let (c0, c1) = (dc.min(0).unsigned_abs(), nx - dc.max(0) as usize);
-                    let first = row * nx + c0;
-                    let a = &pos[first..row * nx + c1];
-                    let other = (r * nx + c0) as isize + dc;
-                    let b = &pos[other as usize..other as usize + a.len()];
-                    for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
-                        if pa.distance_squared(*pb) < radius_sq {
-                            let i = first + k;
-                            pairs.push([i as u32, (other as usize + k) as u32]);
-                        }
+        // Pair buffers are kept between rebuilds (their capacity, not their contents).
+        let (mut near, mut far) = (
+            std::mem::take(&mut self.near_pairs),
+            std::mem::take(&mut self.far_pairs),
+        );
+        near.resize_with(near_rows, Vec::new);
+        near.par_iter_mut().enumerate().for_each(|(row, pairs)| {
+            // Offset by offset, so that each test walks two contiguous row slices.
+            pairs.clear();
+            for &(dr, dc) in &offsets {
+                let r = row + dr as usize;
+                if r >= nz || dc.unsigned_abs() >= nx {
+                    continue;
+                }
+                let (c0, c1) = (dc.min(0).unsigned_abs(), nx - dc.max(0) as usize);
+                let first = row * nx + c0;
+                let a = &pos[first..row * nx + c1];
+                let other = (r * nx + c0) as isize + dc;
+                let b = &pos[other as usize..other as usize + a.len()];
+                for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
+                    if pa.distance_squared(*pb) < radius_sq {
+                        let i = first + k;
+                        pairs.push([i as u32, (other as usize + k) as u32]);
                     }
                 }
-                pairs
-            })
-            .collect();
+            }
+        });
         let patches = Patches::new(pos, grid, self.cell_factor);
         if patch_stale {
             self.patch_pairs = patches.close_pairs(radius + self.patch_skin_m);
@@ -214,11 +221,11 @@ impl SelfCollision {
             self.patch_built_at.extend_from_slice(pos);
             self.patch_rebuilds += 1;
         }
-        let far: Vec<Vec<[u32; 2]>> = self
-            .patch_pairs
-            .par_chunks(FAR_CHUNK)
-            .map(|chunk| {
-                let mut pairs = Vec::new();
+        far.resize_with(self.patch_pairs.len().div_ceil(FAR_CHUNK), Vec::new);
+        far.par_iter_mut()
+            .zip(self.patch_pairs.par_chunks(FAR_CHUNK))
+            .for_each(|(pairs, chunk)| {
+                pairs.clear();
                 for &[p, q] in chunk {
                     let (p, q) = (p as usize, q as usize);
                     if patches.box_gap_sq(p, q) >= radius_sq {
@@ -237,9 +244,7 @@ impl SelfCollision {
                         }
                     }
                 }
-                pairs
-            })
-            .collect();
+            });
         // Both directions, as CSR.
         let n = pos.len();
         self.start.clear();
@@ -253,13 +258,14 @@ impl SelfCollision {
         }
         self.candidates.clear();
         self.candidates.resize(self.start[n] as usize, 0);
-        let mut cursor = self.start.clone();
+        self.cursor.clone_from(&self.start);
         for &[i, j] in near.iter().chain(&far).flatten() {
-            self.candidates[cursor[i as usize] as usize] = j;
-            cursor[i as usize] += 1;
-            self.candidates[cursor[j as usize] as usize] = i;
-            cursor[j as usize] += 1;
+            self.candidates[self.cursor[i as usize] as usize] = j;
+            self.cursor[i as usize] += 1;
+            self.candidates[self.cursor[j as usize] as usize] = i;
+            self.cursor[j as usize] += 1;
         }
+        (self.near_pairs, self.far_pairs) = (near, far);
         self.built_at.clear();
         self.built_at.extend_from_slice(pos);
         self.rebuilds += 1;
