@@ -466,7 +466,8 @@ pub(crate) fn closest_pair(
     let min_rest_sq = min_rest_m * min_rest_m;
     let mut best: Option<(usize, usize, f32)> = None;
     for (i, &p) in pos.iter().enumerate() {
-        hash.for_each_near(p, |j| {
+        hash.for_each_near_entry(p, |e| {
+            let j = hash.entries[e] as usize;
             let d2 = p.distance_squared(pos[j]);
             if j > i
                 && d2 < search_m * search_m
@@ -561,36 +562,56 @@ impl Patches {
         let hash = SpatialHash::new(&self.centre, self.max_diagonal_m + radius_m);
         let radius_sq = radius_m * radius_m;
         let refined = self.cell_factor > 1;
-        let per_patch: Vec<Vec<[u32; 2]>> = (0..self.len())
-            .into_par_iter()
-            .map(|p| {
-                let [pr, pc] = self.coords(p);
-                let [cr, cc] = self.cell(p);
-                let mut near = Vec::new();
-                hash.for_each_near(self.centre[p], |q| {
-                    if q <= p {
-                        return;
-                    }
-                    let [qr, qc] = self.coords(q);
-                    if pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2 {
-                        return;
-                    }
-                    if refined {
-                        let [dr, dc] = self.cell(q);
-                        if cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2 {
-                            return;
-                        }
-                    }
-                    if self.box_gap_sq(p, q) < radius_sq {
-                        near.push([p as u32, q as u32]);
-                    }
-                });
-                near.sort_unstable();
-                near.dedup();
-                near
+        // What the filters read of each patch, in the hash's entry order, so that the
+        // patches of one bucket lie next to each other in memory.
+        let packed: Vec<PackedPatch> = hash
+            .entries
+            .iter()
+            .map(|&q| {
+                let q = q as usize;
+                let ([r, c], [cr, cc]) = (self.coords[q], self.cell(q));
+                PackedPatch {
+                    index: q as u32,
+                    coords: [r, c, cr as u32, cc as u32],
+                    min: self.min[q],
+                    max: self.max[q],
+                }
             })
             .collect();
-        per_patch.concat()
+        let per_chunk: Vec<Vec<[u32; 2]>> = (0..self.len())
+            .into_par_iter()
+            .chunks(SEARCH_CHUNK)
+            .map(|chunk| {
+                let (mut out, mut near) = (Vec::new(), Vec::new());
+                for p in chunk {
+                    let [pr, pc] = self.coords[p];
+                    let [cr, cc] = self.cell(p).map(|c| c as u32);
+                    let (lo, hi) = (self.min[p], self.max[p]);
+                    near.clear();
+                    hash.for_each_near_entry(self.centre[p], |e| {
+                        let q = &packed[e];
+                        if q.index as usize <= p {
+                            return;
+                        }
+                        let [qr, qc, dr, dc] = q.coords;
+                        if pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
+                            || (refined && cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2)
+                        {
+                            return;
+                        }
+                        let gap = (lo - q.max).max(q.min - hi).max(Vec3A::ZERO);
+                        if gap.length_squared() < radius_sq {
+                            near.push(q.index);
+                        }
+                    });
+                    near.sort_unstable();
+                    near.dedup();
+                    out.extend(near.iter().map(|&q| [p as u32, q]));
+                }
+                out
+            })
+            .collect();
+        per_chunk.concat()
     }
 
     /// Patch row and column.
@@ -669,6 +690,18 @@ fn displacement_spread_sq(pos: &[Vec3A], built_at: &[Vec3A]) -> f32 {
         .reduce(|| 0.0, f32::max)
 }
 
+/// What the patch-pair search reads of a patch: its index, patch row and column, its
+/// cell's row and column (refined grids), and its box.
+struct PackedPatch {
+    index: u32,
+    coords: [u32; 4],
+    min: Vec3A,
+    max: Vec3A,
+}
+
+/// Patches per parallel work item of the patch-pair search.
+const SEARCH_CHUNK: usize = 64;
+
 /// Müller's dense spatial hash: cells of `cell_m`, hashed into a table of 2n buckets,
 /// filled by a counting sort.
 struct SpatialHash {
@@ -713,9 +746,10 @@ impl SpatialHash {
         h & (self.first.len() as u32 - 2)
     }
 
-    /// Calls `f` with every particle in the 27 cells around `p`. A particle may be passed
-    /// more than once when two of those cells share a bucket; callers deduplicate.
-    fn for_each_near(&self, p: Vec3A, mut f: impl FnMut(usize)) {
+    /// Calls `f` with the position in `entries` of every point in the 27 cells around
+    /// `p`. A point may be passed more than once when two of those cells share a bucket;
+    /// callers deduplicate.
+    fn for_each_near_entry(&self, p: Vec3A, mut f: impl FnMut(usize)) {
         let [cx, cy, cz] = self.cell(p);
         for dz in -1..=1 {
             for dy in -1..=1 {
@@ -725,10 +759,7 @@ impl SpatialHash {
                         cy.wrapping_add(dy),
                         cz.wrapping_add(dz),
                     ]) as usize;
-                    let (lo, hi) = (self.first[b] as usize, self.first[b + 1] as usize);
-                    for &j in &self.entries[lo..hi] {
-                        f(j as usize);
-                    }
+                    (self.first[b] as usize..self.first[b + 1] as usize).for_each(&mut f);
                 }
             }
         }
