@@ -16,6 +16,16 @@ use crate::grid::Grid;
 /// Particles per parallel work item; the result does not depend on it.
 pub(crate) const CHUNK: usize = 512;
 
+/// Fewest particles a parallel task is given: splitting smaller passes costs more in
+/// hand-offs between threads than it gains (a 49 × 30 cloth ran slower on two threads
+/// than on one). The result does not depend on it.
+pub(crate) const MIN_TASK_PARTICLES: usize = 2048;
+
+/// The fewest work items of `items_per_task` particles each to give a parallel task.
+pub(crate) fn min_items(particles_per_item: usize) -> usize {
+    MIN_TASK_PARTICLES.div_ceil(particles_per_item.max(1))
+}
+
 /// Pushes a particle above the floor plane y = `radius_m` and applies Coulomb friction to
 /// its horizontal motion this substep (`prev` → `p`): motion shorter than
 /// `friction` × penetration is cancelled, longer motion is shortened by that much.
@@ -193,27 +203,30 @@ impl SelfCollision {
             std::mem::take(&mut self.far_pairs),
         );
         near.resize_with(near_rows, Vec::new);
-        near.par_iter_mut().enumerate().for_each(|(row, pairs)| {
-            // Offset by offset, so that each test walks two contiguous row slices.
-            pairs.clear();
-            for &(dr, dc) in &offsets {
-                let r = row + dr as usize;
-                if r >= nz || dc.unsigned_abs() >= nx {
-                    continue;
-                }
-                let (c0, c1) = (dc.min(0).unsigned_abs(), nx - dc.max(0) as usize);
-                let first = row * nx + c0;
-                let a = &pos[first..row * nx + c1];
-                let other = (r * nx + c0) as isize + dc;
-                let b = &pos[other as usize..other as usize + a.len()];
-                for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
-                    if pa.distance_squared(*pb) < radius_sq {
-                        let i = first + k;
-                        pairs.push([i as u32, (other as usize + k) as u32]);
+        near.par_iter_mut()
+            .enumerate()
+            .with_min_len(min_items(nx))
+            .for_each(|(row, pairs)| {
+                // Offset by offset, so that each test walks two contiguous row slices.
+                pairs.clear();
+                for &(dr, dc) in &offsets {
+                    let r = row + dr as usize;
+                    if r >= nz || dc.unsigned_abs() >= nx {
+                        continue;
+                    }
+                    let (c0, c1) = (dc.min(0).unsigned_abs(), nx - dc.max(0) as usize);
+                    let first = row * nx + c0;
+                    let a = &pos[first..row * nx + c1];
+                    let other = (r * nx + c0) as isize + dc;
+                    let b = &pos[other as usize..other as usize + a.len()];
+                    for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
+                        if pa.distance_squared(*pb) < radius_sq {
+                            let i = first + k;
+                            pairs.push([i as u32, (other as usize + k) as u32]);
+                        }
                     }
                 }
-            }
-        });
+            });
         let patches = Patches::new(pos, grid, self.cell_factor);
         if patch_stale {
             self.patch_pairs = patches.close_pairs(radius + self.patch_skin_m);
@@ -289,6 +302,7 @@ impl SelfCollision {
         let (start, candidates) = (&self.start, &self.candidates);
         self.delta
             .par_chunks_mut(CHUNK)
+            .with_min_len(min_items(CHUNK))
             .enumerate()
             .for_each(|(chunk, out)| {
                 for (k, delta) in out.iter_mut().enumerate() {
@@ -667,7 +681,11 @@ const FAR_CHUNK: usize = 256;
 /// The largest squared distance of a displacement `pos − built_at` from the centre of
 /// their bounding box (see [`SelfCollision::refresh`]).
 fn displacement_spread_sq(pos: &[Vec3A], built_at: &[Vec3A]) -> f32 {
-    let moves = || pos.par_chunks(CHUNK).zip(built_at.par_chunks(CHUNK));
+    let moves = || {
+        pos.par_chunks(CHUNK)
+            .zip(built_at.par_chunks(CHUNK))
+            .with_min_len(min_items(CHUNK))
+    };
     let (lo, hi) = moves()
         .map(|(p, q)| {
             p.iter().zip(q).fold(

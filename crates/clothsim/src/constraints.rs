@@ -98,13 +98,20 @@ impl Constraints {
                 rest = tail;
                 consumed = block.end_particle;
             }
-            windows.into_par_iter().for_each(|(block, window)| {
-                let w = &inv_mass[block.first_particle..block.end_particle];
-                for kind in Kind::ALL {
-                    let range = block.ranges[kind as usize].clone();
-                    self.solve_range(range, window, w, alpha_tilde[kind as usize]);
-                }
-            });
+            let per_block = windows
+                .first()
+                .map_or(1, |(b, _)| b.end_particle - b.first_particle);
+            let min_len = crate::collision::min_items(per_block);
+            windows
+                .into_par_iter()
+                .with_min_len(min_len)
+                .for_each(|(block, window)| {
+                    let w = &inv_mass[block.first_particle..block.end_particle];
+                    for kind in Kind::ALL {
+                        let range = block.ranges[kind as usize].clone();
+                        self.solve_range(range, window, w, alpha_tilde[kind as usize]);
+                    }
+                });
         }
     }
 

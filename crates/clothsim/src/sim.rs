@@ -346,6 +346,7 @@ impl Sim {
             .zip(self.prev_pos.par_chunks_mut(CHUNK))
             .zip(self.vel.par_chunks_mut(CHUNK))
             .zip(self.inv_mass.par_chunks(CHUNK))
+            .with_min_len(collision::min_items(CHUNK))
             .for_each(|(((pos, prev), vel), w)| {
                 for k in 0..pos.len() {
                     prev[k] = pos[k];
@@ -383,6 +384,7 @@ impl Sim {
                 .par_chunks_mut(grid.nx)
                 .zip(self.inv_mass.par_chunks(grid.nx))
                 .enumerate()
+                .with_min_len(collision::min_items(grid.nx))
                 .for_each(|(row, (pos, w))| {
                     let dz = (row as f32 - ra) * grid.spacing_m[1];
                     for (col, (p, &w)) in pos.iter_mut().zip(w).enumerate() {
@@ -439,6 +441,7 @@ impl Sim {
             .zip(self.vel.par_chunks_mut(CHUNK))
             .zip(self.inv_mass.par_chunks(CHUNK))
             .enumerate()
+            .with_min_len(collision::min_items(CHUNK))
             .for_each(|(chunk, (((pos, prev), vel), w))| {
                 for k in 0..pos.len() {
                     let i = chunk * CHUNK + k;
