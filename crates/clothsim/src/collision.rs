@@ -1,12 +1,15 @@
 //! Contacts: the floor (with friction), the picker spheres and self-collision.
 //!
 //! Self-collision keeps non-neighbouring particles at least the collision distance apart.
-//! Candidate pairs come from a spatial hash (Müller's dense hash with a counting sort) and
-//! are kept as Verlet neighbour lists: every pair within collision distance + skin, rebuilt
-//! only once some particle has moved more than half the skin since the last build. Pairs
-//! closer than the collision distance in the rest shape are never candidates. The contacts
-//! are solved as a Jacobi pass (each particle averages the pushes of its contacts, reading
-//! the positions from before the pass), so the result is independent of the thread count.
+//! Candidate pairs are kept as Verlet lists: every pair within collision distance + skin,
+//! rebuilt only once some particle has moved more than half the skin since the last build;
+//! pairs near each other in the grid come from fixed offsets, the others (where the cloth
+//! folds onto itself) from cached pairs of particle patches found with a spatial hash
+//! (Müller's dense hash with a counting sort). Pairs closer than the collision distance in
+//! the rest shape are never candidates. The contacts are solved as a Jacobi pass (each
+//! particle averages the pushes of its contacts, reading the positions from before the
+//! pass), pair by pair in list order, in a fixed number of runs summed per particle, so
+//! the result is independent of the thread count.
 
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -17,11 +20,11 @@ use crate::grid::Grid;
 pub(crate) const CHUNK: usize = 512;
 
 /// Fewest particles a parallel task is given: splitting smaller passes costs more in
-/// hand-offs between threads than it gains (a 49 × 30 cloth ran slower on two threads
-/// than on one). The result does not depend on it.
-pub(crate) const MIN_TASK_PARTICLES: usize = 2048;
+/// hand-offs between threads than it gains (of 512, 1024 and 2048, 1024 ran fastest on two
+/// threads at 96 × 58 and 49 × 30). The result does not depend on it.
+pub(crate) const MIN_TASK_PARTICLES: usize = 1024;
 
-/// The fewest work items of `items_per_task` particles each to give a parallel task.
+/// The fewest work items of `particles_per_item` particles each to give a parallel task.
 pub(crate) fn min_items(particles_per_item: usize) -> usize {
     MIN_TASK_PARTICLES.div_ceil(particles_per_item.max(1))
 }
@@ -69,10 +72,6 @@ pub(crate) struct SelfCollision {
     pub distance_m: f32,
     /// Extra search radius of the neighbour lists, metres.
     pub skin_m: f32,
-    /// CSR offsets: candidates of particle i are `candidates[start[i]..start[i + 1]]`.
-    start: Vec<u32>,
-    /// Candidate partners, both directions stored.
-    candidates: Vec<u32>,
     /// Positions when the lists were built.
     built_at: Vec<Vec3A>,
     /// Extra search radius of the cached patch pairs, metres (see [`Self::refresh`]).
@@ -84,11 +83,15 @@ pub(crate) struct SelfCollision {
     patch_built_at: Vec<Vec3A>,
     /// Number of patch-pair searches so far (for diagnostics and benchmarks).
     pub patch_rebuilds: u64,
-    /// Scratch of the rebuilds: near pairs by row, far pairs by chunk of patch pairs, CSR
-    /// cursors.
+    /// The candidate pairs: near pairs by row, then far pairs by chunk of patch pairs.
     near_pairs: Vec<Vec<[u32; 2]>>,
     far_pairs: Vec<Vec<[u32; 2]>>,
-    cursor: Vec<u32>,
+    /// The pairs split into [`PASS_GROUPS`] runs of about equal length, as ranges over
+    /// the concatenated lists of `near_pairs` then `far_pairs`.
+    groups: Vec<std::ops::Range<usize>>,
+    /// Scratch of the pass: per group, the pushes and contacts summed per particle.
+    group_push: Vec<Vec<Vec3A>>,
+    group_contacts: Vec<Vec<u32>>,
     /// Per-particle position correction of the last pass.
     pub delta: Vec<Vec3A>,
     /// Pairs closer than this in the rest shape never collide, metres.
@@ -131,9 +134,14 @@ impl SelfCollision {
         }
     }
 
-    /// Number of candidate pairs (each counted twice).
+    /// Number of candidate pairs.
     pub fn candidate_count(&self) -> usize {
-        self.candidates.len()
+        self.pair_lists().map(|l| l.len()).sum()
+    }
+
+    /// The candidate pair lists in order: near pairs by row, then far pairs.
+    fn pair_lists(&self) -> impl Iterator<Item = &Vec<[u32; 2]>> {
+        self.near_pairs.iter().chain(&self.far_pairs)
     }
 
     /// Rebuilds the neighbour lists if they are missing or the particles have moved
@@ -258,27 +266,21 @@ impl SelfCollision {
                     }
                 }
             });
-        // Both directions, as CSR.
-        let n = pos.len();
-        self.start.clear();
-        self.start.resize(n + 1, 0);
-        for &[i, j] in near.iter().chain(&far).flatten() {
-            self.start[i as usize + 1] += 1;
-            self.start[j as usize + 1] += 1;
-        }
-        for k in 0..n {
-            self.start[k + 1] += self.start[k];
-        }
-        self.candidates.clear();
-        self.candidates.resize(self.start[n] as usize, 0);
-        self.cursor.clone_from(&self.start);
-        for &[i, j] in near.iter().chain(&far).flatten() {
-            self.candidates[self.cursor[i as usize] as usize] = j;
-            self.cursor[i as usize] += 1;
-            self.candidates[self.cursor[j as usize] as usize] = i;
-            self.cursor[j as usize] += 1;
-        }
         (self.near_pairs, self.far_pairs) = (near, far);
+        // Groups of whole lists with about equal numbers of pairs (fixed by the lists, not
+        // by the threads).
+        let total = self.candidate_count();
+        let (mut groups, mut start, mut taken) = (Vec::new(), 0, 0);
+        let lengths: Vec<usize> = self.pair_lists().map(|l| l.len()).collect();
+        for (k, len) in lengths.iter().enumerate() {
+            taken += len;
+            if taken * PASS_GROUPS >= total * (groups.len() + 1) && groups.len() + 1 < PASS_GROUPS {
+                groups.push(start..k + 1);
+                start = k + 1;
+            }
+        }
+        groups.push(start..lengths.len());
+        self.groups = groups;
         self.built_at.clear();
         self.built_at.extend_from_slice(pos);
         self.rebuilds += 1;
@@ -299,7 +301,59 @@ impl SelfCollision {
         friction: f32,
     ) {
         let d_min = self.distance_m;
-        let (start, candidates) = (&self.start, &self.candidates);
+        let n = pos.len();
+        self.group_push.resize_with(self.groups.len(), Vec::new);
+        self.group_contacts.resize_with(self.groups.len(), Vec::new);
+        let lists: Vec<&Vec<[u32; 2]>> = self.near_pairs.iter().chain(&self.far_pairs).collect();
+        // Each group sums its pairs' pushes per particle, in pair order.
+        self.group_push
+            .par_iter_mut()
+            .zip(self.group_contacts.par_iter_mut())
+            .zip(self.groups.par_iter())
+            .for_each(|((push, contacts), range)| {
+                push.clear();
+                push.resize(n, Vec3A::ZERO);
+                contacts.clear();
+                contacts.resize(n, 0);
+                for list in &lists[range.clone()] {
+                    for_each_close_pair(pos, list, d_min * d_min, |i, j| {
+                        let d = pos[i] - pos[j];
+                        let d2 = d.length_squared();
+                        if d2 >= d_min * d_min || d2 < 1e-18 {
+                            return;
+                        }
+                        let (wi, wj) = (inv_mass[i], inv_mass[j]);
+                        if wi + wj == 0.0 {
+                            return;
+                        }
+                        let len = d2.sqrt();
+                        let normal = d / len;
+                        let penetration = d_min - len;
+                        let slide = (pos[i] - prev[i]) - (pos[j] - prev[j]);
+                        let tangent = slide - normal * slide.dot(normal);
+                        let t_len = tangent.length();
+                        let limit = friction * penetration;
+                        let slip = (t_len > 1e-12).then(|| t_len.min(limit) / t_len);
+                        // The push on i; j's is its mirror image with j's share.
+                        let push_by = |share: f32| {
+                            let p = normal * (penetration * share);
+                            match slip {
+                                Some(slip) => p - tangent * (slip * share),
+                                None => p,
+                            }
+                        };
+                        if wi > 0.0 {
+                            push[i] += push_by(wi / (wi + wj));
+                            contacts[i] += 1;
+                        }
+                        if wj > 0.0 {
+                            push[j] -= push_by(wj / (wi + wj));
+                            contacts[j] += 1;
+                        }
+                    });
+                }
+            });
+        let (push, contacts) = (&self.group_push, &self.group_contacts);
         self.delta
             .par_chunks_mut(CHUNK)
             .with_min_len(min_items(CHUNK))
@@ -307,39 +361,13 @@ impl SelfCollision {
             .for_each(|(chunk, out)| {
                 for (k, delta) in out.iter_mut().enumerate() {
                     let i = chunk * CHUNK + k;
-                    *delta = Vec3A::ZERO;
-                    let wi = inv_mass[i];
-                    if wi == 0.0 {
-                        continue;
-                    }
-                    let p = pos[i];
-                    let mut sum = Vec3A::ZERO;
-                    let mut n = 0u32;
-                    let listed = &candidates[start[i] as usize..start[i + 1] as usize];
-                    for_each_near_candidate(p, pos, listed, d_min * d_min, |j| {
-                        let d = p - pos[j];
-                        let d2 = d.length_squared();
-                        if d2 >= d_min * d_min || d2 < 1e-18 {
-                            return;
-                        }
-                        let len = d2.sqrt();
-                        let normal = d / len;
-                        let share = wi / (wi + inv_mass[j]);
-                        let penetration = d_min - len;
-                        let mut push = normal * (penetration * share);
-                        let slide = (p - prev[i]) - (pos[j] - prev[j]);
-                        let tangent = slide - normal * slide.dot(normal);
-                        let t_len = tangent.length();
-                        let limit = friction * penetration;
-                        if t_len > 1e-12 {
-                            push -= tangent * (t_len.min(limit) / t_len * share);
-                        }
-                        sum += push;
-                        n += 1;
-                    });
-                    if n > 0 {
-                        *delta = sum * (relaxation / n as f32);
-                    }
+                    let count: u32 = contacts.iter().map(|c| c[i]).sum();
+                    *delta = if count == 0 {
+                        Vec3A::ZERO
+                    } else {
+                        let sum = push.iter().fold(Vec3A::ZERO, |s, p| s + p[i]);
+                        sum * (relaxation / count as f32)
+                    };
                 }
             });
     }
@@ -352,7 +380,7 @@ impl SelfCollision {
     /// moves by w_k g_k · penetration / Σ w |g|²; friction likewise along the relative
     /// slide, up to `friction` × penetration. Each particle takes `relaxation` × the mean
     /// of the moves its contacts ask for (Jacobi), written to `out` (one per particle;
-    /// `count` is scratch). Sequential, in pair order: deterministic.
+    /// `count` is scratch). Sequential, in list order: deterministic.
     #[allow(clippy::too_many_arguments)]
     pub fn solve_refined(
         &self,
@@ -370,12 +398,9 @@ impl SelfCollision {
         count.clear();
         count.resize(out.len(), 0);
         let mut corners: Vec<(usize, f32)> = Vec::with_capacity(8);
-        for u in 0..points.len() {
-            for &v in &self.candidates[self.start[u] as usize..self.start[u + 1] as usize] {
-                let v = v as usize;
-                if v <= u {
-                    continue;
-                }
+        for list in self.pair_lists() {
+            for &[u, v] in list {
+                let (u, v) = (u as usize, v as usize);
                 let d = points[u] - points[v];
                 let d2 = d.length_squared();
                 if d2 >= d_min * d_min || d2 < 1e-18 {
@@ -432,38 +457,38 @@ impl SelfCollision {
     }
 }
 
-/// Calls `f(j)`, in list order, for each candidate `j` in `listed` whose squared distance
-/// from `p` is below `limit_sq`, and possibly for a few within a relative 1e-5 above it
-/// (a prefilter: `f` tests the distance itself). Four candidates are tested at once (as
-/// the rows of a transposed 4 × 4 matrix, SIMD in glam); contacts are rare among the
-/// candidates, so this test is most of the pass.
+/// Calls `f(i, j)`, in list order, for each pair whose squared distance is below
+/// `limit_sq`, and possibly for a few within a relative 1e-5 above it (a prefilter: `f`
+/// tests the distance itself). Four pairs are tested at once (as the rows of a transposed
+/// 4 × 4 matrix, SIMD in glam); contacts are rare among the candidates, so this test is
+/// most of the pass.
 #[inline]
-fn for_each_near_candidate(
-    p: Vec3A,
+fn for_each_close_pair(
     pos: &[Vec3A],
-    listed: &[u32],
+    pairs: &[[u32; 2]],
     limit_sq: f32,
-    mut f: impl FnMut(usize),
+    mut f: impl FnMut(usize, usize),
 ) {
     let limit_sq = limit_sq * (1.0 + 1e-5);
-    let quads = listed.chunks_exact(4);
+    let quads = pairs.chunks_exact(4);
     let rest = quads.remainder();
     let limit = glam::Vec4::splat(limit_sq);
     for quad in quads {
-        let d = |q: u32| (p - pos[q as usize]).extend(0.0);
+        let d = |[i, j]: [u32; 2]| (pos[i as usize] - pos[j as usize]).extend(0.0);
         // Columns are the four differences; the rows of the transpose are x, y and z of
         // the four pairs.
         let t = glam::Mat4::from_cols(d(quad[0]), d(quad[1]), d(quad[2]), d(quad[3])).transpose();
         let dist_sq = t.x_axis * t.x_axis + t.y_axis * t.y_axis + t.z_axis * t.z_axis;
         let mut close = dist_sq.cmplt(limit).bitmask();
         while close != 0 {
-            f(quad[close.trailing_zeros() as usize] as usize);
+            let [i, j] = quad[close.trailing_zeros() as usize];
+            f(i as usize, j as usize);
             close &= close - 1;
         }
     }
-    for &j in rest {
-        if (p - pos[j as usize]).length_squared() < limit_sq {
-            f(j as usize);
+    for &[i, j] in rest {
+        if pos[i as usize].distance_squared(pos[j as usize]) < limit_sq {
+            f(i as usize, j as usize);
         }
     }
 }
@@ -717,6 +742,11 @@ struct PackedPatch {
     max: Vec3A,
 }
 
+/// Runs of candidate pairs the self-collision pass sums separately (in parallel) and then
+/// adds up per particle. Part of the result's definition (it fixes the order of the
+/// sums), so it does not follow the thread count.
+const PASS_GROUPS: usize = 2;
+
 /// Patches per parallel work item of the patch-pair search.
 const SEARCH_CHUNK: usize = 64;
 
@@ -832,7 +862,7 @@ mod tests {
             let r = sc.distance_m + sc.skin_m;
             let mut n_listed = 0;
             for i in 0..pos.len() {
-                let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+                let listed = &partners(&sc, i);
                 n_listed += listed.len();
                 for j in 0..pos.len() {
                     let want = i != j
@@ -858,12 +888,25 @@ mod tests {
         assert!(sc.delta[grid.index(3, 2)].y < 0.0);
     }
 
+    /// The candidate partners of point `i`, in list order.
+    fn partners(sc: &SelfCollision, i: usize) -> Vec<u32> {
+        let i = i as u32;
+        sc.pair_lists()
+            .flatten()
+            .filter_map(|&[a, b]| match (a == i, b == i) {
+                (true, _) => Some(b),
+                (_, true) => Some(a),
+                _ => None,
+            })
+            .collect()
+    }
+
     /// Asserts that the lists hold exactly the pairs within the search radius whose rest
     /// distance passes the filter.
     fn assert_lists_exact(sc: &SelfCollision, pos: &[Vec3A], grid: &Grid) {
         let r = sc.distance_m + sc.skin_m;
         for i in 0..pos.len() {
-            let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+            let listed = &partners(sc, i);
             for j in 0..pos.len() {
                 let want = i != j
                     && pos[i].distance_squared(pos[j]) < r * r
@@ -872,6 +915,91 @@ mod tests {
                 assert_eq!(count, usize::from(want), "pair {i} {j}");
             }
         }
+    }
+
+    #[test]
+    fn the_pass_is_the_mean_push_of_each_particles_contacts() {
+        // A 12 x 10 grid jittered and folded so that many pairs touch, some particles
+        // fixed; the pass must match the definition evaluated pair by pair from each side.
+        let grid = Grid::new(&ClothParams {
+            size_m: [0.11, 0.09],
+            grid: Some([12, 10]),
+            ..ClothParams::default()
+        });
+        let s = grid.spacing_m[0];
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut jitter = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng % 1000) as f32 / 1000.0 - 0.5
+        };
+        let mut pos = grid.rest_positions(0.0, 0.0);
+        for row in 5..10 {
+            for col in 0..12 {
+                pos[grid.index(row, col)] =
+                    pos[grid.index(9 - row, col)] + Vec3A::new(0.0, 1.2 * s, 0.0);
+            }
+        }
+        for p in &mut pos {
+            *p += Vec3A::new(jitter(), jitter(), jitter()) * (0.6 * s);
+        }
+        let prev: Vec<Vec3A> = pos
+            .iter()
+            .map(|p| *p + Vec3A::new(jitter(), 0.0, jitter()) * (0.2 * s))
+            .collect();
+        let w: Vec<f32> = (0..pos.len())
+            .map(|i| {
+                if i % 7 == 0 {
+                    0.0
+                } else {
+                    1.0 + (i % 3) as f32
+                }
+            })
+            .collect();
+        let d_min = 1.8 * s;
+        let mut sc = SelfCollision::new(pos.len(), d_min, 0.5 * d_min, 0.0);
+        sc.refresh(&pos, &grid);
+        let (relaxation, friction) = (1.5, 0.3);
+        sc.solve(&pos, &prev, &w, relaxation, friction);
+        let mut touching = 0;
+        for i in 0..pos.len() {
+            let (mut sum, mut n) = (Vec3A::ZERO, 0);
+            for j in 0..pos.len() {
+                let d = pos[i] - pos[j];
+                let len = d.length();
+                if i == j
+                    || w[i] == 0.0
+                    || len >= d_min
+                    || grid.rest_distance_sq(i, j) < sc.filter_m * sc.filter_m
+                {
+                    continue;
+                }
+                let (normal, penetration) = (d / len, d_min - len);
+                let share = w[i] / (w[i] + w[j]);
+                let slide = (pos[i] - prev[i]) - (pos[j] - prev[j]);
+                let tangent = slide - normal * slide.dot(normal);
+                let t_len = tangent.length();
+                let mut push = normal * (penetration * share);
+                if t_len > 1e-12 {
+                    push -= tangent * (t_len.min(friction * penetration) / t_len * share);
+                }
+                sum += push;
+                n += 1;
+            }
+            let want = if n > 0 {
+                sum * (relaxation / n as f32)
+            } else {
+                Vec3A::ZERO
+            };
+            touching += usize::from(n > 0);
+            assert!(
+                sc.delta[i].distance(want) <= 1e-6 * s,
+                "particle {i}: {} vs {want}",
+                sc.delta[i]
+            );
+        }
+        assert!(touching > 20, "only {touching} particles in contact");
     }
 
     #[test]
@@ -910,7 +1038,7 @@ mod tests {
                 }
                 // Between rebuilds every pair in contact is still listed.
                 for i in 0..pos.len() {
-                    let listed = &sc.candidates[sc.start[i] as usize..sc.start[i + 1] as usize];
+                    let listed = &partners(sc, i);
                     for j in 0..pos.len() {
                         let apart_at_rest =
                             grid.rest_distance_sq(i, j) >= sc.filter_m * sc.filter_m;
@@ -921,8 +1049,11 @@ mod tests {
                 }
             }
             // The cache changes when the far pairs are searched, never what is found.
-            assert_eq!(lists[0].candidates, lists[2].candidates, "step {step}");
-            assert_eq!(lists[1].candidates, lists[2].candidates, "step {step}");
+            let pairs = |sc: &SelfCollision| -> Vec<[u32; 2]> {
+                sc.pair_lists().flatten().copied().collect()
+            };
+            assert_eq!(pairs(&lists[0]), pairs(&lists[2]), "step {step}");
+            assert_eq!(pairs(&lists[1]), pairs(&lists[2]), "step {step}");
         }
         assert!(
             lists[2].patch_rebuilds < lists[2].rebuilds,
@@ -963,7 +1094,7 @@ mod tests {
             };
             let mut n_listed = 0;
             for u in 0..points.len() {
-                let listed = &sc.candidates[sc.start[u] as usize..sc.start[u + 1] as usize];
+                let listed = &partners(&sc, u);
                 n_listed += listed.len();
                 for v in 0..points.len() {
                     let ([a, b], [c, d]) = (cell(u), cell(v));
