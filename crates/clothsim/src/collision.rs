@@ -627,20 +627,21 @@ impl Patches {
                     let [cr, cc] = self.cell(p).map(|c| c as u32);
                     let (lo, hi) = (self.min[p], self.max[p]);
                     near.clear();
-                    hash.for_each_near_entry(self.centre[p], |e| {
-                        let q = &packed[e];
-                        if q.index as usize <= p {
-                            return;
-                        }
-                        let [qr, qc, dr, dc] = q.coords;
-                        if pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
-                            || (refined && cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2)
-                        {
-                            return;
-                        }
-                        let gap = (lo - q.max).max(q.min - hi).max(Vec3A::ZERO);
-                        if gap.length_squared() < radius_sq {
-                            near.push(q.index);
+                    hash.for_each_near_bucket(self.centre[p], |bucket| {
+                        // A bucket's entries are in index order: skip to those after p.
+                        let bucket = &packed[bucket];
+                        let later = bucket.partition_point(|q| q.index as usize <= p);
+                        for q in &bucket[later..] {
+                            let [qr, qc, dr, dc] = q.coords;
+                            if pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
+                                || (refined && cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2)
+                            {
+                                continue;
+                            }
+                            let gap = (lo - q.max).max(q.min - hi).max(Vec3A::ZERO);
+                            if gap.length_squared() < radius_sq {
+                                near.push(q.index);
+                            }
                         }
                     });
                     near.sort_unstable();
@@ -798,6 +799,12 @@ impl SpatialHash {
     /// `p`. A point may be passed more than once when two of those cells share a bucket;
     /// callers deduplicate.
     fn for_each_near_entry(&self, p: Vec3A, mut f: impl FnMut(usize)) {
+        self.for_each_near_bucket(p, |bucket| bucket.for_each(&mut f));
+    }
+
+    /// Calls `f` with the range in `entries` (points in index order) of each of the 27
+    /// buckets around `p`; two of them may be the same bucket.
+    fn for_each_near_bucket(&self, p: Vec3A, mut f: impl FnMut(std::ops::Range<usize>)) {
         let [cx, cy, cz] = self.cell(p);
         for dz in -1..=1 {
             for dy in -1..=1 {
@@ -807,7 +814,7 @@ impl SpatialHash {
                         cy.wrapping_add(dy),
                         cz.wrapping_add(dz),
                     ]) as usize;
-                    (self.first[b] as usize..self.first[b + 1] as usize).for_each(&mut f);
+                    f(self.first[b] as usize..self.first[b + 1] as usize);
                 }
             }
         }
