@@ -595,7 +595,7 @@ impl Sim {
         self.frames
     }
     /// Self-collision neighbour-list rebuilds so far and the current number of candidate
-    /// pairs (each pair counted twice), for benchmarks.
+    /// pairs, for benchmarks.
     pub fn self_collision_stats(&self) -> (u64, usize) {
         (
             self.self_collision.rebuilds,
