@@ -89,9 +89,12 @@ pub(crate) struct SelfCollision {
     /// The pairs split into [`PASS_GROUPS`] runs of about equal length, as ranges over
     /// the concatenated lists of `near_pairs` then `far_pairs`.
     groups: Vec<std::ops::Range<usize>>,
-    /// Scratch of the pass: per group, the pushes and contacts summed per particle.
-    group_push: Vec<Vec<Vec3A>>,
-    group_contacts: Vec<Vec<u32>>,
+    /// Scratch of the pass, one per group (all zero between passes).
+    group_sums: Vec<PassSums>,
+    /// Contacts per particle summed over the groups (all zero between passes), and the
+    /// particles whose `delta` the last pass set.
+    contacts: Vec<u32>,
+    moved: Vec<u32>,
     /// Per-particle position correction of the last pass.
     pub delta: Vec<Vec3A>,
     /// Pairs closer than this in the rest shape never collide, metres.
@@ -302,19 +305,33 @@ impl SelfCollision {
     ) {
         let d_min = self.distance_m;
         let n = pos.len();
-        self.group_push.resize_with(self.groups.len(), Vec::new);
-        self.group_contacts.resize_with(self.groups.len(), Vec::new);
+        self.group_sums
+            .resize_with(self.groups.len(), PassSums::default);
+        for sums in &mut self.group_sums {
+            sums.push.resize(n, Vec3A::ZERO);
+            sums.contacts.resize(n, 0);
+        }
+        self.contacts.resize(n, 0);
         let lists: Vec<&Vec<[u32; 2]>> = self.near_pairs.iter().chain(&self.far_pairs).collect();
-        // Each group sums its pairs' pushes per particle, in pair order.
-        self.group_push
+        // Each group sums its pairs' pushes per particle, in pair order, noting the
+        // particles it touched (so that nothing proportional to the cloth is cleared or
+        // summed per pass).
+        self.group_sums
             .par_iter_mut()
-            .zip(self.group_contacts.par_iter_mut())
             .zip(self.groups.par_iter())
-            .for_each(|((push, contacts), range)| {
-                push.clear();
-                push.resize(n, Vec3A::ZERO);
-                contacts.clear();
-                contacts.resize(n, 0);
+            .for_each(|(sums, range)| {
+                let PassSums {
+                    push,
+                    contacts,
+                    touched,
+                } = sums;
+                let mut add = |k: usize, p: Vec3A| {
+                    if contacts[k] == 0 {
+                        touched.push(k as u32);
+                    }
+                    push[k] += p;
+                    contacts[k] += 1;
+                };
                 for list in &lists[range.clone()] {
                     for_each_close_pair(pos, list, d_min * d_min, |i, j| {
                         let d = pos[i] - pos[j];
@@ -343,33 +360,37 @@ impl SelfCollision {
                             }
                         };
                         if wi > 0.0 {
-                            push[i] += push_by(wi / (wi + wj));
-                            contacts[i] += 1;
+                            add(i, push_by(wi / (wi + wj)));
                         }
                         if wj > 0.0 {
-                            push[j] -= push_by(wj / (wi + wj));
-                            contacts[j] += 1;
+                            add(j, -push_by(wj / (wi + wj)));
                         }
                     });
                 }
             });
-        let (push, contacts) = (&self.group_push, &self.group_contacts);
-        self.delta
-            .par_chunks_mut(CHUNK)
-            .with_min_len(min_items(CHUNK))
-            .enumerate()
-            .for_each(|(chunk, out)| {
-                for (k, delta) in out.iter_mut().enumerate() {
-                    let i = chunk * CHUNK + k;
-                    let count: u32 = contacts.iter().map(|c| c[i]).sum();
-                    *delta = if count == 0 {
-                        Vec3A::ZERO
-                    } else {
-                        let sum = push.iter().fold(Vec3A::ZERO, |s, p| s + p[i]);
-                        sum * (relaxation / count as f32)
-                    };
+        // Merge the groups in order (0 + group 0 + group 1 + ...), clearing as we go.
+        for &k in &self.moved {
+            self.delta[k as usize] = Vec3A::ZERO;
+        }
+        self.moved.clear();
+        for sums in &mut self.group_sums {
+            for &k in &sums.touched {
+                let k = k as usize;
+                if self.contacts[k] == 0 {
+                    self.moved.push(k as u32);
                 }
-            });
+                self.delta[k] += sums.push[k];
+                self.contacts[k] += sums.contacts[k];
+                sums.push[k] = Vec3A::ZERO;
+                sums.contacts[k] = 0;
+            }
+            sums.touched.clear();
+        }
+        for &k in &self.moved {
+            let k = k as usize;
+            self.delta[k] *= relaxation / self.contacts[k] as f32;
+            self.contacts[k] = 0;
+        }
     }
 }
 
@@ -455,6 +476,15 @@ impl SelfCollision {
             }
         }
     }
+}
+
+/// One group's sums in the self-collision pass: per particle the pushes and the contact
+/// count (all zero between passes), and the particles touched.
+#[derive(Clone, Debug, Default)]
+struct PassSums {
+    push: Vec<Vec3A>,
+    contacts: Vec<u32>,
+    touched: Vec<u32>,
 }
 
 /// Calls `f(i, j)`, in list order, for each pair whose squared distance is below
