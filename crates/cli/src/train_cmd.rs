@@ -19,7 +19,8 @@ pub enum TrainCommand {
     Vae(VaeArgs),
     /// M: the MDN-RNN, on a dataset's episodes with states from a trained VAE (vae:DIR) or
     /// standardised keypoints (the standardizer is saved as standardizer.json in --out).
-    /// Reports train_nll, test_nll and baseline_nll (a single Gaussian M must beat).
+    /// Reports train_nll, test_nll and baseline_nll (the "next state = this state" predictor
+    /// M must beat).
     Mdrnn(MdrnnArgs),
     /// C: CMA-ES on the controller in the real environment (the config's env). Writes
     /// metrics.csv/metrics.jsonl (per generation: every candidate's mean return, best-so-far,

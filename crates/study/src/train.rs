@@ -352,7 +352,8 @@ pub struct MdrnnSummary {
     pub train_nll: f64,
     /// The same on held-out episodes.
     pub test_nll: f64,
-    /// NLL of a single Gaussian fitted to the next states: what M must beat.
+    /// Held-out NLL per dimension of "next state = this state" under a diagonal Gaussian fitted
+    /// to the training deltas: what M must beat.
     pub baseline_nll: f64,
     /// Epochs run in total.
     pub epochs: usize,

@@ -11,6 +11,10 @@
 //! loss per predicted dimension so the learning rate does not depend on the state size.
 //! Metrics report the GMM NLL per state dimension (nats), comparable across state sizes.
 //!
+//! By default ([`MdrnnConfig::residual`]) the mixture means are offsets from the current
+//! state, so M learns the change of the state rather than copying it; the means it reports
+//! ([`MdnOutput::mus`], [`Mixture::means`]) are absolute either way.
+//!
 //! Training uses a burn module with its own fused LSTM ([`Mdrnn`]); rollouts use a plain-Rust
 //! copy of the weights ([`MdrnnCell`]), which steps batch 1 without tensor overheads.
 
@@ -77,6 +81,14 @@ pub struct MdrnnConfig {
     pub seed: u64,
     /// Continue from `mdrnn_last.*` in the checkpoint directory when present (default false).
     pub resume: bool,
+    /// Predict the next state as a residual of the current one: the mixture means are
+    /// `z_t + head output` instead of the head output itself (default true). States change
+    /// little per step, so the untrained model already starts at the "next = this" baseline
+    /// and the network only has to learn the change; predicting absolute states, it must
+    /// first learn to copy every dimension to within a step's change, and on keypoints it
+    /// ends above that baseline. Stored in the checkpoint's architecture
+    /// ([`MdrnnArch::residual`]).
+    pub residual: bool,
 }
 
 impl Default for MdrnnConfig {
@@ -98,6 +110,7 @@ impl Default for MdrnnConfig {
             done_weight: 1.0,
             seed: 0,
             resume: false,
+            residual: true,
         }
     }
 }
@@ -135,6 +148,7 @@ impl MdrnnConfig {
             action_dim: self.action_dim,
             hidden_dim: self.hidden_dim,
             gaussians: self.gaussians,
+            residual: self.residual,
         }
     }
 }
@@ -150,6 +164,12 @@ pub struct MdrnnArch {
     pub hidden_dim: usize,
     /// Mixture components.
     pub gaussians: usize,
+    /// Mixture means are offsets from the current state ([`MdrnnConfig::residual`]). Not a
+    /// shape, but it changes what the weights mean, so it is part of the architecture that a
+    /// checkpoint must match. Written only when true: sidecars from before this field
+    /// (absolute means) read as false and keep their exact JSON.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub residual: bool,
 }
 
 impl MdrnnArch {
@@ -175,12 +195,15 @@ pub struct FusedLstm {
 pub struct Mdrnn {
     lstm: FusedLstm,
     head: Linear,
+    /// Means are offsets from the current state ([`MdrnnArch::residual`]); not a weight.
+    residual: bool,
 }
 
 /// Head outputs for `N` steps.
 #[derive(Clone, Debug)]
 pub struct MdnOutput {
-    /// Component means `[N, K, L]`.
+    /// Component means `[N, K, L]` (absolute: a residual model's offsets already have the
+    /// current state added).
     pub mus: Tensor<3>,
     /// Component log-sigmas `[N, K, L]` (clamped to ±[`LOG_SIGMA_LIMIT`]).
     pub log_sigmas: Tensor<3>,
@@ -213,10 +236,11 @@ impl Mdrnn {
         Self {
             lstm: FusedLstm { w_ih, w_hh, bias },
             head,
+            residual: arch.residual,
         }
     }
 
-    /// Shape-defining configuration, read from the weights.
+    /// Shape-defining configuration, read from the weights (and the residual flag).
     pub fn arch(&self, action_dim: usize) -> MdrnnArch {
         let [i, _] = self.lstm.w_ih.dims();
         let [h, _] = self.lstm.w_hh.dims();
@@ -227,13 +251,18 @@ impl Mdrnn {
             action_dim,
             hidden_dim: h,
             gaussians,
+            residual: self.residual,
         }
     }
 
     /// Runs the LSTM over sequences from a zero state: states `[B, T, L]`, actions
-    /// `[B, T, A]`; returns the head outputs for the `B · T` steps (row `b · T + t`).
+    /// `[B, T, A]`; returns the head outputs for the `B · T` steps (row `b · T + t`), with
+    /// the current state added to the means of a residual model.
     pub fn forward(&self, states: Tensor<3>, actions: Tensor<3>, arch: MdrnnArch) -> MdnOutput {
-        let [b, t, _] = states.dims();
+        let [b, t, l] = states.dims();
+        let current = self
+            .residual
+            .then(|| states.clone().detach().reshape([b * t, 1, l]));
         let h_dim = arch.hidden_dim;
         let device = states.device();
         // The inputs carry no gradient, so slicing them per step is a plain copy; projecting
@@ -260,7 +289,11 @@ impl Mdrnn {
             hs.push(h.clone());
         }
         let hs: Tensor<3> = Tensor::stack(hs, 1);
-        self.head_outputs(hs.reshape([b * t, h_dim]), arch)
+        let mut out = self.head_outputs(hs.reshape([b * t, h_dim]), arch);
+        if let Some(z) = current {
+            out.mus = out.mus + z;
+        }
+        out
     }
 
     fn head_outputs(&self, h: Tensor<2>, arch: MdrnnArch) -> MdnOutput {
@@ -923,7 +956,7 @@ pub struct LstmState {
 /// Mixture over the next state for one batch element.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mixture {
-    /// Means `K × L`.
+    /// Means `K × L`, absolute (a residual model's step adds the current state).
     pub means: Vec<f32>,
     /// Log-sigmas `K × L` (clamped to ±[`LOG_SIGMA_LIMIT`]).
     pub log_sigmas: Vec<f32>,
@@ -1086,6 +1119,7 @@ impl MdrnnCell {
             action_dim: ad,
             hidden_dim: hd,
             gaussians: k,
+            ..
         } = self.arch;
         let b = state.batch;
         if z.len() != b * l
@@ -1125,12 +1159,18 @@ impl MdrnnCell {
         let mut out: Vec<f32> = self.head_b.repeat(b);
         rows_acc(&mut out, &next.h, hd, 0, hd, &self.head_w);
         let mut mixtures = Vec::with_capacity(b);
-        for o in out.chunks_exact(head_dim) {
+        for (o, z_i) in out.chunks_exact(head_dim).zip(z.chunks_exact(l)) {
             let logits = &o[2 * k * l..2 * k * l + k];
             let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
             let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
+            let mut means = o[..k * l].to_vec();
+            if self.arch.residual {
+                for comp in means.chunks_exact_mut(l) {
+                    comp.iter_mut().zip(z_i).for_each(|(m, zd)| *m += zd);
+                }
+            }
             mixtures.push(Mixture {
-                means: o[..k * l].to_vec(),
+                means,
                 log_sigmas: o[k * l..2 * k * l]
                     .iter()
                     .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
@@ -1338,13 +1378,148 @@ mod tests {
         assert!(m.train_loss_history.last().unwrap() < &m.train_loss_history[0]);
     }
 
+    /// A random walk driven by the actions, `z_{t+1} = z_t + 0.1·B·a_t + 0.01·noise`, from
+    /// starts spread over [-3, 3]: the state wanders far in units of one step, as keypoints
+    /// do, and "next = this" is a strong baseline (its delta variance is the drive's).
+    fn random_walk(episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut arng = ChaCha8Rng::seed_from_u64(98);
+        let b_mat: Vec<f32> = (0..l * 8).map(|_| arng.random_range(-1.0..1.0)).collect();
+        (0..episodes)
+            .map(|_| {
+                let mut states: Vec<f32> = (0..l).map(|_| rng.random_range(-3.0..3.0)).collect();
+                let mut actions = Vec::new();
+                for t in 0..steps {
+                    let a: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    for d in 0..l {
+                        let drive: f32 = (0..8).map(|j| b_mat[d * 8 + j] * a[j]).sum();
+                        let noise: f32 = StandardNormal.sample(&mut rng);
+                        states.push(states[t * l + d] + 0.1 * drive + 0.01 * noise);
+                    }
+                    actions.extend(a);
+                }
+                SequenceEpisode {
+                    states,
+                    actions,
+                    rewards: vec![0.0; steps],
+                    dones: vec![0.0; steps],
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn residual_model_beats_persistence_on_a_random_walk() {
+        let l = 6;
+        let train = random_walk(64, 32, l, 1);
+        let test = random_walk(16, 32, l, 2);
+        let fit = |residual: bool| {
+            let cfg = MdrnnConfig {
+                max_epochs: 8,
+                hidden_dim: 64,
+                residual,
+                ..small_config(l)
+            };
+            train_mdrnn(&cfg, &train, &test, &Device::flex(), &mut |_| {}, None)
+                .unwrap()
+                .1
+        };
+        let residual = fit(true);
+        assert!(
+            residual.test_nll < residual.baseline_nll - 1.0,
+            "residual: test {} vs baseline {}",
+            residual.test_nll,
+            residual.baseline_nll
+        );
+        // Predicting absolute states with the same budget does not get there: copying a
+        // state spread over [-3, 3] to within a step's change is the hard part.
+        let absolute = fit(false);
+        assert!(
+            absolute.test_nll > residual.test_nll + 1.0,
+            "absolute {} vs residual {}",
+            absolute.test_nll,
+            residual.test_nll
+        );
+    }
+
+    #[test]
+    fn residual_flag_is_in_the_checkpoint_arch_and_old_sidecars_read_as_absolute() {
+        let config = MdrnnConfig::default();
+        assert!(config.residual);
+        let new = serde_json::to_value(config.arch()).unwrap();
+        assert_eq!(new["residual"], serde_json::Value::Bool(true));
+        // A sidecar written before the flag existed: absolute means, same JSON as today's
+        // absolute arch, so old checkpoints load as what they are and not as residual ones.
+        let old = serde_json::json!({
+            "latent_dim": 32, "action_dim": 8, "hidden_dim": 256, "gaussians": 5
+        });
+        let read: MdrnnArch = serde_json::from_value(old.clone()).unwrap();
+        assert!(!read.residual);
+        let absolute = MdrnnArch {
+            residual: false,
+            ..config.arch()
+        };
+        assert_eq!(serde_json::to_value(absolute).unwrap(), old);
+        assert_ne!(new, old);
+        // A residual checkpoint does not load as an absolute one.
+        let device = Device::flex();
+        let dir = std::env::temp_dir().join(format!("wm-mdrnn-residual-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let small = MdrnnConfig {
+            latent_dim: 4,
+            hidden_dim: 8,
+            ..MdrnnConfig::default()
+        };
+        save_mdrnn(
+            &Mdrnn::new(small.arch(), 1, &device),
+            &small,
+            &dir,
+            "m",
+            None,
+        )
+        .unwrap();
+        let as_absolute = MdrnnArch {
+            residual: false,
+            ..small.arch()
+        };
+        assert!(load_mdrnn(&dir, "m", as_absolute, &device).is_err());
+        let (m, _) = load_mdrnn(&dir, "m", small.arch(), &device).unwrap();
+        assert!(m.arch(8).residual && m.to_cell(8).unwrap().arch().residual);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn cell_matches_the_training_forward() {
+        for residual in [false, true] {
+            cell_matches_the_training_forward_for(residual);
+        }
+        // Same weights: the residual model's means are the absolute model's plus the state.
+        let arch = |residual| MdrnnArch {
+            latent_dim: 2,
+            action_dim: 8,
+            hidden_dim: 4,
+            gaussians: 2,
+            residual,
+        };
+        let z = [0.7f32, -1.9];
+        let step = |r| {
+            let cell = MdrnnCell::untrained(arch(r), 5).unwrap();
+            cell.step(&z, &[0.1; 8], &cell.initial_state(1)).unwrap().0[0].clone()
+        };
+        let (abs, res) = (step(false), step(true));
+        assert_eq!(abs.log_pi, res.log_pi);
+        for (i, (a, r)) in abs.means.iter().zip(&res.means).enumerate() {
+            assert!((a + z[i % 2] - r).abs() < 1e-6, "mean {i}: {a} + z vs {r}");
+        }
+    }
+
+    fn cell_matches_the_training_forward_for(residual: bool) {
         let arch = MdrnnArch {
             latent_dim: 5,
             action_dim: 8,
             hidden_dim: 16,
             gaussians: 3,
+            residual,
         };
         let device = Device::flex();
         let model = Mdrnn::new(arch, 7, &device);
@@ -1387,6 +1562,7 @@ mod tests {
             action_dim: 8,
             hidden_dim: 8,
             gaussians: 2,
+            residual: true,
         };
         let cell = MdrnnCell::untrained(arch, 1).unwrap();
         let z = [0.1, -0.2, 0.3, 1.0, 0.5, -0.5];
