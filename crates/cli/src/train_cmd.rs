@@ -199,12 +199,14 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 println!("{}", serde_json::to_string(&s)?);
             } else {
                 println!(
-                    "M: {} epochs on {}-dim states, NLL train {:.4}, test {:.4} (single-Gaussian baseline {:.4}), {:.1} sequences/s; {} in {:.1} s",
+                    "M: {} epochs on {}-dim states, NLL train {:.4}, test {:.4} (next = this baseline {:.4}), mean squared error {:.4} (baseline {:.4}), {:.1} sequences/s; {} in {:.1} s",
                     s.epochs,
                     s.state_dim,
                     s.train_nll,
                     s.test_nll,
                     s.baseline_nll,
+                    s.test_mean_sq_error,
+                    s.baseline_sq_error,
                     s.sequences_per_s,
                     s.checkpoint.display(),
                     s.wall_s

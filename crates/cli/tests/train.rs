@@ -122,7 +122,13 @@ fn train_mdrnn_on_keypoints_reports_finite_nlls() {
         s(&out),
         "--json",
     ]));
-    for key in ["train_nll", "test_nll", "baseline_nll"] {
+    for key in [
+        "train_nll",
+        "test_nll",
+        "baseline_nll",
+        "test_mean_sq_error",
+        "baseline_sq_error",
+    ] {
         finite(&v, key);
     }
     assert!(out.join("mdrnn.safetensors").is_file());
@@ -385,7 +391,13 @@ fn vae_states_flow_into_mdrnn_and_controller() {
         s(&mv),
         "--json",
     ]));
-    for key in ["train_nll", "test_nll", "baseline_nll"] {
+    for key in [
+        "train_nll",
+        "test_nll",
+        "baseline_nll",
+        "test_mean_sq_error",
+        "baseline_sq_error",
+    ] {
         finite(&m, key);
     }
     let sidecar: Value =

@@ -355,6 +355,12 @@ pub struct MdrnnSummary {
     /// Held-out NLL per dimension of "next state = this state" under a diagonal Gaussian fitted
     /// to the training deltas: what M must beat.
     pub baseline_nll: f64,
+    /// Held-out squared error per dimension of M's point prediction (the mixture mean).
+    pub test_mean_sq_error: f64,
+    /// The same for "next state = this state" (the mean squared one-step change).
+    pub baseline_sq_error: f64,
+    /// Epoch (from 1) of the returned model, the best on the held-out split.
+    pub best_epoch: usize,
     /// Epochs run in total.
     pub epochs: usize,
     /// Training throughput, sequences per second.
@@ -445,6 +451,9 @@ pub fn train_mdrnn(
         train_nll: metrics.train_nll,
         test_nll: metrics.test_nll,
         baseline_nll: metrics.baseline_nll,
+        test_mean_sq_error: metrics.test_mean_sq_error,
+        baseline_sq_error: metrics.baseline_sq_error,
+        best_epoch: metrics.best_epoch,
         epochs: metrics.epochs,
         sequences_per_s: metrics.sequences_per_s,
         state_dim,

@@ -558,6 +558,12 @@ pub struct MdrnnMetrics {
     /// Held-out NLL per dimension of the baseline "next state = this state" under a diagonal
     /// Gaussian whose per-dimension variance is fitted to the training deltas.
     pub baseline_nll: f64,
+    /// Held-out squared error per state dimension of the returned model's point prediction,
+    /// the mixture mean `Σ_k π_k μ_k` (standardised units for keypoints).
+    pub test_mean_sq_error: f64,
+    /// The same for the prediction "next state = this state": the mean squared one-step
+    /// change. Below it, M predicts how the state changes, not only how much it varies.
+    pub baseline_sq_error: f64,
     /// Held-out total loss (the training objective) of the returned model.
     pub test_loss: f64,
     /// Held-out reward MSE of the returned model.
@@ -631,13 +637,26 @@ fn assemble(episodes: &[SequenceEpisode], wins: &[Window], cfg: &MdrnnConfig) ->
     batch
 }
 
-/// Loss terms of a batch: (total, gmm nll summed over dims, reward mse, done bce).
+/// Loss terms of a batch.
+struct BatchLoss {
+    /// The training objective.
+    total: Tensor<1>,
+    /// GMM NLL summed over the state dimensions, mean over steps.
+    nll: Tensor<1>,
+    /// Reward MSE.
+    reward_mse: Tensor<1>,
+    /// Squared error of the mixture's mean `Σ_k π_k μ_k` against the next state, summed over
+    /// the dimensions, mean over steps (only when asked for: held-out evaluation).
+    mean_sq_error: Option<Tensor<1>>,
+}
+
 fn batch_loss(
     model: &Mdrnn,
     batch: &Batch,
     cfg: &MdrnnConfig,
     device: &Device,
-) -> (Tensor<1>, Tensor<1>, Tensor<1>, Tensor<1>) {
+    with_mean_error: bool,
+) -> BatchLoss {
     let (l, a, t, b) = (cfg.latent_dim, cfg.action_dim, cfg.seq_len, batch.b);
     let arch = cfg.arch();
     let mk3 = |v: &[f32], d: usize| {
@@ -647,36 +666,67 @@ fn batch_loss(
     let next = Tensor::<2>::from_data(TensorData::new(batch.next.clone(), [b * t, l]), device);
     let rewards = Tensor::<1>::from_data(TensorData::new(batch.rewards.clone(), [b * t]), device);
     let dones = Tensor::<1>::from_data(TensorData::new(batch.dones.clone(), [b * t]), device);
+    let mean_sq_error = with_mean_error.then(|| {
+        let w = out.log_pi.clone().exp().unsqueeze_dim::<3>(2);
+        let mean = (out.mus.clone() * w).sum_dim(1).reshape([b * t, l]);
+        (mean - next.clone()).square().sum_dim(1).mean()
+    });
     let nll = gmm_nll(next, out.mus, out.log_sigmas, out.log_pi);
     let mse = (out.reward - rewards).square().mean();
     let bce = bce_with_logits(out.done_logit, dones);
-    let total = (nll.clone()
-        + mse.clone().mul_scalar(cfg.reward_weight)
-        + bce.clone().mul_scalar(cfg.done_weight))
-    .div_scalar((l + 2) as f64);
-    (total, nll, mse, bce)
+    let total =
+        (nll.clone() + mse.clone().mul_scalar(cfg.reward_weight) + bce.mul_scalar(cfg.done_weight))
+            .div_scalar((l + 2) as f64);
+    BatchLoss {
+        total,
+        nll,
+        reward_mse: mse,
+        mean_sq_error,
+    }
 }
 
-/// Held-out metrics: (total loss, gmm nll per dim, reward mse), averaged over windows.
+/// Held-out metrics of a model, averaged over windows.
+#[derive(Clone, Copy, Debug)]
+struct Eval {
+    /// Total loss (the training objective).
+    loss: f64,
+    /// GMM NLL per state dimension.
+    nll: f64,
+    /// Reward MSE.
+    reward_mse: f64,
+    /// Squared error per state dimension of the mixture's mean prediction.
+    mean_sq_error: f64,
+}
+
+/// Held-out metrics, averaged over windows.
 fn evaluate(
     model: &Mdrnn,
     episodes: &[SequenceEpisode],
     wins: &[Window],
     cfg: &MdrnnConfig,
     device: &Device,
-) -> Result<(f64, f64, f64)> {
+) -> Result<Eval> {
     let model = model.valid();
-    let (mut tot, mut nll, mut mse, mut n) = (0.0, 0.0, 0.0, 0.0);
+    let (mut tot, mut nll, mut mse, mut sq, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for chunk in wins.chunks(cfg.batch_size.max(64)) {
         let batch = assemble(episodes, chunk, cfg);
-        let (t, g, m, _) = batch_loss(&model, &batch, cfg, device);
+        let loss = batch_loss(&model, &batch, cfg, device, true);
         let w = chunk.len() as f64;
-        tot += scalar(t)? * w;
-        nll += scalar(g)? * w;
-        mse += scalar(m)? * w;
+        tot += scalar(loss.total)? * w;
+        nll += scalar(loss.nll)? * w;
+        mse += scalar(loss.reward_mse)? * w;
+        if let Some(e) = loss.mean_sq_error {
+            sq += scalar(e)? * w;
+        }
         n += w;
     }
-    Ok((tot / n, nll / n / cfg.latent_dim as f64, mse / n))
+    let l = cfg.latent_dim as f64;
+    Ok(Eval {
+        loss: tot / n,
+        nll: nll / n / l,
+        reward_mse: mse / n,
+        mean_sq_error: sq / n / l,
+    })
 }
 
 fn scalar(t: Tensor<1>) -> Result<f64> {
@@ -761,6 +811,8 @@ pub fn train_mdrnn(
     }
     let var = delta_variance(train, &train_w, config);
     let baseline = baseline_nll(test, &test_w, config, &var);
+    let baseline_sq =
+        delta_variance(test, &test_w, config).iter().sum::<f64>() / config.latent_dim as f64;
 
     let arch = config.arch();
     let arch_json = serde_json::to_value(arch).unwrap_or_default();
@@ -769,7 +821,7 @@ pub fn train_mdrnn(
     let mut model = Mdrnn::new(arch, config.seed, &ad_device);
     let mut optim = HostAdam::new(AdamParams::default());
     let mut state = TrainState::new(config.learning_rate);
-    let mut best: Option<(Mdrnn, (f64, f64))> = None;
+    let mut best: Option<(Mdrnn, Eval)> = None;
     let mut history: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
 
     if config.resume
@@ -803,7 +855,13 @@ pub fn train_mdrnn(
                     .and_then(|v| v.as_f64())
                     .unwrap_or(f64::NAN)
             };
-            best = Some((b, (get("test_nll"), get("test_reward_mse"))));
+            let eval = Eval {
+                loss: get("test_loss"),
+                nll: get("test_nll"),
+                reward_mse: get("test_reward_mse"),
+                mean_sq_error: get("test_mean_sq_error"),
+            };
+            best = Some((b, eval));
         }
     }
     let resumed_from = state.epoch;
@@ -812,18 +870,26 @@ pub fn train_mdrnn(
     let mut last_nll = f64::NAN;
 
     let make_metrics = |state: &TrainState,
-                        best: &Option<(Mdrnn, (f64, f64))>,
+                        best: &Option<(Mdrnn, Eval)>,
                         last_nll: f64,
                         history: &(Vec<f64>, Vec<f64>),
                         seqs: usize,
                         train_s: f64| {
-        let (test_nll, test_mse) = best.as_ref().map(|b| b.1).unwrap_or((f64::NAN, f64::NAN));
+        let nan = Eval {
+            loss: f64::NAN,
+            nll: f64::NAN,
+            reward_mse: f64::NAN,
+            mean_sq_error: f64::NAN,
+        };
+        let eval = best.as_ref().map(|b| b.1).unwrap_or(nan);
         MdrnnMetrics {
             train_nll: last_nll,
-            test_nll,
+            test_nll: eval.nll,
             baseline_nll: baseline,
+            test_mean_sq_error: eval.mean_sq_error,
+            baseline_sq_error: baseline_sq,
             test_loss: state.best_loss,
-            test_reward_mse: test_mse,
+            test_reward_mse: eval.reward_mse,
             epochs: state.epoch,
             best_epoch: state.best_epoch,
             sequences_per_s: seqs as f64 / train_s.max(1e-9),
@@ -844,7 +910,9 @@ pub fn train_mdrnn(
         let (mut sum_loss, mut sum_nll) = (0.0, 0.0);
         for chunk in order.chunks(config.batch_size) {
             let batch = assemble(train, chunk, config);
-            let (loss, nll, _, _) = batch_loss(&model, &batch, config, &ad_device);
+            let BatchLoss {
+                total: loss, nll, ..
+            } = batch_loss(&model, &batch, config, &ad_device, false);
             let w = chunk.len() as f64;
             sum_loss += scalar(loss.clone())? * w;
             sum_nll += scalar(nll)? * w;
@@ -856,13 +924,14 @@ pub fn train_mdrnn(
         state.epoch += 1;
         let n = order.len() as f64;
         last_nll = sum_nll / n / config.latent_dim as f64;
-        let (test_loss, test_nll, test_mse) = evaluate(&model, test, &test_w, config, &ad_device)?;
+        let eval = evaluate(&model, test, &test_w, config, &ad_device)?;
+        let test_loss = eval.loss;
         history.0.push(sum_loss / n);
         history.1.push(test_loss);
         let lr_used = state.learning_rate;
         let improved = state.record(test_loss, config.plateau_patience, config.lr_decay_factor);
         if improved || best.is_none() {
-            best = Some((model.valid(), (test_nll, test_mse)));
+            best = Some((model.valid(), eval));
         }
         let metrics = make_metrics(&state, &best, last_nll, &history, seqs, train_s);
         if let Some(dir) = checkpoint_dir {
@@ -1376,6 +1445,12 @@ mod tests {
             m.baseline_nll
         );
         assert!(m.train_loss_history.last().unwrap() < &m.train_loss_history[0]);
+        assert!(
+            m.test_mean_sq_error < 0.5 * m.baseline_sq_error,
+            "mean prediction {} vs persistence {}",
+            m.test_mean_sq_error,
+            m.baseline_sq_error
+        );
     }
 
     /// A random walk driven by the actions, `z_{t+1} = z_t + 0.1·B·a_t + 0.01·noise`, from
@@ -1430,6 +1505,12 @@ mod tests {
             "residual: test {} vs baseline {}",
             residual.test_nll,
             residual.baseline_nll
+        );
+        assert!(
+            residual.test_mean_sq_error < 0.5 * residual.baseline_sq_error,
+            "mean prediction {} vs persistence {}",
+            residual.test_mean_sq_error,
+            residual.baseline_sq_error
         );
         // Predicting absolute states with the same budget does not get there: copying a
         // state spread over [-3, 3] to within a step's change is the hard part.
