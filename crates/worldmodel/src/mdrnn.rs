@@ -23,7 +23,7 @@ use crate::checkpoint::{self, CheckpointInfo, TrainState};
 use crate::init::{param, uniform};
 use crate::vae::{linear, to_vec};
 use crate::{EpochProgress, Result, WmError};
-use burn::module::{Module, Param};
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_softmax, relu, sigmoid, tanh};
@@ -89,6 +89,13 @@ pub struct MdrnnConfig {
     /// ends above that baseline. Stored in the checkpoint's architecture
     /// ([`MdrnnArch::residual`]).
     pub residual: bool,
+    /// Gradients are rescaled so that their global L2 norm (over every parameter) is at most
+    /// this before each Adam step, as PyTorch's `clip_grad_norm_`; 0 turns clipping off
+    /// (default 1.0). Steps where the cloth rests give near-zero state changes, M answers
+    /// with very narrow components, and the next moving step then gives a huge gradient:
+    /// unclipped, the loss jumps back up every few epochs (VAE latents of the 200-rollout
+    /// random dataset: held-out NLL −2.31 nats/dim unclipped, −3.23 clipped at 1.0).
+    pub grad_clip_norm: f64,
 }
 
 impl Default for MdrnnConfig {
@@ -111,6 +118,7 @@ impl Default for MdrnnConfig {
             seed: 0,
             resume: false,
             residual: true,
+            grad_clip_norm: 1.0,
         }
     }
 }
@@ -137,6 +145,9 @@ impl MdrnnConfig {
         }
         if !(self.reward_weight.is_finite() && self.done_weight.is_finite()) {
             return bad("loss weights must be finite");
+        }
+        if !(self.grad_clip_norm.is_finite() && self.grad_clip_norm >= 0.0) {
+            return bad("grad_clip_norm must be finite and >= 0");
         }
         Ok(())
     }
@@ -916,7 +927,10 @@ pub fn train_mdrnn(
             let w = chunk.len() as f64;
             sum_loss += scalar(loss.clone())? * w;
             sum_nll += scalar(nll)? * w;
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+            if config.grad_clip_norm > 0.0 {
+                clip_grad_norm(&model, &mut grads, config.grad_clip_norm)?;
+            }
             model = optim.step(state.learning_rate, model, grads)?;
         }
         train_s += t0.elapsed().as_secs_f64();
@@ -972,6 +986,58 @@ pub fn train_mdrnn(
         .unwrap_or_else(|| model.valid())
         .to_device(device);
     Ok((model, metrics))
+}
+
+/// Rescales `grads` in place so that their global L2 norm is at most `max_norm`. The norm is
+/// summed on the host in f64 in the module's parameter order, so it does not depend on the
+/// thread count.
+fn clip_grad_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f64) -> Result<()> {
+    struct SquaredNorm<'a> {
+        grads: &'a GradientsParams,
+        sum: f64,
+        error: Option<WmError>,
+    }
+    impl ModuleVisitor for SquaredNorm<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.get::<D>(param.id) {
+                match to_vec(g) {
+                    Ok(v) => self.sum += v.iter().map(|x| (*x as f64) * (*x as f64)).sum::<f64>(),
+                    Err(e) => self.error = Some(e),
+                }
+            }
+        }
+    }
+    struct Scale<'a> {
+        grads: &'a mut GradientsParams,
+        factor: f64,
+    }
+    impl ModuleVisitor for Scale<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.remove::<D>(param.id) {
+                self.grads.register(param.id, g.mul_scalar(self.factor));
+            }
+        }
+    }
+    let mut norm = SquaredNorm {
+        grads,
+        sum: 0.0,
+        error: None,
+    };
+    module.visit(&mut norm);
+    if let Some(e) = norm.error {
+        return Err(e);
+    }
+    let total = norm.sum.sqrt();
+    if !total.is_finite() {
+        return Err(WmError::Diverged(format!("mdrnn gradient norm {total}")));
+    }
+    if total > max_norm {
+        module.visit(&mut Scale {
+            grads,
+            factor: max_norm / total,
+        });
+    }
+    Ok(())
 }
 
 /// Saves an MDN-RNN as checkpoint `name` in `dir`.
@@ -1521,6 +1587,60 @@ mod tests {
             absolute.test_nll,
             residual.test_nll
         );
+    }
+
+    #[test]
+    fn gradient_clipping_caps_the_global_norm_and_keeps_directions() {
+        let device = Device::flex().autodiff();
+        let arch = MdrnnConfig {
+            latent_dim: 3,
+            hidden_dim: 8,
+            ..MdrnnConfig::default()
+        }
+        .arch();
+        let model = Mdrnn::new(arch, 2, &device);
+        let ep = &linear_system(1, 6, 3, 4)[0];
+        let grads_of = |scale: f32| {
+            let states: Vec<f32> = ep.states[..18].iter().map(|v| v * scale).collect();
+            let out = model.forward(
+                Tensor::from_data(TensorData::new(states, [1, 6, 3]), &device),
+                Tensor::from_data(TensorData::new(ep.actions.clone(), [1, 6, 8]), &device),
+                arch,
+            );
+            let loss = out.mus.square().sum() + out.log_sigmas.exp().sum();
+            GradientsParams::from_grads(loss.backward(), &model)
+        };
+        let flat = |g: &GradientsParams| -> Vec<f32> {
+            let mut v = to_vec(g.get::<2>(model.lstm.w_ih.id).unwrap()).unwrap();
+            v.extend(to_vec(g.get::<1>(model.lstm.bias.id).unwrap()).unwrap());
+            v
+        };
+        let norm = |g: &GradientsParams| {
+            let mut sq = 0f64;
+            let mut add = |v: Vec<f32>| sq += v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>();
+            add(to_vec(g.get::<2>(model.lstm.w_ih.id).unwrap()).unwrap());
+            add(to_vec(g.get::<2>(model.lstm.w_hh.id).unwrap()).unwrap());
+            add(to_vec(g.get::<1>(model.lstm.bias.id).unwrap()).unwrap());
+            add(to_vec(g.get::<2>(model.head.weight.id).unwrap()).unwrap());
+            add(to_vec(g.get::<1>(model.head.bias.as_ref().unwrap().id).unwrap()).unwrap());
+            sq.sqrt()
+        };
+        let mut g = grads_of(50.0);
+        let before = (norm(&g), flat(&g));
+        assert!(before.0 > 2.0, "{}", before.0);
+        clip_grad_norm(&model, &mut g, 2.0).unwrap();
+        assert!((norm(&g) - 2.0).abs() < 1e-3, "{}", norm(&g));
+        let ratio = 2.0 / before.0 as f32;
+        for (a, b) in flat(&g).iter().zip(&before.1) {
+            assert!(
+                (a - b * ratio).abs() <= 1e-5 * b.abs().max(1e-3),
+                "{a} vs {b}·{ratio}"
+            );
+        }
+        // Below the cap nothing changes.
+        let mut g = grads_of(50.0);
+        clip_grad_norm(&model, &mut g, before.0 * 2.0).unwrap();
+        assert_eq!(flat(&g), before.1);
     }
 
     #[test]
