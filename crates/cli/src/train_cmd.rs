@@ -19,7 +19,8 @@ pub enum TrainCommand {
     Vae(VaeArgs),
     /// M: the MDN-RNN, on a dataset's episodes with states from a trained VAE (vae:DIR) or
     /// standardised keypoints (the standardizer is saved as standardizer.json in --out).
-    /// Reports train_nll, test_nll and baseline_nll (a single Gaussian M must beat).
+    /// Reports train_nll, test_nll and baseline_nll (the "next state = this state" predictor
+    /// M must beat).
     Mdrnn(MdrnnArgs),
     /// C: CMA-ES on the controller in the real environment (the config's env). Writes
     /// metrics.csv/metrics.jsonl (per generation: every candidate's mean return, best-so-far,
@@ -198,12 +199,14 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 println!("{}", serde_json::to_string(&s)?);
             } else {
                 println!(
-                    "M: {} epochs on {}-dim states, NLL train {:.4}, test {:.4} (single-Gaussian baseline {:.4}), {:.1} sequences/s; {} in {:.1} s",
+                    "M: {} epochs on {}-dim states, NLL train {:.4}, test {:.4} (next = this baseline {:.4}), mean squared error {:.4} (baseline {:.4}), {:.1} sequences/s; {} in {:.1} s",
                     s.epochs,
                     s.state_dim,
                     s.train_nll,
                     s.test_nll,
                     s.baseline_nll,
+                    s.test_mean_sq_error,
+                    s.baseline_sq_error,
                     s.sequences_per_s,
                     s.checkpoint.display(),
                     s.wall_s

@@ -11,6 +11,10 @@
 //! loss per predicted dimension so the learning rate does not depend on the state size.
 //! Metrics report the GMM NLL per state dimension (nats), comparable across state sizes.
 //!
+//! By default ([`MdrnnConfig::residual`]) the mixture means are offsets from the current
+//! state, so M learns the change of the state rather than copying it; the means it reports
+//! ([`MdnOutput::mus`], [`Mixture::means`]) are absolute either way.
+//!
 //! Training uses a burn module with its own fused LSTM ([`Mdrnn`]); rollouts use a plain-Rust
 //! copy of the weights ([`MdrnnCell`]), which steps batch 1 without tensor overheads.
 
@@ -19,7 +23,7 @@ use crate::checkpoint::{self, CheckpointInfo, TrainState};
 use crate::init::{param, uniform};
 use crate::vae::{linear, to_vec};
 use crate::{EpochProgress, Result, WmError};
-use burn::module::{Module, Param};
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_softmax, relu, sigmoid, tanh};
@@ -77,6 +81,21 @@ pub struct MdrnnConfig {
     pub seed: u64,
     /// Continue from `mdrnn_last.*` in the checkpoint directory when present (default false).
     pub resume: bool,
+    /// Predict the next state as a residual of the current one: the mixture means are
+    /// `z_t + head output` instead of the head output itself (default true). States change
+    /// little per step, so the untrained model already starts at the "next = this" baseline
+    /// and the network only has to learn the change; predicting absolute states, it must
+    /// first learn to copy every dimension to within a step's change, and on keypoints it
+    /// ends above that baseline. Stored in the checkpoint's architecture
+    /// ([`MdrnnArch::residual`]).
+    pub residual: bool,
+    /// Gradients are rescaled so that their global L2 norm (over every parameter) is at most
+    /// this before each Adam step, as PyTorch's `clip_grad_norm_`; 0 turns clipping off
+    /// (default 1.0). Steps where the cloth rests give near-zero state changes, M answers
+    /// with very narrow components, and the next moving step then gives a huge gradient:
+    /// unclipped, the loss jumps back up every few epochs (VAE latents of the 200-rollout
+    /// random dataset: held-out NLL −2.31 nats/dim unclipped, −3.23 clipped at 1.0).
+    pub grad_clip_norm: f64,
 }
 
 impl Default for MdrnnConfig {
@@ -98,6 +117,8 @@ impl Default for MdrnnConfig {
             done_weight: 1.0,
             seed: 0,
             resume: false,
+            residual: true,
+            grad_clip_norm: 1.0,
         }
     }
 }
@@ -125,6 +146,9 @@ impl MdrnnConfig {
         if !(self.reward_weight.is_finite() && self.done_weight.is_finite()) {
             return bad("loss weights must be finite");
         }
+        if !(self.grad_clip_norm.is_finite() && self.grad_clip_norm >= 0.0) {
+            return bad("grad_clip_norm must be finite and >= 0");
+        }
         Ok(())
     }
 
@@ -135,6 +159,7 @@ impl MdrnnConfig {
             action_dim: self.action_dim,
             hidden_dim: self.hidden_dim,
             gaussians: self.gaussians,
+            residual: self.residual,
         }
     }
 }
@@ -150,6 +175,12 @@ pub struct MdrnnArch {
     pub hidden_dim: usize,
     /// Mixture components.
     pub gaussians: usize,
+    /// Mixture means are offsets from the current state ([`MdrnnConfig::residual`]). Not a
+    /// shape, but it changes what the weights mean, so it is part of the architecture that a
+    /// checkpoint must match. Written only when true: sidecars from before this field
+    /// (absolute means) read as false and keep their exact JSON.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub residual: bool,
 }
 
 impl MdrnnArch {
@@ -175,12 +206,15 @@ pub struct FusedLstm {
 pub struct Mdrnn {
     lstm: FusedLstm,
     head: Linear,
+    /// Means are offsets from the current state ([`MdrnnArch::residual`]); not a weight.
+    residual: bool,
 }
 
 /// Head outputs for `N` steps.
 #[derive(Clone, Debug)]
 pub struct MdnOutput {
-    /// Component means `[N, K, L]`.
+    /// Component means `[N, K, L]` (absolute: a residual model's offsets already have the
+    /// current state added).
     pub mus: Tensor<3>,
     /// Component log-sigmas `[N, K, L]` (clamped to ±[`LOG_SIGMA_LIMIT`]).
     pub log_sigmas: Tensor<3>,
@@ -213,10 +247,11 @@ impl Mdrnn {
         Self {
             lstm: FusedLstm { w_ih, w_hh, bias },
             head,
+            residual: arch.residual,
         }
     }
 
-    /// Shape-defining configuration, read from the weights.
+    /// Shape-defining configuration, read from the weights (and the residual flag).
     pub fn arch(&self, action_dim: usize) -> MdrnnArch {
         let [i, _] = self.lstm.w_ih.dims();
         let [h, _] = self.lstm.w_hh.dims();
@@ -227,13 +262,18 @@ impl Mdrnn {
             action_dim,
             hidden_dim: h,
             gaussians,
+            residual: self.residual,
         }
     }
 
     /// Runs the LSTM over sequences from a zero state: states `[B, T, L]`, actions
-    /// `[B, T, A]`; returns the head outputs for the `B · T` steps (row `b · T + t`).
+    /// `[B, T, A]`; returns the head outputs for the `B · T` steps (row `b · T + t`), with
+    /// the current state added to the means of a residual model.
     pub fn forward(&self, states: Tensor<3>, actions: Tensor<3>, arch: MdrnnArch) -> MdnOutput {
-        let [b, t, _] = states.dims();
+        let [b, t, l] = states.dims();
+        let current = self
+            .residual
+            .then(|| states.clone().detach().reshape([b * t, 1, l]));
         let h_dim = arch.hidden_dim;
         let device = states.device();
         // The inputs carry no gradient, so slicing them per step is a plain copy; projecting
@@ -260,7 +300,11 @@ impl Mdrnn {
             hs.push(h.clone());
         }
         let hs: Tensor<3> = Tensor::stack(hs, 1);
-        self.head_outputs(hs.reshape([b * t, h_dim]), arch)
+        let mut out = self.head_outputs(hs.reshape([b * t, h_dim]), arch);
+        if let Some(z) = current {
+            out.mus = out.mus + z;
+        }
+        out
     }
 
     fn head_outputs(&self, h: Tensor<2>, arch: MdrnnArch) -> MdnOutput {
@@ -525,6 +569,12 @@ pub struct MdrnnMetrics {
     /// Held-out NLL per dimension of the baseline "next state = this state" under a diagonal
     /// Gaussian whose per-dimension variance is fitted to the training deltas.
     pub baseline_nll: f64,
+    /// Held-out squared error per state dimension of the returned model's point prediction,
+    /// the mixture mean `Σ_k π_k μ_k` (standardised units for keypoints).
+    pub test_mean_sq_error: f64,
+    /// The same for the prediction "next state = this state": the mean squared one-step
+    /// change. Below it, M predicts how the state changes, not only how much it varies.
+    pub baseline_sq_error: f64,
     /// Held-out total loss (the training objective) of the returned model.
     pub test_loss: f64,
     /// Held-out reward MSE of the returned model.
@@ -598,13 +648,26 @@ fn assemble(episodes: &[SequenceEpisode], wins: &[Window], cfg: &MdrnnConfig) ->
     batch
 }
 
-/// Loss terms of a batch: (total, gmm nll summed over dims, reward mse, done bce).
+/// Loss terms of a batch.
+struct BatchLoss {
+    /// The training objective.
+    total: Tensor<1>,
+    /// GMM NLL summed over the state dimensions, mean over steps.
+    nll: Tensor<1>,
+    /// Reward MSE.
+    reward_mse: Tensor<1>,
+    /// Squared error of the mixture's mean `Σ_k π_k μ_k` against the next state, summed over
+    /// the dimensions, mean over steps (only when asked for: held-out evaluation).
+    mean_sq_error: Option<Tensor<1>>,
+}
+
 fn batch_loss(
     model: &Mdrnn,
     batch: &Batch,
     cfg: &MdrnnConfig,
     device: &Device,
-) -> (Tensor<1>, Tensor<1>, Tensor<1>, Tensor<1>) {
+    with_mean_error: bool,
+) -> BatchLoss {
     let (l, a, t, b) = (cfg.latent_dim, cfg.action_dim, cfg.seq_len, batch.b);
     let arch = cfg.arch();
     let mk3 = |v: &[f32], d: usize| {
@@ -614,36 +677,67 @@ fn batch_loss(
     let next = Tensor::<2>::from_data(TensorData::new(batch.next.clone(), [b * t, l]), device);
     let rewards = Tensor::<1>::from_data(TensorData::new(batch.rewards.clone(), [b * t]), device);
     let dones = Tensor::<1>::from_data(TensorData::new(batch.dones.clone(), [b * t]), device);
+    let mean_sq_error = with_mean_error.then(|| {
+        let w = out.log_pi.clone().exp().unsqueeze_dim::<3>(2);
+        let mean = (out.mus.clone() * w).sum_dim(1).reshape([b * t, l]);
+        (mean - next.clone()).square().sum_dim(1).mean()
+    });
     let nll = gmm_nll(next, out.mus, out.log_sigmas, out.log_pi);
     let mse = (out.reward - rewards).square().mean();
     let bce = bce_with_logits(out.done_logit, dones);
-    let total = (nll.clone()
-        + mse.clone().mul_scalar(cfg.reward_weight)
-        + bce.clone().mul_scalar(cfg.done_weight))
-    .div_scalar((l + 2) as f64);
-    (total, nll, mse, bce)
+    let total =
+        (nll.clone() + mse.clone().mul_scalar(cfg.reward_weight) + bce.mul_scalar(cfg.done_weight))
+            .div_scalar((l + 2) as f64);
+    BatchLoss {
+        total,
+        nll,
+        reward_mse: mse,
+        mean_sq_error,
+    }
 }
 
-/// Held-out metrics: (total loss, gmm nll per dim, reward mse), averaged over windows.
+/// Held-out metrics of a model, averaged over windows.
+#[derive(Clone, Copy, Debug)]
+struct Eval {
+    /// Total loss (the training objective).
+    loss: f64,
+    /// GMM NLL per state dimension.
+    nll: f64,
+    /// Reward MSE.
+    reward_mse: f64,
+    /// Squared error per state dimension of the mixture's mean prediction.
+    mean_sq_error: f64,
+}
+
+/// Held-out metrics, averaged over windows.
 fn evaluate(
     model: &Mdrnn,
     episodes: &[SequenceEpisode],
     wins: &[Window],
     cfg: &MdrnnConfig,
     device: &Device,
-) -> Result<(f64, f64, f64)> {
+) -> Result<Eval> {
     let model = model.valid();
-    let (mut tot, mut nll, mut mse, mut n) = (0.0, 0.0, 0.0, 0.0);
+    let (mut tot, mut nll, mut mse, mut sq, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for chunk in wins.chunks(cfg.batch_size.max(64)) {
         let batch = assemble(episodes, chunk, cfg);
-        let (t, g, m, _) = batch_loss(&model, &batch, cfg, device);
+        let loss = batch_loss(&model, &batch, cfg, device, true);
         let w = chunk.len() as f64;
-        tot += scalar(t)? * w;
-        nll += scalar(g)? * w;
-        mse += scalar(m)? * w;
+        tot += scalar(loss.total)? * w;
+        nll += scalar(loss.nll)? * w;
+        mse += scalar(loss.reward_mse)? * w;
+        if let Some(e) = loss.mean_sq_error {
+            sq += scalar(e)? * w;
+        }
         n += w;
     }
-    Ok((tot / n, nll / n / cfg.latent_dim as f64, mse / n))
+    let l = cfg.latent_dim as f64;
+    Ok(Eval {
+        loss: tot / n,
+        nll: nll / n / l,
+        reward_mse: mse / n,
+        mean_sq_error: sq / n / l,
+    })
 }
 
 fn scalar(t: Tensor<1>) -> Result<f64> {
@@ -728,6 +822,8 @@ pub fn train_mdrnn(
     }
     let var = delta_variance(train, &train_w, config);
     let baseline = baseline_nll(test, &test_w, config, &var);
+    let baseline_sq =
+        delta_variance(test, &test_w, config).iter().sum::<f64>() / config.latent_dim as f64;
 
     let arch = config.arch();
     let arch_json = serde_json::to_value(arch).unwrap_or_default();
@@ -736,7 +832,7 @@ pub fn train_mdrnn(
     let mut model = Mdrnn::new(arch, config.seed, &ad_device);
     let mut optim = HostAdam::new(AdamParams::default());
     let mut state = TrainState::new(config.learning_rate);
-    let mut best: Option<(Mdrnn, (f64, f64))> = None;
+    let mut best: Option<(Mdrnn, Eval)> = None;
     let mut history: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
 
     if config.resume
@@ -770,7 +866,13 @@ pub fn train_mdrnn(
                     .and_then(|v| v.as_f64())
                     .unwrap_or(f64::NAN)
             };
-            best = Some((b, (get("test_nll"), get("test_reward_mse"))));
+            let eval = Eval {
+                loss: get("test_loss"),
+                nll: get("test_nll"),
+                reward_mse: get("test_reward_mse"),
+                mean_sq_error: get("test_mean_sq_error"),
+            };
+            best = Some((b, eval));
         }
     }
     let resumed_from = state.epoch;
@@ -779,18 +881,26 @@ pub fn train_mdrnn(
     let mut last_nll = f64::NAN;
 
     let make_metrics = |state: &TrainState,
-                        best: &Option<(Mdrnn, (f64, f64))>,
+                        best: &Option<(Mdrnn, Eval)>,
                         last_nll: f64,
                         history: &(Vec<f64>, Vec<f64>),
                         seqs: usize,
                         train_s: f64| {
-        let (test_nll, test_mse) = best.as_ref().map(|b| b.1).unwrap_or((f64::NAN, f64::NAN));
+        let nan = Eval {
+            loss: f64::NAN,
+            nll: f64::NAN,
+            reward_mse: f64::NAN,
+            mean_sq_error: f64::NAN,
+        };
+        let eval = best.as_ref().map(|b| b.1).unwrap_or(nan);
         MdrnnMetrics {
             train_nll: last_nll,
-            test_nll,
+            test_nll: eval.nll,
             baseline_nll: baseline,
+            test_mean_sq_error: eval.mean_sq_error,
+            baseline_sq_error: baseline_sq,
             test_loss: state.best_loss,
-            test_reward_mse: test_mse,
+            test_reward_mse: eval.reward_mse,
             epochs: state.epoch,
             best_epoch: state.best_epoch,
             sequences_per_s: seqs as f64 / train_s.max(1e-9),
@@ -811,11 +921,16 @@ pub fn train_mdrnn(
         let (mut sum_loss, mut sum_nll) = (0.0, 0.0);
         for chunk in order.chunks(config.batch_size) {
             let batch = assemble(train, chunk, config);
-            let (loss, nll, _, _) = batch_loss(&model, &batch, config, &ad_device);
+            let BatchLoss {
+                total: loss, nll, ..
+            } = batch_loss(&model, &batch, config, &ad_device, false);
             let w = chunk.len() as f64;
             sum_loss += scalar(loss.clone())? * w;
             sum_nll += scalar(nll)? * w;
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+            if config.grad_clip_norm > 0.0 {
+                clip_grad_norm(&model, &mut grads, config.grad_clip_norm)?;
+            }
             model = optim.step(state.learning_rate, model, grads)?;
         }
         train_s += t0.elapsed().as_secs_f64();
@@ -823,13 +938,14 @@ pub fn train_mdrnn(
         state.epoch += 1;
         let n = order.len() as f64;
         last_nll = sum_nll / n / config.latent_dim as f64;
-        let (test_loss, test_nll, test_mse) = evaluate(&model, test, &test_w, config, &ad_device)?;
+        let eval = evaluate(&model, test, &test_w, config, &ad_device)?;
+        let test_loss = eval.loss;
         history.0.push(sum_loss / n);
         history.1.push(test_loss);
         let lr_used = state.learning_rate;
         let improved = state.record(test_loss, config.plateau_patience, config.lr_decay_factor);
         if improved || best.is_none() {
-            best = Some((model.valid(), (test_nll, test_mse)));
+            best = Some((model.valid(), eval));
         }
         let metrics = make_metrics(&state, &best, last_nll, &history, seqs, train_s);
         if let Some(dir) = checkpoint_dir {
@@ -870,6 +986,58 @@ pub fn train_mdrnn(
         .unwrap_or_else(|| model.valid())
         .to_device(device);
     Ok((model, metrics))
+}
+
+/// Rescales `grads` in place so that their global L2 norm is at most `max_norm`. The norm is
+/// summed on the host in f64 in the module's parameter order, so it does not depend on the
+/// thread count.
+fn clip_grad_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f64) -> Result<()> {
+    struct SquaredNorm<'a> {
+        grads: &'a GradientsParams,
+        sum: f64,
+        error: Option<WmError>,
+    }
+    impl ModuleVisitor for SquaredNorm<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.get::<D>(param.id) {
+                match to_vec(g) {
+                    Ok(v) => self.sum += v.iter().map(|x| (*x as f64) * (*x as f64)).sum::<f64>(),
+                    Err(e) => self.error = Some(e),
+                }
+            }
+        }
+    }
+    struct Scale<'a> {
+        grads: &'a mut GradientsParams,
+        factor: f64,
+    }
+    impl ModuleVisitor for Scale<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.remove::<D>(param.id) {
+                self.grads.register(param.id, g.mul_scalar(self.factor));
+            }
+        }
+    }
+    let mut norm = SquaredNorm {
+        grads,
+        sum: 0.0,
+        error: None,
+    };
+    module.visit(&mut norm);
+    if let Some(e) = norm.error {
+        return Err(e);
+    }
+    let total = norm.sum.sqrt();
+    if !total.is_finite() {
+        return Err(WmError::Diverged(format!("mdrnn gradient norm {total}")));
+    }
+    if total > max_norm {
+        module.visit(&mut Scale {
+            grads,
+            factor: max_norm / total,
+        });
+    }
+    Ok(())
 }
 
 /// Saves an MDN-RNN as checkpoint `name` in `dir`.
@@ -923,7 +1091,7 @@ pub struct LstmState {
 /// Mixture over the next state for one batch element.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mixture {
-    /// Means `K × L`.
+    /// Means `K × L`, absolute (a residual model's step adds the current state).
     pub means: Vec<f32>,
     /// Log-sigmas `K × L` (clamped to ±[`LOG_SIGMA_LIMIT`]).
     pub log_sigmas: Vec<f32>,
@@ -1086,6 +1254,7 @@ impl MdrnnCell {
             action_dim: ad,
             hidden_dim: hd,
             gaussians: k,
+            ..
         } = self.arch;
         let b = state.batch;
         if z.len() != b * l
@@ -1125,12 +1294,18 @@ impl MdrnnCell {
         let mut out: Vec<f32> = self.head_b.repeat(b);
         rows_acc(&mut out, &next.h, hd, 0, hd, &self.head_w);
         let mut mixtures = Vec::with_capacity(b);
-        for o in out.chunks_exact(head_dim) {
+        for (o, z_i) in out.chunks_exact(head_dim).zip(z.chunks_exact(l)) {
             let logits = &o[2 * k * l..2 * k * l + k];
             let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
             let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
+            let mut means = o[..k * l].to_vec();
+            if self.arch.residual {
+                for comp in means.chunks_exact_mut(l) {
+                    comp.iter_mut().zip(z_i).for_each(|(m, zd)| *m += zd);
+                }
+            }
             mixtures.push(Mixture {
-                means: o[..k * l].to_vec(),
+                means,
                 log_sigmas: o[k * l..2 * k * l]
                     .iter()
                     .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
@@ -1336,15 +1511,216 @@ mod tests {
             m.baseline_nll
         );
         assert!(m.train_loss_history.last().unwrap() < &m.train_loss_history[0]);
+        assert!(
+            m.test_mean_sq_error < 0.5 * m.baseline_sq_error,
+            "mean prediction {} vs persistence {}",
+            m.test_mean_sq_error,
+            m.baseline_sq_error
+        );
+    }
+
+    /// A random walk driven by the actions, `z_{t+1} = z_t + 0.1·B·a_t + 0.01·noise`, from
+    /// starts spread over [-3, 3]: the state wanders far in units of one step, as keypoints
+    /// do, and "next = this" is a strong baseline (its delta variance is the drive's).
+    fn random_walk(episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut arng = ChaCha8Rng::seed_from_u64(98);
+        let b_mat: Vec<f32> = (0..l * 8).map(|_| arng.random_range(-1.0..1.0)).collect();
+        (0..episodes)
+            .map(|_| {
+                let mut states: Vec<f32> = (0..l).map(|_| rng.random_range(-3.0..3.0)).collect();
+                let mut actions = Vec::new();
+                for t in 0..steps {
+                    let a: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    for d in 0..l {
+                        let drive: f32 = (0..8).map(|j| b_mat[d * 8 + j] * a[j]).sum();
+                        let noise: f32 = StandardNormal.sample(&mut rng);
+                        states.push(states[t * l + d] + 0.1 * drive + 0.01 * noise);
+                    }
+                    actions.extend(a);
+                }
+                SequenceEpisode {
+                    states,
+                    actions,
+                    rewards: vec![0.0; steps],
+                    dones: vec![0.0; steps],
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn residual_model_beats_persistence_on_a_random_walk() {
+        let l = 6;
+        let train = random_walk(64, 32, l, 1);
+        let test = random_walk(16, 32, l, 2);
+        let fit = |residual: bool| {
+            let cfg = MdrnnConfig {
+                max_epochs: 8,
+                hidden_dim: 64,
+                residual,
+                ..small_config(l)
+            };
+            train_mdrnn(&cfg, &train, &test, &Device::flex(), &mut |_| {}, None)
+                .unwrap()
+                .1
+        };
+        let residual = fit(true);
+        assert!(
+            residual.test_nll < residual.baseline_nll - 1.0,
+            "residual: test {} vs baseline {}",
+            residual.test_nll,
+            residual.baseline_nll
+        );
+        assert!(
+            residual.test_mean_sq_error < 0.5 * residual.baseline_sq_error,
+            "mean prediction {} vs persistence {}",
+            residual.test_mean_sq_error,
+            residual.baseline_sq_error
+        );
+        // Predicting absolute states with the same budget does not get there: copying a
+        // state spread over [-3, 3] to within a step's change is the hard part.
+        let absolute = fit(false);
+        assert!(
+            absolute.test_nll > residual.test_nll + 1.0,
+            "absolute {} vs residual {}",
+            absolute.test_nll,
+            residual.test_nll
+        );
+    }
+
+    #[test]
+    fn gradient_clipping_caps_the_global_norm_and_keeps_directions() {
+        let device = Device::flex().autodiff();
+        let arch = MdrnnConfig {
+            latent_dim: 3,
+            hidden_dim: 8,
+            ..MdrnnConfig::default()
+        }
+        .arch();
+        let model = Mdrnn::new(arch, 2, &device);
+        let ep = &linear_system(1, 6, 3, 4)[0];
+        let grads_of = |scale: f32| {
+            let states: Vec<f32> = ep.states[..18].iter().map(|v| v * scale).collect();
+            let out = model.forward(
+                Tensor::from_data(TensorData::new(states, [1, 6, 3]), &device),
+                Tensor::from_data(TensorData::new(ep.actions.clone(), [1, 6, 8]), &device),
+                arch,
+            );
+            let loss = out.mus.square().sum() + out.log_sigmas.exp().sum();
+            GradientsParams::from_grads(loss.backward(), &model)
+        };
+        let flat = |g: &GradientsParams| -> Vec<f32> {
+            let mut v = to_vec(g.get::<2>(model.lstm.w_ih.id).unwrap()).unwrap();
+            v.extend(to_vec(g.get::<1>(model.lstm.bias.id).unwrap()).unwrap());
+            v
+        };
+        let norm = |g: &GradientsParams| {
+            let mut sq = 0f64;
+            let mut add = |v: Vec<f32>| sq += v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>();
+            add(to_vec(g.get::<2>(model.lstm.w_ih.id).unwrap()).unwrap());
+            add(to_vec(g.get::<2>(model.lstm.w_hh.id).unwrap()).unwrap());
+            add(to_vec(g.get::<1>(model.lstm.bias.id).unwrap()).unwrap());
+            add(to_vec(g.get::<2>(model.head.weight.id).unwrap()).unwrap());
+            add(to_vec(g.get::<1>(model.head.bias.as_ref().unwrap().id).unwrap()).unwrap());
+            sq.sqrt()
+        };
+        let mut g = grads_of(50.0);
+        let before = (norm(&g), flat(&g));
+        assert!(before.0 > 2.0, "{}", before.0);
+        clip_grad_norm(&model, &mut g, 2.0).unwrap();
+        assert!((norm(&g) - 2.0).abs() < 1e-3, "{}", norm(&g));
+        let ratio = 2.0 / before.0 as f32;
+        for (a, b) in flat(&g).iter().zip(&before.1) {
+            assert!(
+                (a - b * ratio).abs() <= 1e-5 * b.abs().max(1e-3),
+                "{a} vs {b}·{ratio}"
+            );
+        }
+        // Below the cap nothing changes.
+        let mut g = grads_of(50.0);
+        clip_grad_norm(&model, &mut g, before.0 * 2.0).unwrap();
+        assert_eq!(flat(&g), before.1);
+    }
+
+    #[test]
+    fn residual_flag_is_in_the_checkpoint_arch_and_old_sidecars_read_as_absolute() {
+        let config = MdrnnConfig::default();
+        assert!(config.residual);
+        let new = serde_json::to_value(config.arch()).unwrap();
+        assert_eq!(new["residual"], serde_json::Value::Bool(true));
+        // A sidecar written before the flag existed: absolute means, same JSON as today's
+        // absolute arch, so old checkpoints load as what they are and not as residual ones.
+        let old = serde_json::json!({
+            "latent_dim": 32, "action_dim": 8, "hidden_dim": 256, "gaussians": 5
+        });
+        let read: MdrnnArch = serde_json::from_value(old.clone()).unwrap();
+        assert!(!read.residual);
+        let absolute = MdrnnArch {
+            residual: false,
+            ..config.arch()
+        };
+        assert_eq!(serde_json::to_value(absolute).unwrap(), old);
+        assert_ne!(new, old);
+        // A residual checkpoint does not load as an absolute one.
+        let device = Device::flex();
+        let dir = std::env::temp_dir().join(format!("wm-mdrnn-residual-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let small = MdrnnConfig {
+            latent_dim: 4,
+            hidden_dim: 8,
+            ..MdrnnConfig::default()
+        };
+        save_mdrnn(
+            &Mdrnn::new(small.arch(), 1, &device),
+            &small,
+            &dir,
+            "m",
+            None,
+        )
+        .unwrap();
+        let as_absolute = MdrnnArch {
+            residual: false,
+            ..small.arch()
+        };
+        assert!(load_mdrnn(&dir, "m", as_absolute, &device).is_err());
+        let (m, _) = load_mdrnn(&dir, "m", small.arch(), &device).unwrap();
+        assert!(m.arch(8).residual && m.to_cell(8).unwrap().arch().residual);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn cell_matches_the_training_forward() {
+        for residual in [false, true] {
+            cell_matches_the_training_forward_for(residual);
+        }
+        // Same weights: the residual model's means are the absolute model's plus the state.
+        let arch = |residual| MdrnnArch {
+            latent_dim: 2,
+            action_dim: 8,
+            hidden_dim: 4,
+            gaussians: 2,
+            residual,
+        };
+        let z = [0.7f32, -1.9];
+        let step = |r| {
+            let cell = MdrnnCell::untrained(arch(r), 5).unwrap();
+            cell.step(&z, &[0.1; 8], &cell.initial_state(1)).unwrap().0[0].clone()
+        };
+        let (abs, res) = (step(false), step(true));
+        assert_eq!(abs.log_pi, res.log_pi);
+        for (i, (a, r)) in abs.means.iter().zip(&res.means).enumerate() {
+            assert!((a + z[i % 2] - r).abs() < 1e-6, "mean {i}: {a} + z vs {r}");
+        }
+    }
+
+    fn cell_matches_the_training_forward_for(residual: bool) {
         let arch = MdrnnArch {
             latent_dim: 5,
             action_dim: 8,
             hidden_dim: 16,
             gaussians: 3,
+            residual,
         };
         let device = Device::flex();
         let model = Mdrnn::new(arch, 7, &device);
@@ -1387,6 +1763,7 @@ mod tests {
             action_dim: 8,
             hidden_dim: 8,
             gaussians: 2,
+            residual: true,
         };
         let cell = MdrnnCell::untrained(arch, 1).unwrap();
         let z = [0.1, -0.2, 0.3, 1.0, 0.5, -0.5];
