@@ -79,16 +79,19 @@ pub(crate) struct SelfCollision {
     /// Cached pairs of patches (p < q, ascending) that may hold far pairs: boxes within
     /// the search radius + `patch_skin_m` when built.
     patch_pairs: Vec<[u32; 2]>,
+    /// The gap between the boxes of each cached patch pair when cached, metres.
+    patch_gaps: Vec<f32>,
     /// Positions when `patch_pairs` was built.
     patch_built_at: Vec<Vec3A>,
     /// Number of patch-pair searches so far (for diagnostics and benchmarks).
     pub patch_rebuilds: u64,
-    /// The candidate pairs: near pairs by row, then far pairs by chunk of patch pairs.
-    near_pairs: Vec<Vec<[u32; 2]>>,
+    /// The candidate pairs: near pairs by row (as runs of consecutive pairs), then far
+    /// pairs by chunk of patch pairs.
+    near_runs: Vec<Vec<Run>>,
     far_pairs: Vec<Vec<[u32; 2]>>,
-    /// The pairs split into [`PASS_GROUPS`] runs of about equal length, as ranges over
-    /// the concatenated lists of `near_pairs` then `far_pairs`.
-    groups: Vec<std::ops::Range<usize>>,
+    /// The pairs split into [`PASS_GROUPS`] groups, each a range of near rows and a range
+    /// of far lists: equal numbers of near rows, the far pairs in the last group.
+    groups: Vec<[std::ops::Range<usize>; 2]>,
     /// Scratch of the pass, one per group (all zero between passes).
     group_sums: Vec<PassSums>,
     /// Contacts per particle summed over the groups (all zero between passes), and the
@@ -139,12 +142,19 @@ impl SelfCollision {
 
     /// Number of candidate pairs.
     pub fn candidate_count(&self) -> usize {
-        self.pair_lists().map(|l| l.len()).sum()
+        let near: usize = self
+            .near_runs
+            .iter()
+            .flatten()
+            .map(|r| r.len as usize)
+            .sum();
+        near + self.far_pairs.iter().map(Vec::len).sum::<usize>()
     }
 
-    /// The candidate pair lists in order: near pairs by row, then far pairs.
-    fn pair_lists(&self) -> impl Iterator<Item = &Vec<[u32; 2]>> {
-        self.near_pairs.iter().chain(&self.far_pairs)
+    /// The candidate pairs in order: near pairs by row, then far pairs.
+    fn pairs(&self) -> impl Iterator<Item = [u32; 2]> + '_ {
+        let near = self.near_runs.iter().flatten().flat_map(|r| r.pairs());
+        near.chain(self.far_pairs.iter().flatten().copied())
     }
 
     /// Rebuilds the neighbour lists if they are missing or the particles have moved
@@ -169,11 +179,12 @@ impl SelfCollision {
             displacement_spread_sq(pos, &self.built_at) > limit * limit
         };
         if stale {
-            let patch_stale = self.patch_built_at.len() != pos.len() || {
-                let limit = 0.5 * self.patch_skin_m;
-                displacement_spread_sq(pos, &self.patch_built_at) > limit * limit
+            let spread = if self.patch_built_at.len() == pos.len() {
+                displacement_spread_sq(pos, &self.patch_built_at).sqrt()
+            } else {
+                f32::INFINITY
             };
-            self.rebuild(pos, grid, patch_stale);
+            self.rebuild(pos, grid, spread);
         }
     }
 
@@ -187,8 +198,10 @@ impl SelfCollision {
     ///    search radius are tested particle by particle.
     ///
     /// Pairs whose rest distance is below the filter distance are skipped in both. The
-    /// patch pairs of part 2 come from the cache, searched anew first if `patch_stale`.
-    fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid, patch_stale: bool) {
+    /// patch pairs of part 2 come from the cache, searched anew first if `spread` (the
+    /// largest distance of a displacement since the cache was built from the centre of
+    /// their box) exceeds half the patch skin.
+    fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid, mut spread: f32) {
         let radius = self.distance_m + self.skin_m;
         let radius_sq = radius * radius;
         let filter_sq = self.filter_m * self.filter_m;
@@ -210,16 +223,16 @@ impl SelfCollision {
         let near_rows = if refined { 0 } else { nz };
         // Pair buffers are kept between rebuilds (their capacity, not their contents).
         let (mut near, mut far) = (
-            std::mem::take(&mut self.near_pairs),
+            std::mem::take(&mut self.near_runs),
             std::mem::take(&mut self.far_pairs),
         );
         near.resize_with(near_rows, Vec::new);
         near.par_iter_mut()
             .enumerate()
             .with_min_len(min_items(nx))
-            .for_each(|(row, pairs)| {
+            .for_each(|(row, runs)| {
                 // Offset by offset, so that each test walks two contiguous row slices.
-                pairs.clear();
+                runs.clear();
                 for &(dr, dc) in &offsets {
                     let r = row + dr as usize;
                     if r >= nz || dc.unsigned_abs() >= nx {
@@ -230,59 +243,87 @@ impl SelfCollision {
                     let a = &pos[first..row * nx + c1];
                     let other = (r * nx + c0) as isize + dc;
                     let b = &pos[other as usize..other as usize + a.len()];
-                    for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
-                        if pa.distance_squared(*pb) < radius_sq {
-                            let i = first + k;
-                            pairs.push([i as u32, (other as usize + k) as u32]);
-                        }
-                    }
+                    push_runs(a, b, radius_sq, |k, len| {
+                        runs.push(Run {
+                            i: (first + k) as u32,
+                            j: (other as usize + k) as u32,
+                            len: len as u32,
+                        })
+                    });
                 }
             });
         let patches = Patches::new(pos, grid, self.cell_factor);
-        if patch_stale {
-            self.patch_pairs = patches.close_pairs(radius + self.patch_skin_m);
+        if spread > 0.5 * self.patch_skin_m {
+            (self.patch_pairs, self.patch_gaps) = patches.close_pairs(radius + self.patch_skin_m);
+            spread = 0.0;
             self.patch_built_at.clear();
             self.patch_built_at.extend_from_slice(pos);
             self.patch_rebuilds += 1;
         }
         far.resize_with(self.patch_pairs.len().div_ceil(FAR_CHUNK), Vec::new);
+        let limit4 = glam::Vec4::splat(radius_sq * (1.0 + 1e-5));
         far.par_iter_mut()
             .zip(self.patch_pairs.par_chunks(FAR_CHUNK))
-            .for_each(|(pairs, chunk)| {
+            .zip(self.patch_gaps.par_chunks(FAR_CHUNK))
+            .for_each(|((pairs, chunk), gaps)| {
                 pairs.clear();
-                for &[p, q] in chunk {
+                // The boxes were `gap` apart when cached, and no two particles have moved
+                // by more than 2 × spread relative to each other since: most cached pairs
+                // stop there, without reading the boxes.
+                let reach = radius * (1.0 + 1e-5) + 2.0 * spread;
+                for (&[p, q], &gap) in chunk.iter().zip(gaps) {
+                    if gap >= reach {
+                        continue;
+                    }
                     let (p, q) = (p as usize, q as usize);
                     if patches.box_gap_sq(p, q) >= radius_sq {
                         continue;
                     }
-                    for &[ri, ci, i] in patches.members(p) {
-                        let pi = pos[i as usize];
-                        for &[rj, cj, j] in patches.members(q) {
-                            let (dr, dc) = (ri.abs_diff(rj) as usize, ci.abs_diff(cj) as usize);
-                            if (refined || dr.max(dc) > NEAR_CELLS)
-                                && pi.distance_squared(pos[j as usize]) < radius_sq
-                                && rest_sq(dr, dc) >= filter_sq
-                            {
-                                pairs.push([i, j]);
+                    let mut test = |[ri, ci, i]: [u32; 3], [rj, cj, j]: [u32; 3]| {
+                        let (dr, dc) = (ri.abs_diff(rj) as usize, ci.abs_diff(cj) as usize);
+                        if (refined || dr.max(dc) > NEAR_CELLS)
+                            && pos[i as usize].distance_squared(pos[j as usize]) < radius_sq
+                            && rest_sq(dr, dc) >= filter_sq
+                        {
+                            pairs.push([i, j]);
+                        }
+                    };
+                    let (mp, mq) = (patches.members(p), patches.members(q));
+                    if let &[q0, q1, q2, q3] = mq {
+                        // Four partners at once (SIMD), then the exact test of the close.
+                        let at = |m: [u32; 3]| pos[m[2] as usize];
+                        let pq = [at(q0), at(q1), at(q2), at(q3)];
+                        for &i in mp {
+                            let pi = at(i);
+                            let d = [pi - pq[0], pi - pq[1], pi - pq[2], pi - pq[3]];
+                            let mut close = close_mask(d, limit4);
+                            while close != 0 {
+                                test(i, mq[close.trailing_zeros() as usize]);
+                                close &= close - 1;
+                            }
+                        }
+                    } else {
+                        for &i in mp {
+                            for &j in mq {
+                                test(i, j);
                             }
                         }
                     }
                 }
             });
-        (self.near_pairs, self.far_pairs) = (near, far);
-        // Groups of whole lists with about equal numbers of pairs (fixed by the lists, not
-        // by the threads).
-        let total = self.candidate_count();
-        let (mut groups, mut start, mut taken) = (Vec::new(), 0, 0);
-        let lengths: Vec<usize> = self.pair_lists().map(|l| l.len()).collect();
-        for (k, len) in lengths.iter().enumerate() {
-            taken += len;
-            if taken * PASS_GROUPS >= total * (groups.len() + 1) && groups.len() + 1 < PASS_GROUPS {
-                groups.push(start..k + 1);
-                start = k + 1;
-            }
-        }
-        groups.push(start..lengths.len());
+        (self.near_runs, self.far_pairs) = (near, far);
+        // Groups fixed by the grid alone: the near rows cut into equal parts, the far pairs
+        // with the last. They never follow the lists' lengths, so the sums (and the
+        // result) do not depend on when the lists were last rebuilt.
+        let mut groups: Vec<_> = (0..PASS_GROUPS)
+            .map(|g| {
+                [
+                    g * near_rows / PASS_GROUPS..(g + 1) * near_rows / PASS_GROUPS,
+                    0..0,
+                ]
+            })
+            .collect();
+        groups[PASS_GROUPS - 1][1] = 0..self.far_pairs.len();
         self.groups = groups;
         self.built_at.clear();
         self.built_at.extend_from_slice(pos);
@@ -312,14 +353,13 @@ impl SelfCollision {
             sums.contacts.resize(n, 0);
         }
         self.contacts.resize(n, 0);
-        let lists: Vec<&Vec<[u32; 2]>> = self.near_pairs.iter().chain(&self.far_pairs).collect();
         // Each group sums its pairs' pushes per particle, in pair order, noting the
         // particles it touched (so that nothing proportional to the cloth is cleared or
         // summed per pass).
         self.group_sums
             .par_iter_mut()
             .zip(self.groups.par_iter())
-            .for_each(|(sums, range)| {
+            .for_each(|(sums, [rows, lists])| {
                 let PassSums {
                     push,
                     contacts,
@@ -332,40 +372,46 @@ impl SelfCollision {
                     push[k] += p;
                     contacts[k] += 1;
                 };
-                for list in &lists[range.clone()] {
-                    for_each_close_pair(pos, list, d_min * d_min, |i, j| {
-                        let d = pos[i] - pos[j];
-                        let d2 = d.length_squared();
-                        if d2 >= d_min * d_min || d2 < 1e-18 {
-                            return;
+                let mut contact = |i: usize, j: usize| {
+                    let d = pos[i] - pos[j];
+                    let d2 = d.length_squared();
+                    if d2 >= d_min * d_min || d2 < 1e-18 {
+                        return;
+                    }
+                    let (wi, wj) = (inv_mass[i], inv_mass[j]);
+                    if wi + wj == 0.0 {
+                        return;
+                    }
+                    let len = d2.sqrt();
+                    let normal = d / len;
+                    let penetration = d_min - len;
+                    let slide = (pos[i] - prev[i]) - (pos[j] - prev[j]);
+                    let tangent = slide - normal * slide.dot(normal);
+                    let t_len = tangent.length();
+                    let limit = friction * penetration;
+                    let slip = (t_len > 1e-12).then(|| t_len.min(limit) / t_len);
+                    // The push on i; j's is its mirror image with j's share.
+                    let push_by = |share: f32| {
+                        let p = normal * (penetration * share);
+                        match slip {
+                            Some(slip) => p - tangent * (slip * share),
+                            None => p,
                         }
-                        let (wi, wj) = (inv_mass[i], inv_mass[j]);
-                        if wi + wj == 0.0 {
-                            return;
-                        }
-                        let len = d2.sqrt();
-                        let normal = d / len;
-                        let penetration = d_min - len;
-                        let slide = (pos[i] - prev[i]) - (pos[j] - prev[j]);
-                        let tangent = slide - normal * slide.dot(normal);
-                        let t_len = tangent.length();
-                        let limit = friction * penetration;
-                        let slip = (t_len > 1e-12).then(|| t_len.min(limit) / t_len);
-                        // The push on i; j's is its mirror image with j's share.
-                        let push_by = |share: f32| {
-                            let p = normal * (penetration * share);
-                            match slip {
-                                Some(slip) => p - tangent * (slip * share),
-                                None => p,
-                            }
-                        };
-                        if wi > 0.0 {
-                            add(i, push_by(wi / (wi + wj)));
-                        }
-                        if wj > 0.0 {
-                            add(j, -push_by(wj / (wi + wj)));
-                        }
-                    });
+                    };
+                    if wi > 0.0 {
+                        add(i, push_by(wi / (wi + wj)));
+                    }
+                    if wj > 0.0 {
+                        add(j, -push_by(wj / (wi + wj)));
+                    }
+                };
+                for row in &self.near_runs[rows.clone()] {
+                    for &run in row {
+                        for_each_close_run(pos, run, d_min * d_min, &mut contact);
+                    }
+                }
+                for list in &self.far_pairs[lists.clone()] {
+                    for_each_close_pair(pos, list, d_min * d_min, &mut contact);
                 }
             });
         // Merge the groups in order (0 + group 0 + group 1 + ...), clearing as we go.
@@ -419,54 +465,52 @@ impl SelfCollision {
         count.clear();
         count.resize(out.len(), 0);
         let mut corners: Vec<(usize, f32)> = Vec::with_capacity(8);
-        for list in self.pair_lists() {
-            for &[u, v] in list {
-                let (u, v) = (u as usize, v as usize);
-                let d = points[u] - points[v];
-                let d2 = d.length_squared();
-                if d2 >= d_min * d_min || d2 < 1e-18 {
+        for [u, v] in self.pairs() {
+            let (u, v) = (u as usize, v as usize);
+            let d = points[u] - points[v];
+            let d2 = d.length_squared();
+            if d2 >= d_min * d_min || d2 < 1e-18 {
+                continue;
+            }
+            let len = d2.sqrt();
+            let normal = d / len;
+            let penetration = d_min - len;
+            corners.clear();
+            for (k, b) in refinement.weights(u) {
+                if b != 0.0 {
+                    corners.push((k, b));
+                }
+            }
+            let mut shared = false;
+            for (k, b) in refinement.weights(v) {
+                if b == 0.0 {
                     continue;
                 }
-                let len = d2.sqrt();
-                let normal = d / len;
-                let penetration = d_min - len;
-                corners.clear();
-                for (k, b) in refinement.weights(u) {
-                    if b != 0.0 {
-                        corners.push((k, b));
-                    }
-                }
-                let mut shared = false;
-                for (k, b) in refinement.weights(v) {
-                    if b == 0.0 {
-                        continue;
-                    }
-                    shared |= corners.iter().any(|c| c.0 == k);
-                    corners.push((k, -b));
-                }
-                if shared {
-                    // Points of one cell, or of cells sharing a particle: the grid
-                    // constraints keep those apart; pushing them through shared corners
-                    // amplifies the push and fed in-plane oscillations.
-                    continue;
-                }
-                let denom: f32 = corners.iter().map(|&(k, g)| inv_mass[k] * g * g).sum();
-                if denom <= 1e-12 {
-                    continue;
-                }
-                let slide = (points[u] - points_prev[u]) - (points[v] - points_prev[v]);
-                let tangent = slide - normal * slide.dot(normal);
-                let t_len = tangent.length();
-                let mut step = normal * penetration;
-                if t_len > 1e-12 {
-                    step -= tangent * (t_len.min(friction * penetration) / t_len);
-                }
-                let step = step / denom;
-                for &(k, g) in &corners {
-                    if inv_mass[k] > 0.0 && g != 0.0 {
-                        out[k] += step * (inv_mass[k] * g);
-                        count[k] += 1;
-                    }
+                shared |= corners.iter().any(|c| c.0 == k);
+                corners.push((k, -b));
+            }
+            if shared {
+                // Points of one cell, or of cells sharing a particle: the grid
+                // constraints keep those apart; pushing them through shared corners
+                // amplifies the push and fed in-plane oscillations.
+                continue;
+            }
+            let denom: f32 = corners.iter().map(|&(k, g)| inv_mass[k] * g * g).sum();
+            if denom <= 1e-12 {
+                continue;
+            }
+            let slide = (points[u] - points_prev[u]) - (points[v] - points_prev[v]);
+            let tangent = slide - normal * slide.dot(normal);
+            let t_len = tangent.length();
+            let mut step = normal * penetration;
+            if t_len > 1e-12 {
+                step -= tangent * (t_len.min(friction * penetration) / t_len);
+            }
+            let step = step / denom;
+            for &(k, g) in &corners {
+                if inv_mass[k] > 0.0 && g != 0.0 {
+                    out[k] += step * (inv_mass[k] * g);
+                    count[k] += 1;
                 }
             }
         }
@@ -487,6 +531,96 @@ struct PassSums {
     touched: Vec<u32>,
 }
 
+/// Candidate pairs (i + k, j + k) for k < len: consecutive pairs of one grid offset.
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    i: u32,
+    j: u32,
+    len: u32,
+}
+
+impl Run {
+    fn pairs(self) -> impl Iterator<Item = [u32; 2]> {
+        (0..self.len).map(move |k| [self.i + k, self.j + k])
+    }
+}
+
+/// Bits of the four pairs with differences `d` whose squared length is below `limit`
+/// (each lane); see [`for_each_close_pair`].
+#[inline]
+fn close_mask(d: [Vec3A; 4], limit: glam::Vec4) -> u32 {
+    // Columns are the four differences; the rows of the transpose are x, y and z of the
+    // four pairs.
+    let t = glam::Mat4::from_cols(
+        d[0].extend(0.0),
+        d[1].extend(0.0),
+        d[2].extend(0.0),
+        d[3].extend(0.0),
+    )
+    .transpose();
+    let dist_sq = t.x_axis * t.x_axis + t.y_axis * t.y_axis + t.z_axis * t.z_axis;
+    dist_sq.cmplt(limit).bitmask()
+}
+
+/// Calls `push(k, len)` for each maximal run `k..k + len` of indices where `a[k]` and
+/// `b[k]` are closer than `limit` (squared), in order.
+#[inline]
+fn push_runs(a: &[Vec3A], b: &[Vec3A], limit_sq: f32, mut push: impl FnMut(usize, usize)) {
+    let limit = glam::Vec4::splat(limit_sq);
+    let mut start = None;
+    let mut step = |k: usize, close: bool| match (close, start) {
+        (true, None) => start = Some(k),
+        (false, Some(s)) => {
+            push(s, k - s);
+            start = None;
+        }
+        _ => {}
+    };
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let done = a.len() - a4.remainder().len();
+    let mut inside = false;
+    for (q, (a, b)) in a4.zip(b4).enumerate() {
+        let mask = close_mask([a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]], limit);
+        // Most quads lie wholly inside or outside a run.
+        if mask == if inside { 0b1111 } else { 0 } {
+            continue;
+        }
+        for bit in 0..4 {
+            step(4 * q + bit, mask & (1 << bit) != 0);
+        }
+        inside = mask & 0b1000 != 0;
+    }
+    for k in done..a.len() {
+        step(k, a[k].distance_squared(b[k]) < limit_sq);
+    }
+    step(a.len(), false);
+}
+
+/// [`for_each_close_pair`] for the pairs of a run, read from two contiguous slices.
+#[inline]
+fn for_each_close_run(pos: &[Vec3A], run: Run, limit_sq: f32, mut f: impl FnMut(usize, usize)) {
+    let (i, j, len) = (run.i as usize, run.j as usize, run.len as usize);
+    let (a, b) = (&pos[i..i + len], &pos[j..j + len]);
+    let limit_sq = limit_sq * (1.0 + 1e-5);
+    let limit = glam::Vec4::splat(limit_sq);
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let done = len - a4.remainder().len();
+    for (q, (a, b)) in a4.zip(b4).enumerate() {
+        let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]];
+        let mut close = close_mask(d, limit);
+        while close != 0 {
+            let k = 4 * q + close.trailing_zeros() as usize;
+            f(i + k, j + k);
+            close &= close - 1;
+        }
+    }
+    for k in done..len {
+        if a[k].distance_squared(b[k]) < limit_sq {
+            f(i + k, j + k);
+        }
+    }
+}
+
 /// Calls `f(i, j)`, in list order, for each pair whose squared distance is below
 /// `limit_sq`, and possibly for a few within a relative 1e-5 above it (a prefilter: `f`
 /// tests the distance itself). Four pairs are tested at once (as the rows of a transposed
@@ -504,12 +638,8 @@ fn for_each_close_pair(
     let rest = quads.remainder();
     let limit = glam::Vec4::splat(limit_sq);
     for quad in quads {
-        let d = |[i, j]: [u32; 2]| (pos[i as usize] - pos[j as usize]).extend(0.0);
-        // Columns are the four differences; the rows of the transpose are x, y and z of
-        // the four pairs.
-        let t = glam::Mat4::from_cols(d(quad[0]), d(quad[1]), d(quad[2]), d(quad[3])).transpose();
-        let dist_sq = t.x_axis * t.x_axis + t.y_axis * t.y_axis + t.z_axis * t.z_axis;
-        let mut close = dist_sq.cmplt(limit).bitmask();
+        let d = |[i, j]: [u32; 2]| pos[i as usize] - pos[j as usize];
+        let mut close = close_mask([d(quad[0]), d(quad[1]), d(quad[2]), d(quad[3])], limit);
         while close != 0 {
             let [i, j] = quad[close.trailing_zeros() as usize];
             f(i as usize, j as usize);
@@ -626,8 +756,8 @@ impl Patches {
 
     /// Pairs (p, q), p < q, ascending, of patches at least two patches apart (for a
     /// refined grid: in cells at least two cells apart) whose boxes come within
-    /// `radius_m`.
-    fn close_pairs(&self, radius_m: f32) -> Vec<[u32; 2]> {
+    /// `radius_m`, and the gaps between their boxes.
+    fn close_pairs(&self, radius_m: f32) -> (Vec<[u32; 2]>, Vec<f32>) {
         let hash = SpatialHash::new(&self.centre, self.max_diagonal_m + radius_m);
         let radius_sq = radius_m * radius_m;
         let refined = self.cell_factor > 1;
@@ -647,41 +777,56 @@ impl Patches {
                 }
             })
             .collect();
-        let per_chunk: Vec<Vec<[u32; 2]>> = (0..self.len())
+        let per_chunk: Vec<(Vec<[u32; 2]>, Vec<f32>)> = (0..self.len())
             .into_par_iter()
             .chunks(SEARCH_CHUNK)
             .map(|chunk| {
-                let (mut out, mut near) = (Vec::new(), Vec::new());
+                // The partners of one patch as bits (a bucket may be visited twice), read
+                // out in index order.
+                let (mut out, mut gaps) = (Vec::new(), Vec::new());
+                let mut near = vec![0u64; self.len().div_ceil(64)];
+                let mut gap_to = vec![0.0f32; self.len()];
                 for p in chunk {
                     let [pr, pc] = self.coords[p];
                     let [cr, cc] = self.cell(p).map(|c| c as u32);
                     let (lo, hi) = (self.min[p], self.max[p]);
-                    near.clear();
+                    let (mut first, mut last) = (near.len(), 0);
                     hash.for_each_near_bucket(self.centre[p], |bucket| {
-                        // A bucket's entries are in index order: skip to those after p.
-                        let bucket = &packed[bucket];
-                        let later = bucket.partition_point(|q| q.index as usize <= p);
-                        for q in &bucket[later..] {
+                        for q in &packed[bucket] {
                             let [qr, qc, dr, dc] = q.coords;
-                            if pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
+                            if q.index as usize <= p
+                                || pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
                                 || (refined && cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2)
                             {
                                 continue;
                             }
-                            let gap = (lo - q.max).max(q.min - hi).max(Vec3A::ZERO);
-                            if gap.length_squared() < radius_sq {
-                                near.push(q.index);
+                            let gap_sq = (lo - q.max)
+                                .max(q.min - hi)
+                                .max(Vec3A::ZERO)
+                                .length_squared();
+                            if gap_sq < radius_sq {
+                                gap_to[q.index as usize] = gap_sq;
+                                let w = q.index as usize / 64;
+                                near[w] |= 1 << (q.index % 64);
+                                (first, last) = (first.min(w), last.max(w));
                             }
                         }
                     });
-                    near.sort_unstable();
-                    near.dedup();
-                    out.extend(near.iter().map(|&q| [p as u32, q]));
+                    for (w, word) in near.iter_mut().enumerate().take(last + 1).skip(first) {
+                        let mut bits = std::mem::take(word);
+                        while bits != 0 {
+                            let q = (w * 64) as u32 + bits.trailing_zeros();
+                            out.push([p as u32, q]);
+                            gaps.push(gap_to[q as usize].sqrt());
+                            bits &= bits - 1;
+                        }
+                    }
                 }
-                out
+                (out, gaps)
             })
             .collect();
-        per_chunk.concat()
+        let (pairs, gaps): (Vec<_>, Vec<_>) = per_chunk.into_iter().unzip();
+        (pairs.concat(), gaps.concat())
     }
 
     /// Patch row and column.
@@ -737,31 +882,57 @@ const FAR_CHUNK: usize = 256;
 /// The largest squared distance of a displacement `pos − built_at` from the centre of
 /// their bounding box (see [`SelfCollision::refresh`]).
 fn displacement_spread_sq(pos: &[Vec3A], built_at: &[Vec3A]) -> f32 {
-    let moves = || {
+    let chunks = || {
         pos.par_chunks(CHUNK)
             .zip(built_at.par_chunks(CHUNK))
             .with_min_len(min_items(CHUNK))
     };
-    let (lo, hi) = moves()
-        .map(|(p, q)| {
-            p.iter().zip(q).fold(
-                (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
-                |(lo, hi), (p, q)| (lo.min(*p - *q), hi.max(*p - *q)),
-            )
-        })
-        .reduce(
-            || (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
-            |a, b| (a.0.min(b.0), a.1.max(b.1)),
-        );
+    let (lo, hi) = chunks().map(|(p, q)| displacement_box(p, q)).reduce(
+        || (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
+        |a, b| (a.0.min(b.0), a.1.max(b.1)),
+    );
     let centre = 0.5 * (lo + hi);
-    moves()
+    chunks()
         .map(|(p, q)| {
-            p.iter()
-                .zip(q)
-                .map(|(p, q)| (*p - *q - centre).length_squared())
-                .fold(0.0f32, f32::max)
+            // Four running maxima, so that the loop is not one long dependency chain.
+            let mut m = [0.0f32; 4];
+            let (p4, q4) = (p.chunks_exact(4), q.chunks_exact(4));
+            let (pr, qr) = (p4.remainder(), q4.remainder());
+            for (p, q) in p4.zip(q4) {
+                for k in 0..4 {
+                    m[k] = m[k].max((p[k] - q[k] - centre).length_squared());
+                }
+            }
+            for (p, q) in pr.iter().zip(qr) {
+                m[0] = m[0].max((*p - *q - centre).length_squared());
+            }
+            m[0].max(m[1]).max(m[2].max(m[3]))
         })
         .reduce(|| 0.0, f32::max)
+}
+
+/// The bounding box of the displacements `pos − built_at`.
+fn displacement_box(pos: &[Vec3A], built_at: &[Vec3A]) -> (Vec3A, Vec3A) {
+    let mut lo = [Vec3A::splat(f32::MAX); 4];
+    let mut hi = [Vec3A::splat(f32::MIN); 4];
+    let (p4, q4) = (pos.chunks_exact(4), built_at.chunks_exact(4));
+    let (pr, qr) = (p4.remainder(), q4.remainder());
+    for (p, q) in p4.zip(q4) {
+        for k in 0..4 {
+            let d = p[k] - q[k];
+            lo[k] = lo[k].min(d);
+            hi[k] = hi[k].max(d);
+        }
+    }
+    for (p, q) in pr.iter().zip(qr) {
+        let d = *p - *q;
+        lo[0] = lo[0].min(d);
+        hi[0] = hi[0].max(d);
+    }
+    (
+        lo[0].min(lo[1]).min(lo[2].min(lo[3])),
+        hi[0].max(hi[1]).max(hi[2].max(hi[3])),
+    )
 }
 
 /// What the patch-pair search reads of a patch: its index, patch row and column, its
@@ -928,9 +1099,8 @@ mod tests {
     /// The candidate partners of point `i`, in list order.
     fn partners(sc: &SelfCollision, i: usize) -> Vec<u32> {
         let i = i as u32;
-        sc.pair_lists()
-            .flatten()
-            .filter_map(|&[a, b]| match (a == i, b == i) {
+        sc.pairs()
+            .filter_map(|[a, b]| match (a == i, b == i) {
                 (true, _) => Some(b),
                 (_, true) => Some(a),
                 _ => None,
@@ -1086,9 +1256,7 @@ mod tests {
                 }
             }
             // The cache changes when the far pairs are searched, never what is found.
-            let pairs = |sc: &SelfCollision| -> Vec<[u32; 2]> {
-                sc.pair_lists().flatten().copied().collect()
-            };
+            let pairs = |sc: &SelfCollision| -> Vec<[u32; 2]> { sc.pairs().collect() };
             assert_eq!(pairs(&lists[0]), pairs(&lists[2]), "step {step}");
             assert_eq!(pairs(&lists[1]), pairs(&lists[2]), "step {step}");
         }

@@ -271,7 +271,12 @@ fn held_particle_follows_the_picker_displacement() {
 }
 
 fn fold_hash(nx: usize, nz: usize, frames: usize) -> u64 {
-    let mut sim = Sim::new(&params(nx, nz)).unwrap();
+    fold_sim(&params(nx, nz), frames).state_hash()
+}
+
+/// The scene after `frames` frames of the scripted fold (or its end).
+fn fold_sim(params: &SimParams, frames: usize) -> Sim {
+    let mut sim = Sim::new(params).unwrap();
     PickerLayout::default().add_pickers(&mut sim);
     let mut script = FoldScript::new(&sim, &FoldParams::default());
     for _ in 0..frames {
@@ -280,7 +285,28 @@ fn fold_hash(nx: usize, nz: usize, frames: usize) -> u64 {
         };
         sim.step_frame(&c);
     }
-    sim.state_hash()
+    sim
+}
+
+#[test]
+fn the_neighbour_list_skins_change_the_speed_never_the_result() {
+    // The lists' skins only decide when the candidate pairs are searched; the contacts,
+    // and the order in which their pushes are summed, must not depend on them.
+    let with_skins = |skin: f32, patch_skin: f32| {
+        let mut p = params(40, 25);
+        p.solver.collision_skin_factor = skin;
+        p.solver.collision_patch_skin_factor = patch_skin;
+        let sim = fold_sim(&p, 260);
+        (sim.state_hash(), sim.self_collision_stats().0)
+    };
+    let (hash, rebuilds) = with_skins(0.5, 2.0);
+    for (skin, patch_skin) in [(0.15, 2.0), (1.5, 2.0), (0.5, 0.0), (0.5, 6.0)] {
+        let (other, other_rebuilds) = with_skins(skin, patch_skin);
+        assert_eq!(other, hash, "skin {skin}, patch skin {patch_skin}");
+        if patch_skin == 2.0 {
+            assert_ne!(other_rebuilds, rebuilds, "skin {skin} rebuilt as often");
+        }
+    }
 }
 
 #[test]
