@@ -11,23 +11,13 @@
 //! pass), pair by pair in list order, in a fixed number of runs summed per particle, so
 //! the result is independent of the thread count.
 
-use glam::Vec3A;
-use rayon::prelude::*;
+use glam::{Vec3A, Vec4};
 
 use crate::grid::Grid;
+use crate::team::{SplitMut, Team};
 
 /// Particles per parallel work item; the result does not depend on it.
 pub(crate) const CHUNK: usize = 512;
-
-/// Fewest particles a parallel task is given: splitting smaller passes costs more in
-/// hand-offs between threads than it gains (of 512, 1024 and 2048, 1024 ran fastest on two
-/// threads at 96 × 58 and 49 × 30). The result does not depend on it.
-pub(crate) const MIN_TASK_PARTICLES: usize = 1024;
-
-/// The fewest work items of `particles_per_item` particles each to give a parallel task.
-pub(crate) fn min_items(particles_per_item: usize) -> usize {
-    MIN_TASK_PARTICLES.div_ceil(particles_per_item.max(1))
-}
 
 /// Pushes a particle above the floor plane y = `radius_m` and applies Coulomb friction to
 /// its horizontal motion this substep (`prev` → `p`): motion shorter than
@@ -90,16 +80,14 @@ pub(crate) struct SelfCollision {
     near_runs: Vec<Vec<Run>>,
     far_pairs: Vec<Vec<[u32; 2]>>,
     /// The pairs split into [`PASS_GROUPS`] groups, each a range of near rows and a range
-    /// of far lists: equal numbers of near rows, the far pairs in the last group.
+    /// of far lists: equal numbers of near rows and of first patches of far pairs.
     groups: Vec<[std::ops::Range<usize>; 2]>,
-    /// Scratch of the pass, one per group (all zero between passes).
-    group_sums: Vec<PassSums>,
-    /// Contacts per particle summed over the groups (all zero between passes), and the
-    /// particles whose `delta` the last pass set.
-    contacts: Vec<u32>,
-    moved: Vec<u32>,
-    /// Per-particle position correction of the last pass.
-    pub delta: Vec<Vec3A>,
+    /// The sums of the last pass, one per group, until [`Self::corrections`] takes them
+    /// (all zero then).
+    group_sums: [Vec<Vec4>; PASS_GROUPS],
+    /// Over-relaxation of the last pass.
+    relaxation: f32,
+
     /// Pairs closer than this in the rest shape never collide, metres.
     pub filter_m: f32,
     /// Number of list rebuilds so far (for diagnostics and benchmarks).
@@ -118,7 +106,7 @@ impl SelfCollision {
             distance_m,
             skin_m,
             filter_m: filter_m.max(distance_m),
-            delta: vec![Vec3A::ZERO; n],
+            group_sums: std::array::from_fn(|_| vec![Vec4::ZERO; n]),
             cell_factor: 1,
             ..Self::default()
         }
@@ -173,18 +161,18 @@ impl SelfCollision {
     /// particle's displacement since then is within `patch_skin_m` / 2 of a common
     /// centre; it is searched anew (spatial hash) only when that fails, so most list
     /// rebuilds only test the cached patch pairs.
-    pub fn refresh(&mut self, pos: &[Vec3A], grid: &Grid) {
+    pub fn refresh(&mut self, team: &Team, pos: &[Vec3A], grid: &Grid) {
         let stale = self.built_at.len() != pos.len() || {
             let limit = 0.5 * self.skin_m;
-            displacement_spread_sq(pos, &self.built_at) > limit * limit
+            displacement_spread_sq(team, pos, &self.built_at) > limit * limit
         };
         if stale {
             let spread = if self.patch_built_at.len() == pos.len() {
-                displacement_spread_sq(pos, &self.patch_built_at).sqrt()
+                displacement_spread_sq(team, pos, &self.patch_built_at).sqrt()
             } else {
                 f32::INFINITY
             };
-            self.rebuild(pos, grid, spread);
+            self.rebuild(team, pos, grid, spread);
         }
     }
 
@@ -201,7 +189,7 @@ impl SelfCollision {
     /// patch pairs of part 2 come from the cache, searched anew first if `spread` (the
     /// largest distance of a displacement since the cache was built from the centre of
     /// their box) exceeds half the patch skin.
-    fn rebuild(&mut self, pos: &[Vec3A], grid: &Grid, mut spread: f32) {
+    fn rebuild(&mut self, team: &Team, pos: &[Vec3A], grid: &Grid, mut spread: f32) {
         let radius = self.distance_m + self.skin_m;
         let radius_sq = radius * radius;
         let filter_sq = self.filter_m * self.filter_m;
@@ -227,10 +215,11 @@ impl SelfCollision {
             std::mem::take(&mut self.far_pairs),
         );
         near.resize_with(near_rows, Vec::new);
-        near.par_iter_mut()
-            .enumerate()
-            .with_min_len(min_items(nx))
-            .for_each(|(row, runs)| {
+        let near_rows_out = SplitMut::new(&mut near);
+        team.for_each_chunk(near_rows, CHUNK.div_ceil(nx), |rows| {
+            for row in rows {
+                // SAFETY: each item takes its own rows.
+                let runs = unsafe { near_rows_out.item(row) };
                 // Offset by offset, so that each test walks two contiguous row slices.
                 runs.clear();
                 for &(dr, dc) in &offsets {
@@ -251,93 +240,115 @@ impl SelfCollision {
                         })
                     });
                 }
-            });
+            }
+        });
         let patches = Patches::new(pos, grid, self.cell_factor);
         if spread > 0.5 * self.patch_skin_m {
-            (self.patch_pairs, self.patch_gaps) = patches.close_pairs(radius + self.patch_skin_m);
+            (self.patch_pairs, self.patch_gaps) =
+                patches.close_pairs(team, radius + self.patch_skin_m);
             spread = 0.0;
             self.patch_built_at.clear();
             self.patch_built_at.extend_from_slice(pos);
             self.patch_rebuilds += 1;
         }
-        far.resize_with(self.patch_pairs.len().div_ceil(FAR_CHUNK), Vec::new);
+        // The far lists: chunks of the cached patch pairs, cut where the pass groups
+        // change (pairs of the first patch p < g × patches / groups go to group g).
+        let (patch_pairs, patch_gaps) = (&self.patch_pairs, &self.patch_gaps);
+        let mut chunks = Vec::new();
+        let mut first_list = vec![0];
+        for g in 0..PASS_GROUPS {
+            let cut = |g: usize| {
+                let first = (g * patches.len() / PASS_GROUPS) as u32;
+                patch_pairs.partition_point(|&[p, _]| p < first)
+            };
+            let (start, end) = (cut(g), cut(g + 1));
+            chunks.extend(
+                (start..end)
+                    .step_by(FAR_CHUNK)
+                    .map(|k| k..(k + FAR_CHUNK).min(end)),
+            );
+            first_list.push(chunks.len());
+        }
+        far.resize_with(chunks.len(), Vec::new);
         let limit4 = glam::Vec4::splat(radius_sq * (1.0 + 1e-5));
-        far.par_iter_mut()
-            .zip(self.patch_pairs.par_chunks(FAR_CHUNK))
-            .zip(self.patch_gaps.par_chunks(FAR_CHUNK))
-            .for_each(|((pairs, chunk), gaps)| {
-                pairs.clear();
-                // The boxes were `gap` apart when cached, and no two particles have moved
-                // by more than 2 × spread relative to each other since: most cached pairs
-                // stop there, without reading the boxes.
-                let reach = radius * (1.0 + 1e-5) + 2.0 * spread;
-                for (&[p, q], &gap) in chunk.iter().zip(gaps) {
-                    if gap >= reach {
-                        continue;
+        let far_out = SplitMut::new(&mut far);
+        team.for_each(chunks.len(), |list| {
+            // SAFETY: each item takes its own list.
+            let pairs = unsafe { far_out.item(list) };
+            let r = chunks[list].clone();
+            let (chunk, gaps) = (&patch_pairs[r.clone()], &patch_gaps[r]);
+            pairs.clear();
+            // The boxes were `gap` apart when cached, and no two particles have moved
+            // by more than 2 × spread relative to each other since: most cached pairs
+            // stop there, without reading the boxes.
+            let reach = radius * (1.0 + 1e-5) + 2.0 * spread;
+            for (&[p, q], &gap) in chunk.iter().zip(gaps) {
+                if gap >= reach {
+                    continue;
+                }
+                let (p, q) = (p as usize, q as usize);
+                if patches.box_gap_sq(p, q) >= radius_sq {
+                    continue;
+                }
+                let mut test = |[ri, ci, i]: [u32; 3], [rj, cj, j]: [u32; 3]| {
+                    let (dr, dc) = (ri.abs_diff(rj) as usize, ci.abs_diff(cj) as usize);
+                    if (refined || dr.max(dc) > NEAR_CELLS)
+                        && pos[i as usize].distance_squared(pos[j as usize]) < radius_sq
+                        && rest_sq(dr, dc) >= filter_sq
+                    {
+                        pairs.push([i, j]);
                     }
-                    let (p, q) = (p as usize, q as usize);
-                    if patches.box_gap_sq(p, q) >= radius_sq {
-                        continue;
+                };
+                let (mp, mq) = (patches.members(p), patches.members(q));
+                if let &[q0, q1, q2, q3] = mq {
+                    // Four partners at once (SIMD), then the exact test of the close.
+                    let at = |m: [u32; 3]| pos[m[2] as usize];
+                    let pq = [at(q0), at(q1), at(q2), at(q3)];
+                    for &i in mp {
+                        let pi = at(i);
+                        let d = [pi - pq[0], pi - pq[1], pi - pq[2], pi - pq[3]];
+                        let mut close = close_mask(d, limit4);
+                        while close != 0 {
+                            test(i, mq[close.trailing_zeros() as usize]);
+                            close &= close - 1;
+                        }
                     }
-                    let mut test = |[ri, ci, i]: [u32; 3], [rj, cj, j]: [u32; 3]| {
-                        let (dr, dc) = (ri.abs_diff(rj) as usize, ci.abs_diff(cj) as usize);
-                        if (refined || dr.max(dc) > NEAR_CELLS)
-                            && pos[i as usize].distance_squared(pos[j as usize]) < radius_sq
-                            && rest_sq(dr, dc) >= filter_sq
-                        {
-                            pairs.push([i, j]);
-                        }
-                    };
-                    let (mp, mq) = (patches.members(p), patches.members(q));
-                    if let &[q0, q1, q2, q3] = mq {
-                        // Four partners at once (SIMD), then the exact test of the close.
-                        let at = |m: [u32; 3]| pos[m[2] as usize];
-                        let pq = [at(q0), at(q1), at(q2), at(q3)];
-                        for &i in mp {
-                            let pi = at(i);
-                            let d = [pi - pq[0], pi - pq[1], pi - pq[2], pi - pq[3]];
-                            let mut close = close_mask(d, limit4);
-                            while close != 0 {
-                                test(i, mq[close.trailing_zeros() as usize]);
-                                close &= close - 1;
-                            }
-                        }
-                    } else {
-                        for &i in mp {
-                            for &j in mq {
-                                test(i, j);
-                            }
+                } else {
+                    for &i in mp {
+                        for &j in mq {
+                            test(i, j);
                         }
                     }
                 }
-            });
+            }
+        });
         (self.near_runs, self.far_pairs) = (near, far);
         // Groups fixed by the grid alone: the near rows cut into equal parts, the far pairs
-        // with the last. They never follow the lists' lengths, so the sums (and the
-        // result) do not depend on when the lists were last rebuilt.
-        let mut groups: Vec<_> = (0..PASS_GROUPS)
+        // by the first patch likewise. They never follow the lists' lengths, so the sums
+        // (and the result) do not depend on when the lists were last rebuilt.
+        self.groups = (0..PASS_GROUPS)
             .map(|g| {
                 [
                     g * near_rows / PASS_GROUPS..(g + 1) * near_rows / PASS_GROUPS,
-                    0..0,
+                    first_list[g]..first_list[g + 1],
                 ]
             })
             .collect();
-        groups[PASS_GROUPS - 1][1] = 0..self.far_pairs.len();
-        self.groups = groups;
         self.built_at.clear();
         self.built_at.extend_from_slice(pos);
         self.rebuilds += 1;
     }
 
-    /// Computes `delta`: for each particle, the mean push over its contacts closer than the
-    /// collision distance, each push split by inverse mass.
+    /// Computes the corrections (see [`Self::corrections`]): for each particle, the mean
+    /// push over its contacts closer than the collision distance, each push split by
+    /// inverse mass.
     ///
     /// Friction (Coulomb, position-based as in FleX): the relative tangential motion of a
     /// touching pair during this substep (`pos − prev`) is cancelled up to `friction` ×
     /// penetration.
     pub fn solve(
         &mut self,
+        team: &Team,
         pos: &[Vec3A],
         prev: &[Vec3A],
         inv_mass: &[f32],
@@ -345,97 +356,108 @@ impl SelfCollision {
         friction: f32,
     ) {
         let d_min = self.distance_m;
-        let n = pos.len();
-        self.group_sums
-            .resize_with(self.groups.len(), PassSums::default);
-        for sums in &mut self.group_sums {
-            sums.push.resize(n, Vec3A::ZERO);
-            sums.contacts.resize(n, 0);
-        }
-        self.contacts.resize(n, 0);
-        // Each group sums its pairs' pushes per particle, in pair order, noting the
-        // particles it touched (so that nothing proportional to the cloth is cleared or
-        // summed per pass).
-        self.group_sums
-            .par_iter_mut()
-            .zip(self.groups.par_iter())
-            .for_each(|(sums, [rows, lists])| {
-                let PassSums {
-                    push,
-                    contacts,
-                    touched,
-                } = sums;
-                let mut add = |k: usize, p: Vec3A| {
-                    if contacts[k] == 0 {
-                        touched.push(k as u32);
-                    }
-                    push[k] += p;
-                    contacts[k] += 1;
-                };
-                let mut contact = |i: usize, j: usize| {
-                    let d = pos[i] - pos[j];
-                    let d2 = d.length_squared();
-                    if d2 >= d_min * d_min || d2 < 1e-18 {
-                        return;
-                    }
-                    let (wi, wj) = (inv_mass[i], inv_mass[j]);
-                    if wi + wj == 0.0 {
-                        return;
-                    }
-                    let len = d2.sqrt();
-                    let normal = d / len;
-                    let penetration = d_min - len;
-                    let slide = (pos[i] - prev[i]) - (pos[j] - prev[j]);
-                    let tangent = slide - normal * slide.dot(normal);
-                    let t_len = tangent.length();
-                    let limit = friction * penetration;
-                    let slip = (t_len > 1e-12).then(|| t_len.min(limit) / t_len);
-                    // The push on i; j's is its mirror image with j's share.
-                    let push_by = |share: f32| {
-                        let p = normal * (penetration * share);
-                        match slip {
-                            Some(slip) => p - tangent * (slip * share),
-                            None => p,
-                        }
-                    };
-                    if wi > 0.0 {
-                        add(i, push_by(wi / (wi + wj)));
-                    }
-                    if wj > 0.0 {
-                        add(j, -push_by(wj / (wi + wj)));
+        assert!(self.group_sums.iter().all(|g| g.len() == pos.len()));
+        self.relaxation = relaxation;
+        // Each group sums its pairs' pushes per particle, in pair order.
+        let group_sums = SplitMut::new(&mut self.group_sums);
+        let (groups, near_runs, far_pairs) = (&self.groups, &self.near_runs, &self.far_pairs);
+        team.for_each(groups.len(), |g| {
+            let [rows, lists] = &groups[g];
+            // SAFETY: each item takes its own group's sums.
+            let sums = unsafe { group_sums.item(g) };
+            let mut add = |k: usize, p: Vec3A| sums[k] += p.extend(1.0);
+            let mut contact = |i: usize, j: usize| {
+                let d = pos[i] - pos[j];
+                let d2 = d.length_squared();
+                if d2 >= d_min * d_min || d2 < 1e-18 {
+                    return;
+                }
+                let (wi, wj) = (inv_mass[i], inv_mass[j]);
+                if wi + wj == 0.0 {
+                    return;
+                }
+                let len = d2.sqrt();
+                let normal = d / len;
+                let penetration = d_min - len;
+                let slide = (pos[i] - prev[i]) - (pos[j] - prev[j]);
+                let tangent = slide - normal * slide.dot(normal);
+                let t_len = tangent.length();
+                let limit = friction * penetration;
+                let slip = (t_len > 1e-12).then(|| t_len.min(limit) / t_len);
+                // The push on i; j's is its mirror image with j's share.
+                let push_by = |share: f32| {
+                    let p = normal * (penetration * share);
+                    match slip {
+                        Some(slip) => p - tangent * (slip * share),
+                        None => p,
                     }
                 };
-                for row in &self.near_runs[rows.clone()] {
-                    for &run in row {
-                        for_each_close_run(pos, run, d_min * d_min, &mut contact);
-                    }
+                if wi > 0.0 {
+                    add(i, push_by(wi / (wi + wj)));
                 }
-                for list in &self.far_pairs[lists.clone()] {
-                    for_each_close_pair(pos, list, d_min * d_min, &mut contact);
+                if wj > 0.0 {
+                    add(j, -push_by(wj / (wi + wj)));
                 }
-            });
-        // Merge the groups in order (0 + group 0 + group 1 + ...), clearing as we go.
-        for &k in &self.moved {
-            self.delta[k as usize] = Vec3A::ZERO;
-        }
-        self.moved.clear();
-        for sums in &mut self.group_sums {
-            for &k in &sums.touched {
-                let k = k as usize;
-                if self.contacts[k] == 0 {
-                    self.moved.push(k as u32);
+            };
+            for row in &near_runs[rows.clone()] {
+                for &run in row {
+                    for_each_close_run(pos, run, d_min * d_min, &mut contact);
                 }
-                self.delta[k] += sums.push[k];
-                self.contacts[k] += sums.contacts[k];
-                sums.push[k] = Vec3A::ZERO;
-                sums.contacts[k] = 0;
             }
-            sums.touched.clear();
+            for list in &far_pairs[lists.clone()] {
+                for_each_close_pair(pos, list, d_min * d_min, &mut contact);
+            }
+        });
+    }
+
+    /// The corrections of the last pass, to be taken particle by particle.
+    pub fn corrections(&mut self) -> Corrections<'_> {
+        let len = self.group_sums[0].len();
+        let sums = self.group_sums.each_mut().map(|g| {
+            assert_eq!(g.len(), len);
+            SplitMut::new(g)
+        });
+        Corrections {
+            sums,
+            len,
+            relaxation: self.relaxation,
         }
-        for &k in &self.moved {
-            let k = k as usize;
-            self.delta[k] *= relaxation / self.contacts[k] as f32;
-            self.contacts[k] = 0;
+    }
+}
+
+/// The corrections of a self-collision pass: per particle, `relaxation` × the mean of
+/// its contacts' pushes, summed group by group (0 + group 0 + group 1 + ...). Taking a
+/// particle's correction clears its sums for the next pass, so the pass itself never
+/// touches the particles without contacts.
+pub(crate) struct Corrections<'a> {
+    /// Each group's sums per particle: the pushes (x, y, z) and the number of contacts
+    /// (w).
+    sums: [SplitMut<'a, Vec4>; PASS_GROUPS],
+    len: usize,
+    relaxation: f32,
+}
+
+impl Corrections<'_> {
+    /// Takes the correction of particle `i`.
+    ///
+    /// # Safety
+    /// Concurrent calls must be for different particles.
+    #[inline]
+    pub unsafe fn take(&self, i: usize) -> Vec3A {
+        assert!(i < self.len);
+        let mut sum = Vec4::ZERO;
+        for group in &self.sums {
+            // SAFETY: in bounds (checked), and particle i is this caller's alone (the
+            // contract).
+            let group = unsafe { group.get_unchecked(i) };
+            if group.w > 0.0 {
+                sum += std::mem::take(group);
+            }
+        }
+        if sum.w > 0.0 {
+            Vec3A::from_vec4(sum) * (self.relaxation / sum.w)
+        } else {
+            Vec3A::ZERO
         }
     }
 }
@@ -520,15 +542,6 @@ impl SelfCollision {
             }
         }
     }
-}
-
-/// One group's sums in the self-collision pass: per particle the pushes and the contact
-/// count (all zero between passes), and the particles touched.
-#[derive(Clone, Debug, Default)]
-struct PassSums {
-    push: Vec<Vec3A>,
-    contacts: Vec<u32>,
-    touched: Vec<u32>,
 }
 
 /// Candidate pairs (i + k, j + k) for k < len: consecutive pairs of one grid offset.
@@ -757,7 +770,7 @@ impl Patches {
     /// Pairs (p, q), p < q, ascending, of patches at least two patches apart (for a
     /// refined grid: in cells at least two cells apart) whose boxes come within
     /// `radius_m`, and the gaps between their boxes.
-    fn close_pairs(&self, radius_m: f32) -> (Vec<[u32; 2]>, Vec<f32>) {
+    fn close_pairs(&self, team: &Team, radius_m: f32) -> (Vec<[u32; 2]>, Vec<f32>) {
         let hash = SpatialHash::new(&self.centre, self.max_diagonal_m + radius_m);
         let radius_sq = radius_m * radius_m;
         let refined = self.cell_factor > 1;
@@ -777,55 +790,54 @@ impl Patches {
                 }
             })
             .collect();
-        let per_chunk: Vec<(Vec<[u32; 2]>, Vec<f32>)> = (0..self.len())
-            .into_par_iter()
-            .chunks(SEARCH_CHUNK)
-            .map(|chunk| {
-                // The partners of one patch as bits (a bucket may be visited twice), read
-                // out in index order.
-                let (mut out, mut gaps) = (Vec::new(), Vec::new());
-                let mut near = vec![0u64; self.len().div_ceil(64)];
-                let mut gap_to = vec![0.0f32; self.len()];
-                for p in chunk {
-                    let [pr, pc] = self.coords[p];
-                    let [cr, cc] = self.cell(p).map(|c| c as u32);
-                    let (lo, hi) = (self.min[p], self.max[p]);
-                    let (mut first, mut last) = (near.len(), 0);
-                    hash.for_each_near_bucket(self.centre[p], |bucket| {
-                        for q in &packed[bucket] {
-                            let [qr, qc, dr, dc] = q.coords;
-                            if q.index as usize <= p
-                                || pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
-                                || (refined && cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2)
-                            {
-                                continue;
-                            }
-                            let gap_sq = (lo - q.max)
-                                .max(q.min - hi)
-                                .max(Vec3A::ZERO)
-                                .length_squared();
-                            if gap_sq < radius_sq {
-                                gap_to[q.index as usize] = gap_sq;
-                                let w = q.index as usize / 64;
-                                near[w] |= 1 << (q.index % 64);
-                                (first, last) = (first.min(w), last.max(w));
-                            }
+        let mut per_chunk = vec![(Vec::new(), Vec::new()); self.len().div_ceil(SEARCH_CHUNK)];
+        let per_chunk_out = SplitMut::new(&mut per_chunk);
+        team.for_each_chunk(self.len(), SEARCH_CHUNK, |chunk| {
+            // The partners of one patch as bits (a bucket may be visited twice), read
+            // out in index order.
+            let (mut out, mut gaps) = (Vec::new(), Vec::new());
+            let mut near = vec![0u64; self.len().div_ceil(64)];
+            let mut gap_to = vec![0.0f32; self.len()];
+            for p in chunk.clone() {
+                let [pr, pc] = self.coords[p];
+                let [cr, cc] = self.cell(p).map(|c| c as u32);
+                let (lo, hi) = (self.min[p], self.max[p]);
+                let (mut first, mut last) = (near.len(), 0);
+                hash.for_each_near_bucket(self.centre[p], |bucket| {
+                    for q in &packed[bucket] {
+                        let [qr, qc, dr, dc] = q.coords;
+                        if q.index as usize <= p
+                            || pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
+                            || (refined && cr.abs_diff(dr).max(cc.abs_diff(dc)) < 2)
+                        {
+                            continue;
                         }
-                    });
-                    for (w, word) in near.iter_mut().enumerate().take(last + 1).skip(first) {
-                        let mut bits = std::mem::take(word);
-                        while bits != 0 {
-                            let q = (w * 64) as u32 + bits.trailing_zeros();
-                            out.push([p as u32, q]);
-                            gaps.push(gap_to[q as usize].sqrt());
-                            bits &= bits - 1;
+                        let gap_sq = (lo - q.max)
+                            .max(q.min - hi)
+                            .max(Vec3A::ZERO)
+                            .length_squared();
+                        if gap_sq < radius_sq {
+                            gap_to[q.index as usize] = gap_sq;
+                            let w = q.index as usize / 64;
+                            near[w] |= 1 << (q.index % 64);
+                            (first, last) = (first.min(w), last.max(w));
                         }
                     }
+                });
+                for (w, word) in near.iter_mut().enumerate().take(last + 1).skip(first) {
+                    let mut bits = std::mem::take(word);
+                    while bits != 0 {
+                        let q = (w * 64) as u32 + bits.trailing_zeros();
+                        out.push([p as u32, q]);
+                        gaps.push(gap_to[q as usize].sqrt());
+                        bits &= bits - 1;
+                    }
                 }
-                (out, gaps)
-            })
-            .collect();
-        let (pairs, gaps): (Vec<_>, Vec<_>) = per_chunk.into_iter().unzip();
+            }
+            // SAFETY: each item takes its own chunk's output.
+            *unsafe { per_chunk_out.item(chunk.start / SEARCH_CHUNK) } = (out, gaps);
+        });
+        let (pairs, gaps): (Vec<Vec<_>>, Vec<Vec<_>>) = per_chunk.into_iter().unzip();
         (pairs.concat(), gaps.concat())
     }
 
@@ -881,34 +893,41 @@ const FAR_CHUNK: usize = 256;
 
 /// The largest squared distance of a displacement `pos − built_at` from the centre of
 /// their bounding box (see [`SelfCollision::refresh`]).
-fn displacement_spread_sq(pos: &[Vec3A], built_at: &[Vec3A]) -> f32 {
-    let chunks = || {
-        pos.par_chunks(CHUNK)
-            .zip(built_at.par_chunks(CHUNK))
-            .with_min_len(min_items(CHUNK))
-    };
-    let (lo, hi) = chunks().map(|(p, q)| displacement_box(p, q)).reduce(
-        || (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
-        |a, b| (a.0.min(b.0), a.1.max(b.1)),
-    );
+fn displacement_spread_sq(team: &Team, pos: &[Vec3A], built_at: &[Vec3A]) -> f32 {
+    let n = pos.len().min(built_at.len());
+    let mut parts = vec![(Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)); n.div_ceil(CHUNK)];
+    let out = SplitMut::new(&mut parts);
+    team.for_each_chunk(n, CHUNK, |r| {
+        let item = displacement_box(&pos[r.clone()], &built_at[r.clone()]);
+        // SAFETY: each item takes its own chunk's box.
+        *unsafe { out.item(r.start / CHUNK) } = item;
+    });
+    let (lo, hi) = parts
+        .iter()
+        .fold((Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)), |a, b| {
+            (a.0.min(b.0), a.1.max(b.1))
+        });
     let centre = 0.5 * (lo + hi);
-    chunks()
-        .map(|(p, q)| {
-            // Four running maxima, so that the loop is not one long dependency chain.
-            let mut m = [0.0f32; 4];
-            let (p4, q4) = (p.chunks_exact(4), q.chunks_exact(4));
-            let (pr, qr) = (p4.remainder(), q4.remainder());
-            for (p, q) in p4.zip(q4) {
-                for k in 0..4 {
-                    m[k] = m[k].max((p[k] - q[k] - centre).length_squared());
-                }
+    let mut maxima = vec![0.0f32; n.div_ceil(CHUNK)];
+    let out = SplitMut::new(&mut maxima);
+    team.for_each_chunk(n, CHUNK, |r| {
+        let (p, q) = (&pos[r.clone()], &built_at[r.clone()]);
+        // Four running maxima, so that the loop is not one long dependency chain.
+        let mut m = [0.0f32; 4];
+        let (p4, q4) = (p.chunks_exact(4), q.chunks_exact(4));
+        let (pr, qr) = (p4.remainder(), q4.remainder());
+        for (p, q) in p4.zip(q4) {
+            for k in 0..4 {
+                m[k] = m[k].max((p[k] - q[k] - centre).length_squared());
             }
-            for (p, q) in pr.iter().zip(qr) {
-                m[0] = m[0].max((*p - *q - centre).length_squared());
-            }
-            m[0].max(m[1]).max(m[2].max(m[3]))
-        })
-        .reduce(|| 0.0, f32::max)
+        }
+        for (p, q) in pr.iter().zip(qr) {
+            m[0] = m[0].max((*p - *q - centre).length_squared());
+        }
+        // SAFETY: each item takes its own chunk's maximum.
+        *unsafe { out.item(r.start / CHUNK) } = m[0].max(m[1]).max(m[2].max(m[3]));
+    });
+    maxima.into_iter().fold(0.0, f32::max)
 }
 
 /// The bounding box of the displacements `pos − built_at`.
@@ -1066,7 +1085,7 @@ mod tests {
         }
         for filter_factor in [0.0, 2.9] {
             let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, filter_factor * s);
-            sc.refresh(&pos, &grid);
+            sc.refresh(&Team::solo(), &pos, &grid);
             let r = sc.distance_m + sc.skin_m;
             let mut n_listed = 0;
             for i in 0..pos.len() {
@@ -1087,13 +1106,21 @@ mod tests {
             assert!(n_listed > 0);
         }
         let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, 2.9 * s);
-        sc.refresh(&pos, &grid);
+        sc.refresh(&Team::solo(), &pos, &grid);
         // The layers overlap within the collision distance, so the pass pushes them apart.
         let w = vec![1.0; pos.len()];
-        sc.solve(&pos, &pos, &w, 1.0, 0.0);
+        sc.solve(&Team::solo(), &pos, &pos, &w, 1.0, 0.0);
+        let delta = take_corrections(&mut sc, pos.len());
         let top = grid.index(8, 2);
-        assert!(sc.delta[top].y > 0.0);
-        assert!(sc.delta[grid.index(3, 2)].y < 0.0);
+        assert!(delta[top].y > 0.0);
+        assert!(delta[grid.index(3, 2)].y < 0.0);
+    }
+
+    /// The corrections of the last pass, taken one by one.
+    fn take_corrections(sc: &mut SelfCollision, n: usize) -> Vec<Vec3A> {
+        let corrections = sc.corrections();
+        // SAFETY: one particle at a time.
+        (0..n).map(|i| unsafe { corrections.take(i) }).collect()
     }
 
     /// The candidate partners of point `i`, in list order.
@@ -1166,9 +1193,16 @@ mod tests {
             .collect();
         let d_min = 1.8 * s;
         let mut sc = SelfCollision::new(pos.len(), d_min, 0.5 * d_min, 0.0);
-        sc.refresh(&pos, &grid);
+        sc.refresh(&Team::solo(), &pos, &grid);
         let (relaxation, friction) = (1.5, 0.3);
-        sc.solve(&pos, &prev, &w, relaxation, friction);
+        sc.solve(&Team::solo(), &pos, &prev, &w, relaxation, friction);
+        let delta = take_corrections(&mut sc, pos.len());
+        assert!(
+            take_corrections(&mut sc, pos.len())
+                .iter()
+                .all(|d| *d == Vec3A::ZERO),
+            "taking the corrections did not clear them"
+        );
         let mut touching = 0;
         for i in 0..pos.len() {
             let (mut sum, mut n) = (Vec3A::ZERO, 0);
@@ -1201,9 +1235,9 @@ mod tests {
             };
             touching += usize::from(n > 0);
             assert!(
-                sc.delta[i].distance(want) <= 1e-6 * s,
+                delta[i].distance(want) <= 1e-6 * s,
                 "particle {i}: {} vs {want}",
-                sc.delta[i]
+                delta[i]
             );
         }
         assert!(touching > 20, "only {touching} particles in contact");
@@ -1239,7 +1273,7 @@ mod tests {
                 .collect();
             for sc in &mut lists {
                 let before = sc.rebuilds;
-                sc.refresh(&pos, &grid);
+                sc.refresh(&Team::solo(), &pos, &grid);
                 if sc.rebuilds > before {
                     assert_lists_exact(sc, &pos, &grid);
                 }
@@ -1291,7 +1325,7 @@ mod tests {
             let fs = r.fine.min_spacing_m();
             let mut sc =
                 SelfCollision::new(points.len(), 1.8 * fs, 0.9 * fs, 0.0).with_cell_factor(f);
-            sc.refresh(&points, &r.fine);
+            sc.refresh(&Team::solo(), &points, &r.fine);
             let radius = sc.distance_m + sc.skin_m;
             let cell = |u: usize| {
                 let c = |k: usize, n: usize| (k / f).min(n - 2);

@@ -7,7 +7,8 @@
 use std::ops::Range;
 
 use glam::{Mat4, Vec3A, Vec4};
-use rayon::prelude::*;
+
+use crate::team::{SplitMut, Team};
 
 /// The three constraint families of the spring grid.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -86,32 +87,27 @@ impl Constraints {
 
     /// One Gauss–Seidel sweep over all constraints: even blocks in parallel, then odd ones.
     /// `alpha_tilde[kind]` is the compliance divided by h².
-    pub fn solve(&self, pos: &mut [Vec3A], inv_mass: &[f32], alpha_tilde: [f32; 3]) {
+    pub fn solve(&self, team: &Team, pos: &mut [Vec3A], inv_mass: &[f32], alpha_tilde: [f32; 3]) {
+        // Blocks of one parity must write disjoint windows, in order.
+        let disjoint = |parity: usize| {
+            let ends = self.blocks.iter().skip(parity).step_by(2);
+            let starts = self.blocks.iter().skip(parity + 2).step_by(2);
+            ends.zip(starts)
+                .all(|(a, b)| a.end_particle <= b.first_particle)
+        };
+        assert!(disjoint(0) && disjoint(1), "constraint blocks overlap");
+        let pos = SplitMut::new(pos);
         for parity in 0..2 {
-            let mut windows = Vec::with_capacity(self.blocks.len() / 2 + 1);
-            let mut rest: &mut [Vec3A] = pos;
-            let mut consumed = 0;
-            for block in self.blocks.iter().skip(parity).step_by(2) {
-                let (_, tail) = rest.split_at_mut(block.first_particle - consumed);
-                let (window, tail) = tail.split_at_mut(block.end_particle - block.first_particle);
-                windows.push((block, window));
-                rest = tail;
-                consumed = block.end_particle;
-            }
-            let per_block = windows
-                .first()
-                .map_or(1, |(b, _)| b.end_particle - b.first_particle);
-            let min_len = crate::collision::min_items(per_block);
-            windows
-                .into_par_iter()
-                .with_min_len(min_len)
-                .for_each(|(block, window)| {
-                    let w = &inv_mass[block.first_particle..block.end_particle];
-                    for kind in Kind::ALL {
-                        let range = block.ranges[kind as usize].clone();
-                        self.solve_range(range, window, w, alpha_tilde[kind as usize]);
-                    }
-                });
+            team.for_each((self.blocks.len() + 1 - parity) / 2, |k| {
+                let block = &self.blocks[parity + 2 * k];
+                let window = block.first_particle..block.end_particle;
+                // SAFETY: the blocks of one parity write disjoint windows (checked above).
+                let (window, w) = (unsafe { pos.part(window.clone()) }, &inv_mass[window]);
+                for kind in Kind::ALL {
+                    let range = block.ranges[kind as usize].clone();
+                    self.solve_range(range, window, w, alpha_tilde[kind as usize]);
+                }
+            });
         }
     }
 
@@ -216,7 +212,7 @@ mod tests {
             .collect();
         let w = [1.0, 0.5, 1.0, 2.0, 0.0, 1.0, 0.0, 0.0];
         let mut together = pos.clone();
-        c.solve(&mut together, &w, [0.1, 0.0, 0.0]);
+        c.solve(&Team::solo(), &mut together, &w, [0.1, 0.0, 0.0]);
         let mut single = pos.clone();
         for k in 0..5 {
             c.solve_one(k, &mut single, &w, 0.1);
@@ -238,7 +234,7 @@ mod tests {
             ranges: [0..1, 1..1, 1..1],
         });
         let mut pos = vec![Vec3A::ZERO, Vec3A::new(1.5, 0.0, 0.0)];
-        c.solve(&mut pos, &[1.0, 1.0], [0.0; 3]);
+        c.solve(&Team::solo(), &mut pos, &[1.0, 1.0], [0.0; 3]);
         assert!((pos[0].distance(pos[1]) - 1.0).abs() < 1e-6);
         assert!(
             (pos[0].x + pos[1].x - 1.5).abs() < 1e-6,
@@ -246,7 +242,7 @@ mod tests {
         );
         // A fixed particle does not move; a compliant constraint only goes part of the way.
         let mut pos = vec![Vec3A::ZERO, Vec3A::new(1.5, 0.0, 0.0)];
-        c.solve(&mut pos, &[0.0, 1.0], [1.0, 0.0, 0.0]);
+        c.solve(&Team::solo(), &mut pos, &[0.0, 1.0], [1.0, 0.0, 0.0]);
         assert_eq!(pos[0], Vec3A::ZERO);
         assert!((pos[1].x - 1.25).abs() < 1e-6);
     }

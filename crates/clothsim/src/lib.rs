@@ -41,6 +41,7 @@ pub mod params;
 mod picker;
 mod refine;
 mod sim;
+mod team;
 
 pub use params::{ClothParams, PickerParams, SimParams, SolverParams};
 pub use sim::{Aabb, Picker, PickerCommand, Sim, SimError, StageTimes};

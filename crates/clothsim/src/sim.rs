@@ -13,15 +13,15 @@
 //! ```
 
 use glam::Vec3A;
-use rayon::prelude::*;
 
 use crate::SimParams;
-use crate::collision::{self, CHUNK, SelfCollision};
+use crate::collision::{self, CHUNK, Corrections, SelfCollision};
 use crate::constraints::Constraints;
 use crate::grid::Grid;
 use crate::picker::nearest_free_particle;
 pub use crate::picker::{Aabb, Picker, PickerCommand};
 use crate::refine::Refinement;
+use crate::team::{SplitMut, Team, with_team};
 
 /// Errors building a simulation from parameters.
 #[derive(Debug, thiserror::Error)]
@@ -199,19 +199,15 @@ impl Sim {
     /// Advances one frame (`solver.frame_dt_s`), applying one command per picker
     /// (`commands[k]` drives picker k; a missing command means "stay, release").
     ///
-    /// Runs on the current rayon pool; called from outside any pool it moves onto a worker
-    /// of the global pool once per frame, so that the many small parallel passes inside
-    /// do not each pay for a cross-thread hand-off.
+    /// Uses the threads of the current rayon pool (the global pool outside one) as one
+    /// team for the whole frame (see [`crate::team`]); the result does not depend on
+    /// their number.
     pub fn step_frame(&mut self, commands: &[PickerCommand]) {
-        if rayon::current_thread_index().is_some() {
-            self.step_frame_on_pool(commands);
-        } else {
-            rayon::scope(|_| self.step_frame_on_pool(commands));
-        }
+        with_team(|team| self.step_frame_with(team, commands));
     }
 
     /// The frame itself; see the module docs for the stages.
-    fn step_frame_on_pool(&mut self, commands: &[PickerCommand]) {
+    fn step_frame_with(&mut self, team: &Team, commands: &[PickerCommand]) {
         let moves = self.update_pickers(commands);
         let s = &self.params.solver;
         let substeps = s.substeps;
@@ -226,19 +222,19 @@ impl Sim {
                 .zip(&moves)
                 .map(|(&p, &m)| p + m * fraction)
                 .collect();
-            self.integrate(h, &moves, substeps as f32);
+            self.integrate(team, h, &moves, substeps as f32);
             self.clock.lap(Stage::Integrate);
             for _ in 0..self.params.solver.iterations {
                 self.constraints
-                    .solve(&mut self.pos, &self.inv_mass, alpha_tilde);
+                    .solve(team, &mut self.pos, &self.inv_mass, alpha_tilde);
             }
             self.clock.lap(Stage::Constraints);
-            self.solve_tethers();
+            self.solve_tethers(team);
             self.clock.lap(Stage::Tethers);
             if self.params.solver.self_collision {
-                self.solve_self_collision();
+                self.solve_self_collision(team);
             }
-            self.contacts_and_velocities(h, &centres);
+            self.contacts_and_velocities(team, h, &centres);
             self.clock.lap(Stage::Contacts);
         }
         for (picker, (start, m)) in self.pickers.iter_mut().zip(starts.iter().zip(&moves)) {
@@ -251,13 +247,14 @@ impl Sim {
     /// Self-collision: refreshes the neighbour lists and computes the corrections, on the
     /// particles or on the refined collision points (whose corrections are spread back to
     /// the particles).
-    fn solve_self_collision(&mut self) {
+    fn solve_self_collision(&mut self, team: &Team) {
         let s = &self.params.solver;
         let (relaxation, friction) = (s.collision_relaxation, s.self_friction);
         if self.refinement.factor == 1 {
-            self.self_collision.refresh(&self.pos, &self.grid);
+            self.self_collision.refresh(team, &self.pos, &self.grid);
             self.clock.lap(Stage::NeighbourLists);
             self.self_collision.solve(
+                team,
                 &self.pos,
                 &self.prev_pos,
                 &self.inv_mass,
@@ -270,7 +267,7 @@ impl Sim {
         let (r, c) = (&self.refinement, &mut self.collision_points);
         r.interpolate(&self.pos, &mut c.pos);
         r.interpolate(&self.prev_pos, &mut c.prev);
-        self.self_collision.refresh(&c.pos, &r.fine);
+        self.self_collision.refresh(team, &c.pos, &r.fine);
         self.clock.lap(Stage::NeighbourLists);
         c.delta.resize(self.pos.len(), Vec3A::ZERO);
         self.self_collision.solve_refined(
@@ -336,27 +333,37 @@ impl Sim {
 
     /// Predicts positions: v += g h, damping, speed limit, x += v h. Held particles move
     /// by their picker's displacement for this substep.
-    fn integrate(&mut self, h: f32, moves: &[Vec3A], substeps: f32) {
+    fn integrate(&mut self, team: &Team, h: f32, moves: &[Vec3A], substeps: f32) {
         let s = &self.params.solver;
         let gravity = Vec3A::new(0.0, s.gravity_mps2 * h, 0.0);
         let damping = (1.0 - s.damping_per_s * h).max(0.0);
         let max_speed = s.max_speed_mps;
-        self.pos
-            .par_chunks_mut(CHUNK)
-            .zip(self.prev_pos.par_chunks_mut(CHUNK))
-            .zip(self.vel.par_chunks_mut(CHUNK))
-            .zip(self.inv_mass.par_chunks(CHUNK))
-            .with_min_len(collision::min_items(CHUNK))
-            .for_each(|(((pos, prev), vel), w)| {
-                for k in 0..pos.len() {
-                    prev[k] = pos[k];
-                    if w[k] > 0.0 {
-                        let v = ((vel[k] + gravity) * damping).clamp_length_max(max_speed);
-                        vel[k] = v;
-                        pos[k] += v * h;
-                    }
+        let n = self.pos.len();
+        let (pos, prev, vel) = (
+            SplitMut::new(&mut self.pos),
+            SplitMut::new(&mut self.prev_pos),
+            SplitMut::new(&mut self.vel),
+        );
+        let inv_mass = &self.inv_mass;
+        team.for_each_chunk(n, CHUNK, |r| {
+            // SAFETY: each item takes its own chunk.
+            let (pos, prev, vel) = unsafe {
+                (
+                    pos.part(r.clone()),
+                    prev.part(r.clone()),
+                    vel.part(r.clone()),
+                )
+            };
+            let w = &inv_mass[r];
+            for k in 0..pos.len() {
+                prev[k] = pos[k];
+                if w[k] > 0.0 {
+                    let v = ((vel[k] + gravity) * damping).clamp_length_max(max_speed);
+                    vel[k] = v;
+                    pos[k] += v * h;
                 }
-            });
+            }
+        });
         for (picker, m) in self.pickers.iter().zip(moves) {
             if let Some(i) = picker.held {
                 self.pos[i] += *m / substeps;
@@ -369,7 +376,7 @@ impl Sim {
     /// inextensible cloth bounds the straight one. Held particles have infinite mass, so
     /// each particle is projected on its own (no pairs), which makes the hanging cloth
     /// converge far faster than the grid constraints alone.
-    fn solve_tethers(&mut self) {
+    fn solve_tethers(&mut self, team: &Team) {
         let s = &self.params.solver;
         if !s.tethers {
             return;
@@ -380,12 +387,14 @@ impl Sim {
             let Some(a) = picker.held else { continue };
             let anchor = self.pos[a];
             let (ra, ca) = ((a / grid.nx) as f32, (a % grid.nx) as f32);
-            self.pos
-                .par_chunks_mut(grid.nx)
-                .zip(self.inv_mass.par_chunks(grid.nx))
-                .enumerate()
-                .with_min_len(collision::min_items(grid.nx))
-                .for_each(|(row, (pos, w))| {
+            let pos = SplitMut::new(&mut self.pos);
+            let inv_mass = &self.inv_mass;
+            let rows_per_item = CHUNK.div_ceil(grid.nx);
+            team.for_each_chunk(grid.nz, rows_per_item, |rows| {
+                for row in rows {
+                    let r = row * grid.nx..(row + 1) * grid.nx;
+                    // SAFETY: each item takes its own rows.
+                    let (pos, w) = (unsafe { pos.part(r.clone()) }, &inv_mass[r]);
                     let dz = (row as f32 - ra) * grid.spacing_m[1];
                     for (col, (p, &w)) in pos.iter_mut().zip(w).enumerate() {
                         let dx = (col as f32 - ca) * grid.spacing_m[0];
@@ -396,7 +405,8 @@ impl Sim {
                             *p = anchor + d * (limit / d2.sqrt());
                         }
                     }
-                });
+                }
+            });
         }
     }
 
@@ -412,7 +422,7 @@ impl Sim {
     /// where those edges are a large part of the cloth). So the sphere of a picker does not
     /// act on particles closer than the contact distance to its held particle in the rest
     /// shape (its grip).
-    fn contacts_and_velocities(&mut self, h: f32, centres: &[Vec3A]) {
+    fn contacts_and_velocities(&mut self, team: &Team, h: f32, centres: &[Vec3A]) {
         let s = &self.params.solver;
         let radius = self.radius_m;
         let friction = s.floor_friction;
@@ -424,67 +434,78 @@ impl Sim {
             .zip(centres)
             .map(|(p, &c)| (c, p.held.unwrap_or(usize::MAX)))
             .collect();
-        let delta: &[Vec3A] = match (s.self_collision, self.refinement.factor) {
-            (false, _) => &[],
-            (true, 1) => &self.self_collision.delta,
-            (true, _) => &self.collision_points.delta,
-        };
+        // The self-collision corrections: of the particles' own pass, or spread back from
+        // the refined points.
+        let (corrections, delta): (Option<Corrections>, &[Vec3A]) =
+            match (s.self_collision, self.refinement.factor) {
+                (false, _) => (None, &[]),
+                (true, 1) => (Some(self.self_collision.corrections()), &[]),
+                (true, _) => (None, &self.collision_points.delta),
+            };
         let inv_h = 1.0 / h;
         let grid = self.grid;
         // On refined grids a tangle left by extreme actions (layers pulled through each
         // other) is pushed at forever; with elastic pushes that kept a 9 × 6 cloth moving
         // at the speed limit.
         let inelastic = self.refinement.factor > 1;
-        self.pos
-            .par_chunks_mut(CHUNK)
-            .zip(self.prev_pos.par_chunks(CHUNK))
-            .zip(self.vel.par_chunks_mut(CHUNK))
-            .zip(self.inv_mass.par_chunks(CHUNK))
-            .enumerate()
-            .with_min_len(collision::min_items(CHUNK))
-            .for_each(|(chunk, (((pos, prev), vel), w))| {
-                for k in 0..pos.len() {
-                    let i = chunk * CHUNK + k;
-                    let mut p = pos[k];
+        let n = self.pos.len();
+        let (pos, vel) = (SplitMut::new(&mut self.pos), SplitMut::new(&mut self.vel));
+        let (prev_pos, inv_mass) = (&self.prev_pos, &self.inv_mass);
+        team.for_each_chunk(n, CHUNK, |r| {
+            let first = r.start;
+            // SAFETY: each item takes its own chunk.
+            let (pos, vel) = unsafe { (pos.part(r.clone()), vel.part(r.clone())) };
+            let (prev, w) = (&prev_pos[r.clone()], &inv_mass[r]);
+            for k in 0..pos.len() {
+                let i = first + k;
+                let mut p = pos[k];
+                if let Some(c) = &corrections {
+                    // SAFETY: each item takes its own particles' corrections (a held
+                    // particle's too, dropped: its sums must be cleared).
+                    let d = unsafe { c.take(i) };
                     if w[k] > 0.0 {
-                        if let Some(d) = delta.get(i) {
-                            p += *d;
-                        }
-                        for &(centre, held) in &spheres {
-                            // The cloth within `reach` (rest distance) of the held particle
-                            // is in the picker's grip: the sphere cannot push it out to
-                            // `reach` while the held particle sits inside it, so it does not
-                            // push it at all (see `contacts_and_velocities`).
-                            // (The cheap test first: most particles are far from it.)
-                            if p.distance_squared(centre) >= reach * reach {
-                                continue;
-                            }
-                            let gripped = held != usize::MAX
-                                && grid.rest_distance_sq(i, held) < reach * reach;
-                            if !gripped {
-                                collision::sphere_contact(&mut p, centre, reach);
-                            }
-                        }
-                        collision::floor_contact(&mut p, prev[k], radius, friction);
-                    } else {
-                        p.y = p.y.max(radius);
+                        p += d;
                     }
-                    if !p.is_finite() {
-                        p = prev[k];
-                    }
-                    pos[k] = p;
-                    let mut motion = p - prev[k];
-                    if inelastic {
-                        // Refined contacts are perfectly inelastic: a push stops the
-                        // approach but leaves no velocity along itself.
-                        if let Some(d) = delta.get(i).filter(|d| **d != Vec3A::ZERO) {
-                            let normal = d.normalize();
-                            motion -= normal * motion.dot(normal).max(0.0);
-                        }
-                    }
-                    vel[k] = (motion * inv_h).clamp_length_max(max_speed);
                 }
-            });
+                if w[k] > 0.0 {
+                    if let Some(d) = delta.get(i) {
+                        p += *d;
+                    }
+                    for &(centre, held) in &spheres {
+                        // The cloth within `reach` (rest distance) of the held particle
+                        // is in the picker's grip: the sphere cannot push it out to
+                        // `reach` while the held particle sits inside it, so it does not
+                        // push it at all (see `contacts_and_velocities`).
+                        // (The cheap test first: most particles are far from it.)
+                        if p.distance_squared(centre) >= reach * reach {
+                            continue;
+                        }
+                        let gripped =
+                            held != usize::MAX && grid.rest_distance_sq(i, held) < reach * reach;
+                        if !gripped {
+                            collision::sphere_contact(&mut p, centre, reach);
+                        }
+                    }
+                    collision::floor_contact(&mut p, prev[k], radius, friction);
+                } else {
+                    p.y = p.y.max(radius);
+                }
+                if !p.is_finite() {
+                    p = prev[k];
+                }
+                pos[k] = p;
+                let mut motion = p - prev[k];
+                if inelastic {
+                    // Refined contacts are perfectly inelastic: a push stops the
+                    // approach but leaves no velocity along itself.
+                    if let Some(d) = delta.get(i).filter(|d| **d != Vec3A::ZERO) {
+                        let normal = d.normalize();
+                        motion -= normal * motion.dot(normal).max(0.0);
+                    }
+                }
+                vel[k] = (motion * inv_h).clamp_length_max(max_speed);
+            }
+        });
     }
 
     /// Particle positions, index = row * nx + col.
