@@ -771,12 +771,12 @@ impl Patches {
     /// refined grid: in cells at least two cells apart) whose boxes come within
     /// `radius_m`, and the gaps between their boxes.
     fn close_pairs(&self, team: &Team, radius_m: f32) -> (Vec<[u32; 2]>, Vec<f32>) {
-        let hash = SpatialHash::new(&self.centre, self.max_diagonal_m + radius_m);
+        let cells = CellGrid::new(&self.centre, self.max_diagonal_m + radius_m);
         let radius_sq = radius_m * radius_m;
         let refined = self.cell_factor > 1;
-        // What the filters read of each patch, in the hash's entry order, so that the
-        // patches of one bucket lie next to each other in memory.
-        let packed: Vec<PackedPatch> = hash
+        // What the filters read of each patch, in the grid's entry order, so that the
+        // patches of neighbouring cells lie next to each other in memory.
+        let packed: Vec<PackedPatch> = cells
             .entries
             .iter()
             .map(|&q| {
@@ -793,8 +793,7 @@ impl Patches {
         let mut per_chunk = vec![(Vec::new(), Vec::new()); self.len().div_ceil(SEARCH_CHUNK)];
         let per_chunk_out = SplitMut::new(&mut per_chunk);
         team.for_each_chunk(self.len(), SEARCH_CHUNK, |chunk| {
-            // The partners of one patch as bits (a bucket may be visited twice), read
-            // out in index order.
+            // The partners of one patch as bits, read out in index order.
             let (mut out, mut gaps) = (Vec::new(), Vec::new());
             let mut near = vec![0u64; self.len().div_ceil(64)];
             let mut gap_to = vec![0.0f32; self.len()];
@@ -803,8 +802,8 @@ impl Patches {
                 let [cr, cc] = self.cell(p).map(|c| c as u32);
                 let (lo, hi) = (self.min[p], self.max[p]);
                 let (mut first, mut last) = (near.len(), 0);
-                hash.for_each_near_bucket(self.centre[p], |bucket| {
-                    for q in &packed[bucket] {
+                cells.for_each_near_run(self.centre[p], |run| {
+                    for q in &packed[run] {
                         let [qr, qc, dr, dc] = q.coords;
                         if q.index as usize <= p
                             || pr.abs_diff(qr).max(pc.abs_diff(qc)) < 2
@@ -971,6 +970,83 @@ const PASS_GROUPS: usize = 2;
 /// Patches per parallel work item of the patch-pair search.
 const SEARCH_CHUNK: usize = 64;
 
+/// A grid of cubic cells over the bounding box of some points, holding the points by
+/// cell (a counting sort, x fastest): the points near a point are those of 9 runs of 3
+/// cells each.
+struct CellGrid {
+    origin: Vec3A,
+    /// Cell size, metres: at least the size asked for, larger if the box would
+    /// otherwise hold more than [`CellGrid::MAX_CELLS_PER_POINT`] cells per point.
+    cell_m: f32,
+    dims: [usize; 3],
+    /// Cell c holds `entries[first[c]..first[c + 1]]`.
+    first: Vec<u32>,
+    entries: Vec<u32>,
+}
+
+impl CellGrid {
+    const MAX_CELLS_PER_POINT: usize = 4;
+
+    fn new(points: &[Vec3A], min_cell_m: f32) -> Self {
+        let (lo, hi) = points.iter().fold(
+            (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
+            |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+        );
+        let extent = (hi - lo).max(Vec3A::ZERO);
+        let max_cells = (Self::MAX_CELLS_PER_POINT * points.len()).max(1) as f32;
+        // Cells of `min_cell_m`, or as many larger ones as the limit allows.
+        let volume_cell = (extent + Vec3A::splat(min_cell_m)).element_product() / max_cells;
+        let cell_m = min_cell_m.max(volume_cell.cbrt()).max(1e-6);
+        let dims = (extent / cell_m).floor().to_array().map(|d| d as usize + 1);
+        let mut grid = Self {
+            origin: lo,
+            cell_m,
+            dims,
+            first: vec![0; dims[0] * dims[1] * dims[2] + 1],
+            entries: vec![0; points.len()],
+        };
+        let cells: Vec<u32> = points.iter().map(|&p| grid.cell(p) as u32).collect();
+        for &c in &cells {
+            grid.first[c as usize + 1] += 1;
+        }
+        for c in 1..grid.first.len() {
+            grid.first[c] += grid.first[c - 1];
+        }
+        let mut cursor = grid.first.clone();
+        for (i, &c) in cells.iter().enumerate() {
+            grid.entries[cursor[c as usize] as usize] = i as u32;
+            cursor[c as usize] += 1;
+        }
+        grid
+    }
+
+    /// Cell coordinates of `p`, clamped to the grid.
+    fn coords(&self, p: Vec3A) -> [usize; 3] {
+        let c = ((p - self.origin) / self.cell_m).floor().max(Vec3A::ZERO);
+        let c = c.to_array();
+        [0, 1, 2].map(|k| (c[k] as usize).min(self.dims[k] - 1))
+    }
+
+    fn cell(&self, p: Vec3A) -> usize {
+        let [x, y, z] = self.coords(p);
+        (z * self.dims[1] + y) * self.dims[0] + x
+    }
+
+    /// Calls `f` with the ranges in `entries` of the cells around `p`'s (up to 3 × 3 × 3,
+    /// fewer at the grid's faces), three cells along x at a time.
+    fn for_each_near_run(&self, p: Vec3A, mut f: impl FnMut(std::ops::Range<usize>)) {
+        let [x, y, z] = self.coords(p);
+        let [nx, ny, nz] = self.dims;
+        let (x0, x1) = (x.saturating_sub(1), (x + 1).min(nx - 1));
+        for z in z.saturating_sub(1)..=(z + 1).min(nz - 1) {
+            for y in y.saturating_sub(1)..=(y + 1).min(ny - 1) {
+                let row = (z * ny + y) * nx;
+                f(self.first[row + x0] as usize..self.first[row + x1 + 1] as usize);
+            }
+        }
+    }
+}
+
 /// Müller's dense spatial hash: cells of `cell_m`, hashed into a table of 2n buckets,
 /// filled by a counting sort.
 struct SpatialHash {
@@ -1065,6 +1141,47 @@ mod tests {
         let mut q = Vec3A::new(0.1, 0.0, 0.0);
         sphere_contact(&mut q, Vec3A::ZERO, 0.05);
         assert_eq!(q, Vec3A::new(0.1, 0.0, 0.0));
+    }
+
+    #[test]
+    fn the_cell_grid_visits_every_point_within_a_cell_size() {
+        // A dense clump and a few far outliers, which make the cells grow past the size
+        // asked for.
+        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+        let mut uniform = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng % 10_000) as f32 / 10_000.0
+        };
+        let clump: Vec<Vec3A> = (0..400)
+            .map(|_| Vec3A::new(uniform(), 0.2 * uniform(), uniform()) * 0.3)
+            .collect();
+        let mut spread = clump.clone();
+        spread.extend([Vec3A::new(40.0, 0.0, 0.0), Vec3A::new(-3.0, 9.0, 25.0)]);
+        // (points, cell size asked, fewest cells expected)
+        for (points, cell, cells) in [(&clump, 0.02, 500), (&clump, 0.05, 50), (&spread, 0.01, 1)] {
+            let grid = CellGrid::new(points, cell);
+            assert!(grid.cell_m >= cell);
+            assert!(grid.first.len() > cells, "{} cells", grid.first.len() - 1);
+            for &p in points {
+                let mut seen = vec![0; points.len()];
+                grid.for_each_near_run(p, |run| {
+                    for &e in &grid.entries[run] {
+                        seen[e as usize] += 1;
+                    }
+                });
+                for (q, &n) in points.iter().zip(&seen) {
+                    assert!(n <= 1, "a point visited twice");
+                    assert!(
+                        n == 1 || p.distance(*q) > cell,
+                        "missed a point {} away (cells of {})",
+                        p.distance(*q),
+                        grid.cell_m
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -382,6 +382,7 @@ impl Sim {
             return;
         }
         let scale = 1.0 + s.tether_slack;
+        let scale_sq = scale * scale;
         let grid = self.grid;
         for picker in &self.pickers {
             let Some(a) = picker.held else { continue };
@@ -398,11 +399,16 @@ impl Sim {
                     let dz = (row as f32 - ra) * grid.spacing_m[1];
                     for (col, (p, &w)) in pos.iter_mut().zip(w).enumerate() {
                         let dx = (col as f32 - ca) * grid.spacing_m[0];
-                        let limit = (dx * dx + dz * dz).sqrt() * scale;
+                        let rest_sq = dx * dx + dz * dz;
                         let d = *p - anchor;
                         let d2 = d.length_squared();
-                        if w > 0.0 && d2 > limit * limit {
-                            *p = anchor + d * (limit / d2.sqrt());
+                        // Most particles are well within reach: a test without the square
+                        // root first (limit² is rest² × scale² up to rounding).
+                        if w > 0.0 && d2 > rest_sq * scale_sq * (1.0 - 1e-5) {
+                            let limit = rest_sq.sqrt() * scale;
+                            if d2 > limit * limit {
+                                *p = anchor + d * (limit / d2.sqrt());
+                            }
                         }
                     }
                 }
