@@ -967,8 +967,9 @@ struct PackedPatch {
 /// sums), so it does not follow the thread count.
 const PASS_GROUPS: usize = 2;
 
-/// Patches per parallel work item of the patch-pair search.
-const SEARCH_CHUNK: usize = 64;
+/// Patches per parallel work item of the patch-pair search; the result does not depend
+/// on it. (At 96 × 58 on two threads, 64 searched 1.3× slower than 128 to 512.)
+const SEARCH_CHUNK: usize = 128;
 
 /// A grid of cubic cells over the bounding box of some points, holding the points by
 /// cell (a counting sort, x fastest): the points near a point are those of 9 runs of 3
