@@ -2,14 +2,15 @@
 //!
 //! Self-collision keeps non-neighbouring particles at least the collision distance apart.
 //! Candidate pairs are kept as Verlet lists: every pair within collision distance + skin,
-//! rebuilt only once some particle has moved more than half the skin since the last build;
-//! pairs near each other in the grid come from fixed offsets, the others (where the cloth
-//! folds onto itself) from cached pairs of particle patches found with a spatial hash
-//! (Müller's dense hash with a counting sort). Pairs closer than the collision distance in
-//! the rest shape are never candidates. The contacts are solved as a Jacobi pass (each
-//! particle averages the pushes of its contacts, reading the positions from before the
-//! pass), pair by pair in list order, in a fixed number of runs summed per particle, so
-//! the result is independent of the thread count.
+//! rebuilt only once the particles have moved relative to each other by more than the
+//! skin since the last build; pairs near each other in the grid come from fixed offsets
+//! (stored as runs of consecutive pairs), the others (where the cloth folds onto itself)
+//! from cached pairs of particle patches found on a grid of cells. Pairs closer than the
+//! collision distance in the rest shape are never candidates. The contacts are solved as
+//! a Jacobi pass (each particle averages the pushes of its contacts, reading the positions
+//! from before the pass), pair by pair in list order, in a fixed number of groups of
+//! pairs summed per particle. The groups are fixed by the grid, so the result depends
+//! neither on the thread count nor on when the lists were rebuilt (nor on the skins).
 
 use glam::{Vec3A, Vec4};
 

@@ -138,9 +138,10 @@ pub struct SolverParams {
     pub self_collision: bool,
     /// Verlet skin of the self-collision neighbour lists, as a multiple of the collision
     /// distance: candidates are all pairs within collision distance × (1 + skin), and the
-    /// lists are rebuilt (spatial hash, counting sort) only when some particle has moved
-    /// more than half the skin since the last build, so no contact is ever missed.
-    /// Default 0.5.
+    /// lists are rebuilt only when the particles have moved relative to each other by more
+    /// than the skin since the last build, so no contact is ever missed. It changes speed
+    /// only, never the result. Default 0.5 (of 0.3 / 0.4 / 0.5 / 0.65 / 0.8 the fastest at
+    /// 96 × 58).
     pub collision_skin_factor: f32,
     /// Skin of the cached patch pairs the far self-collision pairs are searched among, as a
     /// multiple of the collision distance: patch pairs within collision distance ×

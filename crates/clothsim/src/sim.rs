@@ -11,6 +11,10 @@
 //!     solve self-collision Jacobi pass over the Verlet neighbour lists
 //!     contacts, velocities floor with friction, picker spheres, v = (x − x_prev) / h
 //! ```
+//!
+//! Each stage is a pass over fixed parts of the cloth (chunks of particles, blocks of
+//! rows, groups of pairs) run by the frame's [`crate::team`]; a part's result never
+//! depends on which thread ran it.
 
 use glam::Vec3A;
 
