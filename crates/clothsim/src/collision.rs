@@ -973,12 +973,15 @@ const PASS_GROUPS: usize = 2;
 const SEARCH_CHUNK: usize = 128;
 
 /// A grid of cubic cells over the bounding box of some points, holding the points by
-/// cell (a counting sort, x fastest): the points near a point are those of 9 runs of 3
-/// cells each.
+/// cell (a counting sort, x fastest). The points within a reach of a point lie in the
+/// cells within [`CellGrid::SPAN`] cells of its own: (2 SPAN + 1)² runs of 2 SPAN + 1
+/// cells along x. Cells of reach / SPAN rather than reach test fewer points that are
+/// farther than the reach (on a sheet, 25 cells of half the side cover 0.7 × the area of
+/// 9 whole ones).
 struct CellGrid {
     origin: Vec3A,
-    /// Cell size, metres: at least the size asked for, larger if the box would
-    /// otherwise hold more than [`CellGrid::MAX_CELLS_PER_POINT`] cells per point.
+    /// Cell size, metres: at least reach / SPAN, larger if the box would otherwise hold
+    /// more than [`CellGrid::MAX_CELLS_PER_POINT`] cells per point.
     cell_m: f32,
     dims: [usize; 3],
     /// Cell c holds `entries[first[c]..first[c + 1]]`.
@@ -987,9 +990,14 @@ struct CellGrid {
 }
 
 impl CellGrid {
-    const MAX_CELLS_PER_POINT: usize = 4;
+    const MAX_CELLS_PER_POINT: usize = 8;
+    /// 2: the patch-pair search at 96 × 58 took 0.43 / 0.39 / 0.46 ms per frame with 1, 2
+    /// and 3.
+    const SPAN: usize = 2;
 
-    fn new(points: &[Vec3A], min_cell_m: f32) -> Self {
+    /// The grid for finding the points within `reach_m` of each other.
+    fn new(points: &[Vec3A], reach_m: f32) -> Self {
+        let min_cell_m = reach_m / Self::SPAN as f32;
         let (lo, hi) = points.iter().fold(
             (Vec3A::splat(f32::MAX), Vec3A::splat(f32::MIN)),
             |(lo, hi), p| (lo.min(*p), hi.max(*p)),
@@ -1034,14 +1042,16 @@ impl CellGrid {
         (z * self.dims[1] + y) * self.dims[0] + x
     }
 
-    /// Calls `f` with the ranges in `entries` of the cells around `p`'s (up to 3 × 3 × 3,
-    /// fewer at the grid's faces), three cells along x at a time.
+    /// Calls `f` with the ranges in `entries` of the cells within [`Self::SPAN`] cells of
+    /// `p`'s (fewer at the grid's faces), a run of cells along x at a time: every point
+    /// within the reach of `p` is in one of them.
     fn for_each_near_run(&self, p: Vec3A, mut f: impl FnMut(std::ops::Range<usize>)) {
         let [x, y, z] = self.coords(p);
         let [nx, ny, nz] = self.dims;
-        let (x0, x1) = (x.saturating_sub(1), (x + 1).min(nx - 1));
-        for z in z.saturating_sub(1)..=(z + 1).min(nz - 1) {
-            for y in y.saturating_sub(1)..=(y + 1).min(ny - 1) {
+        let span = |c: usize, n: usize| c.saturating_sub(Self::SPAN)..=(c + Self::SPAN).min(n - 1);
+        let (x0, x1) = (x.saturating_sub(Self::SPAN), (x + Self::SPAN).min(nx - 1));
+        for z in span(z, nz) {
+            for y in span(y, ny) {
                 let row = (z * ny + y) * nx;
                 f(self.first[row + x0] as usize..self.first[row + x1 + 1] as usize);
             }
@@ -1146,7 +1156,7 @@ mod tests {
     }
 
     #[test]
-    fn the_cell_grid_visits_every_point_within_a_cell_size() {
+    fn the_cell_grid_visits_every_point_within_its_reach() {
         // A dense clump and a few far outliers, which make the cells grow past the size
         // asked for.
         let mut rng = 0x9e37_79b9_7f4a_7c15u64;
@@ -1161,10 +1171,10 @@ mod tests {
             .collect();
         let mut spread = clump.clone();
         spread.extend([Vec3A::new(40.0, 0.0, 0.0), Vec3A::new(-3.0, 9.0, 25.0)]);
-        // (points, cell size asked, fewest cells expected)
-        for (points, cell, cells) in [(&clump, 0.02, 500), (&clump, 0.05, 50), (&spread, 0.01, 1)] {
-            let grid = CellGrid::new(points, cell);
-            assert!(grid.cell_m >= cell);
+        // (points, reach, fewest cells expected)
+        for (points, reach, cells) in [(&clump, 0.04, 500), (&clump, 0.1, 50), (&spread, 0.02, 1)] {
+            let grid = CellGrid::new(points, reach);
+            assert!(grid.cell_m * CellGrid::SPAN as f32 >= reach);
             assert!(grid.first.len() > cells, "{} cells", grid.first.len() - 1);
             for &p in points {
                 let mut seen = vec![0; points.len()];
@@ -1176,7 +1186,7 @@ mod tests {
                 for (q, &n) in points.iter().zip(&seen) {
                     assert!(n <= 1, "a point visited twice");
                     assert!(
-                        n == 1 || p.distance(*q) > cell,
+                        n == 1 || p.distance(*q) > reach,
                         "missed a point {} away (cells of {})",
                         p.distance(*q),
                         grid.cell_m
