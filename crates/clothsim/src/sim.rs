@@ -388,18 +388,26 @@ impl Sim {
         let scale = 1.0 + s.tether_slack;
         let scale_sq = scale * scale;
         let grid = self.grid;
-        for picker in &self.pickers {
-            let Some(a) = picker.held else { continue };
-            let anchor = self.pos[a];
-            let (ra, ca) = ((a / grid.nx) as f32, (a % grid.nx) as f32);
-            let pos = SplitMut::new(&mut self.pos);
-            let inv_mass = &self.inv_mass;
-            let rows_per_item = CHUNK.div_ceil(grid.nx);
-            team.for_each_chunk(grid.nz, rows_per_item, |rows| {
-                for row in rows {
-                    let r = row * grid.nx..(row + 1) * grid.nx;
-                    // SAFETY: each item takes its own rows.
-                    let (pos, w) = (unsafe { pos.part(r.clone()) }, &inv_mass[r]);
+        // Every held particle with its grid row and column. Held particles do not move
+        // here (infinite mass), so one pass applies the pickers' tethers in turn.
+        let anchors: Vec<(Vec3A, f32, f32)> = self
+            .pickers
+            .iter()
+            .filter_map(|picker| picker.held)
+            .map(|a| (self.pos[a], (a / grid.nx) as f32, (a % grid.nx) as f32))
+            .collect();
+        if anchors.is_empty() {
+            return;
+        }
+        let pos = SplitMut::new(&mut self.pos);
+        let inv_mass = &self.inv_mass;
+        let rows_per_item = CHUNK.div_ceil(grid.nx);
+        team.for_each_chunk(grid.nz, rows_per_item, |rows| {
+            for row in rows {
+                let r = row * grid.nx..(row + 1) * grid.nx;
+                // SAFETY: each item takes its own rows.
+                let (pos, w) = (unsafe { pos.part(r.clone()) }, &inv_mass[r]);
+                for &(anchor, ra, ca) in &anchors {
                     let dz = (row as f32 - ra) * grid.spacing_m[1];
                     for (col, (p, &w)) in pos.iter_mut().zip(w).enumerate() {
                         let dx = (col as f32 - ca) * grid.spacing_m[0];
@@ -416,8 +424,8 @@ impl Sim {
                         }
                     }
                 }
-            });
-        }
+            }
+        });
     }
 
     /// Applies the self-collision corrections, the floor (with friction) and the picker
