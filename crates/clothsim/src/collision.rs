@@ -1016,17 +1016,7 @@ impl CellGrid {
             entries: vec![0; points.len()],
         };
         let cells: Vec<u32> = points.iter().map(|&p| grid.cell(p) as u32).collect();
-        for &c in &cells {
-            grid.first[c as usize + 1] += 1;
-        }
-        for c in 1..grid.first.len() {
-            grid.first[c] += grid.first[c - 1];
-        }
-        let mut cursor = grid.first.clone();
-        for (i, &c) in cells.iter().enumerate() {
-            grid.entries[cursor[c as usize] as usize] = i as u32;
-            cursor[c as usize] += 1;
-        }
+        counting_sort(&cells, &mut grid.first, &mut grid.entries);
         grid
     }
 
@@ -1059,6 +1049,23 @@ impl CellGrid {
     }
 }
 
+/// Sorts the indices of `keys` by key (stable): `entries[first[k]..first[k + 1]]` are the
+/// indices whose key is k, ascending. `first` comes all zero, one element longer than the
+/// largest key; `entries` has one element per key.
+fn counting_sort(keys: &[u32], first: &mut [u32], entries: &mut [u32]) {
+    for &k in keys {
+        first[k as usize + 1] += 1;
+    }
+    for k in 1..first.len() {
+        first[k] += first[k - 1];
+    }
+    let mut cursor = first.to_vec();
+    for (i, &k) in keys.iter().enumerate() {
+        entries[cursor[k as usize] as usize] = i as u32;
+        cursor[k as usize] += 1;
+    }
+}
+
 /// Müller's dense spatial hash: cells of `cell_m`, hashed into a table of 2n buckets,
 /// filled by a counting sort.
 struct SpatialHash {
@@ -1077,17 +1084,7 @@ impl SpatialHash {
             entries: vec![0; pos.len()],
         };
         let buckets: Vec<u32> = pos.iter().map(|&p| hash.bucket(hash.cell(p))).collect();
-        for &b in &buckets {
-            hash.first[b as usize + 1] += 1;
-        }
-        for b in 0..size {
-            hash.first[b + 1] += hash.first[b];
-        }
-        let mut cursor = hash.first.clone();
-        for (i, &b) in buckets.iter().enumerate() {
-            hash.entries[cursor[b as usize] as usize] = i as u32;
-            cursor[b as usize] += 1;
-        }
+        counting_sort(&buckets, &mut hash.first, &mut hash.entries);
         hash
     }
 
