@@ -1050,8 +1050,8 @@ impl CellGrid {
 }
 
 /// Sorts the indices of `keys` by key (stable): `entries[first[k]..first[k + 1]]` are the
-/// indices whose key is k, ascending. `first` comes all zero, one element longer than the
-/// largest key; `entries` has one element per key.
+/// indices whose key is k, ascending. `first` comes all zero, with one element per key
+/// value (0 up to the largest key) and one more; `entries` has one element per key.
 fn counting_sort(keys: &[u32], first: &mut [u32], entries: &mut [u32]) {
     for &k in keys {
         first[k as usize + 1] += 1;
