@@ -160,7 +160,7 @@ impl SelfCollision {
     /// of patches whose boxes came within the search radius + `patch_skin_m` when the
     /// cache was built. By the same argument the cache stays complete while every
     /// particle's displacement since then is within `patch_skin_m` / 2 of a common
-    /// centre; it is searched anew (spatial hash) only when that fails, so most list
+    /// centre; it is searched anew (on a grid of cells) only when that fails, so most list
     /// rebuilds only test the cached patch pairs.
     pub fn refresh(&mut self, team: &Team, pos: &[Vec3A], grid: &Grid) {
         let stale = self.built_at.len() != pos.len() || {
@@ -180,9 +180,9 @@ impl SelfCollision {
     /// Builds the neighbour lists in two parts that never overlap:
     ///
     /// 1. pairs at most [`NEAR_CELLS`] grid steps apart (Chebyshev distance): a fixed set
-    ///    of grid offsets, tested directly, no hashing;
+    ///    of grid offsets, tested directly, as runs of consecutive pairs;
     /// 2. pairs farther apart in the grid, which can only meet where the cloth folds onto
-    ///    itself: 2 × 2 particle patches are put in a spatial hash by their bounding boxes,
+    ///    itself: 2 × 2 particle patches are put on a grid of cells by their box centres,
     ///    and only patch pairs at least two patches apart whose boxes come within the
     ///    search radius are tested particle by particle.
     ///
@@ -695,7 +695,7 @@ pub(crate) fn closest_pair(
 }
 
 /// Grid steps (Chebyshev distance) up to which candidate pairs come from fixed offsets
-/// rather than the patch hash; particles of neighbouring 2 × 2 patches (the last row and
+/// rather than the patch search; particles of neighbouring 2 × 2 patches (the last row and
 /// column of an odd grid: 1 wide) are at most this far apart, so the two parts of a
 /// rebuild cover every pair exactly once.
 pub(crate) const NEAR_CELLS: usize = 3;
