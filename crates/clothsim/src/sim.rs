@@ -27,6 +27,12 @@ pub use crate::picker::{Aabb, Picker, PickerCommand};
 use crate::refine::Refinement;
 use crate::team::{SplitMut, Team, with_team};
 
+/// Fewest particles for which a frame is shared among threads: smaller cloths make too
+/// few parallel items per pass to pay for the hand-offs (two threads stepped the `quick`
+/// preset's 31 × 19 cloth at 469 env steps/s against 528 on one, 49 × 30 at 277 against
+/// 240).
+const TEAM_MIN_PARTICLES: usize = 2 * CHUNK;
+
 /// Errors building a simulation from parameters.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -204,10 +210,15 @@ impl Sim {
     /// (`commands[k]` drives picker k; a missing command means "stay, release").
     ///
     /// Uses the threads of the current rayon pool (the global pool outside one) as one
-    /// team for the whole frame (see [`crate::team`]); the result does not depend on
-    /// their number.
+    /// team for the whole frame (see [`crate::team`]) if the cloth has at least 1 024
+    /// particles (fewer make too few parallel items); the result does not depend on the
+    /// number of threads.
     pub fn step_frame(&mut self, commands: &[PickerCommand]) {
-        with_team(|team| self.step_frame_with(team, commands));
+        if self.pos.len() < TEAM_MIN_PARTICLES {
+            self.step_frame_with(&Team::solo(), commands);
+        } else {
+            with_team(|team| self.step_frame_with(team, commands));
+        }
     }
 
     /// The frame itself; see the module docs for the stages.

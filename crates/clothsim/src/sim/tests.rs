@@ -311,12 +311,14 @@ fn the_neighbour_list_skins_change_the_speed_never_the_result() {
 
 #[test]
 fn same_commands_give_the_same_state_whatever_the_threads() {
+    // 48 × 30 particles: enough for the frame to be shared among the threads.
+    const { assert!(48 * 30 >= super::TEAM_MIN_PARTICLES) };
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
-        pool.install(|| fold_hash(40, 25, 110))
+        pool.install(|| fold_hash(48, 30, 110))
     };
     let one = run(1);
     assert_eq!(one, run(1));
@@ -324,7 +326,7 @@ fn same_commands_give_the_same_state_whatever_the_threads() {
     assert_eq!(one, run(3));
     assert_ne!(
         one,
-        Sim::new(&params(40, 25)).unwrap().state_hash(),
+        Sim::new(&params(48, 30)).unwrap().state_hash(),
         "nothing moved"
     );
 }
