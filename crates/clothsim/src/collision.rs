@@ -253,7 +253,8 @@ impl SelfCollision {
             self.patch_rebuilds += 1;
         }
         // The far lists: chunks of the cached patch pairs, cut where the pass groups
-        // change (pairs of the first patch p < g × patches / groups go to group g).
+        // change (group g takes the pairs whose first patch p is in g × patches / groups
+        // up to (g + 1) × patches / groups).
         let (patch_pairs, patch_gaps) = (&self.patch_pairs, &self.patch_gaps);
         let mut chunks = Vec::new();
         let mut first_list = vec![0];
