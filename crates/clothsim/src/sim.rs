@@ -27,10 +27,9 @@ pub use crate::picker::{Aabb, Picker, PickerCommand};
 use crate::refine::Refinement;
 use crate::team::{SplitMut, Team, with_team};
 
-/// Fewest particles for which a frame is shared among threads: smaller cloths make too
-/// few parallel items per pass to pay for the hand-offs (two threads stepped the `quick`
-/// preset's 31 × 19 cloth at 469 env steps/s against 528 on one, 49 × 30 at 277 against
-/// 240).
+/// Particles per thread of a frame, at least: smaller shares make too few parallel items
+/// per pass to pay for the hand-offs (two threads stepped the `quick` preset's 31 × 19
+/// cloth at 469 env steps/s against 528 on one, 49 × 30 at 277 against 240).
 const TEAM_MIN_PARTICLES: usize = 2 * CHUNK;
 
 /// Errors building a simulation from parameters.
@@ -209,15 +208,16 @@ impl Sim {
     /// Advances one frame (`solver.frame_dt_s`), applying one command per picker
     /// (`commands[k]` drives picker k; a missing command means "stay, release").
     ///
-    /// Uses the threads of the current rayon pool (the global pool outside one) as one
-    /// team for the whole frame (see [`crate::team`]) if the cloth has at least 1 024
-    /// particles (fewer make too few parallel items); the result does not depend on the
+    /// Uses threads of the current rayon pool (the global pool outside one) as one team
+    /// for the whole frame (see [`crate::team`]), one per 1 024 particles at most (a
+    /// smaller cloth steps on the calling thread alone); the result does not depend on the
     /// number of threads.
     pub fn step_frame(&mut self, commands: &[PickerCommand]) {
+        let threads = self.pos.len().div_ceil(TEAM_MIN_PARTICLES);
         if self.pos.len() < TEAM_MIN_PARTICLES {
             self.step_frame_with(&Team::solo(), commands);
         } else {
-            with_team(|team| self.step_frame_with(team, commands));
+            with_team(threads, |team| self.step_frame_with(team, commands));
         }
     }
 

@@ -114,10 +114,13 @@ impl Drop for EndOnDrop<'_> {
     }
 }
 
-/// Runs `f` with a team of the current rayon pool's threads (the global pool outside
-/// one): the calling thread and one helper task per other thread, spawned on the pool.
-pub(crate) fn with_team<R>(f: impl FnOnce(&Team) -> R) -> R {
-    let helpers = rayon::current_num_threads().saturating_sub(1);
+/// Runs `f` with a team of up to `max_threads` of the current rayon pool's threads (the
+/// global pool outside one): the calling thread and one helper task per other thread,
+/// spawned on the pool.
+pub(crate) fn with_team<R>(max_threads: usize, f: impl FnOnce(&Team) -> R) -> R {
+    let helpers = rayon::current_num_threads()
+        .min(max_threads)
+        .saturating_sub(1);
     if helpers == 0 {
         return f(&Team::solo());
     }
@@ -255,13 +258,14 @@ mod tests {
 
     #[test]
     fn every_item_runs_once_whatever_the_threads() {
-        for threads in [1, 2, 3] {
+        // (pool threads, team threads at most)
+        for (threads, most) in [(1, usize::MAX), (2, usize::MAX), (3, usize::MAX), (3, 2)] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .unwrap();
             pool.install(|| {
-                with_team(|team| {
+                with_team(most, |team| {
                     for count in [0, 1, 2, 7, 1000] {
                         let mut hits = vec![0u32; count];
                         let out = SplitMut::new(&mut hits);
@@ -297,7 +301,7 @@ mod tests {
             (0..16)
                 .into_par_iter()
                 .map(|k| {
-                    with_team(|team| {
+                    with_team(usize::MAX, |team| {
                         let mut v = vec![0usize; 64];
                         let out = SplitMut::new(&mut v);
                         for _ in 0..50 {
