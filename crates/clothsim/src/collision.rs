@@ -796,7 +796,11 @@ impl Patches {
         let per_chunk_out = SplitMut::new(&mut per_chunk);
         team.for_each_chunk(self.len(), SEARCH_CHUNK, |chunk| {
             // The partners of one patch as bits, read out in index order.
-            let (mut out, mut gaps) = (Vec::new(), Vec::new());
+            // Room for the partners of a folded cloth up front: growing the lists on the
+            // way, and freeing them on another thread, made the search 1.5× slower on
+            // two threads.
+            let room = SEARCH_ROOM_PER_PATCH * chunk.len();
+            let (mut out, mut gaps) = (Vec::with_capacity(room), Vec::with_capacity(room));
             let mut near = vec![0u64; self.len().div_ceil(64)];
             let mut gap_to = vec![0.0f32; self.len()];
             for p in chunk.clone() {
@@ -972,6 +976,10 @@ const PASS_GROUPS: usize = 2;
 /// Patches per parallel work item of the patch-pair search; the result does not depend
 /// on it. (At 96 × 58 on two threads, 64 searched 1.3× slower than 128 to 512.)
 const SEARCH_CHUNK: usize = 128;
+
+/// Partners per patch the patch-pair search makes room for at once (a folded 96 × 58
+/// cloth has about 45 within the default search radius).
+const SEARCH_ROOM_PER_PATCH: usize = 64;
 
 /// A grid of cubic cells over the bounding box of some points, holding the points by
 /// cell (a counting sort, x fastest). The points within a reach of a point lie in the
