@@ -71,6 +71,19 @@ fn finite(v: &Value, key: &str) -> f64 {
     x
 }
 
+/// The MDN-RNN's summary metrics are all present and finite.
+fn mdrnn_metrics_finite(v: &Value) {
+    for key in [
+        "train_nll",
+        "test_nll",
+        "baseline_nll",
+        "test_mean_sq_error",
+        "baseline_sq_error",
+    ] {
+        finite(v, key);
+    }
+}
+
 #[test]
 fn train_vae_writes_checkpoint_losses_and_reconstructions() {
     let dir = temp_dir("vae");
@@ -122,15 +135,7 @@ fn train_mdrnn_on_keypoints_reports_finite_nlls() {
         s(&out),
         "--json",
     ]));
-    for key in [
-        "train_nll",
-        "test_nll",
-        "baseline_nll",
-        "test_mean_sq_error",
-        "baseline_sq_error",
-    ] {
-        finite(&v, key);
-    }
+    mdrnn_metrics_finite(&v);
     assert!(out.join("mdrnn.safetensors").is_file());
     let st: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("standardizer.json")).unwrap())
@@ -391,15 +396,7 @@ fn vae_states_flow_into_mdrnn_and_controller() {
         s(&mv),
         "--json",
     ]));
-    for key in [
-        "train_nll",
-        "test_nll",
-        "baseline_nll",
-        "test_mean_sq_error",
-        "baseline_sq_error",
-    ] {
-        finite(&m, key);
-    }
+    mdrnn_metrics_finite(&m);
     let sidecar: Value =
         serde_json::from_str(&std::fs::read_to_string(v.join("vae.json")).unwrap()).unwrap();
     assert_eq!(m["state_dim"], sidecar["arch"]["latent_dim"], "{vae}");

@@ -1439,33 +1439,70 @@ mod tests {
     /// z_{t+1} = 0.8·z_t + A·a_t + small noise, with random actions (the decay keeps the state
     /// bounded, so held-out episodes stay in the training range).
     fn linear_system(episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut arng = ChaCha8Rng::seed_from_u64(99);
-        let a_mat: Vec<f32> = (0..l * 8).map(|_| arng.random_range(-0.3..0.3)).collect();
-        (0..episodes)
-            .map(|_| {
-                let mut states: Vec<f32> = (0..l).map(|_| rng.random_range(-1.0..1.0)).collect();
-                let mut actions = Vec::new();
-                for t in 0..steps {
-                    let a: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
-                    for d in 0..l {
-                        let drive: f32 = (0..8).map(|j| a_mat[d * 8 + j] * a[j]).sum();
-                        let noise: f32 = StandardNormal.sample(&mut rng);
-                        let v = 0.8 * states[t * l + d] + drive + 0.01 * noise;
-                        states.push(v);
+        let system = DrivenSystem {
+            decay: 0.8,
+            gain: 1.0,
+            start: 1.0,
+            matrix: 0.3,
+            matrix_seed: 99,
+            reward: 0.5,
+            terminal: true,
+        };
+        system.episodes(episodes, steps, l, seed)
+    }
+
+    /// z_{t+1} = decay·z_t + gain·M·a_t + 0.01·noise with uniform random actions in [-1, 1],
+    /// M uniform in ±`matrix` (from `matrix_seed`), starts uniform in ±`start`; every step
+    /// rewarded `reward`, the last one done if `terminal`.
+    struct DrivenSystem {
+        decay: f32,
+        gain: f32,
+        start: f32,
+        matrix: f32,
+        matrix_seed: u64,
+        reward: f32,
+        terminal: bool,
+    }
+
+    impl DrivenSystem {
+        fn episodes(
+            &self,
+            episodes: usize,
+            steps: usize,
+            l: usize,
+            seed: u64,
+        ) -> Vec<SequenceEpisode> {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut mrng = ChaCha8Rng::seed_from_u64(self.matrix_seed);
+            let m = self.matrix;
+            let m_mat: Vec<f32> = (0..l * 8).map(|_| mrng.random_range(-m..m)).collect();
+            (0..episodes)
+                .map(|_| {
+                    let start = self.start;
+                    let mut states: Vec<f32> =
+                        (0..l).map(|_| rng.random_range(-start..start)).collect();
+                    let mut actions = Vec::new();
+                    for t in 0..steps {
+                        let a: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+                        for d in 0..l {
+                            let drive: f32 = (0..8).map(|j| m_mat[d * 8 + j] * a[j]).sum();
+                            let noise: f32 = StandardNormal.sample(&mut rng);
+                            states.push(
+                                self.decay * states[t * l + d] + self.gain * drive + 0.01 * noise,
+                            );
+                        }
+                        actions.extend(a);
                     }
-                    actions.extend(a);
-                }
-                SequenceEpisode {
-                    states,
-                    actions,
-                    rewards: vec![0.5; steps],
-                    dones: (0..steps)
-                        .map(|t| if t + 1 == steps { 1.0 } else { 0.0 })
-                        .collect(),
-                }
-            })
-            .collect()
+                    let last = |t: usize| self.terminal && t + 1 == steps;
+                    SequenceEpisode {
+                        states,
+                        actions,
+                        rewards: vec![self.reward; steps],
+                        dones: (0..steps).map(|t| f32::from(u8::from(last(t)))).collect(),
+                    }
+                })
+                .collect()
+        }
     }
 
     fn small_config(l: usize) -> MdrnnConfig {
@@ -1523,30 +1560,16 @@ mod tests {
     /// starts spread over [-3, 3]: the state wanders far in units of one step, as keypoints
     /// do, and "next = this" is a strong baseline (its delta variance is the drive's).
     fn random_walk(episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut arng = ChaCha8Rng::seed_from_u64(98);
-        let b_mat: Vec<f32> = (0..l * 8).map(|_| arng.random_range(-1.0..1.0)).collect();
-        (0..episodes)
-            .map(|_| {
-                let mut states: Vec<f32> = (0..l).map(|_| rng.random_range(-3.0..3.0)).collect();
-                let mut actions = Vec::new();
-                for t in 0..steps {
-                    let a: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
-                    for d in 0..l {
-                        let drive: f32 = (0..8).map(|j| b_mat[d * 8 + j] * a[j]).sum();
-                        let noise: f32 = StandardNormal.sample(&mut rng);
-                        states.push(states[t * l + d] + 0.1 * drive + 0.01 * noise);
-                    }
-                    actions.extend(a);
-                }
-                SequenceEpisode {
-                    states,
-                    actions,
-                    rewards: vec![0.0; steps],
-                    dones: vec![0.0; steps],
-                }
-            })
-            .collect()
+        let system = DrivenSystem {
+            decay: 1.0,
+            gain: 0.1,
+            start: 3.0,
+            matrix: 1.0,
+            matrix_seed: 98,
+            reward: 0.0,
+            terminal: false,
+        };
+        system.episodes(episodes, steps, l, seed)
     }
 
     #[test]
