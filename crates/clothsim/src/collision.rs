@@ -367,38 +367,17 @@ impl SelfCollision {
             let [rows, lists] = &groups[g];
             // SAFETY: each item takes its own group's sums.
             let sums = unsafe { group_sums.item(g) };
-            let mut add = |k: usize, p: Vec3A| sums[k] += p.extend(1.0);
+            let kernel = ContactKernel {
+                pos,
+                prev,
+                inv_mass,
+                d_min,
+                friction,
+            };
+            let mut batch = ContactBatch::default();
             let mut contact = |i: usize, j: usize| {
-                let d = pos[i] - pos[j];
-                let d2 = d.length_squared();
-                if d2 >= d_min * d_min || d2 < 1e-18 {
-                    return;
-                }
-                let (wi, wj) = (inv_mass[i], inv_mass[j]);
-                if wi + wj == 0.0 {
-                    return;
-                }
-                let len = d2.sqrt();
-                let normal = d / len;
-                let penetration = d_min - len;
-                let slide = (pos[i] - prev[i]) - (pos[j] - prev[j]);
-                let tangent = slide - normal * slide.dot(normal);
-                let t_len = tangent.length();
-                let limit = friction * penetration;
-                let slip = (t_len > 1e-12).then(|| t_len.min(limit) / t_len);
-                // The push on i; j's is its mirror image with j's share.
-                let push_by = |share: f32| {
-                    let p = normal * (penetration * share);
-                    match slip {
-                        Some(slip) => p - tangent * (slip * share),
-                        None => p,
-                    }
-                };
-                if wi > 0.0 {
-                    add(i, push_by(wi / (wi + wj)));
-                }
-                if wj > 0.0 {
-                    add(j, -push_by(wj / (wi + wj)));
+                if batch.push(i, j) {
+                    kernel.resolve(batch.take(), sums);
                 }
             };
             for row in &near_runs[rows.clone()] {
@@ -409,6 +388,7 @@ impl SelfCollision {
             for list in &far_pairs[lists.clone()] {
                 for_each_close_pair(pos, list, d_min * d_min, &mut contact);
             }
+            kernel.resolve(batch.take(), sums);
         });
     }
 
@@ -425,6 +405,141 @@ impl SelfCollision {
             relaxation: self.relaxation,
         }
     }
+}
+
+/// Pairs found close enough to touch, waiting to be resolved together (see
+/// [`ContactKernel::resolve`]).
+struct ContactBatch {
+    pairs: [[u32; 2]; CONTACT_BATCH],
+    len: usize,
+}
+
+/// Pairs resolved at once by the self-collision pass: enough to fill the four lanes
+/// nearly always, few enough to stay in registers and L1.
+const CONTACT_BATCH: usize = 32;
+
+impl Default for ContactBatch {
+    fn default() -> Self {
+        Self {
+            pairs: [[0; 2]; CONTACT_BATCH],
+            len: 0,
+        }
+    }
+}
+
+impl ContactBatch {
+    /// Adds a pair; true when the batch is full.
+    #[inline]
+    fn push(&mut self, i: usize, j: usize) -> bool {
+        self.pairs[self.len] = [i as u32, j as u32];
+        self.len += 1;
+        self.len == CONTACT_BATCH
+    }
+
+    /// The pairs added since the last take, emptying the batch.
+    #[inline]
+    fn take(&mut self) -> &[[u32; 2]] {
+        let len = std::mem::take(&mut self.len);
+        &self.pairs[..len]
+    }
+}
+
+/// One self-collision contact, evaluated for four pairs at once: each lane computes
+/// exactly what the scalar definition below does, in the same order, so the result is
+/// the same to the bit.
+///
+/// For a pair i, j closer than `d_min` (and not both fixed), with d = xᵢ − xⱼ, n = d / |d|
+/// and penetration p = `d_min` − |d|, particle i is pushed by wᵢ / (wᵢ + wⱼ) × (p n − s t)
+/// and j by −wⱼ / (wᵢ + wⱼ) × (p n − s t), where t is the part of the pair's relative
+/// motion this substep (x − x_prev) across n and s = min(|t|, `friction` × p) / |t|
+/// (Coulomb friction, position-based as in FleX; none when |t| ≤ 1e-12).
+struct ContactKernel<'a> {
+    pos: &'a [Vec3A],
+    prev: &'a [Vec3A],
+    inv_mass: &'a [f32],
+    d_min: f32,
+    friction: f32,
+}
+
+impl ContactKernel<'_> {
+    /// Adds the pushes of `pairs` (pushes (x, y, z) and a count of one in w) to `sums`, in
+    /// pair order; pairs that turn out not to touch add nothing.
+    #[inline]
+    fn resolve(&self, pairs: &[[u32; 2]], sums: &mut [Vec4]) {
+        for quad in pairs.chunks(4) {
+            // A short last quad repeats its last pair in the unused lanes.
+            let lane = |k: usize| {
+                let [i, j] = quad[k.min(quad.len() - 1)];
+                (i as usize, j as usize)
+            };
+            let mut d = [Vec3A::ZERO; 4];
+            let mut slide = [Vec3A::ZERO; 4];
+            let (mut wi, mut wj) = ([0.0; 4], [0.0; 4]);
+            for k in 0..4 {
+                let (i, j) = lane(k);
+                d[k] = self.pos[i] - self.pos[j];
+                slide[k] = (self.pos[i] - self.prev[i]) - (self.pos[j] - self.prev[j]);
+                (wi[k], wj[k]) = (self.inv_mass[i], self.inv_mass[j]);
+            }
+            let [dx, dy, dz] = transpose3(d);
+            let [sx, sy, sz] = transpose3(slide);
+            let (wi4, wj4) = (Vec4::from_array(wi), Vec4::from_array(wj));
+            let d2 = dx * dx + dy * dy + dz * dz;
+            let w = wi4 + wj4;
+            let apart = d2.cmpge(Vec4::splat(self.d_min * self.d_min))
+                | d2.cmplt(Vec4::splat(1e-18))
+                | w.cmpeq(Vec4::ZERO);
+            let len = d2.sqrt();
+            let (nx, ny, nz) = (dx / len, dy / len, dz / len);
+            let penetration = Vec4::splat(self.d_min) - len;
+            let along = sx * nx + sy * ny + sz * nz;
+            let (tx, ty, tz) = (sx - nx * along, sy - ny * along, sz - nz * along);
+            let t_len = (tx * tx + ty * ty + tz * tz).sqrt();
+            let slips = t_len.cmpgt(Vec4::splat(1e-12));
+            let slip = t_len.min(Vec4::splat(self.friction) * penetration) / t_len;
+            // Each lane's push as a column (x, y, z and a count of one).
+            let push = |share: Vec4, sign: f32| {
+                let (a, b) = (penetration * share, slip * share);
+                let (px, py, pz) = (nx * a, ny * a, nz * a);
+                let (qx, qy, qz) = (px - tx * b, py - ty * b, pz - tz * b);
+                let sign = Vec4::splat(sign);
+                glam::Mat4::from_cols(
+                    Vec4::select(slips, qx, px) * sign,
+                    Vec4::select(slips, qy, py) * sign,
+                    Vec4::select(slips, qz, pz) * sign,
+                    Vec4::ONE,
+                )
+                .transpose()
+            };
+            let push_i = push(wi4 / w, 1.0);
+            let push_j = push(wj4 / w, -1.0);
+            let apart = apart.bitmask();
+            for (k, &[i, j]) in quad.iter().enumerate() {
+                if apart & (1 << k) != 0 {
+                    continue;
+                }
+                if wi[k] > 0.0 {
+                    sums[i as usize] += push_i.col(k);
+                }
+                if wj[k] > 0.0 {
+                    sums[j as usize] += push_j.col(k);
+                }
+            }
+        }
+    }
+}
+
+/// The x, y and z components of four vectors, as four-lane rows.
+#[inline]
+fn transpose3(v: [Vec3A; 4]) -> [Vec4; 3] {
+    let t = glam::Mat4::from_cols(
+        v[0].extend(0.0),
+        v[1].extend(0.0),
+        v[2].extend(0.0),
+        v[3].extend(0.0),
+    )
+    .transpose();
+    [t.x_axis, t.y_axis, t.z_axis]
 }
 
 /// The corrections of a self-collision pass: per particle, `relaxation` × the mean of
@@ -639,8 +754,8 @@ fn for_each_close_run(pos: &[Vec3A], run: Run, limit_sq: f32, mut f: impl FnMut(
 /// Calls `f(i, j)`, in list order, for each pair whose squared distance is below
 /// `limit_sq`, and possibly for a few within a relative 1e-5 above it (a prefilter: `f`
 /// tests the distance itself). Four pairs are tested at once (as the rows of a transposed
-/// 4 × 4 matrix, SIMD in glam); contacts are rare among the candidates, so this test is
-/// most of the pass.
+/// 4 × 4 matrix, SIMD in glam). While the cloth moves few candidates touch; a folded
+/// cloth at rest has about one touching pair in ten (see [`ContactKernel`]).
 #[inline]
 fn for_each_close_pair(
     pos: &[Vec3A],
