@@ -367,28 +367,26 @@ impl SelfCollision {
             let [rows, lists] = &groups[g];
             // SAFETY: each item takes its own group's sums.
             let sums = unsafe { group_sums.item(g) };
-            let kernel = ContactKernel {
-                pos,
-                prev,
-                inv_mass,
-                d_min,
-                friction,
-            };
-            let mut batch = ContactBatch::default();
-            let mut contact = |i: usize, j: usize| {
-                if batch.push(i, j) {
-                    kernel.resolve(batch.take(), sums);
-                }
+            let mut pass = GroupPass {
+                kernel: ContactKernel {
+                    pos,
+                    prev,
+                    inv_mass,
+                    d_min,
+                    friction,
+                },
+                batch: ContactBatch::default(),
+                sums,
             };
             for row in &near_runs[rows.clone()] {
                 for &run in row {
-                    for_each_close_run(pos, run, d_min * d_min, &mut contact);
+                    pass.runs_contacts(run);
                 }
             }
             for list in &far_pairs[lists.clone()] {
-                for_each_close_pair(pos, list, d_min * d_min, &mut contact);
+                pass.list_contacts(list);
             }
-            kernel.resolve(batch.take(), sums);
+            pass.flush();
         });
     }
 
@@ -428,12 +426,14 @@ impl Default for ContactBatch {
 }
 
 impl ContactBatch {
-    /// Adds a pair; true when the batch is full.
+    /// Adds the pairs of `quad` whose bit is set in `mask`, in order (without branches:
+    /// whether a pair touches is as good as random).
     #[inline]
-    fn push(&mut self, i: usize, j: usize) -> bool {
-        self.pairs[self.len] = [i as u32, j as u32];
-        self.len += 1;
-        self.len == CONTACT_BATCH
+    fn push_masked(&mut self, quad: [[u32; 2]; 4], mask: u32) {
+        for (lane, pair) in quad.into_iter().enumerate() {
+            self.pairs[self.len] = pair;
+            self.len += (mask >> lane & 1) as usize;
+        }
     }
 
     /// The pairs added since the last take, emptying the batch.
@@ -441,6 +441,86 @@ impl ContactBatch {
     fn take(&mut self) -> &[[u32; 2]] {
         let len = std::mem::take(&mut self.len);
         &self.pairs[..len]
+    }
+}
+
+/// One group's part of a self-collision pass: finds its touching candidates four at a
+/// time, batches them, and resolves each batch into the group's sums, in list order.
+struct GroupPass<'a> {
+    kernel: ContactKernel<'a>,
+    batch: ContactBatch,
+    sums: &'a mut [Vec4],
+}
+
+impl GroupPass<'_> {
+    /// Queues the pairs of `quad` marked in `mask`, resolving the batch once it is full.
+    #[inline]
+    fn add(&mut self, quad: [[u32; 2]; 4], mask: u32) {
+        if mask == 0 {
+            return;
+        }
+        self.batch.push_masked(quad, mask);
+        if self.batch.len > CONTACT_BATCH - 4 {
+            self.flush();
+        }
+    }
+
+    /// Resolves the queued pairs.
+    #[inline]
+    fn flush(&mut self) {
+        self.kernel.resolve(self.batch.take(), self.sums);
+    }
+
+    /// The candidates closer than the collision distance (and a few within a relative
+    /// 1e-5 above it: a prefilter, the kernel tests the distance itself) among the pairs
+    /// of a run, read from two contiguous slices.
+    #[inline]
+    fn runs_contacts(&mut self, run: Run) {
+        let pos = self.kernel.pos;
+        let (i, j, len) = (run.i as usize, run.j as usize, run.len as usize);
+        let (a, b) = (&pos[i..i + len], &pos[j..j + len]);
+        let limit_sq = self.kernel.d_min * self.kernel.d_min * (1.0 + 1e-5);
+        let limit = glam::Vec4::splat(limit_sq);
+        let pair = |k: usize| [(i + k) as u32, (j + k) as u32];
+        let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+        let done = len - a4.remainder().len();
+        for (q, (a, b)) in a4.zip(b4).enumerate() {
+            let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]];
+            let k = 4 * q;
+            self.add(
+                [pair(k), pair(k + 1), pair(k + 2), pair(k + 3)],
+                close_mask(d, limit),
+            );
+        }
+        let mut quad = [[0; 2]; 4];
+        let mut mask = 0;
+        for (lane, k) in (done..len).enumerate() {
+            quad[lane] = pair(k);
+            mask |= u32::from(a[k].distance_squared(b[k]) < limit_sq) << lane;
+        }
+        self.add(quad, mask);
+    }
+
+    /// [`Self::runs_contacts`] for a list of pairs (gathered four at a time).
+    #[inline]
+    fn list_contacts(&mut self, pairs: &[[u32; 2]]) {
+        let pos = self.kernel.pos;
+        let limit_sq = self.kernel.d_min * self.kernel.d_min * (1.0 + 1e-5);
+        let limit = glam::Vec4::splat(limit_sq);
+        let quads = pairs.chunks_exact(4);
+        let rest = quads.remainder();
+        let d = |[i, j]: [u32; 2]| pos[i as usize] - pos[j as usize];
+        for quad in quads {
+            let quad = [quad[0], quad[1], quad[2], quad[3]];
+            self.add(quad, close_mask(quad.map(d), limit));
+        }
+        let mut quad = [[0; 2]; 4];
+        let mut mask = 0;
+        for (lane, &pair) in rest.iter().enumerate() {
+            quad[lane] = pair;
+            mask |= u32::from(d(pair).length_squared() < limit_sq) << lane;
+        }
+        self.add(quad, mask);
     }
 }
 
@@ -676,7 +756,7 @@ impl Run {
 }
 
 /// Bits of the four pairs with differences `d` whose squared length is below `limit`
-/// (each lane); see [`for_each_close_pair`].
+/// (each lane); see [`GroupPass::list_contacts`].
 #[inline]
 fn close_mask(d: [Vec3A; 4], limit: glam::Vec4) -> u32 {
     // Columns are the four differences; the rows of the transpose are x, y and z of the
@@ -724,63 +804,6 @@ fn push_runs(a: &[Vec3A], b: &[Vec3A], limit_sq: f32, mut push: impl FnMut(usize
         step(k, a[k].distance_squared(b[k]) < limit_sq);
     }
     step(a.len(), false);
-}
-
-/// [`for_each_close_pair`] for the pairs of a run, read from two contiguous slices.
-#[inline]
-fn for_each_close_run(pos: &[Vec3A], run: Run, limit_sq: f32, mut f: impl FnMut(usize, usize)) {
-    let (i, j, len) = (run.i as usize, run.j as usize, run.len as usize);
-    let (a, b) = (&pos[i..i + len], &pos[j..j + len]);
-    let limit_sq = limit_sq * (1.0 + 1e-5);
-    let limit = glam::Vec4::splat(limit_sq);
-    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
-    let done = len - a4.remainder().len();
-    for (q, (a, b)) in a4.zip(b4).enumerate() {
-        let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]];
-        let mut close = close_mask(d, limit);
-        while close != 0 {
-            let k = 4 * q + close.trailing_zeros() as usize;
-            f(i + k, j + k);
-            close &= close - 1;
-        }
-    }
-    for k in done..len {
-        if a[k].distance_squared(b[k]) < limit_sq {
-            f(i + k, j + k);
-        }
-    }
-}
-
-/// Calls `f(i, j)`, in list order, for each pair whose squared distance is below
-/// `limit_sq`, and possibly for a few within a relative 1e-5 above it (a prefilter: `f`
-/// tests the distance itself). Four pairs are tested at once (as the rows of a transposed
-/// 4 × 4 matrix, SIMD in glam). While the cloth moves few candidates touch; a folded
-/// cloth at rest has about one touching pair in ten (see [`ContactKernel`]).
-#[inline]
-fn for_each_close_pair(
-    pos: &[Vec3A],
-    pairs: &[[u32; 2]],
-    limit_sq: f32,
-    mut f: impl FnMut(usize, usize),
-) {
-    let limit_sq = limit_sq * (1.0 + 1e-5);
-    let quads = pairs.chunks_exact(4);
-    let rest = quads.remainder();
-    let limit = glam::Vec4::splat(limit_sq);
-    for quad in quads {
-        let d = |[i, j]: [u32; 2]| pos[i as usize] - pos[j as usize];
-        let mut close = close_mask([d(quad[0]), d(quad[1]), d(quad[2]), d(quad[3])], limit);
-        while close != 0 {
-            let [i, j] = quad[close.trailing_zeros() as usize];
-            f(i as usize, j as usize);
-            close &= close - 1;
-        }
-    }
-    for &[i, j] in rest {
-        if pos[i as usize].distance_squared(pos[j as usize]) < limit_sq {
-            f(i as usize, j as usize);
-        }
-    }
 }
 
 /// The closest pair of particles whose rest distance is at least `min_rest_m`, among
