@@ -4,7 +4,7 @@
 //! Candidate pairs are kept as Verlet lists: every pair within collision distance + skin,
 //! rebuilt only once the particles have moved relative to each other by more than the
 //! skin since the last build; pairs near each other in the grid come from fixed offsets
-//! (stored as runs of consecutive pairs), the others (where the cloth folds onto itself)
+//! (stored as runs of consecutive pairs, skipped while they cannot touch), the others (where the cloth folds onto itself)
 //! from cached pairs of particle patches found on a grid of cells. Pairs closer than the
 //! collision distance in the rest shape are never candidates. The contacts are solved as
 //! a Jacobi pass (each particle averages the pushes of its contacts, reading the positions
@@ -65,6 +65,10 @@ pub(crate) struct SelfCollision {
     pub skin_m: f32,
     /// Positions when the lists were built.
     built_at: Vec<Vec3A>,
+    /// The largest distance of a displacement since then from the centre of their box,
+    /// at the last refresh, metres: no two particles have moved by more than twice this
+    /// relative to each other.
+    spread_m: f32,
     /// Extra search radius of the cached patch pairs, metres (see [`Self::refresh`]).
     pub patch_skin_m: f32,
     /// Cached pairs of patches (p < q, ascending) that may hold far pairs: boxes within
@@ -156,6 +160,12 @@ impl SelfCollision {
     /// half of it carried over the other half triggers them half as often as a bound on
     /// |d_i| alone would.
     ///
+    /// The same bound lets the pass skip the near runs whose pairs were all farther apart
+    /// than the collision distance + twice that spread when built (see [`Run::gap`]).
+    /// A cloth that comes to rest with a spread of more than skin / 4 (the spread grew by
+    /// less than [`SETTLED`] × skin since the last refresh) gets its lists rebuilt once
+    /// more, so that the pass skips what it can while the cloth lies still.
+    ///
     /// The far pairs (see [`Self::rebuild`]) are searched among cached patch pairs: pairs
     /// of patches whose boxes came within the search radius + `patch_skin_m` when the
     /// cache was built. By the same argument the cache stays complete while every
@@ -165,9 +175,16 @@ impl SelfCollision {
     pub fn refresh(&mut self, team: &Team, pos: &[Vec3A], grid: &Grid) {
         let stale = self.built_at.len() != pos.len() || {
             let limit = 0.5 * self.skin_m;
-            displacement_spread_sq(team, pos, &self.built_at) > limit * limit
+            let spread_sq = displacement_spread_sq(team, pos, &self.built_at);
+            let (before, spread) = (self.spread_m, spread_sq.sqrt());
+            self.spread_m = spread;
+            // Once the cloth has come to rest (the spread stopped growing) far from where
+            // the lists were built, they are built anew: the pass skips more runs.
+            let settled = spread > 0.5 * limit && spread - before < SETTLED * self.skin_m;
+            spread_sq > limit * limit || settled
         };
         if stale {
+            self.spread_m = 0.0;
             let spread = if self.patch_built_at.len() == pos.len() {
                 displacement_spread_sq(team, pos, &self.patch_built_at).sqrt()
             } else {
@@ -233,11 +250,12 @@ impl SelfCollision {
                     let a = &pos[first..row * nx + c1];
                     let other = (r * nx + c0) as isize + dc;
                     let b = &pos[other as usize..other as usize + a.len()];
-                    push_runs(a, b, radius_sq, |k, len| {
+                    push_runs(a, b, radius_sq, |k, len, gap_sq| {
                         runs.push(Run {
                             i: (first + k) as u32,
                             j: (other as usize + k) as u32,
                             len: len as u32,
+                            gap: gap_sq.sqrt(),
                         })
                     });
                 }
@@ -363,6 +381,9 @@ impl SelfCollision {
         // Each group sums its pairs' pushes per particle, in pair order.
         let group_sums = SplitMut::new(&mut self.group_sums);
         let (groups, near_runs, far_pairs) = (&self.groups, &self.near_runs, &self.far_pairs);
+        // A run whose pairs were all this far apart at build cannot touch yet (with room
+        // for rounding): it is skipped, which changes nothing but the time.
+        let near_reach = d_min * (1.0 + 1e-4) + 2.0 * self.spread_m;
         team.for_each(groups.len(), |g| {
             let [rows, lists] = &groups[g];
             // SAFETY: each item takes its own group's sums.
@@ -380,7 +401,9 @@ impl SelfCollision {
             };
             for row in &near_runs[rows.clone()] {
                 for &run in row {
-                    pass.runs_contacts(run);
+                    if run.gap < near_reach {
+                        pass.runs_contacts(run);
+                    }
                 }
             }
             for list in &far_pairs[lists.clone()] {
@@ -747,6 +770,8 @@ struct Run {
     i: u32,
     j: u32,
     len: u32,
+    /// The smallest distance of the run's pairs when the lists were built, metres.
+    gap: f32,
 }
 
 impl Run {
@@ -759,51 +784,88 @@ impl Run {
 /// (each lane); see [`GroupPass::list_contacts`].
 #[inline]
 fn close_mask(d: [Vec3A; 4], limit: glam::Vec4) -> u32 {
-    // Columns are the four differences; the rows of the transpose are x, y and z of the
-    // four pairs.
-    let t = glam::Mat4::from_cols(
-        d[0].extend(0.0),
-        d[1].extend(0.0),
-        d[2].extend(0.0),
-        d[3].extend(0.0),
-    )
-    .transpose();
-    let dist_sq = t.x_axis * t.x_axis + t.y_axis * t.y_axis + t.z_axis * t.z_axis;
-    dist_sq.cmplt(limit).bitmask()
+    dist_sq4(d).cmplt(limit).bitmask()
 }
 
-/// Calls `push(k, len)` for each maximal run `k..k + len` of indices where `a[k]` and
-/// `b[k]` are closer than `limit` (squared), in order.
+/// The squared lengths of four differences, (x² + y²) + z² as [`Vec3A::length_squared`].
 #[inline]
-fn push_runs(a: &[Vec3A], b: &[Vec3A], limit_sq: f32, mut push: impl FnMut(usize, usize)) {
+fn dist_sq4(d: [Vec3A; 4]) -> glam::Vec4 {
+    let [x, y, z] = transpose3(d);
+    x * x + y * y + z * z
+}
+
+/// Calls `push(k, len, gap_sq)` for each maximal run `k..k + len` of indices where
+/// `a[k]` and `b[k]` are closer than `limit` (squared), in order, with the run's smallest
+/// squared distance. Runs are also cut where a section of [`RUN_SECTION`] indices begins,
+/// so that the pass can skip the sections of a long run that are far from touching.
+#[inline]
+fn push_runs(a: &[Vec3A], b: &[Vec3A], limit_sq: f32, mut push: impl FnMut(usize, usize, f32)) {
     let limit = glam::Vec4::splat(limit_sq);
-    let mut start = None;
-    let mut step = |k: usize, close: bool| match (close, start) {
-        (true, None) => start = Some(k),
-        (false, Some(s)) => {
-            push(s, k - s);
-            start = None;
-        }
-        _ => {}
+    let mut cutter = RunCutter {
+        start: None,
+        least: f32::MAX,
+        limit_sq,
     };
     let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
     let done = a.len() - a4.remainder().len();
-    let mut inside = false;
     for (q, (a, b)) in a4.zip(b4).enumerate() {
-        let mask = close_mask([a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]], limit);
+        let d2 = dist_sq4([a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]]);
+        let mask = d2.cmplt(limit).bitmask();
+        let k = 4 * q;
         // Most quads lie wholly inside or outside a run.
-        if mask == if inside { 0b1111 } else { 0 } {
+        let inside = cutter.start.is_some();
+        if !k.is_multiple_of(RUN_SECTION) && mask == if inside { 0b1111 } else { 0 } {
+            if inside {
+                cutter.least = cutter.least.min(d2.min_element());
+            }
             continue;
         }
-        for bit in 0..4 {
-            step(4 * q + bit, mask & (1 << bit) != 0);
+        for (lane, d2) in d2.to_array().into_iter().enumerate() {
+            cutter.step(k + lane, d2, &mut push);
         }
-        inside = mask & 0b1000 != 0;
     }
     for k in done..a.len() {
-        step(k, a[k].distance_squared(b[k]) < limit_sq);
+        cutter.step(k, a[k].distance_squared(b[k]), &mut push);
     }
-    step(a.len(), false);
+    cutter.step(a.len(), f32::INFINITY, &mut push);
+}
+
+/// Growth of the displacement spread between two refreshes, as a fraction of the skin,
+/// below which the cloth counts as at rest (see [`SelfCollision::refresh`]).
+const SETTLED: f32 = 1e-3;
+
+/// Pairs per section of the near runs (see [`push_runs`]); a multiple of 4.
+const RUN_SECTION: usize = 16;
+
+/// The run being cut by [`push_runs`].
+struct RunCutter {
+    /// Its first index, if one is open.
+    start: Option<usize>,
+    /// Its smallest squared distance so far.
+    least: f32,
+    limit_sq: f32,
+}
+
+impl RunCutter {
+    /// Takes pair `k` at squared distance `d2`.
+    #[inline]
+    fn step(&mut self, k: usize, d2: f32, push: &mut impl FnMut(usize, usize, f32)) {
+        let close = d2 < self.limit_sq;
+        if let Some(s) = self.start
+            && (!close || k.is_multiple_of(RUN_SECTION))
+        {
+            push(s, k - s, self.least);
+            self.start = None;
+        }
+        if close {
+            if self.start.is_none() {
+                self.start = Some(k);
+                self.least = d2;
+            } else {
+                self.least = self.least.min(d2);
+            }
+        }
+    }
 }
 
 /// The closest pair of particles whose rest distance is at least `min_rest_m`, among
@@ -1467,11 +1529,33 @@ mod tests {
         let d_min = 1.8 * s;
         let mut sc = SelfCollision::new(pos.len(), d_min, 0.5 * d_min, 0.0);
         sc.refresh(&Team::solo(), &pos, &grid);
+        assert_pass_matches_definition(&mut sc, &grid, &pos, &prev, &w);
+        // Moved by less than the skin allows, without a rebuild: runs and pairs apart when
+        // the lists were built may touch now, and must not be skipped.
+        let (rebuilds, skin) = (sc.rebuilds, sc.skin_m);
+        for p in &mut pos {
+            *p += Vec3A::new(jitter(), jitter(), jitter()) * (0.5 * skin);
+        }
+        sc.refresh(&Team::solo(), &pos, &grid);
+        assert_eq!(sc.rebuilds, rebuilds, "the lists were rebuilt");
+        assert_pass_matches_definition(&mut sc, &grid, &pos, &prev, &w);
+    }
+
+    /// Checks the pass (relaxation 1.5, friction 0.3) on the current lists against its
+    /// definition, evaluated for every pair from each side; at least 20 particles touch.
+    fn assert_pass_matches_definition(
+        sc: &mut SelfCollision,
+        grid: &Grid,
+        pos: &[Vec3A],
+        prev: &[Vec3A],
+        w: &[f32],
+    ) {
+        let (s, d_min) = (grid.spacing_m[0], sc.distance_m);
         let (relaxation, friction) = (1.5, 0.3);
-        sc.solve(&Team::solo(), &pos, &prev, &w, relaxation, friction);
-        let delta = take_corrections(&mut sc, pos.len());
+        sc.solve(&Team::solo(), pos, prev, w, relaxation, friction);
+        let delta = take_corrections(sc, pos.len());
         assert!(
-            take_corrections(&mut sc, pos.len())
+            take_corrections(sc, pos.len())
                 .iter()
                 .all(|d| *d == Vec3A::ZERO),
             "taking the corrections did not clear them"
