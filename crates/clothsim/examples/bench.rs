@@ -6,8 +6,9 @@
 //!
 //! `cargo run -p clothsim --release --example bench -- [nx nz] [threads] [frames] [key=value..]`
 //! (default 96 58 1 800; overrides: substeps, collision_filter_factor, collision_skin_factor,
-//! collision_patch_skin_factor, self_collision, block_rows). Prints frames/s, env steps/s (8 frames per step), ns per
-//! particle per substep (wall clock, and process CPU time), and where the time goes.
+//! collision_patch_skin_factor, collision_rest_skin_factor, self_collision, block_rows).
+//! Prints frames/s, env steps/s (8 frames per step), ns per particle per substep (wall
+//! clock, and process CPU time), and where the time goes.
 
 use std::time::Instant;
 
@@ -55,6 +56,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "collision_filter_factor" => s.collision_filter_factor = value.parse()?,
             "collision_skin_factor" => s.collision_skin_factor = value.parse()?,
             "collision_patch_skin_factor" => s.collision_patch_skin_factor = value.parse()?,
+            "collision_rest_skin_factor" => s.collision_rest_skin_factor = value.parse()?,
             "self_collision" => s.self_collision = value.parse()?,
             "block_rows" => s.block_rows = value.parse()?,
             _ => return Err(format!("unknown solver override {key}").into()),

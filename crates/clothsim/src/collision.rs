@@ -63,6 +63,14 @@ pub(crate) struct SelfCollision {
     pub distance_m: f32,
     /// Extra search radius of the neighbour lists, metres.
     pub skin_m: f32,
+    /// Extra search radius of the lists while the cloth lies still, metres (see
+    /// [`Self::refresh`]).
+    pub rest_skin_m: f32,
+    /// The extra search radius the current lists were built with, metres.
+    built_skin_m: f32,
+    /// The farthest any particle moved in the last substep, metres (infinite: unknown).
+    /// Set before each [`Self::refresh`]; it decides whether the cloth lies still.
+    pub max_move_m: f32,
     /// Positions when the lists were built.
     built_at: Vec<Vec3A>,
     /// The largest distance of a displacement since then from the centre of their box,
@@ -110,6 +118,8 @@ impl SelfCollision {
         Self {
             distance_m,
             skin_m,
+            rest_skin_m: skin_m,
+            max_move_m: f32::INFINITY,
             filter_m: filter_m.max(distance_m),
             group_sums: std::array::from_fn(|_| vec![Vec4::ZERO; n]),
             cell_factor: 1,
@@ -121,6 +131,15 @@ impl SelfCollision {
     pub fn with_patch_skin(self, patch_skin_m: f32) -> Self {
         Self {
             patch_skin_m: patch_skin_m.max(0.0),
+            ..self
+        }
+    }
+
+    /// The same with lists of skin `rest_skin_m` while the cloth lies still (see
+    /// [`Self::refresh`]).
+    pub fn with_rest_skin(self, rest_skin_m: f32) -> Self {
+        Self {
+            rest_skin_m: rest_skin_m.max(0.0),
             ..self
         }
     }
@@ -162,9 +181,12 @@ impl SelfCollision {
     ///
     /// The same bound lets the pass skip the near runs whose pairs were all farther apart
     /// than the collision distance + twice that spread when built (see [`Run::gap`]).
-    /// A cloth that comes to rest with a spread of more than skin / 4 (the spread grew by
-    /// less than [`SETTLED`] × skin since the last refresh) gets its lists rebuilt once
-    /// more, so that the pass skips what it can while the cloth lies still.
+    ///
+    /// While the cloth lies still (no particle moved in the last substep by more than
+    /// half the rest skin / (2 × [`REST_SUBSTEPS`]): thinner lists would last that many
+    /// substeps, see [`Self::max_move_m`]), the lists are built with the rest skin, which
+    /// leaves out most pairs; once the cloth moves they go stale and are built with the
+    /// full skin again.
     ///
     /// The far pairs (see [`Self::rebuild`]) are searched among cached patch pairs: pairs
     /// of patches whose boxes came within the search radius + `patch_skin_m` when the
@@ -173,18 +195,22 @@ impl SelfCollision {
     /// centre; it is searched anew (on a grid of cells) only when that fails, so most list
     /// rebuilds only test the cached patch pairs.
     pub fn refresh(&mut self, team: &Team, pos: &[Vec3A], grid: &Grid) {
-        let stale = self.built_at.len() != pos.len() || {
-            let limit = 0.5 * self.skin_m;
+        // Lists of the rest skin would last REST_SUBSTEPS substeps at this speed at least.
+        let at_rest = 2.0 * self.max_move_m * REST_SUBSTEPS <= 0.5 * self.rest_skin_m;
+        let skin = if at_rest {
+            self.rest_skin_m
+        } else {
+            self.skin_m
+        };
+        let stale = self.built_at.len() != pos.len() || skin < self.built_skin_m || {
             let spread_sq = displacement_spread_sq(team, pos, &self.built_at);
-            let (before, spread) = (self.spread_m, spread_sq.sqrt());
-            self.spread_m = spread;
-            // Once the cloth has come to rest (the spread stopped growing) far from where
-            // the lists were built, they are built anew: the pass skips more runs.
-            let settled = spread > 0.5 * limit && spread - before < SETTLED * self.skin_m;
-            spread_sq > limit * limit || settled
+            self.spread_m = spread_sq.sqrt();
+            let limit = 0.5 * self.built_skin_m;
+            spread_sq > limit * limit
         };
         if stale {
             self.spread_m = 0.0;
+            self.built_skin_m = skin;
             let spread = if self.patch_built_at.len() == pos.len() {
                 displacement_spread_sq(team, pos, &self.patch_built_at).sqrt()
             } else {
@@ -208,7 +234,7 @@ impl SelfCollision {
     /// largest distance of a displacement since the cache was built from the centre of
     /// their box) exceeds half the patch skin.
     fn rebuild(&mut self, team: &Team, pos: &[Vec3A], grid: &Grid, mut spread: f32) {
-        let radius = self.distance_m + self.skin_m;
+        let radius = self.distance_m + self.built_skin_m;
         let radius_sq = radius * radius;
         let filter_sq = self.filter_m * self.filter_m;
         let (nx, nz) = (grid.nx, grid.nz);
@@ -264,7 +290,8 @@ impl SelfCollision {
         let patches = Patches::new(pos, grid, self.cell_factor);
         if spread > 0.5 * self.patch_skin_m {
             (self.patch_pairs, self.patch_gaps) =
-                patches.close_pairs(team, radius + self.patch_skin_m);
+                // Always for the full skin: the cache must serve lists of either skin.
+                patches.close_pairs(team, self.distance_m + self.skin_m + self.patch_skin_m);
             spread = 0.0;
             self.patch_built_at.clear();
             self.patch_built_at.extend_from_slice(pos);
@@ -830,9 +857,9 @@ fn push_runs(a: &[Vec3A], b: &[Vec3A], limit_sq: f32, mut push: impl FnMut(usize
     cutter.step(a.len(), f32::INFINITY, &mut push);
 }
 
-/// Growth of the displacement spread between two refreshes, as a fraction of the skin,
-/// below which the cloth counts as at rest (see [`SelfCollision::refresh`]).
-const SETTLED: f32 = 1e-3;
+/// Substeps the lists of the rest skin should last at the current speed, at least, for
+/// the cloth to count as lying still (see [`SelfCollision::refresh`]).
+const REST_SUBSTEPS: f32 = 256.0;
 
 /// Pairs per section of the near runs (see [`push_runs`]); a multiple of 4.
 const RUN_SECTION: usize = 16;

@@ -143,6 +143,14 @@ pub struct SolverParams {
     /// only, never the result. Default 0.5 (of 0.3 / 0.4 / 0.5 / 0.65 / 0.8 the fastest at
     /// 96 × 58).
     pub collision_skin_factor: f32,
+    /// Skin of the neighbour lists while the cloth lies still, as a multiple of the
+    /// collision distance: once the particles' relative motion per substep would take a
+    /// few hundred substeps to use it up, the lists are rebuilt with this thinner skin,
+    /// which leaves out most pairs of a cloth at rest (a flat cloth's nearest non-filtered
+    /// pairs, two spacings apart, lie at 1.11 × the collision distance). When the cloth
+    /// moves again they go stale and are rebuilt with `collision_skin_factor`. It changes
+    /// speed only, never the result. Default 0.05.
+    pub collision_rest_skin_factor: f32,
     /// Skin of the cached patch pairs the far self-collision pairs are searched among, as a
     /// multiple of the collision distance: patch pairs within collision distance ×
     /// (1 + skin + patch skin) are kept and searched anew (spatial hash) only when some
@@ -219,6 +227,7 @@ impl Default for SolverParams {
             particle_radius_factor: 0.5,
             self_collision: true,
             collision_skin_factor: 0.5,
+            collision_rest_skin_factor: 0.05,
             collision_patch_skin_factor: 2.0,
             tethers: true,
             tether_slack: 0.005,
@@ -341,6 +350,10 @@ impl SimParams {
         finite_non_negative("solver.self_friction", s.self_friction)?;
         finite_positive("solver.particle_radius_factor", s.particle_radius_factor)?;
         finite_non_negative("solver.collision_skin_factor", s.collision_skin_factor)?;
+        finite_non_negative(
+            "solver.collision_rest_skin_factor",
+            s.collision_rest_skin_factor,
+        )?;
         finite_non_negative(
             "solver.collision_patch_skin_factor",
             s.collision_patch_skin_factor,

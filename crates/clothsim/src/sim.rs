@@ -182,6 +182,7 @@ impl Sim {
                 s.collision_filter_factor * refinement.fine.min_spacing_m(),
             )
             .with_patch_skin(s.collision_patch_skin_factor * collision_distance_m)
+            .with_rest_skin(s.collision_rest_skin_factor * collision_distance_m)
             .with_cell_factor(refinement.factor),
             refinement,
             collision_points: CollisionPoints::default(),
@@ -480,10 +481,19 @@ impl Sim {
         let n = self.pos.len();
         let (pos, vel) = (SplitMut::new(&mut self.pos), SplitMut::new(&mut self.vel));
         let (prev_pos, inv_mass) = (&self.prev_pos, &self.inv_mass);
+        // The longest move of a particle in this substep, squared, per chunk.
+        let mut moves = vec![0.0f32; n.div_ceil(CHUNK)];
+        let moves_out = SplitMut::new(&mut moves);
         team.for_each_chunk(n, CHUNK, |r| {
             let first = r.start;
-            // SAFETY: each item takes its own chunk.
-            let (pos, vel) = unsafe { (pos.part(r.clone()), vel.part(r.clone())) };
+            // SAFETY: each item takes its own chunk (and its chunk's longest move).
+            let (pos, vel, longest) = unsafe {
+                (
+                    pos.part(r.clone()),
+                    vel.part(r.clone()),
+                    moves_out.item(first / CHUNK),
+                )
+            };
             let (prev, w) = (&prev_pos[r.clone()], &inv_mass[r]);
             for k in 0..pos.len() {
                 let i = first + k;
@@ -524,6 +534,7 @@ impl Sim {
                 }
                 pos[k] = p;
                 let mut motion = p - prev[k];
+                *longest = longest.max(motion.length_squared());
                 if inelastic {
                     // Refined contacts are perfectly inelastic: a push stops the
                     // approach but leaves no velocity along itself.
@@ -535,6 +546,7 @@ impl Sim {
                 vel[k] = (motion * inv_h).clamp_length_max(max_speed);
             }
         });
+        self.self_collision.max_move_m = moves.into_iter().fold(0.0, f32::max).sqrt();
     }
 
     /// Particle positions, index = row * nx + col.

@@ -292,21 +292,64 @@ fn fold_sim(params: &SimParams, frames: usize) -> Sim {
 fn the_neighbour_list_skins_change_the_speed_never_the_result() {
     // The lists' skins only decide when the candidate pairs are searched; the contacts,
     // and the order in which their pushes are summed, must not depend on them.
-    let with_skins = |skin: f32, patch_skin: f32| {
+    let with_skins = |skin: f32, patch_skin: f32, rest_skin: f32| {
         let mut p = params(40, 25);
         p.solver.collision_skin_factor = skin;
         p.solver.collision_patch_skin_factor = patch_skin;
+        p.solver.collision_rest_skin_factor = rest_skin;
         let sim = fold_sim(&p, 260);
         (sim.state_hash(), sim.self_collision_stats().0)
     };
-    let (hash, rebuilds) = with_skins(0.5, 2.0);
-    for (skin, patch_skin) in [(0.15, 2.0), (1.5, 2.0), (0.5, 0.0), (0.5, 6.0)] {
-        let (other, other_rebuilds) = with_skins(skin, patch_skin);
-        assert_eq!(other, hash, "skin {skin}, patch skin {patch_skin}");
+    let (hash, rebuilds) = with_skins(0.5, 2.0, 0.05);
+    for (skin, patch_skin, rest_skin) in [
+        (0.15, 2.0, 0.05),
+        (1.5, 2.0, 0.05),
+        (0.5, 0.0, 0.05),
+        (0.5, 6.0, 0.05),
+        (0.5, 2.0, 0.5),
+        (0.5, 2.0, 0.0),
+    ] {
+        let (other, other_rebuilds) = with_skins(skin, patch_skin, rest_skin);
+        let skins = format!("skin {skin}, patch skin {patch_skin}, rest skin {rest_skin}");
+        assert_eq!(other, hash, "{skins}");
         if patch_skin == 2.0 {
-            assert_ne!(other_rebuilds, rebuilds, "skin {skin} rebuilt as often");
+            assert_ne!(other_rebuilds, rebuilds, "{skins}: rebuilt as often");
         }
     }
+}
+
+#[test]
+fn a_cloth_at_rest_keeps_thin_neighbour_lists() {
+    // Flat and still, no two non-filtered particles are closer than 2 spacings = 1.11 ×
+    // the collision distance: the rest skin (0.05) lists none of them, the full skin
+    // (0.5) all pairs two apart along a row or column. Lifting a corner makes the lists
+    // thick again.
+    let candidates = |rest_skin: f32| {
+        // Fine enough for the particles themselves to collide (no refined points).
+        let mut p = params(49, 30);
+        p.solver.collision_rest_skin_factor = rest_skin;
+        let mut sim = Sim::new(&p).unwrap();
+        let corner = sim.initial_positions()[0];
+        let bounds = Aabb {
+            min: Vec3A::new(-1.0, 0.0, -1.0),
+            max: Vec3A::new(1.0, 0.7, 1.0),
+        };
+        let above = sim.params().picker.radius_m + sim.particle_radius_m() + 0.002;
+        sim.add_picker(corner + Vec3A::new(0.0, above, 0.0), bounds);
+        for _ in 0..20 {
+            sim.step_frame(&[]);
+        }
+        let at_rest = sim.self_collision_stats().1;
+        for _ in 0..20 {
+            sim.step_frame(&hold(&sim, 0.3));
+        }
+        (at_rest, sim.self_collision_stats().1)
+    };
+    let (thin, lifted) = candidates(0.05);
+    assert_eq!(thin, 0, "pairs listed at rest");
+    assert!(lifted > 0, "no pairs listed while lifted");
+    let (thick, _) = candidates(0.5);
+    assert!(thick > 2 * 49 * 30, "only {thick} pairs with the full skin");
 }
 
 #[test]
