@@ -441,7 +441,9 @@ impl Sim {
     }
 
     /// Applies the self-collision corrections, the floor (with friction) and the picker
-    /// spheres, then derives velocities from the substep's motion.
+    /// spheres, then derives velocities from the substep's motion and bounds the longest
+    /// move of a particle in it for the self-collision lists (see
+    /// [`SelfCollision::max_move_m`]).
     ///
     /// A held particle may sit deep inside its picker's sphere (it keeps its offset from
     /// the centre, and the floor stops it while the picker presses on down). A particle at
@@ -481,8 +483,9 @@ impl Sim {
         let n = self.pos.len();
         let (pos, vel) = (SplitMut::new(&mut self.pos), SplitMut::new(&mut self.vel));
         let (prev_pos, inv_mass) = (&self.prev_pos, &self.inv_mass);
-        // The longest move of a particle in this substep, squared, per chunk.
-        let mut moves = vec![0.0f32; n.div_ceil(CHUNK)];
+        // Per chunk, the largest |x|, |y| and |z| of a particle's move in this substep
+        // (cheaper than lengths; their length bounds the longest move).
+        let mut moves = vec![Vec3A::ZERO; n.div_ceil(CHUNK)];
         let moves_out = SplitMut::new(&mut moves);
         team.for_each_chunk(n, CHUNK, |r| {
             let first = r.start;
@@ -495,6 +498,8 @@ impl Sim {
                 )
             };
             let (prev, w) = (&prev_pos[r.clone()], &inv_mass[r]);
+            // Kept in a register: the chunks' slots share cache lines.
+            let mut chunk_longest = Vec3A::ZERO;
             for k in 0..pos.len() {
                 let i = first + k;
                 let mut p = pos[k];
@@ -534,7 +539,7 @@ impl Sim {
                 }
                 pos[k] = p;
                 let mut motion = p - prev[k];
-                *longest = longest.max(motion.length_squared());
+                chunk_longest = chunk_longest.max(motion.abs());
                 if inelastic {
                     // Refined contacts are perfectly inelastic: a push stops the
                     // approach but leaves no velocity along itself.
@@ -545,8 +550,10 @@ impl Sim {
                 }
                 vel[k] = (motion * inv_h).clamp_length_max(max_speed);
             }
+            *longest = chunk_longest;
         });
-        self.self_collision.max_move_m = moves.into_iter().fold(0.0, f32::max).sqrt();
+        let longest = moves.into_iter().fold(Vec3A::ZERO, Vec3A::max);
+        self.self_collision.max_move_m = longest.length();
     }
 
     /// Particle positions, index = row * nx + col.
