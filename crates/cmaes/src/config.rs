@@ -91,7 +91,7 @@ pub struct CmaesConfig {
     /// Full, separable (diagonal) or automatic covariance model (default `Auto`).
     pub mode: CovarianceMode,
     /// `Auto` switches to the separable model for dimensions above this (default 1000).
-    /// Measured by `examples/bench.rs` (README): at n = 1 000 a full generation costs
+    /// Measured by `examples/cmaes_bench.rs` (README): at n = 1 000 a full generation costs
     /// ~16 ms plus a 1.3 s eigendecomposition every ~8 generations (λ = 24), at n = 2 680
     /// ~100 ms plus 27 s every ~21 generations, against 0.4 ms and 1.3 ms separable. The
     /// study's controllers (2 312 and 2 680 parameters) therefore run separable; there a full

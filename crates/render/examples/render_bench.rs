@@ -2,7 +2,7 @@
 //! SoftGym's 96 × 58 cloth and a coarse 49 × 30 one, flat and crumpled, single-threaded; and
 //! the GIF encoder at 256 px.
 //!
-//! `cargo run -p render --release --example bench` (all), `... --example bench obs [FRAMES]`
+//! `cargo run -p render --release --example render_bench` (all), `... --example render_bench obs [FRAMES]`
 //! (only the 64 px observation at 96 × 58, for profilers).
 
 use std::time::Instant;

@@ -1,6 +1,6 @@
 //! Time per generation (ask + tell, objective excluded) for full and separable covariance.
 //!
-//! `cargo run -p cmaes --release --example bench [n ...]` (default n = 100 1000 2680; the
+//! `cargo run -p cmaes --release --example cmaes_bench [n ...]` (default n = 100 1000 2680; the
 //! study's controllers have 2 312 and 2 680 parameters). For each n, mode and λ (the default
 //! 4 + ⌊3 ln n⌋ and the study's 3) it runs enough generations to include at least one lazy
 //! eigendecomposition and prints the median generation (no decomposition), the slowest

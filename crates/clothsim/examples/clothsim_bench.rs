@@ -4,7 +4,7 @@
 //! `scenario=random` runs the data-collection random policy instead (uniform actions,
 //! repeated for 8 frames, 800-frame episodes).
 //!
-//! `cargo run -p clothsim --release --example bench -- [nx nz] [threads] [frames] [key=value..]`
+//! `cargo run -p clothsim --release --example clothsim_bench -- [nx nz] [threads] [frames] [key=value..]`
 //! (default 96 58 1 800; overrides: substeps, collision_filter_factor, collision_skin_factor,
 //! collision_patch_skin_factor, collision_rest_skin_factor, self_collision, block_rows).
 //! Prints frames/s, env steps/s (8 frames per step), ns per particle per substep (wall

@@ -1,6 +1,6 @@
 //! Throughput of V, M and C on synthetic data, printed as JSON.
 //!
-//! `cargo run -p worldmodel --release --example bench -- [device] [threads]`
+//! `cargo run -p worldmodel --release --example worldmodel_bench -- [device] [threads]`
 //! (device `cpu` by default; threads default to rayon's choice).
 
 use worldmodel::{BenchConfig, bench_models, parse_device};
