@@ -1,11 +1,12 @@
 //! Contacts: the floor (with friction), the picker spheres and self-collision.
 //!
 //! Self-collision keeps non-neighbouring particles at least the collision distance apart.
-//! Candidate pairs are kept as Verlet lists: every pair within collision distance + skin,
-//! rebuilt only once the particles have moved relative to each other by more than the
-//! skin since the last build; pairs near each other in the grid come from fixed offsets
-//! (stored as runs of consecutive pairs, skipped while they cannot touch), the others (where the cloth folds onto itself)
-//! from cached pairs of particle patches found on a grid of cells. Pairs closer than the
+//! Candidate pairs are kept as Verlet lists: every pair within collision distance + skin
+//! (a thinner skin while the cloth lies still), rebuilt only once the particles have
+//! moved relative to each other by more than the skin since the last build; pairs near
+//! each other in the grid come from fixed offsets (stored as runs of consecutive pairs,
+//! skipped while they cannot touch), the others (where the cloth folds onto itself) from
+//! cached pairs of particle patches found on a grid of cells. Pairs closer than the
 //! collision distance in the rest shape are never candidates. The contacts are solved as
 //! a Jacobi pass (each particle averages the pushes of its contacts, reading the positions
 //! from before the pass), pair by pair in list order, in a fixed number of groups of
@@ -289,9 +290,9 @@ impl SelfCollision {
         });
         let patches = Patches::new(pos, grid, self.cell_factor);
         if spread > 0.5 * self.patch_skin_m {
-            (self.patch_pairs, self.patch_gaps) =
-                // Always for the full skin: the cache must serve lists of either skin.
-                patches.close_pairs(team, self.distance_m + self.skin_m + self.patch_skin_m);
+            // Searched for the full skin always: the cache serves lists of either skin.
+            let search_m = self.distance_m + self.skin_m + self.patch_skin_m;
+            (self.patch_pairs, self.patch_gaps) = patches.close_pairs(team, search_m);
             spread = 0.0;
             self.patch_built_at.clear();
             self.patch_built_at.extend_from_slice(pos);
