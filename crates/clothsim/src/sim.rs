@@ -210,9 +210,9 @@ impl Sim {
     /// (`commands[k]` drives picker k; a missing command means "stay, release").
     ///
     /// Uses threads of the current rayon pool (the global pool outside one) as one team
-    /// for the whole frame (see [`crate::team`]), one per 1 024 particles at most (a
-    /// smaller cloth steps on the calling thread alone); the result does not depend on the
-    /// number of threads.
+    /// for the whole frame (see the crate's `team` module), one per 1 024 particles at
+    /// most (a smaller cloth steps on the calling thread alone); the result does not
+    /// depend on the number of threads.
     pub fn step_frame(&mut self, commands: &[PickerCommand]) {
         let threads = self.pos.len().div_ceil(TEAM_MIN_PARTICLES);
         if self.pos.len() < TEAM_MIN_PARTICLES {
