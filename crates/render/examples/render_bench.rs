@@ -27,19 +27,27 @@ fn time_ms(frames: usize, mut f: impl FnMut()) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// The pickers of every benchmark scene: above the A side of the cloth.
+const PICKERS: [Vec3A; 2] = [Vec3A::new(-0.3, 0.1, -0.1), Vec3A::new(-0.3, 0.1, 0.1)];
+
+/// A scene of `cloth` at `positions` (its positions, computed once by the caller) with the
+/// two pickers.
+fn bench_scene<'a>(cloth: &SyntheticCloth, positions: &'a [Vec3A]) -> Scene<'a> {
+    Scene {
+        positions,
+        grid: cloth.grid(),
+        pickers: &PICKERS,
+        picker_radius_m: 0.05,
+    }
+}
+
 fn main() -> Result<(), render::RenderError> {
     let mut renderer = Renderer::new(&RenderParams::default())?;
-    let pickers = [Vec3A::new(-0.3, 0.1, -0.1), Vec3A::new(-0.3, 0.1, 0.1)];
     if std::env::args().nth(1).as_deref() == Some("obs") {
         // Only the 64 px observation of the 96 × 58 cloth, for profilers and counters.
         let cloth = SyntheticCloth::default();
         let p = cloth.positions();
-        let scene = Scene {
-            positions: &p,
-            grid: cloth.grid(),
-            pickers: &pickers,
-            picker_radius_m: 0.05,
-        };
+        let scene = bench_scene(&cloth, &p);
         let frames = std::env::args()
             .nth(2)
             .and_then(|s| s.parse().ok())
@@ -67,12 +75,7 @@ fn main() -> Result<(), render::RenderError> {
             ),
         ] {
             let p = cloth.positions();
-            let scene = Scene {
-                positions: &p,
-                grid: cloth.grid(),
-                pickers: &pickers,
-                picker_radius_m: 0.05,
-            };
+            let scene = bench_scene(&cloth, &p);
             let small = time_ms(300, || {
                 std::hint::black_box(renderer.render(&scene));
             });
@@ -91,12 +94,7 @@ fn main() -> Result<(), render::RenderError> {
 
     let cloth = SyntheticCloth::default();
     let p = cloth.positions();
-    let scene = Scene {
-        positions: &p,
-        grid: cloth.grid(),
-        pickers: &pickers,
-        picker_radius_m: 0.05,
-    };
+    let scene = bench_scene(&cloth, &p);
     let t720 = time_ms(3, || {
         std::hint::black_box(renderer.render_size(&scene, 720, 720).ok());
     });
@@ -112,12 +110,7 @@ fn main() -> Result<(), render::RenderError> {
             ..SyntheticCloth::default()
         };
         let p = cloth.positions();
-        let scene = Scene {
-            positions: &p,
-            grid: cloth.grid(),
-            pickers: &pickers,
-            picker_radius_m: 0.05,
-        };
+        let scene = bench_scene(&cloth, &p);
         gif.push(&renderer.render_frame_size(&scene, 256, 256)?)?;
     }
     gif.finish()?;
