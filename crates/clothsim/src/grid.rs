@@ -133,7 +133,7 @@ impl Grid {
                 }
                 block.ranges[kind as usize] = start..c.len();
             }
-            c.blocks.push(block);
+            c.push_block(block);
             first_row = end_row;
         }
         c.finish();
@@ -166,7 +166,7 @@ mod tests {
         let (nx, nz) = (7, 5);
         let c = grid(nx, nz).constraints(2);
         let count =
-            |k: Kind| -> usize { c.blocks.iter().map(|b| b.ranges[k as usize].len()).sum() };
+            |k: Kind| -> usize { c.blocks().iter().map(|b| b.ranges[k as usize].len()).sum() };
         assert_eq!(count(Kind::Stretch), (nx - 1) * nz + nx * (nz - 1));
         assert_eq!(count(Kind::Shear), 2 * (nx - 1) * (nz - 1));
         assert_eq!(count(Kind::Bend), (nx - 2) * nz + nx * (nz - 2));
@@ -177,20 +177,14 @@ mod tests {
         let g = grid(6, 4);
         let rest = g.rest_positions(0.01, 0.3);
         let c = g.constraints(2);
-        for b in &c.blocks {
+        for b in c.blocks() {
             for k in 0..c.len() {
                 if b.ranges.iter().any(|r| r.contains(&k)) {
-                    let (i, j) = (
-                        c.a[k] as usize + b.first_particle,
-                        c.b[k] as usize + b.first_particle,
-                    );
+                    let (a, b_, rest_m) = c.get(k);
+                    let (i, j) = (a + b.first_particle, b_ + b.first_particle);
                     assert!(i < b.end_particle && j < b.end_particle);
                     let d = rest[i].distance(rest[j]);
-                    assert!(
-                        (d - c.rest[k]).abs() < 1e-5,
-                        "constraint {k}: {d} vs {}",
-                        c.rest[k]
-                    );
+                    assert!((d - rest_m).abs() < 1e-5, "constraint {k}: {d} vs {rest_m}");
                     assert!((g.rest_distance_sq(i, j) - d * d).abs() < 1e-6);
                 }
             }
@@ -200,8 +194,8 @@ mod tests {
     #[test]
     fn same_parity_blocks_share_no_particle() {
         let c = grid(5, 11).constraints(2);
-        for (b, x) in c.blocks.iter().enumerate() {
-            if let Some(y) = c.blocks.get(b + 2) {
+        for (b, x) in c.blocks().iter().enumerate() {
+            if let Some(y) = c.blocks().get(b + 2) {
                 assert!(x.end_particle <= y.first_particle);
             }
         }
