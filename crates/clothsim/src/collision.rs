@@ -698,9 +698,9 @@ impl Corrections<'_> {
             // SAFETY: in bounds (checked), and particle i is this caller's alone (the
             // contract).
             let group = unsafe { group.get_unchecked(i) };
-            if group.w > 0.0 {
-                sum += std::mem::take(group);
-            }
+            // A group without contacts of i holds zeros (its count is 0 and every push
+            // came with a count), so adding it unconditionally changes nothing.
+            sum += std::mem::take(group);
         }
         if sum.w > 0.0 {
             Vec3A::from_vec4(sum) * (self.relaxation / sum.w)

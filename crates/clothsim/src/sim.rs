@@ -69,6 +69,105 @@ pub struct Sim {
     clock: StageClock,
 }
 
+/// Where a substep's self-collision corrections come from (see [`ChunkContacts::chunk`]).
+const NONE: u8 = 0;
+/// The particles' own pass ([`Corrections`]).
+const OWN: u8 = 1;
+/// Spread back from the refined collision points.
+const REFINED: u8 = 2;
+
+/// What the contacts pass needs besides the particles (see
+/// [`Sim::contacts_and_velocities`]).
+struct ChunkContacts<'a> {
+    corrections: Option<Corrections<'a>>,
+    /// Per-particle corrections from the refined points' contacts (refined grids only).
+    delta: &'a [Vec3A],
+    /// Each picker sphere's centre and the particle it holds (`usize::MAX`: none).
+    spheres: Vec<(Vec3A, usize)>,
+    grid: Grid,
+    radius: f32,
+    /// Picker radius + particle radius.
+    reach: f32,
+    friction: f32,
+    max_speed: f32,
+    inv_h: f32,
+}
+
+impl ChunkContacts<'_> {
+    /// The contacts pass on the chunk of particles starting at `first`, with corrections
+    /// from `MODE` ([`NONE`], [`OWN`] or [`REFINED`], so the loop carries no test of
+    /// it); returns the largest |x|, |y| and |z| of a move.
+    #[inline(always)]
+    fn chunk<const MODE: u8>(
+        &self,
+        first: usize,
+        pos: &mut [Vec3A],
+        vel: &mut [Vec3A],
+        prev: &[Vec3A],
+        w: &[f32],
+    ) -> Vec3A {
+        let (radius, reach) = (self.radius, self.reach);
+        // One length for all, so the loop needs no bounds checks.
+        let n = pos.len();
+        let (vel, prev, w) = (&mut vel[..n], &prev[..n], &w[..n]);
+        // Kept in a register: the chunks' slots share cache lines.
+        let mut chunk_longest = Vec3A::ZERO;
+        for k in 0..pos.len() {
+            let i = first + k;
+            let mut p = pos[k];
+            if MODE == OWN
+                && let Some(c) = &self.corrections
+            {
+                // SAFETY: each item takes its own particles' corrections (a held
+                // particle's too, dropped: its sums must be cleared).
+                let d = unsafe { c.take(i) };
+                if w[k] > 0.0 {
+                    p += d;
+                }
+            }
+            if w[k] > 0.0 {
+                if MODE == REFINED {
+                    p += self.delta[i];
+                }
+                for &(centre, held) in &self.spheres {
+                    // The cloth within `reach` (rest distance) of the held particle
+                    // is in the picker's grip: the sphere cannot push it out to
+                    // `reach` while the held particle sits inside it, so it does not
+                    // push it at all (see `contacts_and_velocities`).
+                    // (The cheap test first: most particles are far from it.)
+                    if p.distance_squared(centre) >= reach * reach {
+                        continue;
+                    }
+                    let gripped =
+                        held != usize::MAX && self.grid.rest_distance_sq(i, held) < reach * reach;
+                    if !gripped {
+                        collision::sphere_contact(&mut p, centre, reach);
+                    }
+                }
+                collision::floor_contact(&mut p, prev[k], radius, self.friction);
+            } else {
+                p.y = p.y.max(radius);
+            }
+            if !p.is_finite() {
+                p = prev[k];
+            }
+            pos[k] = p;
+            let mut motion = p - prev[k];
+            chunk_longest = chunk_longest.max(motion.abs());
+            // On refined grids a tangle left by extreme actions (layers pulled through
+            // each other) is pushed at forever; with elastic pushes that kept a 9 × 6
+            // cloth moving at the speed limit. So refined contacts are perfectly
+            // inelastic: a push stops the approach but leaves no velocity along itself.
+            if MODE == REFINED && self.delta[i] != Vec3A::ZERO {
+                let normal = self.delta[i].normalize();
+                motion -= normal * motion.dot(normal).max(0.0);
+            }
+            vel[k] = (motion * self.inv_h).clamp_length_max(self.max_speed);
+        }
+        chunk_longest
+    }
+}
+
 /// Scratch buffers of the refined self-collision points.
 #[derive(Clone, Debug, Default)]
 struct CollisionPoints {
@@ -474,12 +573,17 @@ impl Sim {
                 (true, 1) => (Some(self.self_collision.corrections()), &[]),
                 (true, _) => (None, &self.collision_points.delta),
             };
-        let inv_h = 1.0 / h;
-        let grid = self.grid;
-        // On refined grids a tangle left by extreme actions (layers pulled through each
-        // other) is pushed at forever; with elastic pushes that kept a 9 × 6 cloth moving
-        // at the speed limit.
-        let inelastic = self.refinement.factor > 1;
+        let contact = ChunkContacts {
+            corrections,
+            delta,
+            spheres,
+            grid: self.grid,
+            radius,
+            reach,
+            friction,
+            max_speed,
+            inv_h: 1.0 / h,
+        };
         let n = self.pos.len();
         let (pos, vel) = (SplitMut::new(&mut self.pos), SplitMut::new(&mut self.vel));
         let (prev_pos, inv_mass) = (&self.prev_pos, &self.inv_mass);
@@ -488,69 +592,20 @@ impl Sim {
         let mut moves = vec![Vec3A::ZERO; n.div_ceil(CHUNK)];
         let moves_out = SplitMut::new(&mut moves);
         team.for_each_chunk(n, CHUNK, |r| {
-            let first = r.start;
             // SAFETY: each item takes its own chunk (and its chunk's longest move).
             let (pos, vel, longest) = unsafe {
                 (
                     pos.part(r.clone()),
                     vel.part(r.clone()),
-                    moves_out.item(first / CHUNK),
+                    moves_out.item(r.start / CHUNK),
                 )
             };
-            let (prev, w) = (&prev_pos[r.clone()], &inv_mass[r]);
-            // Kept in a register: the chunks' slots share cache lines.
-            let mut chunk_longest = Vec3A::ZERO;
-            for k in 0..pos.len() {
-                let i = first + k;
-                let mut p = pos[k];
-                if let Some(c) = &corrections {
-                    // SAFETY: each item takes its own particles' corrections (a held
-                    // particle's too, dropped: its sums must be cleared).
-                    let d = unsafe { c.take(i) };
-                    if w[k] > 0.0 {
-                        p += d;
-                    }
-                }
-                if w[k] > 0.0 {
-                    if let Some(d) = delta.get(i) {
-                        p += *d;
-                    }
-                    for &(centre, held) in &spheres {
-                        // The cloth within `reach` (rest distance) of the held particle
-                        // is in the picker's grip: the sphere cannot push it out to
-                        // `reach` while the held particle sits inside it, so it does not
-                        // push it at all (see `contacts_and_velocities`).
-                        // (The cheap test first: most particles are far from it.)
-                        if p.distance_squared(centre) >= reach * reach {
-                            continue;
-                        }
-                        let gripped =
-                            held != usize::MAX && grid.rest_distance_sq(i, held) < reach * reach;
-                        if !gripped {
-                            collision::sphere_contact(&mut p, centre, reach);
-                        }
-                    }
-                    collision::floor_contact(&mut p, prev[k], radius, friction);
-                } else {
-                    p.y = p.y.max(radius);
-                }
-                if !p.is_finite() {
-                    p = prev[k];
-                }
-                pos[k] = p;
-                let mut motion = p - prev[k];
-                chunk_longest = chunk_longest.max(motion.abs());
-                if inelastic {
-                    // Refined contacts are perfectly inelastic: a push stops the
-                    // approach but leaves no velocity along itself.
-                    if let Some(d) = delta.get(i).filter(|d| **d != Vec3A::ZERO) {
-                        let normal = d.normalize();
-                        motion -= normal * motion.dot(normal).max(0.0);
-                    }
-                }
-                vel[k] = (motion * inv_h).clamp_length_max(max_speed);
-            }
-            *longest = chunk_longest;
+            let (prev, w) = (&prev_pos[r.clone()], &inv_mass[r.clone()]);
+            *longest = match (contact.corrections.is_some(), contact.delta.is_empty()) {
+                (true, _) => contact.chunk::<OWN>(r.start, pos, vel, prev, w),
+                (false, false) => contact.chunk::<REFINED>(r.start, pos, vel, prev, w),
+                (false, true) => contact.chunk::<NONE>(r.start, pos, vel, prev, w),
+            };
         });
         let longest = moves.into_iter().fold(Vec3A::ZERO, Vec3A::max);
         self.self_collision.max_move_m = longest.length();
