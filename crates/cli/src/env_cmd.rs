@@ -67,6 +67,10 @@ pub struct BenchArgs {
     /// Env steps to time (episodes of the policy repeat as needed).
     #[arg(long, default_value_t = 200)]
     steps: usize,
+    /// Timed runs of those steps; the fastest is reported (other work on the machine
+    /// only ever slows a run down), every run's env steps/s too.
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
     /// Policy driving the cloth while timed.
     #[arg(long, default_value = "scripted", value_parser = parse_policy)]
     policy: PolicyKind,
@@ -199,18 +203,26 @@ fn bench(args: BenchArgs) -> Result<()> {
             args.policy,
             &config.policy,
             args.steps.max(1),
+            args.repeats.max(1),
         )?)
     })??;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} particles, {} thread(s), {} policy, rendering {}: {:.1} env steps/s, {:.0} frames/s, {:.1} ns per particle-substep ({:.2} ms per step); render 64 px {:.2} ms, 256 px {:.2} ms",
+            "{} particles, {} thread(s), {} policy, rendering {}: {:.1} env steps/s (fastest of {} runs: {}), {:.0} frames/s, {:.1} ns per particle-substep ({:.2} ms per step); render 64 px {:.2} ms, 256 px {:.2} ms",
             report.particles,
             report.threads,
             report.policy,
             if report.render { "on" } else { "off" },
             report.env_steps_per_s,
+            report.repeats,
+            report
+                .env_steps_per_s_runs
+                .iter()
+                .map(|r| format!("{r:.1}"))
+                .collect::<Vec<_>>()
+                .join(", "),
             report.frames_per_s,
             report.ns_per_particle_substep,
             report.step_ms,

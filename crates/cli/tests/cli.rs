@@ -88,6 +88,8 @@ fn bench_prints_throughput() {
         "10",
         "--threads",
         "1",
+        "--repeats",
+        "2",
         "--json",
     ]));
     for key in [
@@ -100,6 +102,21 @@ fn bench_prints_throughput() {
         assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "`{key}` in {v}");
     }
     assert_eq!(v["threads"], 1);
+    assert_eq!(v["repeats"], 2);
+    // The figures are the fastest run's.
+    let runs: Vec<f64> = v["env_steps_per_s_runs"]
+        .as_array()
+        .expect("runs")
+        .iter()
+        .map(|r| r.as_f64().unwrap())
+        .collect();
+    assert_eq!(runs.len(), 2);
+    let best = runs.iter().copied().fold(0.0, f64::max);
+    let reported = v["env_steps_per_s"].as_f64().unwrap();
+    assert!(
+        (reported - best).abs() <= 1e-9 * best,
+        "{reported} vs {runs:?}"
+    );
 }
 
 #[test]

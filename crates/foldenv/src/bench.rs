@@ -14,8 +14,13 @@ pub struct EnvBench {
     pub particles: usize,
     /// Rayon threads the physics ran on.
     pub threads: usize,
-    /// Env steps timed.
+    /// Env steps timed in each run.
     pub steps: usize,
+    /// Timed runs; the figures are those of the fastest (noise from other work on the
+    /// machine only ever slows a run down).
+    pub repeats: usize,
+    /// Env steps per second of each run, in order.
+    pub env_steps_per_s_runs: Vec<f64>,
     /// Policy driving the cloth while timed.
     pub policy: String,
     /// Env steps per second of wall time.
@@ -36,31 +41,21 @@ pub struct EnvBench {
     pub render_fraction_of_step: f64,
 }
 
-/// Times `steps` env steps of `policy` (episodes repeat as needed), after one untimed
-/// warm-up step. Runs on the current rayon pool.
+/// Times `steps` env steps of `policy` (episodes repeat as needed) `repeats` times, each
+/// run from the same reset after one untimed warm-up step, and reports the fastest run.
+/// Runs on the current rayon pool.
 pub fn bench_env(
     env: &mut ClothFoldEnv,
     policy: PolicyKind,
     policy_config: &PolicyConfig,
     steps: usize,
+    repeats: usize,
 ) -> Result<EnvBench, EnvError> {
-    let mut pol: Box<dyn Policy + Send> = make_policy(policy, policy_config);
-    let mut seed = 0;
-    let (mut obs, _) = env.reset(seed)?;
-    pol.reset(seed);
-    let warm = pol.act(&obs, env);
-    obs = env.step(&warm)?.obs;
-    let start = Instant::now();
-    for _ in 0..steps {
-        if env.steps() >= env.config().horizon {
-            seed += 1;
-            obs = env.reset(seed)?.0;
-            pol.reset(seed);
-        }
-        let a = pol.act(&obs, env);
-        obs = env.step(&a)?.obs;
+    let mut runs = Vec::with_capacity(repeats.max(1));
+    for _ in 0..repeats.max(1) {
+        runs.push(time_steps(env, policy, policy_config, steps)?);
     }
-    let secs = start.elapsed().as_secs_f64().max(1e-9);
+    let secs = runs.iter().copied().fold(f64::INFINITY, f64::min);
     let render_ms = |env: &mut ClothFoldEnv, size: usize| -> Result<f64, EnvError> {
         env.render_frame(size, size)?; // warm the buffers for this size
         let reps = 20;
@@ -80,6 +75,8 @@ pub fn bench_env(
         particles,
         threads: rayon::current_num_threads(),
         steps,
+        repeats: runs.len(),
+        env_steps_per_s_runs: runs.iter().map(|s| steps as f64 / s).collect(),
         policy: policy.name().to_string(),
         env_steps_per_s: steps as f64 / secs,
         frames_per_s: frames / secs,
@@ -90,4 +87,31 @@ pub fn bench_env(
         render_ms_256,
         render_fraction_of_step: render_ms_64 / physics_step_ms.max(1e-9),
     })
+}
+
+/// Seconds of wall time for `steps` env steps of `policy` from reset seed 0, after one
+/// untimed warm-up step.
+fn time_steps(
+    env: &mut ClothFoldEnv,
+    policy: PolicyKind,
+    policy_config: &PolicyConfig,
+    steps: usize,
+) -> Result<f64, EnvError> {
+    let mut pol: Box<dyn Policy + Send> = make_policy(policy, policy_config);
+    let mut seed = 0;
+    let (mut obs, _) = env.reset(seed)?;
+    pol.reset(seed);
+    let warm = pol.act(&obs, env);
+    obs = env.step(&warm)?.obs;
+    let start = Instant::now();
+    for _ in 0..steps {
+        if env.steps() >= env.config().horizon {
+            seed += 1;
+            obs = env.reset(seed)?.0;
+            pol.reset(seed);
+        }
+        let a = pol.act(&obs, env);
+        obs = env.step(&a)?.obs;
+    }
+    Ok(start.elapsed().as_secs_f64().max(1e-9))
 }
