@@ -41,6 +41,44 @@ fn scripted_policy_folds_a_coarse_cloth() {
     );
 }
 
+/// Tracks the closest non-neighbouring pair of an episode, frame by frame, as a fraction
+/// of the collision distance.
+struct ClosestPair(f32);
+
+impl Recorder for ClosestPair {
+    fn wants_frames(&self) -> bool {
+        true
+    }
+    fn on_frame(&mut self, env: &mut ClothFoldEnv) -> Result<(), EnvError> {
+        let sim = env.sim();
+        self.0 = self
+            .0
+            .min(sim.closest_colliding_pair_m() / sim.collision_distance_m());
+        Ok(())
+    }
+}
+
+#[test]
+fn scripted_policy_folds_softgyms_96_by_58_cloth_keeping_its_layers_apart() {
+    let mut config = EnvConfig::default();
+    config.sim.cloth.grid = Some([96, 58]);
+    let mut env = ClothFoldEnv::new(config).unwrap();
+    assert_eq!(env.sim().positions().len(), 96 * 58);
+    let mut policy = make_policy(PolicyKind::Scripted, &PolicyConfig::default());
+    let mut closest = ClosestPair(f32::INFINITY);
+    let s = run_episode(&mut env, policy.as_mut(), 0, &mut closest).unwrap();
+    assert!(
+        s.final_normalized_performance >= 0.8,
+        "normalized performance {}",
+        s.final_normalized_performance
+    );
+    assert!(
+        closest.0 >= 0.8,
+        "a pair came to {} of the collision distance",
+        closest.0
+    );
+}
+
 #[test]
 fn scripted_policy_folds_rotated_and_resized_variations() {
     let mut config = coarse();
