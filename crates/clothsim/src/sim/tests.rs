@@ -74,8 +74,11 @@ fn hanging_strain(nx: usize, nz: usize) -> (f32, Sim) {
 
 #[test]
 fn cloth_held_by_two_corners_stretches_little() {
-    let (strain, _) = hanging_strain(49, 30);
-    assert!(strain <= 0.05, "max edge strain {strain}");
+    // The default resolution and SoftGym's (1.4 % and 3.6 % now).
+    for (nx, nz) in [(49, 30), (96, 58)] {
+        let (strain, _) = hanging_strain(nx, nz);
+        assert!(strain <= 0.05, "{nx} x {nz}: max edge strain {strain}");
+    }
 }
 
 #[test]
