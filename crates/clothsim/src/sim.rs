@@ -69,12 +69,13 @@ pub struct Sim {
     clock: StageClock,
 }
 
-/// Where a substep's self-collision corrections come from (see [`ChunkContacts::chunk`]).
-const NONE: u8 = 0;
+// Where a substep's self-collision corrections come from (see [`ChunkContacts::chunk`]).
+/// None: self-collision is off.
+const NO_CORRECTIONS: u8 = 0;
 /// The particles' own pass ([`Corrections`]).
-const OWN: u8 = 1;
+const OWN_PASS: u8 = 1;
 /// Spread back from the refined collision points.
-const REFINED: u8 = 2;
+const REFINED_POINTS: u8 = 2;
 
 /// What the contacts pass needs besides the particles (see
 /// [`Sim::contacts_and_velocities`]).
@@ -95,8 +96,8 @@ struct ChunkContacts<'a> {
 
 impl ChunkContacts<'_> {
     /// The contacts pass on the chunk of particles starting at `first`, with corrections
-    /// from `MODE` ([`NONE`], [`OWN`] or [`REFINED`], so the loop carries no test of
-    /// it); returns the largest |x|, |y| and |z| of a move.
+    /// from `MODE` ([`NO_CORRECTIONS`], [`OWN_PASS`] or [`REFINED_POINTS`], so the loop
+    /// carries no test of it); returns the largest |x|, |y| and |z| of a move.
     #[inline(always)]
     fn chunk<const MODE: u8>(
         &self,
@@ -112,10 +113,10 @@ impl ChunkContacts<'_> {
         let (vel, prev, w) = (&mut vel[..n], &prev[..n], &w[..n]);
         // Kept in a register: the chunks' slots share cache lines.
         let mut chunk_longest = Vec3A::ZERO;
-        for k in 0..pos.len() {
+        for k in 0..n {
             let i = first + k;
             let mut p = pos[k];
-            if MODE == OWN
+            if MODE == OWN_PASS
                 && let Some(c) = &self.corrections
             {
                 // SAFETY: each item takes its own particles' corrections (a held
@@ -126,7 +127,7 @@ impl ChunkContacts<'_> {
                 }
             }
             if w[k] > 0.0 {
-                if MODE == REFINED {
+                if MODE == REFINED_POINTS {
                     p += self.delta[i];
                 }
                 for &(centre, held) in &self.spheres {
@@ -158,7 +159,7 @@ impl ChunkContacts<'_> {
             // each other) is pushed at forever; with elastic pushes that kept a 9 × 6
             // cloth moving at the speed limit. So refined contacts are perfectly
             // inelastic: a push stops the approach but leaves no velocity along itself.
-            if MODE == REFINED && self.delta[i] != Vec3A::ZERO {
+            if MODE == REFINED_POINTS && self.delta[i] != Vec3A::ZERO {
                 let normal = self.delta[i].normalize();
                 motion -= normal * motion.dot(normal).max(0.0);
             }
@@ -602,9 +603,9 @@ impl Sim {
             };
             let (prev, w) = (&prev_pos[r.clone()], &inv_mass[r.clone()]);
             *longest = match (contact.corrections.is_some(), contact.delta.is_empty()) {
-                (true, _) => contact.chunk::<OWN>(r.start, pos, vel, prev, w),
-                (false, false) => contact.chunk::<REFINED>(r.start, pos, vel, prev, w),
-                (false, true) => contact.chunk::<NONE>(r.start, pos, vel, prev, w),
+                (true, _) => contact.chunk::<OWN_PASS>(r.start, pos, vel, prev, w),
+                (false, false) => contact.chunk::<REFINED_POINTS>(r.start, pos, vel, prev, w),
+                (false, true) => contact.chunk::<NO_CORRECTIONS>(r.start, pos, vel, prev, w),
             };
         });
         let longest = moves.into_iter().fold(Vec3A::ZERO, Vec3A::max);
