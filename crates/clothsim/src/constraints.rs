@@ -357,29 +357,29 @@ mod tests {
         assert_eq!(together[6..8], pos[6..8], "fixed particles moved");
     }
 
-    #[test]
-    #[should_panic(expected = "outside its window")]
-    fn a_constraint_outside_its_window_is_refused() {
+    /// One stretch constraint between `a` and `b` (rest length 1) in a block of two
+    /// particles, finished.
+    fn one_pair(a: usize, b: usize) -> Constraints {
         let mut c = Constraints::default();
-        c.push(0, 2, 1.0);
+        c.push(a, b, 1.0);
         c.push_block(Block {
             first_particle: 0,
             end_particle: 2,
             ranges: [0..1, 1..1, 1..1],
         });
         c.finish();
+        c
+    }
+
+    #[test]
+    #[should_panic(expected = "outside its window")]
+    fn a_constraint_outside_its_window_is_refused() {
+        one_pair(0, 2);
     }
 
     #[test]
     fn a_stretched_pair_returns_to_rest_length() {
-        let mut c = Constraints::default();
-        c.push(0, 1, 1.0);
-        c.push_block(Block {
-            first_particle: 0,
-            end_particle: 2,
-            ranges: [0..1, 1..1, 1..1],
-        });
-        c.finish();
+        let c = one_pair(0, 1);
         let mut pos = vec![Vec3A::ZERO, Vec3A::new(1.5, 0.0, 0.0)];
         c.solve(&Team::solo(), &mut pos, &[1.0, 1.0], [0.0; 3]);
         assert!((pos[0].distance(pos[1]) - 1.0).abs() < 1e-6);
