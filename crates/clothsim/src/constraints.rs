@@ -56,6 +56,8 @@ pub(crate) struct Constraints {
     quad_runs: Vec<u32>,
     /// The blocks, in row order.
     blocks: Vec<Block>,
+    /// Particles the blocks' windows reach (`0..particles`). Set by [`Self::finish`].
+    particles: usize,
     /// Whether [`Self::finish`] ran after the last push.
     finished: bool,
 }
@@ -92,12 +94,28 @@ impl Constraints {
         self.finished = false;
     }
 
-    /// Checks that every block's constraints lie in its window and marks the runs of four
-    /// constraints that share no particle; call once all are pushed.
+    /// Checks that same-parity blocks write disjoint windows and every block's constraints
+    /// lie in its window, and marks the runs of four constraints that share no particle;
+    /// call once all are pushed.
     ///
     /// # Panics
-    /// If a range runs past the constraints or a constraint indexes past its window.
+    /// If blocks of one parity overlap, a range runs past the constraints or a constraint
+    /// indexes past its window.
     pub fn finish(&mut self) {
+        // Blocks of one parity must write disjoint windows, in order.
+        let disjoint = |parity: usize| {
+            let ends = self.blocks.iter().skip(parity).step_by(2);
+            let starts = self.blocks.iter().skip(parity + 2).step_by(2);
+            ends.zip(starts)
+                .all(|(a, b)| a.end_particle <= b.first_particle)
+        };
+        assert!(disjoint(0) && disjoint(1), "constraint blocks overlap");
+        self.particles = self
+            .blocks
+            .iter()
+            .map(|b| b.end_particle)
+            .max()
+            .unwrap_or(0);
         let n = self.len();
         for block in &self.blocks {
             assert!(block.first_particle <= block.end_particle, "empty window");
@@ -148,23 +166,9 @@ impl Constraints {
     /// One Gauss–Seidel sweep over all constraints: even blocks in parallel, then odd ones.
     /// `alpha_tilde[kind]` is the compliance divided by h².
     pub fn solve(&self, team: &Team, pos: &mut [Vec3A], inv_mass: &[f32], alpha_tilde: [f32; 3]) {
-        // Blocks of one parity must write disjoint windows, in order.
-        let disjoint = |parity: usize| {
-            let ends = self.blocks.iter().skip(parity).step_by(2);
-            let starts = self.blocks.iter().skip(parity + 2).step_by(2);
-            ends.zip(starts)
-                .all(|(a, b)| a.end_particle <= b.first_particle)
-        };
-        assert!(disjoint(0) && disjoint(1), "constraint blocks overlap");
         assert!(self.finished, "constraints not finished");
-        let end = self
-            .blocks
-            .iter()
-            .map(|b| b.end_particle)
-            .max()
-            .unwrap_or(0);
         assert!(
-            end <= pos.len() && end <= inv_mass.len(),
+            self.particles <= pos.len() && self.particles <= inv_mass.len(),
             "fewer particles than constraints use"
         );
         let pos = SplitMut::new(pos);
@@ -172,7 +176,8 @@ impl Constraints {
             team.for_each((self.blocks.len() + 1 - parity) / 2, |k| {
                 let block = &self.blocks[parity + 2 * k];
                 let window = block.first_particle..block.end_particle;
-                // SAFETY: the blocks of one parity write disjoint windows (checked above).
+                // SAFETY: the blocks of one parity write disjoint windows (checked by
+                // `finish`).
                 let (window, w) = (unsafe { pos.part(window.clone()) }, &inv_mass[window]);
                 // Without held particles every inverse mass is the same (the usual case).
                 let uniform = w.iter().fold(true, |same, &x| same & (x == w[0]));
@@ -375,6 +380,21 @@ mod tests {
     #[should_panic(expected = "outside its window")]
     fn a_constraint_outside_its_window_is_refused() {
         one_pair(0, 2);
+    }
+
+    #[test]
+    #[should_panic(expected = "blocks overlap")]
+    fn overlapping_blocks_of_one_parity_are_refused() {
+        let mut c = Constraints::default();
+        // Blocks 0 and 2 run at the same time, so they must not share particle 3.
+        for (first, end) in [(0, 4), (2, 6), (3, 8)] {
+            c.push_block(Block {
+                first_particle: first,
+                end_particle: end,
+                ranges: [0..0, 0..0, 0..0],
+            });
+        }
+        c.finish();
     }
 
     #[test]
