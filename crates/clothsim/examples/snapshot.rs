@@ -157,8 +157,8 @@ fn save(sim: &Sim, path: &str) -> Result<(), Box<dyn std::error::Error>> {
             );
         }
     }
-    let tmp = format!("{path}.tmp.png");
-    img.save(&tmp)?;
-    std::fs::rename(&tmp, path)?;
+    let mut png = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut png, image::ImageFormat::Png)?;
+    atomicio::write(path, png.into_inner())?;
     Ok(())
 }

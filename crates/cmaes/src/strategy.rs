@@ -556,14 +556,10 @@ impl Cmaes {
     /// Writes the state as JSON to `path` (via a temporary file and a rename, so a crash
     /// never leaves a half-written state).
     pub fn save(&self, path: &Path) -> Result<(), CmaesError> {
-        let io = |source| CmaesError::Io {
+        atomicio::write(path, self.to_json()?).map_err(|source| CmaesError::Io {
             path: path.to_path_buf(),
             source,
-        };
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        std::fs::write(&tmp, self.to_json()?).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
+        })
     }
 
     /// Reads a state written by [`Cmaes::save`].

@@ -6,7 +6,6 @@
 
 use std::collections::BTreeSet;
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -14,7 +13,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::Rollout;
 use crate::error::{DatasetError, Result};
-use crate::npz::NpzOptions;
 
 /// The manifest's file name inside a dataset directory.
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -96,7 +94,7 @@ impl Manifest {
             .map_err(|source| DatasetError::Manifest { path, source })
     }
 
-    /// Writes `dir/manifest.json` atomically (temporary file, sync, rename).
+    /// Writes `dir/manifest.json` whole ([`atomicio::write`]).
     pub fn write(&self, dir: impl AsRef<Path>) -> Result<()> {
         let path = dir.as_ref().join(MANIFEST_FILE);
         let mut json =
@@ -105,23 +103,11 @@ impl Manifest {
                 source,
             })?;
         json.push(b'\n');
-        let tmp = crate::npz::temp_path(&path);
-        let io = |path: &Path, action, source| DatasetError::Io {
-            path: path.to_path_buf(),
-            action,
+        atomicio::write(&path, &json).map_err(|source| DatasetError::Io {
+            path: path.clone(),
+            action: "cannot write",
             source,
-        };
-        let written = (|| {
-            let mut file = fs::File::create(&tmp).map_err(|e| io(&tmp, "cannot create", e))?;
-            file.write_all(&json)
-                .map_err(|e| io(&tmp, "cannot write", e))?;
-            file.sync_all().map_err(|e| io(&tmp, "cannot sync", e))?;
-            fs::rename(&tmp, &path).map_err(|e| io(&path, "cannot rename into place", e))
-        })();
-        if written.is_err() {
-            let _ = fs::remove_file(&tmp);
-        }
-        written
+        })
     }
 }
 
@@ -145,7 +131,6 @@ pub enum WriteMode {
 #[derive(Debug)]
 pub struct DatasetWriter {
     dir: PathBuf,
-    options: NpzOptions,
     /// File index of the writer's index 0 (after the last existing rollout when appending).
     first_index: usize,
     /// The manifest that was there before (appending only).
@@ -213,17 +198,10 @@ impl DatasetWriter {
         }
         Ok(DatasetWriter {
             dir,
-            options: NpzOptions::default(),
             first_index,
             previous_manifest,
             written: Mutex::new(BTreeSet::new()),
         })
-    }
-
-    /// Uses `options` for the rollout files written from now on.
-    pub fn with_options(mut self, options: NpzOptions) -> Self {
-        self.options = options;
-        self
     }
 
     /// The dataset directory.
@@ -261,7 +239,7 @@ impl DatasetWriter {
                 index: file_index,
             });
         }
-        rollout.write_npz_with(&path, &self.options)?;
+        rollout.write_npz(&path)?;
         Ok(path)
     }
 

@@ -29,7 +29,6 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 use zip::write::SimpleFileOptions;
@@ -85,24 +84,22 @@ impl Rollout {
                 reason,
             });
         }
-        let tmp = temp_path(path);
-        let written = self.write_zip(&tmp, path, options).and_then(|file| {
-            file.sync_all()
-                .map_err(|e| io_error(path, "cannot sync", e))?;
-            drop(file);
-            std::fs::rename(&tmp, path).map_err(|e| io_error(path, "cannot rename into place", e))
-        });
-        if written.is_err() {
-            // Best effort: the error that matters is the one above.
-            let _ = std::fs::remove_file(&tmp);
-        }
-        written
+        let file =
+            atomicio::AtomicFile::create(path).map_err(|e| io_error(path, "cannot create", e))?;
+        self.write_zip(file, path, options)?
+            .commit()
+            .map_err(|e| io_error(path, "cannot sync and rename into place", e))
     }
 
-    /// Writes every array into a new zip at `tmp`; returns the flushed file. Errors name
-    /// `dest`, the file the user asked for (the temporary file is removed on error).
-    fn write_zip(&self, tmp: &Path, dest: &Path, options: &NpzOptions) -> Result<File> {
-        let file = File::create(tmp).map_err(|e| io_error(dest, "cannot create", e))?;
+    /// Writes every array into the zip in `file`; returns the flushed file, not yet
+    /// committed. Errors name `dest`, the file the user asked for (dropping the uncommitted
+    /// file removes its temporary name).
+    fn write_zip(
+        &self,
+        file: atomicio::AtomicFile,
+        dest: &Path,
+        options: &NpzOptions,
+    ) -> Result<atomicio::AtomicFile> {
         let mut zip = ZipWriter::new(BufWriter::new(file));
         let entry = if options.compress {
             SimpleFileOptions::default()
@@ -501,17 +498,6 @@ fn io_error(path: &Path, action: &'static str, source: io::Error) -> DatasetErro
         action,
         source,
     }
-}
-
-/// A temporary name next to `path`, unique within the process (`.name.tmp-PID-N`), that does
-/// not end in `.npz` so that dataset listings skip it.
-pub(crate) fn temp_path(path: &Path) -> PathBuf {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let name = path
-        .file_name()
-        .map_or_else(|| "rollout".into(), |n| n.to_string_lossy().into_owned());
-    path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()))
 }
 
 #[cfg(test)]

@@ -1,10 +1,11 @@
-//! Pictures and videos on disk: PNG frames and animated GIFs, both written to `<path>.tmp`
-//! first and renamed into place, so a crash never leaves a half-written file under the real name.
+//! Pictures and videos on disk: PNG frames and animated GIFs, both written whole through
+//! [`atomicio::AtomicFile`] (a hidden temporary file beside the destination, synced and renamed
+//! into place), so a crash never leaves a half-written file under the real name.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use atomicio::AtomicFile;
 use image::ImageEncoder;
 
 use crate::RenderError;
@@ -15,12 +16,6 @@ use crate::frame::Frame;
 /// while the cloth's few flat colours quantise without visible banding.
 pub const GIF_QUANTISE_SPEED: i32 = 10;
 
-fn tmp_path(path: &Path) -> PathBuf {
-    let mut s = path.as_os_str().to_owned();
-    s.push(".tmp");
-    PathBuf::from(s)
-}
-
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RenderError + '_ {
     move |source| RenderError::Io {
         path: path.to_path_buf(),
@@ -28,12 +23,11 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RenderError + '_ {
     }
 }
 
-/// Writes `frame` as an 8-bit RGB PNG at `path` (atomically: `path.tmp`, then rename).
+/// Writes `frame` as an 8-bit RGB PNG at `path`, whole ([`AtomicFile`]).
 pub fn write_png(path: impl AsRef<Path>, frame: &Frame) -> Result<(), RenderError> {
     let path = path.as_ref();
     let (w, h) = dims_u32(path, frame)?;
-    let tmp = tmp_path(path);
-    let file = File::create(&tmp).map_err(io_err(path))?;
+    let file = AtomicFile::create(path).map_err(io_err(path))?;
     let mut out = BufWriter::new(file);
     image::codecs::png::PngEncoder::new(&mut out)
         .write_image(&frame.rgb, w, h, image::ExtendedColorType::Rgb8)
@@ -41,9 +35,8 @@ pub fn write_png(path: impl AsRef<Path>, frame: &Frame) -> Result<(), RenderErro
             path: path.to_path_buf(),
             source,
         })?;
-    out.flush().map_err(io_err(path))?;
-    drop(out);
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    let file = out.into_inner().map_err(|e| io_err(path)(e.into_error()))?;
+    file.commit().map_err(io_err(path))
 }
 
 fn dims_u32(path: &Path, frame: &Frame) -> Result<(u32, u32), RenderError> {
@@ -65,14 +58,13 @@ fn too_big(path: &Path) -> RenderError {
     RenderError::InvalidInput(format!("image for {} is too large", path.display()))
 }
 
-/// An animated GIF being written frame by frame. Frames go to `<path>.tmp`; [`finish`]
-/// renames it to `path`. Dropping the writer without finishing removes the temporary file.
+/// An animated GIF being written frame by frame. Frames go to an [`AtomicFile`]; [`finish`]
+/// commits it to `path`. Dropping the writer without finishing removes the temporary file.
 ///
 /// [`finish`]: GifWriter::finish
 pub struct GifWriter {
     path: PathBuf,
-    tmp: PathBuf,
-    encoder: Option<gif::Encoder<BufWriter<File>>>,
+    encoder: Option<gif::Encoder<BufWriter<AtomicFile>>>,
     width: u16,
     height: u16,
     delay_cs: u16,
@@ -97,8 +89,7 @@ impl GifWriter {
                 path.display()
             )));
         }
-        let tmp = tmp_path(&path);
-        let file = File::create(&tmp).map_err(io_err(&path))?;
+        let file = AtomicFile::create(&path).map_err(io_err(&path))?;
         let gif_err = |source| RenderError::Gif {
             path: path.clone(),
             source,
@@ -107,7 +98,6 @@ impl GifWriter {
         encoder.set_repeat(gif::Repeat::Infinite).map_err(gif_err)?;
         Ok(Self {
             path,
-            tmp,
             encoder: Some(encoder),
             width: w,
             height: h,
@@ -145,35 +135,39 @@ impl GifWriter {
             })
     }
 
-    /// Writes the trailer, flushes and renames the file into place. Returns the final path.
+    /// Writes the trailer, flushes and commits the file into place. Returns the final path.
     pub fn finish(mut self) -> Result<PathBuf, RenderError> {
         let path = self.path.clone();
         let Some(encoder) = self.encoder.take() else {
             return Ok(path);
         };
-        let mut out = encoder.into_inner().map_err(|source| RenderError::Gif {
+        let out = encoder.into_inner().map_err(|source| RenderError::Gif {
             path: path.clone(),
             source,
         })?;
-        out.flush().map_err(io_err(&path))?;
-        drop(out);
-        std::fs::rename(&self.tmp, &path).map_err(io_err(&path))?;
+        let file = out
+            .into_inner()
+            .map_err(|e| io_err(&path)(e.into_error()))?;
+        file.commit().map_err(io_err(&path))?;
         Ok(path)
-    }
-}
-
-impl Drop for GifWriter {
-    fn drop(&mut self) {
-        if self.encoder.take().is_some() {
-            // Unfinished: the temporary file is incomplete, remove it (best effort).
-            let _ = std::fs::remove_file(&self.tmp);
-        }
     }
 }
 
 #[cfg(test)]
 mod tests {
+    use std::fs::File;
+
     use super::*;
+
+    /// The names in `dir`, sorted: what a user listing it sees (temporary files included).
+    fn names(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
 
     fn temp_dir(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("render-test-{}-{name}", std::process::id()));
@@ -216,7 +210,7 @@ mod tests {
         let path = dir.join("frame.png");
         let frame = gradient(23, 17, 0);
         write_png(&path, &frame).unwrap();
-        assert!(!tmp_path(&path).exists(), "temporary file renamed away");
+        assert_eq!(names(&dir), ["frame.png"], "temporary file renamed away");
         let back = image::open(&path).unwrap().to_rgb8();
         assert_eq!((back.width(), back.height()), (23, 17));
         assert_eq!(back.into_raw(), frame.rgb);
@@ -249,7 +243,7 @@ mod tests {
         let err = gif.push(&gradient(8, 8, 0)).unwrap_err();
         assert!(matches!(err, RenderError::FrameSize { .. }), "{err}");
         assert_eq!(gif.finish().unwrap(), path);
-        assert!(!tmp_path(&path).exists());
+        assert_eq!(names(&dir), ["video.gif"]);
 
         let mut options = gif::DecodeOptions::new();
         options.set_color_output(gif::ColorOutput::RGBA);
@@ -283,8 +277,13 @@ mod tests {
         let path = dir.join("video.gif");
         let mut gif = GifWriter::create(&path, 8, 8, 4).unwrap();
         gif.push(&gradient(8, 8, 0)).unwrap();
+        assert_eq!(
+            names(&dir).len(),
+            1,
+            "the temporary file exists while writing"
+        );
         drop(gif);
-        assert!(!path.exists() && !tmp_path(&path).exists());
+        assert!(names(&dir).is_empty(), "{:?}", names(&dir));
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
