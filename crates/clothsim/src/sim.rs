@@ -658,10 +658,6 @@ impl Sim {
     pub fn grasp_reach_m(&self) -> f32 {
         self.params.picker.radius_m + self.radius_m + self.params.picker.grasp_margin_m
     }
-    /// Number of stretch + shear + bending constraints.
-    pub fn constraint_count(&self) -> usize {
-        self.constraints.len()
-    }
     /// Strain of the stretch constraints, |x_b − x_a| / rest − 1: (mean, max).
     pub fn stretch_strain(&self) -> (f32, f32) {
         let (nx, nz) = (self.grid.nx, self.grid.nz);

@@ -6,9 +6,10 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use render::{Frame, RenderError, Renderer, Scene};
 
-use crate::config::EnvConfig;
+use crate::config::{EnvConfig, ObservationMode};
 use crate::layout;
 use crate::reward::{Performance, performance};
+use crate::space::{BoxSpace, ImageSpace, ObservationSpace};
 
 /// Number of pickers (grippers).
 pub const NUM_PICKERS: usize = 2;
@@ -57,22 +58,6 @@ pub enum EnvError {
     /// The renderer refused its parameters or an image size.
     #[error(transparent)]
     Render(#[from] RenderError),
-}
-
-/// A box-shaped space: the shape of a vector and its per-component bounds.
-#[derive(Clone, Debug, PartialEq)]
-pub struct BoxSpace {
-    /// Lower bounds (may be −∞).
-    pub low: Vec<f32>,
-    /// Upper bounds (may be +∞).
-    pub high: Vec<f32>,
-}
-
-impl BoxSpace {
-    /// Number of components.
-    pub fn dim(&self) -> usize {
-        self.low.len()
-    }
 }
 
 /// What the agent observes after a reset or step.
@@ -218,18 +203,15 @@ impl ClothFoldEnv {
                 horizon: self.config.horizon,
             });
         }
-        for (index, &value) in action.iter().enumerate() {
-            if !value.is_finite() {
-                let axis = ["dx", "dy", "dz", "pick"][index % 4];
-                return Err(EnvError::NonFiniteAction {
-                    index,
-                    picker: index / 4,
-                    axis,
-                    value,
-                });
+        let a = self.action_space().clip(action).map_err(|index| {
+            let axis = ["dx", "dy", "dz", "pick"][index % 4];
+            EnvError::NonFiniteAction {
+                index,
+                picker: index / 4,
+                axis,
+                value: action[index],
             }
-        }
-        let a = action.map(|v| v.clamp(-1.0, 1.0));
+        })?;
         let max_d = self.config.action.max_displacement_m;
         let mut commands = [PickerCommand::default(); NUM_PICKERS];
         for _ in 0..self.config.action_repeat {
@@ -253,7 +235,8 @@ impl ClothFoldEnv {
         })
     }
 
-    /// The action space: 8 components in [−1, 1].
+    /// The action space: 8 components in [−1, 1]. [`step`](Self::step) clips an action
+    /// into it and refuses a NaN or infinite component.
     pub fn action_space(&self) -> BoxSpace {
         BoxSpace {
             low: vec![-1.0; ACTION_DIM],
@@ -261,12 +244,24 @@ impl ClothFoldEnv {
         }
     }
 
-    /// The keypoint observation space (unbounded positions, metres).
-    pub fn observation_space(&self) -> BoxSpace {
+    /// What the observations of the configured mode hold: the keypoint vector (unbounded
+    /// positions, metres), the `H × W × 3` image, or both.
+    pub fn observation_space(&self) -> ObservationSpace {
         let n = 3 * (self.keypoints.len() + NUM_PICKERS);
-        BoxSpace {
+        let keypoints = BoxSpace {
             low: vec![f32::NEG_INFINITY; n],
             high: vec![f32::INFINITY; n],
+        };
+        let [height, width] = self.image_hw();
+        let rgb = ImageSpace {
+            height,
+            width,
+            channels: 3,
+        };
+        match self.config.observation.mode {
+            ObservationMode::Keypoints => ObservationSpace::Keypoints(keypoints),
+            ObservationMode::Rgb => ObservationSpace::Rgb(rgb),
+            ObservationMode::Both => ObservationSpace::Both { keypoints, rgb },
         }
     }
 

@@ -86,6 +86,7 @@ mod tests {
         let cols: Vec<usize> = idx[..6].iter().map(|i| i % 49).collect();
         assert_eq!(cols, vec![0, 10, 19, 29, 38, 48]);
         let mut sorted = idx.clone();
+        sorted.sort_unstable();
         sorted.dedup();
         assert_eq!(sorted.len(), 24, "keypoints must be distinct");
     }

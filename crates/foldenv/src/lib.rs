@@ -15,9 +15,11 @@ pub mod record;
 pub mod reward;
 pub mod rollout;
 pub mod seeds;
+pub mod space;
 
 pub use config::{EnvConfig, KeypointLayout};
 pub use env::{ACTION_DIM, Action, ClothFoldEnv, EnvError, Info, NUM_PICKERS, Observation, Step};
 pub use policy::{Policy, PolicyConfig, PolicyKind, make_policy};
 pub use record::{Recorder, RolloutRecorder, VideoEvery, VideoRecorder};
 pub use rollout::{EpisodeSummary, run_episode};
+pub use space::{BoxSpace, ImageSpace, ObservationSpace};

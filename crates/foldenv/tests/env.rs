@@ -188,7 +188,10 @@ fn keypoint_observation_has_78_floats_or_18_with_corners() {
     let mut env = ClothFoldEnv::new(coarse()).unwrap();
     let (obs, info) = env.reset(3).unwrap();
     assert_eq!(obs.keypoints.len(), 78);
-    assert_eq!(env.observation_space().dim(), 78);
+    assert_eq!(
+        env.observation_space().keypoints().map(|k| k.dim()),
+        Some(78)
+    );
     assert_eq!(info.step, 0);
     assert_eq!(info.normalized_performance, 0.0);
     // The last six floats are the pickers' centres.
@@ -198,6 +201,38 @@ fn keypoint_observation_has_78_floats_or_18_with_corners() {
     config.observation.keypoints = KeypointLayout::Corners;
     let mut env = ClothFoldEnv::new(config).unwrap();
     assert_eq!(env.reset(0).unwrap().0.keypoints.len(), 18);
+}
+
+#[test]
+fn observations_lie_in_the_declared_space_of_every_mode() {
+    for mode in [
+        ObservationMode::Keypoints,
+        ObservationMode::Rgb,
+        ObservationMode::Both,
+    ] {
+        let mut config = coarse();
+        config.observation.mode = mode;
+        config.render.width = 24;
+        config.render.height = 16;
+        let mut env = ClothFoldEnv::new(config).unwrap();
+        let space = env.observation_space();
+        assert_eq!(space.keypoints().is_some(), mode != ObservationMode::Rgb);
+        assert_eq!(
+            space.rgb().map(|r| r.shape()),
+            (mode != ObservationMode::Keypoints).then_some([16, 24, 3])
+        );
+        let (obs, _) = env.reset(1).unwrap();
+        assert!(space.contains(&obs), "{mode:?}: reset observation");
+        let step = env
+            .step(&[0.3, 0.2, -0.1, 1.0, -0.4, 0.5, 0.0, 1.0])
+            .unwrap();
+        assert!(space.contains(&step.obs), "{mode:?}: step observation");
+    }
+    let env = ClothFoldEnv::new(coarse()).unwrap();
+    let actions = env.action_space();
+    assert_eq!(actions.dim(), foldenv::ACTION_DIM);
+    assert!(actions.contains(&[1.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0]));
+    assert!(!actions.contains(&[1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
 }
 
 #[test]
