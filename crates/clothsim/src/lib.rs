@@ -44,4 +44,4 @@ mod sim;
 mod team;
 
 pub use params::{ClothParams, PickerParams, SimParams, SolverParams};
-pub use sim::{Aabb, Picker, PickerCommand, Sim, SimError, StageTimes};
+pub use sim::{Aabb, FrameStats, Picker, PickerCommand, Sim, SimError, StageTimes};

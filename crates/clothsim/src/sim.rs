@@ -66,7 +66,19 @@ pub struct Sim {
     self_collision: SelfCollision,
     pickers: Vec<Picker>,
     frames: u64,
+    /// Non-finite positions replaced since construction (see [`FrameStats`]).
+    non_finite_positions: u64,
     clock: StageClock,
+}
+
+/// What a frame did that its resulting state does not show (see [`Sim::step_frame`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FrameStats {
+    /// Particle positions that came out of a substep NaN or infinite, summed over the
+    /// frame's substeps. Each was put back where the particle was before that substep, so
+    /// one bad particle cannot poison the neighbour lists, but it means the simulation blew
+    /// up: 0 in a healthy one.
+    pub non_finite_positions: u64,
 }
 
 // Where a substep's self-collision corrections come from (see [`ChunkContacts::chunk`]).
@@ -97,7 +109,8 @@ struct ChunkContacts<'a> {
 impl ChunkContacts<'_> {
     /// The contacts pass on the chunk of particles starting at `first`, with corrections
     /// from `MODE` ([`NO_CORRECTIONS`], [`OWN_PASS`] or [`REFINED_POINTS`], so the loop
-    /// carries no test of it); returns the largest |x|, |y| and |z| of a move.
+    /// carries no test of it); returns the largest |x|, |y| and |z| of a move and the
+    /// number of non-finite positions it replaced by the previous ones.
     #[inline(always)]
     fn chunk<const MODE: u8>(
         &self,
@@ -106,13 +119,14 @@ impl ChunkContacts<'_> {
         vel: &mut [Vec3A],
         prev: &[Vec3A],
         w: &[f32],
-    ) -> Vec3A {
+    ) -> (Vec3A, u32) {
         let (radius, reach) = (self.radius, self.reach);
         // One length for all, so the loop needs no bounds checks.
         let n = pos.len();
         let (vel, prev, w) = (&mut vel[..n], &prev[..n], &w[..n]);
-        // Kept in a register: the chunks' slots share cache lines.
+        // Kept in registers: the chunks' slots share cache lines.
         let mut chunk_longest = Vec3A::ZERO;
+        let mut chunk_non_finite = 0u32;
         for k in 0..n {
             let i = first + k;
             let mut p = pos[k];
@@ -150,7 +164,9 @@ impl ChunkContacts<'_> {
                 p.y = p.y.max(radius);
             }
             if !p.is_finite() {
+                // Counted and reported (FrameStats); replaced so the lists stay sound.
                 p = prev[k];
+                chunk_non_finite += 1;
             }
             pos[k] = p;
             let mut motion = p - prev[k];
@@ -165,7 +181,7 @@ impl ChunkContacts<'_> {
             }
             vel[k] = (motion * self.inv_h).clamp_length_max(self.max_speed);
         }
-        chunk_longest
+        (chunk_longest, chunk_non_finite)
     }
 }
 
@@ -288,6 +304,7 @@ impl Sim {
             collision_points: CollisionPoints::default(),
             pickers: Vec::new(),
             frames: 0,
+            non_finite_positions: 0,
             clock: StageClock::default(),
         })
     }
@@ -307,23 +324,27 @@ impl Sim {
     }
 
     /// Advances one frame (`solver.frame_dt_s`), applying one command per picker
-    /// (`commands[k]` drives picker k; a missing command means "stay, release").
+    /// (`commands[k]` drives picker k; a missing command means "stay, release"), and
+    /// reports what the frame hid in its state ([`FrameStats`]).
     ///
     /// Uses threads of the current rayon pool (the global pool outside one) as one team
     /// for the whole frame (see the crate's `team` module), one per 1 024 particles at
     /// most (a smaller cloth steps on the calling thread alone); the result does not
     /// depend on the number of threads.
-    pub fn step_frame(&mut self, commands: &[PickerCommand]) {
+    pub fn step_frame(&mut self, commands: &[PickerCommand]) -> FrameStats {
         let threads = self.pos.len().div_ceil(TEAM_MIN_PARTICLES);
-        if self.pos.len() < TEAM_MIN_PARTICLES {
-            self.step_frame_with(&Team::solo(), commands);
+        let stats = if self.pos.len() < TEAM_MIN_PARTICLES {
+            self.step_frame_with(&Team::solo(), commands)
         } else {
-            with_team(threads, |team| self.step_frame_with(team, commands));
-        }
+            with_team(threads, |team| self.step_frame_with(team, commands))
+        };
+        self.non_finite_positions += stats.non_finite_positions;
+        stats
     }
 
     /// The frame itself; see the module docs for the stages.
-    fn step_frame_with(&mut self, team: &Team, commands: &[PickerCommand]) {
+    fn step_frame_with(&mut self, team: &Team, commands: &[PickerCommand]) -> FrameStats {
+        let mut stats = FrameStats::default();
         let moves = self.update_pickers(commands);
         let s = &self.params.solver;
         let substeps = s.substeps;
@@ -350,7 +371,7 @@ impl Sim {
             if self.params.solver.self_collision {
                 self.solve_self_collision(team);
             }
-            self.contacts_and_velocities(team, h, &centres);
+            stats.non_finite_positions += self.contacts_and_velocities(team, h, &centres);
             self.clock.lap(Stage::Contacts);
         }
         for (picker, (start, m)) in self.pickers.iter_mut().zip(starts.iter().zip(&moves)) {
@@ -358,6 +379,7 @@ impl Sim {
         }
         self.clock.last = None;
         self.frames += 1;
+        stats
     }
 
     /// Self-collision: refreshes the neighbour lists and computes the corrections, on the
@@ -543,7 +565,8 @@ impl Sim {
     /// Applies the self-collision corrections, the floor (with friction) and the picker
     /// spheres, then derives velocities from the substep's motion and bounds the longest
     /// move of a particle in it for the self-collision lists (see
-    /// [`SelfCollision::max_move_m`]).
+    /// [`SelfCollision::max_move_m`]). Returns the number of non-finite positions it put
+    /// back where they were before the substep ([`FrameStats::non_finite_positions`]).
     ///
     /// A held particle may sit deep inside its picker's sphere (it keeps its offset from
     /// the centre, and the floor stops it while the picker presses on down). A particle at
@@ -554,7 +577,7 @@ impl Sim {
     /// where those edges are a large part of the cloth). So the sphere of a picker does not
     /// act on particles closer than the contact distance to its held particle in the rest
     /// shape (its grip).
-    fn contacts_and_velocities(&mut self, team: &Team, h: f32, centres: &[Vec3A]) {
+    fn contacts_and_velocities(&mut self, team: &Team, h: f32, centres: &[Vec3A]) -> u64 {
         let s = &self.params.solver;
         let radius = self.radius_m;
         let friction = s.floor_friction;
@@ -589,12 +612,13 @@ impl Sim {
         let (pos, vel) = (SplitMut::new(&mut self.pos), SplitMut::new(&mut self.vel));
         let (prev_pos, inv_mass) = (&self.prev_pos, &self.inv_mass);
         // Per chunk, the largest |x|, |y| and |z| of a particle's move in this substep
-        // (cheaper than lengths; their length bounds the longest move).
-        let mut moves = vec![Vec3A::ZERO; n.div_ceil(CHUNK)];
+        // (cheaper than lengths; their length bounds the longest move), and the number of
+        // non-finite positions replaced.
+        let mut moves = vec![(Vec3A::ZERO, 0u32); n.div_ceil(CHUNK)];
         let moves_out = SplitMut::new(&mut moves);
         team.for_each_chunk(n, CHUNK, |r| {
-            // SAFETY: each item takes its own chunk (and its chunk's longest move).
-            let (pos, vel, longest) = unsafe {
+            // SAFETY: each item takes its own chunk (and its chunk's slot).
+            let (pos, vel, slot) = unsafe {
                 (
                     pos.part(r.clone()),
                     vel.part(r.clone()),
@@ -602,14 +626,15 @@ impl Sim {
                 )
             };
             let (prev, w) = (&prev_pos[r.clone()], &inv_mass[r.clone()]);
-            *longest = match (contact.corrections.is_some(), contact.delta.is_empty()) {
+            *slot = match (contact.corrections.is_some(), contact.delta.is_empty()) {
                 (true, _) => contact.chunk::<OWN_PASS>(r.start, pos, vel, prev, w),
                 (false, false) => contact.chunk::<REFINED_POINTS>(r.start, pos, vel, prev, w),
                 (false, true) => contact.chunk::<NO_CORRECTIONS>(r.start, pos, vel, prev, w),
             };
         });
-        let longest = moves.into_iter().fold(Vec3A::ZERO, Vec3A::max);
+        let longest = moves.iter().fold(Vec3A::ZERO, |a, &(m, _)| a.max(m));
         self.self_collision.max_move_m = longest.length();
+        moves.iter().map(|&(_, c)| u64::from(c)).sum()
     }
 
     /// Particle positions, index = row * nx + col.
@@ -660,27 +685,36 @@ impl Sim {
     }
     /// Strain of the stretch constraints, |x_b − x_a| / rest − 1: (mean, max).
     pub fn stretch_strain(&self) -> (f32, f32) {
-        let (nx, nz) = (self.grid.nx, self.grid.nz);
-        let [sx, sz] = self.grid.spacing_m;
         let (mut sum, mut max, mut n) = (0.0f64, f32::MIN, 0usize);
-        let mut add = |i: usize, j: usize, rest: f32| {
-            let e = self.pos[i].distance(self.pos[j]) / rest - 1.0;
+        self.for_each_stretch_strain(|e| {
             sum += f64::from(e);
             max = max.max(e);
             n += 1;
-        };
+        });
+        ((sum / n as f64) as f32, max)
+    }
+    /// The largest strain of a stretch constraint either way, |len − rest| / rest (0 for a
+    /// cloth at rest).
+    pub fn max_stretch_strain(&self) -> f32 {
+        let mut max = 0.0f32;
+        self.for_each_stretch_strain(|e| max = max.max(e.abs()));
+        max
+    }
+    /// Calls `f` with |x_b − x_a| / rest − 1 of every stretch edge, row by row.
+    fn for_each_stretch_strain(&self, mut f: impl FnMut(f32)) {
+        let (nx, nz) = (self.grid.nx, self.grid.nz);
+        let [sx, sz] = self.grid.spacing_m;
         for row in 0..nz {
             for col in 0..nx {
                 let i = self.grid.index(row, col);
                 if col + 1 < nx {
-                    add(i, i + 1, sx);
+                    f(self.pos[i].distance(self.pos[i + 1]) / sx - 1.0);
                 }
                 if row + 1 < nz {
-                    add(i, i + nx, sz);
+                    f(self.pos[i].distance(self.pos[i + nx]) / sz - 1.0);
                 }
             }
         }
-        ((sum / n as f64) as f32, max)
     }
     /// The closest pair of self-collision points (the particles, or the refined points of
     /// a coarse grid, see [`crate::SolverParams::collision_max_spacing_m`]) whose rest
@@ -714,6 +748,11 @@ impl Sim {
     /// Frames stepped so far.
     pub fn frames(&self) -> u64 {
         self.frames
+    }
+    /// Non-finite positions replaced so far, summed over every frame since construction
+    /// (see [`FrameStats::non_finite_positions`]): 0 unless the simulation blew up.
+    pub fn non_finite_positions(&self) -> u64 {
+        self.non_finite_positions
     }
     /// Self-collision neighbour-list rebuilds so far and the current number of candidate
     /// pairs, for benchmarks.

@@ -39,6 +39,9 @@ pub struct EnvBench {
     pub render_ms_256: f64,
     /// `render_ms_64` as a fraction of a (physics-only) env step.
     pub render_fraction_of_step: f64,
+    /// Particle positions the simulator found NaN or infinite (and put back) in all runs:
+    /// 0 unless it blew up.
+    pub non_finite_positions: u64,
 }
 
 /// Times `steps` env steps of `policy` (episodes repeat as needed) `repeats` times, each
@@ -55,7 +58,7 @@ pub fn bench_env(
     for _ in 0..repeats.max(1) {
         runs.push(time_steps(env, policy, policy_config, steps)?);
     }
-    let secs = runs.iter().copied().fold(f64::INFINITY, f64::min);
+    let secs = runs.iter().map(|r| r.0).fold(f64::INFINITY, f64::min);
     let render_ms = |env: &mut ClothFoldEnv, size: usize| -> Result<f64, EnvError> {
         env.render_frame(size, size)?; // warm the buffers for this size
         let reps = 20;
@@ -76,7 +79,7 @@ pub fn bench_env(
         threads: rayon::current_num_threads(),
         steps,
         repeats: runs.len(),
-        env_steps_per_s_runs: runs.iter().map(|s| steps as f64 / s).collect(),
+        env_steps_per_s_runs: runs.iter().map(|r| steps as f64 / r.0).collect(),
         policy: policy.name().to_string(),
         env_steps_per_s: steps as f64 / secs,
         frames_per_s: frames / secs,
@@ -86,26 +89,29 @@ pub fn bench_env(
         render_ms_64,
         render_ms_256,
         render_fraction_of_step: render_ms_64 / physics_step_ms.max(1e-9),
+        non_finite_positions: runs.iter().map(|r| r.1).sum(),
     })
 }
 
 /// Seconds of wall time for `steps` env steps of `policy` from reset seed 0, after one
-/// untimed warm-up step.
+/// untimed warm-up step, and the non-finite positions of those steps.
 fn time_steps(
     env: &mut ClothFoldEnv,
     policy: PolicyKind,
     policy_config: &PolicyConfig,
     steps: usize,
-) -> Result<f64, EnvError> {
+) -> Result<(f64, u64), EnvError> {
     let mut pol: Box<dyn Policy + Send> = make_policy(policy, policy_config);
     let mut seed = 0;
     let (mut obs, _) = env.reset(seed)?;
     pol.reset(seed);
     let warm = pol.act(&obs, env);
     obs = env.step(&warm)?.obs;
+    let mut non_finite = 0;
     let start = Instant::now();
     for _ in 0..steps {
         if env.steps() >= env.config().horizon {
+            non_finite += env.info().non_finite_positions;
             seed += 1;
             obs = env.reset(seed)?.0;
             pol.reset(seed);
@@ -113,5 +119,6 @@ fn time_steps(
         let a = pol.act(&obs, env);
         obs = env.step(&a)?.obs;
     }
-    Ok(start.elapsed().as_secs_f64().max(1e-9))
+    let secs = start.elapsed().as_secs_f64().max(1e-9);
+    Ok((secs, non_finite + env.info().non_finite_positions))
 }

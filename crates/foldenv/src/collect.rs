@@ -36,6 +36,9 @@ pub struct CollectSummary {
     pub mean_return: f64,
     /// Mean final normalised performance of the rollouts written.
     pub mean_final_normalized_performance: f64,
+    /// Particle positions the simulator found NaN or infinite (and put back), summed over
+    /// the rollouts written: 0 unless one blew up.
+    pub non_finite_positions: u64,
 }
 
 /// The seed of the rollout with (global) index `index` in a dataset collected from `seed`.
@@ -57,11 +60,11 @@ pub fn collect(
     // Build one env up front so a bad configuration fails before any work.
     ClothFoldEnv::new(env_config.clone())?;
     let first = writer.first_index();
-    let results: Vec<(f64, f32, usize)> = (0..rollouts)
+    let results: Vec<(f64, f32, usize, u64)> = (0..rollouts)
         .into_par_iter()
         .map_init(
             || ClothFoldEnv::new(env_config.clone()),
-            |env, i| -> Result<(f64, f32, usize), CollectError> {
+            |env, i| -> Result<(f64, f32, usize, u64), CollectError> {
                 let env = env.as_mut().map_err(|e| EnvError::InvalidConfig {
                     name: "env",
                     reason: e.to_string(),
@@ -76,7 +79,12 @@ pub fn collect(
                 )?;
                 writer.write(i, &recorder.into_rollout())?;
                 on_done();
-                Ok((s.episode_return, s.final_normalized_performance, s.steps))
+                Ok((
+                    s.episode_return,
+                    s.final_normalized_performance,
+                    s.steps,
+                    s.non_finite_positions,
+                ))
             },
         )
         .collect::<Result<_, _>>()?;
@@ -93,5 +101,6 @@ pub fn collect(
         env_steps: results.iter().map(|r| r.2).sum(),
         mean_return: results.iter().map(|r| r.0).sum::<f64>() / n,
         mean_final_normalized_performance: results.iter().map(|r| f64::from(r.1)).sum::<f64>() / n,
+        non_finite_positions: results.iter().map(|r| r.3).sum(),
     })
 }

@@ -82,6 +82,9 @@ pub struct Info {
     pub step: usize,
     /// Which variation this episode uses (0 when variations are off).
     pub variation: usize,
+    /// Particle positions the simulator found NaN or infinite and put back since the reset
+    /// (see [`clothsim::FrameStats`]): 0 unless the simulation blew up.
+    pub non_finite_positions: u64,
 }
 
 /// The result of one `step`.
@@ -320,6 +323,7 @@ impl ClothFoldEnv {
             held,
             step: self.steps,
             variation: self.variation,
+            non_finite_positions: self.sim.non_finite_positions(),
         }
     }
 

@@ -22,6 +22,9 @@ pub struct EpisodeSummary {
     pub max_normalized_performance: f32,
     /// FNV-1a hash of the final particle positions, hex.
     pub state_hash: String,
+    /// Particle positions the simulator found NaN or infinite (and put back) in the
+    /// episode: 0 unless it blew up.
+    pub non_finite_positions: u64,
 }
 
 /// Resets `env` with `seed`, runs `policy` to the horizon and summarises the episode.
@@ -43,6 +46,7 @@ pub fn run_episode(
         final_normalized_performance: info.normalized_performance,
         max_normalized_performance: info.normalized_performance,
         state_hash: String::new(),
+        non_finite_positions: 0,
     };
     loop {
         let action = policy.act(&obs, env);
@@ -65,5 +69,6 @@ pub fn run_episode(
         }
     }
     summary.state_hash = format!("{:016x}", env.sim().state_hash());
+    summary.non_finite_positions = env.info().non_finite_positions;
     Ok(summary)
 }

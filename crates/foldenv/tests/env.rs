@@ -18,7 +18,9 @@ fn coarse() -> EnvConfig {
 fn scripted(config: EnvConfig, seed: u64) -> foldenv::EpisodeSummary {
     let mut env = ClothFoldEnv::new(config).unwrap();
     let mut policy = make_policy(PolicyKind::Scripted, &PolicyConfig::default());
-    run_episode(&mut env, policy.as_mut(), seed, &mut ()).unwrap()
+    let summary = run_episode(&mut env, policy.as_mut(), seed, &mut ()).unwrap();
+    assert_eq!(summary.non_finite_positions, 0, "seed {seed}");
+    summary
 }
 
 #[test]
@@ -298,6 +300,11 @@ impl Recorder for SceneCheck {
         if step.obs.keypoints.iter().any(|v| !v.is_finite()) || !step.reward.is_finite() {
             self.problem = Some("non-finite observation or reward".into());
         }
+        if step.info.non_finite_positions != 0 {
+            let n = step.info.non_finite_positions;
+            self.problem = Some(format!("{n} non-finite positions put back"));
+            return Ok(());
+        }
         // A particle can be carried anywhere in the picker box, and the rest of the cloth
         // hangs within the cloth's diagonal of it.
         let [sx, sz] = env.config().sim.cloth.size_m;
@@ -344,5 +351,32 @@ fn thousand_random_episodes_stay_finite_and_in_bounds() {
         "{} episodes went wrong, e.g. {}",
         bad.len(),
         bad[0]
+    );
+}
+
+/// An absurd but accepted configuration (a gravity and speed limit near the f32 range)
+/// blows the cloth up once the random policy lifts it: the env's info counts the
+/// positions the simulator put back, and the episode's summary carries the count.
+#[test]
+fn a_blow_up_is_counted_in_the_info() {
+    let mut config = coarse();
+    config.horizon = 5;
+    config.observation.mode = ObservationMode::Keypoints;
+    config.sim.solver.gravity_mps2 = -3e38;
+    config.sim.solver.max_speed_mps = 3e38;
+    let mut env = ClothFoldEnv::new(config).unwrap();
+    assert_eq!(env.info().non_finite_positions, 0, "nothing stepped yet");
+    let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
+    let s = run_episode(&mut env, policy.as_mut(), 1, &mut ()).unwrap();
+    assert!(s.non_finite_positions > 0, "the blow-up went uncounted");
+    assert_eq!(env.info().non_finite_positions, s.non_finite_positions);
+    assert!(
+        env.sim().positions().iter().all(|p| p.is_finite()),
+        "put back"
+    );
+    assert_eq!(
+        env.reset(1).unwrap().1.non_finite_positions,
+        0,
+        "counted since the reset"
     );
 }

@@ -170,7 +170,8 @@ fn random_commands_never_break_the_cloth() {
                 pick,
             })
             .collect();
-        sim.step_frame(&c);
+        let stats = sim.step_frame(&c);
+        assert_eq!(stats.non_finite_positions, 0, "frame {frame}");
         let b = sim.pickers()[0].bounds;
         for p in sim.positions() {
             assert!(p.is_finite(), "frame {frame}");
@@ -453,6 +454,7 @@ fn bad_commands_and_bounds_do_not_panic() {
         sim.step_frame(&c);
     }
     assert!(sim.positions().iter().all(|p| p.is_finite()));
+    assert_eq!(sim.non_finite_positions(), 0, "no position was repaired");
     assert!(sim.pickers()[0].pos.is_finite());
 }
 
@@ -472,6 +474,7 @@ fn smallest_grids_step_without_trouble() {
             sim.positions().iter().all(|p| p.is_finite() && p.y >= 0.0),
             "{grid:?}"
         );
+        assert_eq!(sim.non_finite_positions(), 0, "{grid:?}");
     }
 }
 
@@ -505,8 +508,9 @@ fn coarse_run(
     let reach = 1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m();
     let mut frame = 0;
     while let Some(c) = next(&sim, frame) {
-        sim.step_frame(&c);
+        let stats = sim.step_frame(&c);
         frame += 1;
+        assert_eq!(stats.non_finite_positions, 0, "frame {frame}");
         let b = sim.pickers()[0].bounds;
         for p in sim.positions() {
             assert!(p.is_finite(), "frame {frame}");
@@ -637,4 +641,21 @@ fn coarse_cloth_survives_random_commands() {
                 .collect(),
         )
     });
+}
+
+/// A blow-up is counted, not hidden: a particle given an infinite velocity turns NaN in
+/// the next substep (the speed limit divides infinity by infinity), its neighbours follow
+/// through the constraints, and each such position is put back and counted.
+#[test]
+fn non_finite_positions_are_counted() {
+    let mut sim = Sim::new(&params(8, 5)).unwrap();
+    for _ in 0..3 {
+        assert_eq!(sim.step_frame(&[]).non_finite_positions, 0);
+    }
+    assert_eq!(sim.non_finite_positions(), 0);
+    sim.vel[17] = Vec3A::new(f32::INFINITY, 0.0, 0.0);
+    let stats = sim.step_frame(&[]);
+    assert!(stats.non_finite_positions > 0, "{stats:?}");
+    assert_eq!(sim.non_finite_positions(), stats.non_finite_positions);
+    assert!(sim.positions().iter().all(|p| p.is_finite()), "put back");
 }
