@@ -1,12 +1,14 @@
-//! `clothwm env …`: run one episode, or measure the environment's speed.
+//! `clothwm env …`: run one episode, measure the environment's speed, or soak it.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use foldenv::{
-    ClothFoldEnv, PolicyKind, VideoEvery, VideoRecorder, bench::bench_env, make_policy, run_episode,
+    ClothFoldEnv, PolicyKind, VideoEvery, VideoRecorder, bench::bench_env, make_policy,
+    run_episode, soak::soak,
 };
+use indicatif::{ProgressBar, ProgressStyle};
 use render::{GifWriter, write_png};
 use serde::Serialize;
 
@@ -19,6 +21,9 @@ pub enum EnvCommand {
     Rollout(RolloutArgs),
     /// Measure env steps per second (physics; rendering once observations are images).
     Bench(BenchArgs),
+    /// Run many env steps of random policies over many seeds and report, as JSON, what a
+    /// blow-up would leave behind: non-finite positions, particle speed, edge strain.
+    Soak(SoakArgs),
 }
 
 /// Arguments of `clothwm env rollout`.
@@ -82,6 +87,28 @@ pub struct BenchArgs {
     json: bool,
 }
 
+/// Arguments of `clothwm env soak`.
+#[derive(Args)]
+pub struct SoakArgs {
+    #[command(flatten)]
+    source: ConfigArgs,
+    /// Env steps in total, split evenly between the policies, each share into episodes of
+    /// the configured horizon (the last one cut short).
+    #[arg(long, default_value_t = 1_000_000)]
+    steps: u64,
+    /// Base seed: episode e of the p-th policy is reset with a seed derived from it, p and e,
+    /// so a soak is reproducible whatever the thread count.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Policies to run, comma-separated (random: uniform actions, pick flags re-drawn every
+    /// step; brownian: a random walk, pick flags held for a while).
+    #[arg(long, value_delimiter = ',', default_value = "random,brownian", value_parser = parse_policy)]
+    policies: Vec<PolicyKind>,
+    /// Rayon threads for the episodes (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
 fn parse_policy(s: &str) -> Result<PolicyKind, String> {
     s.parse()
 }
@@ -91,7 +118,39 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
     match cmd {
         EnvCommand::Rollout(args) => rollout(args),
         EnvCommand::Bench(args) => bench(args),
+        EnvCommand::Soak(args) => soak_cmd(args),
     }
+}
+
+fn soak_cmd(args: SoakArgs) -> Result<()> {
+    let config = args.source.load()?;
+    if args.steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    if args.policies.is_empty() {
+        bail!("--policies needs at least one policy");
+    }
+    let bar = ProgressBar::new(args.steps).with_style(
+        ProgressStyle::with_template(
+            "{spinner} soaking [{bar:30}] {pos}/{len} env steps  {per_sec}  ETA {eta}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let report = with_threads(args.threads, || {
+        soak(
+            &config.env,
+            &config.policy,
+            &args.policies,
+            args.steps,
+            args.seed,
+            &|n| bar.inc(n),
+        )
+    })?
+    .context("the soak failed")?;
+    bar.finish_and_clear();
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
 }
 
 #[derive(Serialize)]
@@ -175,6 +234,7 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             s.final_normalized_performance, s.max_normalized_performance
         );
         println!("  state hash              {}", s.state_hash);
+        println!("  non-finite positions    {}", s.non_finite_positions);
     }
     Ok(())
 }

@@ -34,10 +34,12 @@ fn rollout_json_reports_the_episode() {
         "final_normalized_performance",
         "max_normalized_performance",
         "state_hash",
+        "non_finite_positions",
     ] {
         assert!(v.get(key).is_some(), "missing `{key}` in {v}");
     }
     assert_eq!(v["policy"], "scripted");
+    assert_eq!(v["non_finite_positions"], 0, "{v}");
     assert_eq!(v["steps"], 50, "the quick preset's horizon");
     assert!(
         v["final_normalized_performance"].as_f64().unwrap() >= 0.8,
@@ -164,6 +166,7 @@ fn every_command_explains_itself() {
         &["env", "--help"],
         &["env", "rollout", "--help"],
         &["env", "bench", "--help"],
+        &["env", "soak", "--help"],
     ] {
         let out = clothwm(args);
         assert!(out.status.success(), "{args:?}");
@@ -172,4 +175,47 @@ fn every_command_explains_itself() {
             "{args:?}"
         );
     }
+}
+
+#[test]
+fn soak_reports_what_a_blow_up_would_leave() {
+    let v = json(&clothwm(&[
+        "env",
+        "soak",
+        "--steps",
+        "40",
+        "--seed",
+        "2",
+        "--cloth",
+        "12x8",
+        "--threads",
+        "2",
+    ]));
+    for key in [
+        "steps",
+        "episodes",
+        "non_finite_positions",
+        "max_particle_speed_mps",
+        "max_edge_strain",
+        "both_holding_fraction",
+        "steps_per_s",
+    ] {
+        assert!(v.get(key).is_some(), "missing `{key}` in {v}");
+    }
+    assert_eq!(v["steps"], 40);
+    assert_eq!(v["non_finite_positions"], 0, "{v}");
+    let policies = v["policies"].as_array().expect("per-policy figures");
+    let names: Vec<&str> = policies
+        .iter()
+        .map(|p| p["policy"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["random", "brownian"]);
+    for p in policies {
+        assert_eq!(p["steps"], 20, "{p}");
+        assert_eq!(p["non_finite_positions"], 0, "{p}");
+        assert!(p["max_particle_speed_mps"].as_f64().unwrap() > 0.0, "{p}");
+    }
+    let out = clothwm(&["env", "soak", "--steps", "0"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--steps must be at least 1"));
 }

@@ -15,6 +15,7 @@ pub mod record;
 pub mod reward;
 pub mod rollout;
 pub mod seeds;
+pub mod soak;
 pub mod space;
 
 pub use config::{EnvConfig, KeypointLayout};

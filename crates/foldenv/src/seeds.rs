@@ -7,6 +7,8 @@ pub const STREAM_COLLECT: u64 = 1;
 pub const STREAM_EVAL: u64 = 2;
 /// Stream id of model initialisation and training.
 pub const STREAM_MODEL: u64 = 3;
+/// Stream id of soak episodes (`foldenv::soak`).
+pub const STREAM_SOAK: u64 = 4;
 
 /// SplitMix64's finaliser: a bijective, well-mixing map on 64-bit integers.
 fn mix(mut z: u64) -> u64 {
@@ -74,7 +76,7 @@ mod tests {
 
     #[test]
     fn streams_give_distinct_seeds() {
-        let streams = [STREAM_COLLECT, STREAM_EVAL, STREAM_MODEL];
+        let streams = [STREAM_COLLECT, STREAM_EVAL, STREAM_MODEL, STREAM_SOAK];
         for base in [0, 7, 42, u64::MAX] {
             let mut seen = std::collections::HashSet::new();
             for stream in streams {
