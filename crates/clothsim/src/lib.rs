@@ -28,13 +28,15 @@
 //!   partition is fixed by the grid, reductions are exact (min/max).
 //!
 //! Modules, in the order a frame uses them: [`params`] (every number), `grid` (rest layout
-//! and constraints), `constraints` (XPBD distance constraints), `collision` (floor, spheres,
-//! self-collision), `picker` (grasp and release), `refine` (self-collision points of coarse grids),
-//! `sim` (the step), [`fold`] (a scripted
+//! and constraints), `constraints` (XPBD distance constraints), `collision` (self-collision:
+//! its neighbour lists in `collision::lists`, its contact solve in `collision::solve`),
+//! `contacts` (floor, picker spheres and the contacts pass), `picker` (grasp and release),
+//! `refine` (self-collision points of coarse grids), `sim` (the step), [`fold`] (a scripted
 //! two-picker fold used by tests and benchmarks).
 
 mod collision;
 mod constraints;
+mod contacts;
 pub mod fold;
 mod grid;
 pub mod params;

@@ -21,6 +21,7 @@ use glam::Vec3A;
 use crate::SimParams;
 use crate::collision::{self, CHUNK, Corrections, SelfCollision};
 use crate::constraints::Constraints;
+use crate::contacts::{ChunkContacts, NO_CORRECTIONS, OWN_PASS, REFINED_POINTS};
 use crate::grid::Grid;
 use crate::picker::nearest_free_particle;
 pub use crate::picker::{Aabb, Picker, PickerCommand};
@@ -79,110 +80,6 @@ pub struct FrameStats {
     /// one bad particle cannot poison the neighbour lists, but it means the simulation blew
     /// up: 0 in a healthy one.
     pub non_finite_positions: u64,
-}
-
-// Where a substep's self-collision corrections come from (see [`ChunkContacts::chunk`]).
-/// None: self-collision is off.
-const NO_CORRECTIONS: u8 = 0;
-/// The particles' own pass ([`Corrections`]).
-const OWN_PASS: u8 = 1;
-/// Spread back from the refined collision points.
-const REFINED_POINTS: u8 = 2;
-
-/// What the contacts pass needs besides the particles (see
-/// [`Sim::contacts_and_velocities`]).
-struct ChunkContacts<'a> {
-    corrections: Option<Corrections<'a>>,
-    /// Per-particle corrections from the refined points' contacts (refined grids only).
-    delta: &'a [Vec3A],
-    /// Each picker sphere's centre and the particle it holds (`usize::MAX`: none).
-    spheres: Vec<(Vec3A, usize)>,
-    grid: Grid,
-    radius: f32,
-    /// Picker radius + particle radius.
-    reach: f32,
-    friction: f32,
-    max_speed: f32,
-    inv_h: f32,
-}
-
-impl ChunkContacts<'_> {
-    /// The contacts pass on the chunk of particles starting at `first`, with corrections
-    /// from `MODE` ([`NO_CORRECTIONS`], [`OWN_PASS`] or [`REFINED_POINTS`], so the loop
-    /// carries no test of it); returns the largest |x|, |y| and |z| of a move and the
-    /// number of non-finite positions it replaced by the previous ones.
-    #[inline(always)]
-    fn chunk<const MODE: u8>(
-        &self,
-        first: usize,
-        pos: &mut [Vec3A],
-        vel: &mut [Vec3A],
-        prev: &[Vec3A],
-        w: &[f32],
-    ) -> (Vec3A, u32) {
-        let (radius, reach) = (self.radius, self.reach);
-        // One length for all, so the loop needs no bounds checks.
-        let n = pos.len();
-        let (vel, prev, w) = (&mut vel[..n], &prev[..n], &w[..n]);
-        // Kept in registers: the chunks' slots share cache lines.
-        let mut chunk_longest = Vec3A::ZERO;
-        let mut chunk_non_finite = 0u32;
-        for k in 0..n {
-            let i = first + k;
-            let mut p = pos[k];
-            if MODE == OWN_PASS
-                && let Some(c) = &self.corrections
-            {
-                // SAFETY: each item takes its own particles' corrections (a held
-                // particle's too, dropped: its sums must be cleared).
-                let d = unsafe { c.take(i) };
-                if w[k] > 0.0 {
-                    p += d;
-                }
-            }
-            if w[k] > 0.0 {
-                if MODE == REFINED_POINTS {
-                    p += self.delta[i];
-                }
-                for &(centre, held) in &self.spheres {
-                    // The cloth within `reach` (rest distance) of the held particle
-                    // is in the picker's grip: the sphere cannot push it out to
-                    // `reach` while the held particle sits inside it, so it does not
-                    // push it at all (see `contacts_and_velocities`).
-                    // (The cheap test first: most particles are far from it.)
-                    if p.distance_squared(centre) >= reach * reach {
-                        continue;
-                    }
-                    let gripped =
-                        held != usize::MAX && self.grid.rest_distance_sq(i, held) < reach * reach;
-                    if !gripped {
-                        collision::sphere_contact(&mut p, centre, reach);
-                    }
-                }
-                collision::floor_contact(&mut p, prev[k], radius, self.friction);
-            } else {
-                p.y = p.y.max(radius);
-            }
-            if !p.is_finite() {
-                // Counted and reported (FrameStats); replaced so the lists stay sound.
-                p = prev[k];
-                chunk_non_finite += 1;
-            }
-            pos[k] = p;
-            let mut motion = p - prev[k];
-            chunk_longest = chunk_longest.max(motion.abs());
-            // On refined grids a tangle left by extreme actions (layers pulled through
-            // each other) is pushed at forever; with elastic pushes that kept a 9 × 6
-            // cloth moving at the speed limit. So refined contacts are perfectly
-            // inelastic: a push stops the approach but leaves no velocity along itself.
-            if MODE == REFINED_POINTS && self.delta[i] != Vec3A::ZERO {
-                let normal = self.delta[i].normalize();
-                motion -= normal * motion.dot(normal).max(0.0);
-            }
-            vel[k] = (motion * self.inv_h).clamp_length_max(self.max_speed);
-        }
-        (chunk_longest, chunk_non_finite)
-    }
 }
 
 /// Scratch buffers of the refined self-collision points.
