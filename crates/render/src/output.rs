@@ -159,14 +159,9 @@ mod tests {
 
     use super::*;
 
-    /// The names in `dir`, sorted: what a user listing it sees (temporary files included).
-    fn names(dir: &Path) -> Vec<String> {
-        let mut v: Vec<String> = std::fs::read_dir(dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
+    /// Number of entries in `dir`, temporary files included.
+    fn entries(dir: &Path) -> usize {
+        std::fs::read_dir(dir).unwrap().count()
     }
 
     fn temp_dir(name: &str) -> PathBuf {
@@ -210,7 +205,7 @@ mod tests {
         let path = dir.join("frame.png");
         let frame = gradient(23, 17, 0);
         write_png(&path, &frame).unwrap();
-        assert_eq!(names(&dir), ["frame.png"], "temporary file renamed away");
+        assert_eq!(entries(&dir), 1, "temporary file renamed away");
         let back = image::open(&path).unwrap().to_rgb8();
         assert_eq!((back.width(), back.height()), (23, 17));
         assert_eq!(back.into_raw(), frame.rgb);
@@ -243,7 +238,7 @@ mod tests {
         let err = gif.push(&gradient(8, 8, 0)).unwrap_err();
         assert!(matches!(err, RenderError::FrameSize { .. }), "{err}");
         assert_eq!(gif.finish().unwrap(), path);
-        assert_eq!(names(&dir), ["video.gif"]);
+        assert_eq!(entries(&dir), 1, "temporary file renamed away");
 
         let mut options = gif::DecodeOptions::new();
         options.set_color_output(gif::ColorOutput::RGBA);
@@ -277,13 +272,9 @@ mod tests {
         let path = dir.join("video.gif");
         let mut gif = GifWriter::create(&path, 8, 8, 4).unwrap();
         gif.push(&gradient(8, 8, 0)).unwrap();
-        assert_eq!(
-            names(&dir).len(),
-            1,
-            "the temporary file exists while writing"
-        );
+        assert_eq!(entries(&dir), 1, "the temporary file exists while writing");
         drop(gif);
-        assert!(names(&dir).is_empty(), "{:?}", names(&dir));
+        assert_eq!(entries(&dir), 0, "the temporary file is removed");
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
