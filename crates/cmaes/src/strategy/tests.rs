@@ -1,0 +1,335 @@
+//! Tests of the strategy: convergence, invariants, resume and bad input.
+
+use super::*;
+use crate::functions::sphere;
+
+fn minimizing(seed: u64) -> CmaesConfig {
+    CmaesConfig {
+        sigma0: 0.5,
+        direction: Direction::Minimize,
+        seed,
+        ..Default::default()
+    }
+}
+
+/// Runs `generations` ask/tell steps of `f`, returning every generation's candidates.
+fn step(es: &mut Cmaes, f: impl Fn(&[f64]) -> f64, generations: usize) -> Vec<Vec<Vec<f64>>> {
+    (0..generations)
+        .map(|_| {
+            let candidates = es.ask();
+            let fitness: Vec<f64> = candidates.iter().map(|x| f(x)).collect();
+            es.tell(&candidates, &fitness)
+                .expect("own candidates are valid");
+            candidates
+        })
+        .collect()
+}
+
+#[test]
+fn strategy_can_move_between_threads() {
+    fn assert_send_sync<T: Send + Sync>() {}
+    assert_send_sync::<Cmaes>();
+    assert_send_sync::<CmaesState>();
+}
+
+#[test]
+fn default_parameters_match_the_tutorial() {
+    let es = Cmaes::new(&[0.0; 10], minimizing(0)).unwrap();
+    let p = &es.params;
+    assert_eq!(p.lambda, 10, "4 + floor(3 ln 10)");
+    assert_eq!(p.mu(), 5);
+    assert!((p.weights.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+    assert!(p.weights.windows(2).all(|w| w[0] > w[1] && w[1] > 0.0));
+    // Values of pycma / the tutorial for n = 10, λ = 10.
+    assert!((p.mu_eff - 3.1672).abs() < 1e-3, "mu_eff {}", p.mu_eff);
+    assert!((p.cs - (p.mu_eff + 2.0) / (p.mu_eff + 15.0)).abs() < 1e-15);
+    assert!((p.c1 - 2.0 / (11.3f64.powi(2) + p.mu_eff)).abs() < 1e-15);
+    assert!(!es.is_separable());
+    let auto = |n: usize| {
+        Cmaes::new(&vec![0.0; n], minimizing(0))
+            .unwrap()
+            .is_separable()
+    };
+    assert!(
+        !auto(1000) && auto(1001),
+        "Auto threshold is separable_above_dim = 1000"
+    );
+    let study = CmaesConfig {
+        popsize: Some(3),
+        ..Default::default()
+    };
+    let es = Cmaes::new(&vec![0.0; 2680], study).unwrap();
+    assert!(
+        es.is_separable(),
+        "Auto chooses separable for the study's controllers"
+    );
+    assert_eq!(es.params.mu(), 1);
+    assert_eq!(es.params.cmu, 0.0, "rank-mu vanishes for mu_eff = 1");
+}
+
+#[test]
+fn candidates_are_reproducible_and_ask_is_idempotent() {
+    let mut a = Cmaes::new(&[1.0; 6], minimizing(7)).unwrap();
+    let mut b = Cmaes::new(&[1.0; 6], minimizing(7)).unwrap();
+    assert_eq!(a.ask(), a.ask());
+    assert_eq!(step(&mut a, sphere, 20), step(&mut b, sphere, 20));
+    let mut c = Cmaes::new(&[1.0; 6], minimizing(8)).unwrap();
+    assert_ne!(a.ask(), c.ask(), "another seed samples differently");
+    assert_ne!(step(&mut c, sphere, 1), step(&mut a, sphere, 1));
+}
+
+#[test]
+fn maximizing_negated_sphere_follows_the_minimizing_trajectory() {
+    for mode in [CovarianceMode::Full, CovarianceMode::Separable] {
+        let mut min = Cmaes::new(
+            &[1.0; 8],
+            CmaesConfig {
+                mode,
+                ..minimizing(3)
+            },
+        )
+        .unwrap();
+        let max_config = CmaesConfig {
+            mode,
+            direction: Direction::Maximize,
+            ..minimizing(3)
+        };
+        let mut max = Cmaes::new(&[1.0; 8], max_config).unwrap();
+        assert_eq!(
+            step(&mut min, sphere, 40),
+            step(&mut max, |x| -sphere(x), 40)
+        );
+        assert_eq!(min.mean(), max.mean());
+        assert_eq!(min.sigma().to_bits(), max.sigma().to_bits());
+        let (xa, fa) = min.best().unwrap();
+        let (xb, fb) = max.best().unwrap();
+        assert_eq!((xa, fa), (xb, -fb));
+        assert!(fa < 1e-2, "it actually minimised (f(x0) = 8): {fa}");
+    }
+}
+
+#[test]
+fn resumed_run_continues_bit_for_bit() {
+    // n = 200 makes the eigendecomposition lazy (every other generation); the run is cut
+    // where the factorisation is stale, so the saved B, D must be the stale ones.
+    // Elitism (the default) makes the saved best matter too.
+    let cases = [(CovarianceMode::Full, 200), (CovarianceMode::Separable, 40)];
+    for (mode, n) in cases {
+        let config = CmaesConfig {
+            mode,
+            ..minimizing(11)
+        };
+        let f = |x: &[f64]| crate::functions::ellipsoid(x, 1e4);
+        let mut whole = Cmaes::new(&vec![1.0; n], config.clone()).unwrap();
+        let mut first = Cmaes::new(&vec![1.0; n], config).unwrap();
+        let total = 60;
+        let expected = step(&mut whole, f, total);
+        let mut got = step(&mut first, f, 25);
+        let stale = |es: &Cmaes| match &es.cov {
+            Covariance::Full {
+                eigen_evaluations, ..
+            } => *eigen_evaluations != es.evaluations,
+            Covariance::Diagonal { .. } => true,
+        };
+        while !stale(&first) {
+            got.extend(step(&mut first, f, 1));
+        }
+        let done = got.len();
+        assert!(done < total, "never stale");
+        let json = first.to_json().unwrap();
+        drop(first);
+        let mut resumed = Cmaes::from_json(&json).unwrap();
+        got.extend(step(&mut resumed, f, total - done));
+        assert_eq!(got, expected, "{mode:?}: candidates differ after resume");
+        assert_eq!(resumed.to_json().unwrap(), whole.to_json().unwrap());
+    }
+}
+
+#[test]
+fn save_and_load_through_a_file() {
+    let mut es = Cmaes::new(&[0.5; 5], minimizing(1)).unwrap();
+    step(&mut es, sphere, 5);
+    let dir = std::env::temp_dir().join(format!("cmaes-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("state.json");
+    es.save(&path).unwrap();
+    let mut loaded = Cmaes::load(&path).unwrap();
+    assert_eq!(step(&mut loaded, sphere, 3), step(&mut es, sphere, 3));
+    // Saved between ask and tell: the reloaded run asks the same candidates.
+    let asked = es.ask();
+    es.save(&path).unwrap();
+    let mut loaded = Cmaes::load(&path).unwrap();
+    assert_eq!(loaded.ask(), asked);
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(matches!(Cmaes::load(&path), Err(CmaesError::Io { .. })));
+}
+
+#[test]
+fn elitism_keeps_the_best_and_still_converges() {
+    let mut es = Cmaes::new(&[1.0; 10], minimizing(5)).unwrap();
+    assert!(es.config.elitism, "elitism is the default");
+    let mut previous_best = f64::INFINITY;
+    for generation in 0..400 {
+        let candidates = es.ask();
+        if generation > 0 {
+            let (best, _) = es.best().unwrap();
+            assert_eq!(
+                candidates.last().unwrap().as_slice(),
+                best,
+                "elite re-injected"
+            );
+        }
+        let fitness: Vec<f64> = candidates.iter().map(|x| sphere(x)).collect();
+        es.tell(&candidates, &fitness).unwrap();
+        let (x, f) = es.best().unwrap();
+        assert!(f <= previous_best, "best-so-far got worse");
+        assert_eq!(sphere(x), f, "best fitness belongs to the best candidate");
+        previous_best = f;
+        if f < 1e-8 {
+            break;
+        }
+    }
+    assert!(
+        previous_best < 1e-8,
+        "elitist run did not converge: {previous_best}"
+    );
+    assert!(
+        es.evaluations() <= 1_500,
+        "took {} evaluations",
+        es.evaluations()
+    );
+}
+
+#[test]
+fn injected_far_away_solution_is_clipped() {
+    let mut es = Cmaes::new(&[0.0; 10], minimizing(2)).unwrap();
+    let mut candidates = es.ask();
+    candidates[0] = vec![1e6; 10]; // injected and the best under this fitness
+    let fitness: Vec<f64> = (0..candidates.len()).map(|i| i as f64).collect();
+    let sigma = es.sigma();
+    es.tell(&candidates, &fitness).unwrap();
+    let shift = es.mean().iter().map(|m| m * m).sum::<f64>().sqrt();
+    // Unclipped, the mean would move by w1 · 3.2e6; clipped, the injected step is at most
+    // √n + 2n/(n+2) long and the others are ordinary samples.
+    assert!(
+        shift < sigma * 2.0 * es.params.clip_norm,
+        "mean moved {shift}"
+    );
+    assert!(es.sigma() < 2.0 * sigma, "sigma exploded to {}", es.sigma());
+}
+
+#[test]
+fn non_finite_fitness_ranks_worst() {
+    let mut a = Cmaes::new(&[1.0; 4], minimizing(9)).unwrap();
+    let mut b = a.clone();
+    let candidates = a.ask();
+    let mut fitness: Vec<f64> = candidates.iter().map(|x| sphere(x)).collect();
+    let mut with_nan = fitness.clone();
+    with_nan[0] = f64::NAN;
+    with_nan[1] = f64::NEG_INFINITY; // "better than anything", but not a number to trust
+    fitness[0] = 1e300;
+    fitness[1] = 1e301;
+    a.tell(&candidates, &with_nan).unwrap();
+    b.tell(&candidates, &fitness).unwrap();
+    assert_eq!(
+        a.mean(),
+        b.mean(),
+        "NaN and -inf rank like the worst values"
+    );
+    assert_eq!(a.sigma(), b.sigma());
+    let (x, f) = a.best().unwrap();
+    assert!(f.is_finite() && x != candidates[0].as_slice() && x != candidates[1].as_slice());
+
+    let mut c = Cmaes::new(&[1.0; 4], minimizing(9)).unwrap();
+    let candidates = c.ask();
+    c.tell(&candidates, &vec![f64::NAN; candidates.len()])
+        .unwrap();
+    assert!(c.best().is_none(), "no finite fitness, no best");
+    assert!(c.to_json().is_ok(), "state stays serialisable");
+}
+
+#[test]
+fn flat_fitness_increases_sigma() {
+    let mut es = Cmaes::new(&[1.0; 6], minimizing(4)).unwrap();
+    let mut off = es.clone();
+    off.config.flat_fitness_escape = false;
+    let candidates = es.ask();
+    let flat = vec![3.0; candidates.len()];
+    es.tell(&candidates, &flat).unwrap();
+    off.tell(&candidates, &flat).unwrap();
+    let boost = (0.2 + es.params.cs / es.params.ds).exp();
+    assert!((es.sigma() / off.sigma() - boost).abs() < 1e-12);
+    assert!(es.sigma() > es.config.sigma0, "a plateau widens the search");
+}
+
+#[test]
+fn bad_input_gives_errors() {
+    let ok = minimizing(0);
+    assert!(matches!(
+        Cmaes::new(&[], ok.clone()),
+        Err(CmaesError::EmptyStart)
+    ));
+    assert!(matches!(
+        Cmaes::new(&[1.0, f64::NAN], ok.clone()),
+        Err(CmaesError::NonFiniteStart { index: 1, .. })
+    ));
+    for sigma0 in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let config = CmaesConfig {
+            sigma0,
+            ..ok.clone()
+        };
+        assert!(matches!(
+            Cmaes::new(&[1.0], config),
+            Err(CmaesError::InvalidConfig(_))
+        ));
+    }
+    for popsize in [0, 1] {
+        let config = CmaesConfig {
+            popsize: Some(popsize),
+            ..ok.clone()
+        };
+        assert!(Cmaes::new(&[1.0], config).is_err());
+    }
+    let mut config = ok.clone();
+    config.stop.tol_fun = f64::NAN;
+    assert!(Cmaes::new(&[1.0], config).is_err());
+
+    let mut es = Cmaes::new(&[1.0; 3], ok).unwrap();
+    let candidates = es.ask();
+    let fitness = vec![0.0; candidates.len()];
+    assert!(matches!(
+        es.tell(&candidates[1..], &fitness[1..]),
+        Err(CmaesError::CandidateCount { .. })
+    ));
+    assert!(matches!(
+        es.tell(&candidates, &fitness[1..]),
+        Err(CmaesError::FitnessCount { .. })
+    ));
+    let mut short = candidates.clone();
+    short[2].pop();
+    assert!(matches!(
+        es.tell(&short, &fitness),
+        Err(CmaesError::CandidateDimension { index: 2, .. })
+    ));
+    let mut nan = candidates.clone();
+    nan[1][0] = f64::NAN;
+    assert!(matches!(
+        es.tell(&nan, &fitness),
+        Err(CmaesError::NonFiniteCandidate { index: 1 })
+    ));
+    assert_eq!(es.generation(), 0, "failed tells change nothing");
+
+    assert!(matches!(Cmaes::from_json("{"), Err(CmaesError::Json(_))));
+    let mut state = es.state();
+    state.pc.pop();
+    assert!(matches!(
+        Cmaes::from_state(state),
+        Err(CmaesError::InvalidState(_))
+    ));
+    let mut state = es.state();
+    state.config.mode = CovarianceMode::Separable;
+    assert!(Cmaes::from_state(state).is_err(), "mode mismatch detected");
+    let mut state = es.state();
+    state.sigma = -1.0;
+    assert!(Cmaes::from_state(state).is_err());
+}
