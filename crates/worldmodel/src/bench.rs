@@ -2,8 +2,9 @@
 
 use crate::adam::{AdamParams, HostAdam};
 use crate::controller::{CnnController, CnnControllerConfig, LinearController};
-use crate::mdrnn::{Mdrnn, MdrnnCell, MdrnnConfig, SequenceEpisode};
-use crate::vae::{IMAGE_LEN, Vae, images_to_tensor, vae_loss};
+use crate::data::{IMAGE_LEN, SequenceEpisode, images_to_tensor};
+use crate::mdrnn::{Mdrnn, MdrnnCell, MdrnnConfig};
+use crate::vae::{Vae, vae_loss};
 use crate::{Result, WmError};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -135,9 +136,8 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
         let x = images_to_tensor(&images, None, &ad);
         let eps: Vec<f32> = (0..bs * 32).map(|_| rng.random_range(-1.0..1.0)).collect();
         let eps = Tensor::from_data(TensorData::new(eps, [bs, 32]), &ad);
-        let (mu, logvar) = vae.encode(x.clone());
-        let z = mu.clone() + logvar.clone().mul_scalar(0.5).exp() * eps;
-        let (loss, _, _) = vae_loss(vae.decode(z), x, mu, logvar);
+        let (recon, mu, logvar) = vae.forward(x.clone(), eps);
+        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
         let v = loss.clone().into_scalar::<f32>();
         if !v.is_finite() {
             return Err(WmError::Diverged("bench vae loss".into()));

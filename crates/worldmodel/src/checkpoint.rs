@@ -8,8 +8,8 @@
 //! - `name.adam_m.*`, `name.adam_v.*` (resumable checkpoints only): the Adam moments, laid
 //!   out like the model (see [`crate::adam::HostAdam`]).
 //!
-//! Every file is written to a temporary name in the same directory and renamed into place.
-//! The sidecar is written last, so a checkpoint whose sidecar exists is complete.
+//! Every file is written whole through `atomicio` (a temporary file beside it, synced and
+//! renamed). The sidecar is written last, so a checkpoint whose sidecar exists is complete.
 
 use crate::{Result, WmError};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
@@ -18,6 +18,8 @@ use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+pub use crate::train::TrainState;
 
 /// Version of the sidecar layout.
 pub const FORMAT_VERSION: u32 = 1;
@@ -67,59 +69,6 @@ impl CheckpointInfo {
     }
 }
 
-/// Training progress stored in resumable checkpoints, and the plateau / early-stopping logic.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrainState {
-    /// Epochs completed.
-    pub epoch: usize,
-    /// Current learning rate.
-    pub learning_rate: f64,
-    /// Best held-out loss so far (infinite before the first epoch).
-    pub best_loss: f64,
-    /// Epoch (from 1) of the best held-out loss.
-    pub best_epoch: usize,
-    /// Epochs since the best held-out loss (early stopping counter).
-    pub epochs_since_best: usize,
-    /// Epochs without improvement since the last learning-rate change (plateau counter).
-    pub plateau_count: usize,
-}
-
-impl TrainState {
-    /// Fresh state at learning rate `lr`.
-    pub fn new(lr: f64) -> Self {
-        Self {
-            epoch: 0,
-            learning_rate: lr,
-            best_loss: f64::INFINITY,
-            best_epoch: 0,
-            epochs_since_best: 0,
-            plateau_count: 0,
-        }
-    }
-
-    /// Records an epoch's held-out loss; returns true when it is a new best. After more than
-    /// `patience` epochs without improvement the learning rate is multiplied by `factor`
-    /// (PyTorch `ReduceLROnPlateau` semantics, mode min, threshold 0).
-    pub fn record(&mut self, loss: f64, patience: usize, factor: f64) -> bool {
-        if loss < self.best_loss {
-            self.best_loss = loss;
-            self.best_epoch = self.epoch;
-            self.epochs_since_best = 0;
-            self.plateau_count = 0;
-            true
-        } else {
-            self.epochs_since_best += 1;
-            self.plateau_count += 1;
-            if self.plateau_count > patience {
-                self.learning_rate *= factor;
-                self.plateau_count = 0;
-            }
-            false
-        }
-    }
-}
-
 /// Path of a checkpoint's weights file.
 pub fn weights_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.safetensors"))
@@ -133,20 +82,6 @@ pub fn info_path(dir: &Path, name: &str) -> PathBuf {
 /// True when a complete checkpoint `name` exists in `dir`.
 pub fn exists(dir: &Path, name: &str) -> bool {
     info_path(dir, name).is_file() && weights_path(dir, name).is_file()
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(|e| WmError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        WmError::io(path, e)
-    })
 }
 
 /// Saves `module` as checkpoint `name` in `dir` (created if missing).
@@ -166,10 +101,11 @@ pub fn save_module<M: Module>(
     let bytes = store
         .get_bytes()
         .map_err(|e| WmError::checkpoint(&path, format!("serialising weights: {e}")))?;
-    write_atomic(&path, &bytes)?;
+    atomicio::write(&path, &bytes).map_err(|e| WmError::io(&path, e))?;
+    let sidecar = info_path(dir, name);
     let json = serde_json::to_vec_pretty(info)
-        .map_err(|e| WmError::checkpoint(info_path(dir, name), e.to_string()))?;
-    write_atomic(&info_path(dir, name), &json)
+        .map_err(|e| WmError::checkpoint(&sidecar, e.to_string()))?;
+    atomicio::write(&sidecar, &json).map_err(|e| WmError::io(&sidecar, e))
 }
 
 /// Reads and parses the sidecar of checkpoint `name`.

@@ -5,6 +5,7 @@
 //! so a seed gives the same weights whatever the backend or thread count.
 
 use burn::module::Param;
+use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -34,4 +35,14 @@ pub(crate) fn torch_uniform<const D: usize>(
     let n = shape.iter().product();
     let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
     param(uniform(rng, n, bound), shape, device)
+}
+
+/// A dense layer `din → dout` with PyTorch's default initialisation drawn from `rng`.
+pub(crate) fn linear(rng: &mut ChaCha8Rng, din: usize, dout: usize, device: &Device) -> Linear {
+    let mut l = LinearConfig::new(din, dout)
+        .with_initializer(Initializer::Zeros)
+        .init(device);
+    l.weight = torch_uniform(rng, [din, dout], din, device);
+    l.bias = Some(torch_uniform(rng, [dout], din, device));
+    l
 }

@@ -1,0 +1,309 @@
+//! The plain-Rust MDN-RNN step for rollouts: [`MdrnnCell`] steps a batch of LSTM states with
+//! the trained weights, without tensors; [`sample_next`] draws the next state from its
+//! mixture.
+
+use super::{HALF_LN_2PI, LOG_SIGMA_LIMIT, Mdrnn, MdrnnArch};
+use crate::{Result, WmError};
+use burn::tensor::Device;
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// LSTM state of a batch of rollouts, plain Rust.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LstmState {
+    /// Hidden state `B × H`, row-major; this is the `h` the controller sees.
+    pub h: Vec<f32>,
+    /// Cell state `B × H`.
+    pub c: Vec<f32>,
+    /// Batch size `B`.
+    pub batch: usize,
+}
+
+/// Mixture over the next state for one batch element.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mixture {
+    /// Means `K × L`, absolute (a residual model's step adds the current state).
+    pub means: Vec<f32>,
+    /// Log-sigmas `K × L` (clamped to ±[`LOG_SIGMA_LIMIT`]).
+    pub log_sigmas: Vec<f32>,
+    /// Normalised log weights `K`.
+    pub log_pi: Vec<f32>,
+    /// Predicted reward.
+    pub reward: f32,
+    /// Done logit (done probability is its sigmoid).
+    pub done_logit: f32,
+}
+
+impl Mixture {
+    /// Negative log-likelihood of `z` (summed over dimensions), computed on the host with the
+    /// same log-sum-exp as [`gmm_nll`](super::gmm_nll).
+    pub fn nll(&self, z: &[f32]) -> f32 {
+        let l = z.len();
+        let k = self.log_pi.len();
+        let lls: Vec<f32> = (0..k)
+            .map(|c| {
+                let mut ll = self.log_pi[c] - HALF_LN_2PI * l as f32;
+                let means = &self.means[c * l..(c + 1) * l];
+                let log_sigmas = &self.log_sigmas[c * l..(c + 1) * l];
+                for ((zd, m), ls) in z.iter().zip(means).zip(log_sigmas) {
+                    let ls = ls.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
+                    let s = (zd - m) * (-ls).exp();
+                    ll += -0.5 * s * s - ls;
+                }
+                ll
+            })
+            .collect();
+        let m = lls.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        -(m + lls.iter().map(|v| (v - m).exp()).sum::<f32>().ln())
+    }
+}
+
+/// Plain-Rust MDN-RNN for single-step inference in rollouts (no burn, no allocation beyond
+/// the outputs). Built from a trained [`Mdrnn`] with [`Mdrnn::to_cell`], or seeded random for
+/// the "untrained" ablations with [`MdrnnCell::untrained`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct MdrnnCell {
+    pub(super) arch: MdrnnArch,
+    pub(super) w_ih: Vec<f32>,
+    pub(super) w_hh: Vec<f32>,
+    pub(super) bias: Vec<f32>,
+    pub(super) head_w: Vec<f32>,
+    pub(super) head_b: Vec<f32>,
+}
+
+fn sigmoid_f(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `out += x · W` for a row-major `W` of `x.len()` rows of `out.len()` columns.
+///
+/// Element-wise multiply-adds in a fixed order (no reduction is reordered and Rust never
+/// fuses a multiply and an add), so the AVX2 build of this loop ([`rows_acc`]) gives
+/// bit-identical results to the portable one; it only processes 8 lanes at a time.
+#[inline(always)]
+fn axpy_rows_portable(out: &mut [f32], x: &[f32], w: &[f32]) {
+    let n = out.len();
+    for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
+        for (o, &wv) in out.iter_mut().zip(row) {
+            *o += xi * wv;
+        }
+    }
+}
+
+/// [`axpy_rows_portable`] for four rows at once: keeps each output in a register across the
+/// four multiply-adds, in the same order, so the result is bit-identical with a quarter of
+/// the loads and stores of `out`.
+#[inline(always)]
+fn axpy4_portable(out: &mut [f32], x: [f32; 4], w: &[f32]) {
+    let n = out.len();
+    let (r0, rest) = w.split_at(n);
+    let (r1, rest) = rest.split_at(n);
+    let (r2, r3) = rest.split_at(n);
+    let [x0, x1, x2, x3] = x;
+    for ((((o, a), b), c), d) in out.iter_mut().zip(r0).zip(r1).zip(r2).zip(r3) {
+        *o = *o + x0 * a + x1 * b + x2 * c + x3 * d;
+    }
+}
+
+/// `out[b] += x[b][off..off + len] · W` for every batch row `b`, with `x` rows of `stride`
+/// values and `W` row-major with `len` rows of `out.len() / B` columns. Each weight row is
+/// loaded once and applied to all rows; per output the accumulation order is the same as
+/// [`axpy_rows_portable`] on that row alone, so batching does not change any bit.
+fn rows_acc(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { rows_acc_avx2(out, x, stride, off, len, w) };
+        return;
+    }
+    rows_acc_portable(out, x, stride, off, len, w);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn rows_acc_avx2(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    rows_acc_portable(out, x, stride, off, len, w);
+}
+
+#[inline(always)]
+fn rows_acc_portable(out: &mut [f32], x: &[f32], stride: usize, off: usize, len: usize, w: &[f32]) {
+    let batch = x.len() / stride.max(1);
+    let n = out.len() / batch.max(1);
+    let blocks = len / 4;
+    for blk in 0..blocks {
+        let rows = &w[blk * 4 * n..(blk + 1) * 4 * n];
+        for bi in 0..batch {
+            let xs = &x[bi * stride + off + blk * 4..];
+            axpy4_portable(
+                &mut out[bi * n..(bi + 1) * n],
+                [xs[0], xs[1], xs[2], xs[3]],
+                rows,
+            );
+        }
+    }
+    for i in blocks * 4..len {
+        let row = &w[i * n..(i + 1) * n];
+        for bi in 0..batch {
+            let xi = x[bi * stride + off + i];
+            axpy_rows_portable(&mut out[bi * n..(bi + 1) * n], &[xi], row);
+        }
+    }
+}
+
+impl MdrnnCell {
+    /// The MDN-RNN at its seeded random initialisation ("untrained" M), identical to
+    /// `Mdrnn::new(arch, seed, ..).to_cell(..)`.
+    pub fn untrained(arch: MdrnnArch, seed: u64) -> Result<Self> {
+        Mdrnn::new(arch, seed, &Device::flex()).to_cell(arch.action_dim)
+    }
+
+    /// Shape of the model.
+    pub fn arch(&self) -> MdrnnArch {
+        self.arch
+    }
+
+    /// Zero state for `batch` rollouts.
+    pub fn initial_state(&self, batch: usize) -> LstmState {
+        let h = self.arch.hidden_dim;
+        LstmState {
+            h: vec![0.0; batch * h],
+            c: vec![0.0; batch * h],
+            batch,
+        }
+    }
+
+    /// One step for a batch: states `z` (`B × L`), actions `a` (`B × A`). Returns the mixture
+    /// over each next state and the new LSTM state (whose `h` is the controller's input).
+    pub fn step(
+        &self,
+        z: &[f32],
+        a: &[f32],
+        state: &LstmState,
+    ) -> Result<(Vec<Mixture>, LstmState)> {
+        let MdrnnArch {
+            latent_dim: l,
+            action_dim: ad,
+            hidden_dim: hd,
+            gaussians: k,
+            ..
+        } = self.arch;
+        let b = state.batch;
+        if z.len() != b * l
+            || a.len() != b * ad
+            || state.h.len() != b * hd
+            || state.c.len() != b * hd
+        {
+            return Err(WmError::Data(format!(
+                "mdrnn step: expected {b}×{l} states, {b}×{ad} actions and {b}×{hd} LSTM state"
+            )));
+        }
+        let mut next = LstmState {
+            h: vec![0.0; b * hd],
+            c: vec![0.0; b * hd],
+            batch: b,
+        };
+        // Gate pre-activations of the whole batch, `B × 4H`; every weight row is read once
+        // per step and applied to all batch elements.
+        let mut gates: Vec<f32> = self.bias.repeat(b);
+        rows_acc(&mut gates, z, l, 0, l, &self.w_ih[..l * 4 * hd]);
+        rows_acc(&mut gates, a, ad, 0, ad, &self.w_ih[l * 4 * hd..]);
+        rows_acc(&mut gates, &state.h, hd, 0, hd, &self.w_hh);
+        for i in 0..b {
+            let g_i = &gates[i * 4 * hd..(i + 1) * 4 * hd];
+            let c_old = &state.c[i * hd..(i + 1) * hd];
+            for j in 0..hd {
+                let ig = sigmoid_f(g_i[j]);
+                let fg = sigmoid_f(g_i[hd + j]);
+                let og = sigmoid_f(g_i[2 * hd + j]);
+                let g = g_i[3 * hd + j].tanh();
+                let c = fg * c_old[j] + ig * g;
+                next.c[i * hd + j] = c;
+                next.h[i * hd + j] = og * c.tanh();
+            }
+        }
+        let head_dim = self.arch.head_dim();
+        let mut out: Vec<f32> = self.head_b.repeat(b);
+        rows_acc(&mut out, &next.h, hd, 0, hd, &self.head_w);
+        let mut mixtures = Vec::with_capacity(b);
+        for (o, z_i) in out.chunks_exact(head_dim).zip(z.chunks_exact(l)) {
+            let logits = &o[2 * k * l..2 * k * l + k];
+            let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
+            let mut means = o[..k * l].to_vec();
+            if self.arch.residual {
+                for comp in means.chunks_exact_mut(l) {
+                    comp.iter_mut().zip(z_i).for_each(|(m, zd)| *m += zd);
+                }
+            }
+            mixtures.push(Mixture {
+                means,
+                log_sigmas: o[k * l..2 * k * l]
+                    .iter()
+                    .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
+                    .collect(),
+                log_pi: logits.iter().map(|v| v - lse).collect(),
+                reward: o[2 * k * l + k],
+                done_logit: o[2 * k * l + k + 1],
+            });
+        }
+        Ok((mixtures, next))
+    }
+}
+
+/// Samples a next state from a mixture at temperature `tau` (World Models): component
+/// weights `softmax(log_pi / tau)`, then the component's Gaussian with σ scaled by `sqrt(tau)`.
+/// `tau = 0` (or below) returns the mean of the most likely component.
+pub fn sample_next(mixture: &Mixture, tau: f32, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let k = mixture.log_pi.len();
+    let l = mixture.means.len() / k.max(1);
+    let comp = if tau <= 0.0 || !tau.is_finite() {
+        (0..k)
+            .max_by(|&a, &b| mixture.log_pi[a].total_cmp(&mixture.log_pi[b]))
+            .unwrap_or(0)
+    } else {
+        let scaled: Vec<f32> = mixture.log_pi.iter().map(|v| v / tau).collect();
+        let m = scaled.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let w: Vec<f32> = scaled.iter().map(|v| (v - m).exp()).collect();
+        let total: f32 = w.iter().sum();
+        let mut u = rng.random::<f32>() * total;
+        let mut c = k - 1;
+        for (i, wi) in w.iter().enumerate() {
+            if u < *wi {
+                c = i;
+                break;
+            }
+            u -= wi;
+        }
+        c
+    };
+    let scale = if tau > 0.0 && tau.is_finite() {
+        tau.sqrt()
+    } else {
+        0.0
+    };
+    (0..l)
+        .map(|d| {
+            let eps: f32 = StandardNormal.sample(rng);
+            mixture.means[comp * l + d] + mixture.log_sigmas[comp * l + d].exp() * scale * eps
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod kernel_tests {
+    #[test]
+    fn vector_and_portable_axpy_agree_bitwise() {
+        let (rows, cols) = (37, 1029);
+        let x: Vec<f32> = (0..rows).map(|i| ((i * 7) as f32 * 0.31).sin()).collect();
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|i| ((i * 13) as f32 * 0.017).cos())
+            .collect();
+        let mut a = vec![0.25f32; cols];
+        let mut b = a.clone();
+        super::rows_acc(&mut a, &x, rows, 0, rows, &w);
+        super::axpy_rows_portable(&mut b, &x, &w);
+        assert_eq!(a, b);
+        assert!(a.iter().any(|v| *v != 0.25));
+    }
+}

@@ -1,0 +1,571 @@
+//! Tests of M: the loss, learning, clipping, the residual flag, the step cell against the
+//! training forward, checkpoints and resume.
+
+use super::train::clip_grad_norm;
+use super::*;
+use crate::data::to_vec;
+use burn::optim::GradientsParams;
+use burn::tensor::TensorData;
+use rand_distr::{Distribution, StandardNormal};
+
+fn t2(v: Vec<f32>, s: [usize; 2]) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(v, s), &Device::flex())
+}
+fn t3(v: Vec<f32>, s: [usize; 3]) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(v, s), &Device::flex())
+}
+
+#[test]
+fn gmm_nll_matches_hand_computed_single_gaussian() {
+    // z = 1.5, mu = 0.5, sigma = 2: NLL = ln(2π)/2 + ln 2 + 1/(2·4).
+    let expected = 0.5 * (2.0 * std::f64::consts::PI).ln() + 2f64.ln() + 0.125;
+    let nll = gmm_nll(
+        t2(vec![1.5], [1, 1]),
+        t3(vec![0.5], [1, 1, 1]),
+        t3(vec![2f32.ln()], [1, 1, 1]),
+        t2(vec![0.0], [1, 1]),
+    );
+    let v = nll.into_scalar::<f32>() as f64;
+    assert!((v - expected).abs() < 1e-5, "{v} vs {expected}");
+}
+
+#[test]
+fn gmm_nll_matches_host_mixture_for_two_components() {
+    let mix = Mixture {
+        means: vec![0.0, 1.0, -1.0, 2.0],
+        log_sigmas: vec![0.1, -0.3, 0.5, 0.0],
+        log_pi: vec![0.3f32.ln(), 0.7f32.ln()],
+        reward: 0.0,
+        done_logit: 0.0,
+    };
+    let z = [0.4f32, 1.3];
+    // Direct sum of the two weighted Gaussian densities.
+    let dens = |c: usize| -> f64 {
+        (0..2)
+            .map(|d| {
+                let s = (mix.log_sigmas[c * 2 + d] as f64).exp();
+                let u = (z[d] as f64 - mix.means[c * 2 + d] as f64) / s;
+                (-0.5 * u * u).exp() / (s * (2.0 * std::f64::consts::PI).sqrt())
+            })
+            .product()
+    };
+    let expected = -(0.3 * dens(0) + 0.7 * dens(1)).ln();
+    assert!((mix.nll(&z) as f64 - expected).abs() < 1e-5);
+    let nll = gmm_nll(
+        t2(z.to_vec(), [1, 2]),
+        t3(mix.means.clone(), [1, 2, 2]),
+        t3(mix.log_sigmas.clone(), [1, 2, 2]),
+        t2(mix.log_pi.clone(), [1, 2]),
+    );
+    assert!((nll.into_scalar::<f32>() as f64 - expected).abs() < 1e-5);
+}
+
+#[test]
+fn gmm_nll_is_finite_for_extreme_values() {
+    let logits = t2(vec![1e4, -1e4, 3e4, -3e4], [2, 2]);
+    let log_pi = log_softmax(logits, 1);
+    let mus = t3(vec![1e6, -1e6, 0.0, 5e5, 1e6, -1e6, 0.0, 5e5], [2, 2, 2]);
+    let log_sigmas = t3(
+        vec![-1e3, 1e3, -80.0, 80.0, 1e3, -1e3, 80.0, -80.0],
+        [2, 2, 2],
+    );
+    let target = t2(vec![-1e6, 1e6, 3.0, -3.0], [2, 2]);
+    let v = gmm_nll(target, mus, log_sigmas, log_pi).into_scalar::<f32>();
+    assert!(v.is_finite(), "{v}");
+    let mix = Mixture {
+        means: vec![1e6, -1e6, 0.0, 5e5],
+        log_sigmas: vec![-1e3, 1e3, -80.0, 80.0],
+        log_pi: vec![0.0, -2e4],
+        reward: 0.0,
+        done_logit: 0.0,
+    };
+    assert!(mix.nll(&[-1e6, 1e6]).is_finite());
+}
+
+/// z_{t+1} = 0.8·z_t + A·a_t + small noise, with random actions (the decay keeps the state
+/// bounded, so held-out episodes stay in the training range).
+fn linear_system(episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
+    let system = DrivenSystem {
+        decay: 0.8,
+        gain: 1.0,
+        start: 1.0,
+        matrix: 0.3,
+        matrix_seed: 99,
+        reward: 0.5,
+        terminal: true,
+    };
+    system.episodes(episodes, steps, l, seed)
+}
+
+/// z_{t+1} = decay·z_t + gain·M·a_t + 0.01·noise with uniform random actions in [-1, 1],
+/// M uniform in ±`matrix` (from `matrix_seed`), starts uniform in ±`start`; every step
+/// rewarded `reward`, the last one done if `terminal`.
+struct DrivenSystem {
+    decay: f32,
+    gain: f32,
+    start: f32,
+    matrix: f32,
+    matrix_seed: u64,
+    reward: f32,
+    terminal: bool,
+}
+
+impl DrivenSystem {
+    fn episodes(&self, episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut mrng = ChaCha8Rng::seed_from_u64(self.matrix_seed);
+        let m = self.matrix;
+        let m_mat: Vec<f32> = (0..l * 8).map(|_| mrng.random_range(-m..m)).collect();
+        (0..episodes)
+            .map(|_| {
+                let start = self.start;
+                let mut states: Vec<f32> =
+                    (0..l).map(|_| rng.random_range(-start..start)).collect();
+                let mut actions = Vec::new();
+                for t in 0..steps {
+                    let a: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    for d in 0..l {
+                        let drive: f32 = (0..8).map(|j| m_mat[d * 8 + j] * a[j]).sum();
+                        let noise: f32 = StandardNormal.sample(&mut rng);
+                        states.push(
+                            self.decay * states[t * l + d] + self.gain * drive + 0.01 * noise,
+                        );
+                    }
+                    actions.extend(a);
+                }
+                let last = |t: usize| self.terminal && t + 1 == steps;
+                SequenceEpisode {
+                    states,
+                    actions,
+                    rewards: vec![self.reward; steps],
+                    dones: (0..steps).map(|t| f32::from(u8::from(last(t)))).collect(),
+                }
+            })
+            .collect()
+    }
+}
+
+fn small_config(l: usize) -> MdrnnConfig {
+    MdrnnConfig {
+        latent_dim: l,
+        hidden_dim: 32,
+        gaussians: 3,
+        seq_len: 16,
+        window_stride: 4,
+        learning_rate: 3e-3,
+        max_epochs: 6,
+        seed: 3,
+        ..MdrnnConfig::default()
+    }
+}
+
+#[test]
+fn learns_a_linear_system_far_below_the_baseline() {
+    let l = 4;
+    let train = linear_system(64, 32, l, 1);
+    let test = linear_system(16, 32, l, 2);
+    let mut seen = 0;
+    let cfg = MdrnnConfig {
+        max_epochs: 15,
+        hidden_dim: 64,
+        ..small_config(l)
+    };
+    let (_, m) = train_mdrnn(
+        &cfg,
+        &train,
+        &test,
+        &Device::flex(),
+        &mut |_| seen += 1,
+        None,
+    )
+    .unwrap();
+    assert_eq!(seen, m.epochs);
+    assert!(m.baseline_nll.is_finite() && m.test_nll.is_finite());
+    assert!(
+        m.test_nll < m.baseline_nll - 1.0,
+        "test {} vs baseline {}",
+        m.test_nll,
+        m.baseline_nll
+    );
+    assert!(m.train_loss_history.last().unwrap() < &m.train_loss_history[0]);
+    assert!(
+        m.test_mean_sq_error < 0.5 * m.baseline_sq_error,
+        "mean prediction {} vs persistence {}",
+        m.test_mean_sq_error,
+        m.baseline_sq_error
+    );
+}
+
+/// A random walk driven by the actions, `z_{t+1} = z_t + 0.1·B·a_t + 0.01·noise`, from
+/// starts spread over [-3, 3]: the state wanders far in units of one step, as keypoints
+/// do, and "next = this" is a strong baseline (its delta variance is the drive's).
+fn random_walk(episodes: usize, steps: usize, l: usize, seed: u64) -> Vec<SequenceEpisode> {
+    let system = DrivenSystem {
+        decay: 1.0,
+        gain: 0.1,
+        start: 3.0,
+        matrix: 1.0,
+        matrix_seed: 98,
+        reward: 0.0,
+        terminal: false,
+    };
+    system.episodes(episodes, steps, l, seed)
+}
+
+#[test]
+fn residual_model_beats_persistence_on_a_random_walk() {
+    let l = 6;
+    let train = random_walk(64, 32, l, 1);
+    let test = random_walk(16, 32, l, 2);
+    let fit = |residual: bool| {
+        let cfg = MdrnnConfig {
+            max_epochs: 8,
+            hidden_dim: 64,
+            residual,
+            ..small_config(l)
+        };
+        train_mdrnn(&cfg, &train, &test, &Device::flex(), &mut |_| {}, None)
+            .unwrap()
+            .1
+    };
+    let residual = fit(true);
+    assert!(
+        residual.test_nll < residual.baseline_nll - 1.0,
+        "residual: test {} vs baseline {}",
+        residual.test_nll,
+        residual.baseline_nll
+    );
+    assert!(
+        residual.test_mean_sq_error < 0.5 * residual.baseline_sq_error,
+        "mean prediction {} vs persistence {}",
+        residual.test_mean_sq_error,
+        residual.baseline_sq_error
+    );
+    // Predicting absolute states with the same budget does not get there: copying a
+    // state spread over [-3, 3] to within a step's change is the hard part.
+    let absolute = fit(false);
+    assert!(
+        absolute.test_nll > residual.test_nll + 1.0,
+        "absolute {} vs residual {}",
+        absolute.test_nll,
+        residual.test_nll
+    );
+}
+
+#[test]
+fn gradient_clipping_caps_the_global_norm_and_keeps_directions() {
+    let device = Device::flex().autodiff();
+    let arch = MdrnnConfig {
+        latent_dim: 3,
+        hidden_dim: 8,
+        ..MdrnnConfig::default()
+    }
+    .arch();
+    let model = Mdrnn::new(arch, 2, &device);
+    let ep = &linear_system(1, 6, 3, 4)[0];
+    let grads_of = |scale: f32| {
+        let states: Vec<f32> = ep.states[..18].iter().map(|v| v * scale).collect();
+        let out = model.forward(
+            Tensor::from_data(TensorData::new(states, [1, 6, 3]), &device),
+            Tensor::from_data(TensorData::new(ep.actions.clone(), [1, 6, 8]), &device),
+            arch,
+        );
+        let loss = out.mus.square().sum() + out.log_sigmas.exp().sum();
+        GradientsParams::from_grads(loss.backward(), &model)
+    };
+    let flat = |g: &GradientsParams| -> Vec<f32> {
+        let mut v = to_vec(g.get::<2>(model.lstm.w_ih.id).unwrap()).unwrap();
+        v.extend(to_vec(g.get::<1>(model.lstm.bias.id).unwrap()).unwrap());
+        v
+    };
+    let norm = |g: &GradientsParams| {
+        let mut sq = 0f64;
+        let mut add = |v: Vec<f32>| sq += v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>();
+        add(to_vec(g.get::<2>(model.lstm.w_ih.id).unwrap()).unwrap());
+        add(to_vec(g.get::<2>(model.lstm.w_hh.id).unwrap()).unwrap());
+        add(to_vec(g.get::<1>(model.lstm.bias.id).unwrap()).unwrap());
+        add(to_vec(g.get::<2>(model.head.weight.id).unwrap()).unwrap());
+        add(to_vec(g.get::<1>(model.head.bias.as_ref().unwrap().id).unwrap()).unwrap());
+        sq.sqrt()
+    };
+    let mut g = grads_of(50.0);
+    let before = (norm(&g), flat(&g));
+    assert!(before.0 > 2.0, "{}", before.0);
+    clip_grad_norm(&model, &mut g, 2.0).unwrap();
+    assert!((norm(&g) - 2.0).abs() < 1e-3, "{}", norm(&g));
+    let ratio = 2.0 / before.0 as f32;
+    for (a, b) in flat(&g).iter().zip(&before.1) {
+        assert!(
+            (a - b * ratio).abs() <= 1e-5 * b.abs().max(1e-3),
+            "{a} vs {b}·{ratio}"
+        );
+    }
+    // Below the cap nothing changes.
+    let mut g = grads_of(50.0);
+    clip_grad_norm(&model, &mut g, before.0 * 2.0).unwrap();
+    assert_eq!(flat(&g), before.1);
+}
+
+#[test]
+fn residual_flag_is_in_the_checkpoint_arch_and_old_sidecars_read_as_absolute() {
+    let config = MdrnnConfig::default();
+    assert!(config.residual);
+    let new = serde_json::to_value(config.arch()).unwrap();
+    assert_eq!(new["residual"], serde_json::Value::Bool(true));
+    // A sidecar written before the flag existed: absolute means, same JSON as today's
+    // absolute arch, so old checkpoints load as what they are and not as residual ones.
+    let old = serde_json::json!({
+        "latent_dim": 32, "action_dim": 8, "hidden_dim": 256, "gaussians": 5
+    });
+    let read: MdrnnArch = serde_json::from_value(old.clone()).unwrap();
+    assert!(!read.residual);
+    let absolute = MdrnnArch {
+        residual: false,
+        ..config.arch()
+    };
+    assert_eq!(serde_json::to_value(absolute).unwrap(), old);
+    assert_ne!(new, old);
+    // A residual checkpoint does not load as an absolute one.
+    let device = Device::flex();
+    let dir = std::env::temp_dir().join(format!("wm-mdrnn-residual-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let small = MdrnnConfig {
+        latent_dim: 4,
+        hidden_dim: 8,
+        ..MdrnnConfig::default()
+    };
+    save_mdrnn(
+        &Mdrnn::new(small.arch(), 1, &device),
+        &small,
+        &dir,
+        "m",
+        None,
+    )
+    .unwrap();
+    let as_absolute = MdrnnArch {
+        residual: false,
+        ..small.arch()
+    };
+    assert!(load_mdrnn(&dir, "m", as_absolute, &device).is_err());
+    let (m, _) = load_mdrnn(&dir, "m", small.arch(), &device).unwrap();
+    assert!(m.arch(8).residual && m.to_cell(8).unwrap().arch().residual);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn cell_matches_the_training_forward() {
+    for residual in [false, true] {
+        cell_matches_the_training_forward_for(residual);
+    }
+    // Same weights: the residual model's means are the absolute model's plus the state.
+    let arch = |residual| MdrnnArch {
+        latent_dim: 2,
+        action_dim: 8,
+        hidden_dim: 4,
+        gaussians: 2,
+        residual,
+    };
+    let z = [0.7f32, -1.9];
+    let step = |r| {
+        let cell = MdrnnCell::untrained(arch(r), 5).unwrap();
+        cell.step(&z, &[0.1; 8], &cell.initial_state(1)).unwrap().0[0].clone()
+    };
+    let (abs, res) = (step(false), step(true));
+    assert_eq!(abs.log_pi, res.log_pi);
+    for (i, (a, r)) in abs.means.iter().zip(&res.means).enumerate() {
+        assert!((a + z[i % 2] - r).abs() < 1e-6, "mean {i}: {a} + z vs {r}");
+    }
+}
+
+fn cell_matches_the_training_forward_for(residual: bool) {
+    let arch = MdrnnArch {
+        latent_dim: 5,
+        action_dim: 8,
+        hidden_dim: 16,
+        gaussians: 3,
+        residual,
+    };
+    let device = Device::flex();
+    let model = Mdrnn::new(arch, 7, &device);
+    let ep = &linear_system(1, 6, 5, 4)[0];
+    let out = model.forward(
+        t3(ep.states[..6 * 5].to_vec(), [1, 6, 5]),
+        t3(ep.actions.clone(), [1, 6, 8]),
+        arch,
+    );
+    let mus = to_vec(out.mus).unwrap();
+    let log_pi = to_vec(out.log_pi).unwrap();
+    let reward = to_vec(out.reward).unwrap();
+    let cell = model.to_cell(8).unwrap();
+    assert_eq!(cell, MdrnnCell::untrained(arch, 7).unwrap());
+    let mut state = cell.initial_state(1);
+    for t in 0..6 {
+        let (mix, next) = cell
+            .step(
+                &ep.states[t * 5..(t + 1) * 5],
+                &ep.actions[t * 8..(t + 1) * 8],
+                &state,
+            )
+            .unwrap();
+        state = next;
+        for (a, b) in mix[0].means.iter().zip(&mus[t * 15..(t + 1) * 15]) {
+            assert!((a - b).abs() < 1e-4, "step {t}: {a} vs {b}");
+        }
+        for (a, b) in mix[0].log_pi.iter().zip(&log_pi[t * 3..(t + 1) * 3]) {
+            assert!((a - b).abs() < 1e-4);
+        }
+        assert!((mix[0].reward - reward[t]).abs() < 1e-4);
+    }
+    assert!(cell.step(&[0.0; 4], &[0.0; 8], &state).is_err());
+}
+
+#[test]
+fn batched_steps_equal_single_steps_and_sampling_follows_tau() {
+    let arch = MdrnnArch {
+        latent_dim: 3,
+        action_dim: 8,
+        hidden_dim: 8,
+        gaussians: 2,
+        residual: true,
+    };
+    let cell = MdrnnCell::untrained(arch, 1).unwrap();
+    let z = [0.1, -0.2, 0.3, 1.0, 0.5, -0.5];
+    let a: Vec<f32> = (0..16).map(|i| (i as f32 * 0.37).sin()).collect();
+    let (mix2, st2) = cell.step(&z, &a, &cell.initial_state(2)).unwrap();
+    let (mix1, st1) = cell.step(&z[3..], &a[8..], &cell.initial_state(1)).unwrap();
+    assert_eq!(mix2[1], mix1[0]);
+    assert_eq!(st2.h[8..], st1.h[..]);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mean_comp = (0..2)
+        .max_by(|&x, &y| mix1[0].log_pi[x].total_cmp(&mix1[0].log_pi[y]))
+        .unwrap();
+    assert_eq!(
+        sample_next(&mix1[0], 0.0, &mut rng),
+        mix1[0].means[mean_comp * 3..mean_comp * 3 + 3].to_vec()
+    );
+    let s1 = sample_next(&mix1[0], 1.0, &mut ChaCha8Rng::seed_from_u64(5));
+    assert_eq!(
+        s1,
+        sample_next(&mix1[0], 1.0, &mut ChaCha8Rng::seed_from_u64(5))
+    );
+    assert!(s1.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn checkpoint_round_trip_and_wrong_model_errors() {
+    let device = Device::flex();
+    let dir = std::env::temp_dir().join(format!("wm-mdrnn-ckpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = MdrnnConfig {
+        latent_dim: 6,
+        hidden_dim: 16,
+        ..MdrnnConfig::default()
+    };
+    let model = Mdrnn::new(config.arch(), 4, &device);
+    save_mdrnn(&model, &config, &dir, "m", None).unwrap();
+    let (loaded, _) = load_mdrnn(&dir, "m", config.arch(), &device).unwrap();
+    assert_eq!(loaded.to_cell(8).unwrap(), model.to_cell(8).unwrap());
+    // Another hidden size is refused, naming the mismatch.
+    let other = MdrnnArch {
+        hidden_dim: 32,
+        ..config.arch()
+    };
+    let err = load_mdrnn(&dir, "m", other, &device)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("m.safetensors") && err.contains("hidden_dim"),
+        "{err}"
+    );
+    // An MDN-RNN file is not a VAE.
+    let err = crate::vae::load_vae(&dir, "m", None, &device)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("m.safetensors")
+            && err.contains(ARCHITECTURE)
+            && err.contains(crate::vae::ARCHITECTURE),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn training_is_deterministic_and_resumes() {
+    let l = 3;
+    let train = linear_system(6, 20, l, 1);
+    let test = linear_system(2, 20, l, 2);
+    let cfg = MdrnnConfig {
+        max_epochs: 3,
+        ..small_config(l)
+    };
+    let device = Device::flex();
+    let run = |threads: usize, cfg: &MdrnnConfig, dir: Option<&Path>| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            train_mdrnn(cfg, &train, &test, &device, &mut |_| {}, dir)
+                .unwrap()
+                .1
+        })
+    };
+    let a = run(2, &cfg, None);
+    let b = run(2, &cfg, None);
+    let c = run(1, &cfg, None);
+    assert_eq!(a.train_loss_history, b.train_loss_history);
+    assert_eq!(a.train_loss_history, c.train_loss_history, "1 vs 2 threads");
+    let dir = std::env::temp_dir().join(format!("wm-mdrnn-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    run(
+        2,
+        &MdrnnConfig {
+            max_epochs: 2,
+            ..cfg.clone()
+        },
+        Some(&dir),
+    );
+    let r = run(
+        2,
+        &MdrnnConfig {
+            resume: true,
+            ..cfg.clone()
+        },
+        Some(&dir),
+    );
+    assert_eq!(r.resumed_from_epoch, 2);
+    let (x, y) = (a.train_loss_history[2], r.train_loss_history[2]);
+    assert!(
+        (x - y).abs() <= 1e-6 * x.abs(),
+        "epoch 3: straight {x}, resumed {y}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn rejects_bad_episodes() {
+    let mut eps = linear_system(2, 20, 3, 1);
+    eps[0].states[5] = f32::NAN;
+    let r = train_mdrnn(
+        &small_config(3),
+        &eps,
+        &eps,
+        &Device::flex(),
+        &mut |_| {},
+        None,
+    );
+    assert!(matches!(r, Err(WmError::Data(_))));
+    let short = linear_system(2, 5, 3, 1);
+    assert!(
+        train_mdrnn(
+            &small_config(3),
+            &short,
+            &short,
+            &Device::flex(),
+            &mut |_| {},
+            None
+        )
+        .is_err()
+    );
+}

@@ -1,0 +1,311 @@
+//! Tests of V: shapes, training, determinism, checkpoints and resume.
+
+use super::*;
+use crate::bench::synthetic_images;
+use crate::data::to_vec;
+
+fn tiny_config() -> VaeConfig {
+    VaeConfig {
+        batch_size: 16,
+        max_epochs: 3,
+        seed: 11,
+        ..VaeConfig::default()
+    }
+}
+
+fn recon_error(model: &Vae, images: &[u8]) -> f64 {
+    let rec = model.reconstruct_images(images).unwrap();
+    rec.iter()
+        .zip(images)
+        .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
+        .sum::<f64>()
+        / images.len() as f64
+}
+
+#[test]
+fn shapes_and_output_range() {
+    let device = Device::flex();
+    let vae = Vae::new(32, 0, &device);
+    let x = images_to_tensor(&synthetic_images(2, 1), None, &device);
+    let (mu, logvar) = vae.encode(x);
+    assert_eq!(mu.dims(), [2, 32]);
+    assert_eq!(logvar.dims(), [2, 32]);
+    let y = vae.decode(mu);
+    assert_eq!(y.dims(), [2, 3, 64, 64]);
+    let v = to_vec(y).unwrap();
+    assert!(v.iter().all(|p| (0.0..=1.0).contains(p)));
+    let latents = vae.encode_images(&synthetic_images(3, 2), 2).unwrap();
+    assert_eq!(latents.len(), 3 * 32);
+    let imgs = synthetic_images(3, 2);
+    let mut rollout = dataset::Rollout {
+        initial_observation: imgs[..IMAGE_LEN].to_vec(),
+        observations: imgs[IMAGE_LEN..].to_vec(),
+        image_hw: [64, 64],
+        rewards: vec![0.0; 2],
+        ..Default::default()
+    };
+    assert_eq!(vae.encode_rollout(&rollout, 2).unwrap(), latents);
+    rollout.image_hw = [32, 32];
+    assert!(vae.encode_rollout(&rollout, 2).is_err());
+    assert!(vae.encode_images(&[0u8; 100], 2).is_err());
+}
+
+#[test]
+fn dense_path_equals_the_transposed_convolution() {
+    let device = Device::flex();
+    let vae = Vae::new(8, 3, &device);
+    let x: Vec<f32> = (0..2 * ENC_FLAT)
+        .map(|i| ((i * 7) as f32 * 0.01).sin())
+        .collect();
+    let x = Tensor::<2>::from_data(TensorData::new(x, [2, ENC_FLAT]), &device);
+    let reference = to_vec(vae.dec1.forward(x.clone().reshape([2, ENC_FLAT, 1, 1]))).unwrap();
+    let dense = dense_transposed_conv(&vae.dec1, x);
+    assert_eq!(dense.dims(), [2, 128, 5, 5]);
+    for (a, b) in to_vec(dense).unwrap().iter().zip(&reference) {
+        assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn training_reduces_loss_and_reconstruction_error() {
+    let device = Device::flex();
+    let train = synthetic_images(128, 1);
+    let test = synthetic_images(16, 2);
+    let config = VaeConfig {
+        max_epochs: 4,
+        ..tiny_config()
+    };
+    let before = recon_error(&Vae::new(32, config.seed, &device), &test);
+    let mut epochs_seen = Vec::new();
+    let (model, m) = train_vae(
+        &config,
+        &train,
+        &test,
+        &device,
+        &mut |p| epochs_seen.push(p.epoch),
+        None,
+    )
+    .unwrap();
+    assert_eq!(epochs_seen, vec![1, 2, 3, 4]);
+    assert_eq!(m.epochs, 4);
+    let (first, last) = (
+        m.train_loss_history[0],
+        *m.train_loss_history.last().unwrap(),
+    );
+    assert!(last < 0.8 * first, "train loss {first} -> {last}");
+    assert!(
+        m.test_loss < m.test_loss_history[0],
+        "{:?}",
+        m.test_loss_history
+    );
+    let after = recon_error(&model, &test);
+    assert!(
+        after < 0.7 * before,
+        "reconstruction MSE {before} -> {after}"
+    );
+    assert!(m.images_per_s > 0.0);
+}
+
+#[test]
+fn same_seed_same_weights_and_losses_whatever_the_thread_count() {
+    let device = Device::flex();
+    let x = images_to_tensor(&synthetic_images(2, 5), None, &device);
+    let a = to_vec(Vae::new(32, 4, &device).encode(x.clone()).0).unwrap();
+    let b = to_vec(Vae::new(32, 4, &device).encode(x.clone()).0).unwrap();
+    let c = to_vec(Vae::new(32, 5, &device).encode(x).0).unwrap();
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+
+    let train = synthetic_images(32, 1);
+    let test = synthetic_images(8, 2);
+    let config = VaeConfig {
+        max_epochs: 2,
+        flip_augmentation: true,
+        ..tiny_config()
+    };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            train_vae(&config, &train, &test, &device, &mut |_| {}, None)
+                .unwrap()
+                .1
+        })
+    };
+    let one = run(1);
+    let two = run(2);
+    let again = run(2);
+    assert_eq!(two.train_loss_history, again.train_loss_history);
+    assert_eq!(two.test_loss_history, again.test_loss_history);
+    assert_eq!(
+        one.train_loss_history, two.train_loss_history,
+        "1 vs 2 threads"
+    );
+}
+
+#[test]
+fn checkpoint_round_trip_and_mismatch_errors() {
+    let device = Device::flex();
+    let dir = std::env::temp_dir().join(format!("wm-vae-ckpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = VaeConfig::default();
+    let vae = Vae::new(32, 9, &device);
+    save_vae(&vae, &dir, "v", &config, None).unwrap();
+    let img = synthetic_images(2, 7);
+    let (loaded, info) = load_vae(&dir, "v", Some(32), &device).unwrap();
+    assert_eq!(info.architecture, ARCHITECTURE);
+    assert_eq!(
+        info.tensors.get("enc1.weight"),
+        Some(&vec![32, 3, 4, 4]),
+        "{:?}",
+        info.tensors.keys()
+    );
+    assert_eq!(
+        info.tensors.get("dec1.weight"),
+        Some(&vec![1024, 128, 5, 5])
+    );
+    assert_eq!(info.tensors.len(), 22);
+    assert_eq!(
+        vae.encode_images(&img, 2).unwrap(),
+        loaded.encode_images(&img, 2).unwrap()
+    );
+    assert_eq!(
+        vae.reconstruct_images(&img).unwrap(),
+        loaded.reconstruct_images(&img).unwrap()
+    );
+
+    // A latent-16 VAE cannot be loaded as a latent-32 one.
+    let small = Vae::new(16, 9, &device);
+    save_vae(
+        &small,
+        &dir,
+        "small",
+        &VaeConfig {
+            latent_dim: 16,
+            ..config.clone()
+        },
+        None,
+    )
+    .unwrap();
+    let err = load_vae(&dir, "small", Some(32), &device)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("small.safetensors") && err.contains("latent_dim"),
+        "{err}"
+    );
+    // Without an expectation it loads with the file's own size.
+    assert_eq!(
+        load_vae(&dir, "small", None, &device)
+            .unwrap()
+            .0
+            .latent_dim(),
+        16
+    );
+
+    // A truncated weights file is an error, not a panic.
+    let w = checkpoint::weights_path(&dir, "v");
+    let bytes = std::fs::read(&w).unwrap();
+    std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+    let err = load_vae(&dir, "v", Some(32), &device)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("v.safetensors"), "{err}");
+
+    // Missing file and missing directory.
+    let err = load_vae(&dir, "nope", None, &device)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("nope.json"), "{err}");
+    let err = load_vae(&dir.join("absent"), "v", None, &device)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("absent") && err.contains("does not exist"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn resume_continues_exactly_where_it_stopped() {
+    let device = Device::flex();
+    let dir = std::env::temp_dir().join(format!("wm-vae-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let train = synthetic_images(32, 1);
+    let test = synthetic_images(8, 2);
+    let full = VaeConfig {
+        max_epochs: 3,
+        ..tiny_config()
+    };
+    let (_, straight) = train_vae(&full, &train, &test, &device, &mut |_| {}, None).unwrap();
+    let first = VaeConfig {
+        max_epochs: 2,
+        ..full.clone()
+    };
+    train_vae(&first, &train, &test, &device, &mut |_| {}, Some(&dir)).unwrap();
+    assert!(checkpoint::exists(&dir, "vae") && checkpoint::exists(&dir, "vae_last"));
+    let resumed_cfg = VaeConfig {
+        resume: true,
+        ..full
+    };
+    let (_, resumed) = train_vae(
+        &resumed_cfg,
+        &train,
+        &test,
+        &device,
+        &mut |_| {},
+        Some(&dir),
+    )
+    .unwrap();
+    assert_eq!(resumed.resumed_from_epoch, 2);
+    assert_eq!(resumed.epochs, 3);
+    assert_eq!(resumed.train_loss_history.len(), 3);
+    // Weights, Adam state and the random streams are all restored, so the third epoch
+    // matches the uninterrupted run.
+    let (a, b) = (
+        straight.train_loss_history[2],
+        resumed.train_loss_history[2],
+    );
+    assert!(
+        (a - b).abs() <= 1e-6 * a.abs(),
+        "epoch 3: straight {a}, resumed {b}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn config_validation_and_unknown_fields() {
+    assert!(
+        VaeConfig {
+            batch_size: 0,
+            ..VaeConfig::default()
+        }
+        .validate()
+        .is_err()
+    );
+    assert!(
+        VaeConfig {
+            learning_rate: f64::NAN,
+            ..VaeConfig::default()
+        }
+        .validate()
+        .is_err()
+    );
+    assert!(serde_json::from_str::<VaeConfig>(r#"{"latent": 3}"#).is_err());
+    let c: VaeConfig = serde_json::from_str(r#"{"latent_dim": 16}"#).unwrap();
+    assert_eq!(c.latent_dim, 16);
+    assert_eq!(c.batch_size, 32);
+    let device = Device::flex();
+    let err = train_vae(
+        &VaeConfig::default(),
+        &[],
+        &synthetic_images(1, 0),
+        &device,
+        &mut |_| {},
+        None,
+    );
+    assert!(err.is_err());
+}

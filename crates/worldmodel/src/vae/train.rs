@@ -1,0 +1,268 @@
+//! Training V: one epoch of minibatches, the held-out evaluation, and [`train_vae`], which
+//! runs them in the shared loop ([`crate::train`]).
+
+use super::{ARCHITECTURE, Vae, VaeArch, VaeConfig, vae_loss};
+use crate::adam::HostAdam;
+use crate::checkpoint::CheckpointInfo;
+use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor};
+use crate::train::{self, EpochLoss, EpochProgress, Run, Schedule, Training};
+use crate::{Result, WmError};
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Result of [`train_vae`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VaeMetrics {
+    /// Mean training loss per image in the last epoch run (squared error + KL).
+    pub train_loss: f64,
+    /// Best held-out loss per image (the returned model's).
+    pub test_loss: f64,
+    /// Reconstruction part (summed squared error per image) of `test_loss`.
+    pub test_recon: f64,
+    /// KL part of `test_loss`.
+    pub test_kl: f64,
+    /// Epochs run in total, including those before a resume.
+    pub epochs: usize,
+    /// Epoch (from 1) that gave the best test loss.
+    pub best_epoch: usize,
+    /// Training throughput over this run, images per second (forward + backward + update).
+    pub images_per_s: f64,
+    /// Learning rate at the end.
+    pub final_learning_rate: f64,
+    /// Per-epoch mean training loss, in order.
+    pub train_loss_history: Vec<f64>,
+    /// Per-epoch test loss, in order.
+    pub test_loss_history: Vec<f64>,
+    /// Epoch the run resumed from (0 when it started from scratch).
+    pub resumed_from_epoch: usize,
+}
+
+fn standard_normal(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| StandardNormal.sample(rng)).collect()
+}
+
+/// Evaluates the mean per-image loss `(total, recon, kl)` on `images`, with sampling noise
+/// drawn from `seed` (so the value is reproducible).
+pub fn evaluate_vae(
+    model: &Vae,
+    images: &[u8],
+    batch_size: usize,
+    seed: u64,
+) -> Result<(f64, f64, f64)> {
+    let n = image_count(images)?;
+    if n == 0 {
+        return Err(WmError::Data("no images to evaluate".into()));
+    }
+    let device = model.device();
+    let model = model.valid();
+    let latent = model.latent_dim();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut tot, mut rec, mut kl) = (0.0, 0.0, 0.0);
+    for start in (0..n).step_by(batch_size.max(1)) {
+        let end = (start + batch_size.max(1)).min(n);
+        let b = end - start;
+        let x = images_to_tensor(&images[start * IMAGE_LEN..end * IMAGE_LEN], None, &device);
+        let eps = Tensor::from_data(
+            TensorData::new(standard_normal(&mut rng, b * latent), [b, latent]),
+            &device,
+        );
+        let (recon, mu, logvar) = model.forward(x.clone(), eps);
+        let (t, r, k) = vae_loss(recon, x, mu, logvar);
+        let w = b as f64;
+        tot += t.into_scalar::<f32>() as f64 * w;
+        rec += r.into_scalar::<f32>() as f64 * w;
+        kl += k.into_scalar::<f32>() as f64 * w;
+    }
+    let n = n as f64;
+    Ok((tot / n, rec / n, kl / n))
+}
+
+/// Trains a VAE on u8 HWC images (`N × 64 × 64 × 3`), early-stopping on `test_images`.
+///
+/// Calls `progress` after every epoch. With a `checkpoint_dir`, writes the latest state
+/// (`vae_last.*`: weights, Adam state, epoch, learning rate, best loss, plateau counters) after
+/// every epoch and the best model (`vae.safetensors` + `vae.json`) whenever the test loss
+/// improves; with `config.resume` it continues from `vae_last.*` when present. Returns the
+/// model with the best test loss (on `device`, without autodiff) and its metrics.
+pub fn train_vae(
+    config: &VaeConfig,
+    train_images: &[u8],
+    test_images: &[u8],
+    device: &Device,
+    progress: &mut dyn FnMut(&EpochProgress),
+    checkpoint_dir: Option<&Path>,
+) -> Result<(Vae, VaeMetrics)> {
+    config.validate()?;
+    let n_train = image_count(train_images)?;
+    let n_test = image_count(test_images)?;
+    if n_train == 0 || n_test == 0 {
+        return Err(WmError::Data(format!(
+            "vae training needs train and test images (got {n_train} and {n_test})"
+        )));
+    }
+    let mut training = VaeTraining {
+        config,
+        train_images,
+        test_images,
+        order: Vec::with_capacity(n_train),
+        batch_buf: Vec::with_capacity(config.batch_size * IMAGE_LEN),
+    };
+    train::run(&mut training, device, progress, checkpoint_dir)
+}
+
+/// V in the shared training loop.
+struct VaeTraining<'a> {
+    config: &'a VaeConfig,
+    train_images: &'a [u8],
+    test_images: &'a [u8],
+    /// Shuffled image order of the epoch (kept to reuse its allocation).
+    order: Vec<usize>,
+    /// The batch's images, gathered (kept to reuse its allocation).
+    batch_buf: Vec<u8>,
+}
+
+impl Training for VaeTraining<'_> {
+    type Model = Vae;
+    /// Reconstruction and KL parts of the held-out loss.
+    type Eval = (f64, f64);
+    type Metrics = VaeMetrics;
+
+    const NAME: &'static str = "vae";
+    const ARCHITECTURE: &'static str = ARCHITECTURE;
+
+    fn schedule(&self) -> Schedule {
+        let c = self.config;
+        Schedule {
+            learning_rate: c.learning_rate,
+            max_epochs: c.max_epochs,
+            plateau_patience: c.plateau_patience,
+            lr_decay_factor: c.lr_decay_factor,
+            early_stop_patience: c.early_stop_patience,
+            seed: c.seed,
+            resume: c.resume,
+        }
+    }
+
+    fn arch_json(&self) -> serde_json::Value {
+        serde_json::to_value(VaeArch {
+            latent_dim: self.config.latent_dim,
+            image_size: IMAGE_SIZE,
+        })
+        .unwrap_or_default()
+    }
+
+    fn config_json(&self) -> serde_json::Value {
+        serde_json::to_value(self.config).unwrap_or_default()
+    }
+
+    fn new_model(&self, device: &Device) -> Vae {
+        Vae::new(self.config.latent_dim, self.config.seed, device)
+    }
+
+    /// The loss terms of a best model from before a resume are not kept: NaN until the next
+    /// improvement.
+    fn resumed_eval(&self, _info: &CheckpointInfo) -> (f64, f64) {
+        (f64::NAN, f64::NAN)
+    }
+
+    fn train_epoch(
+        &mut self,
+        mut model: Vae,
+        optim: &mut HostAdam,
+        lr: f64,
+        rng: &mut ChaCha8Rng,
+        epoch: usize,
+        device: &Device,
+    ) -> Result<(Vae, EpochLoss)> {
+        let Self {
+            config,
+            train_images,
+            order,
+            batch_buf,
+            ..
+        } = self;
+        let n_train = train_images.len() / IMAGE_LEN;
+        let latent = config.latent_dim;
+        order.clear();
+        order.extend(0..n_train);
+        order.shuffle(rng);
+        let mut sum_loss = 0.0;
+        for chunk in order.chunks(config.batch_size) {
+            let b = chunk.len();
+            batch_buf.clear();
+            for &i in chunk {
+                batch_buf.extend_from_slice(&train_images[i * IMAGE_LEN..(i + 1) * IMAGE_LEN]);
+            }
+            let flips: Option<Vec<bool>> = config.flip_augmentation.then(|| {
+                (0..b)
+                    .map(|_| rand::RngExt::random_bool(rng, 0.5))
+                    .collect()
+            });
+            let x = images_to_tensor(batch_buf, flips.as_deref(), device);
+            let eps = Tensor::from_data(
+                TensorData::new(standard_normal(rng, b * latent), [b, latent]),
+                device,
+            );
+            let (recon, mu, logvar) = model.forward(x.clone(), eps);
+            let (loss, _, _) = vae_loss(recon, x, mu, logvar);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            if !value.is_finite() {
+                return Err(WmError::Diverged(format!(
+                    "vae loss {value} in epoch {}",
+                    epoch + 1
+                )));
+            }
+            sum_loss += value * b as f64;
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(lr, model, grads)?;
+        }
+        let loss = sum_loss / n_train as f64;
+        Ok((
+            model,
+            EpochLoss {
+                loss,
+                items: n_train,
+            },
+        ))
+    }
+
+    fn evaluate(
+        &mut self,
+        model: &Vae,
+        epoch: usize,
+        _device: &Device,
+    ) -> Result<(f64, (f64, f64))> {
+        let eval_seed = self.config.seed ^ 0xE7A1_0000 ^ epoch as u64;
+        let (test_loss, test_rec, test_kl) = evaluate_vae(
+            model,
+            self.test_images,
+            self.config.eval_batch_size,
+            eval_seed,
+        )?;
+        Ok((test_loss, (test_rec, test_kl)))
+    }
+
+    fn metrics(&self, run: &Run<'_, (f64, f64)>) -> VaeMetrics {
+        let (test_recon, test_kl) = run.best.copied().unwrap_or((f64::NAN, f64::NAN));
+        VaeMetrics {
+            train_loss: run.last_train_loss,
+            test_loss: run.state.best_loss,
+            test_recon,
+            test_kl,
+            epochs: run.state.epoch,
+            best_epoch: run.state.best_epoch,
+            images_per_s: run.items_per_s(),
+            final_learning_rate: run.state.learning_rate,
+            train_loss_history: run.train_loss_history.to_vec(),
+            test_loss_history: run.test_loss_history.to_vec(),
+            resumed_from_epoch: run.resumed_from,
+        }
+    }
+}
