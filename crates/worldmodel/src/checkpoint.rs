@@ -108,6 +108,29 @@ pub fn save_module<M: Module>(
     atomicio::write(&sidecar, &json).map_err(|e| WmError::io(&sidecar, e))
 }
 
+/// Saves a trained `module` as checkpoint `name` in `dir`, with its architecture id, its
+/// shape-defining config `arch`, its training `config` and, when given, its `metrics`.
+pub fn save_trained<M: Module>(
+    module: &M,
+    dir: &Path,
+    name: &str,
+    architecture: &str,
+    arch: &impl Serialize,
+    config: &impl Serialize,
+    metrics: Option<&impl Serialize>,
+) -> Result<()> {
+    let info = CheckpointInfo::new(
+        architecture,
+        serde_json::to_value(arch).unwrap_or_default(),
+        serde_json::to_value(config).unwrap_or_default(),
+        metrics
+            .and_then(|m| serde_json::to_value(m).ok())
+            .unwrap_or_default(),
+        module,
+    );
+    save_module(module, dir, name, &info)
+}
+
 /// Reads and parses the sidecar of checkpoint `name`.
 pub fn read_info(dir: &Path, name: &str) -> Result<CheckpointInfo> {
     if !dir.is_dir() {

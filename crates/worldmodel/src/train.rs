@@ -115,6 +115,23 @@ pub(crate) struct Schedule {
     pub resume: bool,
 }
 
+/// The [`Schedule`] of a model config: `VaeConfig` and `MdrnnConfig` name these fields alike.
+macro_rules! schedule_of {
+    ($config:expr) => {{
+        let c = $config;
+        $crate::train::Schedule {
+            learning_rate: c.learning_rate,
+            max_epochs: c.max_epochs,
+            plateau_patience: c.plateau_patience,
+            lr_decay_factor: c.lr_decay_factor,
+            early_stop_patience: c.early_stop_patience,
+            seed: c.seed,
+            resume: c.resume,
+        }
+    }};
+}
+pub(crate) use schedule_of;
+
 /// What one epoch of training gives back.
 pub(crate) struct EpochLoss {
     /// Mean training loss of the epoch.
@@ -123,18 +140,18 @@ pub(crate) struct EpochLoss {
     pub items: usize,
 }
 
-/// The state of a run that a model's metrics are built from.
-pub(crate) struct Run<'a, E> {
+/// The state of a run, from which a model builds its metrics.
+pub(crate) struct Run<M, E> {
     /// Epoch counter, learning rate, best loss and the plateau counters.
-    pub state: &'a TrainState,
-    /// Held-out details of the best model so far.
-    pub best: Option<&'a E>,
+    pub state: TrainState,
+    /// The best model so far (without autodiff) and its held-out details.
+    best: Option<(M, E)>,
     /// Mean training loss of the last epoch run (NaN before the first).
     pub last_train_loss: f64,
     /// Per-epoch training losses, including those before a resume.
-    pub train_loss_history: &'a [f64],
+    pub train_loss_history: Vec<f64>,
     /// Per-epoch held-out losses, including those before a resume.
-    pub test_loss_history: &'a [f64],
+    pub test_loss_history: Vec<f64>,
     /// Items trained on in this run.
     pub items: usize,
     /// Seconds spent training (without evaluation) in this run.
@@ -143,7 +160,12 @@ pub(crate) struct Run<'a, E> {
     pub resumed_from: usize,
 }
 
-impl<E> Run<'_, E> {
+impl<M, E> Run<M, E> {
+    /// Held-out details of the best model so far.
+    pub fn best_eval(&self) -> Option<&E> {
+        self.best.as_ref().map(|b| &b.1)
+    }
+
     /// Training throughput of this run, items per second.
     pub fn items_per_s(&self) -> f64 {
         self.items as f64 / self.train_s.max(1e-9)
@@ -154,6 +176,8 @@ impl<E> Run<'_, E> {
 pub(crate) trait Training {
     /// The burn module trained.
     type Model: Module;
+    /// The model's training configuration, stored in checkpoints.
+    type Config: Serialize;
     /// Held-out details of an evaluation, kept with the best model.
     type Eval: Clone;
     /// Metrics written into the checkpoints and returned.
@@ -164,12 +188,12 @@ pub(crate) trait Training {
     /// Architecture id written into checkpoints.
     const ARCHITECTURE: &'static str;
 
-    /// The schedule from the model's config.
+    /// The training configuration.
+    fn config(&self) -> &Self::Config;
+    /// The schedule from the configuration ([`schedule_of`]).
     fn schedule(&self) -> Schedule;
     /// The shape-defining config stored in checkpoints and checked on resume.
     fn arch_json(&self) -> serde_json::Value;
-    /// The full training config stored in checkpoints.
-    fn config_json(&self) -> serde_json::Value;
     /// A freshly initialised model on `device` (also the shape a checkpoint loads into).
     fn new_model(&self, device: &Device) -> Self::Model;
     /// Held-out details of a best model loaded on resume, from its sidecar.
@@ -193,7 +217,7 @@ pub(crate) trait Training {
         device: &Device,
     ) -> Result<(f64, Self::Eval)>;
     /// The metrics of the run so far.
-    fn metrics(&self, run: &Run<'_, Self::Eval>) -> Self::Metrics;
+    fn metrics(&self, run: &Run<Self::Model, Self::Eval>) -> Self::Metrics;
 }
 
 /// Trains `training`'s model from scratch, or from `{NAME}_last` in `checkpoint_dir` when the
@@ -209,13 +233,20 @@ pub(crate) fn run<T: Training>(
     let schedule = training.schedule();
     let last_name = format!("{}_last", T::NAME);
     let arch_json = training.arch_json();
-    let config_json = training.config_json();
+    let config_json = serde_json::to_value(training.config()).unwrap_or_default();
     let ad_device = device.clone().autodiff();
     let mut model = training.new_model(&ad_device);
     let mut optim = HostAdam::new(AdamParams::default());
-    let mut state = TrainState::new(schedule.learning_rate);
-    let mut best: Option<(T::Model, T::Eval)> = None;
-    let mut history: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let mut run = Run {
+        state: TrainState::new(schedule.learning_rate),
+        best: None,
+        last_train_loss: f64::NAN,
+        train_loss_history: Vec::new(),
+        test_loss_history: Vec::new(),
+        items: 0,
+        train_s: 0.0,
+        resumed_from: 0,
+    };
 
     if schedule.resume
         && let Some(dir) = checkpoint_dir
@@ -225,14 +256,16 @@ pub(crate) fn run<T: Training>(
             checkpoint::load_module(model, dir, &last_name, T::ARCHITECTURE, &arch_json)?;
         model = m;
         optim = HostAdam::load(AdamParams::default(), &model, dir, &last_name)?;
-        state = info.train_state.clone().unwrap_or(state);
+        if let Some(state) = &info.train_state {
+            run.state = state.clone();
+        }
         let hist = |k: &str| {
             info.metrics
                 .get(k)
                 .and_then(|v| serde_json::from_value(v.clone()).ok())
         };
-        history.0 = hist("train_loss_history").unwrap_or_default();
-        history.1 = hist("test_loss_history").unwrap_or_default();
+        run.train_loss_history = hist("train_loss_history").unwrap_or_default();
+        run.test_loss_history = hist("test_loss_history").unwrap_or_default();
         if checkpoint::exists(dir, T::NAME) {
             let (b, binfo) = checkpoint::load_module(
                 training.new_model(device),
@@ -242,73 +275,44 @@ pub(crate) fn run<T: Training>(
                 &arch_json,
             )?;
             let eval = training.resumed_eval(&binfo);
-            best = Some((b, eval));
+            run.best = Some((b, eval));
         }
     }
-    let resumed_from = state.epoch;
-    let (mut items, mut train_s) = (0usize, 0.0f64);
-    let mut last_train_loss = f64::NAN;
-    let metrics = |training: &T,
-                   state: &TrainState,
-                   best: &Option<(T::Model, T::Eval)>,
-                   last_train_loss: f64,
-                   history: &(Vec<f64>, Vec<f64>),
-                   items: usize,
-                   train_s: f64| {
-        training.metrics(&Run {
-            state,
-            best: best.as_ref().map(|b| &b.1),
-            last_train_loss,
-            train_loss_history: &history.0,
-            test_loss_history: &history.1,
-            items,
-            train_s,
-            resumed_from,
-        })
-    };
+    run.resumed_from = run.state.epoch;
 
-    while state.epoch < schedule.max_epochs
-        && state.epochs_since_best < schedule.early_stop_patience.max(1)
+    while run.state.epoch < schedule.max_epochs
+        && run.state.epochs_since_best < schedule.early_stop_patience.max(1)
     {
         let t0 = Instant::now();
-        let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed(schedule.seed, state.epoch));
+        let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed(schedule.seed, run.state.epoch));
+        let lr_used = run.state.learning_rate;
         let (m, epoch) = training.train_epoch(
             model,
             &mut optim,
-            state.learning_rate,
+            lr_used,
             &mut rng,
-            state.epoch,
+            run.state.epoch,
             &ad_device,
         )?;
         model = m;
-        train_s += t0.elapsed().as_secs_f64();
-        items += epoch.items;
-        state.epoch += 1;
-        last_train_loss = epoch.loss;
-        let (test_loss, eval) = training.evaluate(&model, state.epoch, &ad_device)?;
-        history.0.push(last_train_loss);
-        history.1.push(test_loss);
-        let lr_used = state.learning_rate;
-        let improved = state.record(
+        run.train_s += t0.elapsed().as_secs_f64();
+        run.items += epoch.items;
+        run.state.epoch += 1;
+        run.last_train_loss = epoch.loss;
+        let (test_loss, eval) = training.evaluate(&model, run.state.epoch, &ad_device)?;
+        run.train_loss_history.push(epoch.loss);
+        run.test_loss_history.push(test_loss);
+        let improved = run.state.record(
             test_loss,
             schedule.plateau_patience,
             schedule.lr_decay_factor,
         );
-        if improved || best.is_none() {
-            best = Some((model.valid(), eval));
+        if improved || run.best.is_none() {
+            run.best = Some((model.valid(), eval));
         }
         if let Some(dir) = checkpoint_dir {
-            let m = metrics(
-                training,
-                &state,
-                &best,
-                last_train_loss,
-                &history,
-                items,
-                train_s,
-            );
-            let metrics_json = serde_json::to_value(&m).unwrap_or_default();
-            if improved && let Some((b, _)) = &best {
+            let metrics_json = serde_json::to_value(training.metrics(&run)).unwrap_or_default();
+            if improved && let Some((b, _)) = &run.best {
                 let info = CheckpointInfo::new(
                     T::ARCHITECTURE,
                     arch_json.clone(),
@@ -325,29 +329,22 @@ pub(crate) fn run<T: Training>(
                 metrics_json,
                 &model,
             );
-            info.train_state = Some(state.clone());
+            info.train_state = Some(run.state.clone());
             checkpoint::save_module(&model, dir, &last_name, &info)?;
             optim.save(&model, dir, &last_name)?;
         }
         progress(&EpochProgress {
-            epoch: state.epoch,
+            epoch: run.state.epoch,
             max_epochs: schedule.max_epochs,
-            train_loss: last_train_loss,
+            train_loss: epoch.loss,
             test_loss,
             learning_rate: lr_used,
             epoch_s: t0.elapsed().as_secs_f64(),
         });
     }
-    let metrics = metrics(
-        training,
-        &state,
-        &best,
-        last_train_loss,
-        &history,
-        items,
-        train_s,
-    );
-    let model = best
+    let metrics = training.metrics(&run);
+    let model = run
+        .best
         .map(|b| b.0)
         .unwrap_or_else(|| model.valid())
         .to_device(device);

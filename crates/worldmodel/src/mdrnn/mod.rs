@@ -387,16 +387,15 @@ pub fn save_mdrnn(
     name: &str,
     metrics: Option<&MdrnnMetrics>,
 ) -> Result<()> {
-    let info = CheckpointInfo::new(
-        ARCHITECTURE,
-        serde_json::to_value(config.arch()).unwrap_or_default(),
-        serde_json::to_value(config).unwrap_or_default(),
-        metrics
-            .and_then(|m| serde_json::to_value(m).ok())
-            .unwrap_or_default(),
+    checkpoint::save_trained(
         model,
-    );
-    checkpoint::save_module(model, dir, name, &info)
+        dir,
+        name,
+        ARCHITECTURE,
+        &config.arch(),
+        config,
+        metrics,
+    )
 }
 
 /// Loads an MDN-RNN checkpoint that must have the shape `expected`.

@@ -6,7 +6,7 @@ use super::{ARCHITECTURE, Mdrnn, MdrnnConfig, bce_with_logits, gmm_nll};
 use crate::adam::HostAdam;
 use crate::checkpoint::CheckpointInfo;
 use crate::data::{SequenceEpisode, to_vec};
-use crate::train::{self, EpochLoss, EpochProgress, Run, Schedule, Training};
+use crate::train::{self, EpochLoss, EpochProgress, Run, Schedule, Training, schedule_of};
 use crate::{Result, WmError};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
@@ -317,31 +317,23 @@ struct MdrnnTraining<'a> {
 
 impl Training for MdrnnTraining<'_> {
     type Model = Mdrnn;
+    type Config = MdrnnConfig;
     type Eval = Eval;
     type Metrics = MdrnnMetrics;
 
     const NAME: &'static str = "mdrnn";
     const ARCHITECTURE: &'static str = ARCHITECTURE;
 
+    fn config(&self) -> &MdrnnConfig {
+        self.config
+    }
+
     fn schedule(&self) -> Schedule {
-        let c = self.config;
-        Schedule {
-            learning_rate: c.learning_rate,
-            max_epochs: c.max_epochs,
-            plateau_patience: c.plateau_patience,
-            lr_decay_factor: c.lr_decay_factor,
-            early_stop_patience: c.early_stop_patience,
-            seed: c.seed,
-            resume: c.resume,
-        }
+        schedule_of!(self.config)
     }
 
     fn arch_json(&self) -> serde_json::Value {
         serde_json::to_value(self.config.arch()).unwrap_or_default()
-    }
-
-    fn config_json(&self) -> serde_json::Value {
-        serde_json::to_value(self.config).unwrap_or_default()
     }
 
     fn new_model(&self, device: &Device) -> Mdrnn {
@@ -406,14 +398,14 @@ impl Training for MdrnnTraining<'_> {
         Ok((eval.loss, eval))
     }
 
-    fn metrics(&self, run: &Run<'_, Eval>) -> MdrnnMetrics {
+    fn metrics(&self, run: &Run<Mdrnn, Eval>) -> MdrnnMetrics {
         let nan = Eval {
             loss: f64::NAN,
             nll: f64::NAN,
             reward_mse: f64::NAN,
             mean_sq_error: f64::NAN,
         };
-        let eval = run.best.copied().unwrap_or(nan);
+        let eval = run.best_eval().copied().unwrap_or(nan);
         MdrnnMetrics {
             train_nll: self.last_nll,
             test_nll: eval.nll,
@@ -425,8 +417,8 @@ impl Training for MdrnnTraining<'_> {
             epochs: run.state.epoch,
             best_epoch: run.state.best_epoch,
             sequences_per_s: run.items_per_s(),
-            train_loss_history: run.train_loss_history.to_vec(),
-            test_loss_history: run.test_loss_history.to_vec(),
+            train_loss_history: run.train_loss_history.clone(),
+            test_loss_history: run.test_loss_history.clone(),
             resumed_from_epoch: run.resumed_from,
         }
     }

@@ -343,17 +343,15 @@ pub fn save_vae(
     config: &VaeConfig,
     metrics: Option<&VaeMetrics>,
 ) -> Result<()> {
-    let arch = serde_json::to_value(model.arch()).unwrap_or_default();
-    let info = CheckpointInfo::new(
-        ARCHITECTURE,
-        arch,
-        serde_json::to_value(config).unwrap_or_default(),
-        metrics
-            .and_then(|m| serde_json::to_value(m).ok())
-            .unwrap_or_default(),
+    checkpoint::save_trained(
         model,
-    );
-    checkpoint::save_module(model, dir, name, &info)
+        dir,
+        name,
+        ARCHITECTURE,
+        &model.arch(),
+        config,
+        metrics,
+    )
 }
 
 /// Loads a VAE saved by [`train_vae`] or [`save_vae`]. With `expected_latent_dim` the

@@ -5,7 +5,7 @@ use super::{ARCHITECTURE, Vae, VaeArch, VaeConfig, vae_loss};
 use crate::adam::HostAdam;
 use crate::checkpoint::CheckpointInfo;
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor};
-use crate::train::{self, EpochLoss, EpochProgress, Run, Schedule, Training};
+use crate::train::{self, EpochLoss, EpochProgress, Run, Schedule, Training, schedule_of};
 use crate::{Result, WmError};
 use burn::module::Module;
 use burn::optim::GradientsParams;
@@ -130,6 +130,7 @@ struct VaeTraining<'a> {
 
 impl Training for VaeTraining<'_> {
     type Model = Vae;
+    type Config = VaeConfig;
     /// Reconstruction and KL parts of the held-out loss.
     type Eval = (f64, f64);
     type Metrics = VaeMetrics;
@@ -137,17 +138,12 @@ impl Training for VaeTraining<'_> {
     const NAME: &'static str = "vae";
     const ARCHITECTURE: &'static str = ARCHITECTURE;
 
+    fn config(&self) -> &VaeConfig {
+        self.config
+    }
+
     fn schedule(&self) -> Schedule {
-        let c = self.config;
-        Schedule {
-            learning_rate: c.learning_rate,
-            max_epochs: c.max_epochs,
-            plateau_patience: c.plateau_patience,
-            lr_decay_factor: c.lr_decay_factor,
-            early_stop_patience: c.early_stop_patience,
-            seed: c.seed,
-            resume: c.resume,
-        }
+        schedule_of!(self.config)
     }
 
     fn arch_json(&self) -> serde_json::Value {
@@ -156,10 +152,6 @@ impl Training for VaeTraining<'_> {
             image_size: IMAGE_SIZE,
         })
         .unwrap_or_default()
-    }
-
-    fn config_json(&self) -> serde_json::Value {
-        serde_json::to_value(self.config).unwrap_or_default()
     }
 
     fn new_model(&self, device: &Device) -> Vae {
@@ -249,8 +241,8 @@ impl Training for VaeTraining<'_> {
         Ok((test_loss, (test_rec, test_kl)))
     }
 
-    fn metrics(&self, run: &Run<'_, (f64, f64)>) -> VaeMetrics {
-        let (test_recon, test_kl) = run.best.copied().unwrap_or((f64::NAN, f64::NAN));
+    fn metrics(&self, run: &Run<Vae, (f64, f64)>) -> VaeMetrics {
+        let (test_recon, test_kl) = run.best_eval().copied().unwrap_or((f64::NAN, f64::NAN));
         VaeMetrics {
             train_loss: run.last_train_loss,
             test_loss: run.state.best_loss,
@@ -260,8 +252,8 @@ impl Training for VaeTraining<'_> {
             best_epoch: run.state.best_epoch,
             images_per_s: run.items_per_s(),
             final_learning_rate: run.state.learning_rate,
-            train_loss_history: run.train_loss_history.to_vec(),
-            test_loss_history: run.test_loss_history.to_vec(),
+            train_loss_history: run.train_loss_history.clone(),
+            test_loss_history: run.test_loss_history.clone(),
             resumed_from_epoch: run.resumed_from,
         }
     }
