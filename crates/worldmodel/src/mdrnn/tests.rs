@@ -535,11 +535,10 @@ fn training_is_deterministic_and_resumes() {
         Some(&dir),
     );
     assert_eq!(r.resumed_from_epoch, 2);
-    let (x, y) = (a.train_loss_history[2], r.train_loss_history[2]);
-    assert!(
-        (x - y).abs() <= 1e-6 * x.abs(),
-        "epoch 3: straight {x}, resumed {y}"
-    );
+    // The epoch after the resume matches the uninterrupted run to the bit (the earlier ones
+    // are read back from the JSON sidecar, whose float parsing may be one ulp off).
+    assert_eq!(r.train_loss_history[2], a.train_loss_history[2]);
+    assert_eq!(r.test_loss_history[2], a.test_loss_history[2]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -568,4 +567,57 @@ fn rejects_bad_episodes() {
         )
         .is_err()
     );
+}
+
+#[test]
+fn plateau_and_early_stopping_follow_the_held_out_loss() {
+    let l = 3;
+    let train = linear_system(6, 20, l, 1);
+    let test = linear_system(2, 20, l, 2);
+    // A rate too high to settle, so the held-out loss stalls, the rate falls and the run stops.
+    let cfg = MdrnnConfig {
+        learning_rate: 0.05,
+        max_epochs: 40,
+        plateau_patience: 1,
+        early_stop_patience: 3,
+        grad_clip_norm: 0.0,
+        ..small_config(l)
+    };
+    let mut seen = Vec::new();
+    let (_, m) = train_mdrnn(
+        &cfg,
+        &train,
+        &test,
+        &Device::flex(),
+        &mut |p| seen.push(p.clone()),
+        None,
+    )
+    .unwrap();
+    // ReduceLROnPlateau (mode min, threshold 0) and early stopping, replayed by hand over the
+    // held-out losses the run reported.
+    let (mut best, mut best_epoch, mut since_best, mut stalled) = (f64::INFINITY, 0, 0, 0);
+    let mut lr = cfg.learning_rate;
+    for (i, p) in seen.iter().enumerate() {
+        assert_eq!(p.epoch, i + 1);
+        assert_eq!(p.learning_rate, lr, "rate used in epoch {}", p.epoch);
+        if p.test_loss < best {
+            (best, best_epoch, since_best, stalled) = (p.test_loss, p.epoch, 0, 0);
+        } else {
+            since_best += 1;
+            stalled += 1;
+            if stalled > cfg.plateau_patience {
+                lr *= cfg.lr_decay_factor;
+                stalled = 0;
+            }
+        }
+        assert!(since_best < cfg.early_stop_patience || i + 1 == seen.len());
+    }
+    assert!(seen.len() < cfg.max_epochs, "never stopped early");
+    assert_eq!(since_best, cfg.early_stop_patience);
+    assert!(lr < cfg.learning_rate, "the rate never fell");
+    assert_eq!(
+        (m.epochs, m.best_epoch, m.test_loss),
+        (seen.len(), best_epoch, best)
+    );
+    assert_eq!(m.test_loss_history.len(), seen.len());
 }

@@ -263,16 +263,14 @@ fn resume_continues_exactly_where_it_stopped() {
     assert_eq!(resumed.resumed_from_epoch, 2);
     assert_eq!(resumed.epochs, 3);
     assert_eq!(resumed.train_loss_history.len(), 3);
-    // Weights, Adam state and the random streams are all restored, so the third epoch
-    // matches the uninterrupted run.
-    let (a, b) = (
-        straight.train_loss_history[2],
+    // Weights, Adam state and the random streams are all restored, so the epoch after the
+    // resume matches the uninterrupted run to the bit. (The epochs before it are read back
+    // from the JSON sidecar, whose float parsing may be one ulp off.)
+    assert_eq!(
         resumed.train_loss_history[2],
+        straight.train_loss_history[2]
     );
-    assert!(
-        (a - b).abs() <= 1e-6 * a.abs(),
-        "epoch 3: straight {a}, resumed {b}"
-    );
+    assert_eq!(resumed.test_loss_history[2], straight.test_loss_history[2]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
