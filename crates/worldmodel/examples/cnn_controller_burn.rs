@@ -10,7 +10,7 @@ use burn::tensor::Device;
 use burn::tensor::activation::{relu, tanh};
 use std::time::Instant;
 use worldmodel::bench::synthetic_images;
-use worldmodel::vae::images_to_tensor;
+use worldmodel::images_to_tensor;
 use worldmodel::{CnnController, CnnControllerConfig};
 
 fn main() {

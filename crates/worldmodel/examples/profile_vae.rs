@@ -10,7 +10,8 @@ use burn::tensor::{Device, Distribution, Tensor};
 use std::time::Instant;
 use worldmodel::adam::{AdamParams, HostAdam};
 use worldmodel::bench::synthetic_images;
-use worldmodel::vae::{Vae, images_to_tensor, vae_loss};
+use worldmodel::images_to_tensor;
+use worldmodel::vae::{Vae, vae_loss};
 
 fn ms(t: Instant, reps: usize) -> f64 {
     t.elapsed().as_secs_f64() * 1e3 / reps as f64

@@ -4,8 +4,8 @@
 //! `cargo run -p worldmodel --release --example vae_recon -- [out.png] [epochs] [images]`
 
 use worldmodel::bench::synthetic_images_sized;
-use worldmodel::vae::{IMAGE_LEN, IMAGE_SIZE};
 use worldmodel::{Device, VaeConfig, train_vae};
+use worldmodel::{IMAGE_LEN, IMAGE_SIZE};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

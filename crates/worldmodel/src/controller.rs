@@ -2,6 +2,7 @@
 //! batch 1, where tensor-library overheads would dominate). Both expose their parameters as
 //! one flat `Vec<f32>` for CMA-ES.
 
+use crate::data::{CHANNELS, IMAGE_SIZE};
 use crate::{ACTION_DIM, Result, WmError};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -148,7 +149,7 @@ pub struct CnnControllerConfig {
 impl Default for CnnControllerConfig {
     fn default() -> Self {
         Self {
-            image_size: 64,
+            image_size: IMAGE_SIZE,
             conv1_channels: 8,
             conv1_kernel: 5,
             conv1_stride: 2,
@@ -217,7 +218,7 @@ impl CnnControllerConfig {
     /// Number of parameters of this shape (3 504 for the defaults: 608 + 584 + 2 312).
     pub fn num_params(&self) -> Result<usize> {
         let d = self.dims()?;
-        let k1 = self.conv1_kernel * self.conv1_kernel * 3;
+        let k1 = self.conv1_kernel * self.conv1_kernel * CHANNELS;
         let k2 = self.conv2_kernel * self.conv2_kernel * self.conv1_channels;
         Ok(self.conv1_channels * (k1 + 1)
             + self.conv2_channels * (k2 + 1)
@@ -249,7 +250,7 @@ impl CnnController {
         let dims = config.dims()?;
         let n = config.num_params()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let k1 = config.conv1_kernel * config.conv1_kernel * 3;
+        let k1 = config.conv1_kernel * config.conv1_kernel * CHANNELS;
         let k2 = config.conv2_kernel * config.conv2_kernel * config.conv1_channels;
         let mut params = Vec::with_capacity(n);
         for (count, fan_in) in [
@@ -273,7 +274,7 @@ impl CnnController {
 
     fn transpose_weights(&mut self) {
         let cfg = &self.config;
-        let n_k1 = cfg.conv1_kernel * cfg.conv1_kernel * 3;
+        let n_k1 = cfg.conv1_kernel * cfg.conv1_kernel * CHANNELS;
         let n_k2 = cfg.conv2_kernel * cfg.conv2_kernel * cfg.conv1_channels;
         let (c1, c2) = (cfg.conv1_channels, cfg.conv2_channels);
         let w1 = &self.params[..c1 * n_k1];
@@ -330,17 +331,17 @@ impl CnnController {
     pub fn act(&self, image: &[u8]) -> Result<[f32; ACTION_DIM]> {
         let cfg = &self.config;
         let s = cfg.image_size;
-        if image.len() != s * s * 3 {
+        if image.len() != s * s * CHANNELS {
             return Err(WmError::Data(format!(
                 "cnn controller input has {} bytes, expected {}",
                 image.len(),
-                s * s * 3
+                s * s * CHANNELS
             )));
         }
         let d = self.dims;
         let (c1, k1, st1) = (cfg.conv1_channels, cfg.conv1_kernel, cfg.conv1_stride);
         let (c2, k2) = (cfg.conv2_channels, cfg.conv2_kernel);
-        let n_k1 = k1 * k1 * 3;
+        let n_k1 = k1 * k1 * CHANNELS;
         let n_k2 = k2 * k2 * c1;
         let (_, rest) = self.params.split_at(c1 * n_k1);
         let (b1, rest) = rest.split_at(c1);
@@ -355,8 +356,8 @@ impl CnnController {
             for ox in 0..d.c1_out {
                 let mut p = 0;
                 for ky in 0..k1 {
-                    let row = ((oy * st1 + ky) * s + ox * st1) * 3;
-                    for v in &image[row..row + k1 * 3] {
+                    let row = ((oy * st1 + ky) * s + ox * st1) * CHANNELS;
+                    for v in &image[row..row + k1 * CHANNELS] {
                         patch[p] = *v as f32 * (1.0 / 255.0);
                         p += 1;
                     }
@@ -437,6 +438,7 @@ fn max_pool_hwc(input: &[f32], side: usize, ch: usize, pool: usize, out_side: us
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::IMAGE_LEN;
 
     #[test]
     fn linear_params_round_trip_and_count() {
@@ -502,7 +504,7 @@ mod tests {
         );
         let mut c = CnnController::random(cfg, 5).unwrap();
         assert_eq!(c.num_params(), 3504);
-        let img: Vec<u8> = (0..64 * 64 * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let img: Vec<u8> = (0..IMAGE_LEN).map(|i| (i * 37 % 251) as u8).collect();
         let a = c.act(&img).unwrap();
         assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
         // Scaling every parameter up saturates but stays in range, and changes the output.
@@ -517,7 +519,7 @@ mod tests {
     #[test]
     fn cnn_depends_on_the_image() {
         let c = CnnController::random(CnnControllerConfig::default(), 9).unwrap();
-        let dark = vec![0u8; 64 * 64 * 3];
+        let dark = vec![0u8; IMAGE_LEN];
         let mut bright = dark.clone();
         for (i, v) in bright.iter_mut().enumerate() {
             if (i / 3) % 64 < 32 {
