@@ -17,6 +17,10 @@
 //!
 //! Training uses a burn module with its own fused LSTM ([`Mdrnn`]); rollouts use a plain-Rust
 //! copy of the weights ([`MdrnnCell`]), which steps batch 1 without tensor overheads.
+//!
+//! This file holds the model, its forward pass and loss, and saving and loading; `cell.rs` the
+//! plain-Rust step; `train.rs` its training ([`train_mdrnn`]) in the shared loop of
+//! [`crate::train`].
 
 use crate::checkpoint::{self, CheckpointInfo};
 use crate::data::to_vec;
@@ -34,6 +38,7 @@ use std::path::Path;
 mod cell;
 mod train;
 
+// M's episodes and the standardizer live in `data`; these paths stay for existing callers.
 pub use crate::data::{SequenceEpisode, Standardizer};
 pub use cell::{LstmState, MdrnnCell, Mixture, sample_next};
 pub use train::{MdrnnMetrics, train_mdrnn};

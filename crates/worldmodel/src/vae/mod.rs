@@ -7,6 +7,9 @@
 //! transposed convolutions with kernels 5, 5, 6, 6 (1 024→128→64→32→3 channels, ReLU between,
 //! sigmoid at the end), 1 → 5 → 13 → 30 → 64 pixels.
 //! Loss per image: summed squared error over the 64 · 64 · 3 values + KL divergence to N(0, I).
+//!
+//! This file holds the model, its forward pass and loss, and saving and loading; `train.rs`
+//! its training ([`train_vae`]) in the shared loop of [`crate::train`].
 
 use crate::checkpoint::{self, CheckpointInfo};
 use crate::data::to_vec;
@@ -25,6 +28,7 @@ use std::path::Path;
 
 mod train;
 
+// The image layout and the split live in `data`; these paths stay for existing callers.
 pub use crate::data::{
     CHANNELS, IMAGE_LEN, IMAGE_SIZE, gather_images, holdout_split, image_count, images_to_tensor,
     tensor_to_images,
@@ -34,8 +38,7 @@ pub use train::{VaeMetrics, evaluate_vae, train_vae};
 /// Architecture id written into checkpoints.
 pub const ARCHITECTURE: &str = "vae-conv64-v1";
 
-/// Configuration of the VAE and its training. Defaults follow SPEC §2 and ctallec's
-/// `trainvae.py`.
+/// Configuration of the VAE and its training. Defaults follow ctallec's `trainvae.py`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct VaeConfig {
