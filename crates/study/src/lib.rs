@@ -4,6 +4,7 @@
 pub mod config;
 pub mod experiment;
 pub mod report;
+pub mod rundir;
 pub mod train;
 pub mod variants;
 

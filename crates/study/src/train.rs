@@ -29,8 +29,11 @@ pub use worldmodel::{BenchConfig, BenchReport, Device, EpochProgress, parse_devi
 use crate::config::Config;
 use crate::experiment::ExperimentError;
 use crate::experiment::agent::{Brain, Memory, Perception, evaluate};
-use crate::experiment::records::{SeedState, append_record, truncate_lines, write_atomic};
 use crate::experiment::{Models, models, pictures, run_generation};
+use crate::rundir::{
+    self, BEST_JSON, LOSSES_CSV, MDRNN_CHECKPOINT, OPTIONS_JSON, STANDARDIZER_JSON,
+    STATE_SOURCE_JSON, SeedState, VAE_CHECKPOINT,
+};
 
 /// Bytes of one 64×64 RGB image, the only size V takes.
 const IMAGE_LEN: usize = 64 * 64 * 3;
@@ -45,6 +48,12 @@ pub enum TrainError {
     /// A part of the study failed.
     #[error(transparent)]
     Study(#[from] ExperimentError),
+}
+
+impl From<rundir::RunDirError> for TrainError {
+    fn from(e: rundir::RunDirError) -> Self {
+        Self::Study(e.into())
+    }
 }
 
 macro_rules! via_experiment {
@@ -174,15 +183,11 @@ fn io(path: &Path, source: std::io::Error) -> TrainError {
 }
 
 fn to_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let bytes = serde_json::to_vec_pretty(value)
-        .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()))?;
-    Ok(write_atomic(path, &bytes)?)
+    Ok(rundir::write_json_pretty(path, value)?)
 }
 
 fn from_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| io(path, e))?;
-    serde_json::from_str(&text)
-        .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()).into())
+    Ok(rundir::read_json(path)?)
 }
 
 /// The per-epoch loss log `losses.csv`, rewritten atomically after every epoch. On a resume
@@ -196,7 +201,7 @@ impl LossLog {
     const HEADER: &'static str = "epoch,train_loss,test_loss,learning_rate,epoch_s\n";
 
     fn open(out: &Path, resume: bool) -> Self {
-        let path = out.join("losses.csv");
+        let path = out.join(LOSSES_CSV);
         let rows = if resume {
             std::fs::read_to_string(&path)
                 .unwrap_or_default()
@@ -221,7 +226,7 @@ impl LossLog {
         ));
         let mut text = String::from(Self::HEADER);
         self.rows.iter().for_each(|(_, r)| text.push_str(r));
-        Ok(write_atomic(&self.path, text.as_bytes())?)
+        Ok(rundir::write(&self.path, text.as_bytes())?)
     }
 }
 
@@ -289,7 +294,7 @@ pub fn train_vae(
     }
     let held_out: Vec<usize> = (0..8).map(|i| i * (test_idx.len() - 1) / 7).collect();
     pictures::image_reconstructions(&vae, &gather_images(&test, &held_out), out)?;
-    write_atomic(&out.join("done"), b"")?;
+    rundir::mark_done(out)?;
     Ok(VaeSummary {
         train_loss: metrics.train_loss,
         test_loss: metrics.test_loss,
@@ -297,8 +302,8 @@ pub fn train_vae(
         images_per_s: metrics.images_per_s,
         train_images: train_idx.len(),
         test_images: test_idx.len(),
-        checkpoint: checkpoint::weights_path(out, "vae"),
-        reconstructions: out.join("reconstructions.png"),
+        checkpoint: checkpoint::weights_path(out, VAE_CHECKPOINT),
+        reconstructions: out.join(rundir::RECONSTRUCTIONS_PNG),
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }
@@ -312,7 +317,7 @@ pub fn load_vae_dir(dir: &Path, device: &Device) -> Result<Vae> {
             dir.display()
         )));
     }
-    let sidecar = checkpoint::info_path(dir, "vae");
+    let sidecar = checkpoint::info_path(dir, VAE_CHECKPOINT);
     if !sidecar.exists() {
         let other = ["mdrnn", "mdrnn_last"]
             .iter()
@@ -332,7 +337,7 @@ pub fn load_vae_dir(dir: &Path, device: &Device) -> Result<Vae> {
             ),
         }));
     }
-    Ok(worldmodel::load_vae(dir, "vae", None, device)?.0)
+    Ok(worldmodel::load_vae(dir, VAE_CHECKPOINT, None, device)?.0)
 }
 
 /// How M's states were made, saved as `state_source.json` next to an MDN-RNN trained here.
@@ -398,7 +403,7 @@ pub fn train_mdrnn(
         }
     };
     check_fresh(out, &["mdrnn_last.json", "mdrnn.json"], resume)?;
-    let standardizer_path = out.join("standardizer.json");
+    let standardizer_path = out.join(STANDARDIZER_JSON);
     let standardizer = if vae.is_none() && resume && standardizer_path.exists() {
         from_json(&standardizer_path)?
     } else {
@@ -417,7 +422,7 @@ pub fn train_mdrnn(
     cfg.action_dim = ACTION_DIM;
     cfg.resume = resume;
     to_json(
-        &out.join("state_source.json"),
+        &out.join(STATE_SOURCE_JSON),
         &MdrnnStateInfo {
             state: state.clone(),
             state_dim,
@@ -446,7 +451,7 @@ pub fn train_mdrnn(
     if let Some(e) = log_err {
         return Err(e);
     }
-    write_atomic(&out.join("done"), b"")?;
+    rundir::mark_done(out)?;
     Ok(MdrnnSummary {
         train_nll: metrics.train_nll,
         test_nll: metrics.test_nll,
@@ -457,7 +462,7 @@ pub fn train_mdrnn(
         epochs: metrics.epochs,
         sequences_per_s: metrics.sequences_per_s,
         state_dim,
-        checkpoint: checkpoint::weights_path(out, "mdrnn"),
+        checkpoint: checkpoint::weights_path(out, MDRNN_CHECKPOINT),
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }
@@ -475,12 +480,17 @@ fn same_state(a: &StateSource, b: &StateSource) -> bool {
 
 /// Loads the MDN-RNN `mdrnn` in `dir` as a step-by-step cell (architecture from its sidecar).
 fn load_mdrnn_cell(dir: &Path, device: &Device) -> Result<MdrnnCell> {
-    let info = checkpoint::read_info(dir, "mdrnn")?;
-    let sidecar = checkpoint::info_path(dir, "mdrnn");
-    checkpoint::check_architecture(&info, dir, "mdrnn", worldmodel::mdrnn::ARCHITECTURE)?;
+    let info = checkpoint::read_info(dir, MDRNN_CHECKPOINT)?;
+    let sidecar = checkpoint::info_path(dir, MDRNN_CHECKPOINT);
+    checkpoint::check_architecture(
+        &info,
+        dir,
+        MDRNN_CHECKPOINT,
+        worldmodel::mdrnn::ARCHITECTURE,
+    )?;
     let arch: MdrnnArch = serde_json::from_value(info.arch.clone())
         .map_err(|e| ExperimentError::Corrupt(sidecar, format!("bad mdrnn arch: {e}")))?;
-    let (m, _) = worldmodel::load_mdrnn(dir, "mdrnn", arch, device)?;
+    let (m, _) = worldmodel::load_mdrnn(dir, MDRNN_CHECKPOINT, arch, device)?;
     Ok(m.to_cell(ACTION_DIM)?)
 }
 
@@ -552,10 +562,10 @@ fn perception_for(
         StateSource::Vae(dir) => Perception::Vae(Box::new(load_vae_dir(dir, device)?)),
         StateSource::Pixels => Perception::Pixels,
         StateSource::Keypoints => {
-            let own = out.join("standardizer.json");
+            let own = out.join(STANDARDIZER_JSON);
             // M must see the states it was trained on, so its standardizer comes first.
             let from_mdrnn = match &options.memory {
-                MemorySource::Mdrnn(dir) => Some(dir.join("standardizer.json")),
+                MemorySource::Mdrnn(dir) => Some(dir.join(STANDARDIZER_JSON)),
                 _ => None,
             };
             let s: Standardizer = if resume && own.exists() {
@@ -603,7 +613,7 @@ fn memory_for(
             )?)
         }
         MemorySource::Mdrnn(dir) => {
-            let info_path = dir.join("state_source.json");
+            let info_path = dir.join(STATE_SOURCE_JSON);
             if info_path.exists() {
                 let info: MdrnnStateInfo = from_json(&info_path)?;
                 if !same_state(&info.state, &options.state) {
@@ -619,7 +629,7 @@ fn memory_for(
             if cell.arch().latent_dim != state_dim {
                 return Err(TrainError::Input(format!(
                     "{}: the MDN-RNN takes states of dimension {}, but --state gives {state_dim}; train it on the same state",
-                    checkpoint::weights_path(dir, "mdrnn").display(),
+                    checkpoint::weights_path(dir, MDRNN_CHECKPOINT).display(),
                     cell.arch().latent_dim
                 )));
             }
@@ -646,8 +656,8 @@ pub fn train_controller(
             "need --generations >= 1, --popsize >= 2 and --rollouts-per-candidate >= 1".into(),
         ));
     }
-    check_fresh(out, &["state.json"], resume)?;
-    let options_path = out.join("options.json");
+    check_fresh(out, &[rundir::STATE_JSON], resume)?;
+    let options_path = out.join(OPTIONS_JSON);
     if resume && options_path.exists() {
         let mut saved: ControllerOptions = from_json(&options_path)?;
         saved.generations = options.generations;
@@ -711,8 +721,7 @@ pub fn train_controller(
         }
     };
     // Drop rows written after the last saved state (an interrupted generation).
-    truncate_lines(&out.join("metrics.jsonl"), state.generations)?;
-    truncate_lines(&out.join("metrics.csv"), state.generations + 1)?;
+    rundir::truncate_records(out, state.generations)?;
     let k = options.rollouts_per_candidate;
     let mut generations_run = 0;
     let mut last_mean = f64::NAN;
@@ -729,9 +738,9 @@ pub fn train_controller(
             || (),
         )?;
         last_mean = record.mean_return;
-        append_record(out, &record)?;
+        rundir::append_record(out, &record)?;
         to_json(
-            &out.join("best.json"),
+            &out.join(BEST_JSON),
             &serde_json::json!({
                 "generation": g,
                 "best_return": state.best_return,
@@ -760,7 +769,7 @@ pub fn train_controller(
         last_mean_return: last_mean,
         param_count,
         env_steps: state.env_steps,
-        best_params: out.join("best.json"),
+        best_params: out.join(BEST_JSON),
         wall_s: state.wall_s,
     })
 }

@@ -1,4 +1,5 @@
-//! The seven variants of the study (SPEC §3), by id.
+//! The seven variants of the study, by id: what each controller sees and remembers, how it
+//! is trained, and how the report shows it (label, group, colour).
 
 use serde::{Deserialize, Serialize};
 
@@ -49,9 +50,53 @@ pub struct Variant {
     pub procedure: Procedure,
     /// A one-line description for help texts and reports.
     pub description: &'static str,
+    /// A short name for legends and tables.
+    pub label: &'static str,
+    /// The variant's colour in every figure, as RGB bytes.
+    pub rgb: (u8, u8, u8),
 }
 
-/// The study's seven variants, in the study's order.
+impl Variant {
+    /// Keypoint or RGB: which observation the controller is built on.
+    pub fn group(&self) -> Group {
+        match self.state {
+            StateKind::Keypoints => Group::Keypoint,
+            StateKind::Vae | StateKind::Pixels => Group::Rgb,
+        }
+    }
+}
+
+/// Which observation a variant's controller is built on; the report compares variants within
+/// a group.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Group {
+    /// Keypoints (the constructed, structured state).
+    Keypoint,
+    /// RGB pixels, through a VAE or a CNN.
+    Rgb,
+}
+
+impl Group {
+    /// Human-readable name of the group.
+    pub fn label(self) -> &'static str {
+        match self {
+            Group::Keypoint => "keypoint",
+            Group::Rgb => "RGB",
+        }
+    }
+
+    /// Short identifier used in file names.
+    pub fn slug(self) -> &'static str {
+        match self {
+            Group::Keypoint => "kp",
+            Group::Rgb => "rgb",
+        }
+    }
+}
+
+/// The study's seven variants, in the study's order. Colours: keypoint variants in
+/// blues/greens, RGB variants in oranges/reds/purples; "with trained MDN-RNN" is the darkest
+/// shade of each family.
 pub const VARIANTS: [Variant; 7] = [
     Variant {
         id: "kp-wm",
@@ -59,6 +104,8 @@ pub const VARIANTS: [Variant; 7] = [
         memory: MemoryKind::Trained,
         procedure: Procedure::Iterative,
         description: "keypoints + trained MDN-RNN, iterative",
+        label: "keypoints + MDN-RNN",
+        rgb: (31, 119, 180),
     },
     Variant {
         id: "rgb-wm",
@@ -66,6 +113,8 @@ pub const VARIANTS: [Variant; 7] = [
         memory: MemoryKind::Trained,
         procedure: Procedure::Iterative,
         description: "VAE latent + trained MDN-RNN, iterative",
+        label: "VAE + MDN-RNN",
+        rgb: (214, 39, 40),
     },
     Variant {
         id: "kp-rnn-untrained",
@@ -73,6 +122,8 @@ pub const VARIANTS: [Variant; 7] = [
         memory: MemoryKind::Untrained,
         procedure: Procedure::Iterative,
         description: "keypoints + untrained RNN, iterative",
+        label: "keypoints + untrained RNN",
+        rgb: (23, 190, 207),
     },
     Variant {
         id: "rgb-rnn-untrained",
@@ -80,6 +131,8 @@ pub const VARIANTS: [Variant; 7] = [
         memory: MemoryKind::Untrained,
         procedure: Procedure::Iterative,
         description: "VAE latent + untrained RNN, iterative",
+        label: "VAE + untrained RNN",
+        rgb: (255, 127, 14),
     },
     Variant {
         id: "kp-only",
@@ -87,6 +140,8 @@ pub const VARIANTS: [Variant; 7] = [
         memory: MemoryKind::None,
         procedure: Procedure::OneShot,
         description: "controller on the keypoint vector alone",
+        label: "keypoints only",
+        rgb: (44, 160, 44),
     },
     Variant {
         id: "vae-only",
@@ -94,6 +149,8 @@ pub const VARIANTS: [Variant; 7] = [
         memory: MemoryKind::None,
         procedure: Procedure::OneShot,
         description: "controller on the VAE latent (VAE trained once)",
+        label: "VAE only",
+        rgb: (148, 103, 189),
     },
     Variant {
         id: "cnn",
@@ -101,6 +158,8 @@ pub const VARIANTS: [Variant; 7] = [
         memory: MemoryKind::None,
         procedure: Procedure::OneShot,
         description: "CNN controller on raw pixels",
+        label: "CNN on pixels",
+        rgb: (140, 86, 75),
     },
 ];
 
@@ -119,6 +178,19 @@ pub fn variant(id: &str) -> Result<Variant, UnknownVariant> {
         .copied()
         .find(|v| v.id == id)
         .ok_or_else(|| UnknownVariant { id: id.to_string() })
+}
+
+/// The variant with this id, if it is one of the seven.
+pub fn by_id(id: &str) -> Option<&'static Variant> {
+    VARIANTS.iter().find(|v| v.id == id)
+}
+
+/// Position of a variant in the study's order (unknown ids sort last).
+pub fn order(id: &str) -> usize {
+    VARIANTS
+        .iter()
+        .position(|v| v.id == id)
+        .unwrap_or(VARIANTS.len())
 }
 
 /// Parses a comma-separated list of ids (`all` for every variant), keeping the study's order
@@ -166,5 +238,24 @@ mod tests {
             variant("rgb-rnn-untrained").unwrap().memory,
             MemoryKind::Untrained
         );
+    }
+
+    #[test]
+    fn ids_and_colours_are_unique_and_groups_follow_the_state() {
+        for (i, a) in VARIANTS.iter().enumerate() {
+            for b in &VARIANTS[i + 1..] {
+                assert_ne!(a.id, b.id);
+                assert_ne!(a.rgb, b.rgb, "{} and {} share a colour", a.id, b.id);
+            }
+        }
+        let kp: Vec<&str> = VARIANTS
+            .iter()
+            .filter(|v| v.group() == Group::Keypoint)
+            .map(|v| v.id)
+            .collect();
+        assert_eq!(kp, ["kp-wm", "kp-rnn-untrained", "kp-only"]);
+        assert_eq!(order("cnn"), 6);
+        assert_eq!(order("nope"), 7);
+        assert_eq!(by_id("vae-only").map(|v| v.label), Some("VAE only"));
     }
 }

@@ -1,23 +1,10 @@
-//! The study (SPEC §3): random data, then for each variant and seed the iterative procedure
-//! (variants 1–4) or the one-shot loops (variants 5–7), metrics after every generation,
-//! pictures of the best controllers, and the report.
-//!
-//! Run directory layout (what [`crate::report`] reads):
-//! ```text
-//! RUN/run.json, RUN/config.toml, RUN/oracle.json, RUN/oracle/{final.png,rollout.gif}
-//! RUN/shared/seed-K/random/           the random-policy rollouts of seed K (.npz)
-//! RUN/shared/seed-K/vae-0/            V trained on them (shared by the RGB variants)
-//! RUN/VARIANT/seed-K/metrics.{jsonl,csv}, state.json
-//! RUN/VARIANT/seed-K/models/iter-NN/  V and M of each iteration
-//! RUN/VARIANT/seed-K/rollouts/iter-NN/  every rollout of each iteration (variants 1–4)
-//! RUN/VARIANT/seed-K/best/{final.png,rollout.gif,params.json}
-//! RUN/VARIANT/seed-K/vae/reconstructions.png, mdrnn/predictions.png
-//! ```
+//! The study: random data, then for each variant and seed the iterative procedure
+//! (variants 1–4) or the one-shot loops (variants 5–7), metrics after every generation and
+//! pictures of the best controllers, all in a run directory ([`crate::rundir`]).
 
 pub mod agent;
 pub mod models;
 pub mod pictures;
-pub mod records;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,11 +21,10 @@ use serde::Serialize;
 use worldmodel::{Device, MdrnnCell, Standardizer};
 
 use crate::config::Config;
-use crate::report::run::{GenerationRecord, RunMeta};
 use crate::report::stats::mean_ci95;
+use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
 use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
 use agent::{Brain, Memory, Perception, evaluate};
-use records::{SeedState, append_record, truncate_lines, write_atomic};
 
 /// Errors of a study run. Each names what failed and, where it helps, the file.
 #[derive(Debug, thiserror::Error)]
@@ -54,6 +40,9 @@ pub enum ExperimentError {
     /// A file of a run is unreadable.
     #[error("{0}: {1}; delete it (or the run directory) to start afresh")]
     Corrupt(PathBuf, String),
+    /// A file of the run directory could not be read or written.
+    #[error(transparent)]
+    Run(#[from] RunDirError),
     /// The run directory holds a run; `--resume` continues it.
     #[error("{0} already holds a run; pass --resume to continue it, or choose another --out")]
     RunExists(PathBuf),
@@ -159,7 +148,7 @@ pub fn run_experiment(
     validate(config, opts)?;
     let start = Instant::now();
     let out = &opts.out;
-    let meta_path = out.join("run.json");
+    let meta_path = out.join(rundir::RUN_JSON);
     if meta_path.exists() && !opts.resume {
         return Err(ExperimentError::RunExists(out.clone()));
     }
@@ -177,11 +166,9 @@ pub fn run_experiment(
         started_unix_s: unix_now(),
         finished_unix_s: None,
     };
-    if opts.resume && meta_path.exists() {
-        let text =
-            std::fs::read_to_string(&meta_path).map_err(|e| ExperimentError::io(&meta_path, e))?;
-        let old: RunMeta = serde_json::from_str(&text)
-            .map_err(|e| ExperimentError::Corrupt(meta_path.clone(), e.to_string()))?;
+    if opts.resume
+        && let Some(old) = RunMeta::load(out)?
+    {
         if old.config_toml != meta.config_toml {
             return Err(ExperimentError::Config(format!(
                 "{} was started with a different configuration; resume it with the same preset/config, or choose another --out",
@@ -190,8 +177,7 @@ pub fn run_experiment(
         }
         meta.started_unix_s = old.started_unix_s;
     }
-    write_json(&meta_path, &meta)?;
-    write_atomic(&out.join("config.toml"), meta.config_toml.as_bytes())?;
+    meta.save(out)?;
 
     let per_seed: u64 = opts
         .variants
@@ -224,7 +210,7 @@ pub fn run_experiment(
         }
     }
     meta.finished_unix_s = Some(unix_now());
-    write_json(&meta_path, &meta)?;
+    meta.save(out)?;
     progress.status("writing the report");
     let report = crate::report::write_report_with(out, &config.report)?;
     Ok(RunSummary {
@@ -300,8 +286,7 @@ impl Shared {
         device: &Device,
         progress: &dyn Progress,
     ) -> Result<Self, ExperimentError> {
-        let dir = out.join("shared").join(format!("seed-{seed}"));
-        let random_dir = dir.join("random");
+        let random_dir = rundir::random_dir(out, seed);
         let n = config.study.random_rollouts;
         let complete = dataset::Dataset::open(&random_dir)
             .ok()
@@ -328,7 +313,7 @@ impl Shared {
         let rollouts = models::load_rollouts(&random)?;
         let standardizer = Standardizer::fit_rollouts(&rollouts)?;
         let random_steps = rollouts.iter().map(|r| r.len() as u64).sum();
-        let vae0_dir = dir.join("vae-0");
+        let vae0_dir = rundir::shared_vae_dir(out, seed);
         if opts.variants.iter().any(|v| v.state == StateKind::Vae) {
             progress.status(&format!("seed {seed}: training V on the random rollouts"));
             let cfg = vae_config(config, seed, 0);
@@ -399,7 +384,7 @@ fn models_for(
     device: &Device,
     progress: &dyn Progress,
 ) -> Result<Models, ExperimentError> {
-    let iter_dir = dir.join("models").join(format!("iter-{iteration:02}"));
+    let iter_dir = rundir::models_dir(dir, iteration);
     let tag = format!("{} seed {seed} iteration {iteration}", variant.id);
     let retrain = variant.procedure == Procedure::Iterative && iteration > 0;
     let needs_data =
@@ -417,7 +402,7 @@ fn models_for(
         StateKind::Vae => {
             let vae = if retrain {
                 progress.status(&format!("{tag}: training V"));
-                let vdir = iter_dir.join("vae");
+                let vdir = rundir::vae_dir(&iter_dir);
                 std::fs::create_dir_all(&vdir).map_err(|e| ExperimentError::io(&vdir, e))?;
                 models::train_or_load_vae(
                     &vae_config(config, seed, iteration),
@@ -433,8 +418,13 @@ fn models_for(
                     },
                 )?
             } else {
-                worldmodel::load_vae(&shared.vae0_dir, "vae", Some(config.vae.latent_dim), device)?
-                    .0
+                worldmodel::load_vae(
+                    &shared.vae0_dir,
+                    rundir::VAE_CHECKPOINT,
+                    Some(config.vae.latent_dim),
+                    device,
+                )?
+                .0
             };
             Perception::Vae(Box::new(vae))
         }
@@ -456,7 +446,7 @@ fn models_for(
                 _ => None,
             };
             let eps = models::episodes(&rollouts, vae, &shared.standardizer)?;
-            let mdir = iter_dir.join("mdrnn");
+            let mdir = rundir::mdrnn_dir(&iter_dir);
             std::fs::create_dir_all(&mdir).map_err(|e| ExperimentError::io(&mdir, e))?;
             let cfg = mdrnn_config(config, seed, iteration, zd);
             let m = models::train_or_load_mdrnn(&cfg, &eps, holdout, device, &mdir, &mut |p| {
@@ -466,7 +456,9 @@ fn models_for(
                 ))
             })?;
             if iteration + 1 == config.study.iterations
-                || !dir.join("mdrnn/predictions.png").exists()
+                || !rundir::mdrnn_dir(dir)
+                    .join(rundir::PREDICTIONS_PNG)
+                    .exists()
             {
                 pictures::mdrnn_predictions(
                     &m,
@@ -474,7 +466,7 @@ fn models_for(
                     &shared.standardizer,
                     &rollouts,
                     config,
-                    &dir.join("mdrnn"),
+                    &rundir::mdrnn_dir(dir),
                 )?;
             }
             Memory::Rnn(m.to_cell(foldenv::ACTION_DIM)?)
@@ -486,7 +478,7 @@ fn models_for(
         } else {
             rollouts
         };
-        pictures::vae_reconstructions(vae, &imgs, &dir.join("vae"))?;
+        pictures::vae_reconstructions(vae, &imgs, &rundir::vae_dir(dir))?;
     }
     let brain = match variant.state {
         StateKind::Pixels => Brain::Cnn(config.cnn.clone()),
@@ -529,7 +521,7 @@ fn run_variant(
     progress: &dyn Progress,
     budget: &mut Budget,
 ) -> Result<u64, ExperimentError> {
-    let dir = out.join(variant.id).join(format!("seed-{seed}"));
+    let dir = rundir::seed_dir(out, variant.id, seed);
     std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
     let s = &config.study;
     let outer = match variant.procedure {
@@ -553,14 +545,12 @@ fn run_variant(
     let mut models: Option<(usize, Models)> = None;
     let mut state = match loaded {
         Some(st) => {
-            truncate_lines(&dir.join("metrics.jsonl"), st.generations)?;
-            truncate_lines(&dir.join("metrics.csv"), st.generations + 1)?;
+            rundir::truncate_records(&dir, st.generations)?;
             progress.advance(st.generations as u64);
             st
         }
         None => {
-            let _ = std::fs::remove_file(dir.join("metrics.jsonl"));
-            let _ = std::fs::remove_file(dir.join("metrics.csv"));
+            rundir::remove_records(&dir);
             let t_models = Instant::now();
             let m = models_for(
                 config,
@@ -625,7 +615,7 @@ fn run_variant(
             state.wall_s += t_models.elapsed().as_secs_f64();
         }
         let m = &models.as_ref().expect("models built above").1;
-        let rollout_dir = dir.join("rollouts").join(format!("iter-{it:02}"));
+        let rollout_dir = rundir::rollouts_dir(&dir, it);
         while state.generation_in_iteration < s.generations_per_iteration {
             if budget.exhausted() {
                 return Ok(generations_run);
@@ -647,12 +637,12 @@ fn run_variant(
                 std::fs::create_dir_all(&rollout_dir)
                     .map_err(|e| ExperimentError::io(&rollout_dir, e))?;
                 for (i, rec) in recorders.into_iter().enumerate() {
-                    let path = rollout_dir.join(format!("gen{g:04}_r{i:03}.npz"));
+                    let path = rundir::rollout_file(&rollout_dir, g, i);
                     rec.into_rollout().write_npz(&path)?;
                     state.all_data.push(path);
                 }
             }
-            append_record(&dir, &record)?;
+            rundir::append_record(&dir, &record)?;
             state.generations += 1;
             state.generation_in_iteration += 1;
             state.save(&dir)?;
@@ -713,7 +703,7 @@ fn run_variant(
         &m.brain,
         &state.best_params,
         seed,
-        &dir.join("best"),
+        &rundir::best_dir(&dir),
     )?;
     state.finished = true;
     state.save(&dir)?;
@@ -805,12 +795,6 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         wall_s: state.wall_s,
         param_count: state.es.dim() as u64,
     })
-}
-
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ExperimentError> {
-    let json = serde_json::to_vec_pretty(value)
-        .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()))?;
-    write_atomic(path, &json)
 }
 
 fn unix_now() -> f64 {

@@ -10,6 +10,7 @@ use worldmodel::{
 };
 
 use super::ExperimentError;
+use crate::rundir::{self, MDRNN_CHECKPOINT, VAE_CHECKPOINT};
 
 /// Loads the rollouts at `paths`.
 pub fn load_rollouts(paths: &[PathBuf]) -> Result<Vec<Rollout>, ExperimentError> {
@@ -52,9 +53,8 @@ pub fn train_or_load_vae(
     dir: &Path,
     progress: &mut dyn FnMut(&EpochProgress),
 ) -> Result<Vae, ExperimentError> {
-    let done = dir.join("done");
-    if done.exists() {
-        return Ok(load_vae(dir, "vae", Some(config.latent_dim), device)?.0);
+    if rundir::is_done(dir) {
+        return Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0);
     }
     let images = all_images(rollouts);
     if images.is_empty() {
@@ -63,9 +63,9 @@ pub fn train_or_load_vae(
     let (train, test) = split_images(&images, holdout, config.seed);
     let (vae, _metrics) = train_vae(config, &train, &test, device, progress, Some(dir))?;
     // Keep exactly what a later resume would load.
-    worldmodel::save_vae(&vae, dir, "vae", config, None)?;
-    std::fs::write(&done, b"")?;
-    Ok(load_vae(dir, "vae", Some(config.latent_dim), device)?.0)
+    worldmodel::save_vae(&vae, dir, VAE_CHECKPOINT, config, None)?;
+    rundir::mark_done(dir)?;
+    Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0)
 }
 
 /// The states M learns on: V's latents of every observation, or standardised keypoints.
@@ -92,9 +92,8 @@ pub fn train_or_load_mdrnn(
     dir: &Path,
     progress: &mut dyn FnMut(&EpochProgress),
 ) -> Result<Mdrnn, ExperimentError> {
-    let done = dir.join("done");
-    if done.exists() {
-        return Ok(load_mdrnn(dir, "mdrnn", config.arch(), device)?.0);
+    if rundir::is_done(dir) {
+        return Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0);
     }
     let (train_idx, test_idx) = holdout_split(episodes.len(), holdout, config.seed);
     let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
@@ -108,7 +107,7 @@ pub fn train_or_load_mdrnn(
         progress,
         Some(dir),
     )?;
-    worldmodel::save_mdrnn(&model, config, dir, "mdrnn", None)?;
-    std::fs::write(&done, b"")?;
-    Ok(load_mdrnn(dir, "mdrnn", config.arch(), device)?.0)
+    worldmodel::save_mdrnn(&model, config, dir, MDRNN_CHECKPOINT, None)?;
+    rundir::mark_done(dir)?;
+    Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0)
 }

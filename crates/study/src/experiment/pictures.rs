@@ -15,9 +15,9 @@ use serde_json::json;
 use worldmodel::{Mdrnn, Standardizer, Vae, sample_next};
 
 use super::agent::{Brain, Memory, Perception, evaluate};
-use super::records::write_atomic;
 use super::{ExperimentError, Progress};
 use crate::config::Config;
+use crate::rundir::{self, FINAL_PNG, ORACLE_DIR, OracleRecord, ROLLOUT_GIF};
 use foldenv::seeds::{self, STREAM_EVAL};
 
 fn gif_delay_cs(env: &EnvConfig) -> u16 {
@@ -32,35 +32,24 @@ fn mkdir(dir: &Path) -> Result<(), ExperimentError> {
 
 /// The scripted fold, the ceiling of every plot: `RUN/oracle.json` and `RUN/oracle/`.
 pub fn oracle(config: &Config, out: &Path, progress: &dyn Progress) -> Result<(), ExperimentError> {
-    let json_path = out.join("oracle.json");
-    if json_path.exists() {
+    if out.join(rundir::ORACLE_JSON).exists() {
         return Ok(());
     }
     progress.status("recording the scripted oracle");
-    let dir = out.join("oracle");
+    let dir = out.join(ORACLE_DIR);
     mkdir(&dir)?;
     let size = config.study.video_size_px;
     let mut env = ClothFoldEnv::new(config.env.clone())?;
-    let gif = GifWriter::create(
-        dir.join("rollout.gif"),
-        size,
-        size,
-        gif_delay_cs(&config.env),
-    )?;
+    let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(&config.env))?;
     let mut recorder = VideoRecorder::new(Some(gif), size, VideoEvery::Step, false);
     let mut policy = make_policy(PolicyKind::Scripted, &config.policy);
     let seed = config.study.base_seed;
     let s = run_episode(&mut env, policy.as_mut(), seed, &mut recorder)?;
     if let Some(frame) = recorder.finish()? {
-        write_png(dir.join("final.png"), &frame)?;
+        write_png(dir.join(FINAL_PNG), &frame)?;
     }
-    let v = json!({
-        "return": s.episode_return,
-        "normalized_performance": s.final_normalized_performance,
-        "final_png": "oracle/final.png",
-        "gif": "oracle/rollout.gif",
-    });
-    write_atomic(&json_path, v.to_string().as_bytes())
+    OracleRecord::new(s.episode_return, s.final_normalized_performance.into()).save(out)?;
+    Ok(())
 }
 
 /// Runs the best controller once more and keeps its final frame, GIF and parameters in `dir`.
@@ -77,12 +66,7 @@ pub fn best_rollout(
 ) -> Result<(), ExperimentError> {
     mkdir(dir)?;
     let size = config.study.video_size_px;
-    let gif = GifWriter::create(
-        dir.join("rollout.gif"),
-        size,
-        size,
-        gif_delay_cs(env_config),
-    )?;
+    let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(env_config))?;
     let mut recorders = [VideoRecorder::new(Some(gif), size, VideoEvery::Step, false)];
     let episode_seed = seeds::derive(seed, &[STREAM_EVAL, u64::MAX]);
     let outcome = evaluate(
@@ -97,7 +81,7 @@ pub fn best_rollout(
     )?;
     let [recorder] = recorders;
     if let Some(frame) = recorder.finish()? {
-        write_png(dir.join("final.png"), &frame)?;
+        write_png(dir.join(FINAL_PNG), &frame)?;
     }
     let v = json!({
         "episode_seed": episode_seed,
@@ -105,7 +89,8 @@ pub fn best_rollout(
         "final_normalized_performance": outcome[0].final_normalized_performance,
         "params": params,
     });
-    write_atomic(&dir.join("params.json"), v.to_string().as_bytes())
+    rundir::write(&dir.join(rundir::PARAMS_JSON), v.to_string().as_bytes())?;
+    Ok(())
 }
 
 fn image_frame(rgb: &[u8]) -> Result<Frame, ExperimentError> {
@@ -150,7 +135,7 @@ pub fn image_reconstructions(vae: &Vae, images: &[u8], dir: &Path) -> Result<(),
     }
     mkdir(dir)?;
     write_png(
-        dir.join("reconstructions.png"),
+        dir.join(rundir::RECONSTRUCTIONS_PNG),
         &montage(&tiles, originals.len() / LEN, 4, [255, 255, 255])?,
     )?;
     Ok(())
@@ -222,7 +207,7 @@ pub fn mdrnn_predictions(
     let columns = predicted.len();
     mkdir(dir)?;
     write_png(
-        dir.join("predictions.png"),
+        dir.join(rundir::PREDICTIONS_PNG),
         &montage(&tiles, columns, 4, [255, 255, 255])?,
     )?;
     Ok(())

@@ -10,9 +10,9 @@
 //!   x coordinate is the mean of those seeds' `env_steps`.
 
 use super::config::ReportConfig;
-use super::run::{RunData, SeedRun, VariantRun};
 use super::stats::{MeanCi, mean_ci95};
-use super::variants::VariantInfo;
+use crate::rundir::{RunData, SeedRun, VariantRun};
+use crate::variants::Variant;
 
 /// Curves of one seed, one entry per generation.
 #[derive(Clone, Debug, PartialEq)]
@@ -48,7 +48,7 @@ pub struct CurvePoint {
 #[derive(Clone, Debug, PartialEq)]
 pub struct VariantCurves {
     /// The variant.
-    pub info: &'static VariantInfo,
+    pub info: &'static Variant,
     /// Each seed's own curves.
     pub seeds: Vec<SeedCurves>,
     /// Best-so-far return across seeds.
@@ -249,7 +249,7 @@ pub fn seed_summary(c: &SeedCurves, param_count: u64, cfg: &ReportConfig) -> Opt
 #[derive(Clone, Debug, PartialEq)]
 pub struct VariantSummary {
     /// The variant.
-    pub info: &'static VariantInfo,
+    pub info: &'static Variant,
     /// Each seed's numbers.
     pub seeds: Vec<SeedSummary>,
     /// Best return across seeds.
@@ -269,9 +269,9 @@ pub struct VariantSummary {
 /// Everything the report shows, computed once.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Analysis {
-    /// Curves per variant, in SPEC order.
+    /// Curves per variant, in the study's order.
     pub curves: Vec<VariantCurves>,
-    /// Summary rows per variant, in SPEC order.
+    /// Summary rows per variant, in the study's order.
     pub summaries: Vec<VariantSummary>,
     /// Notes found while analysing.
     pub notes: Vec<String>,

@@ -10,9 +10,9 @@ use super::config::ReportConfig;
 use super::figures::{RenderedFigure, format_steps};
 use super::findings::{Finding, Verdict};
 use super::montage::xml_escape;
-use super::run::{RunData, SeedRun};
 use super::stats::MeanCi;
-use super::variants::Group;
+use crate::rundir::{RunData, SeedRun};
+use crate::variants::Group;
 
 /// Everything both documents are written from.
 pub struct Doc<'a> {
@@ -665,6 +665,6 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
 pub fn groups_present(analysis: &Analysis) -> Vec<Group> {
     [Group::Rgb, Group::Keypoint]
         .into_iter()
-        .filter(|g| analysis.curves.iter().any(|c| c.info.group == *g))
+        .filter(|g| analysis.curves.iter().any(|c| c.info.group() == *g))
         .collect()
 }

@@ -13,7 +13,7 @@ use plotters::style::FontStyle;
 use super::analysis::{CurvePoint, VariantCurves};
 use super::config::ReportConfig;
 use super::error::ReportError;
-use super::variants::{Group, VariantInfo};
+use crate::variants::{Group, Variant};
 
 /// DejaVu Sans, embedded so figures render on machines without fonts (licence next to it).
 pub(crate) static FONT_TTF: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
@@ -87,7 +87,7 @@ pub fn render_sized(plot: &impl Plot, w: u32, h: u32) -> Result<RenderedFigure, 
 }
 
 /// The plotters colour of a variant.
-pub fn variant_colour(info: &VariantInfo) -> RGBColor {
+pub fn variant_colour(info: &Variant) -> RGBColor {
     RGBColor(info.rgb.0, info.rgb.1, info.rgb.2)
 }
 
@@ -511,7 +511,7 @@ impl XAxis {
 pub struct SampleEfficiency<'a> {
     /// Keypoint or RGB.
     pub group: Group,
-    /// The group's variants present in the run, SPEC order.
+    /// The group's variants present in the run, the study's order.
     pub curves: Vec<&'a VariantCurves>,
     /// The x axis.
     pub x: XAxis,

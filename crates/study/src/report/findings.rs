@@ -18,7 +18,7 @@
 use super::analysis::{Analysis, VariantSummary};
 use super::figures::format_steps;
 use super::stats::MeanCi;
-use super::variants::variant_order;
+use crate::variants::order as variant_order;
 
 /// How a run bears on a finding.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

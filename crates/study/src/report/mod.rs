@@ -1,9 +1,10 @@
-//! The study report: reads a run directory (see [`run`] for the on-disk contract) and writes
-//! `RUN/report/` — `report.md`, a self-contained `index.html` and every figure as PNG and SVG.
+//! The study report: reads a run directory (through [`crate::rundir`], the on-disk contract)
+//! and writes `RUN/report/` — `report.md`, a self-contained `index.html` and every figure as
+//! PNG and SVG.
 //!
 //! Pipeline: [`load_run`] → [`analysis::analyse`] (curves, summaries) →
 //! [`findings::evaluate_findings`] → figures ([`figures`], [`montage`]) → documents
-//! ([`document`]). Every file is written atomically (temporary file, then rename).
+//! ([`document`]). Every file is written whole ([`crate::rundir::write`]).
 //!
 //! ```no_run
 //! let out = study::report::write_report(std::path::Path::new("runs/quick-0")).unwrap();
@@ -18,19 +19,19 @@ pub mod figures;
 pub mod findings;
 pub mod io;
 pub mod montage;
-pub mod run;
 pub mod stats;
 pub mod synthetic;
 pub mod text_backend;
-pub mod variants;
 
 use std::path::{Path, PathBuf};
 
+pub use crate::rundir::{
+    GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run, report_dir,
+};
 pub use analysis::{Analysis, analyse};
 pub use config::ReportConfig;
 pub use error::ReportError;
 pub use findings::{Finding, Verdict, evaluate_findings};
-pub use run::{GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run};
 
 use figures::{LearningCurve, RenderedFigure, SampleEfficiency, XAxis, render};
 use montage::{Tile, load_tile_image, render_montage};
@@ -77,13 +78,13 @@ pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOut
     let mut notes: Vec<String> = run.notes.iter().chain(&analysis.notes).cloned().collect();
     let figures = build_figures(&run, &analysis, cfg, &mut notes)?;
 
-    let dir = run_dir.join("report");
+    let dir = report_dir(run_dir);
     let mut figure_files = Vec::new();
     for f in &figures {
         let png = dir.join(format!("{}.png", f.name));
         let svg = dir.join(format!("{}.svg", f.name));
-        io::write_atomic(&png, &f.png)?;
-        io::write_atomic(&svg, f.svg.as_bytes())?;
+        crate::rundir::write(&png, &f.png)?;
+        crate::rundir::write(&svg, f.svg.as_bytes())?;
         figure_files.push(FigureFiles {
             name: f.name.clone(),
             png,
@@ -104,8 +105,8 @@ pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOut
     notes.extend(html_notes);
     let report_md = dir.join("report.md");
     let index_html = dir.join("index.html");
-    io::write_atomic(&report_md, md.as_bytes())?;
-    io::write_atomic(&index_html, html.as_bytes())?;
+    crate::rundir::write(&report_md, md.as_bytes())?;
+    crate::rundir::write(&index_html, html.as_bytes())?;
     Ok(ReportOutputs {
         dir,
         report_md,
@@ -142,7 +143,7 @@ pub fn build_figures(
                 curves: analysis
                     .curves
                     .iter()
-                    .filter(|c| c.info.group == group)
+                    .filter(|c| c.info.group() == group)
                     .collect(),
                 x,
                 oracle,

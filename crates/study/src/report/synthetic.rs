@@ -10,9 +10,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::error::ReportError;
-use super::io::{png_bytes, write_atomic};
+use super::io::png_bytes;
 use super::stats::mean_ci95;
-use super::variants::{VARIANTS, variant_info};
+use crate::rundir::write as write_atomic;
+use crate::variants::{VARIANTS, by_id as variant_info};
 
 /// What the fake run contains. Defaults: all seven variants, seeds 0 and 1, 3 iterations of
 /// 10 generations, 6 candidates of 4 rollouts of 100 steps, 300 random rollouts up front.
@@ -237,7 +238,7 @@ fn write_png(path: &Path, img: &RgbImage) -> Result<(), ReportError> {
         name: path.display().to_string(),
         message,
     })?;
-    write_atomic(path, &bytes)
+    Ok(write_atomic(path, &bytes)?)
 }
 
 /// An 8-frame 64 px GIF folding the cloth from flat to `fold`.
@@ -257,7 +258,7 @@ fn write_gif(path: &Path, fold: f64, colour: (u8, u8, u8)) -> Result<(), ReportE
             enc.write_frame(&frame).map_err(err)?;
         }
     }
-    write_atomic(path, &bytes)
+    Ok(write_atomic(path, &bytes)?)
 }
 
 /// Rows × 4 tiles of 64 px: row 0 "ground truth" frames, later rows noisier copies.

@@ -4,6 +4,8 @@ use std::fs;
 
 use super::synthetic::{SyntheticSpec, write_synthetic_run, write_synthetic_run_with};
 use super::*;
+use crate::rundir::RunDirError;
+use crate::variants;
 
 fn synthetic(seed: u64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -153,7 +155,7 @@ fn malformed_metrics_line_names_file_and_line() {
     lines[2] = lines[2].replace("\"mean_return\"", "\"mean_retrun\"");
     fs::write(&path, lines.join("\n") + "\n").unwrap();
     match load_run(dir.path()) {
-        Err(ReportError::MetricsLine {
+        Err(RunDirError::MetricsLine {
             path: p,
             line,
             message,
@@ -172,7 +174,7 @@ fn malformed_metrics_line_names_file_and_line() {
     fs::write(&path, lines.join("\n") + "\n").unwrap();
     assert!(matches!(
         load_run(dir.path()),
-        Err(ReportError::MetricsLine { line: 3, .. })
+        Err(RunDirError::MetricsLine { line: 3, .. })
     ));
 }
 
@@ -198,7 +200,7 @@ fn truncated_last_line_is_skipped_with_a_note() {
     // The same broken line followed by a newline is not a truncation but an error.
     fs::write(&path, format!("{}\n", &text[..cut])).unwrap();
     assert!(
-        matches!(load_run(dir.path()), Err(ReportError::MetricsLine { line, .. }) if line == n)
+        matches!(load_run(dir.path()), Err(RunDirError::MetricsLine { line, .. }) if line == n)
     );
 }
 
@@ -359,7 +361,7 @@ fn empty_run_still_reports_and_tests_nothing() {
 fn missing_run_json_is_an_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let err = load_run(dir.path()).unwrap_err();
-    assert!(matches!(&err, ReportError::Io { path, .. } if path.ends_with("run.json")));
+    assert!(matches!(&err, RunDirError::Io { path, .. } if path.ends_with("run.json")));
     fs::write(dir.path().join("run.json"), "{\"preset\": 3}").unwrap();
     let err = load_run(dir.path()).unwrap_err().to_string();
     assert!(
@@ -381,7 +383,7 @@ fn each_variant_has_its_colour_in_every_figure_it_appears_in() {
             > 50
     };
     for v in variants::VARIANTS {
-        let group = format!("sample_efficiency_{}_env_steps", v.group.slug());
+        let group = format!("sample_efficiency_{}_env_steps", v.group().slug());
         assert!(
             has_colour(&format!("learning_curve_{}", v.id), v.rgb),
             "{}",
@@ -439,6 +441,6 @@ fn null_floats_read_as_nan_and_do_not_break_the_report() {
     fs::write(&path, body).unwrap();
     assert!(matches!(
         load_run(dir.path()),
-        Err(ReportError::MetricsLine { line: 2, .. })
+        Err(RunDirError::MetricsLine { line: 2, .. })
     ));
 }
