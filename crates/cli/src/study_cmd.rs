@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use serde::Serialize;
 use study::Config;
 use study::experiment::{ExperimentOptions, Progress, run_experiment};
 
@@ -77,8 +78,22 @@ impl Progress for Bars {
     }
 }
 
-/// Runs `clothwm experiment`.
+/// What `clothwm experiment --json` prints: the run and its report.
+#[derive(Serialize)]
+struct ExperimentOutput {
+    /// The run directory.
+    dir: PathBuf,
+    /// Generations run by this call (fewer after a resume).
+    generations_run: u64,
+    /// Wall time of the study and its report, seconds.
+    wall_s: f64,
+    /// The report's index.html.
+    report_html: PathBuf,
+}
+
+/// Runs `clothwm experiment`: the study, then its report.
 pub fn experiment(args: ExperimentArgs) -> Result<()> {
+    let start = Instant::now();
     let (preset, config) = match (&args.preset, &args.config) {
         (_, Some(path)) => (path.display().to_string(), Config::load(path)?),
         (Some(name), None) => (name.clone(), Config::preset(name)?),
@@ -123,16 +138,27 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
     };
     let summary = with_threads(args.threads, || run_experiment(&config, &opts, &bars))?
         .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
+    bars.status("writing the report");
+    let report = with_threads(args.threads, || {
+        report::write_report_with(&summary.dir, &config.report)
+    })?
+    .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
     bars.status.finish_and_clear();
     bars.total.finish_and_clear();
+    let output = ExperimentOutput {
+        dir: summary.dir,
+        generations_run: summary.generations_run,
+        wall_s: start.elapsed().as_secs_f64(),
+        report_html: report.index_html,
+    };
     if args.json {
-        println!("{}", serde_json::to_string(&summary)?);
+        println!("{}", serde_json::to_string(&output)?);
     } else {
         println!(
             "done in {:.1} s: {} generations; report: {}",
-            summary.wall_s,
-            summary.generations_run,
-            summary.report_html.display()
+            output.wall_s,
+            output.generations_run,
+            output.report_html.display()
         );
     }
     Ok(())
@@ -145,9 +171,9 @@ pub struct ReportArgs {
     run: PathBuf,
 }
 
-/// Runs `clothwm report`.
+/// Runs `clothwm report`, with the report settings the run was started with.
 pub fn report(args: ReportArgs) -> Result<()> {
-    let out = study::report::write_report(&args.run)
+    let out = report::write_report(&args.run)
         .with_context(|| format!("cannot write the report of {}", args.run.display()))?;
     for note in &out.notes {
         eprintln!("note: {note}");

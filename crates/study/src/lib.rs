@@ -1,10 +1,10 @@
-//! `study`: the experiment's configuration and presets, the seven variants, and the study
-//! built on them.
+//! `study`: the experiment's configuration and presets, the seven variants, the study built
+//! on them, and the run directory it leaves (which the `report` crate reads).
 
 pub mod config;
 pub mod experiment;
-pub mod report;
 pub mod rundir;
+pub mod stats;
 pub mod train;
 pub mod variants;
 

@@ -21,8 +21,8 @@ use serde::Serialize;
 use worldmodel::{Device, MdrnnCell, Standardizer};
 
 use crate::config::Config;
-use crate::report::stats::mean_ci95;
 use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
+use crate::stats::mean_ci95;
 use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
 use agent::{Brain, Memory, Perception, evaluate};
 
@@ -73,9 +73,6 @@ pub enum ExperimentError {
     /// Rendering or writing a picture failed.
     #[error(transparent)]
     Render(#[from] render::RenderError),
-    /// Writing the report failed.
-    #[error(transparent)]
-    Report(#[from] crate::report::ReportError),
 }
 
 impl ExperimentError {
@@ -135,11 +132,9 @@ pub struct RunSummary {
     pub generations_run: u64,
     /// Wall time of this call, seconds.
     pub wall_s: f64,
-    /// The report's index.html.
-    pub report_html: PathBuf,
 }
 
-/// Runs the study and writes its report.
+/// Runs the study into its run directory (the report is written from it afterwards).
 pub fn run_experiment(
     config: &Config,
     opts: &ExperimentOptions,
@@ -211,13 +206,10 @@ pub fn run_experiment(
     }
     meta.finished_unix_s = Some(unix_now());
     meta.save(out)?;
-    progress.status("writing the report");
-    let report = crate::report::write_report_with(out, &config.report)?;
     Ok(RunSummary {
         dir: out.clone(),
         generations_run,
         wall_s: start.elapsed().as_secs_f64(),
-        report_html: report.index_html,
     })
 }
 

@@ -17,8 +17,8 @@
 
 use super::analysis::{Analysis, VariantSummary};
 use super::figures::format_steps;
-use super::stats::MeanCi;
-use crate::variants::order as variant_order;
+use study::stats::MeanCi;
+use study::variants::order as variant_order;
 
 /// How a run bears on a finding.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -9,10 +9,10 @@
 //! - across seeds, generation g is aggregated over the seeds that reached g; the env-step
 //!   x coordinate is the mean of those seeds' `env_steps`.
 
-use super::config::ReportConfig;
-use super::stats::{MeanCi, mean_ci95};
-use crate::rundir::{RunData, SeedRun, VariantRun};
-use crate::variants::Variant;
+use crate::ReportConfig;
+use study::rundir::{RunData, SeedRun, VariantRun};
+use study::stats::{MeanCi, mean_ci95};
+use study::variants::Variant;
 
 /// Curves of one seed, one entry per generation.
 #[derive(Clone, Debug, PartialEq)]

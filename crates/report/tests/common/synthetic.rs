@@ -1,5 +1,5 @@
-//! A plausible fake run directory, for developing and testing the report without running the
-//! study: every file of the run-directory contract, with learning curves shaped like the
+//! A plausible fake run directory, for testing the report and looking at it without running
+//! the study (the tests and the `synthetic_report` example share this file): every file of the run-directory contract, with learning curves shaped like the
 //! study's (keypoints above pixels, the RNN making little difference) and small drawn images.
 
 use std::path::Path;
@@ -9,11 +9,11 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::error::ReportError;
-use super::io::png_bytes;
-use super::stats::mean_ci95;
-use crate::rundir::write as write_atomic;
-use crate::variants::{VARIANTS, by_id as variant_info};
+use report::ReportError;
+use report::io::png_bytes;
+use study::rundir::write as write_atomic;
+use study::stats::mean_ci95;
+use study::variants::{VARIANTS, by_id as variant_info};
 
 /// What the fake run contains. Defaults: all seven variants, seeds 0 and 1, 3 iterations of
 /// 10 generations, 6 candidates of 4 rollouts of 100 steps, 300 random rollouts up front.
@@ -91,7 +91,7 @@ pub fn write_synthetic_run_with(
         "preset": "synthetic",
         "variants": spec.variants,
         "seeds": spec.seeds,
-        "config_toml": "# synthetic run written by study::report::synthetic\n",
+        "config_toml": "# synthetic run written by the report's tests\n",
         "started_unix_s": 1.8e9,
         "finished_unix_s": 1.8e9 + 3600.0,
     });

@@ -6,13 +6,13 @@ use std::path::Path;
 use base64::Engine;
 
 use super::analysis::{Analysis, VariantSummary};
-use super::config::ReportConfig;
 use super::figures::{RenderedFigure, format_steps};
 use super::findings::{Finding, Verdict};
 use super::montage::xml_escape;
-use super::stats::MeanCi;
-use crate::rundir::{RunData, SeedRun};
-use crate::variants::Group;
+use crate::ReportConfig;
+use study::rundir::{RunData, SeedRun};
+use study::stats::MeanCi;
+use study::variants::Group;
 
 /// Everything both documents are written from.
 pub struct Doc<'a> {

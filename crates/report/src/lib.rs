@@ -1,37 +1,35 @@
-//! The study report: reads a run directory (through [`crate::rundir`], the on-disk contract)
+//! The study report: reads a run directory (through [`study::rundir`], the on-disk contract)
 //! and writes `RUN/report/` — `report.md`, a self-contained `index.html` and every figure as
 //! PNG and SVG.
 //!
 //! Pipeline: [`load_run`] → [`analysis::analyse`] (curves, summaries) →
 //! [`findings::evaluate_findings`] → figures ([`figures`], [`montage`]) → documents
-//! ([`document`]). Every file is written whole ([`crate::rundir::write`]).
+//! ([`document`]). Every file is written whole ([`study::rundir::write`]). The settings are
+//! the run's own `[report]` section unless the caller passes others.
 //!
 //! ```no_run
-//! let out = study::report::write_report(std::path::Path::new("runs/quick-0")).unwrap();
+//! let out = report::write_report(std::path::Path::new("runs/quick")).unwrap();
 //! println!("open {}", out.index_html.display());
 //! ```
 
 pub mod analysis;
-pub mod config;
 pub mod document;
 pub mod error;
 pub mod figures;
 pub mod findings;
 pub mod io;
 pub mod montage;
-pub mod stats;
-pub mod synthetic;
 pub mod text_backend;
 
 use std::path::{Path, PathBuf};
 
-pub use crate::rundir::{
-    GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run, report_dir,
-};
 pub use analysis::{Analysis, analyse};
-pub use config::ReportConfig;
 pub use error::ReportError;
 pub use findings::{Finding, Verdict, evaluate_findings};
+pub use study::config::ReportConfig;
+pub use study::rundir::{
+    GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run, report_dir,
+};
 
 use figures::{LearningCurve, RenderedFigure, SampleEfficiency, XAxis, render};
 use montage::{Tile, load_tile_image, render_montage};
@@ -64,27 +62,36 @@ pub struct ReportOutputs {
     pub findings: Vec<Finding>,
 }
 
-/// Writes the report of the run in `run_dir` into `run_dir/report/` with default settings.
+/// Writes the report of the run in `run_dir` into `run_dir/report/` with the settings the
+/// run was started with (the `[report]` section of the configuration in its `run.json`).
 pub fn write_report(run_dir: &Path) -> Result<ReportOutputs, ReportError> {
-    write_report_with(run_dir, &ReportConfig::default())
+    let run = load_run(run_dir)?;
+    let cfg = run.meta.config(run_dir)?.report;
+    cfg.validate().map_err(ReportError::Config)?;
+    write_run_report(&run, &cfg)
 }
 
-/// Writes the report of the run in `run_dir` into `run_dir/report/`.
+/// Writes the report of the run in `run_dir` into `run_dir/report/` with the settings `cfg`.
 pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOutputs, ReportError> {
     cfg.validate().map_err(ReportError::Config)?;
     let run = load_run(run_dir)?;
-    let analysis = analyse(&run, cfg);
+    write_run_report(&run, cfg)
+}
+
+/// Writes the report of `run`, read already, into `RUN/report/`.
+fn write_run_report(run: &RunData, cfg: &ReportConfig) -> Result<ReportOutputs, ReportError> {
+    let analysis = analyse(run, cfg);
     let findings = evaluate_findings(&analysis);
     let mut notes: Vec<String> = run.notes.iter().chain(&analysis.notes).cloned().collect();
-    let figures = build_figures(&run, &analysis, cfg, &mut notes)?;
+    let figures = build_figures(run, &analysis, cfg, &mut notes)?;
 
-    let dir = report_dir(run_dir);
+    let dir = report_dir(&run.dir);
     let mut figure_files = Vec::new();
     for f in &figures {
         let png = dir.join(format!("{}.png", f.name));
         let svg = dir.join(format!("{}.svg", f.name));
-        crate::rundir::write(&png, &f.png)?;
-        crate::rundir::write(&svg, f.svg.as_bytes())?;
+        study::rundir::write(&png, &f.png)?;
+        study::rundir::write(&svg, f.svg.as_bytes())?;
         figure_files.push(FigureFiles {
             name: f.name.clone(),
             png,
@@ -93,7 +100,7 @@ pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOut
     }
     let mut html_notes = Vec::new();
     let doc = document::Doc {
-        run: &run,
+        run,
         analysis: &analysis,
         findings: &findings,
         figures: &figures,
@@ -105,8 +112,8 @@ pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOut
     notes.extend(html_notes);
     let report_md = dir.join("report.md");
     let index_html = dir.join("index.html");
-    crate::rundir::write(&report_md, md.as_bytes())?;
-    crate::rundir::write(&index_html, html.as_bytes())?;
+    study::rundir::write(&report_md, md.as_bytes())?;
+    study::rundir::write(&index_html, html.as_bytes())?;
     Ok(ReportOutputs {
         dir,
         report_md,
@@ -188,6 +195,3 @@ pub fn build_figures(
     }
     Ok(out)
 }
-
-#[cfg(test)]
-mod tests;

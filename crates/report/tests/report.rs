@@ -2,10 +2,12 @@
 
 use std::fs;
 
-use super::synthetic::{SyntheticSpec, write_synthetic_run, write_synthetic_run_with};
-use super::*;
-use crate::rundir::RunDirError;
-use crate::variants;
+mod common;
+
+use common::synthetic::{SyntheticSpec, write_synthetic_run, write_synthetic_run_with};
+use report::*;
+use study::rundir::RunDirError;
+use study::variants;
 
 fn synthetic(seed: u64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -266,8 +268,23 @@ fn summary_matches_hand_computed_seed_values() {
                 .fold(f64::MIN, f64::max)
         })
         .collect();
-    let ci = stats::mean_ci95(&finals).unwrap();
-    assert_eq!(s.best_norm, ci);
+    // Two seeds a, b: mean (a + b) / 2, sample std |a - b| / sqrt 2, so the 95% half width
+    // is t(0.975, 1 df) |a - b| / 2, with t = 12.7062 from the tables.
+    assert_eq!(finals.len(), 2, "the default synthetic run has two seeds");
+    let mean = (finals[0] + finals[1]) / 2.0;
+    let half = 12.706_204 * (finals[0] - finals[1]).abs() / 2.0;
+    assert_eq!(s.best_norm.n, 2);
+    assert!((s.best_norm.mean - mean).abs() < 1e-12, "{:?}", s.best_norm);
+    assert!(
+        (s.best_norm.low - (mean - half)).abs() < 1e-9,
+        "{:?}",
+        s.best_norm
+    );
+    assert!(
+        (s.best_norm.high - (mean + half)).abs() < 1e-9,
+        "{:?}",
+        s.best_norm
+    );
     // The threshold generation is the first whose best-so-far reaches 90% of the final.
     for (seed, sum) in v.seeds.iter().zip(&s.seeds) {
         let fin = finals[seed.seed as usize];
@@ -443,4 +460,39 @@ fn null_floats_read_as_nan_and_do_not_break_the_report() {
         load_run(dir.path()),
         Err(RunDirError::MetricsLine { line: 2, .. })
     ));
+}
+
+#[test]
+fn write_report_uses_the_runs_own_report_settings() {
+    let dir = synthetic(16);
+    let path = dir.path().join("run.json");
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
+    meta["config_toml"] = "[report]\nfigure_width_px = 640\nfigure_height_px = 480\n".into();
+    fs::write(&path, meta.to_string()).unwrap();
+    let size = |out: &ReportOutputs| {
+        let f = out
+            .figures
+            .iter()
+            .find(|f| f.name == "learning_curve_kp-wm")
+            .unwrap();
+        let png = image::open(&f.png).unwrap();
+        (png.width(), png.height())
+    };
+    assert_eq!(size(&write_report(dir.path()).unwrap()), (640, 480));
+    // Settings passed in win over the stored ones.
+    let explicit = ReportConfig {
+        figure_width_px: 800,
+        ..ReportConfig::default()
+    };
+    let out = write_report_with(dir.path(), &explicit).unwrap();
+    assert_eq!(size(&out), (800, explicit.figure_height_px));
+    // A stored configuration that does not parse is an error naming the file and the key.
+    meta["config_toml"] = "[report]\nfigure_widht_px = 640\n".into();
+    fs::write(&path, meta.to_string()).unwrap();
+    let err = write_report(dir.path()).unwrap_err().to_string();
+    assert!(
+        err.contains("run.json") && err.contains("figure_widht_px"),
+        "{err}"
+    );
 }

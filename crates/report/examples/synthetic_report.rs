@@ -1,10 +1,15 @@
 //! Writes a synthetic run (all seven variants, two seeds) and its report, to develop and look
 //! at the report without running the study.
 //!
-//! `cargo run -p study --release --example synthetic_report -- [RUN_DIR] [SEED] [N_SEEDS]`
+//! `cargo run -p report --release --example synthetic_report -- [RUN_DIR] [SEED] [N_SEEDS]`
 //! (defaults: `target/synthetic-run`, seed 0, 2 seeds). Open `RUN_DIR/report/index.html`.
 
 use std::path::PathBuf;
+
+// Also used by the tests; the example needs only part of it.
+#[allow(dead_code)]
+#[path = "../tests/common/synthetic.rs"]
+mod synthetic;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -17,12 +22,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(s) => s.parse()?,
         None => 2,
     };
-    let spec = study::report::synthetic::SyntheticSpec {
+    let spec = synthetic::SyntheticSpec {
         seeds: (0..n_seeds).collect(),
         ..Default::default()
     };
-    study::report::synthetic::write_synthetic_run_with(&dir, seed, &spec)?;
-    let out = study::report::write_report(&dir)?;
+    synthetic::write_synthetic_run_with(&dir, seed, &spec)?;
+    let out = report::write_report(&dir)?;
     println!("report: {}", out.index_html.display());
     println!("        {}", out.report_md.display());
     for f in &out.figures {

@@ -11,12 +11,12 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 use super::analysis::{CurvePoint, VariantCurves};
-use super::config::ReportConfig;
 use super::error::ReportError;
-use crate::variants::{Group, Variant};
+use crate::ReportConfig;
+use study::variants::{Group, Variant};
 
 /// DejaVu Sans, embedded so figures render on machines without fonts (licence next to it).
-pub(crate) static FONT_TTF: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+pub(crate) static FONT_TTF: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
 /// Registers the embedded font with plotters once; an error if the TTF cannot be parsed.
 pub(crate) fn ensure_font() -> Result<(), ReportError> {

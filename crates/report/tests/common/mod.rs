@@ -1,0 +1,5 @@
+//! What the report's tests share.
+
+#![allow(dead_code)]
+
+pub mod synthetic;
