@@ -1,7 +1,8 @@
 //! Training V, M and C one at a time, outside the study: what `clothwm train vae|mdrnn|controller`
-//! and `clothwm bench models` run. It reuses the study's glue ([`crate::experiment::models`],
-//! [`crate::experiment::agent`], [`crate::experiment::records`]) so a model trained here is
-//! the same as one the study trains with the same config.
+//! and `clothwm bench models` run. Agents are put together by the study's own builder
+//! ([`crate::assemble`]) from the same glue ([`crate::experiment::models`],
+//! [`crate::experiment::agent`], [`crate::rundir`]), so a model trained here is the one the
+//! study trains with the same config and seed.
 //!
 //! Output directory layouts:
 //! ```text
@@ -14,22 +15,22 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use cmaes::Cmaes;
 use dataset::{Dataset, Rollout};
 use foldenv::config::ObservationMode;
-use foldenv::seeds::{self, STREAM_MODEL};
 use foldenv::{ACTION_DIM, ClothFoldEnv};
 use serde::{Deserialize, Serialize};
 use worldmodel::checkpoint;
 use worldmodel::vae::{gather_images, holdout_split};
 use worldmodel::{MdrnnArch, MdrnnCell, SequenceEpisode, Standardizer, Vae};
 
+use crate::assemble::{MemoryPart, Models, mdrnn_config_for};
+
 pub use worldmodel::{BenchConfig, BenchReport, Device, EpochProgress, parse_device};
 
 use crate::config::Config;
 use crate::experiment::ExperimentError;
 use crate::experiment::agent::{Brain, Memory, Perception, evaluate};
-use crate::experiment::{Models, models, pictures, run_generation};
+use crate::experiment::{models, pictures, run_generation};
 use crate::rundir::{
     self, BEST_JSON, LOSSES_CSV, MDRNN_CHECKPOINT, OPTIONS_JSON, STANDARDIZER_JSON,
     STATE_SOURCE_JSON, SeedState, VAE_CHECKPOINT,
@@ -417,9 +418,7 @@ pub fn train_mdrnn(
         Some(v) => v.latent_dim(),
         None => standardizer.dim(),
     };
-    let mut cfg = config.mdrnn.clone();
-    cfg.latent_dim = state_dim;
-    cfg.action_dim = ACTION_DIM;
+    let mut cfg = mdrnn_config_for(&config.mdrnn, state_dim);
     cfg.resume = resume;
     to_json(
         &out.join(STATE_SOURCE_JSON),
@@ -591,27 +590,18 @@ fn perception_for(
 }
 
 fn memory_for(
-    config: &Config,
     options: &ControllerOptions,
     state_dim: usize,
     device: &Device,
-) -> Result<Memory> {
+) -> Result<MemoryPart> {
     if options.state == StateSource::Pixels && options.memory != MemorySource::None {
         return Err(TrainError::Input(
             "the pixel (CNN) controller takes no memory: use --memory none".into(),
         ));
     }
     Ok(match &options.memory {
-        MemorySource::None => Memory::None,
-        MemorySource::Untrained => {
-            let mut cfg = config.mdrnn.clone();
-            cfg.latent_dim = state_dim;
-            cfg.action_dim = ACTION_DIM;
-            Memory::Rnn(MdrnnCell::untrained(
-                cfg.arch(),
-                seeds::derive(options.seed, &[STREAM_MODEL, 3]),
-            )?)
-        }
+        MemorySource::None => MemoryPart::None,
+        MemorySource::Untrained => MemoryPart::Untrained,
         MemorySource::Mdrnn(dir) => {
             let info_path = dir.join(STATE_SOURCE_JSON);
             if info_path.exists() {
@@ -633,7 +623,7 @@ fn memory_for(
                     cell.arch().latent_dim
                 )));
             }
-            Memory::Rnn(cell)
+            MemoryPart::Trained(cell)
         }
     })
 }
@@ -671,54 +661,14 @@ pub fn train_controller(
     }
     to_json(&options_path, options)?;
     let perception = perception_for(options, out, resume, device)?;
-    let zd = perception.state_dim();
-    let memory = memory_for(config, options, zd, device)?;
-    let brain = match options.state {
-        StateSource::Pixels => Brain::Cnn(config.cnn.clone()),
-        _ => Brain::Linear {
-            input_dim: zd + memory.hidden_dim(),
-        },
-    };
-    let param_count = brain.num_params()?;
-    let models = Models {
-        perception,
-        memory,
-        brain,
-    };
-    let mut env_config = config.env.clone();
-    env_config.observation.mode = if models.perception.needs_rgb() {
-        ObservationMode::Both
-    } else {
-        ObservationMode::Keypoints
-    };
+    let memory = memory_for(options, perception.state_dim(), device)?;
     let seed = options.seed;
+    let models = Models::assemble(config, seed, perception, memory)?;
+    let param_count = models.brain.num_params()?;
+    let env_config = models.env_config(config);
     let mut state = match SeedState::load(out)? {
         Some(s) if resume => s,
-        _ => {
-            let x0: Vec<f64> = models
-                .brain
-                .initial_params(seeds::derive(seed, &[STREAM_MODEL, 4]))?
-                .into_iter()
-                .map(f64::from)
-                .collect();
-            let mut cma = config.cmaes.clone();
-            cma.seed = seeds::derive(seed, &[STREAM_MODEL, 5]);
-            cma.popsize = options.popsize.or(cma.popsize);
-            SeedState {
-                iteration: 0,
-                generation_in_iteration: 0,
-                generations: 0,
-                es: Cmaes::new(&x0, cma)?,
-                env_steps: 0,
-                wall_s: 0.0,
-                best_return: f64::NEG_INFINITY,
-                best_normalized_performance: f64::NEG_INFINITY,
-                best_params: Vec::new(),
-                training_data: Vec::new(),
-                all_data: Vec::new(),
-                finished: false,
-            }
-        }
+        _ => models.fresh_state(config, seed, options.popsize)?,
     };
     // Drop rows written after the last saved state (an interrupted generation).
     rundir::truncate_records(out, state.generations)?;

@@ -9,22 +9,22 @@ pub mod pictures;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use cmaes::Cmaes;
 use dataset::{DatasetWriter, WriteMode};
 use foldenv::config::ObservationMode;
-use foldenv::seeds::{self, STREAM_EVAL, STREAM_MODEL};
 use foldenv::{EnvConfig, PolicyKind, RolloutRecorder, collect};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use worldmodel::{Device, MdrnnCell, Standardizer};
+use worldmodel::{Device, Standardizer};
 
+use crate::assemble::{MemoryPart, Models, mdrnn_config_for};
 use crate::config::Config;
 use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
+use crate::seeds;
 use crate::stats::mean_ci95;
 use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
-use agent::{Brain, Memory, Perception, evaluate};
+use agent::{Perception, evaluate};
 
 /// Errors of a study run. Each names what failed and, where it helps, the file.
 #[derive(Debug, thiserror::Error)]
@@ -335,7 +335,7 @@ impl Shared {
 
 fn vae_config(config: &Config, seed: u64, iteration: usize) -> worldmodel::VaeConfig {
     let mut c = config.vae.clone();
-    c.seed = seeds::derive(seed, &[STREAM_MODEL, 1, iteration as u64]);
+    c.seed = seeds::vae(seed, iteration);
     c.resume = false;
     c
 }
@@ -346,22 +346,10 @@ fn mdrnn_config(
     iteration: usize,
     latent_dim: usize,
 ) -> worldmodel::MdrnnConfig {
-    let mut c = config.mdrnn.clone();
-    c.latent_dim = latent_dim;
-    c.action_dim = foldenv::ACTION_DIM;
-    c.seed = seeds::derive(seed, &[STREAM_MODEL, 2, iteration as u64]);
+    let mut c = mdrnn_config_for(&config.mdrnn, latent_dim);
+    c.seed = seeds::mdrnn(seed, iteration);
     c.resume = false;
     c
-}
-
-/// V, M and C's shape for one iteration of one variant.
-pub struct Models {
-    /// V.
-    pub perception: Perception,
-    /// M.
-    pub memory: Memory,
-    /// C's architecture.
-    pub brain: Brain,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -423,14 +411,8 @@ fn models_for(
     };
     let zd = perception.state_dim();
     let memory = match variant.memory {
-        MemoryKind::None => Memory::None,
-        MemoryKind::Untrained => {
-            let arch = mdrnn_config(config, seed, 0, zd).arch();
-            Memory::Rnn(MdrnnCell::untrained(
-                arch,
-                seeds::derive(seed, &[STREAM_MODEL, 3]),
-            )?)
-        }
+        MemoryKind::None => MemoryPart::None,
+        MemoryKind::Untrained => MemoryPart::Untrained,
         MemoryKind::Trained => {
             progress.status(&format!("{tag}: training M"));
             let vae = match &perception {
@@ -461,7 +443,7 @@ fn models_for(
                     &rundir::mdrnn_dir(dir),
                 )?;
             }
-            Memory::Rnn(m.to_cell(foldenv::ACTION_DIM)?)
+            MemoryPart::Trained(m.to_cell(foldenv::ACTION_DIM)?)
         }
     };
     if let Perception::Vae(vae) = &perception {
@@ -472,17 +454,7 @@ fn models_for(
         };
         pictures::vae_reconstructions(vae, &imgs, &rundir::vae_dir(dir))?;
     }
-    let brain = match variant.state {
-        StateKind::Pixels => Brain::Cnn(config.cnn.clone()),
-        _ => Brain::Linear {
-            input_dim: zd + memory.hidden_dim(),
-        },
-    };
-    Ok(Models {
-        perception,
-        memory,
-        brain,
-    })
+    Models::assemble(config, seed, perception, memory)
 }
 
 /// How many more generations may run before the run stops as if interrupted.
@@ -555,26 +527,11 @@ fn run_variant(
                 device,
                 progress,
             )?;
-            let x0 = m
-                .brain
-                .initial_params(seeds::derive(seed, &[STREAM_MODEL, 4]))?;
-            let mut cma = config.cmaes.clone();
-            cma.seed = seeds::derive(seed, &[STREAM_MODEL, 5]);
-            let x0: Vec<f64> = x0.iter().map(|&v| f64::from(v)).collect();
-            let st = SeedState {
-                iteration: 0,
-                generation_in_iteration: 0,
-                generations: 0,
-                es: Cmaes::new(&x0, cma)?,
-                env_steps: if uses_data { shared.random_steps } else { 0 },
-                wall_s: t_models.elapsed().as_secs_f64(),
-                best_return: f64::NEG_INFINITY,
-                best_normalized_performance: f64::NEG_INFINITY,
-                best_params: x0.iter().map(|&v| v as f32).collect(),
-                training_data: shared.random.clone(),
-                all_data: shared.random.clone(),
-                finished: false,
-            };
+            let mut st = m.fresh_state(config, seed, None)?;
+            st.env_steps = if uses_data { shared.random_steps } else { 0 };
+            st.wall_s = t_models.elapsed().as_secs_f64();
+            st.training_data = shared.random.clone();
+            st.all_data = shared.random.clone();
             models = Some((0, m));
             st
         }
@@ -659,8 +616,7 @@ fn run_variant(
                 .filter(|p| !p.starts_with(&rollout_dir))
                 .cloned()
                 .collect();
-            let mut rng =
-                ChaCha8Rng::seed_from_u64(seeds::derive(seed, &[STREAM_MODEL, 6, it as u64]));
+            let mut rng = ChaCha8Rng::seed_from_u64(seeds::carry_over(seed, it));
             earlier.shuffle(&mut rng);
             earlier.truncate(s.carry_over_rollouts);
             state.training_data = new.into_iter().chain(earlier).collect();
@@ -727,12 +683,7 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         .map(|c| c.iter().map(|&v| v as f32).collect())
         .collect();
     let seeds_g: Vec<u64> = (0..params.len() * k)
-        .map(|i| {
-            seeds::derive(
-                seed,
-                &[STREAM_EVAL, g as u64, (i / k) as u64, (i % k) as u64],
-            )
-        })
+        .map(|i| seeds::evaluation(seed, g, i / k, i % k))
         .collect();
     recorders.clear();
     recorders.extend((0..seeds_g.len()).map(|_| new_recorder()));

@@ -18,7 +18,7 @@ use super::agent::{Brain, Memory, Perception, evaluate};
 use super::{ExperimentError, Progress};
 use crate::config::Config;
 use crate::rundir::{self, FINAL_PNG, ORACLE_DIR, OracleRecord, ROLLOUT_GIF};
-use foldenv::seeds::{self, STREAM_EVAL};
+use crate::seeds;
 
 fn gif_delay_cs(env: &EnvConfig) -> u16 {
     (env.sim.solver.frame_dt_s * env.action_repeat as f32 * 100.0)
@@ -68,7 +68,7 @@ pub fn best_rollout(
     let size = config.study.video_size_px;
     let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(env_config))?;
     let mut recorders = [VideoRecorder::new(Some(gif), size, VideoEvery::Step, false)];
-    let episode_seed = seeds::derive(seed, &[STREAM_EVAL, u64::MAX]);
+    let episode_seed = seeds::best_rollout(seed);
     let outcome = evaluate(
         env_config,
         perception,
