@@ -20,9 +20,9 @@ pub enum BenchCommand {
 /// Arguments of `clothwm bench models`.
 #[derive(Args)]
 pub struct ModelsArgs {
-    /// Compute device: cpu or cuda:N.
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    /// Compute device: cpu or cuda:N (default: the smoke preset's study.device).
+    #[arg(long)]
+    device: Option<String>,
     /// Rayon threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -37,8 +37,8 @@ pub struct ModelsArgs {
 /// Runs `clothwm bench ...`.
 pub fn run(cmd: BenchCommand) -> Result<()> {
     let BenchCommand::Models(a) = cmd;
-    let device = train::parse_device(&a.device)?;
     let config = Config::preset("smoke")?;
+    let device = train::parse_device(a.device.as_deref().unwrap_or(&config.study.device))?;
     let spinner = ProgressBar::new_spinner().with_message("benchmarking V, M and C");
     if a.json {
         spinner.set_draw_target(indicatif::ProgressDrawTarget::hidden());

@@ -23,6 +23,10 @@ pub struct ExperimentArgs {
     /// A TOML config file instead of a preset.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+    /// Cloth resolution as particles along x and z, e.g. 96x58 (SoftGym's); overrides the
+    /// config's spacing.
+    #[arg(long, value_name = "NXxNZ", value_parser = crate::parse_grid)]
+    cloth: Option<[usize; 2]>,
     /// Comma-separated variant ids, or `all`: kp-wm, rgb-wm, kp-rnn-untrained,
     /// rgb-rnn-untrained, kp-only, vae-only, cnn.
     #[arg(long, default_value = "all")]
@@ -94,11 +98,14 @@ struct ExperimentOutput {
 /// Runs `clothwm experiment`: the study, then its report.
 pub fn experiment(args: ExperimentArgs) -> Result<()> {
     let start = Instant::now();
-    let (preset, config) = match (&args.preset, &args.config) {
+    let (preset, mut config) = match (&args.preset, &args.config) {
         (_, Some(path)) => (path.display().to_string(), Config::load(path)?),
         (Some(name), None) => (name.clone(), Config::preset(name)?),
         (None, None) => ("quick".to_string(), Config::preset("quick")?),
     };
+    if let Some(grid) = args.cloth {
+        config.env.sim.cloth.grid = Some(grid);
+    }
     let variants = study::parse_variants(&args.variants)?;
     let seeds = args.seeds.unwrap_or(config.study.seeds);
     let out = args.out.clone().unwrap_or_else(|| {

@@ -38,9 +38,9 @@ pub struct Common {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     resume: bool,
-    /// Compute device: cpu or cuda:N.
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    /// Compute device: cpu or cuda:N (default: the config's study.device).
+    #[arg(long)]
+    device: Option<String>,
     /// Rayon threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
@@ -49,6 +49,15 @@ pub struct Common {
     json: bool,
     #[command(flatten)]
     source: ConfigArgs,
+}
+
+impl Common {
+    /// The device to train on: `--device`, else the config's `study.device`.
+    fn device(&self, config: &study::Config) -> Result<train::Device> {
+        Ok(train::parse_device(
+            self.device.as_deref().unwrap_or(&config.study.device),
+        )?)
+    }
 }
 
 /// Arguments of `clothwm train vae`.
@@ -145,7 +154,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
             if let Some(e) = a.epochs {
                 config.vae.max_epochs = e;
             }
-            let device = train::parse_device(&c.device)?;
+            let device = c.device(&config)?;
             let bar = epoch_bar(config.vae.max_epochs, "training V", c.json);
             let s = with_threads(c.threads, || {
                 train::train_vae(
@@ -181,7 +190,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
             if let Some(e) = a.epochs {
                 config.mdrnn.max_epochs = e;
             }
-            let device = train::parse_device(&c.device)?;
+            let device = c.device(&config)?;
             let bar = epoch_bar(config.mdrnn.max_epochs, "training M", c.json);
             let s = with_threads(c.threads, || {
                 train::train_mdrnn(
@@ -216,7 +225,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
         TrainCommand::Controller(a) => {
             let c = &a.common;
             let config = c.source.load()?;
-            let device = train::parse_device(&c.device)?;
+            let device = c.device(&config)?;
             let options = ControllerOptions {
                 state: a.state.clone(),
                 memory: a.memory.clone(),

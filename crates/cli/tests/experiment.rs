@@ -186,10 +186,18 @@ fn bad_study_arguments_fail_before_any_work() {
     let out = temp_dir("bad-args");
     let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
     std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
-    let cases: [(Vec<&str>, &str); 3] = [
+    let cases: [(Vec<&str>, &str); 5] = [
         (
             vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
             "unknown variant `rgb-vm`",
+        ),
+        (
+            vec!["--preset", "smoke", "--cloth", "1x4"],
+            "at least 2 particles",
+        ),
+        (
+            vec!["--preset", "smoke", "--cloth", "big"],
+            "write it as NXxNZ",
         ),
         (vec!["--preset", "huge"], "unknown preset `huge`"),
         (vec!["--config", typo.to_str().unwrap()], "iteratons"),

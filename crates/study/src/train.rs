@@ -20,7 +20,7 @@ use foldenv::config::ObservationMode;
 use foldenv::{ACTION_DIM, ClothFoldEnv};
 use serde::{Deserialize, Serialize};
 use worldmodel::checkpoint;
-use worldmodel::vae::{gather_images, holdout_split};
+use worldmodel::vae::{IMAGE_LEN, gather_images, holdout_split};
 use worldmodel::{MdrnnArch, MdrnnCell, SequenceEpisode, Standardizer, Vae};
 
 use crate::assemble::{MemoryPart, Models, mdrnn_config_for};
@@ -35,9 +35,6 @@ use crate::rundir::{
     self, BEST_JSON, LOSSES_CSV, MDRNN_CHECKPOINT, OPTIONS_JSON, STANDARDIZER_JSON,
     STATE_SOURCE_JSON, SeedState, VAE_CHECKPOINT,
 };
-
-/// Bytes of one 64×64 RGB image, the only size V takes.
-const IMAGE_LEN: usize = 64 * 64 * 3;
 
 /// Errors of the training commands: bad input (named file or directory and what is wrong),
 /// or a failure of the study's parts.

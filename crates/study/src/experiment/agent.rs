@@ -4,6 +4,7 @@
 
 use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, Observation, Recorder};
 use rayon::prelude::*;
+use worldmodel::vae::IMAGE_LEN;
 use worldmodel::{
     CnnController, CnnControllerConfig, LinearController, MdrnnCell, Standardizer, Vae,
 };
@@ -47,7 +48,7 @@ impl Perception {
                 Ok(out)
             }
             Self::Vae(vae) => {
-                let mut images = Vec::with_capacity(obs.len() * 64 * 64 * 3);
+                let mut images = Vec::with_capacity(obs.len() * IMAGE_LEN);
                 for o in obs {
                     images
                         .extend_from_slice(o.rgb.as_deref().ok_or(ExperimentError::MissingImage)?);

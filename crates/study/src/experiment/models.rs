@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use dataset::Rollout;
-use worldmodel::vae::holdout_split;
+use worldmodel::vae::{IMAGE_LEN as LEN, holdout_split};
 use worldmodel::{
     Device, EpochProgress, Mdrnn, MdrnnConfig, SequenceEpisode, Standardizer, Vae, VaeConfig,
     load_mdrnn, load_vae, train_mdrnn, train_vae,
@@ -32,7 +32,6 @@ pub fn all_images(rollouts: &[Rollout]) -> Vec<u8> {
 }
 
 fn split_images(images: &[u8], fraction: f64, seed: u64) -> (Vec<u8>, Vec<u8>) {
-    const LEN: usize = 64 * 64 * 3;
     let n = images.len() / LEN;
     let (train, test) = holdout_split(n, fraction, seed);
     let gather = |idx: &[usize]| -> Vec<u8> {

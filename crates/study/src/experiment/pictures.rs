@@ -12,6 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use render::{Camera, Frame, GifWriter, montage, write_png};
 use serde_json::json;
+use worldmodel::vae::IMAGE_LEN as LEN;
 use worldmodel::{Mdrnn, Standardizer, Vae, sample_next};
 
 use super::agent::{Brain, Memory, Perception, evaluate};
@@ -104,7 +105,6 @@ pub fn vae_reconstructions(
     rollouts: &[Rollout],
     dir: &Path,
 ) -> Result<(), ExperimentError> {
-    const LEN: usize = 64 * 64 * 3;
     let images = super::models::all_images(rollouts);
     let n = images.len() / LEN;
     if n == 0 {
@@ -121,7 +121,6 @@ pub fn vae_reconstructions(
 /// `images` (64×64 RGB, one after another; at most 8 are shown) in the top row and V's
 /// reconstructions of them in the bottom row, in `dir/reconstructions.png`.
 pub fn image_reconstructions(vae: &Vae, images: &[u8], dir: &Path) -> Result<(), ExperimentError> {
-    const LEN: usize = 64 * 64 * 3;
     let originals = &images[..images.len().min(8 * LEN) / LEN * LEN];
     if originals.is_empty() {
         return Ok(());
@@ -175,7 +174,6 @@ pub fn mdrnn_predictions(
     let mut tiles = Vec::new();
     match vae {
         Some(v) => {
-            const LEN: usize = 64 * 64 * 3;
             for (t, _) in &predicted {
                 tiles.push(
                     image_frame(&rollout.observations[t * LEN..(t + 1) * LEN])?.upscale_nearest(3),
