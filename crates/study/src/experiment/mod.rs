@@ -1,30 +1,29 @@
 //! The study: random data, then for each variant and seed the iterative procedure
-//! (variants 1–4) or the one-shot loops (variants 5–7), metrics after every generation and
-//! pictures of the best controllers, all in a run directory ([`crate::rundir`]).
+//! (variants 1–4) or the one-shot loops (variants 5–7, see `procedure.rs`), metrics after
+//! every generation and pictures of the best controllers, all in a run directory
+//! ([`crate::rundir`]).
 
 pub mod agent;
 pub mod models;
 pub mod pictures;
+mod procedure;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use dataset::{DatasetWriter, WriteMode};
 use foldenv::config::ObservationMode;
-use foldenv::{EnvConfig, PolicyKind, RolloutRecorder, collect};
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
-use rand_chacha::ChaCha8Rng;
+use foldenv::{ClothFoldEnv, EnvConfig, PolicyKind, collect};
 use serde::Serialize;
 use worldmodel::{Device, Standardizer};
 
-use crate::assemble::{MemoryPart, Models, mdrnn_config_for};
+use crate::assemble::{Models, mdrnn_config_for};
 use crate::config::Config;
 use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
 use crate::seeds;
 use crate::stats::mean_ci95;
-use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
-use agent::{Perception, evaluate};
+use crate::variants::{Procedure, StateKind, Variant};
+use agent::evaluate;
 
 /// Errors of a study run. Each names what failed and, where it helps, the file.
 #[derive(Debug, thiserror::Error)]
@@ -189,7 +188,7 @@ pub fn run_experiment(
     for &seed in &seeds {
         let shared = Shared::prepare(config, opts, out, seed, &device, progress)?;
         for variant in &opts.variants {
-            generations_run += run_variant(
+            generations_run += procedure::run_variant(
                 config,
                 variant,
                 seed,
@@ -247,8 +246,6 @@ fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentE
     ClothFoldEnv::new(config.env.clone())?;
     Ok(())
 }
-
-use foldenv::ClothFoldEnv;
 
 /// Generations a variant runs in total.
 pub fn total_generations(config: &Config, variant: &Variant) -> usize {
@@ -352,111 +349,6 @@ fn mdrnn_config(
     c
 }
 
-#[allow(clippy::too_many_arguments)]
-fn models_for(
-    config: &Config,
-    variant: &Variant,
-    seed: u64,
-    iteration: usize,
-    shared: &Shared,
-    training_data: &[PathBuf],
-    dir: &Path,
-    device: &Device,
-    progress: &dyn Progress,
-) -> Result<Models, ExperimentError> {
-    let iter_dir = rundir::models_dir(dir, iteration);
-    let tag = format!("{} seed {seed} iteration {iteration}", variant.id);
-    let retrain = variant.procedure == Procedure::Iterative && iteration > 0;
-    let needs_data =
-        variant.memory == MemoryKind::Trained || (variant.state == StateKind::Vae && retrain);
-    let rollouts = if needs_data {
-        progress.status(&format!("{tag}: loading {} rollouts", training_data.len()));
-        models::load_rollouts(training_data)?
-    } else {
-        Vec::new()
-    };
-    let holdout = config.study.holdout_fraction;
-    let perception = match variant.state {
-        StateKind::Keypoints => Perception::Keypoints(shared.standardizer.clone()),
-        StateKind::Pixels => Perception::Pixels,
-        StateKind::Vae => {
-            let vae = if retrain {
-                progress.status(&format!("{tag}: training V"));
-                let vdir = rundir::vae_dir(&iter_dir);
-                std::fs::create_dir_all(&vdir).map_err(|e| ExperimentError::io(&vdir, e))?;
-                models::train_or_load_vae(
-                    &vae_config(config, seed, iteration),
-                    &rollouts,
-                    holdout,
-                    device,
-                    &vdir,
-                    &mut |p| {
-                        progress.status(&format!(
-                            "{tag}: V epoch {}/{}: test loss {:.1}",
-                            p.epoch, p.max_epochs, p.test_loss
-                        ))
-                    },
-                )?
-            } else {
-                worldmodel::load_vae(
-                    &shared.vae0_dir,
-                    rundir::VAE_CHECKPOINT,
-                    Some(config.vae.latent_dim),
-                    device,
-                )?
-                .0
-            };
-            Perception::Vae(Box::new(vae))
-        }
-    };
-    let zd = perception.state_dim();
-    let memory = match variant.memory {
-        MemoryKind::None => MemoryPart::None,
-        MemoryKind::Untrained => MemoryPart::Untrained,
-        MemoryKind::Trained => {
-            progress.status(&format!("{tag}: training M"));
-            let vae = match &perception {
-                Perception::Vae(v) => Some(v.as_ref()),
-                _ => None,
-            };
-            let eps = models::episodes(&rollouts, vae, &shared.standardizer)?;
-            let mdir = rundir::mdrnn_dir(&iter_dir);
-            std::fs::create_dir_all(&mdir).map_err(|e| ExperimentError::io(&mdir, e))?;
-            let cfg = mdrnn_config(config, seed, iteration, zd);
-            let m = models::train_or_load_mdrnn(&cfg, &eps, holdout, device, &mdir, &mut |p| {
-                progress.status(&format!(
-                    "{tag}: M epoch {}/{}: test loss {:.3}",
-                    p.epoch, p.max_epochs, p.test_loss
-                ))
-            })?;
-            if iteration + 1 == config.study.iterations
-                || !rundir::mdrnn_dir(dir)
-                    .join(rundir::PREDICTIONS_PNG)
-                    .exists()
-            {
-                pictures::mdrnn_predictions(
-                    &m,
-                    vae,
-                    &shared.standardizer,
-                    &rollouts,
-                    config,
-                    &rundir::mdrnn_dir(dir),
-                )?;
-            }
-            MemoryPart::Trained(m.to_cell(foldenv::ACTION_DIM)?)
-        }
-    };
-    if let Perception::Vae(vae) = &perception {
-        let imgs = if rollouts.is_empty() {
-            models::load_rollouts(&shared.random[..shared.random.len().min(8)])?
-        } else {
-            rollouts
-        };
-        pictures::vae_reconstructions(vae, &imgs, &rundir::vae_dir(dir))?;
-    }
-    Models::assemble(config, seed, perception, memory)
-}
-
 /// How many more generations may run before the run stops as if interrupted.
 struct Budget {
     left: Option<u64>,
@@ -471,191 +363,6 @@ impl Budget {
             *n = n.saturating_sub(1);
         }
     }
-}
-
-/// Runs (or resumes) one variant and seed; returns the generations run by this call.
-#[allow(clippy::too_many_arguments)]
-fn run_variant(
-    config: &Config,
-    variant: &Variant,
-    seed: u64,
-    shared: &Shared,
-    out: &Path,
-    device: &Device,
-    progress: &dyn Progress,
-    budget: &mut Budget,
-) -> Result<u64, ExperimentError> {
-    let dir = rundir::seed_dir(out, variant.id, seed);
-    std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
-    let s = &config.study;
-    let outer = match variant.procedure {
-        Procedure::Iterative => s.iterations,
-        Procedure::OneShot => s.loops,
-    };
-    let uses_data = variant.state != StateKind::Pixels;
-    let loaded = SeedState::load(&dir)?;
-    if let Some(st) = &loaded
-        && st.finished
-    {
-        progress.advance(st.generations as u64);
-        return Ok(0);
-    }
-    let mut env_config: EnvConfig = config.env.clone();
-    env_config.observation.mode = match variant.state {
-        StateKind::Keypoints => ObservationMode::Keypoints,
-        _ => ObservationMode::Both,
-    };
-    let record_rollouts = variant.procedure == Procedure::Iterative;
-    let mut models: Option<(usize, Models)> = None;
-    let mut state = match loaded {
-        Some(st) => {
-            rundir::truncate_records(&dir, st.generations)?;
-            progress.advance(st.generations as u64);
-            st
-        }
-        None => {
-            rundir::remove_records(&dir);
-            let t_models = Instant::now();
-            let m = models_for(
-                config,
-                variant,
-                seed,
-                0,
-                shared,
-                &shared.random,
-                &dir,
-                device,
-                progress,
-            )?;
-            let mut st = m.fresh_state(config, seed, None)?;
-            st.env_steps = if uses_data { shared.random_steps } else { 0 };
-            st.wall_s = t_models.elapsed().as_secs_f64();
-            st.training_data = shared.random.clone();
-            st.all_data = shared.random.clone();
-            models = Some((0, m));
-            st
-        }
-    };
-    let mut generations_run = 0;
-    while state.iteration < outer {
-        let it = state.iteration;
-        // One-shot variants keep the models of iteration 0 for every loop.
-        let model_iter = if variant.procedure == Procedure::Iterative {
-            it
-        } else {
-            0
-        };
-        if models.as_ref().is_none_or(|(i, _)| *i != model_iter) {
-            let t_models = Instant::now();
-            let m = models_for(
-                config,
-                variant,
-                seed,
-                model_iter,
-                shared,
-                &state.training_data,
-                &dir,
-                device,
-                progress,
-            )?;
-            models = Some((model_iter, m));
-            // Training V and M is part of the variant's wall time (after a resume, loading
-            // them is counted instead: a small understatement of that run's time).
-            state.wall_s += t_models.elapsed().as_secs_f64();
-        }
-        let m = &models.as_ref().expect("models built above").1;
-        let rollout_dir = rundir::rollouts_dir(&dir, it);
-        while state.generation_in_iteration < s.generations_per_iteration {
-            if budget.exhausted() {
-                return Ok(generations_run);
-            }
-            budget.spend();
-            let g = state.generations;
-            let mut recorders: Vec<RolloutRecorder> = Vec::new();
-            let record = run_generation(
-                &env_config,
-                m,
-                &mut state,
-                seed,
-                s.rollouts_per_candidate,
-                (variant.id, it),
-                &mut recorders,
-                RolloutRecorder::new,
-            )?;
-            if record_rollouts {
-                std::fs::create_dir_all(&rollout_dir)
-                    .map_err(|e| ExperimentError::io(&rollout_dir, e))?;
-                for (i, rec) in recorders.into_iter().enumerate() {
-                    let path = rundir::rollout_file(&rollout_dir, g, i);
-                    rec.into_rollout().write_npz(&path)?;
-                    state.all_data.push(path);
-                }
-            }
-            rundir::append_record(&dir, &record)?;
-            state.generations += 1;
-            state.generation_in_iteration += 1;
-            state.save(&dir)?;
-            generations_run += 1;
-            progress.advance(1);
-            progress.line(&format!(
-                "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  mean {:>9.3}  norm {:>6.3}  env steps {:>9}  {:>7.1} s",
-                variant.id, g, state.best_return, record.mean_return, state.best_normalized_performance, state.env_steps, state.wall_s
-            ));
-        }
-        // Next iteration's data: this iteration's rollouts plus some drawn from all earlier.
-        if record_rollouts {
-            let new: Vec<PathBuf> = state
-                .all_data
-                .iter()
-                .filter(|p| p.starts_with(&rollout_dir))
-                .cloned()
-                .collect();
-            let mut earlier: Vec<PathBuf> = state
-                .all_data
-                .iter()
-                .filter(|p| !p.starts_with(&rollout_dir))
-                .cloned()
-                .collect();
-            let mut rng = ChaCha8Rng::seed_from_u64(seeds::carry_over(seed, it));
-            earlier.shuffle(&mut rng);
-            earlier.truncate(s.carry_over_rollouts);
-            state.training_data = new.into_iter().chain(earlier).collect();
-        }
-        state.iteration += 1;
-        state.generation_in_iteration = 0;
-        state.save(&dir)?;
-    }
-    progress.status(&format!(
-        "{} seed {seed}: recording the best controller",
-        variant.id
-    ));
-    let m = match models {
-        Some((_, m)) => m,
-        None => models_for(
-            config,
-            variant,
-            seed,
-            outer - 1,
-            shared,
-            &state.training_data,
-            &dir,
-            device,
-            progress,
-        )?,
-    };
-    pictures::best_rollout(
-        config,
-        &env_config,
-        &m.perception,
-        &m.memory,
-        &m.brain,
-        &state.best_params,
-        seed,
-        &rundir::best_dir(&dir),
-    )?;
-    state.finished = true;
-    state.save(&dir)?;
-    Ok(generations_run)
 }
 
 /// Runs one CMA-ES generation in the real env and folds it into `state`: asks for

@@ -1,0 +1,388 @@
+//! One variant and one seed, as the study runs it: start afresh (V and M of iteration 0, C's
+//! initial search state) or resume from `state.json`; then, for each iteration (or loop):
+//! the iteration's models (train V → train M on its data), its CMA-ES generations in the real
+//! env (each recorded and saved), and the next iteration's training set (its rollouts plus
+//! some drawn from all earlier); finally the best controller's rollout.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use foldenv::{EnvConfig, RolloutRecorder};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use worldmodel::Device;
+
+use super::agent::Perception;
+use super::{
+    Budget, ExperimentError, Progress, Shared, mdrnn_config, models, pictures, run_generation,
+    vae_config,
+};
+use crate::assemble::{MemoryPart, Models};
+use crate::config::Config;
+use crate::rundir::{self, SeedState};
+use crate::seeds;
+use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
+
+/// Runs (or resumes) one variant and seed; returns the generations run by this call.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn run_variant(
+    config: &Config,
+    variant: &Variant,
+    seed: u64,
+    shared: &Shared,
+    out: &Path,
+    device: &Device,
+    progress: &dyn Progress,
+    budget: &mut Budget,
+) -> Result<u64, ExperimentError> {
+    let run = VariantSeed::new(config, variant, seed, shared, out, device, progress)?;
+    let loaded = SeedState::load(&run.dir)?;
+    if let Some(st) = &loaded
+        && st.finished
+    {
+        progress.advance(st.generations as u64);
+        return Ok(0);
+    }
+    let (mut state, mut models) = match loaded {
+        Some(st) => (run.resume(st)?, None),
+        None => {
+            let (st, m) = run.start()?;
+            (st, Some((0, m)))
+        }
+    };
+    let mut generations_run = 0;
+    while state.iteration < run.outer {
+        run.ensure_models(&mut state, &mut models)?;
+        let m = &models.as_ref().expect("models built above").1;
+        if !run.generations(&mut state, m, budget, &mut generations_run)? {
+            return Ok(generations_run);
+        }
+        run.end_iteration(&mut state)?;
+    }
+    run.record_best(&mut state, models.map(|(_, m)| m))?;
+    Ok(generations_run)
+}
+
+/// One variant and seed of a run: what every step reads.
+struct VariantSeed<'a> {
+    config: &'a Config,
+    variant: &'a Variant,
+    seed: u64,
+    shared: &'a Shared,
+    device: &'a Device,
+    progress: &'a dyn Progress,
+    /// `RUN/VARIANT/seed-K`.
+    dir: PathBuf,
+    /// Iterations (variants 1–4) or loops (5–7).
+    outer: usize,
+    /// The env, with the observations the variant reads.
+    env_config: EnvConfig,
+}
+
+impl<'a> VariantSeed<'a> {
+    fn new(
+        config: &'a Config,
+        variant: &'a Variant,
+        seed: u64,
+        shared: &'a Shared,
+        out: &Path,
+        device: &'a Device,
+        progress: &'a dyn Progress,
+    ) -> Result<Self, ExperimentError> {
+        let dir = rundir::seed_dir(out, variant.id, seed);
+        std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
+        let outer = match variant.procedure {
+            Procedure::Iterative => config.study.iterations,
+            Procedure::OneShot => config.study.loops,
+        };
+        let mut env_config: EnvConfig = config.env.clone();
+        env_config.observation.mode = match variant.state {
+            StateKind::Keypoints => foldenv::config::ObservationMode::Keypoints,
+            _ => foldenv::config::ObservationMode::Both,
+        };
+        Ok(Self {
+            config,
+            variant,
+            seed,
+            shared,
+            device,
+            progress,
+            dir,
+            outer,
+            env_config,
+        })
+    }
+
+    /// Variants 1–4 record every rollout and retrain V and M on them.
+    fn iterative(&self) -> bool {
+        self.variant.procedure == Procedure::Iterative
+    }
+
+    /// A fresh start: the models of iteration 0 on the random data and C's initial search
+    /// state, with the random data's env steps (variants that use it) and the models' time.
+    fn start(&self) -> Result<(SeedState, Models), ExperimentError> {
+        rundir::remove_records(&self.dir);
+        let t_models = Instant::now();
+        let m = self.models(0, &self.shared.random)?;
+        let mut st = m.fresh_state(self.config, self.seed, None)?;
+        let uses_data = self.variant.state != StateKind::Pixels;
+        st.env_steps = if uses_data {
+            self.shared.random_steps
+        } else {
+            0
+        };
+        st.wall_s = t_models.elapsed().as_secs_f64();
+        st.training_data = self.shared.random.clone();
+        st.all_data = self.shared.random.clone();
+        Ok((st, m))
+    }
+
+    /// A resume: the metrics cut back to the generations `state` knows.
+    fn resume(&self, state: SeedState) -> Result<SeedState, ExperimentError> {
+        rundir::truncate_records(&self.dir, state.generations)?;
+        self.progress.advance(state.generations as u64);
+        Ok(state)
+    }
+
+    /// Makes `models` those of the current iteration (one-shot variants keep the models of
+    /// iteration 0 for every loop), training them if needed.
+    fn ensure_models(
+        &self,
+        state: &mut SeedState,
+        models: &mut Option<(usize, Models)>,
+    ) -> Result<(), ExperimentError> {
+        let model_iter = if self.iterative() { state.iteration } else { 0 };
+        if models.as_ref().is_none_or(|(i, _)| *i != model_iter) {
+            let t_models = Instant::now();
+            let m = self.models(model_iter, &state.training_data)?;
+            *models = Some((model_iter, m));
+            // Training V and M is part of the variant's wall time (after a resume, loading
+            // them is counted instead: a small understatement of that run's time).
+            state.wall_s += t_models.elapsed().as_secs_f64();
+        }
+        Ok(())
+    }
+
+    /// The rest of the current iteration's CMA-ES generations, each recorded and saved;
+    /// `false` when the budget stopped them first.
+    fn generations(
+        &self,
+        state: &mut SeedState,
+        m: &Models,
+        budget: &mut Budget,
+        generations_run: &mut u64,
+    ) -> Result<bool, ExperimentError> {
+        let (s, seed, variant) = (&self.config.study, self.seed, self.variant);
+        let it = state.iteration;
+        let rollout_dir = rundir::rollouts_dir(&self.dir, it);
+        while state.generation_in_iteration < s.generations_per_iteration {
+            if budget.exhausted() {
+                return Ok(false);
+            }
+            budget.spend();
+            let g = state.generations;
+            let mut recorders: Vec<RolloutRecorder> = Vec::new();
+            let record = run_generation(
+                &self.env_config,
+                m,
+                state,
+                seed,
+                s.rollouts_per_candidate,
+                (variant.id, it),
+                &mut recorders,
+                RolloutRecorder::new,
+            )?;
+            if self.iterative() {
+                std::fs::create_dir_all(&rollout_dir)
+                    .map_err(|e| ExperimentError::io(&rollout_dir, e))?;
+                for (i, rec) in recorders.into_iter().enumerate() {
+                    let path = rundir::rollout_file(&rollout_dir, g, i);
+                    rec.into_rollout().write_npz(&path)?;
+                    state.all_data.push(path);
+                }
+            }
+            rundir::append_record(&self.dir, &record)?;
+            state.generations += 1;
+            state.generation_in_iteration += 1;
+            state.save(&self.dir)?;
+            *generations_run += 1;
+            self.progress.advance(1);
+            self.progress.line(&format!(
+                "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  mean {:>9.3}  norm {:>6.3}  env steps {:>9}  {:>7.1} s",
+                variant.id, g, state.best_return, record.mean_return, state.best_normalized_performance, state.env_steps, state.wall_s
+            ));
+        }
+        Ok(true)
+    }
+
+    /// Closes the current iteration: the next one's training set (this iteration's rollouts
+    /// plus some drawn from all earlier), saved.
+    fn end_iteration(&self, state: &mut SeedState) -> Result<(), ExperimentError> {
+        let it = state.iteration;
+        if self.iterative() {
+            let rollout_dir = rundir::rollouts_dir(&self.dir, it);
+            let new: Vec<PathBuf> = state
+                .all_data
+                .iter()
+                .filter(|p| p.starts_with(&rollout_dir))
+                .cloned()
+                .collect();
+            let mut earlier: Vec<PathBuf> = state
+                .all_data
+                .iter()
+                .filter(|p| !p.starts_with(&rollout_dir))
+                .cloned()
+                .collect();
+            let mut rng = ChaCha8Rng::seed_from_u64(seeds::carry_over(self.seed, it));
+            earlier.shuffle(&mut rng);
+            earlier.truncate(self.config.study.carry_over_rollouts);
+            state.training_data = new.into_iter().chain(earlier).collect();
+        }
+        state.iteration += 1;
+        state.generation_in_iteration = 0;
+        state.save(&self.dir).map_err(ExperimentError::from)
+    }
+
+    /// Runs the best controller once more for its pictures, and marks the variant finished.
+    fn record_best(
+        &self,
+        state: &mut SeedState,
+        models: Option<Models>,
+    ) -> Result<(), ExperimentError> {
+        self.progress.status(&format!(
+            "{} seed {}: recording the best controller",
+            self.variant.id, self.seed
+        ));
+        let m = match models {
+            Some(m) => m,
+            None => self.models(self.outer - 1, &state.training_data)?,
+        };
+        pictures::best_rollout(
+            self.config,
+            &self.env_config,
+            &m.perception,
+            &m.memory,
+            &m.brain,
+            &state.best_params,
+            self.seed,
+            &rundir::best_dir(&self.dir),
+        )?;
+        state.finished = true;
+        state.save(&self.dir)?;
+        Ok(())
+    }
+
+    /// V, M and C of `iteration`, trained on `training_data` (or loaded when a resumed run
+    /// trained them already); V of iteration 0 is the shared one.
+    fn models(
+        &self,
+        iteration: usize,
+        training_data: &[PathBuf],
+    ) -> Result<Models, ExperimentError> {
+        let Self {
+            config,
+            variant,
+            seed,
+            shared,
+            device,
+            progress,
+            dir,
+            ..
+        } = self;
+        let (config, variant, seed, shared, device, progress) =
+            (*config, *variant, *seed, *shared, *device, *progress);
+        let iter_dir = rundir::models_dir(dir, iteration);
+        let tag = format!("{} seed {seed} iteration {iteration}", variant.id);
+        let retrain = variant.procedure == Procedure::Iterative && iteration > 0;
+        let needs_data =
+            variant.memory == MemoryKind::Trained || (variant.state == StateKind::Vae && retrain);
+        let rollouts = if needs_data {
+            progress.status(&format!("{tag}: loading {} rollouts", training_data.len()));
+            models::load_rollouts(training_data)?
+        } else {
+            Vec::new()
+        };
+        let holdout = config.study.holdout_fraction;
+        let perception = match variant.state {
+            StateKind::Keypoints => Perception::Keypoints(shared.standardizer.clone()),
+            StateKind::Pixels => Perception::Pixels,
+            StateKind::Vae => {
+                let vae = if retrain {
+                    progress.status(&format!("{tag}: training V"));
+                    let vdir = rundir::vae_dir(&iter_dir);
+                    std::fs::create_dir_all(&vdir).map_err(|e| ExperimentError::io(&vdir, e))?;
+                    models::train_or_load_vae(
+                        &vae_config(config, seed, iteration),
+                        &rollouts,
+                        holdout,
+                        device,
+                        &vdir,
+                        &mut |p| {
+                            progress.status(&format!(
+                                "{tag}: V epoch {}/{}: test loss {:.1}",
+                                p.epoch, p.max_epochs, p.test_loss
+                            ))
+                        },
+                    )?
+                } else {
+                    worldmodel::load_vae(
+                        &shared.vae0_dir,
+                        rundir::VAE_CHECKPOINT,
+                        Some(config.vae.latent_dim),
+                        device,
+                    )?
+                    .0
+                };
+                Perception::Vae(Box::new(vae))
+            }
+        };
+        let zd = perception.state_dim();
+        let memory = match variant.memory {
+            MemoryKind::None => MemoryPart::None,
+            MemoryKind::Untrained => MemoryPart::Untrained,
+            MemoryKind::Trained => {
+                progress.status(&format!("{tag}: training M"));
+                let vae = match &perception {
+                    Perception::Vae(v) => Some(v.as_ref()),
+                    _ => None,
+                };
+                let eps = models::episodes(&rollouts, vae, &shared.standardizer)?;
+                let mdir = rundir::mdrnn_dir(&iter_dir);
+                std::fs::create_dir_all(&mdir).map_err(|e| ExperimentError::io(&mdir, e))?;
+                let cfg = mdrnn_config(config, seed, iteration, zd);
+                let m =
+                    models::train_or_load_mdrnn(&cfg, &eps, holdout, device, &mdir, &mut |p| {
+                        progress.status(&format!(
+                            "{tag}: M epoch {}/{}: test loss {:.3}",
+                            p.epoch, p.max_epochs, p.test_loss
+                        ))
+                    })?;
+                if iteration + 1 == config.study.iterations
+                    || !rundir::mdrnn_dir(dir)
+                        .join(rundir::PREDICTIONS_PNG)
+                        .exists()
+                {
+                    pictures::mdrnn_predictions(
+                        &m,
+                        vae,
+                        &shared.standardizer,
+                        &rollouts,
+                        config,
+                        &rundir::mdrnn_dir(dir),
+                    )?;
+                }
+                MemoryPart::Trained(m.to_cell(foldenv::ACTION_DIM)?)
+            }
+        };
+        if let Perception::Vae(vae) = &perception {
+            let imgs = if rollouts.is_empty() {
+                models::load_rollouts(&shared.random[..shared.random.len().min(8)])?
+            } else {
+                rollouts
+            };
+            pictures::vae_reconstructions(vae, &imgs, &rundir::vae_dir(dir))?;
+        }
+        Models::assemble(config, seed, perception, memory)
+    }
+}
