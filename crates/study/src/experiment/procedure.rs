@@ -280,18 +280,9 @@ impl<'a> VariantSeed<'a> {
         iteration: usize,
         training_data: &[PathBuf],
     ) -> Result<Models, ExperimentError> {
-        let Self {
-            config,
-            variant,
-            seed,
-            shared,
-            device,
-            progress,
-            dir,
-            ..
-        } = self;
-        let (config, variant, seed, shared, device, progress) =
-            (*config, *variant, *seed, *shared, *device, *progress);
+        let (config, variant, seed) = (self.config, self.variant, self.seed);
+        let (shared, device, progress) = (self.shared, self.device, self.progress);
+        let dir = self.dir.as_path();
         let iter_dir = rundir::models_dir(dir, iteration);
         let tag = format!("{} seed {seed} iteration {iteration}", variant.id);
         let retrain = variant.procedure == Procedure::Iterative && iteration > 0;
