@@ -3,13 +3,14 @@
 use std::path::{Path, PathBuf};
 
 use dataset::Rollout;
-use worldmodel::vae::holdout_split;
+use worldmodel::vae::{IMAGE_LEN as LEN, holdout_split};
 use worldmodel::{
     Device, EpochProgress, Mdrnn, MdrnnConfig, SequenceEpisode, Standardizer, Vae, VaeConfig,
     load_mdrnn, load_vae, train_mdrnn, train_vae,
 };
 
 use super::ExperimentError;
+use crate::rundir::{self, MDRNN_CHECKPOINT, VAE_CHECKPOINT};
 
 /// Loads the rollouts at `paths`.
 pub fn load_rollouts(paths: &[PathBuf]) -> Result<Vec<Rollout>, ExperimentError> {
@@ -31,7 +32,6 @@ pub fn all_images(rollouts: &[Rollout]) -> Vec<u8> {
 }
 
 fn split_images(images: &[u8], fraction: f64, seed: u64) -> (Vec<u8>, Vec<u8>) {
-    const LEN: usize = 64 * 64 * 3;
     let n = images.len() / LEN;
     let (train, test) = holdout_split(n, fraction, seed);
     let gather = |idx: &[usize]| -> Vec<u8> {
@@ -52,9 +52,8 @@ pub fn train_or_load_vae(
     dir: &Path,
     progress: &mut dyn FnMut(&EpochProgress),
 ) -> Result<Vae, ExperimentError> {
-    let done = dir.join("done");
-    if done.exists() {
-        return Ok(load_vae(dir, "vae", Some(config.latent_dim), device)?.0);
+    if rundir::is_done(dir) {
+        return Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0);
     }
     let images = all_images(rollouts);
     if images.is_empty() {
@@ -63,9 +62,9 @@ pub fn train_or_load_vae(
     let (train, test) = split_images(&images, holdout, config.seed);
     let (vae, _metrics) = train_vae(config, &train, &test, device, progress, Some(dir))?;
     // Keep exactly what a later resume would load.
-    worldmodel::save_vae(&vae, dir, "vae", config, None)?;
-    std::fs::write(&done, b"")?;
-    Ok(load_vae(dir, "vae", Some(config.latent_dim), device)?.0)
+    worldmodel::save_vae(&vae, dir, VAE_CHECKPOINT, config, None)?;
+    rundir::mark_done(dir)?;
+    Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0)
 }
 
 /// The states M learns on: V's latents of every observation, or standardised keypoints.
@@ -92,9 +91,8 @@ pub fn train_or_load_mdrnn(
     dir: &Path,
     progress: &mut dyn FnMut(&EpochProgress),
 ) -> Result<Mdrnn, ExperimentError> {
-    let done = dir.join("done");
-    if done.exists() {
-        return Ok(load_mdrnn(dir, "mdrnn", config.arch(), device)?.0);
+    if rundir::is_done(dir) {
+        return Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0);
     }
     let (train_idx, test_idx) = holdout_split(episodes.len(), holdout, config.seed);
     let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
@@ -108,7 +106,7 @@ pub fn train_or_load_mdrnn(
         progress,
         Some(dir),
     )?;
-    worldmodel::save_mdrnn(&model, config, dir, "mdrnn", None)?;
-    std::fs::write(&done, b"")?;
-    Ok(load_mdrnn(dir, "mdrnn", config.arch(), device)?.0)
+    worldmodel::save_mdrnn(&model, config, dir, MDRNN_CHECKPOINT, None)?;
+    rundir::mark_done(dir)?;
+    Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0)
 }

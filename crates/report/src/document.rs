@@ -6,13 +6,13 @@ use std::path::Path;
 use base64::Engine;
 
 use super::analysis::{Analysis, VariantSummary};
-use super::config::ReportConfig;
 use super::figures::{RenderedFigure, format_steps};
 use super::findings::{Finding, Verdict};
 use super::montage::xml_escape;
-use super::run::{RunData, SeedRun};
-use super::stats::MeanCi;
-use super::variants::Group;
+use crate::ReportConfig;
+use study::rundir::{RunData, SeedRun};
+use study::stats::MeanCi;
+use study::variants::Group;
 
 /// Everything both documents are written from.
 pub struct Doc<'a> {
@@ -665,6 +665,6 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
 pub fn groups_present(analysis: &Analysis) -> Vec<Group> {
     [Group::Rgb, Group::Keypoint]
         .into_iter()
-        .filter(|g| analysis.curves.iter().any(|c| c.info.group == *g))
+        .filter(|g| analysis.curves.iter().any(|c| c.info.group() == *g))
         .collect()
 }

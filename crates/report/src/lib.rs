@@ -1,36 +1,35 @@
-//! The study report: reads a run directory (see [`run`] for the on-disk contract) and writes
-//! `RUN/report/` — `report.md`, a self-contained `index.html` and every figure as PNG and SVG.
+//! The study report: reads a run directory (through [`study::rundir`], the on-disk contract)
+//! and writes `RUN/report/` — `report.md`, a self-contained `index.html` and every figure as
+//! PNG and SVG.
 //!
 //! Pipeline: [`load_run`] → [`analysis::analyse`] (curves, summaries) →
 //! [`findings::evaluate_findings`] → figures ([`figures`], [`montage`]) → documents
-//! ([`document`]). Every file is written atomically (temporary file, then rename).
+//! ([`document`]). Every file is written whole ([`study::rundir::write`]). The settings are
+//! the run's own `[report]` section unless the caller passes others.
 //!
 //! ```no_run
-//! let out = study::report::write_report(std::path::Path::new("runs/quick-0")).unwrap();
+//! let out = report::write_report(std::path::Path::new("runs/quick")).unwrap();
 //! println!("open {}", out.index_html.display());
 //! ```
 
 pub mod analysis;
-pub mod config;
 pub mod document;
 pub mod error;
 pub mod figures;
 pub mod findings;
 pub mod io;
 pub mod montage;
-pub mod run;
-pub mod stats;
-pub mod synthetic;
 pub mod text_backend;
-pub mod variants;
 
 use std::path::{Path, PathBuf};
 
 pub use analysis::{Analysis, analyse};
-pub use config::ReportConfig;
 pub use error::ReportError;
 pub use findings::{Finding, Verdict, evaluate_findings};
-pub use run::{GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run};
+pub use study::config::ReportConfig;
+pub use study::rundir::{
+    GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run, report_dir,
+};
 
 use figures::{LearningCurve, RenderedFigure, SampleEfficiency, XAxis, render};
 use montage::{Tile, load_tile_image, render_montage};
@@ -63,27 +62,36 @@ pub struct ReportOutputs {
     pub findings: Vec<Finding>,
 }
 
-/// Writes the report of the run in `run_dir` into `run_dir/report/` with default settings.
+/// Writes the report of the run in `run_dir` into `run_dir/report/` with the settings the
+/// run was started with (the `[report]` section of the configuration in its `run.json`).
 pub fn write_report(run_dir: &Path) -> Result<ReportOutputs, ReportError> {
-    write_report_with(run_dir, &ReportConfig::default())
+    let run = load_run(run_dir)?;
+    let cfg = run.meta.config(run_dir)?.report;
+    cfg.validate().map_err(ReportError::Config)?;
+    write_run_report(&run, &cfg)
 }
 
-/// Writes the report of the run in `run_dir` into `run_dir/report/`.
+/// Writes the report of the run in `run_dir` into `run_dir/report/` with the settings `cfg`.
 pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOutputs, ReportError> {
     cfg.validate().map_err(ReportError::Config)?;
     let run = load_run(run_dir)?;
-    let analysis = analyse(&run, cfg);
+    write_run_report(&run, cfg)
+}
+
+/// Writes the report of `run`, read already, into `RUN/report/`.
+fn write_run_report(run: &RunData, cfg: &ReportConfig) -> Result<ReportOutputs, ReportError> {
+    let analysis = analyse(run, cfg);
     let findings = evaluate_findings(&analysis);
     let mut notes: Vec<String> = run.notes.iter().chain(&analysis.notes).cloned().collect();
-    let figures = build_figures(&run, &analysis, cfg, &mut notes)?;
+    let figures = build_figures(run, &analysis, cfg, &mut notes)?;
 
-    let dir = run_dir.join("report");
+    let dir = report_dir(&run.dir);
     let mut figure_files = Vec::new();
     for f in &figures {
         let png = dir.join(format!("{}.png", f.name));
         let svg = dir.join(format!("{}.svg", f.name));
-        io::write_atomic(&png, &f.png)?;
-        io::write_atomic(&svg, f.svg.as_bytes())?;
+        study::rundir::write(&png, &f.png)?;
+        study::rundir::write(&svg, f.svg.as_bytes())?;
         figure_files.push(FigureFiles {
             name: f.name.clone(),
             png,
@@ -92,7 +100,7 @@ pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOut
     }
     let mut html_notes = Vec::new();
     let doc = document::Doc {
-        run: &run,
+        run,
         analysis: &analysis,
         findings: &findings,
         figures: &figures,
@@ -104,8 +112,8 @@ pub fn write_report_with(run_dir: &Path, cfg: &ReportConfig) -> Result<ReportOut
     notes.extend(html_notes);
     let report_md = dir.join("report.md");
     let index_html = dir.join("index.html");
-    io::write_atomic(&report_md, md.as_bytes())?;
-    io::write_atomic(&index_html, html.as_bytes())?;
+    study::rundir::write(&report_md, md.as_bytes())?;
+    study::rundir::write(&index_html, html.as_bytes())?;
     Ok(ReportOutputs {
         dir,
         report_md,
@@ -142,7 +150,7 @@ pub fn build_figures(
                 curves: analysis
                     .curves
                     .iter()
-                    .filter(|c| c.info.group == group)
+                    .filter(|c| c.info.group() == group)
                     .collect(),
                 x,
                 oracle,
@@ -187,6 +195,3 @@ pub fn build_figures(
     }
     Ok(out)
 }
-
-#[cfg(test)]
-mod tests;

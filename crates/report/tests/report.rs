@@ -2,8 +2,12 @@
 
 use std::fs;
 
-use super::synthetic::{SyntheticSpec, write_synthetic_run, write_synthetic_run_with};
-use super::*;
+mod common;
+
+use common::synthetic::{SyntheticSpec, write_synthetic_run, write_synthetic_run_with};
+use report::*;
+use study::rundir::RunDirError;
+use study::variants;
 
 fn synthetic(seed: u64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -153,7 +157,7 @@ fn malformed_metrics_line_names_file_and_line() {
     lines[2] = lines[2].replace("\"mean_return\"", "\"mean_retrun\"");
     fs::write(&path, lines.join("\n") + "\n").unwrap();
     match load_run(dir.path()) {
-        Err(ReportError::MetricsLine {
+        Err(RunDirError::MetricsLine {
             path: p,
             line,
             message,
@@ -172,7 +176,7 @@ fn malformed_metrics_line_names_file_and_line() {
     fs::write(&path, lines.join("\n") + "\n").unwrap();
     assert!(matches!(
         load_run(dir.path()),
-        Err(ReportError::MetricsLine { line: 3, .. })
+        Err(RunDirError::MetricsLine { line: 3, .. })
     ));
 }
 
@@ -198,7 +202,7 @@ fn truncated_last_line_is_skipped_with_a_note() {
     // The same broken line followed by a newline is not a truncation but an error.
     fs::write(&path, format!("{}\n", &text[..cut])).unwrap();
     assert!(
-        matches!(load_run(dir.path()), Err(ReportError::MetricsLine { line, .. }) if line == n)
+        matches!(load_run(dir.path()), Err(RunDirError::MetricsLine { line, .. }) if line == n)
     );
 }
 
@@ -264,8 +268,23 @@ fn summary_matches_hand_computed_seed_values() {
                 .fold(f64::MIN, f64::max)
         })
         .collect();
-    let ci = stats::mean_ci95(&finals).unwrap();
-    assert_eq!(s.best_norm, ci);
+    // Two seeds a, b: mean (a + b) / 2, sample std |a - b| / sqrt 2, so the 95% half width
+    // is t(0.975, 1 df) |a - b| / 2, with t = 12.7062 from the tables.
+    assert_eq!(finals.len(), 2, "the default synthetic run has two seeds");
+    let mean = (finals[0] + finals[1]) / 2.0;
+    let half = 12.706_204 * (finals[0] - finals[1]).abs() / 2.0;
+    assert_eq!(s.best_norm.n, 2);
+    assert!((s.best_norm.mean - mean).abs() < 1e-12, "{:?}", s.best_norm);
+    assert!(
+        (s.best_norm.low - (mean - half)).abs() < 1e-9,
+        "{:?}",
+        s.best_norm
+    );
+    assert!(
+        (s.best_norm.high - (mean + half)).abs() < 1e-9,
+        "{:?}",
+        s.best_norm
+    );
     // The threshold generation is the first whose best-so-far reaches 90% of the final.
     for (seed, sum) in v.seeds.iter().zip(&s.seeds) {
         let fin = finals[seed.seed as usize];
@@ -359,7 +378,7 @@ fn empty_run_still_reports_and_tests_nothing() {
 fn missing_run_json_is_an_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let err = load_run(dir.path()).unwrap_err();
-    assert!(matches!(&err, ReportError::Io { path, .. } if path.ends_with("run.json")));
+    assert!(matches!(&err, RunDirError::Io { path, .. } if path.ends_with("run.json")));
     fs::write(dir.path().join("run.json"), "{\"preset\": 3}").unwrap();
     let err = load_run(dir.path()).unwrap_err().to_string();
     assert!(
@@ -381,7 +400,7 @@ fn each_variant_has_its_colour_in_every_figure_it_appears_in() {
             > 50
     };
     for v in variants::VARIANTS {
-        let group = format!("sample_efficiency_{}_env_steps", v.group.slug());
+        let group = format!("sample_efficiency_{}_env_steps", v.group().slug());
         assert!(
             has_colour(&format!("learning_curve_{}", v.id), v.rgb),
             "{}",
@@ -439,6 +458,41 @@ fn null_floats_read_as_nan_and_do_not_break_the_report() {
     fs::write(&path, body).unwrap();
     assert!(matches!(
         load_run(dir.path()),
-        Err(ReportError::MetricsLine { line: 2, .. })
+        Err(RunDirError::MetricsLine { line: 2, .. })
     ));
+}
+
+#[test]
+fn write_report_uses_the_runs_own_report_settings() {
+    let dir = synthetic(16);
+    let path = dir.path().join("run.json");
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
+    meta["config_toml"] = "[report]\nfigure_width_px = 640\nfigure_height_px = 480\n".into();
+    fs::write(&path, meta.to_string()).unwrap();
+    let size = |out: &ReportOutputs| {
+        let f = out
+            .figures
+            .iter()
+            .find(|f| f.name == "learning_curve_kp-wm")
+            .unwrap();
+        let png = image::open(&f.png).unwrap();
+        (png.width(), png.height())
+    };
+    assert_eq!(size(&write_report(dir.path()).unwrap()), (640, 480));
+    // Settings passed in win over the stored ones.
+    let explicit = ReportConfig {
+        figure_width_px: 800,
+        ..ReportConfig::default()
+    };
+    let out = write_report_with(dir.path(), &explicit).unwrap();
+    assert_eq!(size(&out), (800, explicit.figure_height_px));
+    // A stored configuration that does not parse is an error naming the file and the key.
+    meta["config_toml"] = "[report]\nfigure_widht_px = 640\n".into();
+    fs::write(&path, meta.to_string()).unwrap();
+    let err = write_report(dir.path()).unwrap_err().to_string();
+    assert!(
+        err.contains("run.json") && err.contains("figure_widht_px"),
+        "{err}"
+    );
 }
