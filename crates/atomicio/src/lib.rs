@@ -87,7 +87,10 @@ impl AtomicFile {
 
     /// Syncs the file and renames it over the destination.
     pub fn commit(mut self) -> io::Result<()> {
-        let file = self.file.take().expect("an AtomicFile holds its file until committed");
+        let file = self
+            .file
+            .take()
+            .expect("an AtomicFile holds its file until committed");
         let done = file.sync_all().and_then(|()| {
             drop(file);
             std::fs::rename(&self.tmp, &self.path)
@@ -161,7 +164,11 @@ mod tests {
         {
             let mut f = AtomicFile::create(&path).unwrap();
             f.write_all(b"half").unwrap();
-            assert_eq!(names(dir.path()).len(), 2, "the temporary file exists while writing");
+            assert_eq!(
+                names(dir.path()).len(),
+                2,
+                "the temporary file exists while writing"
+            );
         }
         assert_eq!(std::fs::read(&path).unwrap(), b"old");
         assert_eq!(names(dir.path()), ["a.txt"]);
@@ -184,6 +191,11 @@ mod tests {
         let (a, b) = (temp_path(p), temp_path(p));
         assert_ne!(a, b);
         assert_eq!(a.parent(), p.parent());
-        assert!(a.file_name().unwrap().to_string_lossy().starts_with(".out.png.tmp-"));
+        assert!(
+            a.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with(".out.png.tmp-")
+        );
     }
 }

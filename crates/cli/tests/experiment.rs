@@ -154,6 +154,11 @@ fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
                 r["candidate_returns"].as_array().unwrap().len(),
                 popsize as usize
             );
+            assert_eq!(
+                r["non_finite_positions"].as_u64(),
+                Some(0),
+                "{v}: the simulation blew up"
+            );
         }
     }
 

@@ -247,6 +247,56 @@ fn train_controller_is_monotone_thread_independent_and_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A simulation that blows up (gravity near f32's limit, which validation accepts) is seen in
+/// the study's metrics: each generation counts the non-finite positions its rollouts hit.
+#[test]
+fn a_blow_up_is_counted_in_the_controller_metrics() {
+    let dir = temp_dir("blow-up");
+    let data = smoke_data(&dir);
+    let smoke = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml"),
+    )
+    .unwrap();
+    let absurd = smoke.replacen(
+        "[env.sim.solver]\n",
+        "[env.sim.solver]\ngravity_mps2 = -3e38\nmax_speed_mps = 3e38\n",
+        1,
+    );
+    assert_ne!(
+        absurd, smoke,
+        "the smoke preset has an [env.sim.solver] table"
+    );
+    let config = dir.join("absurd.toml");
+    std::fs::write(&config, absurd).unwrap();
+    let out = dir.join("c");
+    json(&clothwm(&[
+        "train",
+        "controller",
+        "--config",
+        s(&config),
+        "--state",
+        "keypoints",
+        "--memory",
+        "none",
+        "--data",
+        s(&data),
+        "--generations",
+        "1",
+        "--popsize",
+        "2",
+        "--rollouts-per-candidate",
+        "1",
+        "--out",
+        s(&out),
+        "--json",
+    ]));
+    let line = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let record: Value = serde_json::from_str(line.trim()).unwrap();
+    let count = record["non_finite_positions"].as_u64().unwrap();
+    assert!(count > 0, "a blow-up went uncounted: {record}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A 64×64 RGB image subsampled to 32×32.
 fn shrink(img: &[u8]) -> Vec<u8> {
     (0..32 * 32)

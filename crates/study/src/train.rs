@@ -20,7 +20,7 @@ use foldenv::config::ObservationMode;
 use foldenv::{ACTION_DIM, ClothFoldEnv};
 use serde::{Deserialize, Serialize};
 use worldmodel::checkpoint;
-use worldmodel::vae::{IMAGE_LEN, gather_images, holdout_split};
+use worldmodel::{IMAGE_LEN, gather_images, holdout_split};
 use worldmodel::{MdrnnArch, MdrnnCell, SequenceEpisode, Standardizer, Vae};
 
 use crate::assemble::{MemoryPart, Models, mdrnn_config_for};

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-pub use crate::train::TrainState;
+use crate::train::TrainState;
 
 /// Version of the sidecar layout.
 pub const FORMAT_VERSION: u32 = 1;

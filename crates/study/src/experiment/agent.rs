@@ -4,7 +4,7 @@
 
 use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, Observation, Recorder};
 use rayon::prelude::*;
-use worldmodel::vae::IMAGE_LEN;
+use worldmodel::IMAGE_LEN;
 use worldmodel::{
     CnnController, CnnControllerConfig, LinearController, MdrnnCell, Standardizer, Vae,
 };
@@ -135,6 +135,9 @@ pub struct EpisodeOutcome {
     pub final_normalized_performance: f32,
     /// Env steps taken.
     pub steps: usize,
+    /// Non-finite particle positions the simulator put back during the rollout (0 unless
+    /// it blew up).
+    pub non_finite_positions: u64,
 }
 
 /// Runs one rollout per entry of `seeds`; rollout `i` uses controller parameters
@@ -185,6 +188,7 @@ pub fn evaluate<R: Recorder + Send>(
             episode_return: 0.0,
             final_normalized_performance: 0.0,
             steps: 0,
+            non_finite_positions: 0,
         };
         n
     ];
@@ -227,6 +231,7 @@ pub fn evaluate<R: Recorder + Send>(
                 out.episode_return += f64::from(step.reward);
                 out.final_normalized_performance = step.info.normalized_performance;
                 out.steps += 1;
+                out.non_finite_positions = step.info.non_finite_positions;
                 Ok(step.obs)
             })
             .collect::<Result<_, ExperimentError>>()?;

@@ -444,6 +444,7 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         env_steps: state.env_steps,
         wall_s: state.wall_s,
         param_count: state.es.dim() as u64,
+        non_finite_positions: outcomes.iter().map(|o| o.non_finite_positions).sum(),
     })
 }
 

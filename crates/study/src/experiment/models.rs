@@ -3,11 +3,11 @@
 use std::path::{Path, PathBuf};
 
 use dataset::Rollout;
-use worldmodel::vae::{IMAGE_LEN as LEN, holdout_split};
 use worldmodel::{
     Device, EpochProgress, Mdrnn, MdrnnConfig, SequenceEpisode, Standardizer, Vae, VaeConfig,
     load_mdrnn, load_vae, train_mdrnn, train_vae,
 };
+use worldmodel::{IMAGE_LEN as LEN, holdout_split};
 
 use super::ExperimentError;
 use crate::rundir::{self, MDRNN_CHECKPOINT, VAE_CHECKPOINT};

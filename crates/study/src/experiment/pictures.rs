@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use render::{Camera, Frame, GifWriter, montage, write_png};
 use serde_json::json;
-use worldmodel::vae::IMAGE_LEN as LEN;
+use worldmodel::IMAGE_LEN as LEN;
 use worldmodel::{Mdrnn, Standardizer, Vae, sample_next};
 
 use super::agent::{Brain, Memory, Perception, evaluate};

@@ -208,8 +208,13 @@ impl<'a> VariantSeed<'a> {
             state.save(&self.dir)?;
             *generations_run += 1;
             self.progress.advance(1);
+            // A blow-up is said on the line of the generation it happened in.
+            let blew_up = match record.non_finite_positions {
+                0 => String::new(),
+                n => format!("  NON-FINITE POSITIONS {n}"),
+            };
             self.progress.line(&format!(
-                "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  mean {:>9.3}  norm {:>6.3}  env steps {:>9}  {:>7.1} s",
+                "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  mean {:>9.3}  norm {:>6.3}  env steps {:>9}  {:>7.1} s{blew_up}",
                 variant.id, g, state.best_return, record.mean_return, state.best_normalized_performance, state.env_steps, state.wall_s
             ));
         }

@@ -58,6 +58,11 @@ pub struct GenerationRecord {
     pub wall_s: f64,
     /// The controller's parameter count.
     pub param_count: u64,
+    /// Particle positions that came out of a physics substep NaN or infinite, summed over
+    /// this generation's rollouts (each was put back where it was; 0 unless the simulation
+    /// blew up). Runs written before it was recorded read as 0.
+    #[serde(default)]
+    pub non_finite_positions: u64,
 }
 
 /// A float that may be written as `null`: serde_json writes NaN and infinities as `null`, so
@@ -76,7 +81,7 @@ fn vec_f64_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D
 }
 
 /// The header of `metrics.csv`.
-const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low,ci95_high,best_return,best_so_far_return,best_normalized_performance,best_so_far_normalized_performance,env_steps,wall_s,param_count,candidate_returns\n";
+const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low,ci95_high,best_return,best_so_far_return,best_normalized_performance,best_so_far_normalized_performance,env_steps,wall_s,param_count,non_finite_positions,candidate_returns\n";
 
 /// Appends one generation to `metrics.jsonl` and `metrics.csv` in `dir` (the CSV starts
 /// afresh, header first, at generation 0).
@@ -95,7 +100,7 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
     let r = record;
     let cands: Vec<String> = r.candidate_returns.iter().map(|c| format!("{c}")).collect();
     let row = format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{}\n",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{}\n",
         r.variant,
         r.seed,
         r.iteration,
@@ -110,6 +115,7 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
         r.env_steps,
         r.wall_s,
         r.param_count,
+        r.non_finite_positions,
         cands.join(";")
     );
     append(&csv, row.as_bytes())

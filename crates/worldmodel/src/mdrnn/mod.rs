@@ -39,7 +39,6 @@ mod cell;
 mod train;
 
 // M's episodes and the standardizer live in `data`; these paths stay for existing callers.
-pub use crate::data::{SequenceEpisode, Standardizer};
 pub use cell::{LstmState, MdrnnCell, Mixture, sample_next};
 pub use train::{MdrnnMetrics, train_mdrnn};
 

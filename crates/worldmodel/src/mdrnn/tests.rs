@@ -3,7 +3,7 @@
 
 use super::train::clip_grad_norm;
 use super::*;
-use crate::data::to_vec;
+use crate::data::{SequenceEpisode, to_vec};
 use burn::optim::GradientsParams;
 use burn::tensor::TensorData;
 use rand_distr::{Distribution, StandardNormal};

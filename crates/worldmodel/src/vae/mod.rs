@@ -28,11 +28,7 @@ use std::path::Path;
 
 mod train;
 
-// The image layout and the split live in `data`; these paths stay for existing callers.
-pub use crate::data::{
-    CHANNELS, IMAGE_LEN, IMAGE_SIZE, gather_images, holdout_split, image_count, images_to_tensor,
-    tensor_to_images,
-};
+use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor, tensor_to_images};
 pub use train::{VaeMetrics, evaluate_vae, train_vae};
 
 /// Architecture id written into checkpoints.
