@@ -119,10 +119,11 @@ pub struct ControllerArgs {
     common: Common,
 }
 
-fn epoch_bar(total: usize, what: &str, json: bool) -> ProgressBar {
+/// A progress bar over `total` units (`epoch`, `generation`) of `what`; hidden with `--json`.
+fn progress_bar(total: usize, what: &str, unit: &str, json: bool) -> ProgressBar {
     let bar = ProgressBar::new(total as u64).with_style(
         ProgressStyle::with_template(&format!(
-            "{{spinner}} {what} [{{bar:30}}] epoch {{pos}}/{{len}}  {{msg}}  ETA {{eta}}"
+            "{{spinner}} {what} [{{bar:30}}] {unit} {{pos}}/{{len}}  {{msg}}  ETA {{eta}}"
         ))
         .expect("valid template")
         .progress_chars("=> "),
@@ -132,6 +133,20 @@ fn epoch_bar(total: usize, what: &str, json: bool) -> ProgressBar {
     }
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     bar
+}
+
+/// Prints a command's summary: one JSON object with `--json`, else the line `text` makes.
+fn print_summary<S: serde::Serialize>(
+    json: bool,
+    s: &S,
+    text: impl FnOnce(&S) -> String,
+) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+    } else {
+        println!("{}", text(s));
+    }
+    Ok(())
 }
 
 fn on_epoch(bar: &ProgressBar) -> impl FnMut(&EpochProgress) + '_ {
@@ -155,7 +170,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 config.vae.max_epochs = e;
             }
             let device = c.device(&config)?;
-            let bar = epoch_bar(config.vae.max_epochs, "training V", c.json);
+            let bar = progress_bar(config.vae.max_epochs, "training V", "epoch", c.json);
             let s = with_threads(c.threads, || {
                 train::train_vae(
                     &config,
@@ -167,10 +182,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 )
             })??;
             bar.finish_and_clear();
-            if c.json {
-                println!("{}", serde_json::to_string(&s)?);
-            } else {
-                println!(
+            print_summary(c.json, &s, |s| {
+                format!(
                     "V: {} epochs, train loss {:.2}, test loss {:.2}, {:.0} images/s ({} train / {} held-out images); {} and {} in {:.1} s",
                     s.epochs,
                     s.train_loss,
@@ -181,8 +194,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                     s.checkpoint.display(),
                     s.reconstructions.display(),
                     s.wall_s
-                );
-            }
+                )
+            })?;
         }
         TrainCommand::Mdrnn(a) => {
             let c = &a.common;
@@ -191,7 +204,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 config.mdrnn.max_epochs = e;
             }
             let device = c.device(&config)?;
-            let bar = epoch_bar(config.mdrnn.max_epochs, "training M", c.json);
+            let bar = progress_bar(config.mdrnn.max_epochs, "training M", "epoch", c.json);
             let s = with_threads(c.threads, || {
                 train::train_mdrnn(
                     &config,
@@ -204,10 +217,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 )
             })??;
             bar.finish_and_clear();
-            if c.json {
-                println!("{}", serde_json::to_string(&s)?);
-            } else {
-                println!(
+            print_summary(c.json, &s, |s| {
+                format!(
                     "M: {} epochs on {}-dim states, NLL train {:.4}, test {:.4} (next = this baseline {:.4}), mean squared error {:.4} (baseline {:.4}), {:.1} sequences/s; {} in {:.1} s",
                     s.epochs,
                     s.state_dim,
@@ -219,8 +230,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                     s.sequences_per_s,
                     s.checkpoint.display(),
                     s.wall_s
-                );
-            }
+                )
+            })?;
         }
         TrainCommand::Controller(a) => {
             let c = &a.common;
@@ -237,17 +248,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                     .unwrap_or(config.study.rollouts_per_candidate),
                 seed: a.seed,
             };
-            let bar = ProgressBar::new(a.generations as u64).with_style(
-                ProgressStyle::with_template(
-                    "{spinner} CMA-ES [{bar:30}] generation {pos}/{len}  {msg}  ETA {eta}",
-                )
-                .expect("valid template")
-                .progress_chars("=> "),
-            );
-            if c.json {
-                bar.set_draw_target(ProgressDrawTarget::hidden());
-            }
-            bar.enable_steady_tick(std::time::Duration::from_millis(200));
+            let bar = progress_bar(a.generations, "CMA-ES", "generation", c.json);
             let s = with_threads(c.threads, || {
                 train::train_controller(&config, &options, &c.out, c.resume, &device, &mut |g| {
                     bar.set_position(g.generation as u64 + 1);
@@ -258,10 +259,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 })
             })??;
             bar.finish_and_clear();
-            if c.json {
-                println!("{}", serde_json::to_string(&s)?);
-            } else {
-                println!(
+            print_summary(c.json, &s, |s| {
+                format!(
                     "C: {} generations ({} this call), {} parameters, best mean return {:.4} (normalized performance {:.3}), last generation's mean {:.4}, {} env steps; {} in {:.1} s",
                     s.generations,
                     s.generations_run,
@@ -272,8 +271,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                     s.env_steps,
                     s.best_params.display(),
                     s.wall_s
-                );
-            }
+                )
+            })?;
         }
     }
     Ok(())

@@ -306,19 +306,13 @@ impl Shared {
         if opts.variants.iter().any(|v| v.state == StateKind::Vae) {
             progress.status(&format!("seed {seed}: training V on the random rollouts"));
             let cfg = vae_config(config, seed, 0);
-            std::fs::create_dir_all(&vae0_dir).map_err(|e| ExperimentError::io(&vae0_dir, e))?;
             models::train_or_load_vae(
                 &cfg,
                 &rollouts,
                 config.study.holdout_fraction,
                 device,
                 &vae0_dir,
-                &mut |p| {
-                    progress.status(&format!(
-                        "seed {seed}: V epoch {}/{}: test loss {:.1}",
-                        p.epoch, p.max_epochs, p.test_loss
-                    ))
-                },
+                (progress, &format!("seed {seed}")),
             )?;
         }
         Ok(Self {

@@ -9,7 +9,7 @@ use worldmodel::{
 };
 use worldmodel::{IMAGE_LEN as LEN, holdout_split};
 
-use super::ExperimentError;
+use super::{ExperimentError, Progress};
 use crate::rundir::{self, MDRNN_CHECKPOINT, VAE_CHECKPOINT};
 
 /// Loads the rollouts at `paths`.
@@ -42,16 +42,18 @@ fn split_images(images: &[u8], fraction: f64, seed: u64) -> (Vec<u8>, Vec<u8>) {
     (gather(&train), gather(&test))
 }
 
-/// Trains V on the rollouts' images into `dir` (checkpoint `vae`), or loads it when `dir`
-/// already holds a finished one.
+/// Trains V on the rollouts' images into `dir` (created if missing; checkpoint `vae`), or
+/// loads it when `dir` already holds a finished one. Each epoch is a status line starting
+/// with `tag`.
 pub fn train_or_load_vae(
     config: &VaeConfig,
     rollouts: &[Rollout],
     holdout: f64,
     device: &Device,
     dir: &Path,
-    progress: &mut dyn FnMut(&EpochProgress),
+    (progress, tag): (&dyn Progress, &str),
 ) -> Result<Vae, ExperimentError> {
+    std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
     if rundir::is_done(dir) {
         return Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0);
     }
@@ -60,7 +62,13 @@ pub fn train_or_load_vae(
         return Err(ExperimentError::MissingImage);
     }
     let (train, test) = split_images(&images, holdout, config.seed);
-    let (vae, _metrics) = train_vae(config, &train, &test, device, progress, Some(dir))?;
+    let mut on_epoch = |p: &EpochProgress| {
+        progress.status(&format!(
+            "{tag}: V epoch {}/{}: test loss {:.1}",
+            p.epoch, p.max_epochs, p.test_loss
+        ))
+    };
+    let (vae, _metrics) = train_vae(config, &train, &test, device, &mut on_epoch, Some(dir))?;
     // Keep exactly what a later resume would load.
     worldmodel::save_vae(&vae, dir, VAE_CHECKPOINT, config, None)?;
     rundir::mark_done(dir)?;
@@ -82,15 +90,17 @@ pub fn episodes(
         .collect()
 }
 
-/// Trains M on the episodes into `dir` (checkpoint `mdrnn`), or loads it when done.
+/// Trains M on the episodes into `dir` (created if missing; checkpoint `mdrnn`), or loads it
+/// when done. Each epoch is a status line starting with `tag`.
 pub fn train_or_load_mdrnn(
     config: &MdrnnConfig,
     episodes: &[SequenceEpisode],
     holdout: f64,
     device: &Device,
     dir: &Path,
-    progress: &mut dyn FnMut(&EpochProgress),
+    (progress, tag): (&dyn Progress, &str),
 ) -> Result<Mdrnn, ExperimentError> {
+    std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
     if rundir::is_done(dir) {
         return Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0);
     }
@@ -98,12 +108,18 @@ pub fn train_or_load_mdrnn(
     let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
         idx.iter().map(|&i| episodes[i].clone()).collect()
     };
+    let mut on_epoch = |p: &EpochProgress| {
+        progress.status(&format!(
+            "{tag}: M epoch {}/{}: test loss {:.3}",
+            p.epoch, p.max_epochs, p.test_loss
+        ))
+    };
     let (model, _metrics) = train_mdrnn(
         config,
         &pick(&train_idx),
         &pick(&test_idx),
         device,
-        progress,
+        &mut on_epoch,
         Some(dir),
     )?;
     worldmodel::save_mdrnn(&model, config, dir, MDRNN_CHECKPOINT, None)?;

@@ -306,20 +306,13 @@ impl<'a> VariantSeed<'a> {
             StateKind::Vae => {
                 let vae = if retrain {
                     progress.status(&format!("{tag}: training V"));
-                    let vdir = rundir::vae_dir(&iter_dir);
-                    std::fs::create_dir_all(&vdir).map_err(|e| ExperimentError::io(&vdir, e))?;
                     models::train_or_load_vae(
                         &vae_config(config, seed, iteration),
                         &rollouts,
                         holdout,
                         device,
-                        &vdir,
-                        &mut |p| {
-                            progress.status(&format!(
-                                "{tag}: V epoch {}/{}: test loss {:.1}",
-                                p.epoch, p.max_epochs, p.test_loss
-                            ))
-                        },
+                        &rundir::vae_dir(&iter_dir),
+                        (progress, &tag),
                     )?
                 } else {
                     worldmodel::load_vae(
@@ -344,16 +337,16 @@ impl<'a> VariantSeed<'a> {
                     _ => None,
                 };
                 let eps = models::episodes(&rollouts, vae, &shared.standardizer)?;
-                let mdir = rundir::mdrnn_dir(&iter_dir);
-                std::fs::create_dir_all(&mdir).map_err(|e| ExperimentError::io(&mdir, e))?;
                 let cfg = mdrnn_config(config, seed, iteration, zd);
-                let m =
-                    models::train_or_load_mdrnn(&cfg, &eps, holdout, device, &mdir, &mut |p| {
-                        progress.status(&format!(
-                            "{tag}: M epoch {}/{}: test loss {:.3}",
-                            p.epoch, p.max_epochs, p.test_loss
-                        ))
-                    })?;
+                let mdir = rundir::mdrnn_dir(&iter_dir);
+                let m = models::train_or_load_mdrnn(
+                    &cfg,
+                    &eps,
+                    holdout,
+                    device,
+                    &mdir,
+                    (progress, &tag),
+                )?;
                 if iteration + 1 == config.study.iterations
                     || !rundir::mdrnn_dir(dir)
                         .join(rundir::PREDICTIONS_PNG)
