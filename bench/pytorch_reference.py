@@ -1,6 +1,7 @@
 """PyTorch reference timings of clothwm's world-model nets, for `clothwm bench models --json`.
 
-The same nets, batch sizes and optimiser as `worldmodel::bench_models` (SPEC §2): the study's
+The same nets, batch sizes and optimiser as `worldmodel::bench_models` (the study's
+World Models nets, after Ha & Schmidhuber): the study's
 VAE (64 x 64 x 3, conv 32-64-128-256, latent 32, deconv 5-5-6-6; summed squared error + KL; Adam
 1e-3, batch 32), encoding in batches of 256, the MDN-RNN (LSTM 256 over latent 32 + action 8, a
 5-Gaussian diagonal mixture head plus reward and done; batch 16 x 32 steps, BPTT, Adam) and one

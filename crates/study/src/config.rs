@@ -32,7 +32,8 @@ pub struct Config {
     pub report: ReportConfig,
 }
 
-/// The study's procedure (SPEC §3). Defaults are the study's numbers.
+/// The study's procedure ("Sample Efficient Robot Learning with Structured World Models":
+/// random data, then iterations of V → M → C by CMA-ES). Defaults are the study's numbers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StudyConfig {
