@@ -8,6 +8,7 @@
 //! RUN/shared/seed-K/random/                   the random-policy rollouts of seed K (.npz)
 //! RUN/shared/seed-K/vae-0/                    V trained on them (shared by the RGB variants)
 //! RUN/VARIANT/seed-K/metrics.{jsonl,csv}      one GenerationRecord per line
+//! RUN/VARIANT/seed-K/eval.jsonl               two EvalRecords (best, mean) per iteration
 //! RUN/VARIANT/seed-K/state.json               SeedState: where to resume
 //! RUN/VARIANT/seed-K/models/iter-NN/{vae,mdrnn}/   V and M of each iteration
 //! RUN/VARIANT/seed-K/rollouts/iter-NN/        every rollout of each iteration (variants 1–4)
@@ -20,6 +21,7 @@
 //! metrics files grow by appended lines, and a resumed run first cuts them back to the
 //! generations its `state.json` knows ([`truncate_lines`]).
 
+mod evals;
 mod read;
 mod records;
 mod state;
@@ -30,6 +32,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, ConfigError};
 
+pub use evals::{EvalController, EvalRecord, append_eval, read_evals, truncate_evals};
 pub use read::{Oracle, RunData, SeedRun, VariantRun, load_run};
 pub use records::{
     GenerationRecord, append_record, read_metrics, remove_records, truncate_lines, truncate_records,
@@ -54,6 +57,8 @@ pub const PARAMS_JSON: &str = "params.json";
 pub const METRICS_JSONL: &str = "metrics.jsonl";
 /// The same records as CSV.
 pub const METRICS_CSV: &str = "metrics.csv";
+/// The held-out evaluations, one [`EvalRecord`] per line.
+pub const EVAL_JSONL: &str = "eval.jsonl";
 /// The resumable [`SeedState`].
 pub const STATE_JSON: &str = "state.json";
 /// An empty file that marks a model directory as finished.

@@ -8,9 +8,9 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use super::{
-    FINAL_PNG, METRICS_JSONL, ORACLE_JSON, OracleRecord, PREDICTIONS_PNG, RECONSTRUCTIONS_PNG,
-    ROLLOUT_GIF, RUN_JSON, RunDirError, RunMeta, best_dir, mdrnn_dir, read_json, read_metrics,
-    vae_dir,
+    EVAL_JSONL, EvalRecord, FINAL_PNG, METRICS_JSONL, ORACLE_JSON, OracleRecord, PREDICTIONS_PNG,
+    RECONSTRUCTIONS_PNG, ROLLOUT_GIF, RUN_JSON, RunDirError, RunMeta, best_dir, mdrnn_dir,
+    read_evals, read_json, read_metrics, vae_dir,
 };
 use crate::rundir::GenerationRecord;
 use crate::variants::{MemoryKind, StateKind, VARIANTS, Variant};
@@ -37,6 +37,8 @@ pub struct SeedRun {
     pub dir: PathBuf,
     /// Every generation, in file order.
     pub records: Vec<GenerationRecord>,
+    /// The held-out evaluations (`eval.jsonl`), in file order; empty for runs without one.
+    pub evals: Vec<EvalRecord>,
     /// `best/final.png`, if it exists.
     pub best_final_png: Option<PathBuf>,
     /// `best/rollout.gif`, if it exists.
@@ -183,6 +185,16 @@ fn load_seeds(
             notes.push(format!("{}: no records, seed skipped", metrics.display()));
             continue;
         }
+        let eval_path = sdir.join(EVAL_JSONL);
+        let evals = if eval_path.is_file() {
+            read_evals(&eval_path, info.id, seed, notes)?
+        } else {
+            notes.push(format!(
+                "{}: no eval.jsonl, no held-out performance for this seed",
+                sdir.display()
+            ));
+            Vec::new()
+        };
         let wants_vae = info.state == StateKind::Vae;
         let wants_mdrnn = info.memory == MemoryKind::Trained;
         let vae = vae_dir(&sdir).join(RECONSTRUCTIONS_PNG);
@@ -204,6 +216,7 @@ fn load_seeds(
             },
             dir: sdir,
             records,
+            evals,
         });
     }
     Ok(seeds)

@@ -68,12 +68,14 @@ pub struct GenerationRecord {
 /// A float that may be written as `null`: serde_json writes NaN and infinities as `null`, so
 /// a diverged rollout's NaN return arrives as `null`. It is read back as NaN (the statistics
 /// leave non-finite values out) instead of failing the whole run.
-fn f64_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+pub(super) fn f64_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// [`f64_or_null`] for each element of a list.
-fn vec_f64_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+pub(super) fn vec_f64_or_null<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Vec<f64>, D::Error> {
     Ok(Vec::<Option<f64>>::deserialize(d)?
         .into_iter()
         .map(|x| x.unwrap_or(f64::NAN))
@@ -147,7 +149,7 @@ pub fn remove_records(dir: &Path) {
     let _ = std::fs::remove_file(dir.join(METRICS_CSV));
 }
 
-fn append(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
+pub(super) fn append(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -164,6 +166,23 @@ pub fn read_metrics(
     seed: u64,
     notes: &mut Vec<String>,
 ) -> Result<Vec<GenerationRecord>, RunDirError> {
+    read_jsonl(path, notes, |r: &GenerationRecord| {
+        (r.variant != variant || r.seed != seed).then(|| {
+            format!(
+                "record is for variant `{}` seed {}, but the file is under `{variant}/seed-{seed}`",
+                r.variant, r.seed
+            )
+        })
+    })
+}
+
+/// Parses a JSON-lines file of `T` with the rules of the module docs; `wrong` says what is
+/// wrong with a record that parses but does not belong in this file.
+pub(super) fn read_jsonl<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    notes: &mut Vec<String>,
+    wrong: impl Fn(&T) -> Option<String>,
+) -> Result<Vec<T>, RunDirError> {
     let text = std::fs::read_to_string(path).map_err(|e| RunDirError::io(path, e))?;
     let ends_with_newline = text.ends_with('\n');
     let lines: Vec<&str> = text.lines().collect();
@@ -178,7 +197,7 @@ pub fn read_metrics(
             line: line_no,
             message,
         };
-        let record: GenerationRecord = match serde_json::from_str(line) {
+        let record: T = match serde_json::from_str(line) {
             Ok(r) => r,
             Err(e) if i + 1 == lines.len() && !ends_with_newline => {
                 notes.push(format!(
@@ -189,11 +208,8 @@ pub fn read_metrics(
             }
             Err(e) => return Err(bad(e.to_string())),
         };
-        if record.variant != variant || record.seed != seed {
-            return Err(bad(format!(
-                "record is for variant `{}` seed {}, but the file is under `{variant}/seed-{seed}`",
-                record.variant, record.seed
-            )));
+        if let Some(message) = wrong(&record) {
+            return Err(bad(message));
         }
         records.push(record);
     }
