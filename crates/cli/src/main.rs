@@ -49,7 +49,7 @@ enum Command {
 /// Where the configuration comes from.
 #[derive(Args, Clone, Debug)]
 pub struct ConfigArgs {
-    /// A preset shipped with clothwm: smoke, quick or paper (default: built-in defaults).
+    /// A preset shipped with clothwm: smoke, quick, paper or paper-variations (default: built-in defaults).
     #[arg(long, value_name = "NAME", conflicts_with = "config")]
     preset: Option<String>,
     /// A TOML config file; keys not given take their documented defaults.

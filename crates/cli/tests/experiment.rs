@@ -29,7 +29,15 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn metrics(run: &Path, variant: &str) -> Vec<Value> {
-    let text = std::fs::read_to_string(run.join(variant).join("seed-0/metrics.jsonl"))
+    json_lines(run, variant, "metrics.jsonl")
+}
+
+fn evals(run: &Path, variant: &str) -> Vec<Value> {
+    json_lines(run, variant, "eval.jsonl")
+}
+
+fn json_lines(run: &Path, variant: &str, file: &str) -> Vec<Value> {
+    let text = std::fs::read_to_string(run.join(variant).join("seed-0").join(file))
         .unwrap_or_else(|e| panic!("{variant}: {e}"));
     text.lines()
         .map(|l| serde_json::from_str(l).expect("a JSON line"))
@@ -162,6 +170,34 @@ fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
         }
     }
 
+    // The held-out evaluation: best and mean after each iteration, on configs/smoke.toml's
+    // 2 held-out cloths, at the env steps of the iteration's last generation.
+    for v in VARIANTS {
+        let rows = evals(&out, v);
+        let steps = metrics(&out, v);
+        assert_eq!(rows.len(), 4, "{v}: 2 iterations × (best, mean)");
+        for (i, r) in rows.iter().enumerate() {
+            assert_eq!(r["iteration"].as_u64(), Some(i as u64 / 2), "{v}: {r}");
+            let controller = if i % 2 == 0 { "best" } else { "mean" };
+            assert_eq!(r["controller"], controller, "{v}: {r}");
+            assert_eq!(
+                r["env_steps"],
+                steps[2 * (i / 2) + 1]["env_steps"],
+                "{v}: {r}"
+            );
+            let per: Vec<f64> = r["heldout_normalized_performances"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().expect("finite"))
+                .collect();
+            assert_eq!(per.len(), 2, "{v}: {r}");
+            let mean = r["heldout_normalized_performance"].as_f64().unwrap();
+            assert!((mean - (per[0] + per[1]) / 2.0).abs() < 1e-12, "{v}: {r}");
+            assert!(r["train_start_normalized_performance"].as_f64().is_some());
+        }
+    }
+
     // Interrupted after 9 generations and resumed: the same metrics, generation for generation.
     let part = temp_dir("smoke-resume");
     let stopped = run_smoke(&part, &["--stop-after-generations", "9"]);
@@ -181,6 +217,7 @@ fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
             without_time(metrics(&part, v)),
             "{v}"
         );
+        assert_eq!(evals(&out, v), evals(&part, v), "{v}");
     }
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&part);

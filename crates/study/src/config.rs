@@ -60,6 +60,15 @@ pub struct StudyConfig {
     pub video_size_px: usize,
     /// Fraction of the data held out when training V and M. Default 0.1.
     pub holdout_fraction: f64,
+    /// Cloth variations (size and rotation, drawn as `env.variations` draws them, from
+    /// `heldout_variation_seed`) the best controller and the CMA-ES mean are run on after
+    /// every iteration (or loop), beside the training start state: `eval.jsonl`. A
+    /// controller found by luck on one start state scores high in training and low here.
+    /// 0 turns the evaluation off. Default 10.
+    pub heldout_variations: usize,
+    /// Seed of the held-out variations; must differ from `env.variations.seed` so that they
+    /// are not training's own cloths. Default 1 000 003.
+    pub heldout_variation_seed: u64,
 }
 
 impl Default for StudyConfig {
@@ -76,6 +85,8 @@ impl Default for StudyConfig {
             device: "cpu".to_string(),
             video_size_px: 256,
             holdout_fraction: 0.1,
+            heldout_variations: 10,
+            heldout_variation_seed: 1_000_003,
         }
     }
 }
@@ -142,7 +153,7 @@ impl ReportConfig {
 }
 
 /// The presets shipped with clothwm: name, what it is for, TOML text.
-pub const PRESETS: [(&str, &str, &str); 3] = [
+pub const PRESETS: [(&str, &str, &str); 4] = [
     (
         "smoke",
         "seconds: a tiny cloth and run, for tests",
@@ -155,8 +166,13 @@ pub const PRESETS: [(&str, &str, &str); 3] = [
     ),
     (
         "paper",
-        "the study's numbers at SoftGym's resolution",
+        "the study's numbers at SoftGym's resolution, one fixed start state",
         include_str!("../../../configs/paper.toml"),
+    ),
+    (
+        "paper-variations",
+        "paper, each episode on one of SoftGym's 1 000 cached cloth variations",
+        include_str!("../../../configs/paper-variations.toml"),
     ),
 ];
 
@@ -241,6 +257,20 @@ mod tests {
         let [s, q, p] = [grid("smoke"), grid("quick"), grid("paper")];
         assert!(s[0] * s[1] < q[0] * q[1] && q[0] * q[1] < p[0] * p[1]);
         assert_eq!(p, [96, 58], "paper uses SoftGym's resolution");
+    }
+
+    #[test]
+    fn paper_starts_in_one_state_and_its_variant_draws_softgyms_variations() {
+        let paper = Config::preset("paper").unwrap();
+        let varied = Config::preset("paper-variations").unwrap();
+        assert_eq!(
+            paper.env.variations.count, 0,
+            "the study's single start state"
+        );
+        assert_eq!(varied.env.variations.count, 1000);
+        let mut same = varied.clone();
+        same.env.variations = paper.env.variations.clone();
+        assert_eq!(same, paper, "the two differ only in their variations");
     }
 
     #[test]

@@ -4,6 +4,7 @@
 //! ([`crate::rundir`]).
 
 pub mod agent;
+mod heldout;
 pub mod models;
 pub mod pictures;
 mod procedure;
@@ -234,6 +235,12 @@ fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentE
     }
     if !(s.holdout_fraction > 0.0 && s.holdout_fraction < 1.0) {
         return bad("study.holdout_fraction must lie strictly between 0 and 1");
+    }
+    let v = &config.env.variations;
+    if s.heldout_variations > 0 && v.count > 0 && s.heldout_variation_seed == v.seed {
+        return bad(
+            "study.heldout_variation_seed equals env.variations.seed: the held-out cloths would be training's own; choose another seed",
+        );
     }
     if !(16..=2048).contains(&s.video_size_px) {
         return bad("study.video_size_px must be between 16 and 2048");

@@ -14,6 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use worldmodel::Device;
 
 use super::agent::Perception;
+use super::heldout::evaluate_heldout;
 use super::{
     Budget, ExperimentError, Progress, Shared, mdrnn_config, models, pictures, run_generation,
     vae_config,
@@ -58,6 +59,7 @@ pub(super) fn run_variant(
         if !run.generations(&mut state, m, budget, &mut generations_run)? {
             return Ok(generations_run);
         }
+        run.evaluate_heldout(&state, m)?;
         run.end_iteration(&mut state)?;
     }
     run.record_best(&mut state, models.map(|(_, m)| m))?;
@@ -138,9 +140,11 @@ impl<'a> VariantSeed<'a> {
         Ok((st, m))
     }
 
-    /// A resume: the metrics cut back to the generations `state` knows.
+    /// A resume: the metrics cut back to the generations `state` knows, the evaluations to
+    /// its finished iterations.
     fn resume(&self, state: SeedState) -> Result<SeedState, ExperimentError> {
         rundir::truncate_records(&self.dir, state.generations)?;
+        rundir::truncate_evals(&self.dir, state.iteration)?;
         self.progress.advance(state.generations as u64);
         Ok(state)
     }
@@ -219,6 +223,28 @@ impl<'a> VariantSeed<'a> {
             ));
         }
         Ok(true)
+    }
+
+    /// Runs the best controller and the CMA-ES mean on the held-out cloths and the training
+    /// start state, and appends the results to `eval.jsonl`.
+    fn evaluate_heldout(&self, state: &SeedState, m: &Models) -> Result<(), ExperimentError> {
+        let (id, seed, it) = (self.variant.id, self.seed, state.iteration);
+        self.progress.status(&format!(
+            "{id} seed {seed}: held-out evaluation of iteration {it}"
+        ));
+        let records = evaluate_heldout(self.config, &self.env_config, m, state, seed, (id, it))?;
+        for r in &records {
+            rundir::append_eval(&self.dir, r)?;
+        }
+        if let [best, mean] = &records[..] {
+            self.progress.line(&format!(
+                "{id:<18} seed {seed}  iteration {it} held-out norm: best {:.3}  mean {:.3}  (best on the training start {:.3})",
+                best.heldout_normalized_performance,
+                mean.heldout_normalized_performance,
+                best.train_start_normalized_performance
+            ));
+        }
+        Ok(())
     }
 
     /// Closes the current iteration: the next one's training set (this iteration's rollouts

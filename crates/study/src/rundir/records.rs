@@ -13,7 +13,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{METRICS_CSV, METRICS_JSONL, RunDirError, write};
+use super::{EVAL_JSONL, METRICS_CSV, METRICS_JSONL, RunDirError, write};
 
 /// One CMA-ES generation of one variant and seed: one line of `metrics.jsonl`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -143,10 +143,12 @@ pub fn truncate_lines(path: &Path, n: usize) -> Result<(), RunDirError> {
     Ok(())
 }
 
-/// Removes the metrics files of `dir`, for a variant and seed that starts afresh.
+/// Removes the metrics and evaluation files of `dir`, for a variant and seed that starts
+/// afresh.
 pub fn remove_records(dir: &Path) {
     let _ = std::fs::remove_file(dir.join(METRICS_JSONL));
     let _ = std::fs::remove_file(dir.join(METRICS_CSV));
+    let _ = std::fs::remove_file(dir.join(EVAL_JSONL));
 }
 
 pub(super) fn append(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
