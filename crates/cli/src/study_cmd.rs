@@ -10,14 +10,16 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 use study::Config;
 use study::experiment::{ExperimentOptions, Progress, run_experiment};
+use study::plan::Plan;
 
 use crate::with_threads;
 
 /// Arguments of `clothwm experiment`.
 #[derive(Args)]
 pub struct ExperimentArgs {
-    /// Preset: smoke (seconds, for tests), quick (minutes, all seven variants on a laptop) or
-    /// paper (the study's numbers).
+    /// Preset: smoke (seconds, for tests), quick (minutes, all seven variants on a laptop),
+    /// paper (the study's numbers) or paper-variations (paper on SoftGym's 1 000 cloth
+    /// variations).
     #[arg(long, value_name = "NAME", conflicts_with = "config")]
     preset: Option<String>,
     /// A TOML config file instead of a preset.
@@ -43,9 +45,14 @@ pub struct ExperimentArgs {
     /// Rayon threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
-    /// Print a JSON summary on stdout at the end.
+    /// Print a JSON summary on stdout at the end (with --plan: the plan as JSON).
     #[arg(long)]
     json: bool,
+    /// Print what the run would do — real env steps, images V sees, MDN-RNN windows and
+    /// an estimated wall time per stage from a few seconds of calibration on this machine
+    /// — and exit without training. Every run prints this plan when it starts.
+    #[arg(long)]
+    plan: bool,
     /// Stop after this many generations, as if interrupted (to test --resume).
     #[arg(long, hide = true)]
     stop_after_generations: Option<u64>,
@@ -115,6 +122,21 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             .unwrap_or_else(|| "run".into());
         PathBuf::from("runs").join(name)
     });
+    let mut plan = Plan::new(&config, &preset, &variants, seeds)?;
+    let calibration = with_threads(args.threads, || study::plan::calibrate(&config))?
+        .context("calibrating the plan's time estimates")?;
+    plan.estimate(calibration);
+    if args.plan {
+        if args.json {
+            println!("{}", serde_json::to_string(&plan)?);
+        } else {
+            println!("{plan}");
+        }
+        return Ok(());
+    }
+    if !args.json {
+        eprintln!("{plan}");
+    }
     let opts = ExperimentOptions {
         preset,
         variants,

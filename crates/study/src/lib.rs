@@ -4,6 +4,7 @@
 pub mod assemble;
 pub mod config;
 pub mod experiment;
+pub mod plan;
 pub mod rundir;
 pub mod seeds;
 pub mod stats;

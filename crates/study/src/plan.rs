@@ -1,0 +1,506 @@
+//! What a run will do, before it does it: per seed, the real env steps of every stage, the
+//! images V trains on, the MDN-RNN windows M trains on, and an estimate of each stage's wall
+//! time from a few seconds of calibration on this machine (`clothwm experiment --plan`, and
+//! the head of every run).
+//!
+//! The counts are exact for what the procedure runs (they follow the same config fields);
+//! training counts are upper bounds where early stopping may end V or M sooner. The times
+//! are estimates: throughputs measured on small synthetic work, multiplied out.
+
+use std::fmt;
+use std::time::Instant;
+
+use foldenv::config::ObservationMode;
+use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+use worldmodel::{BenchConfig, LinearController};
+
+use crate::assemble::mdrnn_config_for;
+use crate::config::Config;
+use crate::experiment::{ExperimentError, total_generations};
+use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
+
+/// The work of one stage of one seed.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Stage {
+    /// What the stage is, e.g. `kp-wm` or `random data`.
+    pub name: String,
+    /// Real env steps the stage counts (the budget the study compares at).
+    pub env_steps: u64,
+    /// Env steps of the held-out evaluation (not counted as training).
+    pub eval_steps: u64,
+    /// Whether the env renders the RGB observation in these steps.
+    pub rendered: bool,
+    /// CMA-ES generations and population, when the stage trains C.
+    pub generations: u64,
+    /// Candidates per generation.
+    pub popsize: u64,
+    /// C's parameter count.
+    pub params: u64,
+    /// Images V is trained on, summed over epochs and retrainings (an upper bound: early
+    /// stopping may end sooner).
+    pub vae_images: u64,
+    /// MDN-RNN windows M is trained on, summed over epochs and iterations (an upper bound).
+    pub mdrnn_windows: u64,
+    /// Observations V encodes while C is searched.
+    pub encoded_images: u64,
+    /// MDN-RNN steps taken while C is searched.
+    pub rnn_steps: u64,
+    /// CNN controller steps.
+    pub cnn_steps: u64,
+    /// Estimated wall time, seconds (0 until [`Plan::estimate`]).
+    pub est_s: f64,
+}
+
+/// Throughputs measured on this machine, the basis of the estimates.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Calibration {
+    /// Rayon threads.
+    pub threads: usize,
+    /// Env steps per second with keypoint observations, one env per thread.
+    pub env_steps_per_s: f64,
+    /// Env steps per second with the RGB observation rendered, one env per thread.
+    pub rendered_env_steps_per_s: f64,
+    /// The models' benchmark (V training and encoding, M training, one LSTM step, CNN step).
+    pub models: worldmodel::BenchReport,
+    /// Seconds the calibration took.
+    pub wall_s: f64,
+}
+
+/// The whole run's plan.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Plan {
+    /// Preset or config file name.
+    pub preset: String,
+    /// Seeds of the run.
+    pub seeds: usize,
+    /// The stages of one seed, in the order they run.
+    pub stages: Vec<Stage>,
+    /// The calibration behind the estimates, when made.
+    pub calibration: Option<Calibration>,
+}
+
+impl Plan {
+    /// Counts the work of `variants` under `config` (no calibration, no estimates yet).
+    pub fn new(
+        config: &Config,
+        preset: &str,
+        variants: &[Variant],
+        seeds: usize,
+    ) -> Result<Self, ExperimentError> {
+        let s = &config.study;
+        let h = config.env.horizon as u64;
+        let mut stages = vec![Stage {
+            name: "random data".into(),
+            env_steps: s.random_rollouts as u64 * h,
+            rendered: true,
+            ..Stage::default()
+        }];
+        if variants.iter().any(|v| v.state == StateKind::Vae) {
+            stages.push(Stage {
+                name: "V on the random data".into(),
+                vae_images: vae_images(config, s.random_rollouts as u64),
+                ..Stage::default()
+            });
+        }
+        for v in variants {
+            stages.push(variant_stage(config, v)?);
+        }
+        Ok(Self {
+            preset: preset.to_string(),
+            seeds,
+            stages,
+            calibration: None,
+        })
+    }
+
+    /// Fills in every stage's estimated time from `calibration`.
+    pub fn estimate(&mut self, calibration: Calibration) {
+        let c = &calibration;
+        let m = &c.models;
+        let threads = c.threads.max(1) as f64;
+        for st in &mut self.stages {
+            let rate = if st.rendered {
+                c.rendered_env_steps_per_s
+            } else {
+                c.env_steps_per_s
+            };
+            st.est_s = (st.env_steps + st.eval_steps) as f64 / rate
+                + st.encoded_images as f64 / m.vae_encode_img_per_s
+                + st.rnn_steps as f64 * m.lstm_step_us * 1e-6 / threads
+                + st.cnn_steps as f64 * m.cnn_controller_step_us * 1e-6 / threads
+                + st.vae_images as f64 / m.vae_train_img_per_s
+                + st.mdrnn_windows as f64 / m.mdrnn_train_seq_per_s;
+        }
+        self.calibration = Some(calibration);
+    }
+
+    /// Estimated seconds of one seed.
+    pub fn seed_s(&self) -> f64 {
+        self.stages.iter().map(|s| s.est_s).sum()
+    }
+
+    /// Estimated seconds of the whole run.
+    pub fn total_s(&self) -> f64 {
+        self.seed_s() * self.seeds as f64
+    }
+
+    /// Real env steps of one seed, all stages.
+    pub fn seed_env_steps(&self) -> u64 {
+        self.stages.iter().map(|s| s.env_steps).sum()
+    }
+}
+
+/// Images V trains on when trained on `rollouts` rollouts: every observation of the
+/// training split, each epoch.
+fn vae_images(config: &Config, rollouts: u64) -> u64 {
+    let images = rollouts * (config.env.horizon as u64 + 1);
+    let train = (images as f64 * (1.0 - config.study.holdout_fraction)).round() as u64;
+    train * config.vae.max_epochs as u64
+}
+
+/// MDN-RNN windows of one epoch over `rollouts` episodes of the horizon's length.
+fn mdrnn_windows(config: &Config, rollouts: u64) -> u64 {
+    let (h, t, stride) = (
+        config.env.horizon,
+        config.mdrnn.seq_len,
+        config.mdrnn.window_stride.max(1),
+    );
+    let per_episode = if h >= t { (h - t) / stride + 1 } else { 0 } as u64;
+    let train = (rollouts as f64 * (1.0 - config.study.holdout_fraction)).round() as u64;
+    train * per_episode * config.mdrnn.max_epochs as u64
+}
+
+fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError> {
+    let s = &config.study;
+    let h = config.env.horizon as u64;
+    let k = s.rollouts_per_candidate as u64;
+    let keypoint_dim = {
+        let mut env = config.env.clone();
+        env.observation.mode = ObservationMode::Keypoints;
+        let space = ClothFoldEnv::new(env)?.observation_space();
+        space.keypoints().map_or(0, |b| b.dim())
+    };
+    let zd = match v.state {
+        StateKind::Keypoints => keypoint_dim,
+        StateKind::Vae => config.vae.latent_dim,
+        StateKind::Pixels => 0,
+    };
+    let hd = match v.memory {
+        MemoryKind::None => 0,
+        _ => mdrnn_config_for(&config.mdrnn, zd).hidden_dim,
+    };
+    let params = match v.state {
+        StateKind::Pixels => config.cnn.num_params()?,
+        _ => LinearController::num_params_for(zd + hd),
+    } as u64;
+    let popsize = config
+        .cmaes
+        .popsize
+        .unwrap_or(4 + (3.0 * (params as f64).ln()).floor() as usize) as u64;
+    let generations = total_generations(config, v) as u64;
+    let outer = match v.procedure {
+        Procedure::Iterative => s.iterations,
+        Procedure::OneShot => s.loops,
+    } as u64;
+    let steps = generations * popsize * k * h;
+    let per_iteration_rollouts = popsize * k * s.generations_per_iteration as u64;
+    // Rollouts each iteration's models train on: the random data first, then the previous
+    // iteration's rollouts plus up to `carry_over_rollouts` earlier ones.
+    let training_sets: Vec<u64> = (0..outer)
+        .map(|it| {
+            if it == 0 {
+                s.random_rollouts as u64
+            } else {
+                let earlier = s.random_rollouts as u64 + (it - 1) * per_iteration_rollouts;
+                per_iteration_rollouts + earlier.min(s.carry_over_rollouts as u64)
+            }
+        })
+        .collect();
+    let iterative = v.procedure == Procedure::Iterative;
+    let vae_images_total = if v.state == StateKind::Vae && iterative {
+        training_sets[1..]
+            .iter()
+            .map(|&n| vae_images(config, n))
+            .sum()
+    } else {
+        0
+    };
+    let mdrnn_total = if v.memory == MemoryKind::Trained {
+        let sets = if iterative {
+            &training_sets[..]
+        } else {
+            &training_sets[..1]
+        };
+        sets.iter().map(|&n| mdrnn_windows(config, n)).sum()
+    } else {
+        0
+    };
+    let eval_steps = if s.heldout_variations > 0 {
+        outer * 2 * (s.heldout_variations as u64 + 1) * h
+    } else {
+        0
+    };
+    let searched = steps + eval_steps;
+    Ok(Stage {
+        name: v.id.to_string(),
+        env_steps: steps,
+        eval_steps,
+        rendered: v.state != StateKind::Keypoints,
+        generations,
+        popsize,
+        params,
+        vae_images: vae_images_total,
+        mdrnn_windows: mdrnn_total,
+        encoded_images: if v.state == StateKind::Vae {
+            searched
+        } else {
+            0
+        },
+        rnn_steps: if v.memory == MemoryKind::None {
+            0
+        } else {
+            searched
+        },
+        cnn_steps: if v.state == StateKind::Pixels {
+            searched
+        } else {
+            0
+        },
+        est_s: 0.0,
+    })
+}
+
+/// Measures this machine's throughputs on small work shaped like `config`'s: a few env
+/// steps per thread with and without rendering, and the models' benchmark with few batches.
+/// Takes a few seconds, on the config's `study.device`.
+pub fn calibrate(config: &Config) -> Result<Calibration, ExperimentError> {
+    let t0 = Instant::now();
+    let device = worldmodel::parse_device(&config.study.device)?;
+    let threads = rayon::current_num_threads();
+    let mut env = config.env.clone();
+    env.observation.mode = ObservationMode::Keypoints;
+    let env_steps_per_s = env_rate(&env, threads, 40)?;
+    env.observation.mode = ObservationMode::Both;
+    let rendered_env_steps_per_s = env_rate(&env, threads, 20)?;
+    let bench = BenchConfig {
+        vae_train_batches: 2,
+        vae_batch_size: config.vae.batch_size,
+        vae_encode_images: 64,
+        mdrnn_train_batches: 2,
+        mdrnn: mdrnn_config_for(&config.mdrnn, 32),
+        lstm_steps: 200,
+        controller_steps: 1000,
+        cnn_controller_steps: 20,
+        seed: 0,
+    };
+    let models = worldmodel::bench_models(&bench, &device)?;
+    Ok(Calibration {
+        threads,
+        env_steps_per_s,
+        rendered_env_steps_per_s,
+        models,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Env steps per second of `threads` envs stepping random actions in parallel.
+fn env_rate(env: &EnvConfig, threads: usize, steps: usize) -> Result<f64, ExperimentError> {
+    let run = |i: usize| -> Result<(), ExperimentError> {
+        let mut e = ClothFoldEnv::new(env.clone())?;
+        e.reset(i as u64)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(i as u64);
+        for _ in 0..steps {
+            let a: [f32; ACTION_DIM] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let step = e.step(&a)?;
+            if step.terminated || step.truncated {
+                e.reset(i as u64)?;
+            }
+        }
+        Ok(())
+    };
+    run(0)?; // warm-up
+    let t0 = Instant::now();
+    (0..threads.max(1))
+        .into_par_iter()
+        .map(run)
+        .collect::<Result<Vec<()>, _>>()?;
+    Ok((threads.max(1) * steps) as f64 / t0.elapsed().as_secs_f64().max(1e-9))
+}
+
+/// Seconds as "42 s", "3.5 min", "2.1 h" or "4.2 days".
+pub fn fmt_duration(s: f64) -> String {
+    match s {
+        s if s < 90.0 => format!("{s:.0} s"),
+        s if s < 5400.0 => format!("{:.1} min", s / 60.0),
+        s if s < 172_800.0 => format!("{:.1} h", s / 3600.0),
+        s => format!("{:.1} days", s / 86_400.0),
+    }
+}
+
+/// Thousands separated by thin spaces: 2 500 000.
+fn fmt_count(n: u64) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i) % 3 == 0 {
+            out.push(' ');
+        }
+        out.push(c);
+    }
+    out
+}
+
+impl fmt::Display for Plan {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "plan ({}, {} seed{}): per seed, in order",
+            self.preset,
+            self.seeds,
+            if self.seeds == 1 { "" } else { "s" }
+        )?;
+        writeln!(
+            f,
+            "  {:<22} {:>12} {:>10} {:>22} {:>12} {:>12} {:>10}",
+            "stage", "env steps", "eval steps", "C search", "V images", "M windows", "est. time"
+        )?;
+        let dash = |n: u64| {
+            if n == 0 {
+                "—".to_string()
+            } else {
+                fmt_count(n)
+            }
+        };
+        for st in &self.stages {
+            let search = if st.generations > 0 {
+                format!(
+                    "{} gen × λ {} ({} p)",
+                    st.generations, st.popsize, st.params
+                )
+            } else {
+                "—".into()
+            };
+            let est = if self.calibration.is_some() {
+                fmt_duration(st.est_s)
+            } else {
+                "?".into()
+            };
+            writeln!(
+                f,
+                "  {:<22} {:>12} {:>10} {:>22} {:>12} {:>12} {:>10}",
+                st.name,
+                dash(st.env_steps),
+                dash(st.eval_steps),
+                search,
+                dash(st.vae_images),
+                dash(st.mdrnn_windows),
+                est
+            )?;
+        }
+        writeln!(
+            f,
+            "  real env steps per seed: {} (the random data counts for every variant that uses it)",
+            fmt_count(self.seed_env_steps())
+        )?;
+        if let Some(c) = &self.calibration {
+            writeln!(
+                f,
+                "  estimated: {} per seed, {} in all",
+                fmt_duration(self.seed_s()),
+                fmt_duration(self.total_s())
+            )?;
+            write!(
+                f,
+                "  calibrated in {:.1} s on {} threads: {:.0} env steps/s ({:.0} rendered), V trains {:.0} images/s and encodes {:.0}/s, M trains {:.0} windows/s",
+                c.wall_s,
+                c.threads,
+                c.env_steps_per_s,
+                c.rendered_env_steps_per_s,
+                c.models.vae_train_img_per_s,
+                c.models.vae_encode_img_per_s,
+                c.models.mdrnn_train_seq_per_s
+            )?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::variants::VARIANTS;
+
+    #[test]
+    fn smoke_plan_counts_what_the_procedure_runs() {
+        let config = Config::preset("smoke").unwrap();
+        let plan = Plan::new(&config, "smoke", &VARIANTS, 1).unwrap();
+        let (s, h) = (&config.study, config.env.horizon as u64);
+        assert_eq!(plan.stages[0].env_steps, s.random_rollouts as u64 * h);
+        let kp_only = plan.stages.iter().find(|st| st.name == "kp-only").unwrap();
+        let gens = (s.loops * s.generations_per_iteration) as u64;
+        let lambda = config.cmaes.popsize.unwrap() as u64;
+        assert_eq!(kp_only.generations, gens);
+        assert_eq!(kp_only.env_steps, gens * lambda * h);
+        assert_eq!(
+            kp_only.eval_steps,
+            s.loops as u64 * 2 * (s.heldout_variations as u64 + 1) * h
+        );
+        assert_eq!((kp_only.vae_images, kp_only.mdrnn_windows), (0, 0));
+        // rgb-wm retrains V after iteration 0 and M in every iteration.
+        let rgb_wm = plan.stages.iter().find(|st| st.name == "rgb-wm").unwrap();
+        assert!(rgb_wm.vae_images > 0 && rgb_wm.mdrnn_windows > 0 && rgb_wm.rendered);
+        assert_eq!(rgb_wm.encoded_images, rgb_wm.env_steps + rgb_wm.eval_steps);
+        let vae_only = plan.stages.iter().find(|st| st.name == "vae-only").unwrap();
+        assert_eq!(
+            vae_only.vae_images, 0,
+            "the one-shot variants keep V of iteration 0"
+        );
+    }
+
+    #[test]
+    fn estimates_scale_with_the_measured_rates() {
+        let config = Config::preset("smoke").unwrap();
+        let mut plan = Plan::new(&config, "smoke", &VARIANTS[4..5], 2).unwrap();
+        let calib = Calibration {
+            threads: 2,
+            env_steps_per_s: 100.0,
+            rendered_env_steps_per_s: 50.0,
+            models: worldmodel::BenchReport {
+                device: "cpu".into(),
+                threads: 2,
+                vae_train_img_per_s: 10.0,
+                vae_encode_img_per_s: 100.0,
+                mdrnn_train_seq_per_s: 10.0,
+                lstm_step_us: 100.0,
+                controller_step_us: 1.0,
+                cnn_controller_step_us: 1000.0,
+                linear_controller_params: 0,
+                cnn_controller_params: 0,
+            },
+            wall_s: 0.0,
+        };
+        plan.estimate(calib);
+        let random = &plan.stages[0];
+        assert!((random.est_s - random.env_steps as f64 / 50.0).abs() < 1e-9);
+        let kp = &plan.stages[1];
+        assert!((kp.est_s - (kp.env_steps + kp.eval_steps) as f64 / 100.0).abs() < 1e-9);
+        assert!((plan.total_s() - 2.0 * (random.est_s + kp.est_s)).abs() < 1e-9);
+        let text = plan.to_string();
+        assert!(
+            text.contains("kp-only") && text.contains("estimated"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn counts_are_grouped_and_durations_readable() {
+        assert_eq!(fmt_count(2_500_000), "2 500 000");
+        assert_eq!(fmt_count(999), "999");
+        assert_eq!(fmt_duration(42.0), "42 s");
+        assert_eq!(fmt_duration(360_000.0), "4.2 days");
+    }
+}
