@@ -44,6 +44,10 @@ fn default_parameters_match_the_tutorial() {
     assert!((p.mu_eff - 3.1672).abs() < 1e-3, "mu_eff {}", p.mu_eff);
     assert!((p.cs - (p.mu_eff + 2.0) / (p.mu_eff + 15.0)).abs() < 1e-15);
     assert!((p.c1 - 2.0 / (11.3f64.powi(2) + p.mu_eff)).abs() < 1e-15);
+    assert!(
+        (p.cmu - 0.02355177665041747).abs() < 1e-15,
+        "pycma 4.6's c_mu"
+    );
     assert!(!es.is_separable());
     let auto = |n: usize| {
         Cmaes::new(&vec![0.0; n], minimizing(0))
@@ -64,7 +68,11 @@ fn default_parameters_match_the_tutorial() {
         "Auto chooses separable for the study's controllers"
     );
     assert_eq!(es.params.mu(), 1);
-    assert_eq!(es.params.cmu, 0.0, "rank-mu vanishes for mu_eff = 1");
+    let p = &es.params;
+    assert!(
+        p.cmu > 0.0 && p.cmu < p.c1,
+        "pycma's 1/4 keeps a small rank-mu rate for mu_eff = 1"
+    );
 }
 
 #[test]
