@@ -104,6 +104,15 @@ pub struct CmaesConfig {
     /// y = (x − m)/σ is shortened to Mahalanobis length at most √n + 2n/(n + 2), so an
     /// old elite far from the current mean cannot blow up σ or the evolution paths.
     pub elitism: bool,
+    /// Active covariance update (default true, as in pycma): the λ − μ worst candidates get
+    /// negative recombination weights in the covariance update (Hansen's tutorial, eqs. 46–53;
+    /// Jastrebski & Arnold 2006), scaled to sum to −min(α_μ⁻, α_μeff⁻, α_posdef⁻), and each
+    /// such step y is rescaled by n / ‖C^{-1/2} y‖². The mean still moves by the μ best only,
+    /// and injected candidates (see `elitism`) never get a negative weight. Applies to both
+    /// covariance models: α_posdef⁻ keeps C, and every variance of the separable diagonal,
+    /// positive. Off: the positive-weights-only update (w_i = 0 for i > μ). Configs and
+    /// states saved before this field existed load with the default.
+    pub active: bool,
     /// Whether larger or smaller fitness is better (default `Maximize`, the study's).
     pub direction: Direction,
     /// Flat-fitness escape (default true, as in Hansen's reference code): when the best
@@ -126,6 +135,7 @@ impl Default for CmaesConfig {
             mode: CovarianceMode::Auto,
             separable_above_dim: 1000,
             elitism: true,
+            active: true,
             direction: Direction::Maximize,
             flat_fitness_escape: true,
             seed: 0,
@@ -146,6 +156,7 @@ mod tests {
         assert_eq!(c.direction, Direction::Minimize);
         assert_eq!(c.sigma0, 0.1);
         assert!(c.elitism);
+        assert!(c.active, "configs written before the active update get it");
         assert!(serde_json::from_str::<CmaesConfig>(r#"{"sigma": 1.0}"#).is_err());
         assert!(serde_json::from_str::<StopConfig>(r#"{"tolfun": 1.0}"#).is_err());
     }

@@ -175,8 +175,8 @@ pub fn ipop<F: FnMut(&[f64]) -> f64>(
 mod tests {
     //! Convergence to f < 1e-8 within budgets a little above the usual figures for
     //! (μ/μ_w, λ)-CMA-ES with default λ and above the largest count measured over 30 seeds
-    //! (`crates/cmaes/README.md`, from `examples/convergence.rs`). Start points: x0 = 1
-    //! (sphere, ellipsoid), x0 = 0 (Rosenbrock), σ0 = 0.5.
+    //! before the active update existed (`crates/cmaes/README.md`); the active default needs
+    //! fewer. Start points: x0 = 1 (sphere, ellipsoid), x0 = 0 (Rosenbrock), σ0 = 0.5.
     use super::*;
     use crate::config::{CovarianceMode, StopConfig};
     use crate::functions::{rastrigin, rosenbrock, sphere};
@@ -254,7 +254,8 @@ mod tests {
     }
 
     /// Rosenbrock in n ≥ 4 has a local minimum near (−1, 1, …, 1) with f ≈ 3.98; default
-    /// CMA-ES ends there in a few per cent of runs (3 of 60 in 10-D, 2 of 60 in 30-D here).
+    /// CMA-ES ends there in some runs (about 10 % here from x0 = 3, 4 % for pycma 4.6; one of
+    /// the four 10-D runs below, with and without elitism).
     fn rosenbrock_local(f: f64) -> bool {
         (3.9..4.0).contains(&f)
     }

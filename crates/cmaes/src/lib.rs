@@ -3,8 +3,11 @@
 //! Follows Hansen's tutorial ("The CMA Evolution Strategy: A Tutorial", arXiv:1604.00772):
 //! weighted recombination of the best μ = ⌊λ/2⌋ of λ candidates with positive log-weights,
 //! cumulative step-size adaptation (CSA), rank-one plus rank-μ covariance update with the
-//! h_σ stall, and a lazily refreshed eigendecomposition (every λ / ((c1 + cμ) n 10)
-//! evaluations). A diagonal model (sep-CMA-ES, Ros & Hansen 2008) serves large n.
+//! h_σ stall and, by default, the active update (negative weights for the λ − μ worst, as
+//! in pycma), and a lazily refreshed eigendecomposition (every λ / ((c1 + cμ) n 10)
+//! evaluations). A diagonal model (sep-CMA-ES, Ros & Hansen 2008) serves large n. With
+//! default settings it needs about as many evaluations as pycma 4.6 with its defaults
+//! (`examples/convergence.rs`).
 //!
 //! ```
 //! use cmaes::{Cmaes, CmaesConfig, Direction, functions::sphere};

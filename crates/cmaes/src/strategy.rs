@@ -1,6 +1,12 @@
 //! The ask/tell strategy: sampling, ranking, and the CMA-ES updates of Hansen's tutorial
-//! ("The CMA Evolution Strategy: A Tutorial", arXiv:1604.00772, Table 1 / Appendix A),
-//! with positive weights only (μ = ⌊λ/2⌋, no active update).
+//! ("The CMA Evolution Strategy: A Tutorial", arXiv:1604.00772, Table 1 / Appendix A).
+//!
+//! The mean moves by the positive weights of the μ = ⌊λ/2⌋ best. With
+//! [`CmaesConfig::active`] (the default, as in pycma) the covariance update also gets the
+//! tutorial's negative weights for the λ − μ worst (eq. 53, their sum limited by
+//! min(α_μ⁻, α_μeff⁻, α_posdef⁻)), each such step rescaled by n / ‖C^{-1/2} y‖² (eq. 46),
+//! in the full and in the separable model alike. Constants follow the tutorial except
+//! c_μ, which carries pycma's 1/4 (see `Params::new`).
 
 use std::collections::{HashSet, VecDeque};
 use std::path::Path;
@@ -15,13 +21,18 @@ use crate::config::{CmaesConfig, CovarianceMode, Direction};
 use crate::error::CmaesError;
 use crate::stop::StopReason;
 
-/// Strategy parameters derived from (n, λ, covariance model). Never stored: recomputed from the
-/// config so a saved state cannot disagree with them.
+/// Strategy parameters derived from (n, λ, covariance model, active update). Never stored:
+/// recomputed from the config so a saved state cannot disagree with them.
 #[derive(Debug, Clone)]
 pub(crate) struct Params {
     pub(crate) n: usize,
     pub(crate) lambda: usize,
+    pub(crate) mu: usize,
+    /// Recombination weights of all λ ranks (tutorial eq. 53): μ positive ones summing to 1,
+    /// then λ − μ non-positive ones (all zero without the active update).
     pub(crate) weights: Vec<f64>,
+    /// Σ of the negative weights (0 without the active update).
+    pub(crate) negative_sum: f64,
     pub(crate) mu_eff: f64,
     pub(crate) cs: f64,
     pub(crate) ds: f64,
@@ -39,15 +50,16 @@ pub(crate) struct Params {
 }
 
 impl Params {
-    fn new(n: usize, lambda: usize, separable: bool) -> Self {
+    fn new(n: usize, lambda: usize, separable: bool, active: bool) -> Self {
         let nf = n as f64;
         let mu = lambda / 2;
-        let raw: Vec<f64> = (1..=mu)
+        // Tutorial eq. 49: w'_i = ln((λ + 1)/2) − ln i for all i = 1..λ.
+        let raw: Vec<f64> = (1..=lambda)
             .map(|i| ((lambda as f64 + 1.0) / 2.0).ln() - (i as f64).ln())
             .collect();
-        let sum: f64 = raw.iter().sum();
-        let weights: Vec<f64> = raw.iter().map(|w| w / sum).collect();
-        let mu_eff = 1.0 / weights.iter().map(|w| w * w).sum::<f64>();
+        let positive_sum: f64 = raw[..mu].iter().sum();
+        let positive: Vec<f64> = raw[..mu].iter().map(|w| w / positive_sum).collect();
+        let mu_eff = 1.0 / positive.iter().map(|w| w * w).sum::<f64>();
         let cs = (mu_eff + 2.0) / (nf + mu_eff + 5.0);
         let ds = 1.0 + 2.0 * (((mu_eff - 1.0) / (nf + 1.0)).sqrt() - 1.0).max(0.0) + cs;
         let cc = (4.0 + mu_eff / nf) / (nf + 4.0 + 2.0 * mu_eff / nf);
@@ -67,10 +79,29 @@ impl Params {
             c1 = (c1 * speedup).min(1.0);
             cmu = (cmu * speedup).min(1.0 - c1);
         }
+        // Tutorial eq. 53: the negative weights sum to −min(α_μ⁻, α_μeff⁻, α_posdef⁻).
+        let negative_raw = &raw[mu..];
+        let negative_abs: f64 = negative_raw.iter().map(|w| -w).sum();
+        let mut weights = positive;
+        if active && cmu > 0.0 && negative_abs > 0.0 {
+            let mu_eff_minus =
+                negative_abs.powi(2) / negative_raw.iter().map(|w| w * w).sum::<f64>();
+            let alpha_mu = 1.0 + c1 / cmu;
+            let alpha_mu_eff = 1.0 + 2.0 * mu_eff_minus / (mu_eff + 2.0);
+            let alpha_posdef = (1.0 - c1 - cmu) / (nf * cmu);
+            // α_posdef⁻ is 0 (up to rounding) when c1 + c_μ reaches 1: then no negative weights.
+            let target = alpha_mu.min(alpha_mu_eff).min(alpha_posdef).max(0.0);
+            weights.extend(negative_raw.iter().map(|w| w * target / negative_abs));
+        } else {
+            weights.extend(negative_raw.iter().map(|_| 0.0));
+        }
+        let negative_sum: f64 = weights[mu..].iter().sum();
         Self {
             n,
             lambda,
+            mu,
             weights,
+            negative_sum,
             mu_eff,
             cs,
             ds,
@@ -87,7 +118,7 @@ impl Params {
 
     /// μ, the number of selected candidates.
     pub(crate) fn mu(&self) -> usize {
-        self.weights.len()
+        self.mu
     }
 }
 
@@ -338,11 +369,11 @@ impl Cmaes {
         });
         self.record_fitness(candidates, fitness, &costs, order[0]);
 
-        // Steps y_i = (x_i − m)/σ of the μ selected candidates, injected ones clipped.
+        // Steps y_i = (x_i − m)/σ of all λ candidates in rank order, injected ones clipped.
         let p = &self.params;
         let mu = p.mu();
-        let mut y_sel = DMatrix::<f64>::zeros(n, mu);
-        for (k, &i) in order.iter().take(mu).enumerate() {
+        let mut y_all = DMatrix::<f64>::zeros(n, lambda);
+        for (k, &i) in order.iter().enumerate() {
             let mut y = (DVector::from_column_slice(&candidates[i]) - &self.mean) / self.sigma;
             if injected[i] {
                 let norm = self.cov.mahalanobis_norm(&y);
@@ -350,10 +381,29 @@ impl Cmaes {
                     y *= p.clip_norm / norm;
                 }
             }
-            y_sel.set_column(k, &y);
+            y_all.set_column(k, &y);
         }
-        let w = DVector::from_column_slice(&p.weights);
-        let y_w = &y_sel * &w;
+        let y_sel = y_all.columns(0, mu);
+        let w = DVector::from_column_slice(&p.weights[..mu]);
+        let y_w = y_sel * &w;
+
+        // Covariance weights w°_i (tutorial eq. 46): the positive ones as they are; a negative
+        // one times n / ‖C^{-1/2} y_i‖², so that no direction can shrink by more than the
+        // weight allows. Injected candidates get no negative weight (as in pycma).
+        let cov_weights: Vec<f64> = (0..lambda)
+            .map(|k| {
+                let wk = p.weights[k];
+                if wk >= 0.0 {
+                    wk
+                } else if injected[order[k]] {
+                    0.0
+                } else {
+                    let norm = self.cov.mahalanobis_norm(&y_all.column(k).into_owned());
+                    wk * n as f64 / (norm + 1e-9).powi(2)
+                }
+            })
+            .collect();
+        let active_ranks = if p.negative_sum < 0.0 { lambda } else { mu };
 
         // Mean, evolution paths (tutorial eqs. 41–45).
         self.mean += self.sigma * &y_w;
@@ -369,22 +419,26 @@ impl Cmaes {
         };
         self.pc = (1.0 - p.cc) * &self.pc + pc_gain * &y_w;
 
-        // Covariance: rank-one + rank-μ (eq. 47), with the h_σ correction δ(h_σ).
+        // Covariance: rank-one + rank-μ (eq. 47, with Σ w_j = 1 + Σ w⁻), with the h_σ
+        // correction δ(h_σ).
         let delta_h = if h_sigma { 0.0 } else { p.cc * (2.0 - p.cc) };
-        let decay = 1.0 - p.c1 - p.cmu + p.c1 * delta_h;
+        let decay = 1.0 - p.c1 - p.cmu * (1.0 + p.negative_sum) + p.c1 * delta_h;
         let (c1, cmu) = (p.c1, p.cmu);
+        let y_cov = y_all.columns(0, active_ranks);
         match &mut self.cov {
             Covariance::Full { c, .. } => {
                 c.ger(c1, &self.pc, &self.pc, decay);
-                let mut weighted = y_sel.clone();
-                for (mut col, wk) in weighted.column_iter_mut().zip(w.iter()) {
+                let mut weighted = y_cov.into_owned();
+                for (mut col, wk) in weighted.column_iter_mut().zip(cov_weights.iter()) {
                     col *= *wk;
                 }
-                c.gemm(cmu, &weighted, &y_sel.transpose(), 1.0);
+                c.gemm(cmu, &weighted, &y_cov.transpose(), 1.0);
             }
             Covariance::Diagonal { c } => {
                 for i in 0..n {
-                    let rank_mu: f64 = (0..mu).map(|k| w[k] * y_sel[(i, k)].powi(2)).sum();
+                    let rank_mu: f64 = (0..active_ranks)
+                        .map(|k| cov_weights[k] * y_cov[(i, k)].powi(2))
+                        .sum();
                     c[i] = decay * c[i] + c1 * self.pc[i] * self.pc[i] + cmu * rank_mu;
                 }
             }
@@ -611,7 +665,7 @@ fn validated_params(config: &CmaesConfig, n: usize) -> Result<Params, CmaesError
         CovarianceMode::Separable => true,
         CovarianceMode::Auto => n > config.separable_above_dim,
     };
-    Ok(Params::new(n, lambda, separable))
+    Ok(Params::new(n, lambda, separable, config.active))
 }
 
 /// The saved form of a run: plain vectors (matrices column-major), enough to continue it

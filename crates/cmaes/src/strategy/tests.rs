@@ -38,17 +38,56 @@ fn default_parameters_match_the_tutorial() {
     let p = &es.params;
     assert_eq!(p.lambda, 10, "4 + floor(3 ln 10)");
     assert_eq!(p.mu(), 5);
-    assert!((p.weights.iter().sum::<f64>() - 1.0).abs() < 1e-15);
-    assert!(p.weights.windows(2).all(|w| w[0] > w[1] && w[1] > 0.0));
-    // Values of pycma / the tutorial for n = 10, λ = 10.
-    assert!((p.mu_eff - 3.1672).abs() < 1e-3, "mu_eff {}", p.mu_eff);
-    assert!((p.cs - (p.mu_eff + 2.0) / (p.mu_eff + 15.0)).abs() < 1e-15);
-    assert!((p.c1 - 2.0 / (11.3f64.powi(2) + p.mu_eff)).abs() < 1e-15);
-    assert!(
-        (p.cmu - 0.02355177665041747).abs() < 1e-15,
-        "pycma 4.6's c_mu"
+    assert_eq!(
+        p.weights.len(),
+        10,
+        "one weight per rank with the active update"
     );
+    let positive = &p.weights[..5];
+    assert!((positive.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+    assert!(p.weights.windows(2).all(|w| w[0] > w[1]));
+    assert!(positive[4] > 0.0 && p.weights[5] < 0.0);
+    // Values printed by pycma 4.6 for n = 10, λ = 10 (`es.sp.weights`, `es.sp.cmu`, ...).
+    let pycma = [
+        0.45627265,
+        0.2707531,
+        0.16223112,
+        0.08523355,
+        0.02550959,
+        -0.08001261,
+        -0.22176416,
+        -0.34455494,
+        -0.45286409,
+        -0.54974992,
+    ];
+    for (ours, theirs) in p.weights.iter().zip(pycma) {
+        assert!((ours - theirs).abs() < 1e-8, "weights {:?}", p.weights);
+    }
+    assert!(
+        (p.mu_eff - 3.1672992814107017).abs() < 1e-12,
+        "mu_eff {}",
+        p.mu_eff
+    );
+    assert!((p.c1 - 0.015283824524751714).abs() < 1e-15);
+    assert!((p.cmu - 0.02355177665041747).abs() < 1e-15);
+    assert!((p.cc - 0.29499038303562225).abs() < 1e-15);
+    // α_μ⁻ = 1 + c1/c_μ is the binding limit here: no net decay, c1 + c_μ Σ w_j = 0.
+    assert!((p.negative_sum + 1.0 + p.c1 / p.cmu).abs() < 1e-12);
+    assert!((p.c1 + p.cmu * (1.0 + p.negative_sum)).abs() < 1e-15);
+    // The tutorial's c_σ (pycma uses n + μ_eff + 3 in the denominator).
+    assert!((p.cs - (p.mu_eff + 2.0) / (p.mu_eff + 15.0)).abs() < 1e-15);
     assert!(!es.is_separable());
+    let passive = Cmaes::new(
+        &[0.0; 10],
+        CmaesConfig {
+            active: false,
+            ..minimizing(0)
+        },
+    )
+    .unwrap();
+    assert_eq!(passive.params.weights[..5], p.weights[..5]);
+    assert!(passive.params.weights[5..].iter().all(|&w| w == 0.0));
+    assert_eq!(passive.params.negative_sum, 0.0);
     let auto = |n: usize| {
         Cmaes::new(&vec![0.0; n], minimizing(0))
             .unwrap()
@@ -67,11 +106,137 @@ fn default_parameters_match_the_tutorial() {
         es.is_separable(),
         "Auto chooses separable for the study's controllers"
     );
-    assert_eq!(es.params.mu(), 1);
     let p = &es.params;
+    assert_eq!(p.mu(), 1);
+    // μ_eff = 1: pycma's 1/4 keeps a small rank-μ rate; λ = 3 has one negative weight
+    // (rank 2 has weight ln 2 − ln 2 = 0), limited by α_μeff⁻ = 1 + 2/3.
+    assert!(p.cmu > 0.0 && p.cmu < p.c1, "c_mu {} c1 {}", p.cmu, p.c1);
+    assert_eq!(p.weights[1], 0.0);
+    assert!((p.weights[2] + 5.0 / 3.0).abs() < 1e-12, "{:?}", p.weights);
+}
+
+/// Smallest eigenvalue of the covariance matrix itself (not of the lagging factorisation).
+fn smallest_variance(es: &Cmaes) -> f64 {
+    match &es.cov {
+        Covariance::Full { c, .. } => SymmetricEigen::new(c.clone()).eigenvalues.min(),
+        Covariance::Diagonal { c } => c.min(),
+    }
+}
+
+#[test]
+fn active_update_keeps_the_covariance_positive_definite() {
+    // Adversarial ranking: the steps most aligned with u rank worst, so every generation
+    // puts all negative weight on nearly the same direction. α_posdef⁻ is the binding limit
+    // of the negative weights in full 5-D with λ = 60 and in separable 40-D; in separable
+    // 5-D with λ = 60, c1 + c_μ = 1 leaves no room for any (α_posdef⁻ = 0). The full 100-D
+    // case decomposes C every other generation, so the Mahalanobis norms use a stale B, D. Without α_posdef⁻ the first two cases lose positive
+    // definiteness within two generations.
+    for (mode, n, popsize, shrink) in [
+        (CovarianceMode::Full, 5, Some(60), 1e-2),
+        (CovarianceMode::Separable, 5, Some(60), 1e-2),
+        (CovarianceMode::Full, 100, None, 0.5),
+        (CovarianceMode::Separable, 40, None, 1e-2),
+        (CovarianceMode::Separable, 40, Some(200), 1e-2),
+    ] {
+        let config = CmaesConfig {
+            mode,
+            popsize,
+            elitism: false,
+            ..minimizing(13)
+        };
+        let mut es = Cmaes::new(&vec![0.0; n], config).unwrap();
+        let p = &es.params;
+        if n == 100 {
+            assert!(p.eigen_gap_evals > p.lambda as f64, "lazy decomposition");
+        }
+        let alpha_posdef = (1.0 - p.c1 - p.cmu) / (n as f64 * p.cmu);
+        assert!(-p.negative_sum <= alpha_posdef + 1e-12, "{mode:?} n={n}");
+        if (mode, n) == (CovarianceMode::Full, 5) || (mode, n) == (CovarianceMode::Separable, 40) {
+            assert!(
+                (p.negative_sum + alpha_posdef).abs() < 1e-12,
+                "α_posdef⁻ binds"
+            );
+        }
+        let u: Vec<f64> = (0..n).map(|i| if i == 0 { 1.0 } else { 0.1 }).collect();
+        let initial = smallest_variance(&es);
+        let mut lowest = initial;
+        // Until the condition number reaches the 1e14 criterion (beyond it the smallest
+        // eigenvalue is below the rounding error of the largest).
+        while es.should_stop().is_none() && es.generation() < 1500 {
+            let mean = es.mean().to_vec();
+            let candidates = es.ask();
+            let fitness: Vec<f64> = candidates
+                .iter()
+                .map(|x| {
+                    let d: Vec<f64> = x.iter().zip(&mean).map(|(x, m)| x - m).collect();
+                    let along: f64 = d.iter().zip(&u).map(|(d, u)| d * u).sum();
+                    along * along / d.iter().map(|d| d * d).sum::<f64>()
+                })
+                .collect();
+            es.tell(&candidates, &fitness).unwrap();
+            let smallest = smallest_variance(&es);
+            assert!(
+                smallest > 0.0 && smallest.is_finite(),
+                "{mode:?} n={n} λ={}: smallest eigenvalue {smallest:e} at generation {}",
+                es.popsize(),
+                es.generation()
+            );
+            lowest = lowest.min(smallest);
+        }
+        let stop = es.should_stop();
+        assert!(
+            matches!(stop, None | Some(StopReason::ConditionNumber)),
+            "{mode:?} n={n}: {stop:?}"
+        );
+        println!(
+            "{mode:?} n={n} λ={}: {} generations, smallest eigenvalue {lowest:e}, {stop:?}",
+            es.popsize(),
+            es.generation()
+        );
+        assert!(lowest < shrink * initial, "{mode:?} n={n}: C never shrank");
+    }
+}
+
+#[test]
+fn active_update_saves_evaluations_on_the_ellipsoid() {
+    // Seeds 1–4, x0 = 3·1, σ0 = 2, 10-D ellipsoid with condition 1e6 (pycma's `felli`).
+    // Measured (examples/convergence.rs, seeds 1–20): active 3 650–4 430 evaluations,
+    // median 4 110; without it 5 330–6 220, median 5 680 (ratio 0.72).
+    let f = |x: &[f64]| crate::functions::ellipsoid(x, 1e6);
+    let evals = |active: bool| -> Vec<u64> {
+        (1..=4)
+            .map(|seed| {
+                let config = CmaesConfig {
+                    sigma0: 2.0,
+                    elitism: false,
+                    active,
+                    mode: CovarianceMode::Full,
+                    stop: crate::StopConfig {
+                        target_fitness: Some(1e-8),
+                        ..Default::default()
+                    },
+                    ..minimizing(seed)
+                };
+                let out = crate::minimize(f, &[3.0; 10], config, 20_000).unwrap();
+                assert_eq!(out.stop, StopReason::TargetFitness, "active {active}");
+                out.evaluations
+            })
+            .collect()
+    };
+    let (on, off) = (evals(true), evals(false));
+    println!("ellipsoid 10-D evaluations: active {on:?}, passive {off:?}");
+    let median = |v: &[u64]| {
+        let mut v = v.to_vec();
+        v.sort_unstable();
+        (v[1] + v[2]) as f64 / 2.0
+    };
     assert!(
-        p.cmu > 0.0 && p.cmu < p.c1,
-        "pycma's 1/4 keeps a small rank-mu rate for mu_eff = 1"
+        on.iter().max() < off.iter().min(),
+        "every active run beats every passive one"
+    );
+    assert!(
+        median(&on) < 0.8 * median(&off),
+        "active {on:?} vs passive {off:?}"
     );
 }
 
@@ -120,11 +285,18 @@ fn maximizing_negated_sphere_follows_the_minimizing_trajectory() {
 fn resumed_run_continues_bit_for_bit() {
     // n = 200 makes the eigendecomposition lazy (every other generation); the run is cut
     // where the factorisation is stale, so the saved B, D must be the stale ones.
-    // Elitism (the default) makes the saved best matter too.
-    let cases = [(CovarianceMode::Full, 200), (CovarianceMode::Separable, 40)];
-    for (mode, n) in cases {
+    // Elitism (the default) makes the saved best matter too; with the active update (the
+    // default) the negative weights use the saved, stale factorisation.
+    let cases = [
+        (CovarianceMode::Full, 200, true),
+        (CovarianceMode::Separable, 40, true),
+        (CovarianceMode::Full, 200, false),
+        (CovarianceMode::Separable, 40, false),
+    ];
+    for (mode, n, active) in cases {
         let config = CmaesConfig {
             mode,
+            active,
             ..minimizing(11)
         };
         let f = |x: &[f64]| crate::functions::ellipsoid(x, 1e4);
@@ -148,9 +320,25 @@ fn resumed_run_continues_bit_for_bit() {
         drop(first);
         let mut resumed = Cmaes::from_json(&json).unwrap();
         got.extend(step(&mut resumed, f, total - done));
-        assert_eq!(got, expected, "{mode:?}: candidates differ after resume");
+        assert_eq!(
+            got, expected,
+            "{mode:?} active {active}: candidates differ after resume"
+        );
         assert_eq!(resumed.to_json().unwrap(), whole.to_json().unwrap());
     }
+}
+
+#[test]
+fn state_without_the_active_field_loads_with_the_default() {
+    // States saved before `active` existed have no such key in their config.
+    let mut es = Cmaes::new(&[0.5; 5], minimizing(1)).unwrap();
+    step(&mut es, sphere, 3);
+    let mut json: serde_json::Value = serde_json::from_str(&es.to_json().unwrap()).unwrap();
+    let config = json["config"].as_object_mut().unwrap();
+    assert_eq!(config.remove("active"), Some(serde_json::Value::Bool(true)));
+    let mut loaded = Cmaes::from_json(&json.to_string()).unwrap();
+    assert!(loaded.config().active);
+    assert_eq!(step(&mut loaded, sphere, 3), step(&mut es, sphere, 3));
 }
 
 #[test]
