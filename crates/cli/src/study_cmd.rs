@@ -4,13 +4,14 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 use study::Config;
 use study::experiment::{ExperimentOptions, Progress, run_experiment};
 use study::plan::Plan;
+use study::rundir::SweepMeta;
 
 use crate::with_threads;
 
@@ -53,6 +54,15 @@ pub struct ExperimentArgs {
     /// — and exit without training. Every run prints this plan when it starts.
     #[arg(long)]
     plan: bool,
+    /// Set one config value, e.g. `--set cmaes.sigma0=0.5` (repeatable; any dotted key of
+    /// `clothwm config`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Run the chosen variants once per value of one config key, e.g.
+    /// `--sweep cmaes.popsize=3,8,16`, each into OUT/KEY=VALUE/ (each resumes on its own);
+    /// the sweep's report compares the values at equal real env steps.
+    #[arg(long, value_name = "KEY=V1,V2,...")]
+    sweep: Option<String>,
     /// Stop after this many generations, as if interrupted (to test --resume).
     #[arg(long, hide = true)]
     stop_after_generations: Option<u64>,
@@ -66,6 +76,41 @@ struct Bars {
     quiet: bool,
 }
 
+impl Bars {
+    /// The run's bar (generations) and a status line below it; hidden when `quiet`.
+    fn new(quiet: bool) -> Self {
+        let multi = MultiProgress::new();
+        if quiet {
+            multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let total = multi.add(ProgressBar::new(0)).with_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] [{bar:30}] {pos}/{len} generations  ETA {eta}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        let status = multi.add(ProgressBar::new_spinner());
+        status.enable_steady_tick(std::time::Duration::from_millis(200));
+        Self {
+            multi,
+            total,
+            status,
+            start: Instant::now(),
+            quiet,
+        }
+    }
+
+    /// Prints `text` on stderr above the bars.
+    fn println(&self, text: &str) {
+        if std::io::stderr().is_terminal() {
+            let _ = self.multi.println(text);
+        } else {
+            eprintln!("{text}");
+        }
+    }
+}
+
 impl Progress for Bars {
     fn set_total(&self, total: u64) {
         self.total.set_length(total);
@@ -77,12 +122,10 @@ impl Progress for Bars {
         if self.quiet {
             return;
         }
-        let line = format!("[{:>6.0} s] {text}", self.start.elapsed().as_secs_f64());
-        if std::io::stderr().is_terminal() {
-            let _ = self.multi.println(line);
-        } else {
-            eprintln!("{line}");
-        }
+        self.println(&format!(
+            "[{:>6.0} s] {text}",
+            self.start.elapsed().as_secs_f64()
+        ));
     }
     fn status(&self, text: &str) {
         self.status.set_message(text.to_string());
@@ -102,7 +145,16 @@ struct ExperimentOutput {
     report_html: PathBuf,
 }
 
-/// Runs `clothwm experiment`: the study, then its report.
+/// `KEY=VALUE` split at the first `=`.
+fn key_value(arg: &str, flag: &str) -> Result<(String, String)> {
+    match arg.split_once('=') {
+        Some((k, v)) if !k.is_empty() && !v.is_empty() => Ok((k.to_string(), v.to_string())),
+        _ => bail!("{flag} expects KEY=VALUE (e.g. cmaes.popsize=16), got `{arg}`"),
+    }
+}
+
+/// Runs `clothwm experiment`: the study, then its report (or, with `--sweep`, one study and
+/// report per value, then the sweep's report).
 pub fn experiment(args: ExperimentArgs) -> Result<()> {
     let start = Instant::now();
     let (preset, mut config) = match (&args.preset, &args.config) {
@@ -113,6 +165,29 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
     if let Some(grid) = args.cloth {
         config.env.sim.cloth.grid = Some(grid);
     }
+    for set in &args.sets {
+        let (key, value) = key_value(set, "--set")?;
+        config.set(&key, &value)?;
+    }
+    let sweep = match &args.sweep {
+        Some(arg) => {
+            let (key, values) = key_value(arg, "--sweep")?;
+            let values: Vec<String> = values.split(',').map(|v| v.trim().to_string()).collect();
+            if values.iter().any(String::is_empty) {
+                bail!("--sweep {arg}: an empty value; give KEY=V1,V2,...");
+            }
+            // Every value must make a valid config before any work starts.
+            for v in &values {
+                config.clone().set(&key, v)?;
+            }
+            Some(SweepMeta {
+                key,
+                values,
+                preset: preset.clone(),
+            })
+        }
+        None => None,
+    };
     let variants = study::parse_variants(&args.variants)?;
     let seeds = args.seeds.unwrap_or(config.study.seeds);
     let out = args.out.clone().unwrap_or_else(|| {
@@ -120,65 +195,102 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "run".into());
-        PathBuf::from("runs").join(name)
+        match &sweep {
+            Some(s) => PathBuf::from("runs").join(format!("{name}-sweep-{}", s.key)),
+            None => PathBuf::from("runs").join(name),
+        }
     });
-    let mut plan = Plan::new(&config, &preset, &variants, seeds)?;
     let calibration = with_threads(args.threads, || study::plan::calibrate(&config))?
         .context("calibrating the plan's time estimates")?;
-    plan.estimate(calibration);
+    let runs: Vec<(Config, PathBuf)> = match &sweep {
+        Some(s) => s
+            .values
+            .iter()
+            .map(|v| {
+                let mut c = config.clone();
+                c.set(&s.key, v)?;
+                Ok((c, s.run_dir(&out, v)))
+            })
+            .collect::<Result<_>>()?,
+        None => vec![(config.clone(), out.clone())],
+    };
+    let mut plans = Vec::new();
+    for (c, _) in &runs {
+        let mut plan = Plan::new(c, &preset, &variants, seeds)?;
+        plan.estimate(calibration.clone());
+        plans.push(plan);
+    }
     if args.plan {
         if args.json {
-            println!("{}", serde_json::to_string(&plan)?);
+            println!("{}", serde_json::to_string(&plans)?);
         } else {
-            println!("{plan}");
+            for (plan, (_, dir)) in plans.iter().zip(&runs) {
+                println!("{}\n{plan}\n", dir.display());
+            }
         }
         return Ok(());
     }
-    if !args.json {
-        eprintln!("{plan}");
+    if let Some(s) = &sweep {
+        match SweepMeta::load(&out)? {
+            Some(_) if !args.resume => bail!(
+                "{} already holds a sweep; pass --resume to continue it, or choose another --out",
+                out.display()
+            ),
+            Some(old) if old != *s => bail!(
+                "{} holds a sweep of {}={}; resume it with the same --sweep, or choose another --out",
+                out.display(),
+                old.key,
+                old.values.join(",")
+            ),
+            _ => {}
+        }
+        std::fs::create_dir_all(&out)
+            .with_context(|| format!("cannot create {}", out.display()))?;
+        s.save(&out)?;
     }
-    let opts = ExperimentOptions {
-        preset,
-        variants,
-        seeds,
-        out,
-        resume: args.resume,
-        stop_after_generations: args.stop_after_generations,
-    };
-    let multi = MultiProgress::new();
-    if args.json {
-        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    let bars = Bars::new(args.json);
+    let mut generations_run = 0;
+    let mut report_html = PathBuf::new();
+    for ((c, dir), plan) in runs.iter().zip(&plans) {
+        if !args.json {
+            bars.println(&format!("{}\n{plan}", dir.display()));
+        }
+        let opts = ExperimentOptions {
+            preset: preset.clone(),
+            variants: variants.clone(),
+            seeds,
+            out: dir.clone(),
+            resume: args.resume,
+            // One budget for the whole sweep.
+            stop_after_generations: args
+                .stop_after_generations
+                .map(|n| n.saturating_sub(generations_run)),
+        };
+        let summary = with_threads(args.threads, || run_experiment(c, &opts, &bars))?
+            .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
+        generations_run += summary.generations_run;
+        bars.status("writing the report");
+        let report = with_threads(args.threads, || {
+            report::write_report_with(&summary.dir, &c.report)
+        })?
+        .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
+        report_html = report.index_html;
     }
-    let total = multi.add(ProgressBar::new(0)).with_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] [{bar:30}] {pos}/{len} generations  ETA {eta}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
-    let status = multi.add(ProgressBar::new_spinner());
-    status.enable_steady_tick(std::time::Duration::from_millis(200));
-    let bars = Bars {
-        multi,
-        total,
-        status,
-        start: Instant::now(),
-        quiet: args.json,
-    };
-    let summary = with_threads(args.threads, || run_experiment(&config, &opts, &bars))?
-        .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
-    bars.status("writing the report");
-    let report = with_threads(args.threads, || {
-        report::write_report_with(&summary.dir, &config.report)
-    })?
-    .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
+    if sweep.is_some() {
+        bars.status("writing the sweep's report");
+        let report = with_threads(args.threads, || {
+            report::write_sweep_report(&out, &config.report)
+        })?
+        .with_context(|| format!("cannot write the sweep report of {}", out.display()))?;
+        report_html = report.index_html;
+    }
     bars.status.finish_and_clear();
     bars.total.finish_and_clear();
     let output = ExperimentOutput {
-        dir: summary.dir,
-        generations_run: summary.generations_run,
+        dir: out,
+        generations_run,
         wall_s: start.elapsed().as_secs_f64(),
-        report_html: report.index_html,
+        report_html,
     };
     if args.json {
         println!("{}", serde_json::to_string(&output)?);

@@ -228,7 +228,7 @@ fn bad_study_arguments_fail_before_any_work() {
     let out = temp_dir("bad-args");
     let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
     std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
-    let cases: [(Vec<&str>, &str); 5] = [
+    let cases: [(Vec<&str>, &str); 9] = [
         (
             vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
             "unknown variant `rgb-vm`",
@@ -243,6 +243,22 @@ fn bad_study_arguments_fail_before_any_work() {
         ),
         (vec!["--preset", "huge"], "unknown preset `huge`"),
         (vec!["--config", typo.to_str().unwrap()], "iteratons"),
+        (
+            vec!["--preset", "smoke", "--sweep", "cmaes.popsiz=3,4"],
+            "popsiz",
+        ),
+        (
+            vec!["--preset", "smoke", "--sweep", "cmaes.popsize"],
+            "KEY=VALUE",
+        ),
+        (
+            vec!["--preset", "smoke", "--sweep", "cmaes.popsize=3,,4"],
+            "empty value",
+        ),
+        (
+            vec!["--preset", "smoke", "--set", "study.seeds=many"],
+            "seeds",
+        ),
     ];
     for (extra, expected) in cases {
         let mut args = vec!["experiment", "--out", out.to_str().unwrap()];
@@ -256,4 +272,98 @@ fn bad_study_arguments_fail_before_any_work() {
         assert!(!out.exists(), "{args:?} started work");
     }
     let _ = std::fs::remove_file(&typo);
+}
+
+#[test]
+fn sweep_runs_each_value_plans_exactly_and_resumes() {
+    let sweep = ["--variants", "kp-only", "--sweep", "cmaes.popsize=3,4"];
+    // The plan, without training.
+    let plan_out = clothwm(
+        &[
+            &["experiment", "--preset", "smoke", "--plan", "--json"][..],
+            &sweep[..],
+        ]
+        .concat(),
+    );
+    assert!(
+        plan_out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plan_out.stderr)
+    );
+    let plans: Value = serde_json::from_slice(&plan_out.stdout).expect("plans as JSON");
+    assert_eq!(
+        plans.as_array().map(Vec::len),
+        Some(2),
+        "one plan per value"
+    );
+
+    let full = temp_dir("sweep");
+    let done = run_smoke(&full, &sweep);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    for (i, lambda) in [3usize, 4].into_iter().enumerate() {
+        let run = full.join(format!("cmaes.popsize={lambda}"));
+        let rows = metrics(&run, "kp-only");
+        assert!(
+            rows.iter()
+                .all(|r| r["candidate_returns"].as_array().unwrap().len() == lambda)
+        );
+        // The plan's real env steps are the run's: random data plus the search.
+        let stages = plans[i]["stages"].as_array().unwrap();
+        let planned: u64 = stages
+            .iter()
+            .filter(|s| s["name"] == "random data" || s["name"] == "kp-only")
+            .map(|s| s["env_steps"].as_u64().unwrap())
+            .sum();
+        assert_eq!(rows.last().unwrap()["env_steps"].as_u64(), Some(planned));
+        assert!(run.join("report/index.html").is_file());
+    }
+    let report = full.join("report");
+    assert!(report.join("sweep_kp-only.png").is_file());
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("| 3 |") && md.contains("| 4 |"), "{md}");
+
+    // Interrupted in the second value, refused without --resume, then resumed: the same.
+    let part = temp_dir("sweep-resume");
+    let stopped = run_smoke(
+        &part,
+        &[&sweep[..], &["--stop-after-generations", "6"]].concat(),
+    );
+    assert!(!stopped.status.success());
+    let refused = run_smoke(&part, &sweep);
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("already holds a sweep"));
+    let other = run_smoke(
+        &part,
+        &[
+            "--variants",
+            "kp-only",
+            "--sweep",
+            "cmaes.popsize=3,5",
+            "--resume",
+        ],
+    );
+    assert!(String::from_utf8_lossy(&other.stderr).contains("holds a sweep of"));
+    let resumed = run_smoke(&part, &[&sweep[..], &["--resume"]].concat());
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    for lambda in [3, 4] {
+        let dir = format!("cmaes.popsize={lambda}");
+        assert_eq!(
+            without_time(metrics(&full.join(&dir), "kp-only")),
+            without_time(metrics(&part.join(&dir), "kp-only")),
+            "{dir}"
+        );
+        assert_eq!(
+            evals(&full.join(&dir), "kp-only"),
+            evals(&part.join(&dir), "kp-only")
+        );
+    }
+    let _ = std::fs::remove_dir_all(&full);
+    let _ = std::fs::remove_dir_all(&part);
 }

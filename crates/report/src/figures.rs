@@ -4,6 +4,8 @@
 //! Each plot is a [`Plot`]: one `draw` generic over the backend, so the PNG and the SVG are
 //! the same drawing.
 
+pub mod sweep;
+
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;

@@ -19,6 +19,7 @@ pub mod figures;
 pub mod findings;
 pub mod io;
 pub mod montage;
+pub mod sweep;
 pub mod text_backend;
 
 use std::path::{Path, PathBuf};
@@ -30,6 +31,7 @@ pub use study::config::ReportConfig;
 pub use study::rundir::{
     GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run, report_dir,
 };
+pub use sweep::{SweepOutputs, write_sweep_report};
 
 use figures::{LearningCurve, RenderedFigure, SampleEfficiency, XAxis, render};
 use montage::{Tile, load_tile_image, render_montage};

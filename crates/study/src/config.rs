@@ -234,6 +234,44 @@ impl Config {
         }
     }
 
+    /// Sets one value by its dotted key, e.g. `cmaes.popsize` = `16` or `env.horizon` = `50`:
+    /// the value is read as a TOML value (a number, `true`, `[96, 58]`, a quoted string),
+    /// or as a plain string when it is not one. An unknown key or a value of the wrong type
+    /// is an error naming the key.
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), ConfigError> {
+        let origin = format!("setting {key}={value}");
+        let bad = |message: String| ConfigError::Parse {
+            origin: origin.clone(),
+            message,
+        };
+        let mut root = toml::Table::try_from(&*self).map_err(|e| bad(e.to_string()))?;
+        let parts: Vec<&str> = key.split('.').collect();
+        if parts.iter().any(|p| p.is_empty()) {
+            return Err(bad(format!(
+                "`{key}` is not a dotted key like cmaes.popsize"
+            )));
+        }
+        let (last, path) = parts.split_last().expect("split yields one part at least");
+        let mut table = &mut root;
+        for (i, part) in path.iter().enumerate() {
+            table = match table.get_mut(*part) {
+                Some(toml::Value::Table(t)) => t,
+                _ => {
+                    return Err(bad(format!("unknown section `{}`", parts[..=i].join("."))));
+                }
+            };
+        }
+        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        table.insert(last.to_string(), parsed);
+        *self = root
+            .try_into()
+            .map_err(|e: toml::de::Error| bad(e.to_string().trim_end().to_string()))?;
+        Ok(())
+    }
+
     /// The configuration as TOML (every field, defaults included).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot serialise: {e}\n"))
@@ -297,6 +335,30 @@ mod tests {
     fn unknown_preset_lists_the_available_ones() {
         let err = Config::preset("fast").unwrap_err().to_string();
         assert!(err.contains("fast") && err.contains("smoke") && err.contains("paper"));
+    }
+
+    #[test]
+    fn set_changes_one_value_and_names_bad_keys() {
+        let mut cfg = Config::preset("quick").unwrap();
+        cfg.set("cmaes.popsize", "16").unwrap();
+        cfg.set("study.rollouts_per_candidate", "4").unwrap();
+        cfg.set("env.sim.cloth.grid", "[40, 24]").unwrap();
+        cfg.set("study.device", "cpu").unwrap();
+        let mut want = Config::preset("quick").unwrap();
+        want.cmaes.popsize = Some(16);
+        want.study.rollouts_per_candidate = 4;
+        want.env.sim.cloth.grid = Some([40, 24]);
+        assert_eq!(cfg, want);
+        for (key, value, named) in [
+            ("cmaes.popsiz", "3", "popsiz"),
+            ("cmaez.popsize", "3", "cmaez"),
+            ("study.iterations", "many", "iterations"),
+            ("env..horizon", "3", "dotted"),
+        ] {
+            let err = cfg.set(key, value).unwrap_err().to_string();
+            assert!(err.contains(named), "{key}: {err}");
+        }
+        assert_eq!(cfg, want, "a refused value changes nothing");
     }
 
     #[test]

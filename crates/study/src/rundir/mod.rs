@@ -15,6 +15,9 @@
 //! RUN/VARIANT/seed-K/best/{final.png,rollout.gif,params.json}
 //! RUN/VARIANT/seed-K/vae/reconstructions.png, mdrnn/predictions.png
 //! RUN/report/                                 the report (report.md, index.html, figures)
+//!
+//! A sweep (`clothwm experiment --sweep KEY=V1,V2`) is a directory with `sweep.json`, one
+//! such run directory per value (`SWEEP/KEY=V1/`, ...) and its own `SWEEP/report/`.
 //! ```
 //!
 //! Every whole file is written through [`atomicio`] (a reader never sees half a file); the
@@ -25,6 +28,7 @@ mod evals;
 mod read;
 mod records;
 mod state;
+mod sweep;
 
 use std::path::{Path, PathBuf};
 
@@ -38,6 +42,7 @@ pub use records::{
     GenerationRecord, append_record, read_metrics, remove_records, truncate_lines, truncate_records,
 };
 pub use state::SeedState;
+pub use sweep::{SWEEP_JSON, SweepMeta};
 
 /// What was run: `RUN/run.json`.
 pub const RUN_JSON: &str = "run.json";

@@ -1,0 +1,329 @@
+//! The report of a sweep (`clothwm experiment --sweep KEY=V1,V2,...`): every value's run read
+//! back, and for each variant the values compared at equal real env steps — a figure (one
+//! line per value) and a table of best-so-far normalised performance at fixed budgets of
+//! real env steps, with the held-out performance at the end. Written into `SWEEP/report/`
+//! beside each value's own report in `SWEEP/KEY=VALUE/report/`.
+
+use std::path::Path;
+
+use study::rundir::{EvalController, RUN_JSON, RunData, SeedRun, SweepMeta, load_run, report_dir};
+use study::stats::{MeanCi, mean_ci95};
+use study::variants::VARIANTS;
+
+use crate::analysis::{VariantCurves, variant_curves};
+use crate::document::fmt_ci;
+use crate::figures::sweep::{SweepFigure, SweepLine};
+use crate::figures::{format_steps, render};
+use crate::{FigureFiles, ReportConfig, ReportError};
+
+/// What [`write_sweep_report`] wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepOutputs {
+    /// `SWEEP/report/`.
+    pub dir: std::path::PathBuf,
+    /// `SWEEP/report/report.md`.
+    pub report_md: std::path::PathBuf,
+    /// `SWEEP/report/index.html`.
+    pub index_html: std::path::PathBuf,
+    /// One figure per variant.
+    pub figures: Vec<FigureFiles>,
+    /// Values or seeds skipped, and what the readers noticed.
+    pub notes: Vec<String>,
+    /// The comparison, per variant.
+    pub variants: Vec<SweepVariant>,
+}
+
+/// One value of one variant at equal real env steps.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ValueRow {
+    /// The value, as given.
+    pub value: String,
+    /// Best-so-far normalised performance at each budget of [`SweepVariant::budgets`]
+    /// (mean and 95 % interval across seeds; `None` when no seed reached the budget).
+    pub at_budget: Vec<Option<MeanCi>>,
+    /// Each seed's best-so-far at the last budget.
+    pub per_seed_at_full: Vec<f64>,
+    /// Held-out normalised performance of the best controller at the end, across seeds.
+    pub heldout: Option<MeanCi>,
+}
+
+/// One variant of the sweep.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepVariant {
+    /// Variant id.
+    pub id: &'static str,
+    /// Budgets of real env steps compared at: those of `[report] budget_steps` below the
+    /// full budget, then the full budget (the fewest real env steps any value's seed ran).
+    pub budgets: Vec<u64>,
+    /// One row per value that ran the variant.
+    pub rows: Vec<ValueRow>,
+}
+
+/// Budgets of real env steps at which the sweep compares when the report settings give
+/// none: 10 k and 50 k (then the full budget).
+const DEFAULT_BUDGETS: [u64; 2] = [10_000, 50_000];
+
+/// A seed's best-so-far normalised performance after at most `budget` real env steps
+/// (`None` when its first generation already needed more).
+pub fn best_at_budget(seed: &SeedRun, budget: u64) -> Option<f64> {
+    seed.records
+        .iter()
+        .take_while(|r| r.env_steps <= budget)
+        .map(|r| r.best_so_far_normalized_performance)
+        .filter(|x| x.is_finite())
+        .reduce(f64::max)
+}
+
+/// The held-out normalised performance of a seed's best controller at its last evaluation.
+pub fn final_heldout(seed: &SeedRun) -> Option<f64> {
+    seed.evals
+        .iter()
+        .rev()
+        .find(|e| e.controller == EvalController::Best)
+        .map(|e| e.heldout_normalized_performance)
+}
+
+/// Compares the values of a sweep, variant by variant.
+pub fn compare(values: &[(String, RunData)], budgets: &[u64]) -> Vec<SweepVariant> {
+    let mut out = Vec::new();
+    for info in VARIANTS.iter() {
+        let runs: Vec<(&String, &[SeedRun])> = values
+            .iter()
+            .filter_map(|(v, run)| run.variant(info.id).map(|vr| (v, &vr.seeds[..])))
+            .collect();
+        let full = runs
+            .iter()
+            .flat_map(|(_, seeds)| seeds.iter())
+            .filter_map(|s| s.records.last().map(|r| r.env_steps))
+            .min();
+        let Some(full) = full else { continue };
+        let mut budgets: Vec<u64> = budgets.iter().copied().filter(|&b| b < full).collect();
+        budgets.push(full);
+        let rows = runs
+            .iter()
+            .map(|(value, seeds)| {
+                let at = |b: u64| {
+                    let xs: Vec<f64> = seeds.iter().filter_map(|s| best_at_budget(s, b)).collect();
+                    mean_ci95(&xs)
+                };
+                let heldout: Vec<f64> = seeds.iter().filter_map(final_heldout).collect();
+                ValueRow {
+                    value: value.to_string(),
+                    at_budget: budgets.iter().map(|&b| at(b)).collect(),
+                    per_seed_at_full: seeds
+                        .iter()
+                        .filter_map(|s| best_at_budget(s, full))
+                        .collect(),
+                    heldout: mean_ci95(&heldout),
+                }
+            })
+            .collect();
+        out.push(SweepVariant {
+            id: info.id,
+            budgets,
+            rows,
+        });
+    }
+    out
+}
+
+/// Writes the sweep's report into `SWEEP/report/`.
+pub fn write_sweep_report(dir: &Path, cfg: &ReportConfig) -> Result<SweepOutputs, ReportError> {
+    cfg.validate().map_err(ReportError::Config)?;
+    let meta = SweepMeta::load(dir)?.ok_or_else(|| {
+        ReportError::Config(format!(
+            "{} has no sweep.json: not a sweep directory (clothwm experiment --sweep writes one)",
+            dir.display()
+        ))
+    })?;
+    let mut notes = Vec::new();
+    let mut values = Vec::new();
+    for v in &meta.values {
+        let run_dir = meta.run_dir(dir, v);
+        if !run_dir.join(RUN_JSON).is_file() {
+            notes.push(format!(
+                "{}={v}: not run yet ({})",
+                meta.key,
+                run_dir.display()
+            ));
+            continue;
+        }
+        let run = load_run(&run_dir)?;
+        notes.extend(run.notes.iter().map(|n| format!("{}={v}: {n}", meta.key)));
+        values.push((v.clone(), run));
+    }
+    let variants = compare(&values, &DEFAULT_BUDGETS);
+    let oracle = values
+        .iter()
+        .find_map(|(_, r)| r.oracle.as_ref().map(|o| o.normalized_performance));
+
+    let out_dir = report_dir(dir);
+    let mut figures = Vec::new();
+    let mut embedded = Vec::new();
+    for sv in &variants {
+        let curves: Vec<(String, VariantCurves)> = values
+            .iter()
+            .filter_map(|(v, run)| {
+                run.variant(sv.id)
+                    .map(|vr| (format!("{}={v}", meta.key), variant_curves(vr, &mut notes)))
+            })
+            .collect();
+        let fig = SweepFigure {
+            variant: sv.id,
+            key: &meta.key,
+            lines: curves
+                .iter()
+                .map(|(label, c)| SweepLine {
+                    label: label.clone(),
+                    seeds: c.seeds.len(),
+                    points: &c.best_so_far_norm,
+                })
+                .collect(),
+            oracle,
+            font_px: cfg.font_px,
+        };
+        let rendered = render(&fig, cfg)?;
+        let png = out_dir.join(format!("{}.png", rendered.name));
+        let svg = out_dir.join(format!("{}.svg", rendered.name));
+        study::rundir::write(&png, &rendered.png)?;
+        study::rundir::write(&svg, rendered.svg.as_bytes())?;
+        embedded.push((rendered.name.clone(), rendered.png));
+        figures.push(FigureFiles {
+            name: rendered.name,
+            png,
+            svg,
+        });
+    }
+    let md = markdown(&meta, &variants, &notes);
+    let html = html(&meta, &variants, &embedded, &notes);
+    let report_md = out_dir.join("report.md");
+    let index_html = out_dir.join("index.html");
+    study::rundir::write(&report_md, md.as_bytes())?;
+    study::rundir::write(&index_html, html.as_bytes())?;
+    Ok(SweepOutputs {
+        dir: out_dir,
+        report_md,
+        index_html,
+        figures,
+        notes,
+        variants,
+    })
+}
+
+fn cell(ci: &Option<MeanCi>) -> String {
+    ci.as_ref()
+        .map_or_else(|| "—".to_string(), |c| fmt_ci(c, 3))
+}
+
+/// The table of one variant: one row per value, one column per budget, then held-out.
+fn table(key: &str, sv: &SweepVariant) -> (Vec<String>, Vec<Vec<String>>) {
+    let n = sv.budgets.len();
+    let mut header = vec![key.to_string()];
+    for (i, b) in sv.budgets.iter().enumerate() {
+        let which = if i + 1 == n { " (full)" } else { "" };
+        header.push(format!("best at {} steps{which}", format_steps(*b as f64)));
+    }
+    header.push("per seed at full".into());
+    header.push("held-out (best C, end)".into());
+    let rows = sv
+        .rows
+        .iter()
+        .map(|r| {
+            let mut row = vec![r.value.clone()];
+            row.extend(r.at_budget.iter().map(cell));
+            row.push(
+                r.per_seed_at_full
+                    .iter()
+                    .map(|x| format!("{x:.3}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            );
+            row.push(cell(&r.heldout));
+            row
+        })
+        .collect();
+    (header, rows)
+}
+
+const INTRO: &str = "Each value of the swept key ran the same variants and seeds. Values are compared at equal real env steps: each seed's best-so-far normalised performance after at most that many steps (random-data rollouts included), mean ± 95 % t-interval across seeds; the full budget is the fewest steps any value's seed ran. Held-out: the best controller at the end on the unseen cloth variations.";
+
+fn markdown(meta: &SweepMeta, variants: &[SweepVariant], notes: &[String]) -> String {
+    let mut md = format!(
+        "# Sweep of `{}` = {} ({})\n\n{INTRO}\n",
+        meta.key,
+        meta.values.join(", "),
+        meta.preset
+    );
+    for sv in variants {
+        md.push_str(&format!("\n## {}\n\n![](sweep_{}.png)\n\n", sv.id, sv.id));
+        let (header, rows) = table(&meta.key, sv);
+        md.push_str(&format!("| {} |\n", header.join(" | ")));
+        md.push_str(&format!("|{}\n", "---|".repeat(header.len())));
+        for r in rows {
+            md.push_str(&format!("| {} |\n", r.join(" | ")));
+        }
+    }
+    if !notes.is_empty() {
+        md.push_str("\n## Notes\n\n");
+        for n in notes {
+            md.push_str(&format!("- {n}\n"));
+        }
+    }
+    md
+}
+
+fn html(
+    meta: &SweepMeta,
+    variants: &[SweepVariant],
+    figures: &[(String, Vec<u8>)],
+    notes: &[String],
+) -> String {
+    use crate::montage::xml_escape as esc;
+    let title = format!("Sweep of {} = {}", meta.key, meta.values.join(", "));
+    let mut h = format!(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{}</title><style>{CSS}</style></head><body><h1>{}</h1><p class=\"rule\">{} — {}</p>\n",
+        esc(&title),
+        esc(&title),
+        esc(&meta.preset),
+        esc(INTRO)
+    );
+    for sv in variants {
+        h.push_str(&format!("<h2>{}</h2>\n", esc(sv.id)));
+        if let Some((_, png)) = figures
+            .iter()
+            .find(|(n, _)| *n == format!("sweep_{}", sv.id))
+        {
+            h.push_str(&format!(
+                "<figure><img alt=\"sweep of {} for {}\" src=\"data:image/png;base64,{}\"></figure>\n",
+                esc(&meta.key),
+                esc(sv.id),
+                base64::Engine::encode(&base64::engine::general_purpose::STANDARD, png)
+            ));
+        }
+        let (header, rows) = table(&meta.key, sv);
+        h.push_str("<table><thead><tr>");
+        for c in &header {
+            h.push_str(&format!("<th>{}</th>", esc(c)));
+        }
+        h.push_str("</tr></thead><tbody>\n");
+        for r in rows {
+            h.push_str("<tr>");
+            for c in r {
+                h.push_str(&format!("<td>{}</td>", esc(&c)));
+            }
+            h.push_str("</tr>\n");
+        }
+        h.push_str("</tbody></table>\n");
+    }
+    if !notes.is_empty() {
+        h.push_str("<h2>Notes</h2><ul class=\"notes\">");
+        for n in notes {
+            h.push_str(&format!("<li>{}</li>", esc(n)));
+        }
+        h.push_str("</ul>");
+    }
+    h.push_str("</body></html>\n");
+    h
+}
+
+const CSS: &str = "body { font-family: sans-serif; max-width: 1100px; margin: 24px auto; color: #222; } table { border-collapse: collapse; margin: 8px 0 24px; font-size: 14px; } th, td { border: 1px solid #ddd; padding: 4px 10px; text-align: right; } th { background: #f3f3f3; } td:first-child, th:first-child { text-align: left; } figure img { width: 100%; border: 1px solid #eee; } .rule, .notes { font-size: 13px; color: #444; }";
