@@ -307,28 +307,33 @@ pub fn calibrate(config: &Config) -> Result<Calibration, ExperimentError> {
     })
 }
 
-/// Env steps per second of `threads` envs stepping random actions in parallel.
+/// Env steps per second of `threads` envs stepping random actions in parallel (building and
+/// resetting them is not timed; an env that ends its episode is reset, as in a rollout).
 fn env_rate(env: &EnvConfig, threads: usize, steps: usize) -> Result<f64, ExperimentError> {
-    let run = |i: usize| -> Result<(), ExperimentError> {
-        let mut e = ClothFoldEnv::new(env.clone())?;
-        e.reset(i as u64)?;
-        let mut rng = ChaCha8Rng::seed_from_u64(i as u64);
+    let n = threads.max(1);
+    let mut envs: Vec<(ClothFoldEnv, ChaCha8Rng)> = (0..n)
+        .map(|i| -> Result<_, ExperimentError> {
+            let mut e = ClothFoldEnv::new(env.clone())?;
+            e.reset(i as u64)?;
+            Ok((e, ChaCha8Rng::seed_from_u64(i as u64)))
+        })
+        .collect::<Result<_, _>>()?;
+    let run = |(e, rng): &mut (ClothFoldEnv, ChaCha8Rng), steps: usize| {
         for _ in 0..steps {
             let a: [f32; ACTION_DIM] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
             let step = e.step(&a)?;
             if step.terminated || step.truncated {
-                e.reset(i as u64)?;
+                e.reset(0)?;
             }
         }
-        Ok(())
+        Ok::<(), ExperimentError>(())
     };
-    run(0)?; // warm-up
+    run(&mut envs[0], 2)?; // warm-up
     let t0 = Instant::now();
-    (0..threads.max(1))
-        .into_par_iter()
-        .map(run)
+    envs.par_iter_mut()
+        .map(|e| run(e, steps))
         .collect::<Result<Vec<()>, _>>()?;
-    Ok((threads.max(1) * steps) as f64 / t0.elapsed().as_secs_f64().max(1e-9))
+    Ok((n * steps) as f64 / t0.elapsed().as_secs_f64().max(1e-9))
 }
 
 /// Seconds as "42 s", "3.5 min", "2.1 h" or "4.2 days".
