@@ -96,6 +96,14 @@ pub struct ReportConfig {
     pub montage_tile_px: u32,
     /// Base font size of figure text (axis labels; titles are 1.25×), pixels. Default 26.
     pub font_px: u32,
+    /// The equivalence margin δ of "no notable difference" findings, in normalised
+    /// performance: two variants count as equivalent when the 95% interval of their
+    /// difference lies inside [−δ, δ]. Default 0.1.
+    pub equivalence_margin: f64,
+    /// Real env-step budgets (random-data rollouts included) at which the budget-matched
+    /// table compares the variants' best-so-far normalised performance, besides the full
+    /// budget every variant reached. Default [10 000, 50 000].
+    pub budget_steps: Vec<u64>,
 }
 
 impl Default for ReportConfig {
@@ -106,13 +114,16 @@ impl Default for ReportConfig {
             figure_height_px: 660,
             montage_tile_px: 256,
             font_px: 26,
+            equivalence_margin: 0.1,
+            budget_steps: vec![10_000, 50_000],
         }
     }
 }
 
 impl ReportConfig {
     /// Checks that the settings can produce a report: a threshold in (0, 1], figures of at
-    /// least 320 × 240 and at most 8192 pixels a side, fonts of 8–96 px, tiles of 16–2048 px.
+    /// least 320 × 240 and at most 8192 pixels a side, fonts of 8–96 px, tiles of 16–2048 px,
+    /// an equivalence margin in (0, 1], at most 16 budgets, each positive.
     pub fn validate(&self) -> Result<(), String> {
         if !(self.threshold_fraction > 0.0 && self.threshold_fraction <= 1.0) {
             return Err(format!(
@@ -135,6 +146,18 @@ impl ReportConfig {
             return Err(format!(
                 "montage_tile_px must be 16–2048, got {}",
                 self.montage_tile_px
+            ));
+        }
+        if !(self.equivalence_margin > 0.0 && self.equivalence_margin <= 1.0) {
+            return Err(format!(
+                "equivalence_margin must be in (0, 1], got {}",
+                self.equivalence_margin
+            ));
+        }
+        if self.budget_steps.len() > 16 || self.budget_steps.contains(&0) {
+            return Err(format!(
+                "budget_steps must hold at most 16 positive step counts, got {:?}",
+                self.budget_steps
             ));
         }
         Ok(())
