@@ -7,10 +7,16 @@
 //! - "best so far" is the running maximum of the recorded `best_so_far_*` fields, so a curve
 //!   never decreases even if a record does (a note is added when one does);
 //! - across seeds, generation g is aggregated over the seeds that reached g; the env-step
-//!   x coordinate is the mean of those seeds' `env_steps`.
+//!   x coordinate is the mean of those seeds' `env_steps`;
+//! - a seed's held-out numbers are those of its last evaluation (`eval.jsonl`) of each
+//!   controller; a seed without one has NaN there, which the statistics leave out;
+//! - at a budget of B real env steps a seed's value is its best-so-far normalised performance
+//!   at its last generation with `env_steps` ≤ B; a variant has a value only when every one
+//!   of its seeds ran to at least B steps and had a generation by then. The full budget is
+//!   the smallest final `env_steps` over every seed of every variant, so all reached it.
 
 use crate::ReportConfig;
-use study::rundir::{RunData, SeedRun, VariantRun};
+use study::rundir::{EvalController, EvalRecord, RunData, SeedRun, VariantRun};
 use study::stats::{MeanCi, mean_ci95};
 use study::variants::Variant;
 
@@ -211,6 +217,14 @@ pub struct SeedSummary {
     pub param_count: u64,
     /// Generations recorded.
     pub generations: usize,
+    /// Held-out normalised performance of the best controller (mean over the held-out cloth
+    /// variations), at the seed's last evaluation; NaN without one.
+    pub heldout_best: f64,
+    /// The same for the CMA-ES mean; NaN without an evaluation.
+    pub heldout_mean: f64,
+    /// The best controller's normalised performance on the training start state, at the
+    /// last evaluation; NaN without one.
+    pub train_start_best: f64,
 }
 
 /// The level a seed must reach to count as "converged": `fraction` × its final best
@@ -242,7 +256,36 @@ pub fn seed_summary(c: &SeedCurves, param_count: u64, cfg: &ReportConfig) -> Opt
         wall_to_threshold_s: c.wall_s[g],
         param_count,
         generations: c.best_so_far_norm.len(),
+        heldout_best: f64::NAN,
+        heldout_mean: f64::NAN,
+        train_start_best: f64::NAN,
     })
+}
+
+/// The last evaluation of `controller` among `evals`.
+fn last_eval(evals: &[EvalRecord], controller: EvalController) -> Option<&EvalRecord> {
+    evals.iter().rev().find(|e| e.controller == controller)
+}
+
+/// A seed's best-so-far normalised performance at a budget of `budget` real env steps: the
+/// running maximum at its last generation with `env_steps` ≤ `budget`; `None` when the seed
+/// stopped before `budget` steps or had no generation by then.
+pub fn best_at_budget(c: &SeedCurves, budget: u64) -> Option<f64> {
+    if *c.env_steps.last()? < budget {
+        return None;
+    }
+    let g = c.env_steps.iter().rposition(|&s| s <= budget)?;
+    Some(c.best_so_far_norm[g]).filter(|v| v.is_finite())
+}
+
+/// The full budget of a run: the smallest final `env_steps` over every seed of every
+/// variant (`None` for a run without generations).
+pub fn full_budget(curves: &[VariantCurves]) -> Option<u64> {
+    curves
+        .iter()
+        .flat_map(|v| &v.seeds)
+        .filter_map(|s| s.env_steps.last().copied())
+        .min()
 }
 
 /// A variant's row of the summary table: mean ± 95% CI over seeds.
@@ -264,6 +307,32 @@ pub struct VariantSummary {
     pub param_count: (u64, u64),
     /// The seed whose best normalised performance is highest (ties: the lowest seed).
     pub best_seed: u64,
+    /// Held-out normalised performance of the best controller, across seeds (n = 0 and NaN
+    /// when no seed was evaluated).
+    pub heldout_best: MeanCi,
+    /// Held-out normalised performance of the CMA-ES mean, across seeds.
+    pub heldout_mean: MeanCi,
+    /// The best controller on the training start state, across seeds.
+    pub train_start_best: MeanCi,
+    /// Best-so-far normalised performance at each of [`Analysis::budgets`], across seeds;
+    /// `None` where a seed had not reached the budget.
+    pub at_budget: Vec<Option<MeanCi>>,
+}
+
+impl VariantSummary {
+    /// Each seed's best normalised performance, in seed order.
+    pub fn best_norm_per_seed(&self) -> Vec<f64> {
+        self.seeds.iter().map(|s| s.best_norm).collect()
+    }
+}
+
+/// A budget of the budget-matched table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Budget {
+    /// Real env steps, random-data rollouts included.
+    pub steps: u64,
+    /// Whether it is the full budget (the smallest final `env_steps` of the run).
+    pub full: bool,
 }
 
 /// Everything the report shows, computed once.
@@ -277,6 +346,11 @@ pub struct Analysis {
     pub notes: Vec<String>,
     /// The convergence threshold used ([`ReportConfig::threshold_fraction`]).
     pub threshold_fraction: f64,
+    /// The equivalence margin of "no notable difference" ([`ReportConfig::equivalence_margin`]).
+    pub equivalence_margin: f64,
+    /// The budgets of the budget-matched table: [`ReportConfig::budget_steps`], then the full
+    /// budget (absent for a run without generations).
+    pub budgets: Vec<Budget>,
 }
 
 impl Analysis {
@@ -289,19 +363,38 @@ impl Analysis {
 /// Computes curves and summaries for every variant of the run.
 pub fn analyse(run: &RunData, cfg: &ReportConfig) -> Analysis {
     let mut notes = Vec::new();
-    let mut curves = Vec::new();
+    let curves: Vec<VariantCurves> = run
+        .variants
+        .iter()
+        .map(|v| variant_curves(v, &mut notes))
+        .collect();
+    let mut budgets: Vec<Budget> = cfg
+        .budget_steps
+        .iter()
+        .map(|&steps| Budget { steps, full: false })
+        .collect();
+    budgets.extend(full_budget(&curves).map(|steps| Budget { steps, full: true }));
+    let mut unevaluated = Vec::new();
     let mut summaries = Vec::new();
-    for variant in &run.variants {
-        let vc = variant_curves(variant, &mut notes);
-        let seeds: Vec<SeedSummary> = vc
-            .seeds
-            .iter()
-            .zip(&variant.seeds)
-            .filter_map(|(c, s)| {
-                let params = s.records.last().map_or(0, |r| r.param_count);
-                seed_summary(c, params, cfg)
-            })
-            .collect();
+    for (variant, vc) in run.variants.iter().zip(&curves) {
+        let mut seeds = Vec::new();
+        for (c, s) in vc.seeds.iter().zip(&variant.seeds) {
+            let params = s.records.last().map_or(0, |r| r.param_count);
+            let Some(mut summary) = seed_summary(c, params, cfg) else {
+                continue;
+            };
+            match last_eval(&s.evals, EvalController::Best) {
+                Some(e) => {
+                    summary.heldout_best = e.heldout_normalized_performance;
+                    summary.train_start_best = e.train_start_normalized_performance;
+                }
+                None => unevaluated.push(s.dir.display().to_string()),
+            }
+            if let Some(e) = last_eval(&s.evals, EvalController::Mean) {
+                summary.heldout_mean = e.heldout_normalized_performance;
+            }
+            seeds.push(summary);
+        }
         let col = |f: fn(&SeedSummary) -> f64| {
             let xs: Vec<f64> = seeds.iter().map(f).collect();
             mean_ci95(&xs).unwrap_or(MeanCi {
@@ -318,6 +411,17 @@ pub fn analyse(run: &RunData, cfg: &ReportConfig) -> Analysis {
                 _ => Some(s),
             })
             .map_or(0, |s| s.seed);
+        let at_budget = budgets
+            .iter()
+            .map(|b| {
+                let values: Option<Vec<f64>> = vc
+                    .seeds
+                    .iter()
+                    .map(|c| best_at_budget(c, b.steps))
+                    .collect();
+                values.and_then(|v| mean_ci95(&v))
+            })
+            .collect();
         summaries.push(VariantSummary {
             info: variant.info,
             best_return: col(|s| s.best_return),
@@ -329,15 +433,33 @@ pub fn analyse(run: &RunData, cfg: &ReportConfig) -> Analysis {
                 seeds.iter().map(|s| s.param_count).max().unwrap_or(0),
             ),
             best_seed,
+            heldout_best: col(|s| s.heldout_best),
+            heldout_mean: col(|s| s.heldout_mean),
+            train_start_best: col(|s| s.train_start_best),
+            at_budget,
             seeds,
         });
-        curves.push(vc);
+    }
+    let seed_count: usize = run.variants.iter().map(|v| v.seeds.len()).sum();
+    if !unevaluated.is_empty() {
+        notes.push(if unevaluated.len() == seed_count {
+            "no seed has an eval.jsonl with an evaluation of its best controller (the run predates \
+             held-out evaluation, or stopped before its first iteration ended): the held-out columns show —"
+                .to_string()
+        } else {
+            format!(
+                "{} has no eval.jsonl evaluation of its best controller; the held-out statistics leave it out",
+                unevaluated.join(", ")
+            )
+        });
     }
     Analysis {
         curves,
         summaries,
         notes,
         threshold_fraction: cfg.threshold_fraction,
+        equivalence_margin: cfg.equivalence_margin,
+        budgets,
     }
 }
 

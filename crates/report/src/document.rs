@@ -7,8 +7,9 @@ use base64::Engine;
 
 use super::analysis::{Analysis, VariantSummary};
 use super::figures::{RenderedFigure, format_steps};
-use super::findings::{Finding, Verdict};
+use super::findings::{Comparison, Finding, Verdict};
 use super::montage::xml_escape;
+use super::summary_figure::SUMMARY_FIGURE;
 use crate::ReportConfig;
 use study::rundir::{RunData, SeedRun};
 use study::stats::MeanCi;
@@ -33,7 +34,7 @@ pub struct Doc<'a> {
 /// `mean ± half` with `decimals`, or `mean (1 seed)` without an interval.
 pub fn fmt_ci(ci: &MeanCi, decimals: usize) -> String {
     if ci.n == 0 || ci.mean.is_nan() {
-        "–".into()
+        "—".into()
     } else if ci.has_interval() {
         format!(
             "{:.*} ± {:.*}",
@@ -49,7 +50,7 @@ pub fn fmt_ci(ci: &MeanCi, decimals: usize) -> String {
 
 fn fmt_ci_with(ci: &MeanCi, f: impl Fn(f64) -> String) -> String {
     if ci.n == 0 || ci.mean.is_nan() {
-        "–".into()
+        "—".into()
     } else if ci.has_interval() {
         format!("{} ± {}", f(ci.mean), f(ci.half_width()))
     } else {
@@ -77,7 +78,7 @@ fn duration_unit(s: f64) -> (f64, &'static str, usize) {
 /// A duration mean ± half-width, both in the mean's unit (`4.4 ± 8.7 min`).
 fn fmt_duration_ci(ci: &MeanCi) -> String {
     if ci.n == 0 || ci.mean.is_nan() {
-        return "–".into();
+        return "—".into();
     }
     let (div, unit, dec) = duration_unit(ci.mean);
     if ci.has_interval() {
@@ -120,7 +121,10 @@ fn summary_rows(doc: &Doc) -> (Vec<String>, Vec<Row>) {
         "seeds".into(),
         "generations".into(),
         "best return".into(),
-        "best normalised performance".into(),
+        "best normalised performance (training)".into(),
+        "held-out: best controller".into(),
+        "held-out: CMA-ES mean".into(),
+        "training start state: best controller".into(),
         format!("real env steps to {pct}% of final best"),
         format!("wall time to {pct}% of final best"),
         "controller parameters".into(),
@@ -144,6 +148,9 @@ fn summary_rows(doc: &Doc) -> (Vec<String>, Vec<Row>) {
                     },
                     fmt_ci(&s.best_return, 2),
                     fmt_ci(&s.best_norm, 3),
+                    fmt_ci(&s.heldout_best, 3),
+                    fmt_ci(&s.heldout_mean, 3),
+                    fmt_ci(&s.train_start_best, 3),
                     fmt_ci_with(&s.steps_to_threshold, format_steps),
                     fmt_duration_ci(&s.wall_to_threshold_s),
                     fmt_params(s),
@@ -158,14 +165,25 @@ fn oracle_row(doc: &Doc) -> Option<Vec<String>> {
     let o = doc.run.oracle.as_ref()?;
     Some(vec![
         "scripted oracle (ceiling)".into(),
-        "–".into(),
-        "–".into(),
+        "—".into(),
+        "—".into(),
         format!("{:.2}", o.return_),
         format!("{:.3}", o.normalized_performance),
-        "–".into(),
-        "–".into(),
-        "–".into(),
+        "—".into(),
+        "—".into(),
+        "—".into(),
+        "—".into(),
+        "—".into(),
+        "—".into(),
     ])
+}
+
+fn fmt_diff(c: &Comparison) -> String {
+    match (c.diff, c.mean_difference()) {
+        (Some(d), _) => format!("{:+.3} [{:+.3}, {:+.3}]", d.diff, d.low, d.high),
+        (None, Some(d)) => format!("{d:+.3} (no interval: fewer than 2 seeds)"),
+        (None, None) => "—".into(),
+    }
 }
 
 fn finding_rows(f: &Finding) -> Vec<Vec<String>> {
@@ -176,21 +194,62 @@ fn finding_rows(f: &Finding) -> Vec<Vec<String>> {
                 format!("{} vs {}", c.a, c.b),
                 c.a_ci.map_or("absent".into(), |x| fmt_interval(&x)),
                 c.b_ci.map_or("absent".into(), |x| fmt_interval(&x)),
-                c.relative_difference_pct()
-                    .map_or("–".into(), |p| format!("{p:+.0}%")),
+                fmt_diff(c),
                 c.verdict.label().into(),
+                c.seeds_needed.map_or("—".into(), |n| n.label()),
             ]
         })
         .collect()
 }
 
-const FINDING_HEADER: [&str; 5] = [
+const FINDING_HEADER: [&str; 6] = [
     "pair (A vs B)",
     "A: mean [95% CI]",
     "B: mean [95% CI]",
-    "(A − B) / |B|",
+    "A − B [95% Welch CI]",
     "verdict",
+    "seeds for a decisive answer",
 ];
+
+/// The budget-matched table: best-so-far normalised performance at equal real env steps.
+fn budget_rows(doc: &Doc) -> (Vec<String>, Vec<Row>) {
+    let mut header = vec!["variant".to_string()];
+    for b in &doc.analysis.budgets {
+        header.push(if b.full {
+            format!("full budget ({} steps)", format_steps(b.steps as f64))
+        } else {
+            format!("{} steps", format_steps(b.steps as f64))
+        });
+    }
+    let rows = doc
+        .analysis
+        .summaries
+        .iter()
+        .map(|s| {
+            let mut cells = vec![format!("{} ({})", s.info.id, s.info.label)];
+            cells.extend(
+                s.at_budget
+                    .iter()
+                    .map(|c| c.as_ref().map_or("—".into(), |c| fmt_ci(c, 3))),
+            );
+            (Some(s.info.rgb), cells)
+        })
+        .collect();
+    (header, rows)
+}
+
+/// What the budget-matched table shows, under it in both documents.
+const BUDGET_NOTE: &str = "Each seed's best-so-far normalised performance at its last generation with at most that \
+many real env steps (random-data rollouts included), then mean ± 95% CI over seeds. The full budget is the smallest \
+final step count over every seed of every variant, so all of them reached it. — : a seed stopped short of the \
+budget, or had spent it (on random-data rollouts) before its first generation.";
+
+/// Why the summary shows held-out numbers next to training ones.
+const HELDOUT_NOTE: &str = "Training columns are the best-so-far normalised performance found during training, from \
+the training start state; held-out columns run the same controllers (at the last evaluation) on cloth variations \
+never trained on, averaged over them. A controller found by luck on one start state shows a high training and a \
+low held-out score; the CMA-ES mean is the search distribution's centre, less prone to such luck. — : no \
+eval.jsonl (see the notes).";
 
 fn run_facts(run: &RunData) -> Vec<(String, String)> {
     let m = &run.meta;
@@ -230,6 +289,10 @@ fn conventions(cfg: &ReportConfig) -> Vec<String> {
         "Intervals are two-sided 95% Student-t intervals of the mean over seeds (t quantile for n − 1 degrees of \
          freedom); with one seed there is no interval, and the learning-curve band of the generation mean is then the \
          interval over that generation's candidates, as logged."
+            .into(),
+        "A difference between two variants is mean(A) − mean(B) over seeds with its 95% Welch interval: the t \
+         quantile for the Welch–Satterthwaite degrees of freedom (not whole numbers, so computed rather than looked \
+         up), without assuming equal spreads. Differences are absolute, in normalised performance."
             .into(),
         format!(
             "Steps and time \"to {:.0}% of final best\": the first generation at which a seed's best-so-far \
@@ -333,6 +396,12 @@ fn figure_caption(name: &str) -> String {
              CI band across seeds) against {axis}; dashed: the scripted oracle."
         );
     }
+    if name == SUMMARY_FIGURE {
+        return "Best normalised performance of each variant: dot and bar, the mean over seeds and its 95% CI; each \
+                white dot one seed (training best so far). Triangles, where the run evaluated them: the same best \
+                controllers on the held-out cloth variations. Dashed: the scripted oracle."
+            .into();
+    }
     "Final cloth state of each variant's best controller (its best seed), beside the scripted oracle's. The number \
      is that seed's best normalised performance."
         .into()
@@ -372,6 +441,12 @@ pub fn markdown(doc: &Doc) -> String {
     let mut rows: Vec<Vec<String>> = rows.into_iter().map(|(_, r)| r).collect();
     rows.extend(oracle_row(doc));
     md.push_str(&md_table(&header, &rows));
+    md.push_str(&format!("\n{HELDOUT_NOTE}\n"));
+    md.push_str("\n## Budget-matched: best normalised performance at equal real env steps\n\n");
+    let (header, rows) = budget_rows(doc);
+    let rows: Vec<Vec<String>> = rows.into_iter().map(|(_, r)| r).collect();
+    md.push_str(&md_table(&header, &rows));
+    md.push_str(&format!("\n{BUDGET_NOTE}\n"));
     md.push_str("\n## Figures\n\n");
     for f in doc.figures {
         md.push_str(&format!(
@@ -540,7 +615,7 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
         }
         h.push_str(&format!(
             "<p class=\"rule\"><b>Rule:</b> {}</p>\n",
-            xml_escape(f.rule)
+            xml_escape(&f.rule)
         ));
     }
     h.push_str("<h2>Summary <small>(mean ± 95% CI over seeds)</small></h2>\n");
@@ -549,6 +624,25 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
         rows.push((Some((0, 0, 0)), o));
     }
     h.push_str(&html_table(&header, &rows));
+    h.push_str(&format!(
+        "<p class=\"rule\">{}</p>\n",
+        xml_escape(HELDOUT_NOTE)
+    ));
+    if let Some(f) = doc.figures.iter().find(|f| f.name == SUMMARY_FIGURE) {
+        h.push_str(&format!(
+            "<figure class=\"wide\"><img alt=\"{name}\" src=\"{src}\"><figcaption>{cap}</figcaption></figure>\n",
+            name = xml_escape(&f.name),
+            src = data_uri("image/png", &f.png),
+            cap = xml_escape(&figure_caption(&f.name)),
+        ));
+    }
+    h.push_str("<h2>Budget-matched <small>(best normalised performance at equal real env steps)</small></h2>\n");
+    let (header, rows) = budget_rows(doc);
+    h.push_str(&html_table(&header, &rows));
+    h.push_str(&format!(
+        "<p class=\"rule\">{}</p>\n",
+        xml_escape(BUDGET_NOTE)
+    ));
 
     let fig = |f: &RenderedFigure| {
         format!(

@@ -106,7 +106,7 @@ pub fn format_steps(x: f64) -> String {
 }
 
 /// Y range covering `values` with 6% padding (a unit range around a constant).
-fn y_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+pub(crate) fn y_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in values.filter(|v| v.is_finite()) {
         lo = lo.min(v);
@@ -122,27 +122,28 @@ fn y_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-fn err<E: std::fmt::Display>(e: E) -> String {
+pub(crate) fn err<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
 
 /// Font sizes derived from the configured base size.
 #[derive(Clone, Copy, Debug)]
-struct Fonts {
-    base: u32,
+pub(crate) struct Fonts {
+    /// Base size, pixels.
+    pub(crate) base: u32,
 }
 
 impl Fonts {
-    fn title(self) -> (&'static str, u32) {
+    pub(crate) fn title(self) -> (&'static str, u32) {
         ("sans-serif", self.base * 5 / 4)
     }
-    fn label(self) -> (&'static str, u32) {
+    pub(crate) fn label(self) -> (&'static str, u32) {
         ("sans-serif", self.base)
     }
-    fn tick(self) -> (&'static str, u32) {
+    pub(crate) fn tick(self) -> (&'static str, u32) {
         ("sans-serif", self.base * 4 / 5)
     }
-    fn legend(self) -> (&'static str, u32) {
+    pub(crate) fn legend(self) -> (&'static str, u32) {
         ("sans-serif", self.base * 4 / 5)
     }
 }
@@ -163,7 +164,7 @@ fn band_points(points: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
 }
 
 /// Decimals for y tick labels so that ticks read cleanly for the range shown.
-fn y_decimals(y0: f64, y1: f64) -> usize {
+pub(crate) fn y_decimals(y0: f64, y1: f64) -> usize {
     let range = (y1 - y0).abs();
     if range >= 20.0 {
         0
@@ -176,17 +177,23 @@ fn y_decimals(y0: f64, y1: f64) -> usize {
 
 /// What a legend entry looks like.
 #[derive(Clone, Copy, Debug)]
-enum Swatch {
+pub(crate) enum Swatch {
     /// A solid line of the given width.
     Line(RGBAColor, u32),
     /// A translucent band.
     Band(RGBAColor),
     /// A dashed line.
     Dashed(RGBAColor),
+    /// A horizontal bar with a filled circle on it (a mean and its interval).
+    BarDot(RGBAColor),
+    /// A horizontal bar with a filled triangle on it.
+    BarTriangle(RGBAColor),
+    /// A small circle (one seed).
+    Dot(RGBAColor),
 }
 
 /// The legend, drawn below the plot in columns so it never hides data.
-fn draw_legend<DB: DrawingBackend>(
+pub(crate) fn draw_legend<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     entries: &[(String, Swatch)],
     fonts: Fonts,
@@ -220,6 +227,21 @@ fn draw_legend<DB: DrawingBackend>(
                         .map_err(err)?;
                 }
             }
+            Swatch::BarDot(c) => {
+                area.draw(&PathElement::new([(x, y), (x + 30, y)], c.stroke_width(4)))
+                    .map_err(err)?;
+                area.draw(&Circle::new((x + 15, y), 7, c.filled()))
+                    .map_err(err)?;
+            }
+            Swatch::BarTriangle(c) => {
+                area.draw(&PathElement::new([(x, y), (x + 30, y)], c.stroke_width(4)))
+                    .map_err(err)?;
+                area.draw(&TriangleMarker::new((x + 15, y), 9, c.filled()))
+                    .map_err(err)?;
+            }
+            Swatch::Dot(c) => area
+                .draw(&Circle::new((x + 15, y), 5, c.stroke_width(2)))
+                .map_err(err)?,
         }
         area.draw(&Text::new(label.clone(), (x + 40, y), style.clone()))
             .map_err(err)?;
@@ -228,11 +250,11 @@ fn draw_legend<DB: DrawingBackend>(
 }
 
 /// The plot area, the legend area and the legend's column positions (pixels from the left).
-type Areas<DB> = (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>, Vec<i32>);
+pub(crate) type Areas<DB> = (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>, Vec<i32>);
 
 /// Splits a figure into title, plot and legend areas. The legend takes as many columns (up
 /// to three, filled row by row) as fit the width, each column as wide as its longest label.
-fn layout<DB: DrawingBackend>(
+pub(crate) fn layout<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
     fonts: Fonts,
@@ -294,7 +316,7 @@ fn layout<DB: DrawingBackend>(
     Ok((plot, legend_area, column_x))
 }
 
-const GRID: RGBColor = RGBColor(222, 222, 222);
+pub(crate) const GRID: RGBColor = RGBColor(222, 222, 222);
 
 /// Learning curve of one variant: best-so-far return (mean over seeds, 95% band across
 /// seeds, each seed thin) and the generation mean return ± 95% band, against generations.

@@ -1,24 +1,38 @@
 //! The study's three findings, each judged against this run.
 //!
-//! Every comparison uses the same metric: each seed's best normalised performance, summarised
-//! as the mean over seeds with its 95% t-interval. The rules (also printed in the report):
+//! Every comparison uses the same metric: each seed's best normalised performance (training,
+//! best so far). For a pair (A, B) the report computes the difference of the means over seeds,
+//! d = mean(A) − mean(B), with its 95% Welch interval [low, high] (Welch–Satterthwaite degrees
+//! of freedom, [`study::stats::welch_diff_ci95`]). The rules (also printed in the report):
 //!
-//! - "A beats B" (findings 1 and 2), per pair: **supported** when A's interval lies entirely
-//!   above B's; **not supported** when A's mean is not above B's mean; **inconclusive**
-//!   otherwise (A ahead but the intervals overlap, or a variant has a single seed so has no
-//!   interval).
-//! - "no notable difference" (finding 3), per pair: **supported** when each mean lies inside
-//!   the other's interval; **not supported** when the intervals do not overlap;
-//!   **inconclusive** otherwise (overlap, but a mean outside the other's interval, or no
-//!   interval).
+//! - "A beats B" (findings 1 and 2), per pair: **supported** when low > 0; **not supported**
+//!   when high < 0; **inconclusive** otherwise (the interval contains 0).
+//! - "no notable difference" (finding 3), per pair, with the equivalence margin
+//!   δ = [`ReportConfig::equivalence_margin`](crate::ReportConfig) (default 0.1 normalised
+//!   performance): **supported** when −δ ≤ low and high ≤ δ (the interval lies inside
+//!   [−δ, δ]); **not supported** when low > δ or high < −δ (it lies entirely outside);
+//!   **inconclusive** otherwise.
+//! - A pair where either variant has fewer than two seeds (with a finite value) has no
+//!   interval and is **inconclusive**.
 //! - A finding combines its tested pairs: not supported if any pair is not supported,
 //!   supported if every pair is supported, inconclusive otherwise; **not tested in this run**
 //!   when none of its pairs has both variants in the run.
+//!
+//! For an inconclusive pair the report says how many seeds per variant a decisive answer
+//! would need if the observed difference and spread held: the smallest n (up to
+//! [`MAX_SEEDS`]) with t_{0.975, 2n−2} · s_p · √(2/n) < g, where s_p is the pooled standard
+//! deviation of the two variants' seeds and the gap g is |d| for "A beats B" (then the
+//! interval excludes 0) and |δ − |d|| for "no notable difference" (then the interval lies
+//! wholly inside or wholly outside [−δ, δ]). When g = 0 (d = 0, or |d| = δ) no number of
+//! seeds decides; when s_p cannot be estimated (one seed each) the number is unknown.
 
 use super::analysis::{Analysis, VariantSummary};
 use super::figures::format_steps;
-use study::stats::MeanCi;
+use study::stats::{DiffCi, MeanCi, pooled_sd, seeds_needed, welch_diff_ci95};
 use study::variants::order as variant_order;
+
+/// The most seeds per variant the report will suggest; beyond it, "more than".
+pub const MAX_SEEDS: usize = 1000;
 
 /// How a run bears on a finding.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -27,7 +41,8 @@ pub enum Verdict {
     Supported,
     /// The run's numbers go against it.
     NotSupported,
-    /// The run cannot decide (overlapping intervals, too few seeds).
+    /// The run cannot decide (the interval of the difference straddles the boundary, or too
+    /// few seeds).
     Inconclusive,
     /// The variants the finding needs are absent from the run.
     NotTested,
@@ -43,15 +58,53 @@ impl Verdict {
             Verdict::NotTested => "not tested in this run",
         }
     }
+
+    /// The word used in `summary.json`: `supported`, `not supported`, `inconclusive` or
+    /// `not tested`.
+    pub fn json_label(self) -> &'static str {
+        match self {
+            Verdict::NotTested => "not tested",
+            v => v.label(),
+        }
+    }
 }
 
 /// Which question a comparison asks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Question {
     /// Is A better than B?
     ABeatsB,
-    /// Are A and B about the same?
-    NoDifference,
+    /// Are A and B about the same, within ± the margin?
+    NoDifference {
+        /// The equivalence margin δ, normalised performance.
+        margin: f64,
+    },
+}
+
+/// How many seeds per variant would decide an inconclusive pair, if the observed
+/// difference and spread held.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SeedsNeeded {
+    /// This many seeds per variant.
+    Seeds(usize),
+    /// More than [`MAX_SEEDS`].
+    MoreThan(usize),
+    /// None: the observed difference sits exactly on the boundary (d = 0, or |d| = δ).
+    Never,
+    /// The spread cannot be estimated (a single seed on each side).
+    Unknown,
+}
+
+impl SeedsNeeded {
+    /// The words used in the report.
+    pub fn label(self) -> String {
+        match self {
+            SeedsNeeded::Seeds(n) => format!("{n} seeds per variant"),
+            SeedsNeeded::MoreThan(n) => format!("more than {n} seeds per variant"),
+            SeedsNeeded::Never => "no number of seeds".into(),
+            SeedsNeeded::Unknown => "unknown (one seed each: no spread to go by)".into(),
+        }
+    }
 }
 
 /// One pair of variants compared on best normalised performance.
@@ -65,15 +118,20 @@ pub struct Comparison {
     pub a_ci: Option<MeanCi>,
     /// B's, likewise.
     pub b_ci: Option<MeanCi>,
+    /// mean(A) − mean(B) with its 95% Welch interval; `None` when a variant is absent or has
+    /// fewer than two seeds.
+    pub diff: Option<DiffCi>,
     /// The pair's verdict.
     pub verdict: Verdict,
+    /// For an inconclusive pair with both variants present: the seeds a decisive answer
+    /// would need.
+    pub seeds_needed: Option<SeedsNeeded>,
 }
 
 impl Comparison {
-    /// (A − B) / |B| of the means, as a percentage; `None` when untested or B's mean is 0.
-    pub fn relative_difference_pct(&self) -> Option<f64> {
-        let (a, b) = (self.a_ci?, self.b_ci?);
-        (b.mean != 0.0).then(|| 100.0 * (a.mean - b.mean) / b.mean.abs())
+    /// mean(A) − mean(B), also without an interval; `None` when a variant is absent.
+    pub fn mean_difference(&self) -> Option<f64> {
+        Some(self.a_ci?.mean - self.b_ci?.mean)
     }
 }
 
@@ -85,47 +143,58 @@ pub struct Finding {
     /// What the study reported.
     pub study: &'static str,
     /// The rule used to judge it here.
-    pub rule: &'static str,
+    pub rule: String,
     /// The pairs compared.
     pub comparisons: Vec<Comparison>,
     /// The combined verdict.
     pub verdict: Verdict,
-    /// Further numbers shown with the finding but not part of the verdict (relative
-    /// differences, sample efficiency).
+    /// Further numbers shown with the finding but not part of the verdict (sample
+    /// efficiency).
     pub context: Vec<String>,
 }
 
-const RULE_BEATS: &str = "Per pair, on each seed's best normalised performance (mean over seeds, 95% t-interval): \
-supported when the first variant's interval lies entirely above the second's; not supported when its mean is not \
-above the second's mean; inconclusive otherwise (intervals overlap, or a single seed gives no interval). Combined: \
-not supported if any pair is, supported if all pairs are, else inconclusive.";
+const RULE_COMMON: &str = "Per pair, on each seed's best normalised performance: d = mean(A) − mean(B) over seeds with \
+its 95% Welch interval [low, high] (Welch–Satterthwaite degrees of freedom).";
 
-const RULE_SAME: &str = "Per pair, on each seed's best normalised performance (mean over seeds, 95% t-interval): \
-supported when each mean lies inside the other's interval; not supported when the intervals do not overlap; \
-inconclusive otherwise (or with a single seed, no interval). Combined: not supported if any pair is, supported if \
-all pairs are, else inconclusive.";
+const RULE_COMBINE: &str = "A variant with fewer than two seeds gives no interval: inconclusive. Combined: not \
+supported if any pair is, supported if all pairs are, else inconclusive. For an inconclusive pair, the seeds per \
+variant a decisive answer would need if the observed difference and spread held: the smallest n with \
+t(0.975, 2n − 2) · pooled sd · √(2/n) below the gap";
 
-fn judge(question: Question, a: MeanCi, b: MeanCi) -> Verdict {
-    let intervals = a.has_interval() && b.has_interval();
+fn rule_text(q: Question) -> String {
+    match q {
+        Question::ABeatsB => format!(
+            "{RULE_COMMON} Supported when low > 0; not supported when high < 0; inconclusive otherwise (the interval \
+             contains 0). {RULE_COMBINE} |d|."
+        ),
+        Question::NoDifference { margin } => format!(
+            "{RULE_COMMON} With the equivalence margin δ = {margin}: supported when the interval lies inside [−δ, δ] \
+             (−δ ≤ low and high ≤ δ); not supported when it lies entirely outside (low > δ or high < −δ); \
+             inconclusive otherwise. {RULE_COMBINE} |δ − |d||."
+        ),
+    }
+}
+
+/// The verdict of one pair from the interval of its difference; inconclusive without one.
+pub fn judge(question: Question, diff: Option<&DiffCi>) -> Verdict {
+    let Some(d) = diff.filter(|d| d.low.is_finite() && d.high.is_finite()) else {
+        return Verdict::Inconclusive;
+    };
     match question {
         Question::ABeatsB => {
-            if a.mean.is_nan() || b.mean.is_nan() {
-                Verdict::Inconclusive
-            } else if a.mean <= b.mean {
-                Verdict::NotSupported
-            } else if intervals && a.low > b.high {
+            if d.low > 0.0 {
                 Verdict::Supported
+            } else if d.high < 0.0 {
+                Verdict::NotSupported
             } else {
                 Verdict::Inconclusive
             }
         }
-        Question::NoDifference => {
-            if !intervals || a.mean.is_nan() || b.mean.is_nan() {
-                Verdict::Inconclusive
-            } else if a.low > b.high || b.low > a.high {
-                Verdict::NotSupported
-            } else if (b.low..=b.high).contains(&a.mean) && (a.low..=a.high).contains(&b.mean) {
+        Question::NoDifference { margin } => {
+            if -margin <= d.low && d.high <= margin {
                 Verdict::Supported
+            } else if d.low > margin || d.high < -margin {
+                Verdict::NotSupported
             } else {
                 Verdict::Inconclusive
             }
@@ -133,19 +202,54 @@ fn judge(question: Question, a: MeanCi, b: MeanCi) -> Verdict {
     }
 }
 
+/// The seeds per variant that would decide a pair whose seeds' values are `a` and `b`, if
+/// their difference and pooled spread held (see the module documentation).
+pub fn seeds_to_decide(question: Question, a: &[f64], b: &[f64]) -> SeedsNeeded {
+    let finite =
+        |xs: &[f64]| -> Vec<f64> { xs.iter().copied().filter(|x| x.is_finite()).collect() };
+    let (a, b) = (finite(a), finite(b));
+    let (Some(ma), Some(mb)) = (study::stats::mean(&a), study::stats::mean(&b)) else {
+        return SeedsNeeded::Unknown;
+    };
+    let d = ma - mb;
+    let gap = match question {
+        Question::ABeatsB => d.abs(),
+        Question::NoDifference { margin } => (margin - d.abs()).abs(),
+    };
+    if gap == 0.0 {
+        return SeedsNeeded::Never;
+    }
+    let Some(sd) = pooled_sd(&a, &b) else {
+        return SeedsNeeded::Unknown;
+    };
+    match seeds_needed(gap, sd, MAX_SEEDS) {
+        Some(n) => SeedsNeeded::Seeds(n),
+        None => SeedsNeeded::MoreThan(MAX_SEEDS),
+    }
+}
+
 fn compare(analysis: &Analysis, q: Question, a: &'static str, b: &'static str) -> Comparison {
-    let ci = |id| analysis.summary(id).map(|s: &VariantSummary| s.best_norm);
-    let (a_ci, b_ci) = (ci(a), ci(b));
-    let verdict = match (a_ci, b_ci) {
-        (Some(x), Some(y)) => judge(q, x, y),
-        _ => Verdict::NotTested,
+    let (sa, sb) = (analysis.summary(a), analysis.summary(b));
+    let ci = |s: Option<&VariantSummary>| s.map(|s| s.best_norm);
+    let (a_ci, b_ci) = (ci(sa), ci(sb));
+    let (verdict, diff, seeds_needed) = match (sa, sb) {
+        (Some(x), Some(y)) => {
+            let (xs, ys) = (x.best_norm_per_seed(), y.best_norm_per_seed());
+            let diff = welch_diff_ci95(&xs, &ys);
+            let verdict = judge(q, diff.as_ref());
+            let needed = (verdict == Verdict::Inconclusive).then(|| seeds_to_decide(q, &xs, &ys));
+            (verdict, diff, needed)
+        }
+        _ => (Verdict::NotTested, None, None),
     };
     Comparison {
         a,
         b,
         a_ci,
         b_ci,
+        diff,
         verdict,
+        seeds_needed,
     }
 }
 
@@ -178,21 +282,6 @@ fn finding(
         .map(|&(a, b)| compare(analysis, q, a, b))
         .collect();
     let mut context = Vec::new();
-    if q == Question::ABeatsB {
-        let diffs: Vec<String> = comparisons
-            .iter()
-            .filter_map(|c| {
-                c.relative_difference_pct()
-                    .map(|p| format!("{p:+.0}% ({} vs {})", c.a, c.b))
-            })
-            .collect();
-        if !diffs.is_empty() {
-            context.push(format!(
-                "Relative difference of mean best normalised performance in this run: {}.",
-                diffs.join(", ")
-            ));
-        }
-    }
     let mut ids: Vec<&str> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
     ids.sort_by_key(|id| variant_order(id));
     ids.dedup();
@@ -224,10 +313,7 @@ fn finding(
         title,
         study,
         context,
-        rule: match q {
-            Question::ABeatsB => RULE_BEATS,
-            Question::NoDifference => RULE_SAME,
-        },
+        rule: rule_text(q),
         verdict: combine(&comparisons),
         comparisons,
     }
@@ -239,8 +325,7 @@ pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
         finding(
             analysis,
             "Keypoints beat pixels",
-            "The keypoint models reached a better policy than the RGB models; keypoints increased the best model's \
-             performance by about 50%.",
+            "The keypoint models reached a better policy than the RGB models.",
             Question::ABeatsB,
             &[
                 ("kp-wm", "rgb-wm"),
@@ -261,7 +346,9 @@ pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
             "The MDN-RNN made no notable difference",
             "With an untrained RNN both models reached about the same performance on similar timescales; the \
              presence or absence of the RNN gave no notable gains.",
-            Question::NoDifference,
+            Question::NoDifference {
+                margin: analysis.equivalence_margin,
+            },
             &[
                 ("kp-wm", "kp-rnn-untrained"),
                 ("rgb-wm", "rgb-rnn-untrained"),
@@ -274,51 +361,83 @@ pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
 mod tests {
     use super::*;
 
-    fn ci(mean: f64, half: f64, n: usize) -> MeanCi {
-        MeanCi {
-            mean,
-            low: mean - half,
-            high: mean + half,
-            n,
+    fn diff(low: f64, high: f64) -> DiffCi {
+        DiffCi {
+            diff: 0.5 * (low + high),
+            low,
+            high,
+            df: 4.0,
+            se: 0.1,
+            n_a: 3,
+            n_b: 3,
         }
     }
 
     #[test]
     fn beats_rule() {
         let q = Question::ABeatsB;
+        assert_eq!(judge(q, Some(&diff(0.01, 0.3))), Verdict::Supported);
+        assert_eq!(judge(q, Some(&diff(-0.3, -0.01))), Verdict::NotSupported);
+        assert_eq!(judge(q, Some(&diff(-0.1, 0.3))), Verdict::Inconclusive);
+        // Touching 0 is not excluding it.
+        assert_eq!(judge(q, Some(&diff(0.0, 0.3))), Verdict::Inconclusive);
+        // No interval (fewer than two seeds): inconclusive.
+        assert_eq!(judge(q, None), Verdict::Inconclusive);
         assert_eq!(
-            judge(q, ci(0.8, 0.05, 3), ci(0.5, 0.05, 3)),
-            Verdict::Supported
-        );
-        assert_eq!(
-            judge(q, ci(0.6, 0.1, 3), ci(0.5, 0.1, 3)),
-            Verdict::Inconclusive
-        );
-        assert_eq!(
-            judge(q, ci(0.4, 0.01, 3), ci(0.5, 0.01, 3)),
-            Verdict::NotSupported
-        );
-        // One seed: no interval, so at best inconclusive.
-        assert_eq!(
-            judge(q, ci(0.9, 0.0, 1), ci(0.1, 0.0, 1)),
+            judge(q, Some(&diff(f64::NAN, f64::NAN))),
             Verdict::Inconclusive
         );
     }
 
     #[test]
     fn same_rule() {
-        let q = Question::NoDifference;
+        let q = Question::NoDifference { margin: 0.1 };
+        assert_eq!(judge(q, Some(&diff(-0.05, 0.08))), Verdict::Supported);
+        assert_eq!(judge(q, Some(&diff(-0.1, 0.1))), Verdict::Supported);
+        assert_eq!(judge(q, Some(&diff(0.12, 0.3))), Verdict::NotSupported);
+        assert_eq!(judge(q, Some(&diff(-0.4, -0.11))), Verdict::NotSupported);
+        assert_eq!(judge(q, Some(&diff(0.05, 0.15))), Verdict::Inconclusive);
+        assert_eq!(judge(q, Some(&diff(-0.3, 0.3))), Verdict::Inconclusive);
+        assert_eq!(judge(q, None), Verdict::Inconclusive);
+        // A wider margin turns the straddling interval into a supported one.
+        let wide = Question::NoDifference { margin: 0.2 };
+        assert_eq!(judge(wide, Some(&diff(0.05, 0.15))), Verdict::Supported);
+    }
+
+    #[test]
+    fn seeds_to_decide_follows_its_definition() {
+        // d = 0.1, both sds 0.1 (pooled 0.1): gap 0.1 for "beats"; by the t table n = 9
+        // (t_16 · 0.1 · √(2/9) = 0.09993 < 0.1, t_14 · 0.1 · √(2/8) = 0.10724).
+        let a = [0.6, 0.7, 0.8];
+        let b = [0.5, 0.6, 0.7];
         assert_eq!(
-            judge(q, ci(0.50, 0.1, 3), ci(0.55, 0.1, 3)),
-            Verdict::Supported
+            seeds_to_decide(Question::ABeatsB, &a, &b),
+            SeedsNeeded::Seeds(9)
         );
+        // Equivalence with δ = 0.2: gap δ − |d| = 0.1, the same n.
         assert_eq!(
-            judge(q, ci(0.2, 0.05, 3), ci(0.6, 0.05, 3)),
-            Verdict::NotSupported
+            seeds_to_decide(Question::NoDifference { margin: 0.2 }, &a, &b),
+            SeedsNeeded::Seeds(9)
         );
+        // δ = 0.05 < |d| = 0.1: the gap is |d| − δ = 0.05, four times the seeds roughly.
+        match seeds_to_decide(Question::NoDifference { margin: 0.05 }, &a, &b) {
+            SeedsNeeded::Seeds(n) => assert!((30..=35).contains(&n), "n = {n}"),
+            other => panic!("{other:?}"),
+        }
+        // Equal means: no number of seeds shows one ahead.
         assert_eq!(
-            judge(q, ci(0.50, 0.06, 3), ci(0.60, 0.06, 3)),
-            Verdict::Inconclusive
+            seeds_to_decide(Question::ABeatsB, &a, &a),
+            SeedsNeeded::Never
+        );
+        // One seed each: no spread.
+        assert_eq!(
+            seeds_to_decide(Question::ABeatsB, &[0.7], &[0.5]),
+            SeedsNeeded::Unknown
+        );
+        // A tiny difference in a large spread.
+        assert_eq!(
+            seeds_to_decide(Question::ABeatsB, &[0.0, 1.0], &[0.0, 0.999]),
+            SeedsNeeded::MoreThan(MAX_SEEDS)
         );
     }
 
@@ -329,7 +448,9 @@ mod tests {
             b: "y",
             a_ci: None,
             b_ci: None,
+            diff: None,
             verdict: v,
+            seeds_needed: None,
         };
         use Verdict::*;
         assert_eq!(combine(&[c(NotTested), c(NotTested)]), NotTested);

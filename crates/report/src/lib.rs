@@ -1,10 +1,10 @@
 //! The study report: reads a run directory (through [`study::rundir`], the on-disk contract)
-//! and writes `RUN/report/` — `report.md`, a self-contained `index.html` and every figure as
-//! PNG and SVG.
+//! and writes `RUN/report/` — `report.md`, a self-contained `index.html`, every figure as
+//! PNG and SVG, and `summary.json` (the numbers and verdicts for programs, [`summary_json`]).
 //!
 //! Pipeline: [`load_run`] → [`analysis::analyse`] (curves, summaries) →
-//! [`findings::evaluate_findings`] → figures ([`figures`], [`montage`]) → documents
-//! ([`document`]). Every file is written whole ([`study::rundir::write`]). The settings are
+//! [`findings::evaluate_findings`] → figures ([`figures`], [`summary_figure`], [`montage`]) →
+//! documents ([`document`], [`summary_json`]). Every file is written whole ([`study::rundir::write`]). The settings are
 //! the run's own `[report]` section unless the caller passes others.
 //!
 //! ```no_run
@@ -19,6 +19,8 @@ pub mod figures;
 pub mod findings;
 pub mod io;
 pub mod montage;
+pub mod summary_figure;
+pub mod summary_json;
 pub mod text_backend;
 
 use std::path::{Path, PathBuf};
@@ -54,6 +56,8 @@ pub struct ReportOutputs {
     pub report_md: PathBuf,
     /// `RUN/report/index.html`.
     pub index_html: PathBuf,
+    /// `RUN/report/summary.json`.
+    pub summary_json: PathBuf,
     /// Every figure, in the order the documents show them.
     pub figures: Vec<FigureFiles>,
     /// Everything skipped or noticed on the way (also listed in the documents).
@@ -112,12 +116,18 @@ fn write_run_report(run: &RunData, cfg: &ReportConfig) -> Result<ReportOutputs, 
     notes.extend(html_notes);
     let report_md = dir.join("report.md");
     let index_html = dir.join("index.html");
+    let summary = dir.join("summary.json");
     study::rundir::write(&report_md, md.as_bytes())?;
     study::rundir::write(&index_html, html.as_bytes())?;
+    study::rundir::write_json_pretty(
+        &summary,
+        &summary_json::summary_json(run, &analysis, &findings),
+    )?;
     Ok(ReportOutputs {
         dir,
         report_md,
         index_html,
+        summary_json: summary,
         figures: figure_files,
         notes,
         findings: findings.to_vec(),
@@ -125,7 +135,8 @@ fn write_run_report(run: &RunData, cfg: &ReportConfig) -> Result<ReportOutputs, 
 }
 
 /// All figures of a run: a learning curve per variant, four sample-efficiency plots (two per
-/// group present) and the final-state montage.
+/// group present), the summary of best normalised performance (per-seed dots) and the
+/// final-state montage.
 pub fn build_figures(
     run: &RunData,
     analysis: &Analysis,
@@ -158,6 +169,16 @@ pub fn build_figures(
             };
             out.push(render(&plot, cfg)?);
         }
+    }
+    if !analysis.summaries.is_empty() {
+        out.push(render(
+            &summary_figure::SummaryFigure {
+                summaries: &analysis.summaries,
+                oracle,
+                font_px: cfg.font_px,
+            },
+            cfg,
+        )?);
     }
     let mut tiles = Vec::new();
     for s in &analysis.summaries {

@@ -95,8 +95,8 @@ fn best_so_far_never_decreases_in_figure_data() {
 fn write_report_writes_every_file() {
     let dir = synthetic(1);
     let out = write_report(dir.path()).unwrap();
-    // 7 learning curves, 2 groups × 2 axes, 1 montage.
-    assert_eq!(out.figures.len(), 7 + 4 + 1);
+    // 7 learning curves, 2 groups × 2 axes, the summary, 1 montage.
+    assert_eq!(out.figures.len(), 7 + 4 + 1 + 1);
     for f in &out.figures {
         for p in [&f.png, &f.svg] {
             let len = fs::metadata(p).map(|m| m.len()).unwrap_or(0);
@@ -136,8 +136,8 @@ fn index_html_is_self_contained() {
     assert!(!html.contains("href=\"http"));
     assert!(!html.contains("url("));
     let srcs: Vec<&str> = html.split("src=\"").skip(1).collect();
-    // 12 figures + 7 variant GIFs + the oracle GIF + 3 VAE + 2 MDN-RNN images.
-    assert_eq!(srcs.len(), 12 + 8 + 5);
+    // 13 figures + 7 variant GIFs + the oracle GIF + 3 VAE + 2 MDN-RNN images.
+    assert_eq!(srcs.len(), 13 + 8 + 5);
     for s in &srcs {
         assert!(
             s.starts_with("data:image/"),
@@ -216,8 +216,8 @@ fn two_variant_run_reports_and_marks_untested_findings() {
     };
     write_synthetic_run_with(dir.path(), 9, &spec).unwrap();
     let out = write_report(dir.path()).unwrap();
-    // Two learning curves, the keypoint group's two plots, the montage.
-    assert_eq!(out.figures.len(), 2 + 2 + 1);
+    // Two learning curves, the keypoint group's two plots, the summary, the montage.
+    assert_eq!(out.figures.len(), 2 + 2 + 1 + 1);
     assert_eq!(out.findings[0].verdict, Verdict::NotTested);
     assert_eq!(out.findings[1].verdict, Verdict::NotTested);
     assert_ne!(out.findings[2].verdict, Verdict::NotTested);
@@ -325,7 +325,7 @@ fn single_seed_run_has_no_intervals() {
     assert!(f.iter().all(|x| x.verdict != Verdict::Supported));
     assert_eq!(f[2].verdict, Verdict::Inconclusive);
     let out = write_report(dir.path()).unwrap();
-    assert_eq!(out.figures.len(), 12);
+    assert_eq!(out.figures.len(), 13);
     assert!(
         fs::read_to_string(out.report_md)
             .unwrap()
@@ -408,6 +408,11 @@ fn each_variant_has_its_colour_in_every_figure_it_appears_in() {
         );
         assert!(has_colour(&group, v.rgb), "{} in {group}", v.id);
         assert!(has_colour("final_states", v.rgb), "{} bar", v.id);
+        assert!(
+            has_colour("summary_normalized_performance", v.rgb),
+            "{} in the summary",
+            v.id
+        );
     }
     // And not in the other group's plot.
     assert!(!has_colour(

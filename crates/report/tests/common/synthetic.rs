@@ -1,6 +1,7 @@
 //! A plausible fake run directory, for testing the report and looking at it without running
 //! the study (the tests and the `synthetic_report` example share this file): every file of the run-directory contract, with learning curves shaped like the
-//! study's (keypoints above pixels, the RNN making little difference) and small drawn images.
+//! study's (keypoints above pixels, the RNN making little difference), held-out evaluations
+//! after every iteration (held-out scores below the training ones), and small drawn images.
 
 use std::path::Path;
 
@@ -11,12 +12,13 @@ use serde::{Deserialize, Serialize};
 
 use report::ReportError;
 use report::io::png_bytes;
-use study::rundir::write as write_atomic;
+use study::rundir::{EvalController, EvalRecord, append_eval, write as write_atomic};
 use study::stats::mean_ci95;
 use study::variants::{VARIANTS, by_id as variant_info};
 
 /// What the fake run contains. Defaults: all seven variants, seeds 0 and 1, 3 iterations of
-/// 10 generations, 6 candidates of 4 rollouts of 100 steps, 300 random rollouts up front.
+/// 10 generations, 6 candidates of 4 rollouts of 100 steps, 300 random rollouts up front,
+/// held-out evaluations on 3 cloth variations, a finished run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SyntheticSpec {
@@ -38,6 +40,10 @@ pub struct SyntheticSpec {
     pub random_rollouts: u32,
     /// Whether to write `oracle.json` and its images.
     pub oracle: bool,
+    /// Held-out cloth variations per evaluation; 0 writes no `eval.jsonl`.
+    pub heldout_variations: u32,
+    /// Whether `run.json` has a finish time (one hour after the start).
+    pub finished: bool,
 }
 
 impl Default for SyntheticSpec {
@@ -52,6 +58,8 @@ impl Default for SyntheticSpec {
             horizon_steps: 100,
             random_rollouts: 300,
             oracle: true,
+            heldout_variations: 3,
+            finished: true,
         }
     }
 }
@@ -93,7 +101,7 @@ pub fn write_synthetic_run_with(
         "seeds": spec.seeds,
         "config_toml": "# synthetic run written by the report's tests\n",
         "started_unix_s": 1.8e9,
-        "finished_unix_s": 1.8e9 + 3600.0,
+        "finished_unix_s": if spec.finished { Some(1.8e9 + 3600.0) } else { None },
     });
     write_atomic(&dir.join("run.json"), run.to_string().as_bytes())?;
     if spec.oracle {
@@ -144,6 +152,10 @@ fn write_seed(
     let mut wall_s = if needs_random { 30.0 } else { 0.0 };
     let (mut best_ret, mut best_norm) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     let mut lines = String::new();
+    let mut evals = Vec::new();
+    // The evaluations draw from their own stream, so the metrics do not depend on them.
+    let mut eval_rng = rng.clone();
+    eval_rng.set_stream(1);
     let mut g_total = 0u32;
     for it in 0..spec.iterations {
         if iterative || (it == 0 && id == "vae-only") {
@@ -186,9 +198,29 @@ fn write_seed(
             lines.push('\n');
             g_total += 1;
         }
+        if spec.heldout_variations > 0 {
+            let level = asymptote * (1.0 - (-rate * f64::from(g_total)).exp());
+            for (controller, centre) in [
+                (EvalController::Best, best_norm * 0.8),
+                (EvalController::Mean, level * 0.75),
+            ] {
+                evals.push(eval_record(
+                    id,
+                    seed,
+                    (u64::from(it), u64::from(g_total), env_steps),
+                    controller,
+                    centre,
+                    spec.heldout_variations,
+                    &mut eval_rng,
+                ));
+            }
+        }
     }
     let sdir = dir.join(id).join(format!("seed-{seed}"));
     write_atomic(&sdir.join("metrics.jsonl"), lines.as_bytes())?;
+    for e in &evals {
+        append_eval(&sdir, e)?;
+    }
     let colour = variant_info(id).map_or((128, 128, 128), |v| v.rgb);
     write_png(
         &sdir.join("best/final.png"),
@@ -205,6 +237,36 @@ fn write_seed(
         write_png(&sdir.join("mdrnn/predictions.png"), &strip(3, colour, rng))?;
     }
     Ok(())
+}
+
+/// One evaluation: `centre` ± noise on each of `k` held-out cloths, the training start state
+/// a little above the centre. `at` is (iteration, generations, env steps).
+fn eval_record(
+    id: &str,
+    seed: u64,
+    at: (u64, u64, u64),
+    controller: EvalController,
+    centre: f64,
+    k: u32,
+    rng: &mut ChaCha8Rng,
+) -> EvalRecord {
+    let perfs: Vec<f64> = (0..k)
+        .map(|_| centre + rng.random_range(-0.08..0.08))
+        .collect();
+    let train_start = centre * 1.2 + rng.random_range(-0.02..0.02);
+    EvalRecord {
+        variant: id.to_string(),
+        seed,
+        iteration: at.0,
+        generations: at.1,
+        env_steps: at.2,
+        controller,
+        train_start_return: return_of(train_start),
+        train_start_normalized_performance: train_start,
+        heldout_returns: perfs.iter().map(|&p| return_of(p)).collect(),
+        heldout_normalized_performance: perfs.iter().sum::<f64>() / f64::from(k),
+        heldout_normalized_performances: perfs,
+    }
 }
 
 /// A top view of a cloth folded by `fold` (0 flat, 1 folded in half): a light table, the cloth
