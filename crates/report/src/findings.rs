@@ -19,16 +19,20 @@
 //!   when none of its pairs has both variants in the run.
 //!
 //! For an inconclusive pair the report says how many seeds per variant a decisive answer
-//! would need if the observed difference and spread held: the smallest n (up to
-//! [`MAX_SEEDS`]) with t_{0.975, 2n−2} · s_p · √(2/n) < g, where s_p is the pooled standard
-//! deviation of the two variants' seeds and the gap g is |d| for "A beats B" (then the
-//! interval excludes 0) and |δ − |d|| for "no notable difference" (then the interval lies
-//! wholly inside or wholly outside [−δ, δ]). When g = 0 (d = 0, or |d| = δ) no number of
-//! seeds decides; when s_p cannot be estimated (one seed each) the number is unknown.
+//! would need if the observed difference and spreads held: the smallest n (up to
+//! [`MAX_SEEDS`]) with t_{0.975, ν_n} · s_p · √(2/n) < g ([`study::stats::seeds_needed`]).
+//! Here s_p = √((s_A² + s_B²)/2) is the pooled standard deviation of the two variants' seeds
+//! for equal seed counts, ν_n = (n − 1)(s_A² + s_B²)² / (s_A⁴ + s_B⁴) the Welch–Satterthwaite
+//! degrees of freedom of n seeds each (2n − 2 for equal spreads), so n equal to the observed
+//! seed count gives back the observed interval; a variant with a single seed is given the
+//! other's spread. The gap g is |d| for "A beats B" (then the interval excludes 0) and
+//! |δ − |d|| for "no notable difference" (then it lies wholly inside or wholly outside
+//! [−δ, δ]). When g = 0 (d = 0, or |d| = δ) no number of seeds decides; with a single seed
+//! on each side there is no spread to go by and the number is unknown.
 
 use super::analysis::{Analysis, VariantSummary};
 use super::figures::format_steps;
-use study::stats::{DiffCi, MeanCi, pooled_sd, seeds_needed, welch_diff_ci95};
+use study::stats::{DiffCi, MeanCi, sample_std, seeds_needed, welch_diff_ci95};
 use study::variants::order as variant_order;
 
 /// The most seeds per variant the report will suggest; beyond it, "more than".
@@ -158,8 +162,9 @@ its 95% Welch interval [low, high] (Welch–Satterthwaite degrees of freedom).";
 
 const RULE_COMBINE: &str = "A variant with fewer than two seeds gives no interval: inconclusive. Combined: not \
 supported if any pair is, supported if all pairs are, else inconclusive. For an inconclusive pair, the seeds per \
-variant a decisive answer would need if the observed difference and spread held: the smallest n with \
-t(0.975, 2n − 2) · pooled sd · √(2/n) below the gap";
+variant a decisive answer would need if the observed difference and spreads held: the smallest n with \
+t(0.975, ν) · s_p · √(2/n) below the gap, where s_p = √((s_A² + s_B²)/2) is the pooled sd of the seeds and ν the \
+Welch–Satterthwaite degrees of freedom of n seeds each (2n − 2 for equal spreads); the gap is";
 
 fn rule_text(q: Question) -> String {
     match q {
@@ -203,7 +208,7 @@ pub fn judge(question: Question, diff: Option<&DiffCi>) -> Verdict {
 }
 
 /// The seeds per variant that would decide a pair whose seeds' values are `a` and `b`, if
-/// their difference and pooled spread held (see the module documentation).
+/// their difference and spreads held (see the module documentation).
 pub fn seeds_to_decide(question: Question, a: &[f64], b: &[f64]) -> SeedsNeeded {
     let finite =
         |xs: &[f64]| -> Vec<f64> { xs.iter().copied().filter(|x| x.is_finite()).collect() };
@@ -219,10 +224,12 @@ pub fn seeds_to_decide(question: Question, a: &[f64], b: &[f64]) -> SeedsNeeded 
     if gap == 0.0 {
         return SeedsNeeded::Never;
     }
-    let Some(sd) = pooled_sd(&a, &b) else {
-        return SeedsNeeded::Unknown;
+    let (sd_a, sd_b) = match (sample_std(&a), sample_std(&b)) {
+        (Some(x), Some(y)) => (x, y),
+        (Some(x), None) | (None, Some(x)) => (x, x),
+        (None, None) => return SeedsNeeded::Unknown,
     };
-    match seeds_needed(gap, sd, MAX_SEEDS) {
+    match seeds_needed(gap, sd_a, sd_b, MAX_SEEDS) {
         Some(n) => SeedsNeeded::Seeds(n),
         None => SeedsNeeded::MoreThan(MAX_SEEDS),
     }
@@ -406,7 +413,7 @@ mod tests {
 
     #[test]
     fn seeds_to_decide_follows_its_definition() {
-        // d = 0.1, both sds 0.1 (pooled 0.1): gap 0.1 for "beats"; by the t table n = 9
+        // d = 0.1, both sds 0.1 (pooled 0.1, df 2n − 2): gap 0.1 for "beats"; by the t table n = 9
         // (t_16 · 0.1 · √(2/9) = 0.09993 < 0.1, t_14 · 0.1 · √(2/8) = 0.10724).
         let a = [0.6, 0.7, 0.8];
         let b = [0.5, 0.6, 0.7];
@@ -429,6 +436,23 @@ mod tests {
             seeds_to_decide(Question::ABeatsB, &a, &a),
             SeedsNeeded::Never
         );
+        // A single seed on one side takes the other's spread: d = 0.2, both sds 0.1, so
+        // t_{2n−2} · 0.1 · √(2/n) < 0.2: n = 3 gives 2.776445 · 0.081650 = 0.2267, n = 4 gives
+        // 2.446912 · 0.070711 = 0.1730. So 4.
+        assert_eq!(
+            seeds_to_decide(Question::ABeatsB, &a, &[0.5]),
+            SeedsNeeded::Seeds(4)
+        );
+        // At the observed seed count the observed interval is inconclusive, so more are needed.
+        let (x, y) = ([0.50, 0.70, 0.60], [0.55, 0.65, 0.30]);
+        assert_eq!(
+            judge(Question::ABeatsB, welch_diff_ci95(&x, &y).as_ref()),
+            Verdict::Inconclusive
+        );
+        match seeds_to_decide(Question::ABeatsB, &x, &y) {
+            SeedsNeeded::Seeds(n) => assert!(n > 3, "n = {n}"),
+            other => panic!("{other:?}"),
+        }
         // One seed each: no spread.
         assert_eq!(
             seeds_to_decide(Question::ABeatsB, &[0.7], &[0.5]),

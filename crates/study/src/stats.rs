@@ -1,6 +1,6 @@
 //! Small-sample statistics for the report: mean, sample standard deviation, the 95%
 //! Student-t confidence interval of a mean, the 95% Welch interval of a difference of two
-//! means, and how many seeds a decisive difference would need.
+//! means, and how many seeds would make such an interval narrow enough to decide.
 //!
 //! Runs have few seeds (2–5) and few candidates per generation (3–10), so the intervals use
 //! the t quantile for the actual degrees of freedom, not the normal 1.96; Welch's degrees of
@@ -280,32 +280,42 @@ pub fn welch_diff_ci95(a: &[f64], b: &[f64]) -> Option<DiffCi> {
     })
 }
 
-/// The pooled standard deviation of two samples,
-/// √(((n_a − 1) s_a² + (n_b − 1) s_b²) / (n_a + n_b − 2)), over their finite values; a side
-/// with one value adds nothing to the sum. `None` when n_a + n_b < 3 or a side is empty.
-pub fn pooled_sd(a: &[f64], b: &[f64]) -> Option<f64> {
-    let (a, b) = (finite(a), finite(b));
-    if a.is_empty() || b.is_empty() || a.len() + b.len() < 3 {
+/// The smallest number of seeds n per side (2 ≤ n ≤ `max_n`) at which the 95% Welch
+/// interval of a difference of two means, each over n values with standard deviations
+/// `sd_a` and `sd_b`, would be narrower than `gap`: t_{0.975, ν_n} · s_p · √(2/n) < gap, where
+/// s_p = √((sd_a² + sd_b²)/2) is the pooled standard deviation of two samples of equal size and
+/// ν_n = (n − 1)(sd_a² + sd_b²)² / (sd_a⁴ + sd_b⁴) their Welch–Satterthwaite degrees of freedom
+/// (2n − 2 when the spreads are equal). With the spreads observed at n seeds each this gives
+/// back the observed interval, so the answer is consistent with [`welch_diff_ci95`].
+/// `Some(2)` when both spreads are 0 and `gap` is positive; `None` when `gap` ≤ 0, a value is
+/// negative or not finite, or no n ≤ `max_n` suffices.
+pub fn seeds_needed(gap: f64, sd_a: f64, sd_b: f64, max_n: usize) -> Option<usize> {
+    let valid = |x: f64| x.is_finite() && x >= 0.0;
+    if !(gap.is_finite() && gap > 0.0 && valid(sd_a) && valid(sd_b)) || max_n < 2 {
         return None;
     }
-    let ss = |xs: &[f64]| {
-        let m = mean(xs).unwrap_or(0.0);
-        xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>()
+    let (va, vb) = (sd_a * sd_a, sd_b * sd_b);
+    if va + vb == 0.0 {
+        return Some(2);
+    }
+    let narrow_enough = |n: usize| {
+        let df = (n - 1) as f64 * (va + vb).powi(2) / (va * va + vb * vb);
+        t_quantile_975_real(df).is_some_and(|t| t * ((va + vb) / n as f64).sqrt() < gap)
     };
-    Some(((ss(&a) + ss(&b)) / (a.len() + b.len() - 2) as f64).sqrt())
-}
-
-/// The smallest number of seeds n per side (2 ≤ n ≤ `max_n`) at which the 95% interval of
-/// a difference of two means, each over n values with standard deviation `sd`, would be
-/// narrower than `gap`: t_{0.975, 2n−2} · sd · √(2/n) < gap. `Some(2)` when `sd` is 0 and
-/// `gap` positive; `None` when `gap` ≤ 0, a value is not finite, or no n ≤ `max_n` suffices.
-pub fn seeds_needed(gap: f64, sd: f64, max_n: usize) -> Option<usize> {
-    if !(gap.is_finite() && sd.is_finite()) || gap <= 0.0 || sd < 0.0 {
+    if !narrow_enough(max_n) {
         return None;
     }
-    (2..=max_n).find(|&n| {
-        t_quantile_975(2 * n - 2).is_some_and(|t| t * sd * (2.0 / n as f64).sqrt() < gap)
-    })
+    // The half-width falls as n grows (both t and 1/√n do): bisect for the first n that fits.
+    let (mut lo, mut hi) = (1, max_n);
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if narrow_enough(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(hi)
 }
 
 #[cfg(test)]
@@ -496,32 +506,32 @@ mod tests {
     }
 
     #[test]
-    fn pooled_sd_and_seeds_needed() {
-        // s_a² = 1 (1, 2, 3), s_b² = 4 (0, 2, 4): pooled √((2·1 + 2·4) / 4) = √2.5.
-        let s = pooled_sd(&[1.0, 2.0, 3.0], &[0.0, 2.0, 4.0]).unwrap();
-        assert!(close(s, 2.5f64.sqrt(), 1e-12));
-        // One value on a side adds nothing: √(2·1 / 2) = 1.
-        assert!(close(
-            pooled_sd(&[1.0, 2.0, 3.0], &[9.0]).unwrap(),
-            1.0,
-            1e-12
-        ));
-        assert_eq!(pooled_sd(&[1.0], &[2.0]), None);
-        assert_eq!(pooled_sd(&[], &[2.0, 3.0]), None);
-
-        // sd 0.1, gap 0.1: n = 10 gives t_18 · 0.1 · √0.2 = 2.100922 · 0.044721 = 0.093956 < 0.1
-        // and n = 9 gives t_16 · 0.1 · √(2/9) = 2.119905 · 0.047140 = 0.099933 < 0.1 too,
-        // n = 8: t_14 · 0.1 · 0.5 = 0.107239 ≥ 0.1. So 9.
-        assert_eq!(seeds_needed(0.1, 0.1, 1000), Some(9));
-        // Four times smaller gap needs about sixteen times the seeds: check the definition.
-        let n = seeds_needed(0.025, 0.1, 1000).unwrap();
+    fn seeds_needed_follows_its_definition() {
+        // Equal spreads 0.1, gap 0.1: df = 2n − 2 and s_p = 0.1. From the t table, n = 9 gives
+        // t_16 · 0.1 · √(2/9) = 2.119905 · 0.047140 = 0.099933 < 0.1 and n = 8 gives
+        // t_14 · 0.1 · 0.5 = 0.107239 ≥ 0.1. So 9.
+        assert_eq!(seeds_needed(0.1, 0.1, 0.1, 1000), Some(9));
+        // One spread 0.1, the other 0: df = n − 1, s_p · √(2/n) = 0.1/√n. n = 7 gives
+        // t_6 · 0.1/√7 = 2.446912 · 0.037796 = 0.092484 < 0.1; n = 6 gives
+        // t_5 · 0.1/√6 = 2.570582 · 0.040825 = 0.104944. So 7, either way round.
+        assert_eq!(seeds_needed(0.1, 0.1, 0.0, 1000), Some(7));
+        assert_eq!(seeds_needed(0.1, 0.0, 0.1, 1000), Some(7));
+        // A four times smaller gap needs about sixteen times the seeds: check the definition.
+        let n = seeds_needed(0.025, 0.1, 0.1, 1000).unwrap();
         let half = |n: usize| t_quantile_975(2 * n - 2).unwrap() * 0.1 * (2.0 / n as f64).sqrt();
         assert!(half(n) < 0.025 && half(n - 1) >= 0.025, "n = {n}");
         assert!((120..=130).contains(&n), "n = {n}");
-        assert_eq!(seeds_needed(0.1, 0.0, 1000), Some(2));
-        assert_eq!(seeds_needed(0.0, 0.1, 1000), None);
-        assert_eq!(seeds_needed(-0.1, 0.1, 1000), None);
-        assert_eq!(seeds_needed(1e-9, 1.0, 1000), None);
-        assert_eq!(seeds_needed(f64::NAN, 1.0, 1000), None);
+        // At the observed size, the observed spreads give back the observed interval.
+        let (a, b) = ([0.50, 0.70, 0.60, 0.65], [0.55, 0.65, 0.45, 0.30]);
+        let d = welch_diff_ci95(&a, &b).unwrap();
+        let (sa, sb) = (sample_std(&a).unwrap(), sample_std(&b).unwrap());
+        let n = seeds_needed(d.diff.abs(), sa, sb, 1000).unwrap();
+        assert!(d.low < 0.0 && n > 4, "{d:?}, n = {n}");
+        assert_eq!(seeds_needed(0.1, 0.0, 0.0, 1000), Some(2));
+        assert_eq!(seeds_needed(0.0, 0.1, 0.1, 1000), None);
+        assert_eq!(seeds_needed(-0.1, 0.1, 0.1, 1000), None);
+        assert_eq!(seeds_needed(1e-9, 1.0, 1.0, 1000), None);
+        assert_eq!(seeds_needed(f64::NAN, 1.0, 1.0, 1000), None);
+        assert_eq!(seeds_needed(0.1, -1.0, 1.0, 1000), None);
     }
 }
