@@ -1,5 +1,5 @@
-//! Writes a synthetic run (all seven variants, two seeds) and its report, to develop and look
-//! at the report without running the study.
+//! Writes a synthetic run (all seven variants, two seeds, held-out evaluations) and its report,
+//! to develop and look at the report without running the study.
 //!
 //! `cargo run -p report --release --example synthetic_report -- [RUN_DIR] [SEED] [N_SEEDS]`
 //! (defaults: `target/synthetic-run`, seed 0, 2 seeds). Open `RUN_DIR/report/index.html`.
@@ -30,6 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = report::write_report(&dir)?;
     println!("report: {}", out.index_html.display());
     println!("        {}", out.report_md.display());
+    println!("        {}", out.summary_json.display());
     for f in &out.figures {
         println!("figure: {}", f.png.display());
     }
