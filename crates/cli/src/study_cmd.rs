@@ -312,8 +312,41 @@ pub struct ReportArgs {
     run: PathBuf,
 }
 
-/// Runs `clothwm report`, with the report settings the run was started with.
+/// Runs `clothwm report`, with the report settings the run was started with; for a sweep
+/// directory, each value's report and then the sweep's.
 pub fn report(args: ReportArgs) -> Result<()> {
+    if let Some(sweep) = SweepMeta::load(&args.run)? {
+        let runs: Vec<(&String, PathBuf)> = sweep
+            .values
+            .iter()
+            .map(|v| (v, sweep.run_dir(&args.run, v)))
+            .filter(|(_, dir)| dir.join(study::rundir::RUN_JSON).is_file())
+            .collect();
+        for (v, dir) in &runs {
+            let out = report::write_report(dir)
+                .with_context(|| format!("cannot write the report of {}", dir.display()))?;
+            for note in &out.notes {
+                eprintln!("note: {}={v}: {note}", sweep.key);
+            }
+        }
+        // The sweep's settings are its first run's (all values share the [report] section).
+        let cfg = match runs.first() {
+            Some((_, dir)) => match study::rundir::RunMeta::load(dir)? {
+                Some(meta) => meta.config(dir)?.report,
+                None => study::config::ReportConfig::default(),
+            },
+            None => study::config::ReportConfig::default(),
+        };
+        let out = report::write_sweep_report(&args.run, &cfg)
+            .with_context(|| format!("cannot write the sweep report of {}", args.run.display()))?;
+        for note in &out.notes {
+            eprintln!("note: {note}");
+        }
+        println!("{}", out.index_html.display());
+        println!("{}", out.report_md.display());
+        println!("{}", out.summary_json.display());
+        return Ok(());
+    }
     let out = report::write_report(&args.run)
         .with_context(|| format!("cannot write the report of {}", args.run.display()))?;
     for note in &out.notes {
@@ -321,5 +354,6 @@ pub fn report(args: ReportArgs) -> Result<()> {
     }
     println!("{}", out.index_html.display());
     println!("{}", out.report_md.display());
+    println!("{}", out.summary_json.display());
     Ok(())
 }

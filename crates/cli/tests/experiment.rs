@@ -170,6 +170,32 @@ fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
         }
     }
 
+    // The machine-readable summary: every variant, three findings with a verdict.
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["preset"], "smoke");
+    for v in VARIANTS {
+        let last = metrics(&out, v).last().unwrap()["best_so_far_normalized_performance"]
+            .as_f64()
+            .unwrap();
+        let best = &summary["variants"][v]["best_normalized_performance"];
+        assert_eq!(best["per_seed"][0].as_f64(), Some(last), "{v}: {best}");
+        assert!(summary["variants"][v]["heldout_normalized_performance"]["mean"].is_number());
+    }
+    let verdicts: Vec<&str> = summary["findings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["verdict"].as_str().unwrap())
+        .collect();
+    assert_eq!(verdicts.len(), 3);
+    assert!(
+        verdicts
+            .iter()
+            .all(|v| ["supported", "not supported", "inconclusive"].contains(v))
+    );
+
     // The held-out evaluation: best and mean after each iteration, on configs/smoke.toml's
     // 2 held-out cloths, at the env steps of the iteration's last generation.
     for v in VARIANTS {
@@ -325,6 +351,20 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
     assert!(report.join("sweep_kp-only.png").is_file());
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
     assert!(md.contains("| 3 |") && md.contains("| 4 |"), "{md}");
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["sweep"]["key"], "cmaes.popsize");
+    assert_eq!(summary["sweep"]["values"], serde_json::json!(["3", "4"]));
+    for lambda in ["3", "4"] {
+        let best =
+            &summary["sweep"]["runs"][lambda]["variants"]["kp-only"]["best_normalized_performance"];
+        let run = full.join(format!("cmaes.popsize={lambda}"));
+        let last = metrics(&run, "kp-only").last().unwrap()["best_so_far_normalized_performance"]
+            .as_f64()
+            .unwrap();
+        assert_eq!(best["per_seed"][0].as_f64(), Some(last), "{lambda}: {best}");
+    }
 
     // Interrupted in the second value, refused without --resume, then resumed: the same.
     let part = temp_dir("sweep-resume");

@@ -6,14 +6,16 @@
 
 use std::path::Path;
 
-use study::rundir::{EvalController, RUN_JSON, RunData, SeedRun, SweepMeta, load_run, report_dir};
+use serde_json::{Map, Value, json};
+use study::rundir::{RUN_JSON, RunData, SweepMeta, load_run, report_dir};
 use study::stats::{MeanCi, mean_ci95};
 use study::variants::VARIANTS;
 
-use crate::analysis::{VariantCurves, variant_curves};
+use crate::analysis::{Analysis, VariantCurves, VariantSummary, analyse, best_at_budget};
 use crate::document::fmt_ci;
 use crate::figures::sweep::{SweepFigure, SweepLine};
 use crate::figures::{format_steps, render};
+use crate::summary_json::{variants_from_analysis, wall_s};
 use crate::{FigureFiles, ReportConfig, ReportError};
 
 /// What [`write_sweep_report`] wrote.
@@ -25,6 +27,8 @@ pub struct SweepOutputs {
     pub report_md: std::path::PathBuf,
     /// `SWEEP/report/index.html`.
     pub index_html: std::path::PathBuf,
+    /// `SWEEP/report/summary.json`.
+    pub summary_json: std::path::PathBuf,
     /// One figure per variant.
     pub figures: Vec<FigureFiles>,
     /// Values or seeds skipped, and what the readers noticed.
@@ -59,62 +63,48 @@ pub struct SweepVariant {
     pub rows: Vec<ValueRow>,
 }
 
-/// Budgets of real env steps at which the sweep compares when the report settings give
-/// none: 10 k and 50 k (then the full budget).
-const DEFAULT_BUDGETS: [u64; 2] = [10_000, 50_000];
-
-/// A seed's best-so-far normalised performance after at most `budget` real env steps
-/// (`None` when its first generation already needed more).
-pub fn best_at_budget(seed: &SeedRun, budget: u64) -> Option<f64> {
-    seed.records
-        .iter()
-        .take_while(|r| r.env_steps <= budget)
-        .map(|r| r.best_so_far_normalized_performance)
-        .filter(|x| x.is_finite())
-        .reduce(f64::max)
-}
-
-/// The held-out normalised performance of a seed's best controller at its last evaluation.
-pub fn final_heldout(seed: &SeedRun) -> Option<f64> {
-    seed.evals
-        .iter()
-        .rev()
-        .find(|e| e.controller == EvalController::Best)
-        .map(|e| e.heldout_normalized_performance)
-}
-
-/// Compares the values of a sweep, variant by variant.
-pub fn compare(values: &[(String, RunData)], budgets: &[u64]) -> Vec<SweepVariant> {
+/// Compares the values of a sweep (each value's run with its analysis), variant by
+/// variant, at `budgets` and at the full budget.
+pub fn compare(values: &[(String, RunData, Analysis)], budgets: &[u64]) -> Vec<SweepVariant> {
     let mut out = Vec::new();
     for info in VARIANTS.iter() {
-        let runs: Vec<(&String, &[SeedRun])> = values
+        let present: Vec<(&String, &VariantCurves, Option<&VariantSummary>)> = values
             .iter()
-            .filter_map(|(v, run)| run.variant(info.id).map(|vr| (v, &vr.seeds[..])))
+            .filter_map(|(v, _, a)| {
+                let curves = a.curves.iter().find(|c| c.info.id == info.id)?;
+                Some((v, curves, a.summary(info.id)))
+            })
             .collect();
-        let full = runs
+        let full = present
             .iter()
-            .flat_map(|(_, seeds)| seeds.iter())
-            .filter_map(|s| s.records.last().map(|r| r.env_steps))
+            .flat_map(|(_, c, _)| c.seeds.iter())
+            .filter_map(|s| s.env_steps.last().copied())
             .min();
         let Some(full) = full else { continue };
         let mut budgets: Vec<u64> = budgets.iter().copied().filter(|&b| b < full).collect();
         budgets.push(full);
-        let rows = runs
+        let rows = present
             .iter()
-            .map(|(value, seeds)| {
+            .map(|(value, curves, summary)| {
                 let at = |b: u64| {
-                    let xs: Vec<f64> = seeds.iter().filter_map(|s| best_at_budget(s, b)).collect();
+                    let xs: Vec<f64> = curves
+                        .seeds
+                        .iter()
+                        .filter_map(|s| best_at_budget(s, b))
+                        .collect();
                     mean_ci95(&xs)
                 };
-                let heldout: Vec<f64> = seeds.iter().filter_map(final_heldout).collect();
                 ValueRow {
                     value: value.to_string(),
                     at_budget: budgets.iter().map(|&b| at(b)).collect(),
-                    per_seed_at_full: seeds
+                    per_seed_at_full: curves
+                        .seeds
                         .iter()
                         .filter_map(|s| best_at_budget(s, full))
                         .collect(),
-                    heldout: mean_ci95(&heldout),
+                    heldout: summary
+                        .map(|s| s.heldout_best)
+                        .filter(|c| c.n > 0 && c.mean.is_finite()),
                 }
             })
             .collect();
@@ -149,34 +139,32 @@ pub fn write_sweep_report(dir: &Path, cfg: &ReportConfig) -> Result<SweepOutputs
             continue;
         }
         let run = load_run(&run_dir)?;
-        notes.extend(run.notes.iter().map(|n| format!("{}={v}: {n}", meta.key)));
-        values.push((v.clone(), run));
+        let analysis = analyse(&run, cfg);
+        let tag = |n: &String| format!("{}={v}: {n}", meta.key);
+        notes.extend(run.notes.iter().chain(&analysis.notes).map(tag));
+        values.push((v.clone(), run, analysis));
     }
-    let variants = compare(&values, &DEFAULT_BUDGETS);
+    let variants = compare(&values, &cfg.budget_steps);
     let oracle = values
         .iter()
-        .find_map(|(_, r)| r.oracle.as_ref().map(|o| o.normalized_performance));
+        .find_map(|(_, r, _)| r.oracle.as_ref().map(|o| o.normalized_performance));
 
     let out_dir = report_dir(dir);
     let mut figures = Vec::new();
     let mut embedded = Vec::new();
     for sv in &variants {
-        let curves: Vec<(String, VariantCurves)> = values
-            .iter()
-            .filter_map(|(v, run)| {
-                run.variant(sv.id)
-                    .map(|vr| (format!("{}={v}", meta.key), variant_curves(vr, &mut notes)))
-            })
-            .collect();
         let fig = SweepFigure {
             variant: sv.id,
             key: &meta.key,
-            lines: curves
+            lines: values
                 .iter()
-                .map(|(label, c)| SweepLine {
-                    label: label.clone(),
-                    seeds: c.seeds.len(),
-                    points: &c.best_so_far_norm,
+                .filter_map(|(v, _, a)| {
+                    let c = a.curves.iter().find(|c| c.info.id == sv.id)?;
+                    Some(SweepLine {
+                        label: format!("{}={v}", meta.key),
+                        seeds: c.seeds.len(),
+                        points: &c.best_so_far_norm,
+                    })
                 })
                 .collect(),
             oracle,
@@ -198,15 +186,44 @@ pub fn write_sweep_report(dir: &Path, cfg: &ReportConfig) -> Result<SweepOutputs
     let html = html(&meta, &variants, &embedded, &notes);
     let report_md = out_dir.join("report.md");
     let index_html = out_dir.join("index.html");
+    let summary_json = out_dir.join("summary.json");
     study::rundir::write(&report_md, md.as_bytes())?;
     study::rundir::write(&index_html, html.as_bytes())?;
+    let summary = sweep_summary(&meta, &values);
+    study::rundir::write(&summary_json, format!("{summary:#}\n").as_bytes())?;
     Ok(SweepOutputs {
         dir: out_dir,
         report_md,
         index_html,
+        summary_json,
         figures,
         notes,
         variants,
+    })
+}
+
+/// The sweep's `summary.json`: the schema of a run's (see [`crate::summary_json`]) with
+/// `preset`, the union of the values' `seeds` and their summed `wall_s`; `variants` and
+/// `findings` are empty at the top (each value's own `report/summary.json` has them), and
+/// `sweep` holds `key`, `values` and `runs` keyed by value, each with its `variants` object.
+pub fn sweep_summary(meta: &SweepMeta, values: &[(String, RunData, Analysis)]) -> Value {
+    let mut seeds: Vec<u64> = values
+        .iter()
+        .flat_map(|(_, r, _)| r.meta.seeds.iter().copied())
+        .collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let runs: Map<String, Value> = values
+        .iter()
+        .map(|(v, _, a)| (v.clone(), json!({ "variants": variants_from_analysis(a) })))
+        .collect();
+    json!({
+        "preset": meta.preset,
+        "seeds": seeds,
+        "wall_s": values.iter().map(|(_, r, _)| wall_s(r)).sum::<f64>(),
+        "variants": {},
+        "findings": [],
+        "sweep": { "key": meta.key, "values": meta.values, "runs": runs },
     })
 }
 
