@@ -302,7 +302,16 @@ fn bad_study_arguments_fail_before_any_work() {
 
 #[test]
 fn sweep_runs_each_value_plans_exactly_and_resumes() {
-    let sweep = ["--variants", "kp-only", "--sweep", "cmaes.popsize=3,4"];
+    // A budget of 200 real env steps: the 96 random-data steps, then generations of
+    // λ × 16 steps until it is reached (3 of λ = 3, 2 of λ = 4; the preset runs 4).
+    let sweep = [
+        "--variants",
+        "kp-only",
+        "--sweep",
+        "cmaes.popsize=3,4",
+        "--set",
+        "study.max_env_steps=200",
+    ];
     // The plan, without training.
     let plan_out = clothwm(
         &[
@@ -337,6 +346,18 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
             rows.iter()
                 .all(|r| r["candidate_returns"].as_array().unwrap().len() == lambda)
         );
+        assert_eq!(
+            rows.len(),
+            [3, 2][i],
+            "λ = {lambda}: generations within the budget"
+        );
+        let before_last = rows[rows.len() - 2]["env_steps"].as_u64().unwrap();
+        assert!(before_last < 200 && rows.last().unwrap()["env_steps"].as_u64() >= Some(200));
+        assert_eq!(
+            evals(&run, "kp-only").len(),
+            [4, 2][i],
+            "one evaluation per loop begun"
+        );
         // The plan's real env steps are the run's: random data plus the search.
         let stages = plans[i]["stages"].as_array().unwrap();
         let planned: u64 = stages
@@ -370,7 +391,7 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
     let part = temp_dir("sweep-resume");
     let stopped = run_smoke(
         &part,
-        &[&sweep[..], &["--stop-after-generations", "6"]].concat(),
+        &[&sweep[..], &["--stop-after-generations", "4"]].concat(),
     );
     assert!(!stopped.status.success());
     let refused = run_smoke(&part, &sweep);

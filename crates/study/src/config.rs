@@ -66,6 +66,11 @@ pub struct StudyConfig {
     /// controller found by luck on one start state scores high in training and low here.
     /// 0 turns the evaluation off. Default 10.
     pub heldout_variations: usize,
+    /// Budget of real env steps per variant and seed (random data included): once a
+    /// variant's count reaches it, its search ends after the current generation and its
+    /// iteration is closed as usual. `None` (default): the generations decide. With it, a
+    /// sweep of `cmaes.popsize` compares populations on equal budgets.
+    pub max_env_steps: Option<u64>,
     /// Seed of the held-out variations; must differ from `env.variations.seed` so that they
     /// are not training's own cloths. Default 1 000 003.
     pub heldout_variation_seed: u64,
@@ -86,6 +91,7 @@ impl Default for StudyConfig {
             video_size_px: 256,
             holdout_fraction: 0.1,
             heldout_variations: 10,
+            max_env_steps: None,
             heldout_variation_seed: 1_000_003,
         }
     }

@@ -201,12 +201,20 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
         .cmaes
         .popsize
         .unwrap_or(4 + (3.0 * (params as f64).ln()).floor() as usize) as u64;
-    let generations = total_generations(config, v) as u64;
-    let outer = match v.procedure {
-        Procedure::Iterative => s.iterations,
-        Procedure::OneShot => s.loops,
-    } as u64;
-    let steps = generations * popsize * k * h;
+    let per_generation = popsize * k * h;
+    let data_steps = if v.state == StateKind::Pixels {
+        0
+    } else {
+        s.random_rollouts as u64 * h
+    };
+    // `max_env_steps` ends the search after the generation that reaches it.
+    let generations = match s.max_env_steps {
+        Some(max) => (max.saturating_sub(data_steps).div_ceil(per_generation))
+            .min(total_generations(config, v) as u64),
+        None => total_generations(config, v) as u64,
+    };
+    let outer = generations.div_ceil(s.generations_per_iteration as u64);
+    let steps = generations * per_generation;
     let per_iteration_rollouts = popsize * k * s.generations_per_iteration as u64;
     // Rollouts each iteration's models train on: the random data first, then the previous
     // iteration's rollouts plus up to `carry_over_rollouts` earlier ones.

@@ -53,7 +53,10 @@ pub(super) fn run_variant(
         }
     };
     let mut generations_run = 0;
-    while state.iteration < run.outer {
+    // An iteration ends early once `max_env_steps` is spent; one not begun is not started.
+    while state.iteration < run.outer
+        && !(run.budget_spent(&state) && state.generation_in_iteration == 0)
+    {
         run.ensure_models(&mut state, &mut models)?;
         let m = &models.as_ref().expect("models built above").1;
         if !run.generations(&mut state, m, budget, &mut generations_run)? {
@@ -180,7 +183,9 @@ impl<'a> VariantSeed<'a> {
         let (s, seed, variant) = (&self.config.study, self.seed, self.variant);
         let it = state.iteration;
         let rollout_dir = rundir::rollouts_dir(&self.dir, it);
-        while state.generation_in_iteration < s.generations_per_iteration {
+        while state.generation_in_iteration < s.generations_per_iteration
+            && !self.budget_spent(state)
+        {
             if budget.exhausted() {
                 return Ok(false);
             }
@@ -223,6 +228,14 @@ impl<'a> VariantSeed<'a> {
             ));
         }
         Ok(true)
+    }
+
+    /// Whether the variant has used `study.max_env_steps`.
+    fn budget_spent(&self, state: &SeedState) -> bool {
+        self.config
+            .study
+            .max_env_steps
+            .is_some_and(|max| state.env_steps >= max)
     }
 
     /// Runs the best controller and the CMA-ES mean on the held-out cloths and the training
