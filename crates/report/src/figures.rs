@@ -9,6 +9,7 @@ pub mod sweep;
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -320,6 +321,71 @@ pub(crate) fn layout<DB: DrawingBackend>(
 
 pub(crate) const GRID: RGBColor = RGBColor(222, 222, 222);
 
+/// A line chart of the report: x over `x`, y over `y`, with its margins, grid and labels.
+pub(crate) type LineChart<'a, DB> =
+    ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The axis texts of a [`line_chart`].
+pub(crate) struct Axes<'a> {
+    /// The x axis's description.
+    pub x_desc: &'a str,
+    /// The y axis's description.
+    pub y_desc: &'a str,
+    /// The x tick labels.
+    pub x_fmt: &'a dyn Fn(&f64) -> String,
+    /// Width of the y label area, pixels.
+    pub y_label_px: u32,
+}
+
+/// Builds a [`LineChart`] on `plot` and draws its mesh.
+pub(crate) fn line_chart<'a, DB: DrawingBackend>(
+    plot: &'a DrawingArea<DB, Shift>,
+    fonts: Fonts,
+    x: (f64, f64),
+    y: (f64, f64),
+    axes: &Axes,
+) -> Result<LineChart<'a, DB>, String> {
+    let mut chart = ChartBuilder::on(plot)
+        .margin_left(12)
+        .margin_right(28)
+        .margin_top(8)
+        .x_label_area_size(fonts.base * 5 / 2)
+        .y_label_area_size(axes.y_label_px)
+        .build_cartesian_2d(x.0..x.1, y.0..y.1)
+        .map_err(err)?;
+    let dec = y_decimals(y.0, y.1);
+    chart
+        .configure_mesh()
+        .x_desc(axes.x_desc)
+        .y_desc(axes.y_desc)
+        .label_style(fonts.tick())
+        .axis_desc_style(fonts.label())
+        .light_line_style(TRANSPARENT)
+        .bold_line_style(GRID)
+        .x_label_formatter(axes.x_fmt)
+        .y_label_formatter(&|v| format!("{v:.dec$}"))
+        .draw()
+        .map_err(err)?;
+    Ok(chart)
+}
+
+/// The scripted oracle's normalised performance `o` as a dashed line across the chart.
+pub(crate) fn oracle_line<DB: DrawingBackend>(
+    chart: &mut LineChart<DB>,
+    o: f64,
+    x_max: f64,
+) -> Result<(), String> {
+    chart
+        .draw_series(DashedLineSeries::new(
+            [(0.0, o), (x_max, o)],
+            10,
+            6,
+            BLACK.stroke_width(2),
+        ))
+        .map_err(err)?;
+    Ok(())
+}
+
 /// Learning curve of one variant: best-so-far return (mean over seeds, 95% band across
 /// seeds, each seed thin) and the generation mean return ± 95% band, against generations.
 pub struct LearningCurve<'a> {
@@ -410,27 +476,13 @@ impl Plot for LearningCurve<'_> {
                         .collect::<Vec<_>>()
                 })),
         );
-        let mut chart = ChartBuilder::on(&plot)
-            .margin_left(12)
-            .margin_right(28)
-            .margin_top(8)
-            .x_label_area_size(fonts.base * 5 / 2)
-            .y_label_area_size(y_label_px)
-            .build_cartesian_2d(0f64..x_max, y0..y1)
-            .map_err(err)?;
-        let dec = y_decimals(y0, y1);
-        chart
-            .configure_mesh()
-            .x_desc("CMA-ES generation")
-            .y_desc("return (episode reward sum)")
-            .label_style(fonts.tick())
-            .axis_desc_style(fonts.label())
-            .light_line_style(TRANSPARENT)
-            .bold_line_style(GRID)
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_label_formatter(&|y| format!("{y:.dec$}"))
-            .draw()
-            .map_err(err)?;
+        let axes = Axes {
+            x_desc: "CMA-ES generation",
+            y_desc: "return (episode reward sum)",
+            x_fmt: &|x| format!("{x:.0}"),
+            y_label_px,
+        };
+        let mut chart = line_chart(&plot, fonts, (0.0, x_max), (y0, y1), &axes)?;
 
         for &g in &c.iteration_starts {
             let x = g as f64 - 0.5;
@@ -622,31 +674,17 @@ impl Plot for SampleEfficiency<'_> {
             XAxis::Generations => "CMA-ES generation",
             XAxis::EnvSteps => "real env steps (random-data rollouts included)",
         };
-        let mut chart = ChartBuilder::on(&plot)
-            .margin_left(12)
-            .margin_right(28)
-            .margin_top(8)
-            .x_label_area_size(fonts.base * 5 / 2)
-            .y_label_area_size(y_label_px)
-            .build_cartesian_2d(0f64..x_max, y0..y1)
-            .map_err(err)?;
         let x_fmt = |x: &f64| match self.x {
             XAxis::Generations => format!("{x:.0}"),
             XAxis::EnvSteps => format_steps(*x),
         };
-        let dec = y_decimals(y0, y1);
-        chart
-            .configure_mesh()
-            .x_desc(x_desc)
-            .y_desc("best normalised performance so far")
-            .label_style(fonts.tick())
-            .axis_desc_style(fonts.label())
-            .light_line_style(TRANSPARENT)
-            .bold_line_style(GRID)
-            .x_label_formatter(&x_fmt)
-            .y_label_formatter(&|y| format!("{y:.dec$}"))
-            .draw()
-            .map_err(err)?;
+        let axes = Axes {
+            x_desc,
+            y_desc: "best normalised performance so far",
+            x_fmt: &x_fmt,
+            y_label_px,
+        };
+        let mut chart = line_chart(&plot, fonts, (0.0, x_max), (y0, y1), &axes)?;
         for c in &self.curves {
             if c.seeds.len() >= 2 {
                 let pts: Vec<(f64, f64, f64)> = c
@@ -673,14 +711,7 @@ impl Plot for SampleEfficiency<'_> {
                 .map_err(err)?;
         }
         if let Some(o) = oracle {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    [(0.0, o), (x_max, o)],
-                    10,
-                    6,
-                    BLACK.stroke_width(2),
-                ))
-                .map_err(err)?;
+            oracle_line(&mut chart, o, x_max)?;
         }
         draw_legend(&legend_area, &legend, fonts, &column_x)
     }

@@ -5,8 +5,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{
-    Fonts, GRID, Plot, Swatch, band_points, draw_legend, err, format_steps, layout, y_decimals,
-    y_range,
+    Axes, Fonts, Plot, Swatch, band_points, draw_legend, err, format_steps, layout, line_chart,
+    oracle_line, y_range,
 };
 use crate::analysis::CurvePoint;
 
@@ -96,27 +96,13 @@ impl Plot for SweepFigure<'_> {
                 .chain(oracle)
                 .chain(std::iter::once(0.0)),
         );
-        let mut chart = ChartBuilder::on(&plot)
-            .margin_left(12)
-            .margin_right(28)
-            .margin_top(8)
-            .x_label_area_size(fonts.base * 5 / 2)
-            .y_label_area_size(y_label_px)
-            .build_cartesian_2d(0f64..x_max, y0..y1)
-            .map_err(err)?;
-        let dec = y_decimals(y0, y1);
-        chart
-            .configure_mesh()
-            .x_desc("real env steps (random-data rollouts included)")
-            .y_desc("best normalised performance so far")
-            .label_style(fonts.tick())
-            .axis_desc_style(fonts.label())
-            .light_line_style(TRANSPARENT)
-            .bold_line_style(GRID)
-            .x_label_formatter(&|x| format_steps(*x))
-            .y_label_formatter(&|y| format!("{y:.dec$}"))
-            .draw()
-            .map_err(err)?;
+        let axes = Axes {
+            x_desc: "real env steps (random-data rollouts included)",
+            y_desc: "best normalised performance so far",
+            x_fmt: &|x| format_steps(*x),
+            y_label_px,
+        };
+        let mut chart = line_chart(&plot, fonts, (0.0, x_max), (y0, y1), &axes)?;
         for (i, l) in self.lines.iter().enumerate() {
             if l.seeds >= 2 {
                 let pts: Vec<(f64, f64, f64)> = l
@@ -141,14 +127,7 @@ impl Plot for SweepFigure<'_> {
                 .map_err(err)?;
         }
         if let Some(o) = oracle {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    [(0.0, o), (x_max, o)],
-                    10,
-                    6,
-                    BLACK.stroke_width(2),
-                ))
-                .map_err(err)?;
+            oracle_line(&mut chart, o, x_max)?;
         }
         draw_legend(&legend_area, &legend, fonts, &column_x)
     }
