@@ -300,7 +300,9 @@ impl<'a> VariantSeed<'a> {
         ));
         let m = match models {
             Some(m) => m,
-            None => self.models(self.outer - 1, &state.training_data)?,
+            // The models of the last iteration run (fewer than `outer` when
+            // `max_env_steps` ended the search early).
+            None => self.models(state.iteration.saturating_sub(1), &state.training_data)?,
         };
         pictures::best_rollout(
             self.config,
