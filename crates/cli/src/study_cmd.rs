@@ -176,10 +176,6 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             if values.iter().any(String::is_empty) {
                 bail!("--sweep {arg}: an empty value; give KEY=V1,V2,...");
             }
-            // Every value must make a valid config before any work starts.
-            for v in &values {
-                config.clone().set(&key, v)?;
-            }
             Some(SweepMeta {
                 key,
                 values,
@@ -200,8 +196,7 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             None => PathBuf::from("runs").join(name),
         }
     });
-    let calibration = with_threads(args.threads, || study::plan::calibrate(&config))?
-        .context("calibrating the plan's time estimates")?;
+    // Every value must make a valid config before any work starts.
     let runs: Vec<(Config, PathBuf)> = match &sweep {
         Some(s) => s
             .values
@@ -214,6 +209,8 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             .collect::<Result<_>>()?,
         None => vec![(config.clone(), out.clone())],
     };
+    let calibration = with_threads(args.threads, || study::plan::calibrate(&config))?
+        .context("calibrating the plan's time estimates")?;
     let mut plans = Vec::new();
     for (c, _) in &runs {
         let mut plan = Plan::new(c, &preset, &variants, seeds)?;
