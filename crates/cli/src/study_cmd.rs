@@ -37,7 +37,7 @@ pub struct ExperimentArgs {
     /// Seeds per variant (default: the config's `study.seeds`).
     #[arg(long)]
     seeds: Option<usize>,
-    /// Run directory (default: runs/PRESET).
+    /// Run directory (default: runs/PRESET; with --sweep, runs/PRESET-sweep-KEY).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Continue the run in the output directory where it stopped.
