@@ -336,21 +336,21 @@ pub fn report(args: ReportArgs) -> Result<()> {
         };
         let out = report::write_sweep_report(&args.run, &cfg)
             .with_context(|| format!("cannot write the sweep report of {}", args.run.display()))?;
-        for note in &out.notes {
-            eprintln!("note: {note}");
-        }
-        println!("{}", out.index_html.display());
-        println!("{}", out.report_md.display());
-        println!("{}", out.summary_json.display());
+        print_report(&out.notes, [&out.index_html, &out.report_md, &out.summary_json]);
         return Ok(());
     }
     let out = report::write_report(&args.run)
         .with_context(|| format!("cannot write the report of {}", args.run.display()))?;
-    for note in &out.notes {
+    print_report(&out.notes, [&out.index_html, &out.report_md, &out.summary_json]);
+    Ok(())
+}
+
+/// The report's notes on stderr, its files on stdout.
+fn print_report(notes: &[String], files: [&PathBuf; 3]) {
+    for note in notes {
         eprintln!("note: {note}");
     }
-    println!("{}", out.index_html.display());
-    println!("{}", out.report_md.display());
-    println!("{}", out.summary_json.display());
-    Ok(())
+    for f in files {
+        println!("{}", f.display());
+    }
 }
