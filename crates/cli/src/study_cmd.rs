@@ -336,12 +336,18 @@ pub fn report(args: ReportArgs) -> Result<()> {
         };
         let out = report::write_sweep_report(&args.run, &cfg)
             .with_context(|| format!("cannot write the sweep report of {}", args.run.display()))?;
-        print_report(&out.notes, [&out.index_html, &out.report_md, &out.summary_json]);
+        print_report(
+            &out.notes,
+            [&out.index_html, &out.report_md, &out.summary_json],
+        );
         return Ok(());
     }
     let out = report::write_report(&args.run)
         .with_context(|| format!("cannot write the report of {}", args.run.display()))?;
-    print_report(&out.notes, [&out.index_html, &out.report_md, &out.summary_json]);
+    print_report(
+        &out.notes,
+        [&out.index_html, &out.report_md, &out.summary_json],
+    );
     Ok(())
 }
 
