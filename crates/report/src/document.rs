@@ -11,6 +11,7 @@ use super::findings::{Comparison, Finding, Verdict};
 use super::montage::xml_escape;
 use super::summary_figure::SUMMARY_FIGURE;
 use crate::ReportConfig;
+use study::plan::{duration_unit, fmt_duration};
 use study::rundir::{RunData, SeedRun};
 use study::stats::MeanCi;
 use study::variants::Group;
@@ -58,23 +59,6 @@ fn fmt_ci_with(ci: &MeanCi, f: impl Fn(f64) -> String) -> String {
     }
 }
 
-/// Seconds as `42 s`, `12.5 min` or `3.2 h`.
-pub fn fmt_duration(s: f64) -> String {
-    let (div, unit, dec) = duration_unit(s);
-    format!("{:.*} {unit}", dec, s / div)
-}
-
-/// The unit a duration of `s` seconds reads best in: (seconds per unit, name, decimals).
-fn duration_unit(s: f64) -> (f64, &'static str, usize) {
-    if s.abs() >= 7200.0 {
-        (3600.0, "h", 1)
-    } else if s.abs() >= 120.0 {
-        (60.0, "min", 1)
-    } else {
-        (1.0, "s", 0)
-    }
-}
-
 /// A duration mean ± half-width, both in the mean's unit (`4.4 ± 8.7 min`).
 fn fmt_duration_ci(ci: &MeanCi) -> String {
     if ci.n == 0 || ci.mean.is_nan() {
@@ -111,7 +95,8 @@ fn fmt_params(s: &VariantSummary) -> String {
 }
 
 /// A table row: an optional colour swatch for the first cell, then the cells.
-type Row = (Option<(u8, u8, u8)>, Vec<String>);
+/// A table row: the colour swatch of its first cell, if any, and its cells.
+pub(crate) type Row = (Option<(u8, u8, u8)>, Vec<String>);
 
 /// The columns of the summary table, one row per variant.
 fn summary_rows(doc: &Doc) -> (Vec<String>, Vec<Row>) {
@@ -357,7 +342,8 @@ fn from_report_dir(run: &RunData, path: &Path) -> String {
     }
 }
 
-fn md_table(header: &[String], rows: &[Vec<String>]) -> String {
+/// A Markdown table; `|` in a cell is escaped.
+pub(crate) fn md_table(header: &[String], rows: &[Vec<String>]) -> String {
     let esc = |s: &String| s.replace('|', "\\|");
     let mut out = format!(
         "| {} |\n",
@@ -502,7 +488,8 @@ pub fn markdown(doc: &Doc) -> String {
     md
 }
 
-const CSS: &str = r#"
+/// The style of the report pages (the run's and a sweep's).
+pub(crate) const CSS: &str = r#"
 body { font-family: "DejaVu Sans", "Helvetica Neue", Arial, sans-serif; color: #1d1d1f; margin: 0; background: #fafafa; }
 main { max-width: 1240px; margin: 0 auto; padding: 24px 32px 64px; background: white; }
 h1 { font-size: 28px; margin: 8px 0 12px; }
@@ -529,14 +516,16 @@ figcaption { font-size: 12.5px; color: #444; margin-top: 4px; }
 ul.notes { font-size: 13px; color: #444; } pre { background: #f5f5f5; padding: 10px; font-size: 12px; overflow-x: auto; }
 "#;
 
-fn data_uri(mime: &str, bytes: &[u8]) -> String {
+/// `bytes` as a `data:` URI, so that the page needs no other file.
+pub(crate) fn data_uri(mime: &str, bytes: &[u8]) -> String {
     format!(
         "data:{mime};base64,{}",
         base64::engine::general_purpose::STANDARD.encode(bytes)
     )
 }
 
-fn html_table(header: &[String], rows: &[Row]) -> String {
+/// An HTML table, cells escaped; a row's swatch is drawn before its first cell.
+pub(crate) fn html_table(header: &[String], rows: &[Row]) -> String {
     let mut out = String::from("<table><thead><tr>");
     for h in header {
         out.push_str(&format!("<th>{}</th>", xml_escape(h)));

@@ -12,7 +12,7 @@ use study::stats::{MeanCi, mean_ci95};
 use study::variants::VARIANTS;
 
 use crate::analysis::{Analysis, VariantCurves, VariantSummary, analyse, best_at_budget};
-use crate::document::fmt_ci;
+use crate::document::{CSS, Row, data_uri, fmt_ci, html_table, md_table};
 use crate::figures::sweep::{SweepFigure, SweepLine};
 use crate::figures::{format_steps, render};
 use crate::summary_json::{variants_from_analysis, wall_s};
@@ -274,11 +274,7 @@ fn markdown(meta: &SweepMeta, variants: &[SweepVariant], notes: &[String]) -> St
     for sv in variants {
         md.push_str(&format!("\n## {}\n\n![](sweep_{}.png)\n\n", sv.id, sv.id));
         let (header, rows) = table(&meta.key, sv);
-        md.push_str(&format!("| {} |\n", header.join(" | ")));
-        md.push_str(&format!("|{}\n", "---|".repeat(header.len())));
-        for r in rows {
-            md.push_str(&format!("| {} |\n", r.join(" | ")));
-        }
+        md.push_str(&md_table(&header, &rows));
     }
     if !notes.is_empty() {
         md.push_str("\n## Notes\n\n");
@@ -298,8 +294,9 @@ fn html(
     use crate::montage::xml_escape as esc;
     let title = format!("Sweep of {} = {}", meta.key, meta.values.join(", "));
     let mut h = format!(
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{}</title><style>{CSS}</style></head><body><h1>{}</h1><p class=\"rule\">{} — {}</p>\n",
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{}</title><style>{}</style></head><body><main><h1>{}</h1><p class=\"rule\">{} — {}</p>\n",
         esc(&title),
+        CSS,
         esc(&title),
         esc(&meta.preset),
         esc(INTRO)
@@ -311,26 +308,15 @@ fn html(
             .find(|(n, _)| *n == format!("sweep_{}", sv.id))
         {
             h.push_str(&format!(
-                "<figure><img alt=\"sweep of {} for {}\" src=\"data:image/png;base64,{}\"></figure>\n",
+                "<figure><img alt=\"sweep of {} for {}\" src=\"{}\"></figure>\n",
                 esc(&meta.key),
                 esc(sv.id),
-                base64::Engine::encode(&base64::engine::general_purpose::STANDARD, png)
+                data_uri("image/png", png)
             ));
         }
         let (header, rows) = table(&meta.key, sv);
-        h.push_str("<table><thead><tr>");
-        for c in &header {
-            h.push_str(&format!("<th>{}</th>", esc(c)));
-        }
-        h.push_str("</tr></thead><tbody>\n");
-        for r in rows {
-            h.push_str("<tr>");
-            for c in r {
-                h.push_str(&format!("<td>{}</td>", esc(&c)));
-            }
-            h.push_str("</tr>\n");
-        }
-        h.push_str("</tbody></table>\n");
+        let rows: Vec<Row> = rows.into_iter().map(|r| (None, r)).collect();
+        h.push_str(&html_table(&header, &rows));
     }
     if !notes.is_empty() {
         h.push_str("<h2>Notes</h2><ul class=\"notes\">");
@@ -339,8 +325,6 @@ fn html(
         }
         h.push_str("</ul>");
     }
-    h.push_str("</body></html>\n");
+    h.push_str("</main></body></html>\n");
     h
 }
-
-const CSS: &str = "body { font-family: sans-serif; max-width: 1100px; margin: 24px auto; color: #222; } table { border-collapse: collapse; margin: 8px 0 24px; font-size: 14px; } th, td { border: 1px solid #ddd; padding: 4px 10px; text-align: right; } th { background: #f3f3f3; } td:first-child, th:first-child { text-align: left; } figure img { width: 100%; border: 1px solid #eee; } .rule, .notes { font-size: 13px; color: #444; }";

@@ -344,13 +344,19 @@ fn env_rate(env: &EnvConfig, threads: usize, steps: usize) -> Result<f64, Experi
     Ok((n * steps) as f64 / t0.elapsed().as_secs_f64().max(1e-9))
 }
 
-/// Seconds as "42 s", "3.5 min", "2.1 h" or "4.2 days".
+/// Seconds as `42 s`, `12.5 min`, `3.2 h` or `4.2 days`.
 pub fn fmt_duration(s: f64) -> String {
-    match s {
-        s if s < 90.0 => format!("{s:.0} s"),
-        s if s < 5400.0 => format!("{:.1} min", s / 60.0),
-        s if s < 172_800.0 => format!("{:.1} h", s / 3600.0),
-        s => format!("{:.1} days", s / 86_400.0),
+    let (div, unit, dec) = duration_unit(s);
+    format!("{:.*} {unit}", dec, s / div)
+}
+
+/// The unit a duration of `s` seconds reads best in: (seconds per unit, name, decimals).
+pub fn duration_unit(s: f64) -> (f64, &'static str, usize) {
+    match s.abs() {
+        a if a >= 172_800.0 => (86_400.0, "days", 1),
+        a if a >= 7200.0 => (3600.0, "h", 1),
+        a if a >= 120.0 => (60.0, "min", 1),
+        _ => (1.0, "s", 0),
     }
 }
 
@@ -514,6 +520,8 @@ mod tests {
         assert_eq!(fmt_count(2_500_000), "2 500 000");
         assert_eq!(fmt_count(999), "999");
         assert_eq!(fmt_duration(42.0), "42 s");
+        assert_eq!(fmt_duration(750.0), "12.5 min");
+        assert_eq!(fmt_duration(11_520.0), "3.2 h");
         assert_eq!(fmt_duration(360_000.0), "4.2 days");
     }
 }

@@ -226,6 +226,17 @@ pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, RunDirE
     })
 }
 
+/// Reads the JSON file at `path`, or `None` when there is no such file.
+pub fn read_json_if_exists<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+) -> Result<Option<T>, RunDirError> {
+    if path.exists() {
+        read_json(path).map(Some)
+    } else {
+        Ok(None)
+    }
+}
+
 /// Marks the model directory `dir` as finished.
 pub fn mark_done(dir: &Path) -> Result<(), RunDirError> {
     write(&dir.join(DONE), b"")
@@ -258,11 +269,7 @@ pub struct RunMeta {
 impl RunMeta {
     /// Reads `RUN/run.json`, if there is one.
     pub fn load(run: &Path) -> Result<Option<Self>, RunDirError> {
-        let path = run.join(RUN_JSON);
-        if !path.exists() {
-            return Ok(None);
-        }
-        read_json(&path).map(Some)
+        read_json_if_exists(&run.join(RUN_JSON))
     }
 
     /// Writes `RUN/run.json` and `RUN/config.toml`.

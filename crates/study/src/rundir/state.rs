@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use cmaes::Cmaes;
 use serde::{Deserialize, Serialize};
 
-use super::{RunDirError, STATE_JSON, read_json, write_json};
+use super::{RunDirError, STATE_JSON, read_json_if_exists, write_json};
 
 /// Everything needed to continue a variant and seed exactly where it stopped.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -39,11 +39,7 @@ pub struct SeedState {
 impl SeedState {
     /// Reads `state.json` from `dir`, if there is one.
     pub fn load(dir: &Path) -> Result<Option<Self>, RunDirError> {
-        let path = dir.join(STATE_JSON);
-        if !path.exists() {
-            return Ok(None);
-        }
-        read_json(&path).map(Some)
+        read_json_if_exists(&dir.join(STATE_JSON))
     }
 
     /// Writes `state.json` into `dir`, whole.

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::{RunDirError, read_json, write_json_pretty};
+use super::{RunDirError, read_json_if_exists, write_json_pretty};
 
 /// The sweep file's name.
 pub const SWEEP_JSON: &str = "sweep.json";
@@ -29,11 +29,7 @@ impl SweepMeta {
 
     /// Reads `sweep.json` of `sweep`, if there is one.
     pub fn load(sweep: &Path) -> Result<Option<Self>, RunDirError> {
-        let path = sweep.join(SWEEP_JSON);
-        if !path.exists() {
-            return Ok(None);
-        }
-        read_json(&path).map(Some)
+        read_json_if_exists(&sweep.join(SWEEP_JSON))
     }
 
     /// Writes `sweep.json` into `sweep`.
