@@ -61,6 +61,16 @@ pub struct StopConfig {
     /// NoEffectCoord: stop when adding `no_effect_coord · σ · √C_ii` to a coordinate of the
     /// mean leaves it unchanged (default 0.2).
     pub no_effect_coord: f64,
+    /// Stagnation: stop when the best-so-far fitness has not improved by more than
+    /// `stagnation_tol` within the last `stagnation_generations` generations (default:
+    /// none). TolFun cannot see a plateau whose generations also hold much worse
+    /// candidates (a controller that never touches the cloth scores the same every
+    /// generation, its neighbours that drag it score worse); this can, and a restart
+    /// strategy restarts on it.
+    pub stagnation_generations: Option<u64>,
+    /// Improvement of the best-so-far, in fitness units, that counts as progress for
+    /// `stagnation_generations` (default 0: any improvement).
+    pub stagnation_tol: f64,
 }
 
 impl Default for StopConfig {
@@ -75,6 +85,8 @@ impl Default for StopConfig {
             max_condition: 1e14,
             no_effect_axis: 0.1,
             no_effect_coord: 0.2,
+            stagnation_generations: None,
+            stagnation_tol: 0.0,
         }
     }
 }

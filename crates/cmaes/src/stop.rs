@@ -30,6 +30,9 @@ pub enum StopReason {
     NoEffectAxis,
     /// A step along a coordinate no longer changes the mean.
     NoEffectCoord,
+    /// The best-so-far has not improved by more than `stop.stagnation_tol` within the last
+    /// `stop.stagnation_generations` generations.
+    Stagnation,
 }
 
 impl StopReason {
@@ -111,6 +114,11 @@ pub(crate) fn check(es: &Cmaes) -> Option<StopReason> {
             .any(|(m, sd)| m + s.no_effect_coord * es.sigma * sd == *m)
     {
         return Some(StopReason::NoEffectCoord);
+    }
+    if let (Some(window), Some((_, at))) = (s.stagnation_generations, es.progress)
+        && es.generation - at >= window
+    {
+        return Some(StopReason::Stagnation);
     }
     None
 }

@@ -189,6 +189,9 @@ pub struct Cmaes {
     pub(crate) best_history: VecDeque<f64>,
     /// (min, max) cost of the finite fitness values of the latest generation.
     pub(crate) last_range: Option<(f64, f64)>,
+    /// The best cost when it last improved by more than `stop.stagnation_tol`, and the
+    /// number of generations completed then, for the stagnation criterion.
+    pub(crate) progress: Option<(f64, u64)>,
     /// Set when an update produced a non-finite mean, σ or covariance.
     pub(crate) breakdown: bool,
     /// What `ask` returned for `generation` (not saved: it is a pure function of the state).
@@ -234,6 +237,7 @@ impl Cmaes {
             best: None,
             best_history: VecDeque::new(),
             last_range: None,
+            progress: None,
             breakdown: false,
             asked: None,
         })
@@ -481,6 +485,13 @@ impl Cmaes {
         if improves {
             self.best = Some((candidates[top].clone(), fitness[top]));
         }
+        let tol = self.config.stop.stagnation_tol;
+        if self
+            .progress
+            .is_none_or(|(cost, _)| costs[top] < cost - tol)
+        {
+            self.progress = Some((costs[top], self.generation + 1));
+        }
         let finite = costs.iter().copied().filter(|c| c.is_finite());
         let max = finite.fold(f64::NEG_INFINITY, f64::max);
         self.last_range = Some((costs[top], max));
@@ -652,6 +663,7 @@ fn validated_params(config: &CmaesConfig, n: usize) -> Result<Params, CmaesError
         ("stop.max_condition", s.max_condition),
         ("stop.no_effect_axis", s.no_effect_axis),
         ("stop.no_effect_coord", s.no_effect_coord),
+        ("stop.stagnation_tol", s.stagnation_tol),
     ] {
         if v.is_nan() || v < 0.0 {
             return bad(format!("{name} = {v} must be a non-negative number"));
@@ -659,6 +671,9 @@ fn validated_params(config: &CmaesConfig, n: usize) -> Result<Params, CmaesError
     }
     if s.target_fitness.is_some_and(f64::is_nan) {
         return bad("stop.target_fitness is NaN".into());
+    }
+    if s.stagnation_generations == Some(0) {
+        return bad("stop.stagnation_generations = 0 must be at least 1 (or left out)".into());
     }
     let separable = match config.mode {
         CovarianceMode::Full => false,
@@ -699,6 +714,11 @@ pub struct CmaesState {
     pub best_history: Vec<f64>,
     /// (min, max) cost of the latest generation.
     pub last_range: Option<(f64, f64)>,
+    /// Best cost at the last improvement beyond `stop.stagnation_tol`, and the generations
+    /// completed then (states saved before the stagnation criterion existed load without
+    /// it, and restart the count).
+    #[serde(default)]
+    pub progress: Option<(f64, u64)>,
     /// Whether the run broke down numerically.
     pub breakdown: bool,
 }
@@ -760,6 +780,7 @@ impl From<Cmaes> for CmaesState {
             best_fitness,
             best_history: s.best_history.into(),
             last_range: s.last_range,
+            progress: s.progress,
             breakdown: s.breakdown,
         }
     }
@@ -834,6 +855,11 @@ impl TryFrom<CmaesState> for Cmaes {
         if !finite(&s.best_history) {
             return bad("non-finite fitness history");
         }
+        if s.progress
+            .is_some_and(|(cost, at)| !cost.is_finite() || at > s.generation)
+        {
+            return bad("non-finite or future stagnation record");
+        }
         Ok(Self {
             config: s.config,
             params,
@@ -847,6 +873,7 @@ impl TryFrom<CmaesState> for Cmaes {
             best,
             best_history: s.best_history.into(),
             last_range: s.last_range,
+            progress: s.progress,
             breakdown: s.breakdown,
             asked: None,
         })

@@ -459,6 +459,49 @@ fn flat_fitness_increases_sigma() {
 }
 
 #[test]
+fn stagnation_stops_a_run_on_a_plateau_that_tol_fun_cannot_see() {
+    // Every candidate with x0 <= 0 scores 1, every other scores worse: the best-so-far
+    // never moves, but each generation's fitness range stays wide.
+    let plateau = |x: &[f64]| 1.0 + x[0].max(0.0);
+    let mut config = minimizing(5);
+    config.stop.stagnation_generations = Some(5);
+    let mut es = Cmaes::new(&[0.0; 4], config.clone()).unwrap();
+    let mut stopped_at = None;
+    for g in 1..=40 {
+        step(&mut es, plateau, 1);
+        if es.should_stop().is_some() {
+            stopped_at = Some((g, es.should_stop()));
+            break;
+        }
+    }
+    assert_eq!(stopped_at, Some((6, Some(StopReason::Stagnation))));
+    let mut plain = Cmaes::new(&[0.0; 4], minimizing(5)).unwrap();
+    step(&mut plain, plateau, 6);
+    assert_eq!(plain.should_stop(), None, "without it the run goes on");
+    // Progress smaller than the tolerance does not count; a resume keeps the count.
+    config.stop.stagnation_tol = 0.5;
+    let mut slow = Cmaes::new(&[3.0; 4], config).unwrap();
+    let creeping = |x: &[f64]| 100.0 + x.iter().map(|v| v * v).sum::<f64>() * 1e-3;
+    step(&mut slow, creeping, 3);
+    let mut slow = Cmaes::from_json(&slow.to_json().unwrap()).unwrap();
+    step(&mut slow, creeping, 2);
+    assert_eq!(slow.should_stop(), None);
+    step(&mut slow, creeping, 1);
+    assert_eq!(slow.should_stop(), Some(StopReason::Stagnation));
+}
+
+#[test]
+fn improving_runs_do_not_stagnate() {
+    let mut config = minimizing(6);
+    config.stop.stagnation_generations = Some(10);
+    let mut es = Cmaes::new(&[2.0; 5], config).unwrap();
+    for _ in 0..60 {
+        step(&mut es, sphere, 1);
+        assert_ne!(es.should_stop(), Some(StopReason::Stagnation));
+    }
+}
+
+#[test]
 fn bad_input_gives_errors() {
     let ok = minimizing(0);
     assert!(matches!(
@@ -488,6 +531,9 @@ fn bad_input_gives_errors() {
     }
     let mut config = ok.clone();
     config.stop.tol_fun = f64::NAN;
+    assert!(Cmaes::new(&[1.0], config).is_err());
+    let mut config = ok.clone();
+    config.stop.stagnation_generations = Some(0);
     assert!(Cmaes::new(&[1.0], config).is_err());
 
     let mut es = Cmaes::new(&[1.0; 3], ok).unwrap();
