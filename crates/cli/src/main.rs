@@ -59,6 +59,10 @@ pub struct ConfigArgs {
     /// config's spacing.
     #[arg(long, value_name = "NXxNZ", value_parser = parse_grid)]
     cloth: Option<[usize; 2]>,
+    /// Set one config value after loading it, e.g. `--set cmaes.sigma0=0.5` (repeatable;
+    /// any dotted key of `clothwm config`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
 }
 
 impl ConfigArgs {
@@ -71,6 +75,10 @@ impl ConfigArgs {
         };
         if let Some(grid) = self.cloth {
             config.env.sim.cloth.grid = Some(grid);
+        }
+        for set in &self.sets {
+            let (key, value) = study_cmd::key_value(set, "--set")?;
+            config.set(&key, &value)?;
         }
         Ok(config)
     }

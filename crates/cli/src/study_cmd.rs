@@ -146,7 +146,7 @@ struct ExperimentOutput {
 }
 
 /// `KEY=VALUE` split at the first `=`.
-fn key_value(arg: &str, flag: &str) -> Result<(String, String)> {
+pub(crate) fn key_value(arg: &str, flag: &str) -> Result<(String, String)> {
     match arg.split_once('=') {
         Some((k, v)) if !k.is_empty() && !v.is_empty() => Ok((k.to_string(), v.to_string())),
         _ => bail!("{flag} expects KEY=VALUE (e.g. cmaes.popsize=16), got `{arg}`"),
