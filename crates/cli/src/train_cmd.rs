@@ -102,7 +102,8 @@ pub struct ControllerArgs {
     /// mdrnn:DIR the MDN-RNN's own standardizer (DIR/standardizer.json) is used instead.
     #[arg(long, value_name = "DIR")]
     data: Option<PathBuf>,
-    /// Generations to run (in total, when resuming).
+    /// Generations to run (in total, when resuming); the config's `study.max_env_steps`,
+    /// if set, ends the search once that many real env steps are spent.
     #[arg(long, default_value_t = 20)]
     generations: usize,
     /// Candidates per generation (default: the config's cmaes.popsize, else CMA-ES's

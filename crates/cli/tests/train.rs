@@ -247,6 +247,87 @@ fn train_controller_is_monotone_thread_independent_and_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// With `study.max_restarts` a search that stops (here: stagnation after one generation
+/// without an improvement of 1e9) restarts with λ doubled, keeps its best, and a resume
+/// across a restart continues exactly.
+#[test]
+fn a_stalled_search_restarts_with_a_larger_population_and_resumes_exactly() {
+    let dir = temp_dir("restarts");
+    let data = smoke_data(&dir);
+    let run = |out: &Path, generations: &str, resume: bool| {
+        let mut args = vec![
+            "train",
+            "controller",
+            "--preset",
+            "smoke",
+            "--state",
+            "keypoints",
+            "--data",
+            s(&data),
+            "--generations",
+            generations,
+            "--popsize",
+            "4",
+            "--rollouts-per-candidate",
+            "1",
+            "--seed",
+            "2",
+            "--set",
+            "study.max_restarts=2",
+            "--set",
+            "cmaes.stop.stagnation_generations=1",
+            "--set",
+            "cmaes.stop.stagnation_tol=1e9",
+            "--out",
+            s(out),
+            "--json",
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        json(&clothwm(&args))
+    };
+    let whole = dir.join("whole");
+    let v = run(&whole, "7", false);
+    assert_eq!(v["restarts"], 2);
+    let lines: Vec<Value> = std::fs::read_to_string(whole.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let restarts: Vec<u64> = lines
+        .iter()
+        .map(|r| r["restarts"].as_u64().unwrap())
+        .collect();
+    let lambdas: Vec<usize> = lines
+        .iter()
+        .map(|r| r["candidate_returns"].as_array().unwrap().len())
+        .collect();
+    // Each run stops after its second generation; the third run has no restart left.
+    assert_eq!(restarts, [0, 0, 1, 1, 2, 2, 2]);
+    assert_eq!(lambdas, [4, 4, 8, 8, 16, 16, 16]);
+    let best: Vec<f64> = lines
+        .iter()
+        .map(|r| r["best_so_far_return"].as_f64().unwrap())
+        .collect();
+    assert!(
+        best.windows(2).all(|w| w[1] >= w[0]),
+        "best-so-far fell: {best:?}"
+    );
+    let steps = lines.last().unwrap()["env_steps"].as_u64().unwrap();
+    assert_eq!(v["env_steps"].as_u64().unwrap(), steps);
+
+    let part = dir.join("part");
+    run(&part, "3", false);
+    run(&part, "7", true);
+    assert_eq!(
+        rows_without_time(&part),
+        rows_without_time(&whole),
+        "a search resumed after a restart differs"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A simulation that blows up (gravity near f32's limit, which validation accepts) is seen in
 /// the study's metrics: each generation counts the non-finite positions its rollouts hit.
 #[test]

@@ -110,6 +110,7 @@ impl Models {
             generation_in_iteration: 0,
             generations: 0,
             es: Cmaes::new(&x0, cma)?,
+            restarts: 0,
             env_steps: 0,
             wall_s: 0.0,
             best_return: f64::NEG_INFINITY,

@@ -74,6 +74,16 @@ pub struct StudyConfig {
     /// Seed of the held-out variations; must differ from `env.variations.seed` so that they
     /// are not training's own cloths. Default 1 000 003.
     pub heldout_variation_seed: u64,
+    /// Restarts of C's search (IPOP-CMA-ES, Auger & Hansen 2005): when CMA-ES meets one of
+    /// its local stopping criteria (`cmaes.stop`: stagnation of the best-so-far, TolFun,
+    /// TolX, …) the search starts again from a freshly drawn controller with a new sampling
+    /// seed and the population multiplied by `restart_popsize_factor`, at most this many
+    /// times; the best controller so far is kept. Without restarts a run ignores those
+    /// criteria and searches on. Default 0, the study's single run.
+    pub max_restarts: usize,
+    /// Population growth per restart: 2 in IPOP-CMA-ES, 1 keeps λ (and `--plan`'s step
+    /// counts) fixed. Default 2.
+    pub restart_popsize_factor: f64,
 }
 
 impl Default for StudyConfig {
@@ -93,6 +103,8 @@ impl Default for StudyConfig {
             heldout_variations: 10,
             max_env_steps: None,
             heldout_variation_seed: 1_000_003,
+            max_restarts: 0,
+            restart_popsize_factor: 2.0,
         }
     }
 }

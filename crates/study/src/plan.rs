@@ -81,6 +81,8 @@ pub struct Plan {
     pub stages: Vec<Stage>,
     /// The calibration behind the estimates, when made.
     pub calibration: Option<Calibration>,
+    /// What the counts leave out (e.g. how restarts of C's search change them).
+    pub notes: Vec<String>,
 }
 
 impl Plan {
@@ -114,6 +116,7 @@ impl Plan {
             seeds,
             stages,
             calibration: None,
+            notes: restart_note(config).into_iter().collect(),
         })
     }
 
@@ -373,6 +376,26 @@ fn fmt_count(n: u64) -> String {
     out
 }
 
+/// How `study.max_restarts` bends the counts, if C's search restarts.
+fn restart_note(config: &Config) -> Option<String> {
+    let s = &config.study;
+    if s.max_restarts == 0 {
+        return None;
+    }
+    let factor = s.restart_popsize_factor;
+    let steps = match (factor > 1.0, s.max_env_steps) {
+        (false, _) => "the counts hold",
+        (true, Some(_)) => {
+            "generations are counted at the first λ, env steps end at study.max_env_steps"
+        }
+        (true, None) => "generations are counted at the first λ, so env steps may be more",
+    };
+    Some(format!(
+        "C's search restarts when it stalls, up to {} times, λ × {factor} each time: {steps}",
+        s.max_restarts
+    ))
+}
+
 impl fmt::Display for Plan {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
@@ -425,6 +448,9 @@ impl fmt::Display for Plan {
             "  real env steps per seed: {} (the random data counts for every variant that uses it)",
             fmt_count(self.seed_env_steps())
         )?;
+        for note in &self.notes {
+            writeln!(f, "  {note}")?;
+        }
         if let Some(c) = &self.calibration {
             writeln!(
                 f,
@@ -478,6 +504,30 @@ mod tests {
             vae_only.vae_images, 0,
             "the one-shot variants keep V of iteration 0"
         );
+    }
+
+    #[test]
+    fn restarts_say_how_they_bend_the_counts() {
+        let mut config = Config::preset("smoke").unwrap();
+        let notes = |c: &Config| Plan::new(c, "smoke", &VARIANTS[4..5], 1).unwrap().notes;
+        assert!(notes(&config).is_empty(), "no restarts, nothing to say");
+        config.study.max_restarts = 3;
+        config.study.restart_popsize_factor = 1.0;
+        assert!(
+            notes(&config)[0].ends_with("the counts hold"),
+            "{:?}",
+            notes(&config)
+        );
+        config.study.restart_popsize_factor = 2.0;
+        assert!(notes(&config)[0].contains("may be more"));
+        config.study.max_env_steps = Some(10_000);
+        let n = notes(&config);
+        assert!(
+            n[0].contains("up to 3 times, λ × 2") && n[0].contains("max_env_steps"),
+            "{n:?}"
+        );
+        let plan = Plan::new(&config, "smoke", &VARIANTS[4..5], 1).unwrap();
+        assert!(plan.to_string().contains(&n[0]), "the note is printed");
     }
 
     #[test]

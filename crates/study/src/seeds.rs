@@ -19,6 +19,8 @@ pub const MODEL_CONTROLLER_INIT: u64 = 4;
 pub const MODEL_CMAES: u64 = 5;
 /// The draw of earlier rollouts carried into each retraining set, per iteration.
 pub const MODEL_CARRY_OVER: u64 = 6;
+/// The k-th restart of C's search: its initial parameters and CMA-ES's sampling.
+pub const MODEL_RESTART: u64 = 7;
 
 /// The seed of V trained in `iteration`.
 pub fn vae(seed: u64, iteration: usize) -> u64 {
@@ -43,6 +45,12 @@ pub fn controller_init(seed: u64) -> u64 {
 /// The seed of CMA-ES.
 pub fn cmaes(seed: u64) -> u64 {
     derive(seed, &[STREAM_MODEL, MODEL_CMAES])
+}
+
+/// The seeds of restart `restart` (1, 2, …) of C's search: (initial parameters, CMA-ES).
+pub fn restart(seed: u64, restart: usize) -> (u64, u64) {
+    let of = |part| derive(seed, &[STREAM_MODEL, MODEL_RESTART, restart as u64, part]);
+    (of(0), of(1))
 }
 
 /// The seed of the carry-over draw after `iteration`.

@@ -30,7 +30,7 @@ pub use worldmodel::{BenchConfig, BenchReport, Device, EpochProgress, parse_devi
 use crate::config::Config;
 use crate::experiment::ExperimentError;
 use crate::experiment::agent::{Brain, Memory, Perception, evaluate};
-use crate::experiment::{models, pictures, run_generation};
+use crate::experiment::{Search, models, pictures, run_generation};
 use crate::rundir::{
     self, BEST_JSON, LOSSES_CSV, MDRNN_CHECKPOINT, OPTIONS_JSON, STANDARDIZER_JSON,
     STATE_SOURCE_JSON, SeedState, VAE_CHECKPOINT,
@@ -542,6 +542,8 @@ pub struct ControllerSummary {
     pub param_count: usize,
     /// Real env steps taken.
     pub env_steps: u64,
+    /// Restarts of the search (`study.max_restarts`).
+    pub restarts: usize,
     /// The best parameters (`best.json`).
     pub best_params: PathBuf,
     /// Wall time, seconds (all calls).
@@ -669,17 +671,28 @@ pub fn train_controller(
     };
     // Drop rows written after the last saved state (an interrupted generation).
     rundir::truncate_records(out, state.generations)?;
-    let k = options.rollouts_per_candidate;
+    let search = Search {
+        rollouts_per_candidate: options.rollouts_per_candidate,
+        ..Search::of(&config.study)
+    };
     let mut generations_run = 0;
     let mut last_mean = f64::NAN;
-    while state.generations < options.generations {
+    // `study.max_env_steps` ends the search after the generation that reaches it, as in
+    // the study.
+    let budget_spent = |s: &SeedState| {
+        config
+            .study
+            .max_env_steps
+            .is_some_and(|max| s.env_steps >= max)
+    };
+    while state.generations < options.generations && !budget_spent(&state) {
         let g = state.generations;
         let record = run_generation(
             &env_config,
             &models,
             &mut state,
             seed,
-            k,
+            &search,
             ("controller", 0),
             &mut Vec::new(),
             || (),
@@ -697,7 +710,7 @@ pub fn train_controller(
         )?;
         state.generations += 1;
         state.generation_in_iteration += 1;
-        state.finished = state.generations >= options.generations;
+        state.finished = state.generations >= options.generations || budget_spent(&state);
         state.save(out)?;
         generations_run += 1;
         progress(&GenerationSummary {
@@ -716,6 +729,7 @@ pub fn train_controller(
         last_mean_return: last_mean,
         param_count,
         env_steps: state.env_steps,
+        restarts: state.restarts,
         best_params: out.join(BEST_JSON),
         wall_s: state.wall_s,
     })

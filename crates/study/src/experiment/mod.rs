@@ -19,7 +19,7 @@ use serde::Serialize;
 use worldmodel::{Device, Standardizer};
 
 use crate::assemble::{Models, mdrnn_config_for};
-use crate::config::Config;
+use crate::config::{Config, StudyConfig};
 use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
 use crate::seeds;
 use crate::stats::mean_ci95;
@@ -233,6 +233,9 @@ fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentE
     if s.random_rollouts < 2 {
         return bad("study.random_rollouts must be at least 2 (V and M hold some out)");
     }
+    if !(1.0..=16.0).contains(&s.restart_popsize_factor) {
+        return bad("study.restart_popsize_factor must be between 1 and 16");
+    }
     if !(s.holdout_fraction > 0.0 && s.holdout_fraction < 1.0) {
         return bad("study.holdout_fraction must lie strictly between 0 and 1");
     }
@@ -366,25 +369,52 @@ impl Budget {
     }
 }
 
+/// How C's search samples candidates and restarts: the part of `study` a generation needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Search {
+    /// Rollouts per candidate (`study.rollouts_per_candidate`).
+    pub rollouts_per_candidate: usize,
+    /// Restarts allowed (`study.max_restarts`).
+    pub max_restarts: usize,
+    /// λ growth per restart (`study.restart_popsize_factor`).
+    pub restart_popsize_factor: f64,
+}
+
+impl Search {
+    /// The study config's search settings.
+    pub fn of(study: &StudyConfig) -> Self {
+        Self {
+            rollouts_per_candidate: study.rollouts_per_candidate,
+            max_restarts: study.max_restarts,
+            restart_popsize_factor: study.restart_popsize_factor,
+        }
+    }
+}
+
 /// Runs one CMA-ES generation in the real env and folds it into `state`: asks for
-/// candidates, runs `per_candidate` rollouts of each (seeded from (generation, candidate,
-/// rollout)) watched by `recorders` (refilled with `new_recorder`), tells the returns, updates the
-/// bests, step and time counters, and returns the generation's record. `tag` is the
-/// (variant id, iteration) the record carries.
+/// candidates, runs `search.rollouts_per_candidate` rollouts of each (seeded from
+/// (generation, candidate, rollout)) watched by `recorders` (refilled with `new_recorder`),
+/// tells the returns, updates the bests, step and time counters and returns the generation's
+/// record. A search that has stopped is first restarted if restarts are left
+/// ([`restart_if_stopped`]). `tag` is the (variant id, iteration) the record carries.
 #[allow(clippy::too_many_arguments)]
 pub fn run_generation<R: foldenv::Recorder + Send>(
     env_config: &EnvConfig,
     models: &Models,
     state: &mut SeedState,
     seed: u64,
-    per_candidate: usize,
+    search: &Search,
     tag: (&str, usize),
     recorders: &mut Vec<R>,
     new_recorder: impl Fn() -> R,
 ) -> Result<GenerationRecord, ExperimentError> {
     let t0 = Instant::now();
     let g = state.generations;
-    let k = per_candidate;
+    let k = search.rollouts_per_candidate;
+    // Restarting here rather than after the last generation's tell leaves a finished
+    // search's state (and its held-out evaluation of the mean) with the run that stopped.
+    restart_if_stopped(state, models, seed, search)?;
+    let restarts = state.restarts as u64;
     let candidates = state.es.ask();
     let params: Vec<Vec<f32>> = candidates
         .iter()
@@ -446,7 +476,42 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         wall_s: state.wall_s,
         param_count: state.es.dim() as u64,
         non_finite_positions: outcomes.iter().map(|o| o.non_finite_positions).sum(),
+        restarts,
     })
+}
+
+/// IPOP-CMA-ES's restart: when the search has met one of its local stopping criteria
+/// (`cmaes.stop`) and fewer than `search.max_restarts` restarts were made, replaces it with
+/// a new run from a freshly drawn controller (the k-th restart's own seeds), λ multiplied by
+/// `search.restart_popsize_factor`, the rest of the configuration unchanged. The best
+/// controller so far stays in `state`. Returns why the old run stopped, if it was replaced.
+pub fn restart_if_stopped(
+    state: &mut SeedState,
+    models: &Models,
+    seed: u64,
+    search: &Search,
+) -> Result<Option<cmaes::StopReason>, ExperimentError> {
+    if state.restarts >= search.max_restarts {
+        return Ok(None);
+    }
+    let Some(reason) = state.es.should_stop().filter(|r| r.is_local()) else {
+        return Ok(None);
+    };
+    let k = state.restarts + 1;
+    let (init_seed, cmaes_seed) = seeds::restart(seed, k);
+    let x0: Vec<f64> = models
+        .brain
+        .initial_params(init_seed)?
+        .into_iter()
+        .map(f64::from)
+        .collect();
+    let mut config = state.es.config().clone();
+    config.seed = cmaes_seed;
+    config.popsize =
+        Some((state.es.popsize() as f64 * search.restart_popsize_factor).round() as usize);
+    state.es = cmaes::Cmaes::new(&x0, config)?;
+    state.restarts = k;
+    Ok(Some(reason))
 }
 
 fn unix_now() -> f64 {

@@ -16,8 +16,8 @@ use worldmodel::Device;
 use super::agent::Perception;
 use super::heldout::evaluate_heldout;
 use super::{
-    Budget, ExperimentError, Progress, Shared, mdrnn_config, models, pictures, run_generation,
-    vae_config,
+    Budget, ExperimentError, Progress, Search, Shared, mdrnn_config, models, pictures,
+    run_generation, vae_config,
 };
 use crate::assemble::{MemoryPart, Models};
 use crate::config::Config;
@@ -192,12 +192,13 @@ impl<'a> VariantSeed<'a> {
             budget.spend();
             let g = state.generations;
             let mut recorders: Vec<RolloutRecorder> = Vec::new();
+            let restarts = state.restarts;
             let record = run_generation(
                 &self.env_config,
                 m,
                 state,
                 seed,
-                s.rollouts_per_candidate,
+                &Search::of(s),
                 (variant.id, it),
                 &mut recorders,
                 RolloutRecorder::new,
@@ -226,6 +227,14 @@ impl<'a> VariantSeed<'a> {
                 "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  mean {:>9.3}  norm {:>6.3}  env steps {:>9}  {:>7.1} s{blew_up}",
                 variant.id, g, state.best_return, record.mean_return, state.best_normalized_performance, state.env_steps, state.wall_s
             ));
+            if state.restarts > restarts {
+                self.progress.line(&format!(
+                    "{:<18} seed {seed}  gen {g:>4} began restart {} of the search (the last had stopped), λ = {}",
+                    variant.id,
+                    state.restarts,
+                    state.es.popsize()
+                ));
+            }
         }
         Ok(true)
     }

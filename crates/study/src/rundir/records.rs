@@ -63,6 +63,11 @@ pub struct GenerationRecord {
     /// blew up). Runs written before it was recorded read as 0.
     #[serde(default)]
     pub non_finite_positions: u64,
+    /// Restarts of the search before this generation (`study.max_restarts`): the
+    /// generations of the k-th restarted run carry k. Runs written before restarts existed
+    /// read as 0.
+    #[serde(default)]
+    pub restarts: u64,
 }
 
 /// A float that may be written as `null`: serde_json writes NaN and infinities as `null`, so
@@ -83,7 +88,7 @@ pub(super) fn vec_f64_or_null<'de, D: serde::Deserializer<'de>>(
 }
 
 /// The header of `metrics.csv`.
-const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low,ci95_high,best_return,best_so_far_return,best_normalized_performance,best_so_far_normalized_performance,env_steps,wall_s,param_count,non_finite_positions,candidate_returns\n";
+const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low,ci95_high,best_return,best_so_far_return,best_normalized_performance,best_so_far_normalized_performance,env_steps,wall_s,param_count,non_finite_positions,restarts,candidate_returns\n";
 
 /// Appends one generation to `metrics.jsonl` and `metrics.csv` in `dir` (the CSV starts
 /// afresh, header first, at generation 0).
@@ -102,7 +107,7 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
     let r = record;
     let cands: Vec<String> = r.candidate_returns.iter().map(|c| format!("{c}")).collect();
     let row = format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{}\n",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{}\n",
         r.variant,
         r.seed,
         r.iteration,
@@ -118,6 +123,7 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
         r.wall_s,
         r.param_count,
         r.non_finite_positions,
+        r.restarts,
         cands.join(";")
     );
     append(&csv, row.as_bytes())

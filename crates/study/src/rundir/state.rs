@@ -16,8 +16,12 @@ pub struct SeedState {
     pub generation_in_iteration: usize,
     /// Generations finished in total (= lines of metrics.jsonl).
     pub generations: usize,
-    /// The evolution strategy.
+    /// The evolution strategy (of the current run, after restarts).
     pub es: Cmaes,
+    /// Restarts of the search so far (`study.max_restarts`); states written before
+    /// restarts existed read as 0.
+    #[serde(default)]
+    pub restarts: usize,
     /// Real env steps so far, random data included.
     pub env_steps: u64,
     /// Wall time so far, seconds.
