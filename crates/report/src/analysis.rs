@@ -6,8 +6,13 @@
 //!   iterations), not by the `generation` field;
 //! - "best so far" is the running maximum of the recorded `best_so_far_*` fields, so a curve
 //!   never decreases even if a record does (a note is added when one does);
-//! - across seeds, generation g is aggregated over the seeds that reached g; the env-step
-//!   x coordinate is the mean of those seeds' `env_steps`;
+//! - across seeds, generation g is aggregated over the seeds that reached g (the curves per
+//!   generation);
+//! - on real env steps, every seed contributes at x its value at its last generation with
+//!   `env_steps` ≤ x, for x up to the smallest final `env_steps` of the variant's seeds (the
+//!   curves per env step: seeds whose populations differ, e.g. after restarts, reach a
+//!   generation at different step counts, and a budget ends each seed at its own count
+//!   just past it);
 //! - a seed's held-out numbers are those of its last evaluation (`eval.jsonl`) of each
 //!   controller; a seed without one has NaN there, which the statistics leave out;
 //! - at a budget of B real env steps a seed's value is its best-so-far normalised performance
@@ -39,12 +44,14 @@ pub struct SeedCurves {
     pub mean_return_ci: Vec<(f64, f64)>,
 }
 
-/// One aggregated point: generation index, mean env steps there, and the value across seeds.
+/// One aggregated point: generation index, env steps there, and the value across seeds.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CurvePoint {
-    /// Generation index (line order).
+    /// Generation index (line order); on a curve per env step, the latest generation any
+    /// contributing seed had finished by then.
     pub generation: usize,
-    /// Mean over the contributing seeds of cumulative real env steps.
+    /// Cumulative real env steps: the mean over the contributing seeds on a curve per
+    /// generation, the grid point on a curve per env step.
     pub env_steps: f64,
     /// Mean and 95% interval across seeds.
     pub value: MeanCi,
@@ -59,8 +66,11 @@ pub struct VariantCurves {
     pub seeds: Vec<SeedCurves>,
     /// Best-so-far return across seeds.
     pub best_so_far_return: Vec<CurvePoint>,
-    /// Best-so-far normalised performance across seeds.
+    /// Best-so-far normalised performance across seeds, per generation.
     pub best_so_far_norm: Vec<CurvePoint>,
+    /// Best-so-far normalised performance across seeds, per real env step: one point at
+    /// every step count some seed finished a generation at, up to the count all reached.
+    pub best_so_far_norm_by_steps: Vec<CurvePoint>,
     /// Generation mean return: across seeds when there are two or more; for one seed the
     /// interval is the file's interval over that generation's candidates.
     pub mean_return: Vec<CurvePoint>,
@@ -161,6 +171,43 @@ fn aggregate(seeds: &[SeedCurves], pick: impl Fn(&SeedCurves) -> &[f64]) -> Vec<
         .collect()
 }
 
+/// `pick` across seeds at every env-step count some seed finished a generation at, up to the
+/// count every seed reached: each seed contributes its value at its last generation within
+/// that many steps.
+fn aggregate_by_steps(
+    seeds: &[SeedCurves],
+    pick: impl Fn(&SeedCurves) -> &[f64],
+) -> Vec<CurvePoint> {
+    let end = seeds
+        .iter()
+        .map(|s| s.env_steps.last().copied().unwrap_or(0))
+        .min()
+        .unwrap_or(0);
+    let mut grid: Vec<u64> = seeds
+        .iter()
+        .flat_map(|s| s.env_steps.iter().copied().filter(|&x| x <= end))
+        .collect();
+    grid.sort_unstable();
+    grid.dedup();
+    grid.into_iter()
+        .filter_map(|x| {
+            let mut values = Vec::new();
+            let mut generation = 0;
+            for s in seeds {
+                if let Some(g) = s.env_steps.iter().rposition(|&steps| steps <= x) {
+                    values.push(pick(s)[g]);
+                    generation = generation.max(g);
+                }
+            }
+            Some(CurvePoint {
+                generation,
+                env_steps: x as f64,
+                value: mean_ci95(&values)?,
+            })
+        })
+        .collect()
+}
+
 /// All curves of a variant.
 pub fn variant_curves(variant: &VariantRun, notes: &mut Vec<String>) -> VariantCurves {
     let seeds: Vec<SeedCurves> = variant
@@ -194,6 +241,7 @@ pub fn variant_curves(variant: &VariantRun, notes: &mut Vec<String>) -> VariantC
         iteration_starts,
         best_so_far_return: aggregate(&seeds, |s| &s.best_so_far_return),
         best_so_far_norm: aggregate(&seeds, |s| &s.best_so_far_norm),
+        best_so_far_norm_by_steps: aggregate_by_steps(&seeds, |s| &s.best_so_far_norm),
         mean_return,
         seeds,
     }
@@ -492,5 +540,45 @@ mod tests {
         assert_eq!(s.best_norm, 1.0);
         assert_eq!(s.best_return, -3.0);
         assert_eq!(threshold_for(-0.2, 0.9), -0.2);
+    }
+
+    fn curves(seed: u64, env_steps: Vec<u64>, norm: Vec<f64>) -> SeedCurves {
+        let n = env_steps.len();
+        SeedCurves {
+            seed,
+            env_steps,
+            wall_s: vec![0.0; n],
+            best_so_far_return: vec![0.0; n],
+            best_so_far_norm: norm,
+            mean_return: vec![0.0; n],
+            mean_return_ci: vec![(0.0, 0.0); n],
+        }
+    }
+
+    #[test]
+    fn curves_per_env_step_align_seeds_of_different_populations() {
+        // Seed 0 runs 100 steps a generation; seed 1 200 after a restart that doubled λ.
+        let a = curves(0, vec![100, 200, 300, 400], vec![0.1, 0.2, 0.3, 0.4]);
+        let b = curves(1, vec![100, 300, 700], vec![0.5, 0.6, 0.7]);
+        let by_steps = aggregate_by_steps(&[a.clone(), b.clone()], |s| &s.best_so_far_norm);
+        let xs: Vec<f64> = by_steps.iter().map(|p| p.env_steps).collect();
+        // Up to 400, where seed 0 ends; at 200 seed 1 is still at its generation of 100 steps.
+        assert_eq!(xs, [100.0, 200.0, 300.0, 400.0]);
+        let means: Vec<f64> = by_steps.iter().map(|p| p.value.mean).collect();
+        let want = [0.3, 0.35, 0.45, 0.5];
+        for (got, want) in means.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{means:?}");
+        }
+        assert_eq!(by_steps[3].generation, 3);
+        assert!(
+            by_steps.iter().all(|p| p.value.n == 2),
+            "every point has both seeds"
+        );
+        // Per generation, the mean env steps of generation 2 (300 and 700) is 500, and of
+        // generation 3 (seed 0 alone) 400: that curve's x runs backwards, which is why the
+        // env-step figures use the curve above.
+        let by_gen = aggregate(&[a, b], |s| &s.best_so_far_norm);
+        assert_eq!(by_gen[2].env_steps, 500.0);
+        assert_eq!(by_gen[3].env_steps, 400.0);
     }
 }

@@ -604,6 +604,14 @@ impl SampleEfficiency<'_> {
             XAxis::EnvSteps => p.env_steps,
         }
     }
+
+    /// The curve of `c` on this x axis.
+    fn points<'c>(&self, c: &'c VariantCurves) -> &'c [CurvePoint] {
+        match self.x {
+            XAxis::Generations => &c.best_so_far_norm,
+            XAxis::EnvSteps => &c.best_so_far_norm_by_steps,
+        }
+    }
 }
 
 impl Plot for SampleEfficiency<'_> {
@@ -660,12 +668,12 @@ impl Plot for SampleEfficiency<'_> {
         let xs = self
             .curves
             .iter()
-            .flat_map(|c| c.best_so_far_norm.iter().map(|p| self.x_of(p)));
+            .flat_map(|c| self.points(c).iter().map(|p| self.x_of(p)));
         let x_max = xs.fold(1.0f64, f64::max);
         let (y0, y1) = y_range(
             self.curves
                 .iter()
-                .flat_map(|c| c.best_so_far_norm.iter())
+                .flat_map(|c| self.points(c).iter())
                 .flat_map(|p| [p.value.low, p.value.high])
                 .chain(oracle)
                 .chain(std::iter::once(0.0)),
@@ -687,8 +695,8 @@ impl Plot for SampleEfficiency<'_> {
         let mut chart = line_chart(&plot, fonts, (0.0, x_max), (y0, y1), &axes)?;
         for c in &self.curves {
             if c.seeds.len() >= 2 {
-                let pts: Vec<(f64, f64, f64)> = c
-                    .best_so_far_norm
+                let pts: Vec<(f64, f64, f64)> = self
+                    .points(c)
                     .iter()
                     .map(|p| (self.x_of(p), p.value.low, p.value.high))
                     .collect();
@@ -703,9 +711,7 @@ impl Plot for SampleEfficiency<'_> {
         for c in &self.curves {
             chart
                 .draw_series(LineSeries::new(
-                    c.best_so_far_norm
-                        .iter()
-                        .map(|p| (self.x_of(p), p.value.mean)),
+                    self.points(c).iter().map(|p| (self.x_of(p), p.value.mean)),
                     variant_colour(c.info).stroke_width(3),
                 ))
                 .map_err(err)?;

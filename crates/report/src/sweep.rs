@@ -163,7 +163,7 @@ pub fn write_sweep_report(dir: &Path, cfg: &ReportConfig) -> Result<SweepOutputs
                     Some(SweepLine {
                         label: format!("{}={v}", meta.key),
                         seeds: c.seeds.len(),
-                        points: &c.best_so_far_norm,
+                        points: &c.best_so_far_norm_by_steps,
                     })
                 })
                 .collect(),
