@@ -7,7 +7,10 @@ use burn::tensor::Device;
 ///
 /// - `cpu` or `flex`: burn's pure-Rust Flex CPU backend (always available);
 /// - `cubecl-cpu`: cubecl's MLIR/LLVM-compiled CPU backend (cargo feature `cubecl-cpu`);
-/// - `cuda` or `cuda:N`: CUDA device N, default 0 (cargo feature `cuda`).
+/// - `cuda` or `cuda:N`: CUDA device N, default 0 (cargo feature `cuda`);
+/// - `wgpu`: the best GPU adapter wgpu finds (Vulkan, Metal or DX12; a discrete GPU first),
+///   `wgpu:N`: the N-th adapter of [`wgpu_adapters`] (cargo feature `wgpu`). An adapter
+///   that is not there is an error listing those that are.
 pub fn parse_device(name: &str) -> Result<Device> {
     let lower = name.trim().to_ascii_lowercase();
     let err = |reason: &str| WmError::Device {
@@ -37,8 +40,76 @@ pub fn parse_device(name: &str) -> Result<Device> {
                 Err(err("built without the `cuda` feature"))
             }
         }
-        _ => Err(err("unknown device; expected cpu, cubecl-cpu or cuda:N")),
+        _ if lower == "wgpu" || lower.starts_with("wgpu:") => {
+            let index: Option<usize> = match lower.strip_prefix("wgpu:") {
+                None => None,
+                Some(i) => Some(
+                    i.parse()
+                        .map_err(|_| err("expected wgpu:N with N an adapter index"))?,
+                ),
+            };
+            wgpu_device(index).map_err(|reason| err(&reason))
+        }
+        _ => Err(err(
+            "unknown device; expected cpu, cubecl-cpu, cuda:N, wgpu or wgpu:N",
+        )),
     }
+}
+
+/// The wgpu adapter `index` (or the default adapter), or why there is none.
+#[cfg(feature = "wgpu")]
+fn wgpu_device(index: Option<usize>) -> std::result::Result<Device, String> {
+    let adapters = wgpu_adapters();
+    if adapters.is_empty() {
+        return Err(
+            "wgpu found no GPU adapter (no Vulkan, Metal or DX12 driver); on Linux \
+             without a GPU, Mesa's software Vulkan (Debian: mesa-vulkan-drivers) provides one"
+                .into(),
+        );
+    }
+    match index {
+        None => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        Some(i) => burn::tensor::Device::enumerate(burn::tensor::DeviceType::Wgpu)
+            .into_vec()
+            .into_iter()
+            .nth(i)
+            .ok_or_else(|| {
+                format!(
+                    "no wgpu adapter {i}; found {}: {}",
+                    adapters.len(),
+                    adapters
+                        .iter()
+                        .enumerate()
+                        .map(|(k, name)| format!("wgpu:{k} = {name}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            }),
+    }
+}
+
+#[cfg(not(feature = "wgpu"))]
+fn wgpu_device(_index: Option<usize>) -> std::result::Result<Device, String> {
+    Err(
+        "built without the `wgpu` feature; build with `cargo build --release --features wgpu`"
+            .into(),
+    )
+}
+
+/// The names of the GPU adapters wgpu finds on this machine, in `wgpu:N` order (empty
+/// without the `wgpu` feature). Opens each adapter.
+pub fn wgpu_adapters() -> Vec<String> {
+    #[cfg(feature = "wgpu")]
+    return burn::tensor::Device::enumerate(burn::tensor::DeviceType::Wgpu)
+        .into_vec()
+        .iter()
+        .map(|d| {
+            d.identity()
+                .map_or_else(|| "unnamed adapter".to_string(), |id| id.name)
+        })
+        .collect();
+    #[cfg(not(feature = "wgpu"))]
+    Vec::new()
 }
 
 /// The autodiff-enabled version of a device, used for training.
@@ -59,5 +130,26 @@ mod tests {
         assert!(parse_device("cuda:x").is_err());
         #[cfg(not(feature = "cuda"))]
         assert!(parse_device("cuda:0").is_err());
+        assert!(parse_device("wgpu:x").is_err());
+        #[cfg(not(feature = "wgpu"))]
+        {
+            let e = parse_device("wgpu").unwrap_err().to_string();
+            assert!(e.contains("--features wgpu"), "{e}");
+            assert!(wgpu_adapters().is_empty());
+        }
+    }
+
+    #[cfg(feature = "wgpu")]
+    #[test]
+    fn a_missing_wgpu_adapter_names_those_found() {
+        let found = wgpu_adapters().len();
+        let e = parse_device(&format!("wgpu:{}", found + 3))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("no wgpu adapter {}", found + 3)), "{e}");
+        if found > 0 {
+            assert!(e.contains("wgpu:0 = "), "{e}");
+            assert!(parse_device("wgpu:0").is_ok());
+        }
     }
 }

@@ -17,8 +17,9 @@
 //! ([`checkpoint`]: safetensors + JSON sidecar).
 //!
 //! Tensors run on a burn 0.22 [`Device`] chosen at run time from a string ([`parse_device`]):
-//! `cpu` (burn's pure-Rust Flex backend, the default build), `cubecl-cpu` (feature
-//! `cubecl-cpu`) and `cuda:N` (feature `cuda`). All randomness comes from explicit seeds
+//! `cpu` (burn's pure-Rust Flex backend, the default build), `wgpu` / `wgpu:N` (feature
+//! `wgpu`: Vulkan, Metal or DX12 GPUs), `cubecl-cpu` (feature `cubecl-cpu`) and `cuda:N`
+//! (feature `cuda`). All randomness comes from explicit seeds
 //! through `ChaCha8Rng`; weights are initialised on the host so they never depend on a
 //! backend's global random state.
 
@@ -42,7 +43,7 @@ pub use data::{
     CHANNELS, IMAGE_LEN, IMAGE_SIZE, SequenceEpisode, Standardizer, gather_images, holdout_split,
     images_to_tensor,
 };
-pub use device::{parse_device, training_device};
+pub use device::{parse_device, training_device, wgpu_adapters};
 pub use error::WmError;
 /// Action dimension of the ClothFold task: (dx, dy, dz, pick) for each of the env's pickers.
 pub use foldenv::ACTION_DIM;
