@@ -20,7 +20,8 @@ pub enum BenchCommand {
 /// Arguments of `clothwm bench models`.
 #[derive(Args)]
 pub struct ModelsArgs {
-    /// Compute device: cpu or cuda:N (default: the smoke preset's study.device).
+    /// Compute device: cpu, wgpu[:N] (`--features wgpu`) or cuda:N (`--features cuda`);
+    /// default: the smoke preset's study.device.
     #[arg(long)]
     device: Option<String>,
     /// Rayon threads (default: all cores).

@@ -37,6 +37,10 @@ pub struct ExperimentArgs {
     /// Seeds per variant (default: the config's `study.seeds`).
     #[arg(long)]
     seeds: Option<usize>,
+    /// Device V and M train on: cpu, wgpu[:N] (`--features wgpu`) or cuda:N
+    /// (`--features cuda`); default: the config's `study.device`.
+    #[arg(long, value_name = "DEVICE")]
+    device: Option<String>,
     /// Run directory (default: runs/PRESET; with --sweep, runs/PRESET-sweep-KEY).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -169,6 +173,9 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
         let (key, value) = key_value(set, "--set")?;
         config.set(&key, &value)?;
     }
+    if let Some(device) = &args.device {
+        config.study.device = device.clone();
+    }
     let sweep = match &args.sweep {
         Some(arg) => {
             let (key, values) = key_value(arg, "--sweep")?;
@@ -209,6 +216,9 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             .collect::<Result<_>>()?,
         None => vec![(config.clone(), out.clone())],
     };
+    for (c, _) in &runs {
+        study::train::parse_device(&c.study.device)?;
+    }
     let calibration = with_threads(args.threads, || study::plan::calibrate(&config))?
         .context("calibrating the plan's time estimates")?;
     let mut plans = Vec::new();

@@ -38,7 +38,8 @@ pub struct Common {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     resume: bool,
-    /// Compute device: cpu or cuda:N (default: the config's study.device).
+    /// Compute device: cpu, wgpu[:N] (`--features wgpu`) or cuda:N (`--features cuda`);
+    /// default: the config's study.device.
     #[arg(long)]
     device: Option<String>,
     /// Rayon threads (default: all cores). Results do not depend on it.

@@ -254,7 +254,7 @@ fn bad_study_arguments_fail_before_any_work() {
     let out = temp_dir("bad-args");
     let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
     std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
-    let cases: [(Vec<&str>, &str); 9] = [
+    let cases: [(Vec<&str>, &str); 11] = [
         (
             vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
             "unknown variant `rgb-vm`",
@@ -284,6 +284,14 @@ fn bad_study_arguments_fail_before_any_work() {
         (
             vec!["--preset", "smoke", "--set", "study.seeds=many"],
             "seeds",
+        ),
+        (
+            vec!["--preset", "smoke", "--device", "tpu"],
+            "device 'tpu': unknown device",
+        ),
+        (
+            vec!["--preset", "smoke", "--sweep", "study.device=cpu,wgpu:7"],
+            "device 'wgpu:7'",
         ),
     ];
     for (extra, expected) in cases {

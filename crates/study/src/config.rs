@@ -53,7 +53,8 @@ pub struct StudyConfig {
     pub seeds: usize,
     /// Base seed; seed k of a run uses `base_seed + k`. Default 0.
     pub base_seed: u64,
-    /// Device the VAE and MDN-RNN train on (`cpu`, or `cuda:N` with the `cuda` feature).
+    /// Device the VAE and MDN-RNN train on: `cpu`, `wgpu` / `wgpu:N` (cargo feature `wgpu`:
+    /// Vulkan, Metal or DX12 GPUs) or `cuda:N` (cargo feature `cuda`).
     /// Default `cpu`.
     pub device: String,
     /// Side of the pictures and GIFs of best rollouts, pixels. Default 256.

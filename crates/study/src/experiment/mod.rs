@@ -147,8 +147,8 @@ pub fn run_experiment(
     if meta_path.exists() && !opts.resume {
         return Err(ExperimentError::RunExists(out.clone()));
     }
-    std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, e))?;
     let device = worldmodel::parse_device(&config.study.device)?;
+    std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, e))?;
     let seeds: Vec<u64> = (0..opts.seeds as u64)
         .map(|k| config.study.base_seed + k)
         .collect();
