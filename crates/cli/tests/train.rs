@@ -174,40 +174,48 @@ fn column(rows: &[Vec<String>], out: &Path, name: &str) -> Vec<f64> {
     rows.iter().map(|r| r[i].parse().unwrap()).collect()
 }
 
+/// `clothwm train controller --json` on the smoke preset's keypoints with λ = 4 and one
+/// rollout per candidate, plus `extra` arguments (and `--resume` when asked).
+fn train_controller(
+    data: &Path,
+    out: &Path,
+    generations: &str,
+    extra: &[&str],
+    resume: bool,
+) -> Value {
+    let mut args = vec![
+        "train",
+        "controller",
+        "--preset",
+        "smoke",
+        "--state",
+        "keypoints",
+        "--data",
+        s(data),
+        "--generations",
+        generations,
+        "--popsize",
+        "4",
+        "--rollouts-per-candidate",
+        "1",
+        "--out",
+        s(out),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    if resume {
+        args.push("--resume");
+    }
+    json(&clothwm(&args))
+}
+
 #[test]
 fn train_controller_is_monotone_thread_independent_and_resumes_exactly() {
     let dir = temp_dir("controller");
     let data = smoke_data(&dir);
     let run = |out: &Path, threads: &str, generations: &str, resume: bool| {
-        let mut args = vec![
-            "train",
-            "controller",
-            "--preset",
-            "smoke",
-            "--state",
-            "keypoints",
-            "--memory",
-            "untrained",
-            "--data",
-            s(&data),
-            "--generations",
-            generations,
-            "--popsize",
-            "4",
-            "--rollouts-per-candidate",
-            "1",
-            "--seed",
-            "3",
-            "--threads",
-            threads,
-            "--out",
-            s(out),
-            "--json",
-        ];
-        if resume {
-            args.push("--resume");
-        }
-        json(&clothwm(&args))
+        let extra = ["--memory", "untrained", "--seed", "3", "--threads", threads];
+        train_controller(&data, out, generations, &extra, resume)
     };
     let one = dir.join("t1");
     let v = run(&one, "1", "4", false);
@@ -255,21 +263,7 @@ fn a_stalled_search_restarts_with_a_larger_population_and_resumes_exactly() {
     let dir = temp_dir("restarts");
     let data = smoke_data(&dir);
     let run = |out: &Path, generations: &str, resume: bool| {
-        let mut args = vec![
-            "train",
-            "controller",
-            "--preset",
-            "smoke",
-            "--state",
-            "keypoints",
-            "--data",
-            s(&data),
-            "--generations",
-            generations,
-            "--popsize",
-            "4",
-            "--rollouts-per-candidate",
-            "1",
+        let extra = [
             "--seed",
             "2",
             "--set",
@@ -278,14 +272,8 @@ fn a_stalled_search_restarts_with_a_larger_population_and_resumes_exactly() {
             "cmaes.stop.stagnation_generations=1",
             "--set",
             "cmaes.stop.stagnation_tol=1e9",
-            "--out",
-            s(out),
-            "--json",
         ];
-        if resume {
-            args.push("--resume");
-        }
-        json(&clothwm(&args))
+        train_controller(&data, out, generations, &extra, resume)
     };
     let whole = dir.join("whole");
     let v = run(&whole, "7", false);

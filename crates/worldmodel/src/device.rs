@@ -59,8 +59,8 @@ pub fn parse_device(name: &str) -> Result<Device> {
 /// The wgpu adapter `index` (or the default adapter), or why there is none.
 #[cfg(feature = "wgpu")]
 fn wgpu_device(index: Option<usize>) -> std::result::Result<Device, String> {
-    let adapters = wgpu_adapters();
-    if adapters.is_empty() {
+    let devices = Device::enumerate(burn::tensor::DeviceType::Wgpu).into_vec();
+    if devices.is_empty() {
         return Err(
             "wgpu found no GPU adapter (no Vulkan, Metal or DX12 driver); on Linux \
              without a GPU, Mesa's software Vulkan (Debian: mesa-vulkan-drivers) provides one"
@@ -69,22 +69,19 @@ fn wgpu_device(index: Option<usize>) -> std::result::Result<Device, String> {
     }
     match index {
         None => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
-        Some(i) => burn::tensor::Device::enumerate(burn::tensor::DeviceType::Wgpu)
-            .into_vec()
-            .into_iter()
-            .nth(i)
-            .ok_or_else(|| {
-                format!(
-                    "no wgpu adapter {i}; found {}: {}",
-                    adapters.len(),
-                    adapters
-                        .iter()
-                        .enumerate()
-                        .map(|(k, name)| format!("wgpu:{k} = {name}"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            }),
+        Some(i) => devices.get(i).cloned().ok_or_else(|| {
+            let names = adapter_names(&devices);
+            let listed: Vec<String> = names
+                .iter()
+                .enumerate()
+                .map(|(k, name)| format!("wgpu:{k} = {name}"))
+                .collect();
+            format!(
+                "no wgpu adapter {i}; found {}: {}",
+                names.len(),
+                listed.join(", ")
+            )
+        }),
     }
 }
 
@@ -96,18 +93,23 @@ fn wgpu_device(_index: Option<usize>) -> std::result::Result<Device, String> {
     )
 }
 
-/// The names of the GPU adapters wgpu finds on this machine, in `wgpu:N` order (empty
-/// without the `wgpu` feature). Opens each adapter.
-pub fn wgpu_adapters() -> Vec<String> {
-    #[cfg(feature = "wgpu")]
-    return burn::tensor::Device::enumerate(burn::tensor::DeviceType::Wgpu)
-        .into_vec()
+/// Each device's name as the adapter reports it.
+#[cfg(feature = "wgpu")]
+fn adapter_names(devices: &[Device]) -> Vec<String> {
+    devices
         .iter()
         .map(|d| {
             d.identity()
                 .map_or_else(|| "unnamed adapter".to_string(), |id| id.name)
         })
-        .collect();
+        .collect()
+}
+
+/// The names of the GPU adapters wgpu finds on this machine, in `wgpu:N` order (empty
+/// without the `wgpu` feature). Opens each adapter.
+pub fn wgpu_adapters() -> Vec<String> {
+    #[cfg(feature = "wgpu")]
+    return adapter_names(&Device::enumerate(burn::tensor::DeviceType::Wgpu).into_vec());
     #[cfg(not(feature = "wgpu"))]
     Vec::new()
 }

@@ -38,6 +38,17 @@ fn assert_close(what: &str, cpu: &[f64], gpu: &[f64]) {
     }
 }
 
+/// Both loss curves (train, test) of a CPU and a wgpu run agree, and training did something.
+fn assert_agree(what: &str, cpu: [&[f64]; 2], gpu: [&[f64]; 2]) {
+    assert_close(&format!("{what} train loss"), cpu[0], gpu[0]);
+    assert_close(&format!("{what} test loss"), cpu[1], gpu[1]);
+    assert!(
+        cpu[0][1] < cpu[0][0],
+        "{what}: the loss must fall, or agreeing proves little: {:?}",
+        cpu[0]
+    );
+}
+
 fn gpu() -> worldmodel::Device {
     let adapters = wgpu_adapters();
     println!("wgpu adapters: {adapters:?}");
@@ -59,22 +70,11 @@ fn vae_losses_on_wgpu_match_the_cpu() {
             .expect("training runs")
             .1
     };
-    let cpu = run(&parse_device("cpu").unwrap());
-    let gpu = run(&gpu());
-    assert_close(
-        "VAE train loss",
-        &cpu.train_loss_history,
-        &gpu.train_loss_history,
-    );
-    assert_close(
-        "VAE test loss",
-        &cpu.test_loss_history,
-        &gpu.test_loss_history,
-    );
-    assert!(
-        cpu.train_loss_history[1] < cpu.train_loss_history[0],
-        "the loss must fall, or agreeing proves little: {:?}",
-        cpu.train_loss_history
+    let (cpu, gpu) = (run(&parse_device("cpu").unwrap()), run(&gpu()));
+    assert_agree(
+        "VAE",
+        [&cpu.train_loss_history, &cpu.test_loss_history],
+        [&gpu.train_loss_history, &gpu.test_loss_history],
     );
 }
 
@@ -125,21 +125,10 @@ fn mdrnn_losses_on_wgpu_match_the_cpu() {
             .expect("training runs")
             .1
     };
-    let cpu = run(&parse_device("cpu").unwrap());
-    let gpu = run(&gpu());
-    assert_close(
-        "MDN-RNN train loss",
-        &cpu.train_loss_history,
-        &gpu.train_loss_history,
-    );
-    assert_close(
-        "MDN-RNN test loss",
-        &cpu.test_loss_history,
-        &gpu.test_loss_history,
-    );
-    assert!(
-        cpu.train_loss_history[1] < cpu.train_loss_history[0],
-        "the loss must fall: {:?}",
-        cpu.train_loss_history
+    let (cpu, gpu) = (run(&parse_device("cpu").unwrap()), run(&gpu()));
+    assert_agree(
+        "MDN-RNN",
+        [&cpu.train_loss_history, &cpu.test_loss_history],
+        [&gpu.train_loss_history, &gpu.test_loss_history],
     );
 }
