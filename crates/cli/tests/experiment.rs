@@ -254,7 +254,7 @@ fn bad_study_arguments_fail_before_any_work() {
     let out = temp_dir("bad-args");
     let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
     std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
-    let cases: [(Vec<&str>, &str); 11] = [
+    let cases: [(Vec<&str>, &str); 12] = [
         (
             vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
             "unknown variant `rgb-vm`",
@@ -284,6 +284,15 @@ fn bad_study_arguments_fail_before_any_work() {
         (
             vec!["--preset", "smoke", "--set", "study.seeds=many"],
             "seeds",
+        ),
+        (
+            vec![
+                "--preset",
+                "smoke",
+                "--set",
+                "study.restart_popsize_factor=0",
+            ],
+            "restart_popsize_factor must be between 1 and 16, got 0",
         ),
         (
             vec!["--preset", "smoke", "--device", "tpu"],

@@ -425,6 +425,24 @@ fn bad_inputs_are_clear_errors() {
     ]));
     assert!(err.contains("vae.json") && err.contains("MDN-RNN"), "{err}");
 
+    // A restart factor out of range, named before any generation runs.
+    let out = dir.join("bad-factor");
+    let err = failure(&clothwm(&[
+        "train",
+        "controller",
+        "--preset",
+        "smoke",
+        "--state",
+        "keypoints",
+        "--data",
+        s(&data),
+        "--set",
+        "study.restart_popsize_factor=NaN",
+        "--out",
+        s(&out),
+    ]));
+    assert!(err.contains("restart_popsize_factor"), "{err}");
+
     // A keypoint controller without anything to fit its standardizer on.
     let err = failure(&clothwm(&[
         "train",

@@ -673,7 +673,7 @@ pub fn train_controller(
     rundir::truncate_records(out, state.generations)?;
     let search = Search {
         rollouts_per_candidate: options.rollouts_per_candidate,
-        ..Search::of(&config.study)
+        ..Search::of(&config.study)?
     };
     let mut generations_run = 0;
     let mut last_mean = f64::NAN;

@@ -233,9 +233,7 @@ fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentE
     if s.random_rollouts < 2 {
         return bad("study.random_rollouts must be at least 2 (V and M hold some out)");
     }
-    if !(1.0..=16.0).contains(&s.restart_popsize_factor) {
-        return bad("study.restart_popsize_factor must be between 1 and 16");
-    }
+    Search::of(s)?;
     if !(s.holdout_fraction > 0.0 && s.holdout_fraction < 1.0) {
         return bad("study.holdout_fraction must lie strictly between 0 and 1");
     }
@@ -381,13 +379,19 @@ pub struct Search {
 }
 
 impl Search {
-    /// The study config's search settings.
-    pub fn of(study: &StudyConfig) -> Self {
-        Self {
+    /// The study config's search settings; an error if the restart factor is out of range.
+    pub fn of(study: &StudyConfig) -> Result<Self, ExperimentError> {
+        if !(1.0..=16.0).contains(&study.restart_popsize_factor) {
+            return Err(ExperimentError::Config(format!(
+                "study.restart_popsize_factor must be between 1 and 16, got {}",
+                study.restart_popsize_factor
+            )));
+        }
+        Ok(Self {
             rollouts_per_candidate: study.rollouts_per_candidate,
             max_restarts: study.max_restarts,
             restart_popsize_factor: study.restart_popsize_factor,
-        }
+        })
     }
 }
 

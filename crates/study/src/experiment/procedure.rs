@@ -198,7 +198,7 @@ impl<'a> VariantSeed<'a> {
                 m,
                 state,
                 seed,
-                &Search::of(s),
+                &Search::of(s)?,
                 (variant.id, it),
                 &mut recorders,
                 RolloutRecorder::new,
