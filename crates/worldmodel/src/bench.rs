@@ -167,30 +167,17 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
         rewards: vec![0.0; t],
         dones: vec![0.0; t],
     };
+    // The training step itself (fused on the CPU), on one batch of copies of the episode.
     let mut mdrnn = Mdrnn::new(arch, config.seed, &ad);
     let mut optim = HostAdam::new(AdamParams::default());
+    let episodes = vec![ep.clone(); mc.batch_size];
+    let windows: Vec<_> = (0..mc.batch_size).map(|e| (e, 0)).collect();
+    let batch = crate::mdrnn::assemble(&episodes, &windows, mc);
     let b = mc.batch_size;
-    let st = Tensor::<3>::from_data(
-        TensorData::new(
-            ep.states[..t * mc.latent_dim].repeat(b),
-            [b, t, mc.latent_dim],
-        ),
-        &ad,
-    );
-    let ac = Tensor::<3>::from_data(
-        TensorData::new(ep.actions.repeat(b), [b, t, mc.action_dim]),
-        &ad,
-    );
-    let nx = Tensor::<2>::from_data(
-        TensorData::new(ep.states[mc.latent_dim..].repeat(b), [b * t, mc.latent_dim]),
-        &ad,
-    );
     let mdrnn_step_s = time_it(config.mdrnn_train_batches, || {
-        let out = mdrnn.forward(st.clone(), ac.clone(), arch);
-        let loss = crate::mdrnn::gmm_nll(nx.clone(), out.mus, out.log_sigmas, out.log_pi)
-            + out.reward.square().mean();
-        let grads = GradientsParams::from_grads(loss.backward(), &mdrnn);
-        mdrnn = optim.step(1e-3, mdrnn.clone(), grads)?;
+        let (next, _, _) =
+            crate::mdrnn::train_step(mdrnn.clone(), &mut optim, 1e-3, &batch, mc, &ad)?;
+        mdrnn = next;
         Ok(())
     })?;
 

@@ -30,6 +30,7 @@ pub mod controller;
 pub mod data;
 mod device;
 mod error;
+mod host;
 mod init;
 pub mod mdrnn;
 pub mod train;

@@ -28,19 +28,23 @@ use crate::init::{linear, param, uniform};
 use crate::{Result, WmError};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_softmax, relu, sigmoid, tanh};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 mod cell;
+mod fused;
 mod train;
 
 // M's episodes and the standardizer live in `data`; these paths stay for existing callers.
 pub use cell::{LstmState, MdrnnCell, Mixture, sample_next};
+pub(crate) use fused::HostWeights;
 pub use train::{MdrnnMetrics, train_mdrnn};
+pub(crate) use train::{assemble, train_step};
 
 /// Architecture id written into checkpoints.
 pub const ARCHITECTURE: &str = "mdrnn-lstm-gmm-v1";
@@ -337,17 +341,53 @@ impl Mdrnn {
 
     /// A plain-Rust copy of the weights for fast single-step inference in rollouts.
     pub fn to_cell(&self, action_dim: usize) -> Result<MdrnnCell> {
+        let w = self.host_weights()?;
         Ok(MdrnnCell {
             arch: self.arch(action_dim),
+            w_ih: w.w_ih,
+            w_hh: w.w_hh,
+            bias: w.bias,
+            head_w: w.head_w,
+            head_b: w.head_b,
+        })
+    }
+
+    /// The weights as host buffers, in the layout of [`HostWeights`].
+    pub(crate) fn host_weights(&self) -> Result<HostWeights> {
+        let head_b = match &self.head.bias {
+            Some(b) => to_vec(b.val())?,
+            None => vec![0.0; self.head.weight.dims()[1]],
+        };
+        Ok(HostWeights {
             w_ih: to_vec(self.lstm.w_ih.val())?,
             w_hh: to_vec(self.lstm.w_hh.val())?,
             bias: to_vec(self.lstm.bias.val())?,
             head_w: to_vec(self.head.weight.val())?,
-            head_b: match &self.head.bias {
-                Some(b) => to_vec(b.val())?,
-                None => vec![0.0; self.arch(action_dim).head_dim()],
-            },
+            head_b,
         })
+    }
+
+    /// Host gradients in the layout of [`HostWeights`] as the gradients of this module's
+    /// parameters, on `device`, for the optimizer.
+    pub(crate) fn gradients_of(&self, g: HostWeights, device: &Device) -> GradientsParams {
+        fn put<const D: usize>(
+            grads: &mut GradientsParams,
+            param: &Param<Tensor<D>>,
+            values: Vec<f32>,
+            device: &Device,
+        ) {
+            let data = TensorData::new(values, param.dims());
+            grads.register(param.id, Tensor::<D>::from_data(data, device));
+        }
+        let mut grads = GradientsParams::new();
+        put(&mut grads, &self.lstm.w_ih, g.w_ih, device);
+        put(&mut grads, &self.lstm.w_hh, g.w_hh, device);
+        put(&mut grads, &self.lstm.bias, g.bias, device);
+        put(&mut grads, &self.head.weight, g.head_w, device);
+        if let Some(b) = &self.head.bias {
+            put(&mut grads, b, g.head_b, device);
+        }
+        grads
     }
 }
 

@@ -6,6 +6,7 @@ use super::*;
 use crate::data::{SequenceEpisode, to_vec};
 use burn::optim::GradientsParams;
 use burn::tensor::TensorData;
+use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
 fn t2(v: Vec<f32>, s: [usize; 2]) -> Tensor<2> {
@@ -620,4 +621,142 @@ fn plateau_and_early_stopping_follow_the_held_out_loss() {
         (seen.len(), best_epoch, best)
     );
     assert_eq!(m.test_loss_history.len(), seen.len());
+}
+
+/// A batch of `b` random windows of `t` steps, with rewards, and dones of both values.
+fn random_batch(b: usize, t: usize, cfg: &MdrnnConfig, seed: u64) -> super::train::Batch {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut normal = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| StandardNormal.sample(&mut rng))
+            .collect::<Vec<f32>>()
+    };
+    let episodes: Vec<SequenceEpisode> = (0..b)
+        .map(|e| SequenceEpisode {
+            states: normal((t + 1) * cfg.latent_dim),
+            actions: normal(t * cfg.action_dim),
+            rewards: normal(t),
+            dones: (0..t).map(|s| ((s + e) % 3 == 0) as u8 as f32).collect(),
+        })
+        .collect();
+    let wins: Vec<_> = (0..b).map(|e| (e, 0)).collect();
+    super::train::assemble(&episodes, &wins, cfg)
+}
+
+/// The fused host step's loss and gradients against burn's autodiff of the same loss.
+fn fused_matches_autodiff_for(residual: bool) {
+    let cfg = MdrnnConfig {
+        latent_dim: 4,
+        action_dim: 3,
+        hidden_dim: 8,
+        gaussians: 3,
+        seq_len: 5,
+        reward_weight: 0.7,
+        done_weight: 1.3,
+        residual,
+        ..MdrnnConfig::default()
+    };
+    let arch = cfg.arch();
+    let ad = Device::flex().autodiff();
+    let model = Mdrnn::new(arch, 11, &ad);
+    let batch = random_batch(3, cfg.seq_len, &cfg, 2);
+    let burn_loss = super::train::batch_loss(&model, &batch, &cfg, &ad, true);
+    let expected = [
+        to_vec(burn_loss.total.clone()).unwrap()[0],
+        to_vec(burn_loss.nll.clone()).unwrap()[0],
+        to_vec(burn_loss.reward_mse.clone()).unwrap()[0],
+        to_vec(burn_loss.mean_sq_error.clone().unwrap()).unwrap()[0],
+    ];
+    let burn_grads = GradientsParams::from_grads(burn_loss.total.backward(), &model);
+
+    let weights = model.host_weights().unwrap();
+    let mut grads = super::fused::HostWeights::zeros(arch);
+    let loss = super::fused::loss_and_grads(
+        &weights,
+        arch,
+        &batch.as_ref(cfg.seq_len),
+        super::fused::LossWeights {
+            reward: cfg.reward_weight,
+            done: cfg.done_weight,
+        },
+        Some(&mut grads),
+    );
+    let got = [loss.total, loss.nll, loss.reward_mse, loss.mean_sq_error];
+    for (what, (e, g)) in ["total", "nll", "reward mse", "mean sq. error"]
+        .iter()
+        .zip(expected.iter().zip(got))
+    {
+        assert!(
+            (*e as f64 - g).abs() <= 1e-5 * (1.0 + g.abs()),
+            "{what}: burn {e} vs fused {g}"
+        );
+    }
+    // Host gradients registered as burn gradients, read back per parameter.
+    let ours = model.gradients_of(grads, &Device::flex());
+    let by_param = |g: &GradientsParams| -> Vec<Vec<f32>> {
+        let ids = [model.lstm.w_ih.id, model.lstm.w_hh.id, model.head.weight.id];
+        let mut out: Vec<Vec<f32>> = ids
+            .iter()
+            .map(|id| to_vec(g.get::<2>(*id).expect("gradient")).unwrap())
+            .collect();
+        out.push(to_vec(g.get::<1>(model.lstm.bias.id).unwrap()).unwrap());
+        let head_b = model.head.bias.as_ref().unwrap().id;
+        out.push(to_vec(g.get::<1>(head_b).unwrap()).unwrap());
+        out
+    };
+    let names = ["w_ih", "w_hh", "head_w", "bias", "head_b"];
+    for ((name, e), g) in names.iter().zip(by_param(&burn_grads)).zip(by_param(&ours)) {
+        assert_eq!(e.len(), g.len(), "{name}");
+        let scale = e.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(
+            scale > 1e-6,
+            "{name}: the gradient must not vanish: {scale}"
+        );
+        for (i, (a, b)) in e.iter().zip(&g).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-4 * scale,
+                "{name}[{i}]: burn {a} vs fused {b} (largest |g| {scale})"
+            );
+        }
+    }
+}
+
+#[test]
+fn fused_host_step_matches_burn_autodiff() {
+    fused_matches_autodiff_for(true);
+    fused_matches_autodiff_for(false);
+}
+
+#[test]
+fn fused_host_step_is_identical_for_any_thread_count() {
+    let cfg = MdrnnConfig::default();
+    let arch = cfg.arch();
+    let weights = Mdrnn::new(arch, 3, &Device::flex()).host_weights().unwrap();
+    let batch = random_batch(cfg.batch_size, cfg.seq_len, &cfg, 4);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut grads = super::fused::HostWeights::zeros(arch);
+            let loss = super::fused::loss_and_grads(
+                &weights,
+                arch,
+                &batch.as_ref(cfg.seq_len),
+                super::fused::LossWeights {
+                    reward: 1.0,
+                    done: 1.0,
+                },
+                Some(&mut grads),
+            );
+            (loss, grads)
+        })
+    };
+    let one = run(1);
+    assert!(one.0.total.is_finite());
+    assert!(one.1.w_hh.iter().any(|v| *v != 0.0));
+    for threads in [2, 3, 4] {
+        assert_eq!(run(threads), one, "{threads} threads");
+    }
 }

@@ -2,6 +2,7 @@
 //! "next = this" baselines, gradient clipping, and [`train_mdrnn`], which runs them in the
 //! shared loop ([`crate::train`]).
 
+use super::fused::{self, BatchRef, HostWeights, LossWeights};
 use super::{ARCHITECTURE, Mdrnn, MdrnnConfig, bce_with_logits, gmm_nll};
 use crate::adam::HostAdam;
 use crate::checkpoint::CheckpointInfo;
@@ -52,9 +53,9 @@ pub struct MdrnnMetrics {
 }
 
 /// A window of an episode: (episode index, start step).
-type Window = (usize, usize);
+pub(crate) type Window = (usize, usize);
 
-fn windows(episodes: &[SequenceEpisode], seq_len: usize, stride: usize) -> Vec<Window> {
+pub(crate) fn windows(episodes: &[SequenceEpisode], seq_len: usize, stride: usize) -> Vec<Window> {
     let mut out = Vec::new();
     for (e, ep) in episodes.iter().enumerate() {
         if ep.len() >= seq_len {
@@ -69,7 +70,7 @@ fn windows(episodes: &[SequenceEpisode], seq_len: usize, stride: usize) -> Vec<W
 }
 
 /// A batch assembled on the host.
-struct Batch {
+pub(crate) struct Batch {
     states: Vec<f32>,
     actions: Vec<f32>,
     next: Vec<f32>,
@@ -78,7 +79,76 @@ struct Batch {
     b: usize,
 }
 
-fn assemble(episodes: &[SequenceEpisode], wins: &[Window], cfg: &MdrnnConfig) -> Batch {
+impl Batch {
+    pub(super) fn as_ref(&self, seq_len: usize) -> BatchRef<'_> {
+        BatchRef {
+            states: &self.states,
+            actions: &self.actions,
+            next: &self.next,
+            rewards: &self.rewards,
+            dones: &self.dones,
+            batch: self.b,
+            seq_len,
+        }
+    }
+}
+
+/// Whether M trains with the fused host step ([`fused`]) on `device`: on the CPU backend.
+/// Other devices (GPUs) run burn's autodiff of [`Mdrnn::forward`].
+fn on_host(device: &Device) -> bool {
+    device.clone().inner() == Device::flex()
+}
+
+fn loss_weights(cfg: &MdrnnConfig) -> LossWeights {
+    LossWeights {
+        reward: cfg.reward_weight,
+        done: cfg.done_weight,
+    }
+}
+
+/// One optimisation step on `batch`: the loss and its gradient (fused on the host, or by
+/// burn's autodiff on other devices), gradient clipping and Adam. Returns the updated model,
+/// the loss and the GMM NLL (summed over the state dimensions).
+pub(crate) fn train_step(
+    model: Mdrnn,
+    optim: &mut HostAdam,
+    lr: f64,
+    batch: &Batch,
+    cfg: &MdrnnConfig,
+    device: &Device,
+) -> Result<(Mdrnn, f64, f64)> {
+    let (mut grads, loss, nll) = if on_host(device) {
+        let w = model.host_weights()?;
+        let mut g = HostWeights::zeros(cfg.arch());
+        let l = fused::loss_and_grads(
+            &w,
+            cfg.arch(),
+            &batch.as_ref(cfg.seq_len),
+            loss_weights(cfg),
+            Some(&mut g),
+        );
+        finite(l.total)?;
+        (
+            model.gradients_of(g, &device.clone().inner()),
+            l.total,
+            l.nll,
+        )
+    } else {
+        let BatchLoss { total, nll, .. } = batch_loss(&model, batch, cfg, device, false);
+        let (loss, nll) = (scalar(total.clone())?, scalar(nll)?);
+        (
+            GradientsParams::from_grads(total.backward(), &model),
+            loss,
+            nll,
+        )
+    };
+    if cfg.grad_clip_norm > 0.0 {
+        clip_grad_norm(&model, &mut grads, cfg.grad_clip_norm)?;
+    }
+    Ok((optim.step(lr, model, grads)?, loss, nll))
+}
+
+pub(crate) fn assemble(episodes: &[SequenceEpisode], wins: &[Window], cfg: &MdrnnConfig) -> Batch {
     let (l, a, t) = (cfg.latent_dim, cfg.action_dim, cfg.seq_len);
     let b = wins.len();
     let mut batch = Batch {
@@ -107,19 +177,19 @@ fn assemble(episodes: &[SequenceEpisode], wins: &[Window], cfg: &MdrnnConfig) ->
 }
 
 /// Loss terms of a batch.
-struct BatchLoss {
+pub(super) struct BatchLoss {
     /// The training objective.
-    total: Tensor<1>,
+    pub total: Tensor<1>,
     /// GMM NLL summed over the state dimensions, mean over steps.
-    nll: Tensor<1>,
+    pub nll: Tensor<1>,
     /// Reward MSE.
-    reward_mse: Tensor<1>,
+    pub reward_mse: Tensor<1>,
     /// Squared error of the mixture's mean `Σ_k π_k μ_k` against the next state, summed over
     /// the dimensions, mean over steps (only when asked for: held-out evaluation).
-    mean_sq_error: Option<Tensor<1>>,
+    pub mean_sq_error: Option<Tensor<1>>,
 }
 
-fn batch_loss(
+pub(super) fn batch_loss(
     model: &Mdrnn,
     batch: &Batch,
     cfg: &MdrnnConfig,
@@ -175,18 +245,43 @@ fn evaluate(
     cfg: &MdrnnConfig,
     device: &Device,
 ) -> Result<Eval> {
+    let host = on_host(device).then(|| model.host_weights()).transpose()?;
     let model = model.valid();
     let (mut tot, mut nll, mut mse, mut sq, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for chunk in wins.chunks(cfg.batch_size.max(64)) {
         let batch = assemble(episodes, chunk, cfg);
-        let loss = batch_loss(&model, &batch, cfg, device, true);
         let w = chunk.len() as f64;
-        tot += scalar(loss.total)? * w;
-        nll += scalar(loss.nll)? * w;
-        mse += scalar(loss.reward_mse)? * w;
-        if let Some(e) = loss.mean_sq_error {
-            sq += scalar(e)? * w;
-        }
+        let (t, l, m, e) = match &host {
+            Some(weights) => {
+                let loss = fused::loss_and_grads(
+                    weights,
+                    cfg.arch(),
+                    &batch.as_ref(cfg.seq_len),
+                    loss_weights(cfg),
+                    None,
+                );
+                (
+                    finite(loss.total)?,
+                    loss.nll,
+                    loss.reward_mse,
+                    loss.mean_sq_error,
+                )
+            }
+            None => {
+                let loss = batch_loss(&model, &batch, cfg, device, true);
+                let e = loss.mean_sq_error.map(scalar).transpose()?.unwrap_or(0.0);
+                (
+                    scalar(loss.total)?,
+                    scalar(loss.nll)?,
+                    scalar(loss.reward_mse)?,
+                    e,
+                )
+            }
+        };
+        tot += t * w;
+        nll += l * w;
+        mse += m * w;
+        sq += e * w;
         n += w;
     }
     let l = cfg.latent_dim as f64;
@@ -199,7 +294,10 @@ fn evaluate(
 }
 
 fn scalar(t: Tensor<1>) -> Result<f64> {
-    let v = t.into_scalar::<f32>() as f64;
+    finite(t.into_scalar::<f32>() as f64)
+}
+
+fn finite(v: f64) -> Result<f64> {
     if v.is_finite() {
         Ok(v)
     } else {
@@ -370,17 +468,11 @@ impl Training for MdrnnTraining<'_> {
         let (mut sum_loss, mut sum_nll) = (0.0, 0.0);
         for chunk in self.order.chunks(config.batch_size) {
             let batch = assemble(self.train, chunk, config);
-            let BatchLoss {
-                total: loss, nll, ..
-            } = batch_loss(&model, &batch, config, device, false);
+            let (next, loss, nll) = train_step(model, optim, lr, &batch, config, device)?;
+            model = next;
             let w = chunk.len() as f64;
-            sum_loss += scalar(loss.clone())? * w;
-            sum_nll += scalar(nll)? * w;
-            let mut grads = GradientsParams::from_grads(loss.backward(), &model);
-            if config.grad_clip_norm > 0.0 {
-                clip_grad_norm(&model, &mut grads, config.grad_clip_norm)?;
-            }
-            model = optim.step(lr, model, grads)?;
+            sum_loss += loss * w;
+            sum_nll += nll * w;
         }
         let n = self.order.len() as f64;
         self.last_nll = sum_nll / n / config.latent_dim as f64;
