@@ -557,7 +557,7 @@ fn perception_for(
     device: &Device,
 ) -> Result<Perception> {
     Ok(match &options.state {
-        StateSource::Vae(dir) => Perception::Vae(Box::new(load_vae_dir(dir, device)?)),
+        StateSource::Vae(dir) => Perception::vae(load_vae_dir(dir, device)?)?,
         StateSource::Pixels => Perception::Pixels,
         StateSource::Keypoints => {
             let own = out.join(STANDARDIZER_JSON);

@@ -6,7 +6,7 @@ use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, Observation, Recorder};
 use rayon::prelude::*;
 use worldmodel::IMAGE_LEN;
 use worldmodel::{
-    CnnController, CnnControllerConfig, LinearController, MdrnnCell, Standardizer, Vae,
+    CnnController, CnnControllerConfig, LinearController, MdrnnCell, Standardizer, Vae, VaeEncoder,
 };
 
 use super::ExperimentError;
@@ -15,18 +15,25 @@ use super::ExperimentError;
 pub enum Perception {
     /// The keypoint vector, standardised with dataset statistics.
     Keypoints(Standardizer),
-    /// The VAE's latent mean of the RGB observation.
-    Vae(Box<Vae>),
+    /// The VAE's latent mean of the RGB observation: the model (for M's data and the
+    /// pictures) and its encoder for rollouts, built once ([`Perception::vae`]).
+    Vae(Box<Vae>, Box<VaeEncoder>),
     /// Raw pixels (the CNN controller reads the image itself; the state is empty).
     Pixels,
 }
 
 impl Perception {
+    /// V as the controller's perception.
+    pub fn vae(vae: Vae) -> Result<Self, ExperimentError> {
+        let encoder = vae.encoder()?;
+        Ok(Self::Vae(Box::new(vae), Box::new(encoder)))
+    }
+
     /// Dimension of the state z.
     pub fn state_dim(&self) -> usize {
         match self {
             Self::Keypoints(s) => s.dim(),
-            Self::Vae(v) => v.latent_dim(),
+            Self::Vae(v, _) => v.latent_dim(),
             Self::Pixels => 0,
         }
     }
@@ -47,13 +54,13 @@ impl Perception {
                 s.apply_in_place(&mut out);
                 Ok(out)
             }
-            Self::Vae(vae) => {
+            Self::Vae(_, encoder) => {
                 let mut images = Vec::with_capacity(obs.len() * IMAGE_LEN);
                 for o in obs {
                     images
                         .extend_from_slice(o.rgb.as_deref().ok_or(ExperimentError::MissingImage)?);
                 }
-                Ok(vae.encode_images(&images, obs.len().max(1))?)
+                Ok(encoder.encode_images(&images)?)
             }
             Self::Pixels => Ok(Vec::new()),
         }

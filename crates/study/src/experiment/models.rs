@@ -81,10 +81,11 @@ pub fn episodes(
     vae: Option<&Vae>,
     standardizer: &Standardizer,
 ) -> Result<Vec<SequenceEpisode>, ExperimentError> {
+    let encoder = vae.map(Vae::encoder).transpose()?;
     rollouts
         .iter()
-        .map(|r| match vae {
-            Some(v) => Ok(SequenceEpisode::from_states(v.encode_rollout(r, 256)?, r)?),
+        .map(|r| match &encoder {
+            Some(v) => Ok(SequenceEpisode::from_states(v.encode_rollout(r)?, r)?),
             None => Ok(SequenceEpisode::from_keypoints(r, standardizer)?),
         })
         .collect()

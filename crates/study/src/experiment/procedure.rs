@@ -373,7 +373,7 @@ impl<'a> VariantSeed<'a> {
                     )?
                     .0
                 };
-                Perception::Vae(Box::new(vae))
+                Perception::vae(vae)?
             }
         };
         let zd = perception.state_dim();
@@ -383,7 +383,7 @@ impl<'a> VariantSeed<'a> {
             MemoryKind::Trained => {
                 progress.status(&format!("{tag}: training M"));
                 let vae = match &perception {
-                    Perception::Vae(v) => Some(v.as_ref()),
+                    Perception::Vae(v, _) => Some(v.as_ref()),
                     _ => None,
                 };
                 let eps = models::episodes(&rollouts, vae, &shared.standardizer)?;
@@ -414,7 +414,7 @@ impl<'a> VariantSeed<'a> {
                 MemoryPart::Trained(m.to_cell(foldenv::ACTION_DIM)?)
             }
         };
-        if let Perception::Vae(vae) = &perception {
+        if let Perception::Vae(vae, _) = &perception {
             let imgs = if rollouts.is_empty() {
                 models::load_rollouts(&shared.random[..shared.random.len().min(8)])?
             } else {

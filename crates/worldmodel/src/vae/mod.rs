@@ -26,9 +26,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+mod host;
 mod train;
 
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor, tensor_to_images};
+pub use host::{HostEncoder, VaeEncoder};
 pub use train::{VaeMetrics, evaluate_vae, train_vae};
 
 /// Architecture id written into checkpoints.
@@ -230,8 +232,27 @@ impl Vae {
     }
 
     /// Encodes u8 HWC images (`N × 64 × 64 × 3`, as in `Rollout::observations`) to their
-    /// latent means, `N × latent` row-major, in batches of `batch_size`.
+    /// latent means, `N × latent` row-major, in batches of `batch_size` on a GPU. On the CPU
+    /// this is [`HostEncoder`], whose groups of images do not depend on `batch_size`; to
+    /// encode many batches, build it once with [`Vae::encoder`].
     pub fn encode_images(&self, images: &[u8], batch_size: usize) -> Result<Vec<f32>> {
+        if host::on_host(&self.device()) {
+            return HostEncoder::of(self)?.encode_images(images);
+        }
+        self.encode_images_on_device(images, batch_size)
+    }
+
+    /// V's encoder for repeated use: host buffers on the CPU, this module on a GPU.
+    pub fn encoder(&self) -> Result<VaeEncoder> {
+        Ok(if host::on_host(&self.device()) {
+            VaeEncoder::Host(HostEncoder::of(self)?)
+        } else {
+            VaeEncoder::Module(Box::new(self.clone()))
+        })
+    }
+
+    /// [`Vae::encode_images`] through burn's tensors on this module's device.
+    fn encode_images_on_device(&self, images: &[u8], batch_size: usize) -> Result<Vec<f32>> {
         let n = image_count(images)?;
         let device = self.device();
         let model = self.valid();
@@ -268,21 +289,7 @@ impl Vae {
         rollout: &dataset::Rollout,
         batch_size: usize,
     ) -> Result<Vec<f32>> {
-        if rollout.image_hw != [IMAGE_SIZE, IMAGE_SIZE] {
-            return Err(WmError::Data(format!(
-                "rollout images are {:?}, the VAE needs 64x64",
-                rollout.image_hw
-            )));
-        }
-        let mut images = Vec::with_capacity((rollout.len() + 1) * IMAGE_LEN);
-        images.extend_from_slice(&rollout.initial_observation);
-        images.extend_from_slice(&rollout.observations);
-        if images.len() != (rollout.len() + 1) * IMAGE_LEN {
-            return Err(WmError::Data(
-                "rollout observations do not match its length".into(),
-            ));
-        }
-        self.encode_images(&images, batch_size)
+        self.encode_images(&rollout_images(rollout)?, batch_size)
     }
 
     /// Reconstructs u8 HWC images through the latent mean: returns u8 HWC images.
@@ -299,6 +306,26 @@ impl Vae {
     fn device(&self) -> Device {
         self.fc_mu.weight.device()
     }
+}
+
+/// A rollout's initial observation and its observations after each step, `(T + 1)` u8 HWC
+/// images of 64 × 64.
+fn rollout_images(rollout: &dataset::Rollout) -> Result<Vec<u8>> {
+    if rollout.image_hw != [IMAGE_SIZE, IMAGE_SIZE] {
+        return Err(WmError::Data(format!(
+            "rollout images are {:?}, the VAE needs 64x64",
+            rollout.image_hw
+        )));
+    }
+    let mut images = Vec::with_capacity((rollout.len() + 1) * IMAGE_LEN);
+    images.extend_from_slice(&rollout.initial_observation);
+    images.extend_from_slice(&rollout.observations);
+    if images.len() != (rollout.len() + 1) * IMAGE_LEN {
+        return Err(WmError::Data(
+            "rollout observations do not match its length".into(),
+        ));
+    }
+    Ok(images)
 }
 
 /// A stride-2 transposed convolution applied to a 1 × 1 input is a dense layer: output

@@ -307,3 +307,37 @@ fn config_validation_and_unknown_fields() {
     );
     assert!(err.is_err());
 }
+
+#[test]
+fn host_encoder_matches_the_module_and_ignores_threads() {
+    let device = Device::flex();
+    // 19 images: two full groups and a partial one.
+    let images = synthetic_images(19, 7);
+    for (latent, seed) in [(32, 1), (16, 9)] {
+        let vae = Vae::new(latent, seed, &device);
+        let module = vae.encode_images_on_device(&images, 5).unwrap();
+        let host = vae.encode_images(&images, 5).unwrap();
+        assert_eq!(host.len(), 19 * latent);
+        let scale = module.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 1e-3, "latents must not vanish: {scale}");
+        for (i, (a, b)) in module.iter().zip(&host).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-5 * scale.max(1.0),
+                "latent {i}: module {a} vs host {b}"
+            );
+        }
+        let encoder = vae.encoder().unwrap();
+        assert_eq!(encoder.latent_dim(), latent);
+        let in_pool = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| encoder.encode_images(&images).unwrap())
+        };
+        assert_eq!(in_pool(1), host);
+        assert_eq!(in_pool(3), host);
+    }
+    let vae = Vae::new(32, 1, &device);
+    assert!(vae.encoder().unwrap().encode_images(&[0u8; 100]).is_err());
+}
