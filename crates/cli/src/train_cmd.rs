@@ -12,8 +12,9 @@ use crate::{ConfigArgs, with_threads};
 /// The model to train.
 #[derive(Subcommand)]
 pub enum TrainCommand {
-    /// V: the convolutional VAE, on every image of a dataset (a held-out split by the
-    /// config's `study.holdout_fraction`). Writes the checkpoint (vae.safetensors + vae.json,
+    /// V: the convolutional VAE, on every image of a dataset, whole rollouts held out (the
+    /// config's `study.holdout_fraction`). Images stream from the files, `vae.stream_buffer`
+    /// rollouts at a time, so memory does not grow with the dataset. Writes the checkpoint (vae.safetensors + vae.json,
     /// vae_last.* to resume), losses.csv (one row per epoch) and reconstructions.png
     /// (held-out frames over their reconstructions) into --out.
     Vae(VaeArgs),

@@ -20,7 +20,7 @@ use foldenv::config::ObservationMode;
 use foldenv::{ACTION_DIM, ClothFoldEnv};
 use serde::{Deserialize, Serialize};
 use worldmodel::checkpoint;
-use worldmodel::{IMAGE_LEN, gather_images, holdout_split};
+use worldmodel::{IMAGE_LEN, ImageSource, gather_images, holdout_split};
 use worldmodel::{MdrnnArch, MdrnnCell, SequenceEpisode, Standardizer, Vae};
 
 use crate::assemble::{MemoryPart, Models, mdrnn_config_for};
@@ -127,6 +127,24 @@ impl std::str::FromStr for MemorySource {
             },
         }
     }
+}
+
+/// The rollout files of the dataset in `dir`; an error when there is none.
+pub fn dataset_paths(dir: &Path) -> Result<Vec<PathBuf>> {
+    if !dir.is_dir() {
+        return Err(TrainError::Input(format!(
+            "dataset directory {} does not exist",
+            dir.display()
+        )));
+    }
+    let ds = Dataset::open(dir)?;
+    if ds.is_empty() {
+        return Err(TrainError::Input(format!(
+            "{} holds no rollouts (rollout_*.npz)",
+            dir.display()
+        )));
+    }
+    Ok(ds.paths().to_vec())
 }
 
 /// Opens the dataset in `dir` and loads every rollout.
@@ -262,19 +280,34 @@ pub fn train_vae(
     progress: &mut dyn FnMut(&EpochProgress),
 ) -> Result<VaeSummary> {
     let t0 = Instant::now();
-    let rollouts = load_dataset(data)?;
-    check_images(&rollouts, data)?;
+    let paths = dataset_paths(data)?;
+    // Every file is checked (and its images counted) before any training.
+    let counts = models::RolloutImages { paths: &paths }
+        .image_counts()
+        .map_err(ExperimentError::from)?;
     check_fresh(out, &["vae_last.json", "vae.json"], resume)?;
     let mut cfg = config.vae.clone();
     cfg.resume = resume;
-    let images = models::all_images(&rollouts);
-    let n = images.len() / IMAGE_LEN;
-    let (train_idx, test_idx) = holdout_split(n, config.study.holdout_fraction, cfg.seed);
-    let train = gather_images(&images, &train_idx);
-    let test = gather_images(&images, &test_idx);
+    // Whole rollouts are held out; V reads the images from the files a buffer at a time.
+    let (train_idx, test_idx) = holdout_split(paths.len(), config.study.holdout_fraction, cfg.seed);
+    if test_idx.is_empty() {
+        return Err(TrainError::Input(format!(
+            "{} holds {} rollout(s): V needs at least 2, one of them held out",
+            data.display(),
+            paths.len()
+        )));
+    }
+    let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
+    let (train_paths, test_paths) = (pick(&train_idx), pick(&test_idx));
+    let (train, test) = (
+        models::RolloutImages {
+            paths: &train_paths,
+        },
+        models::RolloutImages { paths: &test_paths },
+    );
     let mut log = LossLog::open(out, resume);
     let mut log_err = None;
-    let (vae, metrics) = worldmodel::train_vae(
+    let (vae, metrics) = worldmodel::train_vae_streaming(
         &cfg,
         &train,
         &test,
@@ -290,16 +323,20 @@ pub fn train_vae(
     if let Some(e) = log_err {
         return Err(e);
     }
-    let held_out: Vec<usize> = (0..8).map(|i| i * (test_idx.len() - 1) / 7).collect();
-    pictures::image_reconstructions(&vae, &gather_images(&test, &held_out), out)?;
+    // Eight held-out images, evenly spread over the first held-out rollout.
+    let first = test.images(0)?;
+    let n = first.len() / IMAGE_LEN;
+    let held_out: Vec<usize> = (0..8).map(|i| i * (n - 1) / 7).collect();
+    pictures::image_reconstructions(&vae, &gather_images(&first, &held_out), out)?;
     rundir::mark_done(out)?;
+    let count = |idx: &[usize]| -> usize { idx.iter().map(|&i| counts[i]).sum() };
     Ok(VaeSummary {
         train_loss: metrics.train_loss,
         test_loss: metrics.test_loss,
         epochs: metrics.epochs,
         images_per_s: metrics.images_per_s,
-        train_images: train_idx.len(),
-        test_images: test_idx.len(),
+        train_images: count(&train_idx),
+        test_images: count(&test_idx),
         checkpoint: checkpoint::weights_path(out, VAE_CHECKPOINT),
         reconstructions: out.join(rundir::RECONSTRUCTIONS_PNG),
         wall_s: t0.elapsed().as_secs_f64(),

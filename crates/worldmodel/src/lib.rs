@@ -53,7 +53,10 @@ pub use mdrnn::{
     load_mdrnn, sample_next, save_mdrnn, train_mdrnn,
 };
 pub use train::EpochProgress;
-pub use vae::{HostEncoder, Vae, VaeConfig, VaeEncoder, VaeMetrics, load_vae, save_vae, train_vae};
+pub use vae::{
+    HostEncoder, ImageSource, Vae, VaeConfig, VaeEncoder, VaeMetrics, load_vae, save_vae,
+    train_vae, train_vae_streaming,
+};
 
 /// Result type of this crate.
 pub type Result<T> = std::result::Result<T, WmError>;

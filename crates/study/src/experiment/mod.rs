@@ -307,16 +307,17 @@ impl Shared {
         }
         let data = dataset::Dataset::open(&random_dir)?;
         let random: Vec<PathBuf> = data.paths().to_vec();
-        let rollouts = models::load_rollouts(&random)?;
+        // V reads the images from the files; the rest needs only keypoints and lengths.
+        let rollouts = models::load_rollouts_without_images(&random)?;
         let standardizer = Standardizer::fit_rollouts(&rollouts)?;
         let random_steps = rollouts.iter().map(|r| r.len() as u64).sum();
         let vae0_dir = rundir::shared_vae_dir(out, seed);
         if opts.variants.iter().any(|v| v.state == StateKind::Vae) {
             progress.status(&format!("seed {seed}: training V on the random rollouts"));
             let cfg = vae_config(config, seed, 0);
-            models::train_or_load_vae(
+            models::train_or_load_vae_from_files(
                 &cfg,
-                &rollouts,
+                &random,
                 config.study.holdout_fraction,
                 device,
                 &vae0_dir,

@@ -7,7 +7,7 @@ use worldmodel::{
     Device, EpochProgress, Mdrnn, MdrnnConfig, SequenceEpisode, Standardizer, Vae, VaeConfig,
     load_mdrnn, load_vae, train_mdrnn, train_vae,
 };
-use worldmodel::{IMAGE_LEN as LEN, holdout_split};
+use worldmodel::{IMAGE_LEN as LEN, ImageSource, WmError, holdout_split, train_vae_streaming};
 
 use super::{ExperimentError, Progress};
 use crate::rundir::{self, MDRNN_CHECKPOINT, VAE_CHECKPOINT};
@@ -19,6 +19,66 @@ pub fn load_rollouts(paths: &[PathBuf]) -> Result<Vec<Rollout>, ExperimentError>
         .par_iter()
         .map(Rollout::read_npz)
         .collect::<Result<_, _>>()?)
+}
+
+/// Loads the rollouts at `paths` without their images (keypoints, actions and rewards),
+/// one rollout per thread in memory at a time.
+pub fn load_rollouts_without_images(paths: &[PathBuf]) -> Result<Vec<Rollout>, ExperimentError> {
+    use rayon::prelude::*;
+    Ok(paths
+        .par_iter()
+        .map(|p| {
+            Rollout::read_npz(p).map(|mut r| {
+                r.initial_observation = Vec::new();
+                r.observations = Vec::new();
+                r
+            })
+        })
+        .collect::<Result<_, _>>()?)
+}
+
+/// V's images read from rollout files one file at a time: each unit is a rollout, its
+/// initial observation and one image per step.
+pub struct RolloutImages<'a> {
+    /// The rollout files.
+    pub paths: &'a [PathBuf],
+}
+
+impl ImageSource for RolloutImages<'_> {
+    fn units(&self) -> usize {
+        self.paths.len()
+    }
+
+    fn images(&self, i: usize) -> Result<Vec<u8>, WmError> {
+        let rollout = read_with_images(&self.paths[i])?;
+        Ok(all_images(std::slice::from_ref(&rollout)))
+    }
+}
+
+impl RolloutImages<'_> {
+    /// Reads every file once (in parallel, one rollout per thread in memory) and returns the
+    /// number of images of each; an error names the first file without 64 × 64 images.
+    pub fn image_counts(&self) -> Result<Vec<usize>, WmError> {
+        use rayon::prelude::*;
+        self.paths
+            .par_iter()
+            .map(|p| read_with_images(p).map(|r| r.len() + 1))
+            .collect()
+    }
+}
+
+/// Reads a rollout that must have V's 64 × 64 RGB images.
+fn read_with_images(path: &Path) -> Result<Rollout, WmError> {
+    let rollout = Rollout::read_npz(path).map_err(|e| WmError::Data(e.to_string()))?;
+    if !rollout.has_images() || rollout.image_hw != [64, 64] {
+        return Err(WmError::Data(format!(
+            "{}: images are {}×{}, the VAE needs 64×64 RGB observations (collect with an RGB observation mode and 64-pixel images)",
+            path.display(),
+            rollout.image_hw[0],
+            rollout.image_hw[1]
+        )));
+    }
+    Ok(rollout)
 }
 
 /// Every image of the rollouts (the initial observation and one per step), `N × 64 × 64 × 3`.
@@ -53,23 +113,74 @@ pub fn train_or_load_vae(
     dir: &Path,
     (progress, tag): (&dyn Progress, &str),
 ) -> Result<Vae, ExperimentError> {
+    finish_vae(config, device, dir, (progress, tag), &mut |on_epoch| {
+        let images = all_images(rollouts);
+        if images.is_empty() {
+            return Err(ExperimentError::MissingImage);
+        }
+        let (train, test) = split_images(&images, holdout, config.seed);
+        Ok(train_vae(
+            config,
+            &train,
+            &test,
+            device,
+            on_epoch,
+            Some(dir),
+        )?)
+    })
+}
+
+/// [`train_or_load_vae`] on the images of the rollout files at `paths`, read
+/// `config.stream_buffer` rollouts at a time ([`train_vae_streaming`]), with whole rollouts
+/// held out: memory holds one buffer of images, not the data set.
+pub fn train_or_load_vae_from_files(
+    config: &VaeConfig,
+    paths: &[PathBuf],
+    holdout: f64,
+    device: &Device,
+    dir: &Path,
+    (progress, tag): (&dyn Progress, &str),
+) -> Result<Vae, ExperimentError> {
+    let (train, test) = holdout_split(paths.len(), holdout, config.seed);
+    let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
+    let (train, test) = (pick(&train), pick(&test));
+    finish_vae(config, device, dir, (progress, tag), &mut |on_epoch| {
+        Ok(train_vae_streaming(
+            config,
+            &RolloutImages { paths: &train },
+            &RolloutImages { paths: &test },
+            device,
+            on_epoch,
+            Some(dir),
+        )?)
+    })
+}
+
+/// Trains V, given the per-epoch status callback.
+type TrainV<'a> = dyn FnMut(&mut dyn FnMut(&EpochProgress)) -> Result<(Vae, worldmodel::VaeMetrics), ExperimentError>
+    + 'a;
+
+/// What both ways of training V share: load the finished model when `dir` holds one;
+/// otherwise train (`train` gets the per-epoch status callback), save exactly what a later
+/// resume would load, and mark `dir` done.
+fn finish_vae(
+    config: &VaeConfig,
+    device: &Device,
+    dir: &Path,
+    (progress, tag): (&dyn Progress, &str),
+    train: &mut TrainV<'_>,
+) -> Result<Vae, ExperimentError> {
     std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
     if rundir::is_done(dir) {
         return Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0);
     }
-    let images = all_images(rollouts);
-    if images.is_empty() {
-        return Err(ExperimentError::MissingImage);
-    }
-    let (train, test) = split_images(&images, holdout, config.seed);
     let mut on_epoch = |p: &EpochProgress| {
         progress.status(&format!(
             "{tag}: V epoch {}/{}: test loss {:.1}",
             p.epoch, p.max_epochs, p.test_loss
         ))
     };
-    let (vae, _metrics) = train_vae(config, &train, &test, device, &mut on_epoch, Some(dir))?;
-    // Keep exactly what a later resume would load.
+    let (vae, _metrics) = train(&mut on_epoch)?;
     worldmodel::save_vae(&vae, dir, VAE_CHECKPOINT, config, None)?;
     rundir::mark_done(dir)?;
     Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0)

@@ -31,7 +31,7 @@ mod train;
 
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor, tensor_to_images};
 pub use host::{HostEncoder, VaeEncoder};
-pub use train::{VaeMetrics, evaluate_vae, train_vae};
+pub use train::{ImageSource, VaeMetrics, evaluate_vae, train_vae, train_vae_streaming};
 
 /// Architecture id written into checkpoints.
 pub const ARCHITECTURE: &str = "vae-conv64-v1";
@@ -67,6 +67,11 @@ pub struct VaeConfig {
     pub resume: bool,
     /// Images per batch when encoding or evaluating (default 256).
     pub eval_batch_size: usize,
+    /// Rollouts read into memory at a time when V trains from rollouts on disk
+    /// ([`train_vae_streaming`]): each epoch visits the rollouts in a shuffled order this
+    /// many at a time and shuffles the images within them (default 64: about 80 MB of
+    /// 100-step rollouts).
+    pub stream_buffer: usize,
 }
 
 impl Default for VaeConfig {
@@ -84,6 +89,7 @@ impl Default for VaeConfig {
             seed: 0,
             resume: false,
             eval_batch_size: 256,
+            stream_buffer: 64,
         }
     }
 }
@@ -98,8 +104,8 @@ impl VaeConfig {
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return bad("learning_rate must be finite and > 0");
         }
-        if self.batch_size == 0 || self.eval_batch_size == 0 {
-            return bad("batch sizes must be > 0");
+        if self.batch_size == 0 || self.eval_batch_size == 0 || self.stream_buffer == 0 {
+            return bad("batch sizes and stream_buffer must be > 0");
         }
         if !(self.lr_decay_factor > 0.0 && self.lr_decay_factor <= 1.0) {
             return bad("lr_decay_factor must be in (0, 1]");

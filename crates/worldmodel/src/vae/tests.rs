@@ -341,3 +341,106 @@ fn host_encoder_matches_the_module_and_ignores_threads() {
     let vae = Vae::new(32, 1, &device);
     assert!(vae.encoder().unwrap().encode_images(&[0u8; 100]).is_err());
 }
+
+/// Units of synthetic images held in memory, as a stand-in for rollout files; counts reads.
+struct Units {
+    units: Vec<Vec<u8>>,
+    reads: std::sync::atomic::AtomicUsize,
+}
+
+impl Units {
+    fn new(units: usize, per_unit: usize, seed: u64) -> Self {
+        Self {
+            units: (0..units)
+                .map(|u| synthetic_images(per_unit, seed * 1000 + u as u64))
+                .collect(),
+            reads: Default::default(),
+        }
+    }
+}
+
+impl ImageSource for Units {
+    fn units(&self) -> usize {
+        self.units.len()
+    }
+
+    fn images(&self, i: usize) -> Result<Vec<u8>> {
+        self.reads
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Ok(self.units[i].clone())
+    }
+}
+
+#[test]
+fn streaming_training_learns_is_reproducible_and_reads_every_unit_once_an_epoch() {
+    let device = Device::flex();
+    let (train, test) = (Units::new(12, 10, 1), Units::new(2, 8, 2));
+    let config = VaeConfig {
+        max_epochs: 3,
+        stream_buffer: 5,
+        ..tiny_config()
+    };
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                train_vae_streaming(&config, &train, &test, &device, &mut |_| {}, None)
+                    .unwrap()
+                    .1
+            })
+    };
+    let a = run(2);
+    assert_eq!(
+        train.reads.load(std::sync::atomic::Ordering::Relaxed),
+        3 * 12,
+        "each training unit is read once per epoch"
+    );
+    assert_eq!(test.reads.load(std::sync::atomic::Ordering::Relaxed), 3 * 2);
+    let (first, last) = (
+        a.train_loss_history[0],
+        *a.train_loss_history.last().unwrap(),
+    );
+    assert!(last < 0.8 * first, "train loss {first} -> {last}");
+    let b = run(1);
+    assert_eq!(a.train_loss_history, b.train_loss_history);
+    assert_eq!(a.test_loss_history, b.test_loss_history);
+    // Another seed shuffles the units and images differently.
+    let other = train_vae_streaming(
+        &VaeConfig {
+            seed: 12,
+            ..config.clone()
+        },
+        &train,
+        &test,
+        &device,
+        &mut |_| {},
+        None,
+    )
+    .unwrap()
+    .1;
+    assert_ne!(other.train_loss_history, a.train_loss_history);
+}
+
+#[test]
+fn streaming_training_errors_on_a_bad_unit_and_on_no_units() {
+    let device = Device::flex();
+    let mut train = Units::new(3, 4, 1);
+    train.units[1].truncate(100);
+    let test = Units::new(1, 4, 2);
+    let err = train_vae_streaming(&tiny_config(), &train, &test, &device, &mut |_| {}, None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("images"), "{err}");
+    let empty = Units::new(0, 4, 1);
+    let err = train_vae_streaming(&tiny_config(), &empty, &test, &device, &mut |_| {}, None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("needs train and test rollouts"), "{err}");
+    let bad = VaeConfig {
+        stream_buffer: 0,
+        ..tiny_config()
+    };
+    assert!(train_vae_streaming(&bad, &test, &test, &device, &mut |_| {}, None).is_err());
+}

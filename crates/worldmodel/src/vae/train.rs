@@ -44,6 +44,41 @@ pub struct VaeMetrics {
     pub resumed_from_epoch: usize,
 }
 
+/// Images that V trains on without holding them all in memory: a list of units (rollouts)
+/// whose images are read one unit at a time.
+pub trait ImageSource: Sync {
+    /// Number of units.
+    fn units(&self) -> usize;
+    /// The u8 HWC images of unit `i` (`n × 64 × 64 × 3`).
+    fn images(&self, i: usize) -> Result<Vec<u8>>;
+}
+
+/// Where V's training images come from.
+enum Images<'a> {
+    /// All in memory, shuffled image by image.
+    Memory(&'a [u8]),
+    /// Read `buffer` units at a time: units in a shuffled order, images shuffled within the
+    /// buffer.
+    Stream {
+        source: &'a dyn ImageSource,
+        buffer: usize,
+    },
+}
+
+/// Reads units `ids` of `source` (in parallel) into one buffer, in the order given.
+fn read_units(source: &dyn ImageSource, ids: &[usize]) -> Result<Vec<u8>> {
+    use rayon::prelude::*;
+    let parts: Vec<Vec<u8>> = ids
+        .par_iter()
+        .map(|&i| {
+            let images = source.images(i)?;
+            image_count(&images)?;
+            Ok(images)
+        })
+        .collect::<Result<_>>()?;
+    Ok(parts.concat())
+}
+
 fn standard_normal(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
     (0..n).map(|_| StandardNormal.sample(rng)).collect()
 }
@@ -109,19 +144,99 @@ pub fn train_vae(
     }
     let mut training = VaeTraining {
         config,
-        train_images,
-        test_images,
+        train_images: Images::Memory(train_images),
+        test_images: Images::Memory(test_images),
         order: Vec::with_capacity(n_train),
         batch_buf: Vec::with_capacity(config.batch_size * IMAGE_LEN),
     };
     train::run(&mut training, device, progress, checkpoint_dir)
 }
 
+/// [`train_vae`] from images read a few units at a time: each epoch visits the `train`
+/// units in an order shuffled by the seed, `config.stream_buffer` units at a time, and
+/// shuffles the images within that buffer; the held-out loss is summed over the `test` units
+/// the same way, in order. Memory holds one buffer, not the data set. Reproducible for a
+/// seed, like [`train_vae`], but not the same minibatches as it.
+pub fn train_vae_streaming(
+    config: &VaeConfig,
+    train: &dyn ImageSource,
+    test: &dyn ImageSource,
+    device: &Device,
+    progress: &mut dyn FnMut(&EpochProgress),
+    checkpoint_dir: Option<&Path>,
+) -> Result<(Vae, VaeMetrics)> {
+    config.validate()?;
+    if train.units() == 0 || test.units() == 0 {
+        return Err(WmError::Data(format!(
+            "vae training needs train and test rollouts (got {} and {})",
+            train.units(),
+            test.units()
+        )));
+    }
+    let buffer = config.stream_buffer.max(1);
+    let mut training = VaeTraining {
+        config,
+        train_images: Images::Stream {
+            source: train,
+            buffer,
+        },
+        test_images: Images::Stream {
+            source: test,
+            buffer,
+        },
+        order: Vec::new(),
+        batch_buf: Vec::with_capacity(config.batch_size * IMAGE_LEN),
+    };
+    train::run(&mut training, device, progress, checkpoint_dir)
+}
+
+/// One pass of minibatches over `images` in the given `order`, adding each batch's loss
+/// times its size to `sum_loss`.
+fn train_pass(
+    mut model: Vae,
+    (images, order, batch_buf): (&[u8], &[usize], &mut Vec<u8>),
+    (optim, lr, rng, epoch, device): (&mut HostAdam, f64, &mut ChaCha8Rng, usize, &Device),
+    config: &VaeConfig,
+    sum_loss: &mut f64,
+) -> Result<Vae> {
+    let latent = config.latent_dim;
+    for chunk in order.chunks(config.batch_size) {
+        let b = chunk.len();
+        batch_buf.clear();
+        for &i in chunk {
+            batch_buf.extend_from_slice(&images[i * IMAGE_LEN..(i + 1) * IMAGE_LEN]);
+        }
+        let flips: Option<Vec<bool>> = config.flip_augmentation.then(|| {
+            (0..b)
+                .map(|_| rand::RngExt::random_bool(rng, 0.5))
+                .collect()
+        });
+        let x = images_to_tensor(batch_buf, flips.as_deref(), device);
+        let eps = Tensor::from_data(
+            TensorData::new(standard_normal(rng, b * latent), [b, latent]),
+            device,
+        );
+        let (recon, mu, logvar) = model.forward(x.clone(), eps);
+        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        if !value.is_finite() {
+            return Err(WmError::Diverged(format!(
+                "vae loss {value} in epoch {}",
+                epoch + 1
+            )));
+        }
+        *sum_loss += value * b as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(lr, model, grads)?;
+    }
+    Ok(model)
+}
+
 /// V in the shared training loop.
 struct VaeTraining<'a> {
     config: &'a VaeConfig,
-    train_images: &'a [u8],
-    test_images: &'a [u8],
+    train_images: Images<'a>,
+    test_images: Images<'a>,
     /// Shuffled image order of the epoch (kept to reuse its allocation).
     order: Vec<usize>,
     /// The batch's images, gathered (kept to reuse its allocation).
@@ -173,53 +288,47 @@ impl Training for VaeTraining<'_> {
         epoch: usize,
         device: &Device,
     ) -> Result<(Vae, EpochLoss)> {
-        let Self {
-            config,
-            train_images,
-            order,
-            batch_buf,
-            ..
-        } = self;
-        let n_train = train_images.len() / IMAGE_LEN;
-        let latent = config.latent_dim;
-        order.clear();
-        order.extend(0..n_train);
-        order.shuffle(rng);
-        let mut sum_loss = 0.0;
-        for chunk in order.chunks(config.batch_size) {
-            let b = chunk.len();
-            batch_buf.clear();
-            for &i in chunk {
-                batch_buf.extend_from_slice(&train_images[i * IMAGE_LEN..(i + 1) * IMAGE_LEN]);
+        let config = self.config;
+        let (mut sum_loss, mut n_train) = (0.0, 0);
+        match self.train_images {
+            Images::Memory(images) => {
+                let n = images.len() / IMAGE_LEN;
+                self.order.clear();
+                self.order.extend(0..n);
+                self.order.shuffle(rng);
+                model = train_pass(
+                    model,
+                    (images, &self.order, &mut self.batch_buf),
+                    (optim, lr, rng, epoch, device),
+                    config,
+                    &mut sum_loss,
+                )?;
+                n_train = n;
             }
-            let flips: Option<Vec<bool>> = config.flip_augmentation.then(|| {
-                (0..b)
-                    .map(|_| rand::RngExt::random_bool(rng, 0.5))
-                    .collect()
-            });
-            let x = images_to_tensor(batch_buf, flips.as_deref(), device);
-            let eps = Tensor::from_data(
-                TensorData::new(standard_normal(rng, b * latent), [b, latent]),
-                device,
-            );
-            let (recon, mu, logvar) = model.forward(x.clone(), eps);
-            let (loss, _, _) = vae_loss(recon, x, mu, logvar);
-            let value = loss.clone().into_scalar::<f32>() as f64;
-            if !value.is_finite() {
-                return Err(WmError::Diverged(format!(
-                    "vae loss {value} in epoch {}",
-                    epoch + 1
-                )));
+            Images::Stream { source, buffer } => {
+                let mut units: Vec<usize> = (0..source.units()).collect();
+                units.shuffle(rng);
+                for ids in units.chunks(buffer) {
+                    let images = read_units(source, ids)?;
+                    let n = images.len() / IMAGE_LEN;
+                    self.order.clear();
+                    self.order.extend(0..n);
+                    self.order.shuffle(rng);
+                    model = train_pass(
+                        model,
+                        (&images, &self.order, &mut self.batch_buf),
+                        (optim, lr, rng, epoch, device),
+                        config,
+                        &mut sum_loss,
+                    )?;
+                    n_train += n;
+                }
             }
-            sum_loss += value * b as f64;
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(lr, model, grads)?;
         }
-        let loss = sum_loss / n_train as f64;
         Ok((
             model,
             EpochLoss {
-                loss,
+                loss: sum_loss / n_train.max(1) as f64,
                 items: n_train,
             },
         ))
@@ -232,12 +341,33 @@ impl Training for VaeTraining<'_> {
         _device: &Device,
     ) -> Result<(f64, (f64, f64))> {
         let eval_seed = self.config.seed ^ 0xE7A1_0000 ^ epoch as u64;
-        let (test_loss, test_rec, test_kl) = evaluate_vae(
-            model,
-            self.test_images,
-            self.config.eval_batch_size,
-            eval_seed,
-        )?;
+        let batch = self.config.eval_batch_size;
+        let (test_loss, test_rec, test_kl) = match self.test_images {
+            Images::Memory(images) => evaluate_vae(model, images, batch, eval_seed)?,
+            Images::Stream { source, buffer } => {
+                // Buffer by buffer, each with its own noise seed, weighted by its images.
+                let ids: Vec<usize> = (0..source.units()).collect();
+                let (mut sums, mut n) = ([0.0; 3], 0usize);
+                for (k, ids) in ids.chunks(buffer).enumerate() {
+                    let images = read_units(source, ids)?;
+                    let m = images.len() / IMAGE_LEN;
+                    if m == 0 {
+                        continue;
+                    }
+                    let (t, r, kl) =
+                        evaluate_vae(model, &images, batch, eval_seed ^ ((k as u64) << 32))?;
+                    for (s, v) in sums.iter_mut().zip([t, r, kl]) {
+                        *s += v * m as f64;
+                    }
+                    n += m;
+                }
+                if n == 0 {
+                    return Err(WmError::Data("no held-out images to evaluate".into()));
+                }
+                let n = n as f64;
+                (sums[0] / n, sums[1] / n, sums[2] / n)
+            }
+        };
         Ok((test_loss, (test_rec, test_kl)))
     }
 
