@@ -1,13 +1,12 @@
 //! Throughput benchmarks of V, M and C on synthetic data (`clothwm bench models --json`).
 
+use crate::Result;
 use crate::adam::{AdamParams, HostAdam};
 use crate::controller::{CnnController, CnnControllerConfig, LinearController};
-use crate::data::{IMAGE_LEN, SequenceEpisode, images_to_tensor};
+use crate::data::{IMAGE_LEN, SequenceEpisode};
 use crate::mdrnn::{Mdrnn, MdrnnCell, MdrnnConfig};
-use crate::vae::{Vae, vae_loss};
-use crate::{Result, WmError};
-use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor, TensorData};
+use crate::vae::Vae;
+use burn::tensor::Device;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -133,17 +132,10 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
     let mut optim = HostAdam::new(AdamParams::default());
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let vae_step_s = time_it(config.vae_train_batches, || {
-        let x = images_to_tensor(&images, None, &ad);
         let eps: Vec<f32> = (0..bs * 32).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let eps = Tensor::from_data(TensorData::new(eps, [bs, 32]), &ad);
-        let (recon, mu, logvar) = vae.forward(x.clone(), eps);
-        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
-        let v = loss.clone().into_scalar::<f32>();
-        if !v.is_finite() {
-            return Err(WmError::Diverged("bench vae loss".into()));
-        }
-        let grads = GradientsParams::from_grads(loss.backward(), &vae);
-        vae = optim.step(1e-3, vae.clone(), grads)?;
+        let (next, _) =
+            crate::vae::train_step(vae.clone(), &mut optim, 1e-3, (&images, None, &eps), &ad)?;
+        vae = next;
         Ok(())
     })?;
 

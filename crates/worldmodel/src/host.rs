@@ -4,6 +4,8 @@
 //! `gemm` splits a product over tiles of the output, never over the inner dimension, so
 //! every output is the same sequence of multiply-adds whatever the number of threads.
 
+use rayon::prelude::*;
+
 /// `dst (m × n) [+]= lhs (m × k) · rhs (k × n)` for strided views: element `(i, j)` of a view
 /// with strides `(rs, cs)` is at `i · rs + j · cs`. `parallel` lets a large product use the
 /// rayon threads; inside a task that is already one of many, pass false.
@@ -70,4 +72,18 @@ pub(crate) fn rm(a: &[f32], cols: usize) -> (&[f32], usize, usize) {
 /// The transpose of a row-major matrix of `cols` columns, as a view.
 pub(crate) fn tr(a: &[f32], cols: usize) -> (&[f32], usize, usize) {
     (a, 1, cols)
+}
+
+/// Column sums of a row-major `rows × cols` matrix added to `out`, rows in order.
+pub(crate) fn add_column_sums(out: &mut [f32], a: &[f32]) {
+    let off_range = |blk: usize, len: usize| blk * 64..blk * 64 + len;
+    let cols = out.len();
+    out.par_chunks_mut(64).enumerate().for_each(|(blk, out)| {
+        let cols_here = off_range(blk, out.len());
+        for row in a.chunks_exact(cols) {
+            for (o, v) in out.iter_mut().zip(&row[cols_here.clone()]) {
+                *o += v;
+            }
+        }
+    });
 }

@@ -23,10 +23,10 @@
 //!
 //! Measured side by side with PyTorch 2.15 on 2 cores (`clothwm bench models --threads 2`
 //! against `bench/pytorch_reference.py --threads 2`, batch 16 × 32 steps, LSTM 256):
-//! 922–932 sequences/s against 1 094–1 108 (0.84×); burn's autodiff gave 344–362.
+//! 905–932 sequences/s against 1 090–1 108 (0.82–0.85×); burn's autodiff gave 344–362.
 
 use super::{HALF_LN_2PI, LOG_SIGMA_LIMIT, MdrnnArch};
-use crate::host::{matmul, rm, tr};
+use crate::host::{add_column_sums, matmul, rm, tr};
 use rayon::prelude::*;
 
 /// M's weights as host buffers, row-major, in the layout of the burn module: `w_ih`
@@ -169,20 +169,6 @@ fn tiles_fma<const M: usize>(out: &mut [f32], a: &[f32], w: &[f32], (n, k): (usi
             }
         }
     }
-}
-
-/// Column sums of a row-major `rows × cols` matrix added to `out`, rows in order.
-fn add_column_sums(out: &mut [f32], a: &[f32]) {
-    let off_range = |blk: usize, len: usize| blk * 64..blk * 64 + len;
-    let cols = out.len();
-    out.par_chunks_mut(64).enumerate().for_each(|(blk, out)| {
-        let cols_here = off_range(blk, out.len());
-        for row in a.chunks_exact(cols) {
-            for (o, v) in out.iter_mut().zip(&row[cols_here.clone()]) {
-                *o += v;
-            }
-        }
-    });
 }
 
 /// `ln Σ exp(v)`, shifted by the maximum so that it neither overflows nor gives NaN.

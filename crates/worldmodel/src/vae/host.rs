@@ -8,6 +8,10 @@
 //! convolutions (im2col of its own rows, one product each, bias and ReLU) and the mean head
 //! as one task. Groups do not depend on the thread count, so neither does any bit of the
 //! result; products go through `gemm` ([`crate::host`]).
+//!
+//! Side by side with PyTorch 2.15 on 2 cores (`clothwm bench models --threads 2` against
+//! `bench/pytorch_reference.py --threads 2`, 256 images): 4 119–5 112 images/s against
+//! 2 570–2 771 (1.5–1.9×); burn's module gave 1 250–1 565.
 
 use super::Vae;
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, to_vec};

@@ -27,10 +27,12 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 mod host;
+pub(crate) mod host_train;
 mod train;
 
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor, tensor_to_images};
 pub use host::{HostEncoder, VaeEncoder};
+pub(crate) use train::train_step;
 pub use train::{ImageSource, VaeMetrics, evaluate_vae, train_vae, train_vae_streaming};
 
 /// Architecture id written into checkpoints.

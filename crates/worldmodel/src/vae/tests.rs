@@ -444,3 +444,90 @@ fn streaming_training_errors_on_a_bad_unit_and_on_no_units() {
     };
     assert!(train_vae_streaming(&bad, &test, &test, &device, &mut |_| {}, None).is_err());
 }
+
+/// Every parameter's gradient, in module order, by name.
+fn vae_grads(vae: &Vae, grads: &burn::optim::GradientsParams) -> Vec<(String, Vec<f32>)> {
+    use burn::module::{ModuleVisitor, Param};
+    struct Collect<'a> {
+        grads: &'a burn::optim::GradientsParams,
+        out: Vec<(String, Vec<f32>)>,
+    }
+    impl ModuleVisitor for Collect<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let g = self
+                .grads
+                .get::<D>(param.id)
+                .expect("every parameter has a gradient");
+            let n = g.shape().num_elements();
+            let name = format!("param {} {:?}", self.out.len(), param.dims());
+            self.out.push((name, to_vec(g.reshape([n])).unwrap()));
+        }
+    }
+    let mut c = Collect {
+        grads,
+        out: Vec::new(),
+    };
+    vae.visit(&mut c);
+    c.out
+}
+
+#[test]
+fn host_training_step_matches_burn_autodiff() {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let ad = Device::flex().autodiff();
+    let vae = Vae::new(8, 3, &ad);
+    let images = synthetic_images(3, 4);
+    let flips = [true, false, true];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let eps: Vec<f32> = (0..3 * 8)
+        .map(|_| rand_distr::StandardNormal.sample(&mut rng))
+        .collect();
+
+    let x = images_to_tensor(&images, Some(&flips), &ad);
+    let noise = Tensor::from_data(TensorData::new(eps.clone(), [3, 8]), &ad);
+    let (recon, mu, logvar) = vae.forward(x.clone(), noise);
+    let (loss, rec, kl) = vae_loss(recon, x, mu, logvar);
+    let expected = [loss.clone(), rec, kl].map(|t| to_vec(t).unwrap()[0] as f64);
+    let burn = burn::optim::GradientsParams::from_grads(loss.backward(), &vae);
+
+    let weights = host_train::HostVae::of(&vae).unwrap();
+    let mut grad = weights.zeros_like();
+    let got = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, &mut grad);
+    for (what, e, g) in [
+        ("total", expected[0], got.total),
+        ("recon", expected[1], got.recon),
+        ("kl", expected[2], got.kl),
+    ] {
+        assert!(
+            (e - g).abs() <= 1e-4 * e.abs().max(1.0),
+            "{what}: burn {e} vs host {g}"
+        );
+    }
+    let ours = grad.gradients_of(&vae, &Device::flex());
+    let (burn, ours) = (vae_grads(&vae, &burn), vae_grads(&vae, &ours));
+    assert_eq!(burn.len(), 22, "11 layers with weights and biases");
+    for ((name, e), (_, g)) in burn.iter().zip(&ours) {
+        let scale = e.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0, "{name}: the gradient must not vanish");
+        for (i, (a, b)) in e.iter().zip(g).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-3 * scale,
+                "{name}[{i}]: burn {a} vs host {b} (largest |g| {scale})"
+            );
+        }
+    }
+    // The same bits whatever the thread count.
+    let in_pool = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                let mut g = weights.zeros_like();
+                let l = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, &mut g);
+                (l, g)
+            })
+    };
+    assert_eq!(in_pool(1), in_pool(3));
+}

@@ -1,6 +1,8 @@
 //! Training V: one epoch of minibatches, the held-out evaluation, and [`train_vae`], which
 //! runs them in the shared loop ([`crate::train`]).
 
+use super::host::on_host;
+use super::host_train::{self, HostVae};
 use super::{ARCHITECTURE, Vae, VaeArch, VaeConfig, vae_loss};
 use crate::adam::HostAdam;
 use crate::checkpoint::CheckpointInfo;
@@ -190,6 +192,43 @@ pub fn train_vae_streaming(
     train::run(&mut training, device, progress, checkpoint_dir)
 }
 
+/// One optimisation step on a batch of u8 HWC `images` (mirrored where `flips` says so)
+/// with sampling noise `eps` (`B × latent`): the loss and its gradient (the hand-written
+/// host step on the CPU, burn's autodiff on other devices), then Adam. Returns the updated
+/// model and the batch's mean loss per image.
+pub(crate) fn train_step(
+    model: Vae,
+    optim: &mut HostAdam,
+    lr: f64,
+    (images, flips, eps): (&[u8], Option<&[bool]>, &[f32]),
+    device: &Device,
+) -> Result<(Vae, f64)> {
+    let b = images.len() / IMAGE_LEN;
+    let (value, grads) = if on_host(device) {
+        let weights = HostVae::of(&model)?;
+        let mut grad = weights.zeros_like();
+        let loss = host_train::loss_and_grads(&weights, images, flips, eps, &mut grad);
+        (
+            loss.total,
+            grad.gradients_of(&model, &device.clone().inner()),
+        )
+    } else {
+        let x = images_to_tensor(images, flips, device);
+        let eps = Tensor::from_data(
+            TensorData::new(eps.to_vec(), [b, eps.len() / b.max(1)]),
+            device,
+        );
+        let (recon, mu, logvar) = model.forward(x.clone(), eps);
+        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        (value, GradientsParams::from_grads(loss.backward(), &model))
+    };
+    if !value.is_finite() {
+        return Err(WmError::Diverged(format!("vae loss {value}")));
+    }
+    Ok((optim.step(lr, model, grads)?, value))
+}
+
 /// One pass of minibatches over `images` in the given `order`, adding each batch's loss
 /// times its size to `sum_loss`.
 fn train_pass(
@@ -211,23 +250,20 @@ fn train_pass(
                 .map(|_| rand::RngExt::random_bool(rng, 0.5))
                 .collect()
         });
-        let x = images_to_tensor(batch_buf, flips.as_deref(), device);
-        let eps = Tensor::from_data(
-            TensorData::new(standard_normal(rng, b * latent), [b, latent]),
+        let eps = standard_normal(rng, b * latent);
+        let (next, value) = train_step(
+            model,
+            optim,
+            lr,
+            (batch_buf, flips.as_deref(), &eps),
             device,
-        );
-        let (recon, mu, logvar) = model.forward(x.clone(), eps);
-        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
-        let value = loss.clone().into_scalar::<f32>() as f64;
-        if !value.is_finite() {
-            return Err(WmError::Diverged(format!(
-                "vae loss {value} in epoch {}",
-                epoch + 1
-            )));
-        }
+        )
+        .map_err(|e| match e {
+            WmError::Diverged(m) => WmError::Diverged(format!("{m} in epoch {}", epoch + 1)),
+            e => e,
+        })?;
+        model = next;
         *sum_loss += value * b as f64;
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(lr, model, grads)?;
     }
     Ok(model)
 }
