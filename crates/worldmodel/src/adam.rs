@@ -143,6 +143,59 @@ impl HostAdam {
     }
 }
 
+/// The Adam update of one parameter at step `t` (counted from 1): moments `m`, `v` and the
+/// parameter `p` in place from its gradient `g`, element by element (so the layout of the
+/// four buffers does not matter as long as it is the same).
+pub(crate) fn adam_update(
+    params: AdamParams,
+    t: u64,
+    lr: f32,
+    p: &mut [f32],
+    (m, v): (&mut [f32], &mut [f32]),
+    g: &[f32],
+) {
+    let AdamParams {
+        beta_1,
+        beta_2,
+        epsilon,
+    } = params;
+    let t = t as i32;
+    let c1 = 1.0 / (1.0 - beta_1.powi(t));
+    let c2 = 1.0 / (1.0 - beta_2.powi(t));
+    const CHUNK: usize = 1 << 14;
+    p.par_chunks_mut(CHUNK)
+        .zip(m.par_chunks_mut(CHUNK))
+        .zip(v.par_chunks_mut(CHUNK))
+        .zip(g.par_chunks(CHUNK))
+        .for_each(|(((p, m), v), g)| {
+            for i in 0..p.len() {
+                m[i] = beta_1 * m[i] + (1.0 - beta_1) * g[i];
+                v[i] = beta_2 * v[i] + (1.0 - beta_2) * g[i] * g[i];
+                p[i] -= lr * (m[i] * c1) / ((v[i] * c2).sqrt() + epsilon);
+            }
+        });
+}
+
+impl HostAdam {
+    /// Counts one more step; returns the hyper-parameters and the step number for
+    /// [`adam_update`] (for a trainer that keeps its parameters on the host between steps).
+    pub(crate) fn advance(&mut self) -> (AdamParams, u64) {
+        self.step += 1;
+        (self.params, self.step)
+    }
+
+    /// `module` with every parameter replaced by its first (`second: false`) or second moment
+    /// (zeros before the first step), to read the moments in the module's layout.
+    pub(crate) fn moments_as<M: Module>(&self, module: &M, second: bool) -> M {
+        module.clone().map(&mut MomentWriter { adam: self, second })
+    }
+
+    /// Sets the moments of parameter `id`.
+    pub(crate) fn set_moments(&mut self, id: ParamId, m: Vec<f32>, v: Vec<f32>) {
+        self.moments.insert(id, (m, v));
+    }
+}
+
 /// Parameter values by id, in visiting order.
 type ParamValues = Vec<(ParamId, Vec<f32>)>;
 
@@ -178,32 +231,13 @@ impl ModuleMapper for AdamMapper<'_> {
                 return Param::from_mapped_value(id, value, mapper);
             }
         };
-        let AdamParams {
-            beta_1,
-            beta_2,
-            epsilon,
-        } = self.adam.params;
-        let t = self.adam.step as i32;
-        let c1 = 1.0 / (1.0 - beta_1.powi(t));
-        let c2 = 1.0 / (1.0 - beta_2.powi(t));
+        let (params, t) = (self.adam.params, self.adam.step);
         let (m, v) = self
             .adam
             .moments
             .entry(id)
             .or_insert_with(|| (vec![0.0; n], vec![0.0; n]));
-        let lr = self.lr;
-        const CHUNK: usize = 1 << 14;
-        p.par_chunks_mut(CHUNK)
-            .zip(m.par_chunks_mut(CHUNK))
-            .zip(v.par_chunks_mut(CHUNK))
-            .zip(g.par_chunks(CHUNK))
-            .for_each(|(((p, m), v), g)| {
-                for i in 0..p.len() {
-                    m[i] = beta_1 * m[i] + (1.0 - beta_1) * g[i];
-                    v[i] = beta_2 * v[i] + (1.0 - beta_2) * g[i] * g[i];
-                    p[i] -= lr * (m[i] * c1) / ((v[i] * c2).sqrt() + epsilon);
-                }
-            });
+        adam_update(params, t, self.lr, &mut p, (m, v), &g);
         let new = Tensor::<D>::from_data(TensorData::new(p, shape), &device).require_grad();
         Param::from_mapped_value(id, new, mapper)
     }

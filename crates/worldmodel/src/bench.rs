@@ -131,13 +131,14 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
     let mut vae = Vae::new(32, config.seed, &ad);
     let mut optim = HostAdam::new(AdamParams::default());
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let mut steps = crate::vae::VaeSteps::start(&vae, &optim, &ad)?;
     let vae_step_s = time_it(config.vae_train_batches, || {
         let eps: Vec<f32> = (0..bs * 32).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let (next, _) =
-            crate::vae::train_step(vae.clone(), &mut optim, 1e-3, (&images, None, &eps), &ad)?;
+        let (next, _) = steps.step(vae.clone(), &mut optim, 1e-3, (&images, None, &eps), &ad)?;
         vae = next;
         Ok(())
     })?;
+    std::hint::black_box(steps.finish(vae, &mut optim));
 
     // V encoding.
     let enc_images = synthetic_images(config.vae_encode_images.max(1), config.seed + 1);

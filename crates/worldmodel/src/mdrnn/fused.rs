@@ -23,7 +23,7 @@
 //!
 //! Measured side by side with PyTorch 2.15 on 2 cores (`clothwm bench models --threads 2`
 //! against `bench/pytorch_reference.py --threads 2`, batch 16 × 32 steps, LSTM 256):
-//! 905–932 sequences/s against 1 090–1 108 (0.82–0.85×); burn's autodiff gave 344–362.
+//! 946–1 097 sequences/s against 1 136–1 192 (0.80–0.97×); burn's autodiff gave 344–362.
 
 use super::{HALF_LN_2PI, LOG_SIGMA_LIMIT, MdrnnArch};
 use crate::host::{add_column_sums, matmul, rm, tr};

@@ -10,8 +10,8 @@
 //! result; products go through `gemm` ([`crate::host`]).
 //!
 //! Side by side with PyTorch 2.15 on 2 cores (`clothwm bench models --threads 2` against
-//! `bench/pytorch_reference.py --threads 2`, 256 images): 4 119–5 112 images/s against
-//! 2 570–2 771 (1.5–1.9×); burn's module gave 1 250–1 565.
+//! `bench/pytorch_reference.py --threads 2`, 256 images): 4 960–5 075 images/s against
+//! 1 814–2 748 (1.8–2.8×); burn's module gave 1 250–1 565.
 
 use super::Vae;
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, to_vec};

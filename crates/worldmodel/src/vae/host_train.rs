@@ -19,19 +19,20 @@
 //! [`Vae::forward`] and [`vae_loss`](super::vae_loss) to rounding (tested).
 //!
 //! Side by side with PyTorch 2.15 on 2 cores (`clothwm bench models --threads 2` against
-//! `bench/pytorch_reference.py --threads 2`, batch 32, Adam included): 257–271 images/s
-//! against 265–292 (0.88–0.96×); burn's autodiff gave 184–191. About a tenth of a step is
-//! still copying: the weights are read from the burn module and the gradients written back
-//! in its layout every step, for the optimizer and its checkpoints.
+//! `bench/pytorch_reference.py --threads 2`, batch 32, Adam included): 350–357 images/s
+//! against 267–306 (1.14–1.34×); burn's autodiff gave 184–191. [`HostTrainer`] keeps the
+//! weights and Adam's moments in this layout across steps; copying them out of and back
+//! into burn's module every step held it at 257–271.
 
 use super::Vae;
+use crate::adam::{HostAdam, adam_update};
 use crate::data::{CHANNELS, IMAGE_LEN, IMAGE_SIZE, to_vec};
 use crate::host::{add_column_sums, matmul, rm, tr};
 use crate::{Result, WmError};
-use burn::module::Param;
-use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::module::{Module, ModuleMapper, Param, ParamId};
+use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
+use std::collections::HashMap;
 
 const STRIDE: usize = 2;
 
@@ -471,32 +472,26 @@ impl HostVae {
         }
     }
 
-    /// Gradients in this layout as the gradients of `vae`'s parameters, on `device`.
-    pub fn gradients_of(&self, vae: &Vae, device: &Device) -> GradientsParams {
-        fn put<const D: usize>(
-            grads: &mut GradientsParams,
-            param: &Param<Tensor<D>>,
-            values: Vec<f32>,
-            device: &Device,
-        ) {
-            let data = TensorData::new(values, param.dims());
-            grads.register(param.id, Tensor::<D>::from_data(data, device));
-        }
-        let mut grads = GradientsParams::new();
+    /// These values in burn's layout, by parameter of `vae` (weights, gradients or moments
+    /// alike).
+    fn by_param(&self, vae: &Vae) -> Vec<(ParamId, Vec<f32>)> {
+        let mut out = Vec::with_capacity(22);
+        let mut put = |id: ParamId, values: Vec<f32>| out.push((id, values));
         let convs = [&vae.enc1, &vae.enc2, &vae.enc3, &vae.enc4];
         for (conv, l) in convs.into_iter().zip(&self.encoder) {
-            let w = conv_perm(l.cout, l.cin, l.k).burn_of(&l.weight);
-            put(&mut grads, &conv.weight, w, device);
+            put(
+                conv.weight.id,
+                conv_perm(l.cout, l.cin, l.k).burn_of(&l.weight),
+            );
             if let Some(b) = &conv.bias {
-                put(&mut grads, b, l.bias.clone(), device);
+                put(b.id, l.bias.clone());
             }
         }
         let deconvs = [&vae.dec1, &vae.dec2, &vae.dec3, &vae.dec4];
         for (conv, l) in deconvs.into_iter().zip(&self.decoder) {
-            let w = deconv_perm(l.cout, l.k).burn_of(&l.weight);
-            put(&mut grads, &conv.weight, w, device);
+            put(conv.weight.id, deconv_perm(l.cout, l.k).burn_of(&l.weight));
             if let Some(b) = &conv.bias {
-                put(&mut grads, b, l.bias.clone(), device);
+                put(b.id, l.bias.clone());
             }
         }
         let channels = self.encoder.last().map_or(0, |l| l.cout);
@@ -511,12 +506,138 @@ impl HostVae {
             } else {
                 d.weight.clone()
             };
-            put(&mut grads, &lin.weight, w, device);
+            put(lin.weight.id, w);
             if let Some(b) = &lin.bias {
-                put(&mut grads, b, d.bias.clone(), device);
+                put(b.id, d.bias.clone());
             }
         }
+        out
+    }
+
+    /// Gradients in this layout as the gradients of `vae`'s parameters, on `device` (for
+    /// comparing with burn's autodiff).
+    #[cfg(test)]
+    pub fn gradients_of(
+        &self,
+        vae: &Vae,
+        device: &burn::tensor::Device,
+    ) -> burn::optim::GradientsParams {
+        use burn::module::ModuleVisitor;
+        use burn::optim::GradientsParams;
+        use burn::tensor::Device;
+        struct Register<'a> {
+            values: HashMap<ParamId, Vec<f32>>,
+            grads: &'a mut GradientsParams,
+            device: &'a Device,
+        }
+        impl ModuleVisitor for Register<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                if let Some(v) = self.values.remove(&param.id) {
+                    let data = TensorData::new(v, param.dims());
+                    self.grads
+                        .register(param.id, Tensor::<D>::from_data(data, self.device));
+                }
+            }
+        }
+        let mut grads = GradientsParams::new();
+        vae.visit(&mut Register {
+            values: self.by_param(vae).into_iter().collect(),
+            grads: &mut grads,
+            device,
+        });
         grads
+    }
+
+    /// The weight and bias vectors, in a fixed order.
+    fn tensors_mut(&mut self) -> Vec<&mut Vec<f32>> {
+        let mut out = Vec::with_capacity(22);
+        for l in self.encoder.iter_mut().chain(self.decoder.iter_mut()) {
+            out.push(&mut l.weight);
+            out.push(&mut l.bias);
+        }
+        for d in [&mut self.mu, &mut self.logvar, &mut self.fc_dec] {
+            out.push(&mut d.weight);
+            out.push(&mut d.bias);
+        }
+        out
+    }
+}
+
+/// V's training on the host across many steps: weights, Adam's moments and the gradient
+/// buffer stay in the host layout from [`HostTrainer::start`] to [`HostTrainer::finish`],
+/// so a step copies nothing into or out of burn's tensors. Adam's update is element-wise, so
+/// it gives the same bits in either layout.
+pub(crate) struct HostTrainer {
+    weights: HostVae,
+    m: HostVae,
+    v: HostVae,
+    grad: HostVae,
+}
+
+impl HostTrainer {
+    /// Reads the weights of `vae` and the moments `adam` holds for them.
+    pub fn start(vae: &Vae, adam: &HostAdam) -> Result<Self> {
+        let weights = HostVae::of(vae)?;
+        let m = HostVae::of(&adam.moments_as(vae, false))?;
+        let v = HostVae::of(&adam.moments_as(vae, true))?;
+        let grad = weights.zeros_like();
+        Ok(Self {
+            weights,
+            m,
+            v,
+            grad,
+        })
+    }
+
+    /// One step on a batch ([`loss_and_grads`], then Adam with learning rate `lr`, counted
+    /// in `adam`); returns the batch's loss.
+    pub fn step(
+        &mut self,
+        adam: &mut HostAdam,
+        lr: f64,
+        (images, flips, eps): (&[u8], Option<&[bool]>, &[f32]),
+    ) -> HostVaeLoss {
+        let loss = loss_and_grads(&self.weights, images, flips, eps, &mut self.grad);
+        let (params, t) = adam.advance();
+        let grads: Vec<&Vec<f32>> = {
+            let g = &mut self.grad;
+            g.tensors_mut().into_iter().map(|v| &*v).collect()
+        };
+        for (((p, m), v), g) in self
+            .weights
+            .tensors_mut()
+            .into_iter()
+            .zip(self.m.tensors_mut())
+            .zip(self.v.tensors_mut())
+            .zip(grads)
+        {
+            adam_update(params, t, lr as f32, p, (m, v), g);
+        }
+        loss
+    }
+
+    /// Writes the weights back into `vae` and the moments into `adam`.
+    pub fn finish(self, vae: Vae, adam: &mut HostAdam) -> Vae {
+        let moments = self.m.by_param(&vae).into_iter().zip(self.v.by_param(&vae));
+        for ((id, m), (_, v)) in moments {
+            adam.set_moments(id, m, v);
+        }
+        struct Set {
+            values: HashMap<ParamId, Vec<f32>>,
+        }
+        impl ModuleMapper for Set {
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                let Some(v) = self.values.remove(&param.id) else {
+                    return param;
+                };
+                let (id, value, mapper) = param.consume();
+                let data = TensorData::new(v, value.shape());
+                let new = Tensor::<D>::from_data(data, &value.device()).require_grad();
+                Param::from_mapped_value(id, new, mapper)
+            }
+        }
+        let values = self.weights.by_param(&vae).into_iter().collect();
+        vae.map(&mut Set { values })
     }
 }
 

@@ -32,7 +32,7 @@ mod train;
 
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor, tensor_to_images};
 pub use host::{HostEncoder, VaeEncoder};
-pub(crate) use train::train_step;
+pub(crate) use train::VaeSteps;
 pub use train::{ImageSource, VaeMetrics, evaluate_vae, train_vae, train_vae_streaming};
 
 /// Architecture id written into checkpoints.

@@ -531,3 +531,83 @@ fn host_training_step_matches_burn_autodiff() {
     };
     assert_eq!(in_pool(1), in_pool(3));
 }
+
+#[test]
+fn host_trainer_steps_like_autodiff_and_adam() {
+    use crate::adam::{AdamParams, HostAdam};
+    use burn::module::{ModuleVisitor, Param};
+    struct Values(Vec<Vec<f32>>);
+    impl ModuleVisitor for Values {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let v = param.val();
+            let n = v.shape().num_elements();
+            self.0.push(to_vec(v.reshape([n])).unwrap());
+        }
+    }
+    let values = |vae: &Vae| {
+        let mut v = Values(Vec::new());
+        vae.visit(&mut v);
+        v.0
+    };
+    let ad = Device::flex().autodiff();
+    let start = Vae::new(8, 6, &ad);
+    let images = synthetic_images(4, 9);
+    let eps: Vec<Vec<f32>> = (0..3)
+        .map(|s| {
+            (0..4 * 8)
+                .map(|i| ((i * 7 + s * 3) as f32 * 0.37).sin())
+                .collect()
+        })
+        .collect();
+
+    // burn's autodiff and the module-level Adam, three steps.
+    let mut burn_model = start.clone();
+    let mut burn_adam = HostAdam::new(AdamParams::default());
+    let mut burn_losses = Vec::new();
+    for e in &eps {
+        let x = images_to_tensor(&images, None, &ad);
+        let noise = Tensor::from_data(TensorData::new(e.clone(), [4, 8]), &ad);
+        let (recon, mu, logvar) = burn_model.forward(x.clone(), noise);
+        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
+        burn_losses.push(to_vec(loss.clone()).unwrap()[0] as f64);
+        let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &burn_model);
+        burn_model = burn_adam.step(1e-3, burn_model, grads).unwrap();
+    }
+
+    // The host trainer: two steps, written back, then one more from the written-back state
+    // (so the moments must have survived the round trip).
+    let mut adam = HostAdam::new(AdamParams::default());
+    let mut model = start.clone();
+    let mut losses = Vec::new();
+    for chunk in [&eps[..2], &eps[2..]] {
+        let mut steps = VaeSteps::start(&model, &adam, &ad).unwrap();
+        for e in chunk {
+            let (m, loss) = steps
+                .step(model, &mut adam, 1e-3, (&images, None, e), &ad)
+                .unwrap();
+            model = m;
+            losses.push(loss);
+        }
+        model = steps.finish(model, &mut adam);
+    }
+    for (b, h) in burn_losses.iter().zip(&losses) {
+        assert!(
+            (b - h).abs() <= 1e-4 * b.abs(),
+            "loss: burn {b} vs host {h}"
+        );
+    }
+    assert!(losses[2] != losses[0], "the weights must have moved");
+    for (i, (b, h)) in values(&burn_model).iter().zip(values(&model)).enumerate() {
+        let moved = values(&start)[i]
+            .iter()
+            .zip(b)
+            .fold(0f32, |m, (s, v)| m.max((s - v).abs()));
+        assert!(moved > 1e-5, "param {i} must move");
+        for (a, c) in b.iter().zip(&h) {
+            assert!(
+                (a - c).abs() <= 0.05 * moved,
+                "param {i}: burn {a} vs host {c}"
+            );
+        }
+    }
+}

@@ -2,7 +2,7 @@
 //! runs them in the shared loop ([`crate::train`]).
 
 use super::host::on_host;
-use super::host_train::{self, HostVae};
+use super::host_train::HostTrainer;
 use super::{ARCHITECTURE, Vae, VaeArch, VaeConfig, vae_loss};
 use crate::adam::HostAdam;
 use crate::checkpoint::CheckpointInfo;
@@ -192,41 +192,65 @@ pub fn train_vae_streaming(
     train::run(&mut training, device, progress, checkpoint_dir)
 }
 
-/// One optimisation step on a batch of u8 HWC `images` (mirrored where `flips` says so)
-/// with sampling noise `eps` (`B × latent`): the loss and its gradient (the hand-written
-/// host step on the CPU, burn's autodiff on other devices), then Adam. Returns the updated
-/// model and the batch's mean loss per image.
-pub(crate) fn train_step(
-    model: Vae,
-    optim: &mut HostAdam,
-    lr: f64,
-    (images, flips, eps): (&[u8], Option<&[bool]>, &[f32]),
-    device: &Device,
-) -> Result<(Vae, f64)> {
-    let b = images.len() / IMAGE_LEN;
-    let (value, grads) = if on_host(device) {
-        let weights = HostVae::of(&model)?;
-        let mut grad = weights.zeros_like();
-        let loss = host_train::loss_and_grads(&weights, images, flips, eps, &mut grad);
-        (
-            loss.total,
-            grad.gradients_of(&model, &device.clone().inner()),
-        )
-    } else {
-        let x = images_to_tensor(images, flips, device);
-        let eps = Tensor::from_data(
-            TensorData::new(eps.to_vec(), [b, eps.len() / b.max(1)]),
-            device,
-        );
-        let (recon, mu, logvar) = model.forward(x.clone(), eps);
-        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
-        let value = loss.clone().into_scalar::<f32>() as f64;
-        (value, GradientsParams::from_grads(loss.backward(), &model))
-    };
-    if !value.is_finite() {
-        return Err(WmError::Diverged(format!("vae loss {value}")));
+/// V's optimisation steps, batch after batch: on the CPU the hand-written host step
+/// ([`HostTrainer`], which keeps weights and moments on the host until [`VaeSteps::finish`]),
+/// elsewhere burn's autodiff and [`HostAdam`].
+pub(crate) struct VaeSteps {
+    host: Option<HostTrainer>,
+}
+
+impl VaeSteps {
+    /// Starts stepping `model` with `optim` on `device`.
+    pub fn start(model: &Vae, optim: &HostAdam, device: &Device) -> Result<Self> {
+        Ok(Self {
+            host: if on_host(device) {
+                Some(HostTrainer::start(model, optim)?)
+            } else {
+                None
+            },
+        })
     }
-    Ok((optim.step(lr, model, grads)?, value))
+
+    /// One step on a batch of u8 HWC `images` (mirrored where `flips` says so) with
+    /// sampling noise `eps` (`B × latent`); returns the model (unchanged on the host until
+    /// [`VaeSteps::finish`]) and the batch's mean loss per image.
+    pub fn step(
+        &mut self,
+        model: Vae,
+        optim: &mut HostAdam,
+        lr: f64,
+        (images, flips, eps): (&[u8], Option<&[bool]>, &[f32]),
+        device: &Device,
+    ) -> Result<(Vae, f64)> {
+        let (model, value) = match &mut self.host {
+            Some(host) => {
+                let loss = host.step(optim, lr, (images, flips, eps));
+                (model, loss.total)
+            }
+            None => {
+                let b = images.len() / IMAGE_LEN;
+                let x = images_to_tensor(images, flips, device);
+                let eps = TensorData::new(eps.to_vec(), [b, eps.len() / b.max(1)]);
+                let (recon, mu, logvar) = model.forward(x.clone(), Tensor::from_data(eps, device));
+                let (loss, _, _) = vae_loss(recon, x, mu, logvar);
+                let value = loss.clone().into_scalar::<f32>() as f64;
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                (optim.step(lr, model, grads)?, value)
+            }
+        };
+        if !value.is_finite() {
+            return Err(WmError::Diverged(format!("vae loss {value}")));
+        }
+        Ok((model, value))
+    }
+
+    /// The model with every step applied (and the optimizer's moments up to date).
+    pub fn finish(self, model: Vae, optim: &mut HostAdam) -> Vae {
+        match self.host {
+            Some(host) => host.finish(model, optim),
+            None => model,
+        }
+    }
 }
 
 /// One pass of minibatches over `images` in the given `order`, adding each batch's loss
@@ -239,6 +263,7 @@ fn train_pass(
     sum_loss: &mut f64,
 ) -> Result<Vae> {
     let latent = config.latent_dim;
+    let mut steps = VaeSteps::start(&model, optim, device)?;
     for chunk in order.chunks(config.batch_size) {
         let b = chunk.len();
         batch_buf.clear();
@@ -251,21 +276,22 @@ fn train_pass(
                 .collect()
         });
         let eps = standard_normal(rng, b * latent);
-        let (next, value) = train_step(
-            model,
-            optim,
-            lr,
-            (batch_buf, flips.as_deref(), &eps),
-            device,
-        )
-        .map_err(|e| match e {
-            WmError::Diverged(m) => WmError::Diverged(format!("{m} in epoch {}", epoch + 1)),
-            e => e,
-        })?;
+        let (next, value) = steps
+            .step(
+                model,
+                optim,
+                lr,
+                (batch_buf, flips.as_deref(), &eps),
+                device,
+            )
+            .map_err(|e| match e {
+                WmError::Diverged(m) => WmError::Diverged(format!("{m} in epoch {}", epoch + 1)),
+                e => e,
+            })?;
         model = next;
         *sum_loss += value * b as f64;
     }
-    Ok(model)
+    Ok(steps.finish(model, optim))
 }
 
 /// V in the shared training loop.
