@@ -15,7 +15,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use dataset::{Dataset, Rollout};
+use dataset::Dataset;
 use foldenv::config::ObservationMode;
 use foldenv::{ACTION_DIM, ClothFoldEnv};
 use serde::{Deserialize, Serialize};
@@ -145,40 +145,6 @@ pub fn dataset_paths(dir: &Path) -> Result<Vec<PathBuf>> {
         )));
     }
     Ok(ds.paths().to_vec())
-}
-
-/// Opens the dataset in `dir` and loads every rollout.
-pub fn load_dataset(dir: &Path) -> Result<Vec<Rollout>> {
-    if !dir.is_dir() {
-        return Err(TrainError::Input(format!(
-            "dataset directory {} does not exist",
-            dir.display()
-        )));
-    }
-    let ds = Dataset::open(dir)?;
-    if ds.is_empty() {
-        return Err(TrainError::Input(format!(
-            "{} holds no rollouts (rollout_*.npz)",
-            dir.display()
-        )));
-    }
-    Ok(models::load_rollouts(ds.paths())?)
-}
-
-/// Errors naming the rollout file unless every rollout has 64×64 RGB images (V's input).
-fn check_images(rollouts: &[Rollout], dir: &Path) -> Result<()> {
-    let ds = Dataset::open(dir)?;
-    for (r, path) in rollouts.iter().zip(ds.paths()) {
-        if !r.has_images() || r.image_hw != [64, 64] {
-            return Err(TrainError::Input(format!(
-                "{}: images are {}×{}, the VAE needs 64×64 RGB observations (collect with an RGB observation mode and 64-pixel images)",
-                path.display(),
-                r.image_hw[0],
-                r.image_hw[1]
-            )));
-        }
-    }
-    Ok(())
 }
 
 /// Errors with [`ExperimentError::RunExists`] when `out` holds checkpoint `name` and the
@@ -424,10 +390,13 @@ pub fn train_mdrnn(
     progress: &mut dyn FnMut(&EpochProgress),
 ) -> Result<MdrnnSummary> {
     let t0 = Instant::now();
-    let rollouts = load_dataset(data)?;
+    // The rollouts are read from the files as needed; only M's episodes stay in memory.
+    let paths = dataset_paths(data)?;
     let vae = match state {
         StateSource::Vae(dir) => {
-            check_images(&rollouts, data)?;
+            models::RolloutImages { paths: &paths }
+                .image_counts()
+                .map_err(ExperimentError::from)?;
             Some(load_vae_dir(dir, device)?)
         }
         StateSource::Keypoints => None,
@@ -442,12 +411,12 @@ pub fn train_mdrnn(
     let standardizer = if vae.is_none() && resume && standardizer_path.exists() {
         from_json(&standardizer_path)?
     } else {
-        Standardizer::fit_rollouts(&rollouts)?
+        Standardizer::fit_rollouts(&models::load_rollouts_without_images(&paths)?)?
     };
     if vae.is_none() {
         to_json(&standardizer_path, &standardizer)?;
     }
-    let episodes = models::episodes(&rollouts, vae.as_ref(), &standardizer)?;
+    let episodes = models::episodes_from_files(&paths, vae.as_ref(), &standardizer)?;
     let state_dim = match &vae {
         Some(v) => v.latent_dim(),
         None => standardizer.dim(),
@@ -613,7 +582,9 @@ fn perception_for(
                     p.display()
                 )));
             } else if let Some(data) = &options.data {
-                Standardizer::fit_rollouts(&load_dataset(data)?)?
+                Standardizer::fit_rollouts(&models::load_rollouts_without_images(&dataset_paths(
+                    data,
+                )?)?)?
             } else {
                 return Err(TrainError::Input(
                     "a keypoint state needs --data DIR (or --memory mdrnn:DIR trained on keypoints) for the standardizer".into(),

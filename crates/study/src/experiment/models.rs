@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use dataset::Rollout;
 use worldmodel::{
     Device, EpochProgress, Mdrnn, MdrnnConfig, SequenceEpisode, Standardizer, Vae, VaeConfig,
-    load_mdrnn, load_vae, train_mdrnn, train_vae,
+    VaeEncoder, load_mdrnn, load_vae, train_mdrnn,
 };
-use worldmodel::{IMAGE_LEN as LEN, ImageSource, WmError, holdout_split, train_vae_streaming};
+use worldmodel::{ImageSource, WmError, holdout_split, train_vae_streaming};
 
 use super::{ExperimentError, Progress};
 use crate::rundir::{self, MDRNN_CHECKPOINT, VAE_CHECKPOINT};
@@ -91,48 +91,11 @@ pub fn all_images(rollouts: &[Rollout]) -> Vec<u8> {
     out
 }
 
-fn split_images(images: &[u8], fraction: f64, seed: u64) -> (Vec<u8>, Vec<u8>) {
-    let n = images.len() / LEN;
-    let (train, test) = holdout_split(n, fraction, seed);
-    let gather = |idx: &[usize]| -> Vec<u8> {
-        idx.iter()
-            .flat_map(|&i| images[i * LEN..(i + 1) * LEN].iter().copied())
-            .collect()
-    };
-    (gather(&train), gather(&test))
-}
-
-/// Trains V on the rollouts' images into `dir` (created if missing; checkpoint `vae`), or
-/// loads it when `dir` already holds a finished one. Each epoch is a status line starting
-/// with `tag`.
-pub fn train_or_load_vae(
-    config: &VaeConfig,
-    rollouts: &[Rollout],
-    holdout: f64,
-    device: &Device,
-    dir: &Path,
-    (progress, tag): (&dyn Progress, &str),
-) -> Result<Vae, ExperimentError> {
-    finish_vae(config, device, dir, (progress, tag), &mut |on_epoch| {
-        let images = all_images(rollouts);
-        if images.is_empty() {
-            return Err(ExperimentError::MissingImage);
-        }
-        let (train, test) = split_images(&images, holdout, config.seed);
-        Ok(train_vae(
-            config,
-            &train,
-            &test,
-            device,
-            on_epoch,
-            Some(dir),
-        )?)
-    })
-}
-
-/// [`train_or_load_vae`] on the images of the rollout files at `paths`, read
-/// `config.stream_buffer` rollouts at a time ([`train_vae_streaming`]), with whole rollouts
-/// held out: memory holds one buffer of images, not the data set.
+/// Trains V on the images of the rollout files at `paths` into `dir` (created if missing;
+/// checkpoint `vae`), or loads it when `dir` already holds a finished one. The images are
+/// read `config.stream_buffer` rollouts at a time ([`train_vae_streaming`]) and whole
+/// rollouts are held out, so memory holds one buffer of images, not the data set. Each
+/// epoch is a status line starting with `tag`.
 pub fn train_or_load_vae_from_files(
     config: &VaeConfig,
     paths: &[PathBuf],
@@ -141,46 +104,28 @@ pub fn train_or_load_vae_from_files(
     dir: &Path,
     (progress, tag): (&dyn Progress, &str),
 ) -> Result<Vae, ExperimentError> {
-    let (train, test) = holdout_split(paths.len(), holdout, config.seed);
-    let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
-    let (train, test) = (pick(&train), pick(&test));
-    finish_vae(config, device, dir, (progress, tag), &mut |on_epoch| {
-        Ok(train_vae_streaming(
-            config,
-            &RolloutImages { paths: &train },
-            &RolloutImages { paths: &test },
-            device,
-            on_epoch,
-            Some(dir),
-        )?)
-    })
-}
-
-/// Trains V, given the per-epoch status callback.
-type TrainV<'a> = dyn FnMut(&mut dyn FnMut(&EpochProgress)) -> Result<(Vae, worldmodel::VaeMetrics), ExperimentError>
-    + 'a;
-
-/// What both ways of training V share: load the finished model when `dir` holds one;
-/// otherwise train (`train` gets the per-epoch status callback), save exactly what a later
-/// resume would load, and mark `dir` done.
-fn finish_vae(
-    config: &VaeConfig,
-    device: &Device,
-    dir: &Path,
-    (progress, tag): (&dyn Progress, &str),
-    train: &mut TrainV<'_>,
-) -> Result<Vae, ExperimentError> {
     std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
     if rundir::is_done(dir) {
         return Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0);
     }
+    let (train, test) = holdout_split(paths.len(), holdout, config.seed);
+    let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
+    let (train, test) = (pick(&train), pick(&test));
     let mut on_epoch = |p: &EpochProgress| {
         progress.status(&format!(
             "{tag}: V epoch {}/{}: test loss {:.1}",
             p.epoch, p.max_epochs, p.test_loss
         ))
     };
-    let (vae, _metrics) = train(&mut on_epoch)?;
+    let (vae, _metrics) = train_vae_streaming(
+        config,
+        &RolloutImages { paths: &train },
+        &RolloutImages { paths: &test },
+        device,
+        &mut on_epoch,
+        Some(dir),
+    )?;
+    // Keep exactly what a later resume would load.
     worldmodel::save_vae(&vae, dir, VAE_CHECKPOINT, config, None)?;
     rundir::mark_done(dir)?;
     Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0)
@@ -195,11 +140,34 @@ pub fn episodes(
     let encoder = vae.map(Vae::encoder).transpose()?;
     rollouts
         .iter()
-        .map(|r| match &encoder {
-            Some(v) => Ok(SequenceEpisode::from_states(v.encode_rollout(r)?, r)?),
-            None => Ok(SequenceEpisode::from_keypoints(r, standardizer)?),
-        })
+        .map(|r| episode_of(r, encoder.as_ref(), standardizer))
         .collect()
+}
+
+/// [`episodes`] of the rollout files at `paths`, each file read when its turn comes (one per
+/// thread): the episodes stay in memory, the images do not.
+pub fn episodes_from_files(
+    paths: &[PathBuf],
+    vae: Option<&Vae>,
+    standardizer: &Standardizer,
+) -> Result<Vec<SequenceEpisode>, ExperimentError> {
+    use rayon::prelude::*;
+    let encoder = vae.map(Vae::encoder).transpose()?;
+    paths
+        .par_iter()
+        .map(|p| episode_of(&Rollout::read_npz(p)?, encoder.as_ref(), standardizer))
+        .collect()
+}
+
+fn episode_of(
+    rollout: &Rollout,
+    encoder: Option<&VaeEncoder>,
+    standardizer: &Standardizer,
+) -> Result<SequenceEpisode, ExperimentError> {
+    Ok(match encoder {
+        Some(v) => SequenceEpisode::from_states(v.encode_rollout(rollout)?, rollout)?,
+        None => SequenceEpisode::from_keypoints(rollout, standardizer)?,
+    })
 }
 
 /// Trains M on the episodes into `dir` (created if missing; checkpoint `mdrnn`), or loads it

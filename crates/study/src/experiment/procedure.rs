@@ -343,9 +343,14 @@ impl<'a> VariantSeed<'a> {
         let retrain = variant.procedure == Procedure::Iterative && iteration > 0;
         let needs_data =
             variant.memory == MemoryKind::Trained || (variant.state == StateKind::Vae && retrain);
+        // V and M read the training data from the files; eight rollouts spread over it stay
+        // in memory for the pictures.
         let rollouts = if needs_data {
-            progress.status(&format!("{tag}: loading {} rollouts", training_data.len()));
-            models::load_rollouts(training_data)?
+            let (n, k) = (training_data.len(), training_data.len().min(8));
+            let picks: Vec<PathBuf> = (0..k)
+                .map(|i| training_data[if k > 1 { i * (n - 1) / (k - 1) } else { 0 }].clone())
+                .collect();
+            models::load_rollouts(&picks)?
         } else {
             Vec::new()
         };
@@ -356,9 +361,9 @@ impl<'a> VariantSeed<'a> {
             StateKind::Vae => {
                 let vae = if retrain {
                     progress.status(&format!("{tag}: training V"));
-                    models::train_or_load_vae(
+                    models::train_or_load_vae_from_files(
                         &vae_config(config, seed, iteration),
-                        &rollouts,
+                        training_data,
                         holdout,
                         device,
                         &rundir::vae_dir(&iter_dir),
@@ -386,7 +391,11 @@ impl<'a> VariantSeed<'a> {
                     Perception::Vae(v, _) => Some(v.as_ref()),
                     _ => None,
                 };
-                let eps = models::episodes(&rollouts, vae, &shared.standardizer)?;
+                progress.status(&format!(
+                    "{tag}: reading {} rollouts for M",
+                    training_data.len()
+                ));
+                let eps = models::episodes_from_files(training_data, vae, &shared.standardizer)?;
                 let cfg = mdrnn_config(config, seed, iteration, zd);
                 let mdir = rundir::mdrnn_dir(&iter_dir);
                 let m = models::train_or_load_mdrnn(
