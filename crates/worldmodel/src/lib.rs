@@ -60,3 +60,13 @@ pub use vae::{
 
 /// Result type of this crate.
 pub type Result<T> = std::result::Result<T, WmError>;
+
+/// Runs `f` in a rayon pool of `threads` threads (tests that results do not depend on it).
+#[cfg(test)]
+pub(crate) fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a thread pool")
+        .install(f)
+}

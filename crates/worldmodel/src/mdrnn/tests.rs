@@ -502,11 +502,7 @@ fn training_is_deterministic_and_resumes() {
     };
     let device = Device::flex();
     let run = |threads: usize, cfg: &MdrnnConfig, dir: Option<&Path>| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        crate::in_pool(threads, || {
             train_mdrnn(cfg, &train, &test, &device, &mut |_| {}, dir)
                 .unwrap()
                 .1
@@ -734,11 +730,7 @@ fn fused_host_step_is_identical_for_any_thread_count() {
     let weights = Mdrnn::new(arch, 3, &Device::flex()).host_weights().unwrap();
     let batch = random_batch(cfg.batch_size, cfg.seq_len, &cfg, 4);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        crate::in_pool(threads, || {
             let mut grads = super::fused::HostWeights::zeros(arch);
             let loss = super::fused::loss_and_grads(
                 &weights,

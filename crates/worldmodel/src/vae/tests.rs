@@ -124,11 +124,7 @@ fn same_seed_same_weights_and_losses_whatever_the_thread_count() {
         ..tiny_config()
     };
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        crate::in_pool(threads, || {
             train_vae(&config, &train, &test, &device, &mut |_| {}, None)
                 .unwrap()
                 .1
@@ -328,13 +324,8 @@ fn host_encoder_matches_the_module_and_ignores_threads() {
         }
         let encoder = vae.encoder().unwrap();
         assert_eq!(encoder.latent_dim(), latent);
-        let in_pool = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| encoder.encode_images(&images).unwrap())
-        };
+        let in_pool =
+            |threads: usize| crate::in_pool(threads, || encoder.encode_images(&images).unwrap());
         assert_eq!(in_pool(1), host);
         assert_eq!(in_pool(3), host);
     }
@@ -381,15 +372,11 @@ fn streaming_training_learns_is_reproducible_and_reads_every_unit_once_an_epoch(
         ..tiny_config()
     };
     let run = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| {
-                train_vae_streaming(&config, &train, &test, &device, &mut |_| {}, None)
-                    .unwrap()
-                    .1
-            })
+        crate::in_pool(threads, || {
+            train_vae_streaming(&config, &train, &test, &device, &mut |_| {}, None)
+                .unwrap()
+                .1
+        })
     };
     let a = run(2);
     assert_eq!(
@@ -519,15 +506,11 @@ fn host_training_step_matches_burn_autodiff() {
     }
     // The same bits whatever the thread count.
     let in_pool = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| {
-                let mut g = weights.zeros_like();
-                let l = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, &mut g);
-                (l, g)
-            })
+        crate::in_pool(threads, || {
+            let mut g = weights.zeros_like();
+            let l = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, &mut g);
+            (l, g)
+        })
     };
     assert_eq!(in_pool(1), in_pool(3));
 }

@@ -253,16 +253,19 @@ impl VaeSteps {
     }
 }
 
-/// One pass of minibatches over `images` in the given `order`, adding each batch's loss
-/// times its size to `sum_loss`.
+/// One pass of minibatches over `images` in an order shuffled by `rng` (kept in `order`),
+/// adding each batch's loss times its size to `sum_loss`.
 fn train_pass(
     mut model: Vae,
-    (images, order, batch_buf): (&[u8], &[usize], &mut Vec<u8>),
+    (images, order, batch_buf): (&[u8], &mut Vec<usize>, &mut Vec<u8>),
     (optim, lr, rng, epoch, device): (&mut HostAdam, f64, &mut ChaCha8Rng, usize, &Device),
     config: &VaeConfig,
     sum_loss: &mut f64,
 ) -> Result<Vae> {
     let latent = config.latent_dim;
+    order.clear();
+    order.extend(0..images.len() / IMAGE_LEN);
+    order.shuffle(rng);
     let mut steps = VaeSteps::start(&model, optim, device)?;
     for chunk in order.chunks(config.batch_size) {
         let b = chunk.len();
@@ -352,38 +355,30 @@ impl Training for VaeTraining<'_> {
     ) -> Result<(Vae, EpochLoss)> {
         let config = self.config;
         let (mut sum_loss, mut n_train) = (0.0, 0);
-        match self.train_images {
-            Images::Memory(images) => {
-                let n = images.len() / IMAGE_LEN;
-                self.order.clear();
-                self.order.extend(0..n);
-                self.order.shuffle(rng);
-                model = train_pass(
-                    model,
-                    (images, &self.order, &mut self.batch_buf),
-                    (optim, lr, rng, epoch, device),
-                    config,
-                    &mut sum_loss,
-                )?;
-                n_train = n;
-            }
-            Images::Stream { source, buffer } => {
+        // A stream's units in the epoch's order, drawn before any batch.
+        let units = match self.train_images {
+            Images::Memory(_) => Vec::new(),
+            Images::Stream { source, .. } => {
                 let mut units: Vec<usize> = (0..source.units()).collect();
                 units.shuffle(rng);
+                units
+            }
+        };
+        let mut pass = |model: Vae, images: &[u8]| {
+            n_train += images.len() / IMAGE_LEN;
+            train_pass(
+                model,
+                (images, &mut self.order, &mut self.batch_buf),
+                (optim, lr, &mut *rng, epoch, device),
+                config,
+                &mut sum_loss,
+            )
+        };
+        match self.train_images {
+            Images::Memory(images) => model = pass(model, images)?,
+            Images::Stream { source, buffer } => {
                 for ids in units.chunks(buffer) {
-                    let images = read_units(source, ids)?;
-                    let n = images.len() / IMAGE_LEN;
-                    self.order.clear();
-                    self.order.extend(0..n);
-                    self.order.shuffle(rng);
-                    model = train_pass(
-                        model,
-                        (&images, &self.order, &mut self.batch_buf),
-                        (optim, lr, rng, epoch, device),
-                        config,
-                        &mut sum_loss,
-                    )?;
-                    n_train += n;
+                    model = pass(model, &read_units(source, ids)?)?;
                 }
             }
         }
