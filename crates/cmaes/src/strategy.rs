@@ -204,26 +204,53 @@ impl Cmaes {
     /// Errors: empty or non-finite `x0`, σ0 ≤ 0 or not finite, λ < 2, negative or NaN
     /// tolerances.
     pub fn new(x0: &[f64], config: CmaesConfig) -> Result<Self, CmaesError> {
+        Self::with_stds(x0, &vec![1.0; x0.len()], config)
+    }
+
+    /// Starts a run at mean `x0` with step size `config.sigma0` and C = diag(`stds`²), so
+    /// coordinate i is first sampled with standard deviation σ0 · `stds[i]` (pycma's
+    /// `CMA_stds`): for parameters whose natural scales differ. All ones is [`Cmaes::new`].
+    ///
+    /// Errors: those of [`Cmaes::new`], and `stds` of another length than `x0` or with a
+    /// value that is not positive and finite.
+    pub fn with_stds(x0: &[f64], stds: &[f64], config: CmaesConfig) -> Result<Self, CmaesError> {
         if x0.is_empty() {
             return Err(CmaesError::EmptyStart);
         }
         if let Some((index, &value)) = x0.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(CmaesError::NonFiniteStart { index, value });
         }
+        if stds.len() != x0.len() {
+            return Err(CmaesError::InvalidConfig(format!(
+                "{} initial standard deviations for {} coordinates",
+                stds.len(),
+                x0.len()
+            )));
+        }
+        if let Some((i, s)) = stds
+            .iter()
+            .enumerate()
+            .find(|(_, s)| !(s.is_finite() && **s > 0.0))
+        {
+            return Err(CmaesError::InvalidConfig(format!(
+                "initial standard deviation {i} = {s} must be positive and finite"
+            )));
+        }
         let params = validated_params(&config, x0.len())?;
-        let n = x0.len();
+        let d = DVector::from_column_slice(stds);
         let cov = if params.separable {
             Covariance::Diagonal {
-                c: DVector::from_element(n, 1.0),
+                c: d.component_mul(&d),
             }
         } else {
             Covariance::Full {
-                c: DMatrix::identity(n, n),
-                b: DMatrix::identity(n, n),
-                d: DVector::from_element(n, 1.0),
+                c: DMatrix::from_diagonal(&d.component_mul(&d)),
+                b: DMatrix::identity(x0.len(), x0.len()),
+                d,
                 eigen_evaluations: 0,
             }
         };
+        let n = x0.len();
         Ok(Self {
             sigma: config.sigma0,
             config,

@@ -575,3 +575,91 @@ fn bad_input_gives_errors() {
     state.sigma = -1.0;
     assert!(Cmaes::from_state(state).is_err());
 }
+
+#[test]
+fn initial_stds_scale_the_first_samples_and_all_ones_is_new() {
+    for mode in [CovarianceMode::Full, CovarianceMode::Separable] {
+        let config = CmaesConfig {
+            mode,
+            ..minimizing(5)
+        };
+        let mut plain = Cmaes::new(&[1.0; 6], config.clone()).unwrap();
+        let mut ones = Cmaes::with_stds(&[1.0; 6], &[1.0; 6], config.clone()).unwrap();
+        assert_eq!(step(&mut plain, sphere, 15), step(&mut ones, sphere, 15));
+        assert_eq!(plain.to_json().unwrap(), ones.to_json().unwrap());
+
+        // The first generation is x0 + σ0 · stds ⊙ N(0, I): the same normal draws, scaled.
+        let stds = [1.0, 1e-3, 2.0, 1.0, 0.5, 1.0];
+        let mut scaled = Cmaes::with_stds(&[1.0; 6], &stds, config.clone()).unwrap();
+        let mut unit = Cmaes::new(&[1.0; 6], config).unwrap();
+        for (a, b) in scaled.ask().iter().zip(unit.ask()) {
+            for i in 0..6 {
+                let (da, db) = (a[i] - 1.0, b[i] - 1.0);
+                assert!((da - stds[i] * db).abs() < 1e-12, "{mode:?} coordinate {i}");
+            }
+        }
+        let sd = scaled.coordinate_std();
+        assert!((sd[1] - 0.5e-3).abs() < 1e-15 && (sd[2] - 1.0).abs() < 1e-15);
+    }
+}
+
+#[test]
+fn initial_stds_matching_the_scales_save_evaluations() {
+    // f(x) = Σ (s_i x_i)² with s_i from 1 to 1000: starting from stds 1/s_i is C = H⁻¹,
+    // a sphere to CMA-ES, so it needs no covariance learning.
+    let scales: Vec<f64> = (0..8).map(|i| 1000f64.powf(i as f64 / 7.0)).collect();
+    let f = |x: &[f64]| {
+        x.iter()
+            .zip(&scales)
+            .map(|(v, s)| (v * s).powi(2))
+            .sum::<f64>()
+    };
+    let x0: Vec<f64> = scales.iter().map(|s| 1.0 / s).collect();
+    let stds: Vec<f64> = scales.iter().map(|s| 1.0 / s).collect();
+    let evals = |stds: Option<&[f64]>| -> u64 {
+        (1..=3)
+            .map(|seed| {
+                let config = CmaesConfig {
+                    sigma0: 0.5,
+                    stop: crate::StopConfig {
+                        target_fitness: Some(1e-8),
+                        ..Default::default()
+                    },
+                    ..minimizing(seed)
+                };
+                let mut es = match stds {
+                    Some(s) => Cmaes::with_stds(&x0, s, config).unwrap(),
+                    None => Cmaes::new(&x0, config).unwrap(),
+                };
+                while es.should_stop().is_none() {
+                    step(&mut es, f, 1);
+                }
+                assert_eq!(es.should_stop(), Some(StopReason::TargetFitness));
+                es.evaluations()
+            })
+            .sum()
+    };
+    let (with, without) = (evals(Some(&stds)), evals(None));
+    assert!(
+        (with as f64) < 0.5 * without as f64,
+        "stds {with} vs identity {without} evaluations"
+    );
+}
+
+#[test]
+fn bad_initial_stds_are_errors() {
+    let config = minimizing(0);
+    for stds in [
+        vec![1.0; 3],
+        vec![1.0, 0.0, 1.0, 1.0],
+        vec![1.0, f64::NAN, 1.0, 1.0],
+    ] {
+        let err = Cmaes::with_stds(&[0.0; 4], &stds, config.clone()).unwrap_err();
+        assert!(
+            matches!(err, CmaesError::InvalidConfig(_)),
+            "{stds:?}: {err}"
+        );
+    }
+    let err = Cmaes::with_stds(&[0.0; 4], &[-1.0; 4], config).unwrap_err();
+    assert!(err.to_string().contains("must be positive"), "{err}");
+}
