@@ -32,7 +32,7 @@ fn main() {
         let t0 = Instant::now();
         let x = images_to_tensor(&imgs, None, &ad);
         let (mu, logvar) = vae.encode(x.clone());
-        let (loss, _, _) = vae_loss(vae.decode(mu.clone()), x, mu, logvar);
+        let (loss, _, _) = vae_loss(vae.decode(mu.clone()), x, mu, logvar, 0.0);
         let _ = loss.clone().into_scalar::<f32>();
         let t1 = Instant::now();
         let grads = GradientsParams::from_grads(loss.backward(), &vae);
@@ -52,7 +52,7 @@ fn main() {
     for i in 0..=reps {
         let x = images_to_tensor(&imgs, None, &ad);
         let (mu, logvar) = vae.encode(x.clone());
-        let (loss, _, _) = vae_loss(vae.decode(mu.clone()), x, mu, logvar);
+        let (loss, _, _) = vae_loss(vae.decode(mu.clone()), x, mu, logvar, 0.0);
         let grads = GradientsParams::from_grads(loss.backward(), &vae);
         let t0 = Instant::now();
         vae = burn_adam.step(1e-3, vae.clone(), grads);

@@ -131,7 +131,7 @@ pub fn bench_models(config: &BenchConfig, device: &Device) -> Result<BenchReport
     let mut vae = Vae::new(32, config.seed, &ad);
     let mut optim = HostAdam::new(AdamParams::default());
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut steps = crate::vae::VaeSteps::start(&vae, &optim, &ad)?;
+    let mut steps = crate::vae::VaeSteps::start(&vae, &optim, &ad, 0.0)?;
     let vae_step_s = time_it(config.vae_train_batches, || {
         let eps: Vec<f32> = (0..bs * 32).map(|_| rng.random_range(-1.0..1.0)).collect();
         let (next, _) = steps.step(vae.clone(), &mut optim, 1e-3, (&images, None, &eps), &ad)?;

@@ -288,7 +288,8 @@ pub(crate) struct HostVae {
     enc_side: usize,
 }
 
-/// Loss of a batch: per-image means of the summed squared error and of the KL divergence.
+/// Loss of a batch: per-image means of the summed squared error and of the KL divergence
+/// (each image's at least the floor).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct HostVaeLoss {
     pub total: f64,
@@ -568,6 +569,7 @@ impl HostVae {
 /// so a step copies nothing into or out of burn's tensors. Adam's update is element-wise, so
 /// it gives the same bits in either layout.
 pub(crate) struct HostTrainer {
+    kl_floor: f64,
     weights: HostVae,
     m: HostVae,
     v: HostVae,
@@ -575,13 +577,15 @@ pub(crate) struct HostTrainer {
 }
 
 impl HostTrainer {
-    /// Reads the weights of `vae` and the moments `adam` holds for them.
-    pub fn start(vae: &Vae, adam: &HostAdam) -> Result<Self> {
+    /// Reads the weights of `vae` and the moments `adam` holds for them; the loss counts each
+    /// image's KL as at least `kl_floor`.
+    pub fn start(vae: &Vae, adam: &HostAdam, kl_floor: f64) -> Result<Self> {
         let weights = HostVae::of(vae)?;
         let m = HostVae::of(&adam.moments_as(vae, false))?;
         let v = HostVae::of(&adam.moments_as(vae, true))?;
         let grad = weights.zeros_like();
         Ok(Self {
+            kl_floor,
             weights,
             m,
             v,
@@ -597,7 +601,14 @@ impl HostTrainer {
         lr: f64,
         (images, flips, eps): (&[u8], Option<&[bool]>, &[f32]),
     ) -> HostVaeLoss {
-        let loss = loss_and_grads(&self.weights, images, flips, eps, &mut self.grad);
+        let loss = loss_and_grads(
+            &self.weights,
+            images,
+            flips,
+            eps,
+            self.kl_floor,
+            &mut self.grad,
+        );
         let (params, t) = adam.advance();
         let grads: Vec<&Vec<f32>> = {
             let g = &mut self.grad;
@@ -665,6 +676,7 @@ pub(crate) fn loss_and_grads(
     images: &[u8],
     flips: Option<&[bool]>,
     eps: &[f32],
+    kl_floor: f64,
     grad: &mut HostVae,
 ) -> HostVaeLoss {
     let g = images.len() / IMAGE_LEN;
@@ -744,12 +756,20 @@ pub(crate) fn loss_and_grads(
         .collect::<Vec<f64>>()
         .iter()
         .sum();
-    let kl_sum: f64 = mu
-        .iter()
-        .zip(&logvar)
-        .map(|(m, lv)| (1.0 + lv - m * m - lv.exp()) as f64)
-        .sum::<f64>()
-        * -0.5;
+    // Each image's KL; below the floor it counts as the floor and passes no gradient.
+    let kl_images: Vec<f64> = mu
+        .chunks(mu.len() / g)
+        .zip(logvar.chunks(mu.len() / g))
+        .map(|(m, lv)| {
+            m.iter()
+                .zip(lv)
+                .map(|(m, lv)| (1.0 + lv - m * m - lv.exp()) as f64)
+                .sum::<f64>()
+                * -0.5
+        })
+        .collect();
+    let kl_live: Vec<bool> = kl_images.iter().map(|&k| k > kl_floor).collect();
+    let kl_sum: f64 = kl_images.iter().map(|&k| k.max(kl_floor)).sum();
     let (recon_loss, kl) = (rec_sum / g as f64, kl_sum / g as f64);
 
     // Backward through the decoder.
@@ -781,8 +801,13 @@ pub(crate) fn loss_and_grads(
     let mut d_lv = vec![0.0f32; g * l];
     for i in 0..g * l {
         let s = (0.5 * logvar[i]).exp();
-        d_mu[i] = d_z[i] + mu[i] * inv_b;
-        d_lv[i] = d_z[i] * eps[i] * 0.5 * s - 0.5 * (1.0 - logvar[i].exp()) * inv_b;
+        let kl_weight = if kl_live[i / l] || kl_floor <= 0.0 {
+            inv_b
+        } else {
+            0.0
+        };
+        d_mu[i] = d_z[i] + mu[i] * kl_weight;
+        d_lv[i] = d_z[i] * eps[i] * 0.5 * s - 0.5 * (1.0 - logvar[i].exp()) * kl_weight;
     }
     let mut d_flat = vec![0.0f32; flat.len()];
     w.mu.backward(flat, &d_mu, &mut grad.mu, &mut d_flat);

@@ -74,6 +74,12 @@ pub struct VaeConfig {
     /// many at a time and shuffles the images within them (default 64: about 80 MB of
     /// 100-step rollouts).
     pub stream_buffer: usize,
+    /// Free bits of the KL term (Ha & Schmidhuber's `kl_tolerance`): each image's KL
+    /// divergence counts as at least `kl_tolerance · latent_dim` nats, so the first that many
+    /// nats of information about an image cost nothing and V can spend them on small things
+    /// (the pickers) that cost little squared error. 0.5 in their World Models code; default
+    /// 0, the plain KL of the study's VAE.
+    pub kl_tolerance: f64,
 }
 
 impl Default for VaeConfig {
@@ -92,6 +98,7 @@ impl Default for VaeConfig {
             resume: false,
             eval_batch_size: 256,
             stream_buffer: 64,
+            kl_tolerance: 0.0,
         }
     }
 }
@@ -115,7 +122,15 @@ impl VaeConfig {
         if !(0.0..1.0).contains(&self.test_fraction) {
             return bad("test_fraction must be in [0, 1)");
         }
+        if !(self.kl_tolerance.is_finite() && self.kl_tolerance >= 0.0) {
+            return bad("kl_tolerance must be finite and >= 0");
+        }
         Ok(())
+    }
+
+    /// The least KL divergence an image counts with in the loss: `kl_tolerance · latent_dim`.
+    pub fn kl_floor(&self) -> f64 {
+        self.kl_tolerance * self.latent_dim as f64
     }
 }
 
@@ -353,19 +368,27 @@ fn dense_transposed_conv(conv: &ConvTranspose2d, x: Tensor<2>) -> Tensor<4> {
 }
 
 /// Per-image loss terms of a batch: `(total, reconstruction, kl)`, each a scalar tensor
-/// averaged over the batch of per-image sums.
+/// averaged over the batch of per-image sums; each image's KL divergence counts as at least
+/// `kl_floor` nats ([`VaeConfig::kl_floor`]; 0: the plain KL).
 pub fn vae_loss(
     recon: Tensor<4>,
     target: Tensor<4>,
     mu: Tensor<2>,
     logvar: Tensor<2>,
+    kl_floor: f64,
 ) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
     let [b, _, _, _] = recon.dims();
     let inv_b = 1.0 / b as f64;
     let rec = (recon - target).square().sum().mul_scalar(inv_b);
-    let kl = (logvar.clone().add_scalar(1.0) - mu.square() - logvar.exp())
-        .sum()
-        .mul_scalar(-0.5 * inv_b);
+    let per_image = (logvar.clone().add_scalar(1.0) - mu.square() - logvar.exp())
+        .sum_dim(1)
+        .mul_scalar(-0.5);
+    let per_image = if kl_floor > 0.0 {
+        per_image.clamp_min(kl_floor)
+    } else {
+        per_image
+    };
+    let kl = per_image.sum().mul_scalar(inv_b);
     (rec.clone() + kl.clone(), rec, kl)
 }
 

@@ -474,13 +474,13 @@ fn host_training_step_matches_burn_autodiff() {
     let x = images_to_tensor(&images, Some(&flips), &ad);
     let noise = Tensor::from_data(TensorData::new(eps.clone(), [3, 8]), &ad);
     let (recon, mu, logvar) = vae.forward(x.clone(), noise);
-    let (loss, rec, kl) = vae_loss(recon, x, mu, logvar);
+    let (loss, rec, kl) = vae_loss(recon, x, mu, logvar, 0.0);
     let expected = [loss.clone(), rec, kl].map(|t| to_vec(t).unwrap()[0] as f64);
     let burn = burn::optim::GradientsParams::from_grads(loss.backward(), &vae);
 
     let weights = host_train::HostVae::of(&vae).unwrap();
     let mut grad = weights.zeros_like();
-    let got = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, &mut grad);
+    let got = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, 0.0, &mut grad);
     for (what, e, g) in [
         ("total", expected[0], got.total),
         ("recon", expected[1], got.recon),
@@ -508,7 +508,7 @@ fn host_training_step_matches_burn_autodiff() {
     let in_pool = |threads: usize| {
         crate::in_pool(threads, || {
             let mut g = weights.zeros_like();
-            let l = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, &mut g);
+            let l = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, 0.0, &mut g);
             (l, g)
         })
     };
@@ -551,7 +551,7 @@ fn host_trainer_steps_like_autodiff_and_adam() {
         let x = images_to_tensor(&images, None, &ad);
         let noise = Tensor::from_data(TensorData::new(e.clone(), [4, 8]), &ad);
         let (recon, mu, logvar) = burn_model.forward(x.clone(), noise);
-        let (loss, _, _) = vae_loss(recon, x, mu, logvar);
+        let (loss, _, _) = vae_loss(recon, x, mu, logvar, 0.0);
         burn_losses.push(to_vec(loss.clone()).unwrap()[0] as f64);
         let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &burn_model);
         burn_model = burn_adam.step(1e-3, burn_model, grads).unwrap();
@@ -563,7 +563,7 @@ fn host_trainer_steps_like_autodiff_and_adam() {
     let mut model = start.clone();
     let mut losses = Vec::new();
     for chunk in [&eps[..2], &eps[2..]] {
-        let mut steps = VaeSteps::start(&model, &adam, &ad).unwrap();
+        let mut steps = VaeSteps::start(&model, &adam, &ad, 0.0).unwrap();
         for e in chunk {
             let (m, loss) = steps
                 .step(model, &mut adam, 1e-3, (&images, None, e), &ad)
@@ -592,5 +592,89 @@ fn host_trainer_steps_like_autodiff_and_adam() {
                 "param {i}: burn {a} vs host {c}"
             );
         }
+    }
+}
+
+/// Free bits: an image whose KL is below the floor counts as the floor and passes no KL
+/// gradient; on the host as in burn's autodiff, and only the encoder's gradients change.
+#[test]
+fn kl_floor_clamps_each_image_on_the_host_as_in_autodiff() {
+    let ad = Device::flex().autodiff();
+    let vae = Vae::new(8, 5, &ad);
+    let images = synthetic_images(4, 2);
+    let eps: Vec<f32> = (0..4 * 8).map(|i| (i as f32 * 0.61).sin()).collect();
+    let forward = || {
+        let x = images_to_tensor(&images, None, &ad);
+        let noise = Tensor::from_data(TensorData::new(eps.clone(), [4, 8]), &ad);
+        let (recon, mu, logvar) = vae.forward(x.clone(), noise);
+        (recon, x, mu, logvar)
+    };
+    // Each image's KL, to put the floor between the smallest and the largest.
+    let (_, _, mu, logvar) = forward();
+    let (mu, logvar) = (
+        to_vec(mu.reshape([32])).unwrap(),
+        to_vec(logvar.reshape([32])).unwrap(),
+    );
+    let kl: Vec<f64> = mu
+        .chunks(8)
+        .zip(logvar.chunks(8))
+        .map(|(m, lv)| {
+            m.iter()
+                .zip(lv)
+                .map(|(m, lv)| f64::from(1.0 + lv - m * m - lv.exp()) * -0.5)
+                .sum()
+        })
+        .collect();
+    let (lo, hi) = kl
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &k| (a.min(k), b.max(k)));
+    assert!(hi > lo, "the images' KLs differ: {kl:?}");
+    let floor = 0.5 * (lo + hi);
+
+    let weights = host_train::HostVae::of(&vae).unwrap();
+    let host = |floor: f64| {
+        let mut grad = weights.zeros_like();
+        let loss = host_train::loss_and_grads(&weights, &images, None, &eps, floor, &mut grad);
+        (
+            loss,
+            vae_grads(&vae, &grad.gradients_of(&vae, &Device::flex())),
+        )
+    };
+    let (plain, plain_grads) = host(0.0);
+    let (floored, floored_grads) = host(floor);
+    let expected_kl = kl.iter().map(|k| k.max(floor)).sum::<f64>() / 4.0;
+    assert!(
+        (floored.kl - expected_kl).abs() < 1e-4,
+        "{} vs {expected_kl}",
+        floored.kl
+    );
+    assert_eq!(floored.recon, plain.recon);
+
+    let (recon, x, mu, logvar) = forward();
+    let (loss, _, kl_term) = vae_loss(recon, x, mu, logvar, floor);
+    let burn_kl = to_vec(kl_term).unwrap()[0] as f64;
+    assert!(
+        (burn_kl - expected_kl).abs() < 1e-4,
+        "burn {burn_kl} vs {expected_kl}"
+    );
+    let burn = vae_grads(
+        &vae,
+        &burn::optim::GradientsParams::from_grads(loss.backward(), &vae),
+    );
+    let mut encoder_changed = false;
+    for (((name, b), (_, f)), (_, p)) in burn.iter().zip(&floored_grads).zip(&plain_grads) {
+        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+        for (i, (a, g)) in b.iter().zip(f).enumerate() {
+            assert!(
+                (a - g).abs() <= 1e-3 * scale,
+                "{name}[{i}]: burn {a} vs host {g} (largest |g| {scale})"
+            );
+        }
+        encoder_changed |= f != p;
+    }
+    assert!(encoder_changed, "the floor must change the KL's gradient");
+    // The decoder (parameters after fc_mu / fc_logvar) never sees the KL.
+    for ((name, f), (_, p)) in floored_grads.iter().zip(&plain_grads).skip(12) {
+        assert_eq!(f, p, "{name}");
     }
 }

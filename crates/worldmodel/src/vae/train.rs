@@ -86,12 +86,14 @@ fn standard_normal(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
 }
 
 /// Evaluates the mean per-image loss `(total, recon, kl)` on `images`, with sampling noise
-/// drawn from `seed` (so the value is reproducible).
+/// drawn from `seed` (so the value is reproducible) and each image's KL counted as at least
+/// `kl_floor` ([`VaeConfig::kl_floor`]).
 pub fn evaluate_vae(
     model: &Vae,
     images: &[u8],
     batch_size: usize,
     seed: u64,
+    kl_floor: f64,
 ) -> Result<(f64, f64, f64)> {
     let n = image_count(images)?;
     if n == 0 {
@@ -111,7 +113,7 @@ pub fn evaluate_vae(
             &device,
         );
         let (recon, mu, logvar) = model.forward(x.clone(), eps);
-        let (t, r, k) = vae_loss(recon, x, mu, logvar);
+        let (t, r, k) = vae_loss(recon, x, mu, logvar, kl_floor);
         let w = b as f64;
         tot += t.into_scalar::<f32>() as f64 * w;
         rec += r.into_scalar::<f32>() as f64 * w;
@@ -197,17 +199,20 @@ pub fn train_vae_streaming(
 /// elsewhere burn's autodiff and [`HostAdam`].
 pub(crate) struct VaeSteps {
     host: Option<HostTrainer>,
+    kl_floor: f64,
 }
 
 impl VaeSteps {
-    /// Starts stepping `model` with `optim` on `device`.
-    pub fn start(model: &Vae, optim: &HostAdam, device: &Device) -> Result<Self> {
+    /// Starts stepping `model` with `optim` on `device`, each image's KL counted as at
+    /// least `kl_floor` ([`VaeConfig::kl_floor`]).
+    pub fn start(model: &Vae, optim: &HostAdam, device: &Device, kl_floor: f64) -> Result<Self> {
         Ok(Self {
             host: if on_host(device) {
-                Some(HostTrainer::start(model, optim)?)
+                Some(HostTrainer::start(model, optim, kl_floor)?)
             } else {
                 None
             },
+            kl_floor,
         })
     }
 
@@ -232,7 +237,7 @@ impl VaeSteps {
                 let x = images_to_tensor(images, flips, device);
                 let eps = TensorData::new(eps.to_vec(), [b, eps.len() / b.max(1)]);
                 let (recon, mu, logvar) = model.forward(x.clone(), Tensor::from_data(eps, device));
-                let (loss, _, _) = vae_loss(recon, x, mu, logvar);
+                let (loss, _, _) = vae_loss(recon, x, mu, logvar, self.kl_floor);
                 let value = loss.clone().into_scalar::<f32>() as f64;
                 let grads = GradientsParams::from_grads(loss.backward(), &model);
                 (optim.step(lr, model, grads)?, value)
@@ -266,7 +271,7 @@ fn train_pass(
     order.clear();
     order.extend(0..images.len() / IMAGE_LEN);
     order.shuffle(rng);
-    let mut steps = VaeSteps::start(&model, optim, device)?;
+    let mut steps = VaeSteps::start(&model, optim, device, config.kl_floor())?;
     for chunk in order.chunks(config.batch_size) {
         let b = chunk.len();
         batch_buf.clear();
@@ -399,8 +404,9 @@ impl Training for VaeTraining<'_> {
     ) -> Result<(f64, (f64, f64))> {
         let eval_seed = self.config.seed ^ 0xE7A1_0000 ^ epoch as u64;
         let batch = self.config.eval_batch_size;
+        let kl_floor = self.config.kl_floor();
         let (test_loss, test_rec, test_kl) = match self.test_images {
-            Images::Memory(images) => evaluate_vae(model, images, batch, eval_seed)?,
+            Images::Memory(images) => evaluate_vae(model, images, batch, eval_seed, kl_floor)?,
             Images::Stream { source, buffer } => {
                 // Buffer by buffer, each with its own noise seed, weighted by its images.
                 let ids: Vec<usize> = (0..source.units()).collect();
@@ -411,8 +417,8 @@ impl Training for VaeTraining<'_> {
                     if m == 0 {
                         continue;
                     }
-                    let (t, r, kl) =
-                        evaluate_vae(model, &images, batch, eval_seed ^ ((k as u64) << 32))?;
+                    let seed = eval_seed ^ ((k as u64) << 32);
+                    let (t, r, kl) = evaluate_vae(model, &images, batch, seed, kl_floor)?;
                     for (s, v) in sums.iter_mut().zip([t, r, kl]) {
                         *s += v * m as f64;
                     }
