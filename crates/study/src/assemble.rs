@@ -87,6 +87,23 @@ impl Models {
         env
     }
 
+    /// C's initial standard deviations relative to σ0 (CMA-ES's initial covariance
+    /// diagonal): `memory_scale` for the linear controller's weights on h, 1 for its
+    /// weights on z, its biases and every CNN parameter (see `study.memory_sigma_scale`).
+    pub fn initial_stds(&self, memory_scale: f64) -> Vec<f64> {
+        match self.brain {
+            Brain::Linear { input_dim } => {
+                let zd = self.perception.state_dim();
+                let row = (0..input_dim).map(|i| if i < zd { 1.0 } else { memory_scale });
+                let weights = (0..foldenv::ACTION_DIM).flat_map(|_| row.clone());
+                weights
+                    .chain(std::iter::repeat_n(1.0, foldenv::ACTION_DIM))
+                    .collect()
+            }
+            Brain::Cnn(_) => vec![1.0; self.brain.num_params().unwrap_or(0)],
+        }
+    }
+
     /// The search state before the first generation: C's seeded initial parameters as
     /// CMA-ES's mean (and the best so far), CMA-ES seeded from `seed`, with `popsize`
     /// overriding the config's; nothing run yet.
@@ -105,11 +122,12 @@ impl Models {
         let mut cma = config.cmaes.clone();
         cma.seed = seeds::cmaes(seed);
         cma.popsize = popsize.or(cma.popsize);
+        let stds = self.initial_stds(config.study.memory_sigma_scale);
         Ok(SeedState {
             iteration: 0,
             generation_in_iteration: 0,
             generations: 0,
-            es: Cmaes::new(&x0, cma)?,
+            es: Cmaes::with_stds(&x0, &stds, cma)?,
             restarts: 0,
             env_steps: 0,
             wall_s: 0.0,
@@ -120,5 +138,136 @@ impl Models {
             all_data: Vec::new(),
             finished: false,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::{Search, restart_if_stopped};
+    use worldmodel::Standardizer;
+
+    const STATE_DIM: usize = 3;
+
+    fn keypoint_models(config: &Config, memory: MemoryPart) -> Models {
+        let standardizer = Standardizer {
+            mean: vec![0.0; STATE_DIM],
+            std: vec![1.0; STATE_DIM],
+        };
+        Models::assemble(config, 0, Perception::Keypoints(standardizer), memory).unwrap()
+    }
+
+    #[test]
+    fn only_the_weights_on_h_get_the_memory_scale() {
+        let mut config = Config::default();
+        config.study.memory_sigma_scale = 0.1;
+        config.cmaes.sigma0 = 0.5;
+        let models = keypoint_models(&config, MemoryPart::Untrained);
+        let hidden = models.memory.hidden_dim();
+        assert!(hidden > 0);
+        let stds = models.initial_stds(0.1);
+        let input = STATE_DIM + hidden;
+        assert_eq!(stds.len(), models.brain.num_params().unwrap());
+        assert_eq!(
+            stds.len(),
+            input * foldenv::ACTION_DIM + foldenv::ACTION_DIM
+        );
+        for (i, &s) in stds.iter().enumerate() {
+            let on_h = i < input * foldenv::ACTION_DIM && i % input >= STATE_DIM;
+            assert_eq!(s, if on_h { 0.1 } else { 1.0 }, "parameter {i}");
+        }
+        let state = models.fresh_state(&config, 0, None).unwrap();
+        for (got, s) in state.es.coordinate_std().iter().zip(&stds) {
+            assert!((got - 0.5 * s).abs() < 1e-15);
+        }
+        let no_memory = keypoint_models(&config, MemoryPart::None);
+        assert!(no_memory.initial_stds(0.1).iter().all(|&s| s == 1.0));
+    }
+
+    /// Runs the search two generations on a constant fitness: with a stagnation window of
+    /// 1 and an unreachable tolerance it has stopped.
+    fn stalled(config: &Config, models: &Models, best_normalized_performance: f64) -> SeedState {
+        let mut state = models.fresh_state(config, 0, None).unwrap();
+        for _ in 0..2 {
+            let candidates = state.es.ask();
+            state
+                .es
+                .tell(&candidates, &vec![-16.0; candidates.len()])
+                .unwrap();
+        }
+        assert!(state.es.should_stop().is_some());
+        state.best_params = vec![0.25; state.es.dim()];
+        state.best_normalized_performance = best_normalized_performance;
+        state
+    }
+
+    #[test]
+    fn a_restart_is_local_from_the_best_once_something_folds_and_fresh_before() {
+        let mut config = Config::default();
+        config.cmaes.sigma0 = 0.5;
+        config.cmaes.popsize = Some(4);
+        config.cmaes.stop.stagnation_generations = Some(1);
+        config.cmaes.stop.stagnation_tol = 1e9;
+        config.study.max_restarts = 3;
+        config.study.local_restart_sigma_factor = Some(0.2);
+        config.study.local_restart_above = 0.1;
+        let models = keypoint_models(&config, MemoryPart::None);
+        let search = Search::of(&config).unwrap();
+
+        let mut folds = stalled(&config, &models, 0.3);
+        assert!(
+            restart_if_stopped(&mut folds, &models, 0, &search)
+                .unwrap()
+                .is_some()
+        );
+        assert_eq!(folds.restarts, 1);
+        assert_eq!(folds.es.popsize(), 4, "a local restart keeps λ");
+        assert!((folds.es.sigma() - 0.1).abs() < 1e-15);
+        assert!(folds.es.mean().iter().all(|&m| m == 0.25), "from the best");
+
+        let mut nothing = stalled(&config, &models, 0.05);
+        restart_if_stopped(&mut nothing, &models, 0, &search).unwrap();
+        assert_eq!(nothing.es.popsize(), 8, "a fresh restart doubles λ");
+        assert_eq!(nothing.es.sigma(), 0.5);
+        let fresh: Vec<f64> = models
+            .brain
+            .initial_params(seeds::restart(0, 1).0)
+            .unwrap()
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        assert_eq!(nothing.es.mean(), &fresh[..]);
+
+        // A fresh restart after a local one starts from σ0 again, not from σ0 × 0.2.
+        for _ in 0..2 {
+            let candidates = folds.es.ask();
+            folds
+                .es
+                .tell(&candidates, &vec![-16.0; candidates.len()])
+                .unwrap();
+        }
+        folds.best_normalized_performance = 0.0;
+        restart_if_stopped(&mut folds, &models, 0, &search).unwrap();
+        assert_eq!((folds.restarts, folds.es.popsize()), (2, 8));
+        assert_eq!(folds.es.sigma(), 0.5);
+
+        let mut ipop = config.clone();
+        ipop.study.local_restart_sigma_factor = None;
+        let mut state = stalled(&ipop, &models, 0.9);
+        restart_if_stopped(&mut state, &models, 0, &Search::of(&ipop).unwrap()).unwrap();
+        assert_eq!(
+            state.es.popsize(),
+            8,
+            "without local restarts every restart is fresh"
+        );
+
+        for bad in [0.0, -1.0, f64::NAN] {
+            let mut c = config.clone();
+            c.study.local_restart_sigma_factor = Some(bad);
+            assert!(Search::of(&c).is_err(), "factor {bad}");
+            let mut c = config.clone();
+            c.study.memory_sigma_scale = bad;
+            assert!(Search::of(&c).is_err(), "memory scale {bad}");
+        }
     }
 }

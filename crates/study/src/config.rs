@@ -85,6 +85,23 @@ pub struct StudyConfig {
     /// Population growth per restart: 2 in IPOP-CMA-ES, 1 keeps λ (and `--plan`'s step
     /// counts) fixed. Default 2.
     pub restart_popsize_factor: f64,
+    /// C's weights on M's hidden state h start with standard deviation σ0 × this, every
+    /// other parameter with σ0 (CMA-ES's initial covariance is diagonal with these
+    /// variances, as pycma's `CMA_stds`), in the first search and in every restart. h has
+    /// 256 values against 78 keypoints or a 32-d z, so with one σ0 for all the weights on h
+    /// decide most of a candidate's first actions. Variants without memory and the CNN
+    /// controller are not affected. Default 1, the study's one σ0.
+    pub memory_sigma_scale: f64,
+    /// Local restarts (the local regime of BIPOP-CMA-ES, Hansen 2009): when set, a restart
+    /// whose search has already found a controller with normalised performance of at least
+    /// `local_restart_above` starts from that best controller, with σ = σ0 × this and the
+    /// population of the run that stopped, so a fold found late is refined instead of thrown
+    /// away; a search that has found nothing restarts from a fresh controller with a larger
+    /// population as without it. Default none: every restart is fresh (IPOP-CMA-ES).
+    pub local_restart_sigma_factor: Option<f64>,
+    /// The best normalised performance so far from which a restart is local (see
+    /// `local_restart_sigma_factor`). Default 0.1: some of the cloth is folded.
+    pub local_restart_above: f64,
 }
 
 impl Default for StudyConfig {
@@ -106,6 +123,9 @@ impl Default for StudyConfig {
             heldout_variation_seed: 1_000_003,
             max_restarts: 0,
             restart_popsize_factor: 2.0,
+            memory_sigma_scale: 1.0,
+            local_restart_sigma_factor: None,
+            local_restart_above: 0.1,
         }
     }
 }

@@ -390,8 +390,15 @@ fn restart_note(config: &Config) -> Option<String> {
         }
         (true, None) => "generations are counted at the first λ, so env steps may be more",
     };
+    let how = match s.local_restart_sigma_factor {
+        Some(f) => format!(
+            "from the best controller with σ0 × {f} once it folds {} or more, else afresh with λ × {factor}",
+            s.local_restart_above
+        ),
+        None => format!("λ × {factor} each time"),
+    };
     Some(format!(
-        "C's search restarts when it stalls, up to {} times, λ × {factor} each time: {steps}",
+        "C's search restarts when it stalls, up to {} times, {how}: {steps}",
         s.max_restarts
     ))
 }
@@ -528,6 +535,13 @@ mod tests {
         );
         let plan = Plan::new(&config, "smoke", &VARIANTS[4..5], 1).unwrap();
         assert!(plan.to_string().contains(&n[0]), "the note is printed");
+        config.study.local_restart_sigma_factor = Some(0.2);
+        let n = notes(&config);
+        assert!(
+            n[0].contains("from the best controller with σ0 × 0.2 once it folds 0.1")
+                && n[0].contains("else afresh with λ × 2"),
+            "{n:?}"
+        );
     }
 
     #[test]

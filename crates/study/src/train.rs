@@ -666,6 +666,10 @@ pub fn train_controller(
             )));
         }
     }
+    let search = Search {
+        rollouts_per_candidate: options.rollouts_per_candidate,
+        ..Search::of(config)?
+    };
     to_json(&options_path, options)?;
     let perception = perception_for(options, out, resume, device)?;
     let memory = memory_for(options, perception.state_dim(), device)?;
@@ -679,10 +683,6 @@ pub fn train_controller(
     };
     // Drop rows written after the last saved state (an interrupted generation).
     rundir::truncate_records(out, state.generations)?;
-    let search = Search {
-        rollouts_per_candidate: options.rollouts_per_candidate,
-        ..Search::of(&config.study)?
-    };
     let mut generations_run = 0;
     let mut last_mean = f64::NAN;
     // `study.max_env_steps` ends the search after the generation that reaches it, as in

@@ -19,7 +19,7 @@ use serde::Serialize;
 use worldmodel::{Device, Standardizer};
 
 use crate::assemble::{Models, mdrnn_config_for};
-use crate::config::{Config, StudyConfig};
+use crate::config::Config;
 use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
 use crate::seeds;
 use crate::stats::mean_ci95;
@@ -233,7 +233,7 @@ fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentE
     if s.random_rollouts < 2 {
         return bad("study.random_rollouts must be at least 2 (V and M hold some out)");
     }
-    Search::of(s)?;
+    Search::of(config)?;
     if !(s.holdout_fraction > 0.0 && s.holdout_fraction < 1.0) {
         return bad("study.holdout_fraction must lie strictly between 0 and 1");
     }
@@ -377,11 +377,35 @@ pub struct Search {
     pub max_restarts: usize,
     /// λ growth per restart (`study.restart_popsize_factor`).
     pub restart_popsize_factor: f64,
+    /// σ0's scale for C's weights on h (`study.memory_sigma_scale`).
+    pub memory_sigma_scale: f64,
+    /// The first run's step size (`cmaes.sigma0`), which every restart starts from.
+    pub sigma0: f64,
+    /// σ0's factor of a local restart, if restarts may be local
+    /// (`study.local_restart_sigma_factor`).
+    pub local_restart_sigma_factor: Option<f64>,
+    /// The best normalised performance from which a restart is local
+    /// (`study.local_restart_above`).
+    pub local_restart_above: f64,
 }
 
 impl Search {
-    /// The study config's search settings; an error if the restart factor is out of range.
-    pub fn of(study: &StudyConfig) -> Result<Self, ExperimentError> {
+    /// The config's search settings; an error if one is out of range.
+    pub fn of(config: &Config) -> Result<Self, ExperimentError> {
+        let study = &config.study;
+        if !(study.memory_sigma_scale.is_finite() && study.memory_sigma_scale > 0.0) {
+            return Err(ExperimentError::Config(format!(
+                "study.memory_sigma_scale must be positive, got {}",
+                study.memory_sigma_scale
+            )));
+        }
+        if let Some(f) = study.local_restart_sigma_factor
+            && !(f.is_finite() && f > 0.0)
+        {
+            return Err(ExperimentError::Config(format!(
+                "study.local_restart_sigma_factor must be positive, got {f}"
+            )));
+        }
         if !(1.0..=16.0).contains(&study.restart_popsize_factor) {
             return Err(ExperimentError::Config(format!(
                 "study.restart_popsize_factor must be between 1 and 16, got {}",
@@ -392,6 +416,10 @@ impl Search {
             rollouts_per_candidate: study.rollouts_per_candidate,
             max_restarts: study.max_restarts,
             restart_popsize_factor: study.restart_popsize_factor,
+            memory_sigma_scale: study.memory_sigma_scale,
+            sigma0: config.cmaes.sigma0,
+            local_restart_sigma_factor: study.local_restart_sigma_factor,
+            local_restart_above: study.local_restart_above,
         })
     }
 }
@@ -488,8 +516,11 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
 /// IPOP-CMA-ES's restart: when the search has met one of its local stopping criteria
 /// (`cmaes.stop`) and fewer than `search.max_restarts` restarts were made, replaces it with
 /// a new run from a freshly drawn controller (the k-th restart's own seeds), λ multiplied by
-/// `search.restart_popsize_factor`, the rest of the configuration unchanged. The best
-/// controller so far stays in `state`. Returns why the old run stopped, if it was replaced.
+/// `search.restart_popsize_factor`, the rest of the configuration unchanged. With
+/// `search.local_restart_sigma_factor` set and a best normalised performance so far of at
+/// least `search.local_restart_above`, the restart is local instead: from the best
+/// controller so far, σ0 times that factor, λ unchanged. The best controller so far stays
+/// in `state`. Returns why the old run stopped, if it was replaced.
 pub fn restart_if_stopped(
     state: &mut SeedState,
     models: &Models,
@@ -504,17 +535,31 @@ pub fn restart_if_stopped(
     };
     let k = state.restarts + 1;
     let (init_seed, cmaes_seed) = seeds::restart(seed, k);
-    let x0: Vec<f64> = models
-        .brain
-        .initial_params(init_seed)?
-        .into_iter()
-        .map(f64::from)
-        .collect();
     let mut config = state.es.config().clone();
     config.seed = cmaes_seed;
-    config.popsize =
-        Some((state.es.popsize() as f64 * search.restart_popsize_factor).round() as usize);
-    state.es = cmaes::Cmaes::new(&x0, config)?;
+    config.sigma0 = search.sigma0;
+    let local = search
+        .local_restart_sigma_factor
+        .filter(|_| state.best_normalized_performance >= search.local_restart_above);
+    let x0: Vec<f64> = match local {
+        Some(factor) => {
+            config.sigma0 *= factor;
+            config.popsize = Some(state.es.popsize());
+            state.best_params.iter().map(|&v| f64::from(v)).collect()
+        }
+        None => {
+            config.popsize =
+                Some((state.es.popsize() as f64 * search.restart_popsize_factor).round() as usize);
+            models
+                .brain
+                .initial_params(init_seed)?
+                .into_iter()
+                .map(f64::from)
+                .collect()
+        }
+    };
+    let stds = models.initial_stds(search.memory_sigma_scale);
+    state.es = cmaes::Cmaes::with_stds(&x0, &stds, config)?;
     state.restarts = k;
     Ok(Some(reason))
 }

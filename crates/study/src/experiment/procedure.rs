@@ -198,7 +198,7 @@ impl<'a> VariantSeed<'a> {
                 m,
                 state,
                 seed,
-                &Search::of(s)?,
+                &Search::of(self.config)?,
                 (variant.id, it),
                 &mut recorders,
                 RolloutRecorder::new,
@@ -229,10 +229,11 @@ impl<'a> VariantSeed<'a> {
             ));
             if state.restarts > restarts {
                 self.progress.line(&format!(
-                    "{:<18} seed {seed}  gen {g:>4} began restart {} of the search (the last had stopped), λ = {}",
+                    "{:<18} seed {seed}  gen {g:>4} began restart {} of the search (the last had stopped), λ = {}, σ = {}",
                     variant.id,
                     state.restarts,
-                    state.es.popsize()
+                    state.es.popsize(),
+                    state.es.sigma()
                 ));
             }
         }
