@@ -269,5 +269,8 @@ mod tests {
             c.study.memory_sigma_scale = bad;
             assert!(Search::of(&c).is_err(), "memory scale {bad}");
         }
+        let mut c = config.clone();
+        c.study.local_restart_above = f64::NAN;
+        assert!(Search::of(&c).is_err(), "a NaN threshold");
     }
 }

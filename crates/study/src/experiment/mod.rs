@@ -406,6 +406,12 @@ impl Search {
                 "study.local_restart_sigma_factor must be positive, got {f}"
             )));
         }
+        if !study.local_restart_above.is_finite() {
+            return Err(ExperimentError::Config(format!(
+                "study.local_restart_above must be a number, got {}",
+                study.local_restart_above
+            )));
+        }
         if !(1.0..=16.0).contains(&study.restart_popsize_factor) {
             return Err(ExperimentError::Config(format!(
                 "study.restart_popsize_factor must be between 1 and 16, got {}",
