@@ -88,8 +88,8 @@ pub struct StudyConfig {
     /// C's weights on M's hidden state h start with standard deviation σ0 × this, every
     /// other parameter with σ0 (CMA-ES's initial covariance is diagonal with these
     /// variances, as pycma's `CMA_stds`), in the first search and in every restart. h has
-    /// 256 values against 78 keypoints or a 32-d z, so with one σ0 for all the weights on h
-    /// decide most of a candidate's first actions. Variants without memory and the CNN
+    /// 256 values against 78 keypoints or a 32-d z, so with one σ0 for all most of the
+    /// search's sampling goes to the weights on h. Variants without memory and the CNN
     /// controller are not affected. Default 1, the study's one σ0.
     pub memory_sigma_scale: f64,
     /// Local restarts (the local regime of BIPOP-CMA-ES, Hansen 2009): when set, a restart
