@@ -756,7 +756,8 @@ pub(crate) fn loss_and_grads(
         .collect::<Vec<f64>>()
         .iter()
         .sum();
-    // Each image's KL; below the floor it counts as the floor and passes no gradient.
+    // Each image's KL; with a floor, one below it counts as the floor and passes no
+    // gradient (`kl_weights`, the KL's weight in the loss per image).
     let kl_images: Vec<f64> = mu
         .chunks(mu.len() / g)
         .zip(logvar.chunks(mu.len() / g))
@@ -768,8 +769,15 @@ pub(crate) fn loss_and_grads(
                 * -0.5
         })
         .collect();
-    let kl_live: Vec<bool> = kl_images.iter().map(|&k| k > kl_floor).collect();
-    let kl_sum: f64 = kl_images.iter().map(|&k| k.max(kl_floor)).sum();
+    let floored = |k: f64| kl_floor > 0.0 && k <= kl_floor;
+    let kl_sum: f64 = kl_images
+        .iter()
+        .map(|&k| if floored(k) { kl_floor } else { k })
+        .sum();
+    let kl_weights: Vec<f32> = kl_images
+        .iter()
+        .map(|&k| if floored(k) { 0.0 } else { inv_b })
+        .collect();
     let (recon_loss, kl) = (rec_sum / g as f64, kl_sum / g as f64);
 
     // Backward through the decoder.
@@ -801,11 +809,7 @@ pub(crate) fn loss_and_grads(
     let mut d_lv = vec![0.0f32; g * l];
     for i in 0..g * l {
         let s = (0.5 * logvar[i]).exp();
-        let kl_weight = if kl_live[i / l] || kl_floor <= 0.0 {
-            inv_b
-        } else {
-            0.0
-        };
+        let kl_weight = kl_weights[i / l];
         d_mu[i] = d_z[i] + mu[i] * kl_weight;
         d_lv[i] = d_z[i] * eps[i] * 0.5 * s - 0.5 * (1.0 - logvar[i].exp()) * kl_weight;
     }
