@@ -215,28 +215,7 @@ impl ReportConfig {
 }
 
 /// The presets shipped with clothwm: name, what it is for, TOML text.
-pub const PRESETS: [(&str, &str, &str); 4] = [
-    (
-        "smoke",
-        "seconds: a tiny cloth and run, for tests",
-        include_str!("../../../configs/smoke.toml"),
-    ),
-    (
-        "quick",
-        "minutes on a laptop: coarse cloth, few rollouts and generations",
-        include_str!("../../../configs/quick.toml"),
-    ),
-    (
-        "paper",
-        "the study's numbers at SoftGym's resolution, one fixed start state",
-        include_str!("../../../configs/paper.toml"),
-    ),
-    (
-        "paper-variations",
-        "paper, each episode on one of SoftGym's 1 000 cached cloth variations",
-        include_str!("../../../configs/paper-variations.toml"),
-    ),
-];
+pub use presets::PRESETS;
 
 /// Errors loading a configuration.
 #[derive(Debug, thiserror::Error)]
@@ -285,15 +264,13 @@ impl Config {
         Self::from_toml(&text, &path.display().to_string())
     }
 
-    /// One of the embedded presets (`smoke`, `quick`, `paper`).
+    /// One of the embedded presets (`smoke`, `quick`, `paper`, `paper-variations`).
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
-        match PRESETS.iter().find(|(n, _, _)| *n == name) {
-            Some((n, _, text)) => Self::from_toml(text, &format!("preset `{n}`")),
-            None => Err(ConfigError::UnknownPreset {
-                name: name.to_string(),
-                available: PRESETS.map(|(n, _, _)| n).join(", "),
-            }),
-        }
+        let text = presets::text(name).map_err(|_| ConfigError::UnknownPreset {
+            name: name.to_string(),
+            available: presets::names().join(", "),
+        })?;
+        Self::from_toml(text, &format!("preset `{name}`"))
     }
 
     /// Sets one value by its dotted key, e.g. `cmaes.popsize` = `16` or `env.horizon` = `50`:
@@ -307,27 +284,7 @@ impl Config {
             message,
         };
         let mut root = toml::Table::try_from(&*self).map_err(|e| bad(e.to_string()))?;
-        let parts: Vec<&str> = key.split('.').collect();
-        if parts.iter().any(|p| p.is_empty()) {
-            return Err(bad(format!(
-                "`{key}` is not a dotted key like cmaes.popsize"
-            )));
-        }
-        let (last, path) = parts.split_last().expect("split yields one part at least");
-        let mut table = &mut root;
-        for (i, part) in path.iter().enumerate() {
-            table = match table.get_mut(*part) {
-                Some(toml::Value::Table(t)) => t,
-                _ => {
-                    return Err(bad(format!("unknown section `{}`", parts[..=i].join("."))));
-                }
-            };
-        }
-        let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
-            .ok()
-            .and_then(|mut t| t.remove("v"))
-            .unwrap_or_else(|| toml::Value::String(value.to_string()));
-        table.insert(last.to_string(), parsed);
+        presets::set_dotted(&mut root, key, value).map_err(bad)?;
         *self = root
             .try_into()
             .map_err(|e: toml::de::Error| bad(e.to_string().trim_end().to_string()))?;
@@ -343,6 +300,16 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_presets_crate_knows_every_section() {
+        let root = toml::Table::try_from(Config::default()).unwrap();
+        let mut sections: Vec<&str> = root.keys().map(String::as_str).collect();
+        let mut known = presets::SECTIONS.to_vec();
+        sections.sort_unstable();
+        known.sort_unstable();
+        assert_eq!(sections, known);
+    }
 
     #[test]
     fn every_preset_parses() {
