@@ -46,7 +46,9 @@ pub enum SimError {
     },
 }
 
-/// A cloth scene: particles, constraints, pickers.
+/// A cloth scene: particles, constraints, pickers. A clone continues exactly as the original
+/// would (it carries the neighbour lists and frame counter too).
+#[derive(Clone)]
 pub struct Sim {
     params: SimParams,
     grid: Grid,
@@ -70,6 +72,8 @@ pub struct Sim {
     /// Non-finite positions replaced since construction (see [`FrameStats`]).
     non_finite_positions: u64,
     clock: StageClock,
+    /// Most threads one frame may use (0: as many as the cloth's size pays for).
+    max_threads: usize,
 }
 
 /// What a frame did that its resulting state does not show (see [`Sim::step_frame`]).
@@ -203,6 +207,7 @@ impl Sim {
             frames: 0,
             non_finite_positions: 0,
             clock: StageClock::default(),
+            max_threads: 0,
         })
     }
 
@@ -229,8 +234,11 @@ impl Sim {
     /// most (a smaller cloth steps on the calling thread alone); the result does not
     /// depend on the number of threads.
     pub fn step_frame(&mut self, commands: &[PickerCommand]) -> FrameStats {
-        let threads = self.pos.len().div_ceil(TEAM_MIN_PARTICLES);
-        let stats = if self.pos.len() < TEAM_MIN_PARTICLES {
+        let mut threads = self.pos.len().div_ceil(TEAM_MIN_PARTICLES);
+        if self.max_threads > 0 {
+            threads = threads.min(self.max_threads);
+        }
+        let stats = if threads <= 1 {
             self.step_frame_with(&Team::solo(), commands)
         } else {
             with_team(threads, |team| self.step_frame_with(team, commands))
@@ -554,6 +562,13 @@ impl Sim {
     pub fn grid(&self) -> [usize; 2] {
         [self.grid.nx, self.grid.nz]
     }
+    /// Caps the threads one frame may use (0: no cap). Many scenes stepped in parallel step
+    /// faster one thread each than sharing threads frame by frame. The result does not
+    /// depend on it.
+    pub fn set_max_threads(&mut self, max_threads: usize) {
+        self.max_threads = max_threads;
+    }
+
     /// Rest spacing between grid neighbours along x and z, metres.
     pub fn spacing_m(&self) -> [f32; 2] {
         self.grid.spacing_m

@@ -52,6 +52,21 @@ pub enum EnvError {
         /// What is wrong and what is allowed.
         reason: String,
     },
+    /// [`ClothFoldEnv::restore`] was given a state saved by an env of another configuration.
+    #[error(
+        "this state was saved by an env with another configuration; restore it into an env made with the same one"
+    )]
+    ForeignState,
+    /// An output buffer handed to [`ClothFoldEnv::write_observation`] has the wrong length.
+    #[error("the {what} buffer holds {got} values, the observation {expected}")]
+    BufferSize {
+        /// `keypoints` or `rgb`.
+        what: &'static str,
+        /// Its length.
+        got: usize,
+        /// The length the observation needs.
+        expected: usize,
+    },
     /// The simulator refused its parameters.
     #[error(transparent)]
     Sim(#[from] SimError),
@@ -122,6 +137,27 @@ pub struct Variation {
     pub rotation_rad: f32,
 }
 
+/// A snapshot of an episode ([`ClothFoldEnv::state`]): restored, the env continues exactly as
+/// it would have from the moment it was taken (for planners and search).
+#[derive(Clone)]
+pub struct EnvState {
+    config: EnvConfig,
+    sim: Sim,
+    frame: ClothFrame,
+    pairs: Vec<(usize, usize)>,
+    keypoints: Vec<usize>,
+    initial_performance: f32,
+    steps: usize,
+    variation: usize,
+}
+
+impl EnvState {
+    /// Env steps taken in the episode when the snapshot was taken.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+}
+
 /// The ClothFold task.
 pub struct ClothFoldEnv {
     config: EnvConfig,
@@ -134,6 +170,8 @@ pub struct ClothFoldEnv {
     initial_performance: f32,
     steps: usize,
     variation: usize,
+    /// The simulator's thread cap ([`ClothFoldEnv::set_sim_threads`]).
+    sim_threads: usize,
 }
 
 impl ClothFoldEnv {
@@ -152,6 +190,7 @@ impl ClothFoldEnv {
             initial_performance: 0.0,
             steps: 0,
             variation: 0,
+            sim_threads: 0,
             sim,
             config,
         };
@@ -170,6 +209,7 @@ impl ClothFoldEnv {
             params.cloth.rotation_rad = v.rotation_rad;
         }
         self.sim = Sim::new(&params)?;
+        self.sim.set_max_threads(self.sim_threads);
         self.frame = cloth_frame(&self.sim);
         let grid = self.sim.grid();
         self.pairs = layout::fold_pairs(grid);
@@ -200,6 +240,46 @@ impl ClothFoldEnv {
         action: &Action,
         on_frame: &mut dyn FnMut(&mut Self) -> Result<(), EnvError>,
     ) -> Result<Step, EnvError> {
+        let (reward, truncated, info) = self.advance(action, on_frame)?;
+        Ok(Step {
+            obs: self.observation(),
+            reward,
+            terminated: false,
+            truncated,
+            info,
+        })
+    }
+
+    /// [`step`](Self::step), writing the observation into the caller's buffers instead of
+    /// new ones (see [`write_observation`](Self::write_observation)): the returned
+    /// [`Step`]'s `obs` is empty. Vector envs step this way into one batch array.
+    pub fn step_into(
+        &mut self,
+        action: &Action,
+        keypoints: &mut [f32],
+        rgb: Option<&mut [u8]>,
+    ) -> Result<Step, EnvError> {
+        self.check_buffers(keypoints, rgb.as_deref())?;
+        let (reward, truncated, info) = self.advance(action, &mut |_| Ok(()))?;
+        self.write_observation(keypoints, rgb)?;
+        Ok(Step {
+            obs: Observation {
+                keypoints: Vec::new(),
+                rgb: None,
+            },
+            reward,
+            terminated: false,
+            truncated,
+            info,
+        })
+    }
+
+    /// Applies the action for `action_repeat` frames: (reward, truncated, info).
+    fn advance(
+        &mut self,
+        action: &Action,
+        on_frame: &mut dyn FnMut(&mut Self) -> Result<(), EnvError>,
+    ) -> Result<(f32, bool, Info), EnvError> {
         if self.steps >= self.config.horizon {
             return Err(EnvError::EpisodeOver {
                 steps: self.steps,
@@ -229,13 +309,7 @@ impl ClothFoldEnv {
         }
         self.steps += 1;
         let info = self.info();
-        Ok(Step {
-            obs: self.observation(),
-            reward: info.performance,
-            terminated: false,
-            truncated: self.steps >= self.config.horizon,
-            info,
-        })
+        Ok((info.performance, self.steps >= self.config.horizon, info))
     }
 
     /// The action space: 8 components in [−1, 1]. [`step`](Self::step) clips an action
@@ -250,7 +324,7 @@ impl ClothFoldEnv {
     /// What the observations of the configured mode hold: the keypoint vector (unbounded
     /// positions, metres), the `H × W × 3` image, or both.
     pub fn observation_space(&self) -> ObservationSpace {
-        let n = 3 * (self.keypoints.len() + NUM_PICKERS);
+        let n = self.keypoint_len();
         let keypoints = BoxSpace {
             low: vec![f32::NEG_INFINITY; n],
             high: vec![f32::INFINITY; n],
@@ -282,6 +356,88 @@ impl ClothFoldEnv {
         }
     }
 
+    /// Writes the current observation into `keypoints` (the keypoint vector's length) and,
+    /// when the mode includes images and `rgb` is given, the image into `rgb` (`H × W × 3`).
+    /// The image is rendered straight from the renderer's buffer: one copy, no allocation.
+    pub fn write_observation(
+        &mut self,
+        keypoints: &mut [f32],
+        rgb: Option<&mut [u8]>,
+    ) -> Result<(), EnvError> {
+        self.check_buffers(keypoints, rgb.as_deref())?;
+        self.fill_keypoints(keypoints);
+        if let Some(rgb) = rgb
+            && self.config.observation.mode.has_rgb()
+        {
+            let pickers = picker_centres(&self.sim);
+            rgb.copy_from_slice(self.renderer.render(&scene(&self.sim, &pickers)));
+        }
+        Ok(())
+    }
+
+    /// Refuses output buffers of the wrong length.
+    fn check_buffers(&self, keypoints: &[f32], rgb: Option<&[u8]>) -> Result<(), EnvError> {
+        let expected = self.keypoint_len();
+        if keypoints.len() != expected {
+            return Err(EnvError::BufferSize {
+                what: "keypoints",
+                got: keypoints.len(),
+                expected,
+            });
+        }
+        let [h, w] = self.image_hw();
+        if let Some(rgb) = rgb
+            && self.config.observation.mode.has_rgb()
+            && rgb.len() != h * w * 3
+        {
+            return Err(EnvError::BufferSize {
+                what: "rgb",
+                got: rgb.len(),
+                expected: h * w * 3,
+            });
+        }
+        Ok(())
+    }
+
+    /// A snapshot of the episode so far, for [`restore`](Self::restore).
+    pub fn state(&self) -> EnvState {
+        EnvState {
+            config: self.config.clone(),
+            sim: self.sim.clone(),
+            frame: self.frame,
+            pairs: self.pairs.clone(),
+            keypoints: self.keypoints.clone(),
+            initial_performance: self.initial_performance,
+            steps: self.steps,
+            variation: self.variation,
+        }
+    }
+
+    /// Puts the env back into a [`state`](Self::state) snapshot, from this env or another
+    /// one made with the same configuration. From there every step gives bit for bit what
+    /// it gave after the snapshot was taken.
+    pub fn restore(&mut self, state: &EnvState) -> Result<(), EnvError> {
+        if state.config != self.config {
+            return Err(EnvError::ForeignState);
+        }
+        self.sim.clone_from(&state.sim);
+        self.sim.set_max_threads(self.sim_threads);
+        self.frame = state.frame;
+        self.pairs.clone_from(&state.pairs);
+        self.keypoints.clone_from(&state.keypoints);
+        self.initial_performance = state.initial_performance;
+        self.steps = state.steps;
+        self.variation = state.variation;
+        Ok(())
+    }
+
+    /// Caps the threads the simulator may use per frame (0: no cap; see
+    /// [`Sim::set_max_threads`]). Results do not depend on it.
+    pub fn set_sim_threads(&mut self, max_threads: usize) {
+        self.sim_threads = max_threads;
+        self.sim.set_max_threads(max_threads);
+    }
+
     /// The RGB observation's `[height, width]`.
     pub fn image_hw(&self) -> [usize; 2] {
         [self.config.render.height, self.config.render.width]
@@ -301,13 +457,25 @@ impl ClothFoldEnv {
 
     /// The keypoint vector: keypoint particles' xyz, then the pickers' centres.
     pub fn keypoint_vector(&self) -> Vec<f32> {
-        let pos = self.sim.positions();
-        let mut keypoints = Vec::with_capacity(3 * (self.keypoints.len() + NUM_PICKERS));
-        let points = self.keypoints.iter().map(|&i| pos[i]);
-        for p in points.chain(self.sim.pickers().iter().map(|p| p.pos)) {
-            keypoints.extend_from_slice(&[p.x, p.y, p.z]);
-        }
+        let mut keypoints = vec![0.0; self.keypoint_len()];
+        self.fill_keypoints(&mut keypoints);
         keypoints
+    }
+
+    /// Length of the keypoint vector: 3 × (keypoints + pickers), 78 by default.
+    pub fn keypoint_len(&self) -> usize {
+        3 * (self.keypoints.len() + NUM_PICKERS)
+    }
+
+    /// Writes the keypoint vector into `out`, which has [`keypoint_len`](Self::keypoint_len)
+    /// values.
+    fn fill_keypoints(&self, out: &mut [f32]) {
+        let pos = self.sim.positions();
+        let points = self.keypoints.iter().map(|&i| pos[i]);
+        let pickers = self.sim.pickers().iter().map(|p| p.pos);
+        for (o, p) in out.chunks_exact_mut(3).zip(points.chain(pickers)) {
+            o.copy_from_slice(&[p.x, p.y, p.z]);
+        }
     }
 
     /// The current diagnostics.

@@ -17,10 +17,14 @@ pub mod rollout;
 pub mod seeds;
 pub mod soak;
 pub mod space;
+pub mod vector;
 
 pub use config::{EnvConfig, KeypointLayout};
-pub use env::{ACTION_DIM, Action, ClothFoldEnv, EnvError, Info, NUM_PICKERS, Observation, Step};
+pub use env::{
+    ACTION_DIM, Action, ClothFoldEnv, EnvError, EnvState, Info, NUM_PICKERS, Observation, Step,
+};
 pub use policy::{Policy, PolicyConfig, PolicyKind, make_policy};
 pub use record::{Recorder, RolloutRecorder, VideoEvery, VideoRecorder};
 pub use rollout::{EpisodeSummary, run_episode};
 pub use space::{BoxSpace, ImageSpace, ObservationSpace};
+pub use vector::{Batch, EpisodeSeeds, Outcome, VecEnv, VecEnvError};

@@ -9,6 +9,8 @@ pub const STREAM_EVAL: u64 = 2;
 pub const STREAM_MODEL: u64 = 3;
 /// Stream id of soak episodes (`foldenv::soak`).
 pub const STREAM_SOAK: u64 = 4;
+/// Stream id of the episodes after a seeded reset ([`crate::vector::EpisodeSeeds`]).
+pub const STREAM_EPISODE: u64 = 5;
 
 /// SplitMix64's finaliser: a bijective, well-mixing map on 64-bit integers.
 fn mix(mut z: u64) -> u64 {
