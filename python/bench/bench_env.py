@@ -81,11 +81,11 @@ def main() -> None:
     }
     for n in (int(v) for v in args.vector.split(",")):
         rate = best(lambda: vector(n, args.steps, actions, kw))
-        shared = best(lambda: vector(n, args.steps, actions, kw, sim_threads=0))
+        one_each = best(lambda: vector(n, args.steps, actions, kw, sim_threads=1))
         out["vector"][str(n)] = {
             "steps_per_s": rate,
             "speedup_over_lone": rate / out["lone_random_steps_per_s"],
-            "steps_per_s_physics_threads_shared": shared,
+            "steps_per_s_one_physics_thread_each": one_each,
         }
     print(json.dumps(out, indent=2))
 

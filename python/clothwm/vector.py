@@ -28,8 +28,8 @@ class ClothFoldVectorEnv(VectorEnv):
 
     Takes ClothFoldEnv's keyword arguments, and:
         num_threads: threads to step on (default: one per core).
-        sim_threads: most threads one env's physics may use per frame; 0 for no cap. By
-            default 1 when there are at least as many envs as threads, else no cap.
+        sim_threads: most threads one env's physics may use per frame (default 0: no
+            cap). On 2 cores 1 and 0 step n = 2, 4, 8 envs equally fast, within noise.
         copy: return a copy of the batch arrays (default True); False returns the arrays
             themselves, which the next step overwrites.
 

@@ -225,12 +225,14 @@ impl Env {
     )> {
         let s = self.seeds.for_reset(seed);
         let env = &mut self.env;
-        let info = py
-            .detach(|| env.reset(s).map(|(_, info)| info))
-            .map_err(|e| env_err(&e))?;
-        let (kp, rgb) = observe(py, &mut self.env)?;
-        let info = info_dict(py, &info, self.env.keypoint_vector())?;
-        Ok((kp, rgb, info))
+        let (obs, info) = py.detach(|| env.reset(s)).map_err(|e| env_err(&e))?;
+        let [h, w] = self.env.image_hw();
+        let rgb = obs
+            .rgb
+            .map(|v| PyArray1::from_vec(py, v).reshape([h, w, 3]))
+            .transpose()?;
+        let info = info_dict(py, &info, obs.keypoints.clone())?;
+        Ok((PyArray1::from_vec(py, obs.keypoints), rgb, info))
     }
 
     /// Applies an action (8 float32). Returns (keypoints, rgb or None, reward, terminated,
@@ -425,10 +427,7 @@ impl VecEnv {
         }
         .map_err(vec_err)?;
         let mut vec = Self { envs, pool };
-        // With an env per thread or more, one thread per env steps fastest.
-        let threads = vec.run(rayon::current_num_threads);
-        let auto = if num_envs >= threads { 1 } else { 0 };
-        vec.envs.set_sim_threads(sim_threads.unwrap_or(auto));
+        vec.envs.set_sim_threads(sim_threads.unwrap_or(0));
         Ok(vec)
     }
 

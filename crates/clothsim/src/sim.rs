@@ -562,9 +562,8 @@ impl Sim {
     pub fn grid(&self) -> [usize; 2] {
         [self.grid.nx, self.grid.nz]
     }
-    /// Caps the threads one frame may use (0: no cap). Many scenes stepped in parallel step
-    /// faster one thread each than sharing threads frame by frame. The result does not
-    /// depend on it.
+    /// Caps the threads one frame may use (0: no cap), e.g. to step many scenes in parallel
+    /// one thread each. The result does not depend on it.
     pub fn set_max_threads(&mut self, max_threads: usize) {
         self.max_threads = max_threads;
     }

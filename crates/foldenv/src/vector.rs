@@ -148,9 +148,8 @@ impl VecEnv {
         self.envs.is_empty()
     }
 
-    /// Caps the threads each env's simulator may use per frame (0: no cap). With as many
-    /// envs as threads or more, one thread each steps fastest: the default of
-    /// [`VecEnv::new`] then.
+    /// Caps the threads each env's simulator may use per frame (0, the default: no cap, a
+    /// frame's helpers join when a thread is free). Results do not depend on it.
     pub fn set_sim_threads(&mut self, max_threads: usize) {
         for env in &mut self.envs {
             env.set_sim_threads(max_threads);

@@ -235,6 +235,46 @@ fn keypoint_mode_needs_no_image_buffer() {
 }
 
 #[test]
+fn capping_the_physics_threads_changes_no_result() {
+    // A cloth large enough that a frame would use two threads.
+    let mut cfg = config();
+    cfg.sim.cloth.spacing_m = 0.0125;
+    cfg.observation.mode = ObservationMode::Keypoints;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let actions: Vec<Vec<Action>> = (0..3).map(|_| random_actions(&mut rng, 2)).collect();
+    let run = |cap: usize| {
+        let mut vec = VecEnv::new(&cfg, 2).unwrap();
+        vec.set_sim_threads(cap);
+        let mut kp = vec![0.0; 2 * vec.env(0).keypoint_len()];
+        vec.reset(
+            &[Some(0), Some(1)],
+            Batch {
+                keypoints: &mut kp,
+                rgb: None,
+            },
+        )
+        .unwrap();
+        for a in &actions {
+            vec.step(
+                a,
+                Batch {
+                    keypoints: &mut kp,
+                    rgb: None,
+                },
+            )
+            .unwrap();
+        }
+        kp
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let (free, capped) = pool.install(|| (run(0), run(1)));
+    assert_eq!(free, capped);
+}
+
+#[test]
 fn a_restored_state_continues_bit_for_bit() {
     let cfg = config();
     let mut env = ClothFoldEnv::new(cfg.clone()).unwrap();
