@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 from typing import Any, Iterable, Mapping, Optional, Sequence, Tuple, Union
 
@@ -96,12 +97,14 @@ def iter_seeds(seed: Union[None, int, Iterable[Optional[int]]], n: int) -> list:
     """Per-env seeds of a vector reset: an int s seeds env i with s + i (Gymnasium's rule)."""
     if seed is None:
         return [None] * n
-    if isinstance(seed, int) and not isinstance(seed, bool):
-        return [seed + i for i in range(n)]
+    if isinstance(seed, numbers.Integral) and not isinstance(seed, bool):
+        if seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+        return [int(seed) + i for i in range(n)]
     seeds = list(seed)
     if len(seeds) != n:
         raise ValueError(f"seed must be an int, None or a list of {n} seeds; got {len(seeds)}")
     for s in seeds:
-        if s is not None and (isinstance(s, bool) or not isinstance(s, int) or s < 0):
+        if s is not None and (isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0):
             raise ValueError(f"seeds must be non-negative ints or None, got {s!r}")
-    return seeds
+    return [None if s is None else int(s) for s in seeds]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import os
 from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
@@ -113,13 +114,15 @@ class ClothFoldEnv(gym.Env):
         """Starts an episode. `seed` seeds this and the following episodes (with variations,
         episode seed s uses variation s mod count; clothwm's CLI and datasets number them the
         same way). `options={"state": s}` continues from a `get_state()` snapshot instead."""
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+                raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+            seed = int(seed)
         super().reset(seed=seed)
         options = dict(options or {})
         state = options.pop("state", None)
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; the one option is 'state'")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-            raise ValueError(f"seed must be a non-negative int, got {seed!r}")
         if state is not None:
             self.set_state(state)
             keypoints, rgb = self._core.observation()

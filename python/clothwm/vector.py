@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import os
 from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
@@ -113,10 +114,11 @@ class ClothFoldVectorEnv(VectorEnv):
         seed: Union[None, int, Sequence[Optional[int]]] = None,
         options: Optional[dict] = None,
     ) -> Tuple[Any, dict]:
-        super().reset(seed=seed if isinstance(seed, int) else None)
+        seeds = iter_seeds(seed, self.num_envs)
+        super().reset(seed=seeds[0] if isinstance(seed, numbers.Integral) else None)
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; none are supported")
-        self._core.reset(iter_seeds(seed, self.num_envs), self._keypoints, self._rgb)
+        self._core.reset(seeds, self._keypoints, self._rgb)
         return self._observation(), self._infos(self._core.outcomes())
 
     def step(self, actions: Any) -> Tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict]:

@@ -166,6 +166,9 @@ def test_a_restored_state_continues_exactly(fast):
         env.set_state("state")
     with pytest.raises(ValueError, match="unknown reset options"):
         env.reset(options={"variation": 1})
+    with pytest.raises(ValueError, match="non-negative int"):
+        env.reset(seed=-3)
+    assert env.reset(seed=np.uint32(2))[1]["step"] == 0
 
 
 def test_the_scripted_policy_folds():

@@ -66,6 +66,10 @@ def test_an_int_seed_seeds_env_i_with_seed_plus_i(fast):
     envs = clothwm.make_vec(3, variations=10, **fast)
     _, info = envs.reset(seed=7)
     assert list(info["variation"]) == [7, 8, 9]
+    _, info = envs.reset(seed=[np.int64(2), None, 5])
+    assert (info["variation"][0], info["variation"][2]) == (2, 5)
+    with pytest.raises(ValueError, match="non-negative"):
+        envs.reset(seed=-1)
 
 
 def test_make_vec_through_gymnasium_uses_the_rust_vector_env(fast):
