@@ -235,15 +235,19 @@ impl VecEnv {
             .enumerate()
             .try_for_each(|(index, ((((env, outcome), kp), rgb), (action, reset)))| {
                 let result = match reset {
-                    Some(seed) => env.reset(*seed).and_then(|(_, info)| {
-                        env.write_observation(kp, rgb)?;
-                        Ok(Outcome {
+                    Some(seed) => env.reset(*seed).map(|(obs, info)| {
+                        // The observation the reset rendered, copied: no second render.
+                        kp.copy_from_slice(&obs.keypoints);
+                        if let (Some(out), Some(image)) = (rgb, obs.rgb) {
+                            out.copy_from_slice(&image);
+                        }
+                        Outcome {
                             reward: 0.0,
                             terminated: false,
                             truncated: false,
                             reset: true,
                             info,
-                        })
+                        }
                     }),
                     None => env.step_into(action, kp, rgb).map(|s| Outcome {
                         reward: s.reward,
