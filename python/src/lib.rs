@@ -372,12 +372,30 @@ struct VecEnv {
     pool: Option<rayon::ThreadPool>,
 }
 
+/// Runs `f` on `pool`, or on rayon's global pool without one.
+fn in_pool<T: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> T + Send) -> T {
+    match pool {
+        Some(pool) => pool.install(f),
+        None => f(),
+    }
+}
+
 impl VecEnv {
-    fn run<T: Send>(&self, f: impl FnOnce() -> T + Send) -> T {
-        match &self.pool {
-            Some(pool) => pool.install(f),
-            None => f(),
-        }
+    /// Runs `f` on the envs and the batch arrays' memory, on the env's threads with the GIL
+    /// released.
+    fn with_batch(
+        &mut self,
+        py: Python<'_>,
+        keypoints: Bound<'_, PyArray2<f32>>,
+        rgb: Option<Bound<'_, PyArray4<u8>>>,
+        f: impl FnOnce(&mut foldenv::VecEnv, Batch) -> Result<(), VecEnvError> + Send,
+    ) -> PyResult<()> {
+        let mut kp = keypoints.readwrite();
+        let mut rgb = rgb.as_ref().map(|r| r.readwrite());
+        let batch = batch_slices(&mut kp, &mut rgb)?;
+        let (envs, pool) = (&mut self.envs, &self.pool);
+        py.detach(|| in_pool(pool, || f(envs, batch)))
+            .map_err(vec_err)
     }
 }
 
@@ -421,11 +439,9 @@ impl VecEnv {
                     })?,
             ),
         };
-        let envs = match &pool {
-            Some(p) => py.detach(|| p.install(|| foldenv::VecEnv::new(&cfg, num_envs))),
-            None => py.detach(|| foldenv::VecEnv::new(&cfg, num_envs)),
-        }
-        .map_err(vec_err)?;
+        let envs = py
+            .detach(|| in_pool(&pool, || foldenv::VecEnv::new(&cfg, num_envs)))
+            .map_err(vec_err)?;
         let mut vec = Self { envs, pool };
         vec.envs.set_sim_threads(sim_threads.unwrap_or(0));
         Ok(vec)
@@ -446,16 +462,7 @@ impl VecEnv {
         keypoints: Bound<'_, PyArray2<f32>>,
         rgb: Option<Bound<'_, PyArray4<u8>>>,
     ) -> PyResult<()> {
-        let mut kp = keypoints.readwrite();
-        let mut rgb = rgb.as_ref().map(|r| r.readwrite());
-        let batch = batch_slices(&mut kp, &mut rgb)?;
-        let envs = &mut self.envs;
-        let pool = &self.pool;
-        py.detach(|| match pool {
-            Some(p) => p.install(|| envs.reset(&seeds, batch)),
-            None => envs.reset(&seeds, batch),
-        })
-        .map_err(vec_err)
+        self.with_batch(py, keypoints, rgb, |envs, batch| envs.reset(&seeds, batch))
     }
 
     /// Steps env i with actions[i] (n, 8) — or resets it if its episode ended on the last
@@ -480,16 +487,7 @@ impl VecEnv {
             .chunks_exact(ACTION_DIM)
             .map(|c| c.try_into().expect("chunks of ACTION_DIM"))
             .collect();
-        let mut kp = keypoints.readwrite();
-        let mut rgb = rgb.as_ref().map(|r| r.readwrite());
-        let batch = batch_slices(&mut kp, &mut rgb)?;
-        let envs = &mut self.envs;
-        let pool = &self.pool;
-        py.detach(|| match pool {
-            Some(p) => p.install(|| envs.step(&acts, batch)),
-            None => envs.step(&acts, batch),
-        })
-        .map_err(vec_err)
+        self.with_batch(py, keypoints, rgb, |envs, batch| envs.step(&acts, batch))
     }
 
     /// The last call's outcome per env: reward, terminated, truncated, reset (n,) arrays and
@@ -531,7 +529,7 @@ impl VecEnv {
     /// Threads the envs are stepped on.
     #[getter]
     fn num_threads(&self) -> usize {
-        self.run(rayon::current_num_threads)
+        in_pool(&self.pool, rayon::current_num_threads)
     }
 }
 

@@ -142,6 +142,19 @@ pub struct Variation {
 #[derive(Clone)]
 pub struct EnvState {
     config: EnvConfig,
+    episode: Episode,
+}
+
+impl EnvState {
+    /// Env steps taken in the episode when the snapshot was taken.
+    pub fn steps(&self) -> usize {
+        self.episode.steps
+    }
+}
+
+/// Everything an episode changes: what a reset builds and a step advances.
+#[derive(Clone)]
+struct Episode {
     sim: Sim,
     frame: ClothFrame,
     pairs: Vec<(usize, usize)>,
@@ -149,27 +162,14 @@ pub struct EnvState {
     initial_performance: f32,
     steps: usize,
     variation: usize,
-}
-
-impl EnvState {
-    /// Env steps taken in the episode when the snapshot was taken.
-    pub fn steps(&self) -> usize {
-        self.steps
-    }
 }
 
 /// The ClothFold task.
 pub struct ClothFoldEnv {
     config: EnvConfig,
     variations: Vec<Variation>,
-    sim: Sim,
     renderer: Renderer,
-    frame: ClothFrame,
-    pairs: Vec<(usize, usize)>,
-    keypoints: Vec<usize>,
-    initial_performance: f32,
-    steps: usize,
-    variation: usize,
+    episode: Episode,
     /// The simulator's thread cap ([`ClothFoldEnv::set_sim_threads`]).
     sim_threads: usize,
 }
@@ -184,14 +184,16 @@ impl ClothFoldEnv {
         let mut env = Self {
             renderer,
             variations,
-            frame: cloth_frame(&sim),
-            pairs: Vec::new(),
-            keypoints: Vec::new(),
-            initial_performance: 0.0,
-            steps: 0,
-            variation: 0,
+            episode: Episode {
+                frame: cloth_frame(&sim),
+                pairs: Vec::new(),
+                keypoints: Vec::new(),
+                initial_performance: 0.0,
+                steps: 0,
+                variation: 0,
+                sim,
+            },
             sim_threads: 0,
-            sim,
             config,
         };
         env.reset(0)?;
@@ -201,30 +203,30 @@ impl ClothFoldEnv {
     /// Starts a new episode. With variations on, `seed` picks variation `seed % count`.
     pub fn reset(&mut self, seed: u64) -> Result<(Observation, Info), EnvError> {
         let mut params: SimParams = self.config.sim.clone();
-        self.variation = 0;
+        self.episode.variation = 0;
         if !self.variations.is_empty() {
-            self.variation = (seed % self.variations.len() as u64) as usize;
-            let v = self.variations[self.variation];
+            self.episode.variation = (seed % self.variations.len() as u64) as usize;
+            let v = self.variations[self.episode.variation];
             params.cloth.size_m = v.size_m;
             params.cloth.rotation_rad = v.rotation_rad;
         }
-        self.sim = Sim::new(&params)?;
-        self.sim.set_max_threads(self.sim_threads);
-        self.frame = cloth_frame(&self.sim);
-        let grid = self.sim.grid();
-        self.pairs = layout::fold_pairs(grid);
-        self.keypoints = layout::keypoint_indices(grid, &self.config.observation);
-        self.steps = 0;
+        self.episode.sim = Sim::new(&params)?;
+        self.episode.sim.set_max_threads(self.sim_threads);
+        self.episode.frame = cloth_frame(&self.episode.sim);
+        let grid = self.episode.sim.grid();
+        self.episode.pairs = layout::fold_pairs(grid);
+        self.episode.keypoints = layout::keypoint_indices(grid, &self.config.observation);
+        self.episode.steps = 0;
 
         let p = &self.config.pickers;
         let bounds = self.scene_bounds();
         for sign in [-1.0f32, 1.0] {
-            let pos = self.frame.a_edge_mid
+            let pos = self.episode.frame.a_edge_mid
                 + Vec3A::Y * p.start_height_m
-                + self.frame.z_axis * (sign * p.start_offset_m);
-            self.sim.add_picker(self.clip_to_box(pos), bounds);
+                + self.episode.frame.z_axis * (sign * p.start_offset_m);
+            self.episode.sim.add_picker(self.clip_to_box(pos), bounds);
         }
-        self.initial_performance = self.performance().total;
+        self.episode.initial_performance = self.performance().total;
         Ok((self.observation(), self.info()))
     }
 
@@ -280,9 +282,9 @@ impl ClothFoldEnv {
         action: &Action,
         on_frame: &mut dyn FnMut(&mut Self) -> Result<(), EnvError>,
     ) -> Result<(f32, bool, Info), EnvError> {
-        if self.steps >= self.config.horizon {
+        if self.episode.steps >= self.config.horizon {
             return Err(EnvError::EpisodeOver {
-                steps: self.steps,
+                steps: self.episode.steps,
                 horizon: self.config.horizon,
             });
         }
@@ -300,16 +302,20 @@ impl ClothFoldEnv {
         for _ in 0..self.config.action_repeat {
             for (i, cmd) in commands.iter_mut().enumerate() {
                 let wanted = Vec3A::new(a[4 * i], a[4 * i + 1], a[4 * i + 2]) * max_d;
-                let pos = self.sim.pickers()[i].pos;
+                let pos = self.episode.sim.pickers()[i].pos;
                 cmd.delta_m = self.clip_to_box(pos + wanted) - pos;
                 cmd.pick = a[4 * i + 3] > self.config.action.pick_threshold;
             }
-            self.sim.step_frame(&commands);
+            self.episode.sim.step_frame(&commands);
             on_frame(self)?;
         }
-        self.steps += 1;
+        self.episode.steps += 1;
         let info = self.info();
-        Ok((info.performance, self.steps >= self.config.horizon, info))
+        Ok((
+            info.performance,
+            self.episode.steps >= self.config.horizon,
+            info,
+        ))
     }
 
     /// The action space: 8 components in [−1, 1]. [`step`](Self::step) clips an action
@@ -345,8 +351,12 @@ impl ClothFoldEnv {
     /// The current observation (renders the image when the mode includes it).
     pub fn observation(&mut self) -> Observation {
         let rgb = if self.config.observation.mode.has_rgb() {
-            let pickers = picker_centres(&self.sim);
-            Some(self.renderer.render(&scene(&self.sim, &pickers)).to_vec())
+            let pickers = picker_centres(&self.episode.sim);
+            Some(
+                self.renderer
+                    .render(&scene(&self.episode.sim, &pickers))
+                    .to_vec(),
+            )
         } else {
             None
         };
@@ -369,8 +379,8 @@ impl ClothFoldEnv {
         if let Some(rgb) = rgb
             && self.config.observation.mode.has_rgb()
         {
-            let pickers = picker_centres(&self.sim);
-            rgb.copy_from_slice(self.renderer.render(&scene(&self.sim, &pickers)));
+            let pickers = picker_centres(&self.episode.sim);
+            rgb.copy_from_slice(self.renderer.render(&scene(&self.episode.sim, &pickers)));
         }
         Ok(())
     }
@@ -403,13 +413,7 @@ impl ClothFoldEnv {
     pub fn state(&self) -> EnvState {
         EnvState {
             config: self.config.clone(),
-            sim: self.sim.clone(),
-            frame: self.frame,
-            pairs: self.pairs.clone(),
-            keypoints: self.keypoints.clone(),
-            initial_performance: self.initial_performance,
-            steps: self.steps,
-            variation: self.variation,
+            episode: self.episode.clone(),
         }
     }
 
@@ -420,14 +424,8 @@ impl ClothFoldEnv {
         if state.config != self.config {
             return Err(EnvError::ForeignState);
         }
-        self.sim.clone_from(&state.sim);
-        self.sim.set_max_threads(self.sim_threads);
-        self.frame = state.frame;
-        self.pairs.clone_from(&state.pairs);
-        self.keypoints.clone_from(&state.keypoints);
-        self.initial_performance = state.initial_performance;
-        self.steps = state.steps;
-        self.variation = state.variation;
+        self.episode.clone_from(&state.episode);
+        self.episode.sim.set_max_threads(self.sim_threads);
         Ok(())
     }
 
@@ -435,7 +433,7 @@ impl ClothFoldEnv {
     /// [`Sim::set_max_threads`]). Results do not depend on it.
     pub fn set_sim_threads(&mut self, max_threads: usize) {
         self.sim_threads = max_threads;
-        self.sim.set_max_threads(max_threads);
+        self.episode.sim.set_max_threads(max_threads);
     }
 
     /// The RGB observation's `[height, width]`.
@@ -445,8 +443,8 @@ impl ClothFoldEnv {
 
     /// Renders the current state at any size (for videos and pictures).
     pub fn render_frame(&mut self, width: usize, height: usize) -> Result<Frame, EnvError> {
-        let pickers = picker_centres(&self.sim);
-        let scene = scene(&self.sim, &pickers);
+        let pickers = picker_centres(&self.episode.sim);
+        let scene = scene(&self.episode.sim, &pickers);
         Ok(self.renderer.render_frame_size(&scene, width, height)?)
     }
 
@@ -464,15 +462,15 @@ impl ClothFoldEnv {
 
     /// Length of the keypoint vector: 3 × (keypoints + pickers), 78 by default.
     pub fn keypoint_len(&self) -> usize {
-        3 * (self.keypoints.len() + NUM_PICKERS)
+        3 * (self.episode.keypoints.len() + NUM_PICKERS)
     }
 
     /// Writes the keypoint vector into `out`, which has [`keypoint_len`](Self::keypoint_len)
     /// values.
     fn fill_keypoints(&self, out: &mut [f32]) {
-        let pos = self.sim.positions();
-        let points = self.keypoints.iter().map(|&i| pos[i]);
-        let pickers = self.sim.pickers().iter().map(|p| p.pos);
+        let pos = self.episode.sim.positions();
+        let points = self.episode.keypoints.iter().map(|&i| pos[i]);
+        let pickers = self.episode.sim.pickers().iter().map(|p| p.pos);
         for (o, p) in out.chunks_exact_mut(3).zip(points.chain(pickers)) {
             o.copy_from_slice(&[p.x, p.y, p.z]);
         }
@@ -482,32 +480,32 @@ impl ClothFoldEnv {
     pub fn info(&self) -> Info {
         let perf = self.performance().total;
         let mut held = [None; NUM_PICKERS];
-        for (h, p) in held.iter_mut().zip(self.sim.pickers()) {
+        for (h, p) in held.iter_mut().zip(self.episode.sim.pickers()) {
             *h = p.held;
         }
         Info {
             performance: perf,
             normalized_performance: self.normalize(perf),
             held,
-            step: self.steps,
-            variation: self.variation,
-            non_finite_positions: self.sim.non_finite_positions(),
+            step: self.episode.steps,
+            variation: self.episode.variation,
+            non_finite_positions: self.episode.sim.non_finite_positions(),
         }
     }
 
     /// SoftGym's ClothFold performance of the current state, with its two terms.
     pub fn performance(&self) -> Performance {
         performance(
-            self.sim.positions(),
-            self.sim.initial_positions(),
-            &self.pairs,
+            self.episode.sim.positions(),
+            self.episode.sim.initial_positions(),
+            &self.episode.pairs,
             self.config.reward.drag_weight,
         )
     }
 
     /// Maps a performance to the normalised scale (0 at reset, 1 for a perfect fold).
     pub fn normalize(&self, performance: f32) -> f32 {
-        let p0 = self.initial_performance;
+        let p0 = self.episode.initial_performance;
         if p0 == 0.0 {
             return 0.0;
         }
@@ -516,7 +514,7 @@ impl ClothFoldEnv {
 
     /// The simulator, read-only (positions, pickers, grid).
     pub fn sim(&self) -> &Sim {
-        &self.sim
+        &self.episode.sim
     }
 
     /// The configuration.
@@ -526,12 +524,12 @@ impl ClothFoldEnv {
 
     /// The cloth's frame at this episode's reset.
     pub fn cloth_frame(&self) -> ClothFrame {
-        self.frame
+        self.episode.frame
     }
 
     /// Env steps taken in this episode.
     pub fn steps(&self) -> usize {
-        self.steps
+        self.episode.steps
     }
 
     /// The list of variations (empty when they are off).
@@ -541,7 +539,7 @@ impl ClothFoldEnv {
 
     /// Keypoint particle indices, in observation order.
     pub fn keypoint_indices(&self) -> &[usize] {
-        &self.keypoints
+        &self.episode.keypoints
     }
 
     /// Clips a picker centre to the picker box: the configured box around the A-edge midpoint
@@ -549,7 +547,7 @@ impl ClothFoldEnv {
     pub fn clip_to_box(&self, pos: Vec3A) -> Vec3A {
         let p = &self.config.pickers;
         let r = self.config.sim.picker.radius_m;
-        let f = &self.frame;
+        let f = &self.episode.frame;
         let rel = pos - f.a_edge_mid;
         let [hx, hz] = p.box_half_extent_m;
         let x = rel.dot(f.x_axis).clamp(-(hx - r), hx - r);
@@ -562,7 +560,7 @@ impl ClothFoldEnv {
     /// as its own outer limit.
     fn scene_bounds(&self) -> Aabb {
         let p = &self.config.pickers;
-        let f = &self.frame;
+        let f = &self.episode.frame;
         let [hx, hz] = p.box_half_extent_m;
         let ex = (f.x_axis * hx).abs() + (f.z_axis * hz).abs();
         Aabb {
