@@ -43,17 +43,20 @@ def _size(value: Union[int, Sequence[int]], name: str) -> Tuple[int, int]:
     return pair
 
 
-def env_overrides(
-    obs_mode: Optional[str] = None,
+def core_settings(
+    obs_mode: Optional[str] = "keypoints",
     image_size: Union[None, int, Sequence[int]] = None,
     cloth: Optional[Sequence[int]] = None,
     horizon: Optional[int] = None,
     action_repeat: Optional[int] = None,
     variations: Optional[int] = None,
     variation_seed: Optional[int] = None,
+    preset: Optional[str] = None,
+    config: Union[None, str, "os.PathLike[str]"] = None,
     overrides: Optional[Mapping[str, Any]] = None,
-) -> list:
-    """The (key, TOML value) pairs the Rust side applies over the preset or file."""
+) -> dict:
+    """The env keyword arguments (ClothFoldEnv's, documented there) as the Rust side takes
+    them: the preset or config file, and the (key, TOML value) pairs applied over it."""
     out: list = []
     if obs_mode is not None:
         if obs_mode not in OBS_MODES:
@@ -80,7 +83,7 @@ def env_overrides(
             out.append((key, str(value)))
     for key, value in (overrides or {}).items():
         out.append((str(key), toml_value(value, str(key))))
-    return out
+    return {"preset": preset, "config": config_path(config), "overrides": out}
 
 
 def config_path(config: Union[None, str, "os.PathLike[str]"]) -> Optional[str]:

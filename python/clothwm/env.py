@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import _core
-from ._config import _size, config_path, env_overrides
+from ._config import _size, core_settings
 
 ACTION_DIM = _core.ACTION_DIM
 
@@ -88,10 +88,20 @@ class ClothFoldEnv(gym.Env):
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        pairs = env_overrides(
-            obs_mode, image_size, cloth, horizon, action_repeat, variations, variation_seed, overrides
+        self._core = _core.Env(
+            **core_settings(
+                obs_mode=obs_mode,
+                image_size=image_size,
+                cloth=cloth,
+                horizon=horizon,
+                action_repeat=action_repeat,
+                variations=variations,
+                variation_seed=variation_seed,
+                preset=preset,
+                config=config,
+                overrides=overrides,
+            )
         )
-        self._core = _core.Env(preset=preset, config=config_path(config), overrides=pairs)
         self.render_mode = render_mode
         self._render_hw = _size(render_size, "render_size")
         desc = self._core.describe()

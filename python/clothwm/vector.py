@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numbers
-import os
 from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -12,7 +11,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._config import config_path, env_overrides, iter_seeds
+from ._config import core_settings, iter_seeds
 from .env import ACTION_DIM, as_action, observation_spaces
 
 INFO_KEYS = ("performance", "normalized_performance", "held", "step", "variation")
@@ -44,32 +43,19 @@ class ClothFoldVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int,
-        obs_mode: Optional[str] = "keypoints",
-        image_size: Union[None, int, Sequence[int]] = None,
-        cloth: Optional[Sequence[int]] = None,
-        horizon: Optional[int] = None,
-        action_repeat: Optional[int] = None,
-        variations: Optional[int] = None,
-        variation_seed: Optional[int] = None,
-        preset: Optional[str] = None,
-        config: Union[None, str, "os.PathLike[str]"] = None,
-        overrides: Optional[Mapping[str, Any]] = None,
         num_threads: Optional[int] = None,
         sim_threads: Optional[int] = None,
         copy: bool = True,
+        **env_kwargs: Any,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
-        pairs = env_overrides(
-            obs_mode, image_size, cloth, horizon, action_repeat, variations, variation_seed, overrides
-        )
+        try:
+            settings = core_settings(**env_kwargs)
+        except TypeError as e:
+            raise TypeError(f"ClothFoldVectorEnv takes ClothFoldEnv's keyword arguments: {e}") from None
         self._core = _core.VecEnv(
-            num_envs,
-            preset=preset,
-            config=config_path(config),
-            overrides=pairs,
-            num_threads=num_threads,
-            sim_threads=sim_threads,
+            num_envs, num_threads=num_threads, sim_threads=sim_threads, **settings
         )
         desc = self._core.describe()
         self.num_envs = num_envs

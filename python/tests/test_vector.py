@@ -113,6 +113,8 @@ def test_a_bad_batch_action_names_the_env_and_moves_none(fast):
         clothwm.make_vec(0)
     with pytest.raises(ValueError, match="num_threads"):
         clothwm.make_vec(2, num_threads=0)
+    with pytest.raises(TypeError, match="ClothFoldEnv's keyword arguments"):
+        clothwm.make_vec(2, horizn=5)
     _, _, _, _, info = envs.step(np.zeros((2, 8), np.float32))
     assert list(info["step"]) == [1, 1], "the refused step moved no env"
 
