@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use foldenv::{
-    ClothFoldEnv, PolicyKind, VideoEvery, VideoRecorder, bench::bench_env, make_policy,
+    ClothFoldEnv, PolicyKind, Recorder, VideoEvery, VideoRecorder, bench::bench_env, make_policy,
     run_episode, soak::soak,
 };
 use indicatif::{ProgressBar, ProgressStyle};
@@ -29,8 +29,10 @@ pub enum EnvCommand {
 /// Arguments of `clothwm env rollout`.
 #[derive(Args)]
 pub struct RolloutArgs {
-    /// Policy: random (uniform actions), brownian (random walk), zero (idle) or scripted
-    /// (the hand-written fold).
+    /// Policy: random (uniform actions), brownian (random walk), zero (idle), scripted
+    /// (the hand-written fold) or cem-oracle (SoftGym's dynamics oracle: CEM over action
+    /// sequences scored by the simulator itself, settings in [policy.cem]; slow: each step
+    /// simulates iterations × population × horizon steps).
     #[arg(long, default_value = "scripted", value_parser = parse_policy)]
     policy: PolicyKind,
     /// Episode seed: picks the variation (when enabled) and seeds random policies.
@@ -163,6 +165,9 @@ struct RolloutReport {
     #[serde(flatten)]
     summary: foldenv::EpisodeSummary,
     wall_s: f64,
+    /// Env steps the planner simulated (cem-oracle only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    planning_sim_steps: Option<u64>,
 }
 
 fn rollout(args: RolloutArgs) -> Result<()> {
@@ -178,6 +183,19 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             ClothFoldEnv::new(config.env.clone()).context("cannot build the environment")?;
         let mut policy = make_policy(args.policy, &config.policy);
         let start = std::time::Instant::now();
+        // A bar for the planner, whose episodes take minutes; other policies finish in
+        // seconds.
+        let mut bar = StepBar(
+            (args.policy == PolicyKind::CemOracle && !args.json).then(|| {
+                ProgressBar::new(config.env.horizon as u64).with_style(
+                    ProgressStyle::with_template(
+                        "{spinner} planning [{bar:30}] {pos}/{len} env steps  ETA {eta}",
+                    )
+                    .expect("valid template")
+                    .progress_chars("=> "),
+                )
+            }),
+        );
         let summary = if args.gif.is_some() || args.final_png.is_some() {
             let gif = match &args.gif {
                 Some(path) => Some(GifWriter::create(
@@ -193,22 +211,28 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             } else {
                 VideoEvery::Step
             };
-            let mut recorder = VideoRecorder::new(gif, args.size, every, args.keypoints);
-            let summary = run_episode(&mut env, policy.as_mut(), args.seed, &mut recorder)?;
-            let last = recorder.finish()?;
+            let recorder = VideoRecorder::new(gif, args.size, every, args.keypoints);
+            let mut both = (recorder, &mut bar);
+            let summary = run_episode(&mut env, policy.as_mut(), args.seed, &mut both)?;
+            let last = both.0.finish()?;
             if let (Some(path), Some(frame)) = (&args.final_png, last) {
                 write_png(path, &frame)?;
             }
             summary
         } else {
-            run_episode(&mut env, policy.as_mut(), args.seed, &mut ())?
+            run_episode(&mut env, policy.as_mut(), args.seed, &mut bar)?
         };
+        if let Some(b) = &bar.0 {
+            b.finish_and_clear();
+        }
         Ok(RolloutReport {
             policy: args.policy.name(),
             seed: args.seed,
             particles: env.sim().positions().len(),
             grid: env.sim().grid(),
             variation: env.info().variation,
+            planning_sim_steps: (args.policy == PolicyKind::CemOracle)
+                .then(|| config.policy.cem.episode_model_steps(summary.steps)),
             summary,
             wall_s: start.elapsed().as_secs_f64(),
         })
@@ -234,9 +258,32 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             s.final_normalized_performance, s.max_normalized_performance
         );
         println!("  state hash              {}", s.state_hash);
+        if let Some(sim) = report.planning_sim_steps {
+            println!(
+                "  planning                {sim} simulated steps ({:.0} per real step)",
+                sim as f64 / s.steps.max(1) as f64
+            );
+        }
         println!("  non-finite positions    {}", s.non_finite_positions);
     }
     Ok(())
+}
+
+/// Ticks a progress bar once per env step.
+struct StepBar(Option<ProgressBar>);
+
+impl Recorder for StepBar {
+    fn on_step(
+        &mut self,
+        _env: &mut ClothFoldEnv,
+        _action: &foldenv::Action,
+        _step: &foldenv::Step,
+    ) -> Result<(), foldenv::EnvError> {
+        if let Some(b) = &self.0 {
+            b.inc(1);
+        }
+        Ok(())
+    }
 }
 
 /// GIF frame delay so the video plays at simulated speed (GIF delays are in 1/100 s).

@@ -276,6 +276,14 @@ impl ClothFoldEnv {
         })
     }
 
+    /// [`step`](Self::step) without an observation: applies the action and returns the
+    /// reward and whether the horizon is reached, rendering nothing. Planners that score
+    /// action sequences with the simulator ([`crate::cem::CemOraclePolicy`]) step this way.
+    pub fn simulate(&mut self, action: &Action) -> Result<(f32, bool), EnvError> {
+        let (reward, truncated, _) = self.advance(action, &mut |_| Ok(()))?;
+        Ok((reward, truncated))
+    }
+
     /// Applies the action for `action_repeat` frames: (reward, truncated, info).
     fn advance(
         &mut self,

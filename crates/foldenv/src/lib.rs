@@ -3,9 +3,11 @@
 //! A Gymnasium-shaped environment — `reset(seed) → (obs, info)`,
 //! `step(action) → (obs, reward, terminated, truncated, info)` — with SoftGym's action
 //! mapping, reward and normalised performance, keypoint observations, cloth variations, and
-//! the policies that ship with the task (`random`, `brownian`, `zero`, `scripted`).
+//! the policies that ship with the task (`random`, `brownian`, `zero`, `scripted`, and the
+//! `cem-oracle` planner of [`cem`]).
 
 pub mod bench;
+pub mod cem;
 pub mod collect;
 pub mod config;
 pub mod env;

@@ -7,6 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
+use crate::cem::{CemConfig, CemOraclePolicy};
 use crate::env::{ACTION_DIM, Action, ClothFoldEnv, NUM_PICKERS, Observation};
 use crate::layout;
 
@@ -33,11 +34,15 @@ pub enum PolicyKind {
     Zero,
     /// The hand-written fold.
     Scripted,
+    /// SoftGym's dynamics oracle: CEM over action sequences scored by the simulator
+    /// ([`crate::cem::CemOraclePolicy`], settings in `[policy.cem]`).
+    #[serde(rename = "cem-oracle")]
+    CemOracle,
 }
 
 impl PolicyKind {
     /// All policy names, for help texts and errors.
-    pub const NAMES: [&'static str; 4] = ["random", "brownian", "zero", "scripted"];
+    pub const NAMES: [&'static str; 5] = ["random", "brownian", "zero", "scripted", "cem-oracle"];
 
     /// The policy's name.
     pub fn name(self) -> &'static str {
@@ -46,6 +51,7 @@ impl PolicyKind {
             Self::Brownian => "brownian",
             Self::Zero => "zero",
             Self::Scripted => "scripted",
+            Self::CemOracle => "cem-oracle",
         }
     }
 }
@@ -58,6 +64,7 @@ impl std::str::FromStr for PolicyKind {
             "brownian" => Ok(Self::Brownian),
             "zero" => Ok(Self::Zero),
             "scripted" => Ok(Self::Scripted),
+            "cem-oracle" => Ok(Self::CemOracle),
             other => Err(format!(
                 "unknown policy `{other}`; choose one of: {}",
                 Self::NAMES.join(", ")
@@ -74,6 +81,15 @@ pub struct PolicyConfig {
     pub brownian_std: f32,
     /// The scripted fold's waypoints.
     pub scripted: ScriptedConfig,
+    /// The CEM planner of the `cem-oracle` policy (and of the study's planning variants).
+    pub cem: CemConfig,
+}
+
+impl PolicyConfig {
+    /// Checks every value is in range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        self.cem.validate()
+    }
 }
 
 /// The scripted fold: hover over the A corners, descend and pick, carry along an arc to the
@@ -101,6 +117,7 @@ impl Default for PolicyConfig {
         Self {
             brownian_std: 0.3,
             scripted: ScriptedConfig::default(),
+            cem: CemConfig::default(),
         }
     }
 }
@@ -118,13 +135,18 @@ impl Default for ScriptedConfig {
     }
 }
 
-/// Builds a policy by kind.
+/// Builds a policy by kind. `config` must have passed [`PolicyConfig::validate`] (every
+/// loaded configuration has).
 pub fn make_policy(kind: PolicyKind, config: &PolicyConfig) -> Box<dyn Policy + Send> {
     match kind {
         PolicyKind::Random => Box::new(RandomPolicy::new()),
         PolicyKind::Brownian => Box::new(BrownianPolicy::new(config.brownian_std)),
         PolicyKind::Zero => Box::new(ZeroPolicy),
         PolicyKind::Scripted => Box::new(ScriptedPolicy::new(config.scripted.clone())),
+        PolicyKind::CemOracle => Box::new(
+            CemOraclePolicy::new(config.cem.clone())
+                .expect("policy.cem is checked with the config"),
+        ),
     }
 }
 

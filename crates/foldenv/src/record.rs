@@ -35,6 +35,27 @@ pub trait Recorder {
 /// Records nothing.
 impl Recorder for () {}
 
+/// A borrowed recorder records as itself (so one can be lent to a pair and kept).
+impl<R: Recorder + ?Sized> Recorder for &mut R {
+    fn on_reset(&mut self, env: &mut ClothFoldEnv, obs: &Observation) -> Result<(), EnvError> {
+        (**self).on_reset(env, obs)
+    }
+    fn wants_frames(&self) -> bool {
+        (**self).wants_frames()
+    }
+    fn on_frame(&mut self, env: &mut ClothFoldEnv) -> Result<(), EnvError> {
+        (**self).on_frame(env)
+    }
+    fn on_step(
+        &mut self,
+        env: &mut ClothFoldEnv,
+        action: &Action,
+        step: &Step,
+    ) -> Result<(), EnvError> {
+        (**self).on_step(env, action, step)
+    }
+}
+
 /// Forwards to several recorders in order.
 impl<A: Recorder, B: Recorder> Recorder for (A, B) {
     fn on_reset(&mut self, env: &mut ClothFoldEnv, obs: &Observation) -> Result<(), EnvError> {

@@ -249,10 +249,23 @@ pub enum ConfigError {
 impl Config {
     /// Parses a TOML document; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
             origin: origin.to_string(),
             message: e.to_string().trim_end().to_string(),
-        })
+        })?;
+        config.checked(origin)
+    }
+
+    /// The config if the values checked on loading are in range (the policies' settings,
+    /// which every command may use); the rest is checked by what uses it.
+    fn checked(self, origin: &str) -> Result<Self, ConfigError> {
+        self.policy
+            .validate()
+            .map_err(|message| ConfigError::Parse {
+                origin: origin.to_string(),
+                message,
+            })?;
+        Ok(self)
     }
 
     /// Loads a TOML file.
@@ -285,9 +298,10 @@ impl Config {
         };
         let mut root = toml::Table::try_from(&*self).map_err(|e| bad(e.to_string()))?;
         presets::set_dotted(&mut root, key, value).map_err(bad)?;
-        *self = root
+        let config: Self = root
             .try_into()
             .map_err(|e: toml::de::Error| bad(e.to_string().trim_end().to_string()))?;
+        *self = config.checked(&origin)?;
         Ok(())
     }
 
