@@ -30,9 +30,12 @@ pub struct ExperimentArgs {
     /// config's spacing.
     #[arg(long, value_name = "NXxNZ", value_parser = crate::parse_grid)]
     cloth: Option<[usize; 2]>,
-    /// Comma-separated variant ids, or `all`: kp-wm, rgb-wm, kp-rnn-untrained,
-    /// rgb-rnn-untrained, kp-only, vae-only, cnn.
-    #[arg(long, default_value = "all")]
+    /// Comma-separated variant ids. The study's seven (`study`, the default): kp-wm, rgb-wm,
+    /// kp-rnn-untrained, rgb-rnn-untrained, kp-only, vae-only, cnn. Beyond the study
+    /// (`beyond`), M used as a model: kp-dream and rgb-dream (C trained by CMA-ES inside
+    /// M's dream, [dream]), kp-plan (CEM planning in M, [plan] and [policy.cem]). `all` is
+    /// all ten.
+    #[arg(long, default_value = "study")]
     variants: String,
     /// Seeds per variant (default: the config's `study.seeds`).
     #[arg(long)]

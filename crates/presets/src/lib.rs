@@ -29,8 +29,8 @@ pub const PRESETS: [(&str, &str, &str); 4] = [
 
 /// The top-level sections of a clothwm config file (the study's `Config` checks that it has
 /// exactly these): a program that reads only some of them can still refuse a misspelt one.
-pub const SECTIONS: [&str; 8] = [
-    "env", "policy", "study", "vae", "mdrnn", "cnn", "cmaes", "report",
+pub const SECTIONS: [&str; 10] = [
+    "env", "policy", "study", "vae", "mdrnn", "cnn", "cmaes", "dream", "plan", "report",
 ];
 
 /// The TOML text of the preset `name`, or an error that lists the presets there are.

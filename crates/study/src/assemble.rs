@@ -130,6 +130,7 @@ impl Models {
             es: Cmaes::with_stds(&x0, &stds, cma)?,
             restarts: 0,
             env_steps: 0,
+            model_steps: 0,
             wall_s: 0.0,
             best_return: f64::NEG_INFINITY,
             best_normalized_performance: f64::NEG_INFINITY,

@@ -28,8 +28,128 @@ pub struct Config {
     pub cnn: CnnControllerConfig,
     /// The evolution strategy that trains C.
     pub cmaes: CmaesConfig,
+    /// C trained inside M's dream (variants `kp-dream`, `rgb-dream`).
+    pub dream: DreamConfig,
+    /// Planning with M (variant `kp-plan`; the planner itself is `[policy.cem]`).
+    pub plan: PlanConfig,
     /// Figures and tables of the report.
     pub report: ReportConfig,
+}
+
+/// The dream variants' procedure (Ha & Schmidhuber's Doom agent): M is trained on the real
+/// rollouts so far, CMA-ES trains C inside M for `generations_per_iteration` generations,
+/// and every `real_rollout_every` generations the dream's best candidate runs once in the
+/// real env: that rollout is what the report plots and M's data for the next iteration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DreamConfig {
+    /// Iterations of data → M → C in the dream. Default 3.
+    pub iterations: usize,
+    /// CMA-ES generations in the dream per iteration. Default 40.
+    pub generations_per_iteration: usize,
+    /// Dream episodes per candidate (M samples its next states, so they differ); the
+    /// candidate's dream return is their mean. Default 4.
+    pub rollouts_per_candidate: usize,
+    /// Temperature τ of M's samples: mixture weights `softmax(log π / τ)`, σ × √τ. Above 1
+    /// the dream is noisier than M believes the world is, which makes its errors harder for
+    /// C to exploit; 0 takes the most likely component's mean. Default 1.15 (Ha &
+    /// Schmidhuber's Doom agent).
+    pub temperature: f64,
+    /// Generations between real rollouts of the dream's best candidate (the first and last
+    /// generation of an iteration always have one). Default 5.
+    pub real_rollout_every: usize,
+    /// A dream episode ends when M's done head gives at least this probability (or at the
+    /// env's horizon). Default 0.5.
+    pub done_threshold: f64,
+}
+
+impl Default for DreamConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 3,
+            generations_per_iteration: 40,
+            rollouts_per_candidate: 4,
+            temperature: 1.15,
+            real_rollout_every: 5,
+            done_threshold: 0.5,
+        }
+    }
+}
+
+/// The planning variant's procedure: M is trained on the real rollouts so far, then
+/// `episodes_per_iteration` real episodes are run by CEM over action sequences scored by
+/// rolling M forward from the current state (`[policy.cem]`, the planner of the
+/// `cem-oracle` policy), replanning every step; those episodes are M's data for the next
+/// iteration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlanConfig {
+    /// Iterations of data → M → planned episodes. Default 3.
+    pub iterations: usize,
+    /// Real episodes planned with each iteration's M. Default 8.
+    pub episodes_per_iteration: usize,
+    /// Temperature of M's predictions while scoring a sequence: 0 (default) rolls M
+    /// forward on the mean of its most likely component; above 0 it samples as the dream
+    /// does.
+    pub temperature: f64,
+}
+
+impl Default for PlanConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 3,
+            episodes_per_iteration: 8,
+            temperature: 0.0,
+        }
+    }
+}
+
+impl DreamConfig {
+    /// Checks every value is in range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.iterations == 0
+            || self.generations_per_iteration == 0
+            || self.rollouts_per_candidate == 0
+            || self.real_rollout_every == 0
+        {
+            return Err("dream: iterations, generations_per_iteration, rollouts_per_candidate and real_rollout_every must be at least 1".into());
+        }
+        if !(self.temperature.is_finite() && self.temperature >= 0.0) {
+            return Err(format!(
+                "dream.temperature must be finite and >= 0, got {}",
+                self.temperature
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.done_threshold) {
+            return Err(format!(
+                "dream.done_threshold must be in [0, 1], got {}",
+                self.done_threshold
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether generation `g` (0-based) of an iteration runs the dream's best candidate in
+    /// the real env.
+    pub fn real_rollout_after(&self, g: usize) -> bool {
+        g % self.real_rollout_every == 0 || g + 1 == self.generations_per_iteration
+    }
+}
+
+impl PlanConfig {
+    /// Checks every value is in range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.iterations == 0 || self.episodes_per_iteration == 0 {
+            return Err("plan: iterations and episodes_per_iteration must be at least 1".into());
+        }
+        if !(self.temperature.is_finite() && self.temperature >= 0.0) {
+            return Err(format!(
+                "plan.temperature must be finite and >= 0, got {}",
+                self.temperature
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The study's procedure ("Sample Efficient Robot Learning with Structured World Models":
@@ -102,6 +222,14 @@ pub struct StudyConfig {
     /// The best normalised performance so far from which a restart is local (see
     /// `local_restart_sigma_factor`). Default 0.1: some of the cloth is folded.
     pub local_restart_above: f64,
+    /// Steps ahead at which every trained M's open-loop prediction error is measured on
+    /// its held-out episodes (`models/iter-NN/mdrnn/open_loop.json`, in the report): a
+    /// dream or a plan is only as good as M's predictions that far ahead. Default
+    /// [1, 5, 20].
+    pub open_loop_steps: Vec<usize>,
+    /// Start steps of those predictions: every this many steps of each held-out episode.
+    /// Default 5.
+    pub open_loop_stride: usize,
 }
 
 impl Default for StudyConfig {
@@ -126,6 +254,8 @@ impl Default for StudyConfig {
             memory_sigma_scale: 1.0,
             local_restart_sigma_factor: None,
             local_restart_above: 0.1,
+            open_loop_steps: vec![1, 5, 20],
+            open_loop_stride: 5,
         }
     }
 }

@@ -204,6 +204,9 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
         .cmaes
         .popsize
         .unwrap_or(4 + (3.0 * (params as f64).ln()).floor() as usize) as u64;
+    if matches!(v.procedure, Procedure::Dream | Procedure::Plan) {
+        return Ok(beyond_stage(config, v, params, popsize));
+    }
     let per_generation = popsize * k * h;
     let data_steps = if v.state == StateKind::Pixels {
         0
@@ -283,6 +286,84 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
         },
         est_s: 0.0,
     })
+}
+
+/// The stage of a dream or planning variant: its real rollouts (the dream's best candidate
+/// every `dream.real_rollout_every` generations; each planned episode), the steps inside M
+/// (counted as LSTM steps: the dream's episodes, every sequence the planner scores) and M
+/// retrained each iteration on every rollout so far.
+fn beyond_stage(config: &Config, v: &Variant, params: u64, popsize: u64) -> Stage {
+    let s = &config.study;
+    let h = config.env.horizon as u64;
+    let (outer, per) = crate::experiment::schedule(config, v);
+    let (real_per_iteration, model_steps_per_iteration) = match v.procedure {
+        Procedure::Dream => {
+            let d = &config.dream;
+            let real = (0..per).filter(|&g| d.real_rollout_after(g)).count() as u64;
+            (
+                real,
+                per as u64 * popsize * d.rollouts_per_candidate as u64 * h,
+            )
+        }
+        _ => (
+            per as u64,
+            per as u64 * config.policy.cem.episode_model_steps(config.env.horizon),
+        ),
+    };
+    let random = s.random_rollouts as u64;
+    let training_sets: Vec<u64> = (0..outer as u64)
+        .map(|it| random + it * real_per_iteration)
+        .collect();
+    let iterative_vae = v.state == StateKind::Vae;
+    let eval_episodes = match v.procedure {
+        Procedure::Plan => s.heldout_variations as u64 + 1,
+        _ => 2 * (s.heldout_variations as u64 + 1),
+    };
+    let eval_steps = if s.heldout_variations > 0 {
+        outer as u64 * eval_episodes * h
+    } else {
+        0
+    };
+    let steps = outer as u64 * real_per_iteration * h;
+    let planned_eval = match v.procedure {
+        Procedure::Plan => {
+            outer as u64 * eval_episodes * config.policy.cem.episode_model_steps(config.env.horizon)
+        }
+        _ => 0,
+    };
+    Stage {
+        name: v.id.to_string(),
+        env_steps: steps,
+        eval_steps,
+        rendered: v.state != StateKind::Keypoints,
+        generations: (outer * per) as u64,
+        popsize: if v.procedure == Procedure::Plan {
+            1
+        } else {
+            popsize
+        },
+        params: if v.procedure == Procedure::Plan {
+            0
+        } else {
+            params
+        },
+        vae_images: if iterative_vae {
+            training_sets[1..]
+                .iter()
+                .map(|&n| vae_images(config, n))
+                .sum()
+        } else {
+            0
+        },
+        mdrnn_windows: training_sets
+            .iter()
+            .map(|&n| mdrnn_windows(config, n))
+            .sum(),
+        encoded_images: if iterative_vae { steps + eval_steps } else { 0 },
+        rnn_steps: outer as u64 * model_steps_per_iteration + planned_eval + steps + eval_steps,
+        cnn_steps: 0,
+        est_s: 0.0,
+    }
 }
 
 /// Measures this machine's throughputs on small work shaped like `config`'s: a few env

@@ -21,6 +21,8 @@ pub const MODEL_CMAES: u64 = 5;
 pub const MODEL_CARRY_OVER: u64 = 6;
 /// The k-th restart of C's search: its initial parameters and CMA-ES's sampling.
 pub const MODEL_RESTART: u64 = 7;
+/// M's samples in the dream, per generation and dream episode.
+pub const MODEL_DREAM: u64 = 8;
 
 /// The seed of V trained in `iteration`.
 pub fn vae(seed: u64, iteration: usize) -> u64 {
@@ -56,6 +58,14 @@ pub fn restart(seed: u64, restart: usize) -> (u64, u64) {
 /// The seed of the carry-over draw after `iteration`.
 pub fn carry_over(seed: u64, iteration: usize) -> u64 {
     derive(seed, &[STREAM_MODEL, MODEL_CARRY_OVER, iteration as u64])
+}
+
+/// The seed of M's samples in dream episode `episode` of generation `generation`.
+pub fn dream(seed: u64, generation: usize, episode: usize) -> u64 {
+    derive(
+        seed,
+        &[STREAM_MODEL, MODEL_DREAM, generation as u64, episode as u64],
+    )
 }
 
 /// The episode seed of rollout `rollout` of candidate `candidate` in generation `generation`.

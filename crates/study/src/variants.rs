@@ -1,5 +1,7 @@
-//! The seven variants of the study, by id: what each controller sees and remembers, how it
-//! is trained, and how the report shows it (label, group, colour).
+//! The variants, by id: the study's seven, then three that go beyond it by using M as a
+//! model rather than a feature (C trained inside M's dream; planning with M); what each
+//! controller sees and remembers, how it is trained, and how the report shows it (label,
+//! group, colour).
 
 use serde::{Deserialize, Serialize};
 
@@ -35,6 +37,20 @@ pub enum Procedure {
     Iterative,
     /// V (if any) trained once on the random rollouts, then CMA-ES loops only.
     OneShot,
+    /// Ha & Schmidhuber's Doom agent: C trained by CMA-ES inside M ("the dream", `[dream]`);
+    /// the real env only collects data with the dream's best C (M is retrained on it) and
+    /// evaluates.
+    Dream,
+    /// Model-predictive control: CEM over action sequences (`[policy.cem]`) scored by
+    /// rolling M forward, replanning every step; its real episodes are M's data (`[plan]`).
+    Plan,
+}
+
+impl Procedure {
+    /// True when V and M are retrained on each iteration's rollouts.
+    pub fn retrains(self) -> bool {
+        !matches!(self, Self::OneShot)
+    }
 }
 
 /// One row of the study's table.
@@ -94,10 +110,14 @@ impl Group {
     }
 }
 
-/// The study's seven variants, in the study's order. Colours: keypoint variants in
-/// blues/greens, RGB variants in oranges/reds/purples; "with trained MDN-RNN" is the darkest
-/// shade of each family.
-pub const VARIANTS: [Variant; 7] = [
+/// How many of [`VARIANTS`] are the study's own (the first ones).
+pub const STUDY_VARIANTS: usize = 7;
+
+/// Every variant: the study's seven in the study's order, then those beyond it. Colours:
+/// keypoint variants in blues/greens, RGB variants in oranges/reds/purples; "with trained
+/// MDN-RNN" is the darkest shade of each family; the variants beyond the study in pinks,
+/// olives and greys.
+pub const VARIANTS: [Variant; 10] = [
     Variant {
         id: "kp-wm",
         state: StateKind::Keypoints,
@@ -161,6 +181,33 @@ pub const VARIANTS: [Variant; 7] = [
         label: "CNN on pixels",
         rgb: (140, 86, 75),
     },
+    Variant {
+        id: "kp-dream",
+        state: StateKind::Keypoints,
+        memory: MemoryKind::Trained,
+        procedure: Procedure::Dream,
+        description: "keypoints: C trained inside the MDN-RNN's dream, iterative",
+        label: "keypoints, dream-trained",
+        rgb: (227, 119, 194),
+    },
+    Variant {
+        id: "rgb-dream",
+        state: StateKind::Vae,
+        memory: MemoryKind::Trained,
+        procedure: Procedure::Dream,
+        description: "VAE latent: C trained inside the MDN-RNN's dream, iterative",
+        label: "VAE, dream-trained",
+        rgb: (188, 189, 34),
+    },
+    Variant {
+        id: "kp-plan",
+        state: StateKind::Keypoints,
+        memory: MemoryKind::Trained,
+        procedure: Procedure::Plan,
+        description: "keypoints: CEM planning in the MDN-RNN, replanning every step, iterative",
+        label: "keypoints, CEM in M",
+        rgb: (127, 127, 127),
+    },
 ];
 
 /// Errors naming variants.
@@ -180,7 +227,7 @@ pub fn variant(id: &str) -> Result<Variant, UnknownVariant> {
         .ok_or_else(|| UnknownVariant { id: id.to_string() })
 }
 
-/// The variant with this id, if it is one of the seven.
+/// The variant with this id, if it is one.
 pub fn by_id(id: &str) -> Option<&'static Variant> {
     VARIANTS.iter().find(|v| v.id == id)
 }
@@ -193,16 +240,19 @@ pub fn order(id: &str) -> usize {
         .unwrap_or(VARIANTS.len())
 }
 
-/// Parses a comma-separated list of ids (`all` for every variant), keeping the study's order
-/// and dropping repeats. Every id is checked before any is used.
+/// Parses a comma-separated list of ids, keeping the study's order and dropping repeats;
+/// `study` stands for the study's seven, `beyond` for the variants beyond it, `all` for
+/// every one. Every id is checked before any is used.
 pub fn parse_variants(list: &str) -> Result<Vec<Variant>, UnknownVariant> {
-    if list.trim() == "all" {
-        return Ok(VARIANTS.to_vec());
+    let mut wanted: Vec<Variant> = Vec::new();
+    for id in list.split(',').map(str::trim) {
+        match id {
+            "all" => wanted.extend(VARIANTS),
+            "study" => wanted.extend(&VARIANTS[..STUDY_VARIANTS]),
+            "beyond" => wanted.extend(&VARIANTS[STUDY_VARIANTS..]),
+            id => wanted.push(variant(id)?),
+        }
     }
-    let wanted: Vec<Variant> = list
-        .split(',')
-        .map(|s| variant(s.trim()))
-        .collect::<Result<_, _>>()?;
     Ok(VARIANTS
         .iter()
         .copied()
@@ -218,7 +268,18 @@ mod tests {
     fn parses_lists_in_study_order() {
         let v = parse_variants("cnn, kp-wm,cnn").unwrap();
         assert_eq!(v.iter().map(|v| v.id).collect::<Vec<_>>(), ["kp-wm", "cnn"]);
-        assert_eq!(parse_variants("all").unwrap().len(), 7);
+        assert_eq!(parse_variants("all").unwrap().len(), 10);
+        let study = parse_variants("study").unwrap();
+        assert_eq!(study.len(), 7);
+        assert!(
+            study
+                .iter()
+                .all(|v| !matches!(v.procedure, Procedure::Dream | Procedure::Plan))
+        );
+        let ids =
+            |l: &str| -> Vec<&str> { parse_variants(l).unwrap().iter().map(|v| v.id).collect() };
+        assert_eq!(ids("beyond"), ["kp-dream", "rgb-dream", "kp-plan"]);
+        assert_eq!(ids("kp-plan,kp-wm"), ["kp-wm", "kp-plan"]);
     }
 
     #[test]
@@ -253,9 +314,18 @@ mod tests {
             .filter(|v| v.group() == Group::Keypoint)
             .map(|v| v.id)
             .collect();
-        assert_eq!(kp, ["kp-wm", "kp-rnn-untrained", "kp-only"]);
+        assert_eq!(
+            kp,
+            [
+                "kp-wm",
+                "kp-rnn-untrained",
+                "kp-only",
+                "kp-dream",
+                "kp-plan"
+            ]
+        );
         assert_eq!(order("cnn"), 6);
-        assert_eq!(order("nope"), 7);
+        assert_eq!(order("nope"), 10);
         assert_eq!(by_id("vae-only").map(|v| v.label), Some("VAE only"));
     }
 }

@@ -49,8 +49,8 @@ pub use error::WmError;
 /// Action dimension of the ClothFold task: (dx, dy, dz, pick) for each of the env's pickers.
 pub use foldenv::ACTION_DIM;
 pub use mdrnn::{
-    LstmState, Mdrnn, MdrnnArch, MdrnnCell, MdrnnConfig, MdrnnMetrics, Mixture, gmm_nll,
-    load_mdrnn, sample_next, save_mdrnn, train_mdrnn,
+    LstmState, Mdrnn, MdrnnArch, MdrnnCell, MdrnnConfig, MdrnnMetrics, Mixture, OpenLoopError,
+    gmm_nll, load_mdrnn, sample_next, save_mdrnn, train_mdrnn,
 };
 pub use train::EpochProgress;
 pub use vae::{

@@ -114,7 +114,8 @@ impl Brain {
         })
     }
 
-    fn build(&self, params: &[f32]) -> Result<Controller, ExperimentError> {
+    /// C with these parameters.
+    pub(super) fn build(&self, params: &[f32]) -> Result<Controller, ExperimentError> {
         Ok(match self {
             Self::Linear { input_dim } => {
                 Controller::Linear(LinearController::from_params(*input_dim, params)?)
@@ -128,9 +129,25 @@ impl Brain {
     }
 }
 
-enum Controller {
+/// C, built: what picks the action.
+pub(super) enum Controller {
     Linear(LinearController),
     Cnn(CnnController),
+}
+
+impl Controller {
+    /// The action for state `z` and memory `h`; the CNN reads `rgb` instead.
+    pub(super) fn act(
+        &self,
+        z: &[f32],
+        h: &[f32],
+        rgb: Option<&[u8]>,
+    ) -> Result<[f32; ACTION_DIM], ExperimentError> {
+        Ok(match self {
+            Controller::Linear(c) => c.act_zh(z, h),
+            Controller::Cnn(c) => c.act(rgb.ok_or(ExperimentError::MissingImage)?)?,
+        })
+    }
 }
 
 /// The outcome of one rollout.
@@ -207,14 +224,11 @@ pub fn evaluate<R: Recorder + Send>(
             .par_chunks_mut(ACTION_DIM)
             .enumerate()
             .try_for_each(|(i, out)| -> Result<(), ExperimentError> {
-                let a = match &controllers[i / per_candidate] {
-                    Controller::Linear(c) => {
-                        c.act_zh(&z[i * zd..(i + 1) * zd], &h[i * hd..(i + 1) * hd])
-                    }
-                    Controller::Cnn(c) => {
-                        c.act(obs[i].rgb.as_deref().ok_or(ExperimentError::MissingImage)?)?
-                    }
-                };
+                let a = controllers[i / per_candidate].act(
+                    &z[i * zd..(i + 1) * zd],
+                    &h[i * hd..(i + 1) * hd],
+                    obs[i].rgb.as_deref(),
+                )?;
                 out.copy_from_slice(&a);
                 Ok(())
             })?;

@@ -8,6 +8,7 @@ use foldenv::EnvConfig;
 
 use super::ExperimentError;
 use super::agent::{EpisodeOutcome, evaluate};
+use super::planner::{Planner, evaluate_planner};
 use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{EvalController, EvalRecord, SeedState};
@@ -59,6 +60,45 @@ pub(super) fn evaluate_heldout(
         .zip(&start)
         .map(|((&controller, held), start)| record(state, seed, tag, controller, held, start))
         .collect())
+}
+
+/// The planning variant's held-out evaluation: the planner with the iteration's M on the
+/// held-out cloths and the training start state, recorded as its "best" controller.
+pub(super) fn evaluate_heldout_planned(
+    config: &Config,
+    env_config: &EnvConfig,
+    m: &Models,
+    state: &SeedState,
+    seed: u64,
+    tag: (&str, usize),
+) -> Result<Vec<EvalRecord>, ExperimentError> {
+    let k = config.study.heldout_variations;
+    if k == 0 {
+        return Ok(Vec::new());
+    }
+    let planner = Planner::of(config, m)?;
+    let mut heldout_env = env_config.clone();
+    heldout_env.variations.count = k;
+    heldout_env.variations.seed = config.study.heldout_variation_seed;
+    let run = |env: &EnvConfig, seeds: Vec<u64>| -> Result<Vec<EpisodeOutcome>, ExperimentError> {
+        let mut recorders = vec![(); seeds.len()];
+        Ok(
+            evaluate_planner(env, &m.perception, planner, &seeds, &mut recorders)?
+                .into_iter()
+                .map(|(o, _)| o)
+                .collect(),
+        )
+    };
+    let heldout = run(&heldout_env, (0..k as u64).collect())?;
+    let start = run(env_config, vec![seeds::evaluation(seed, 0, 0, 0)])?;
+    Ok(vec![record(
+        state,
+        seed,
+        tag,
+        EvalController::Best,
+        &heldout,
+        &start[0],
+    )])
 }
 
 fn record(

@@ -4,9 +4,11 @@
 //! ([`crate::rundir`]).
 
 pub mod agent;
+pub mod dream;
 mod heldout;
 pub mod models;
 pub mod pictures;
+pub mod planner;
 mod procedure;
 
 use std::path::{Path, PathBuf};
@@ -255,14 +257,25 @@ fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentE
     Ok(())
 }
 
+/// A variant's schedule: its iterations (or loops) and the generations of each (a
+/// planning variant's generation is one real episode).
+pub fn schedule(config: &Config, variant: &Variant) -> (usize, usize) {
+    let s = &config.study;
+    match variant.procedure {
+        Procedure::Iterative => (s.iterations, s.generations_per_iteration),
+        Procedure::OneShot => (s.loops, s.generations_per_iteration),
+        Procedure::Dream => (
+            config.dream.iterations,
+            config.dream.generations_per_iteration,
+        ),
+        Procedure::Plan => (config.plan.iterations, config.plan.episodes_per_iteration),
+    }
+}
+
 /// Generations a variant runs in total.
 pub fn total_generations(config: &Config, variant: &Variant) -> usize {
-    let s = &config.study;
-    let outer = match variant.procedure {
-        Procedure::Iterative => s.iterations,
-        Procedure::OneShot => s.loops,
-    };
-    outer * s.generations_per_iteration
+    let (outer, per) = schedule(config, variant);
+    outer * per
 }
 
 /// What the variants of one seed share: the random data, its keypoint statistics, and V
@@ -516,6 +529,8 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         param_count: state.es.dim() as u64,
         non_finite_positions: outcomes.iter().map(|o| o.non_finite_positions).sum(),
         restarts,
+        model_steps: 0,
+        dream_return: None,
     })
 }
 

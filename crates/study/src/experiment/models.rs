@@ -206,3 +206,33 @@ pub fn train_or_load_mdrnn(
     rundir::mark_done(dir)?;
     Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0)
 }
+
+/// Measures M's open-loop prediction errors (`study.open_loop_steps` ahead) on the episodes
+/// its training held out, and writes them to `path` (kept when it exists: a resumed run
+/// measured them already).
+pub fn write_open_loop_errors(
+    m: &Mdrnn,
+    episodes: &[SequenceEpisode],
+    holdout: f64,
+    mdrnn: &MdrnnConfig,
+    config: &crate::config::Config,
+    path: &Path,
+) -> Result<(), ExperimentError> {
+    if path.exists() {
+        return Ok(());
+    }
+    let (_, test_idx) = holdout_split(episodes.len(), holdout, mdrnn.seed);
+    let test: Vec<SequenceEpisode> = test_idx.iter().map(|&i| episodes[i].clone()).collect();
+    let errors = m.to_cell(foldenv::ACTION_DIM)?.open_loop_errors(
+        &test,
+        &config.study.open_loop_steps,
+        config.study.open_loop_stride,
+    )?;
+    let json = serde_json::to_string_pretty(&serde_json::json!({
+        "held_out_episodes": test.len(),
+        "errors": errors,
+    }))
+    .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()))?;
+    rundir::write(path, json.as_bytes())?;
+    Ok(())
+}

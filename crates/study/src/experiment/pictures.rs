@@ -15,8 +15,10 @@ use serde_json::json;
 use worldmodel::IMAGE_LEN as LEN;
 use worldmodel::{Mdrnn, Standardizer, Vae, sample_next};
 
-use super::agent::{Brain, Memory, Perception, evaluate};
+use super::agent::evaluate;
+use super::planner::{Planner, evaluate_planner};
 use super::{ExperimentError, Progress};
+use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{self, FINAL_PNG, ORACLE_DIR, OracleRecord, ROLLOUT_GIF};
 use crate::seeds;
@@ -53,15 +55,14 @@ pub fn oracle(config: &Config, out: &Path, progress: &dyn Progress) -> Result<()
     Ok(())
 }
 
-/// Runs the best controller once more and keeps its final frame, GIF and parameters in `dir`.
-#[allow(clippy::too_many_arguments)]
+/// Runs the best controller once more (or, given a planner, one more planned episode) and
+/// keeps its final frame, GIF and parameters (or the planner's settings) in `dir`.
 pub fn best_rollout(
     config: &Config,
     env_config: &EnvConfig,
-    perception: &Perception,
-    memory: &Memory,
-    brain: &Brain,
+    models: &Models,
     params: &[f32],
+    planner: Option<Planner<'_>>,
     seed: u64,
     dir: &Path,
 ) -> Result<(), ExperimentError> {
@@ -70,26 +71,43 @@ pub fn best_rollout(
     let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(env_config))?;
     let mut recorders = [VideoRecorder::new(Some(gif), size, VideoEvery::Step, false)];
     let episode_seed = seeds::best_rollout(seed);
-    let outcome = evaluate(
-        env_config,
-        perception,
-        memory,
-        brain,
-        &[params.to_vec()],
-        1,
-        &[episode_seed],
-        &mut recorders,
-    )?;
+    let outcome = match planner {
+        Some(p) => {
+            evaluate_planner(
+                env_config,
+                &models.perception,
+                p,
+                &[episode_seed],
+                &mut recorders,
+            )?
+            .remove(0)
+            .0
+        }
+        None => evaluate(
+            env_config,
+            &models.perception,
+            &models.memory,
+            &models.brain,
+            &[params.to_vec()],
+            1,
+            &[episode_seed],
+            &mut recorders,
+        )?
+        .remove(0),
+    };
     let [recorder] = recorders;
     if let Some(frame) = recorder.finish()? {
         write_png(dir.join(FINAL_PNG), &frame)?;
     }
-    let v = json!({
+    let mut v = json!({
         "episode_seed": episode_seed,
-        "return": outcome[0].episode_return,
-        "final_normalized_performance": outcome[0].final_normalized_performance,
-        "params": params,
+        "return": outcome.episode_return,
+        "final_normalized_performance": outcome.final_normalized_performance,
     });
+    match planner {
+        Some(p) => v["planner"] = json!(p.cem),
+        None => v["params"] = json!(params),
+    }
     rundir::write(&dir.join(rundir::PARAMS_JSON), v.to_string().as_bytes())?;
     Ok(())
 }

@@ -14,10 +14,10 @@ use rand_chacha::ChaCha8Rng;
 use worldmodel::Device;
 
 use super::agent::Perception;
-use super::heldout::evaluate_heldout;
+use super::heldout::{evaluate_heldout, evaluate_heldout_planned};
 use super::{
-    Budget, ExperimentError, Progress, Search, Shared, mdrnn_config, models, pictures,
-    run_generation, vae_config,
+    Budget, ExperimentError, Progress, Search, Shared, dream, mdrnn_config, models, pictures,
+    planner, run_generation, schedule, vae_config,
 };
 use crate::assemble::{MemoryPart, Models};
 use crate::config::Config;
@@ -79,8 +79,10 @@ struct VariantSeed<'a> {
     progress: &'a dyn Progress,
     /// `RUN/VARIANT/seed-K`.
     dir: PathBuf,
-    /// Iterations (variants 1–4) or loops (5–7).
+    /// Iterations (variants 1–4 and those beyond the study) or loops (5–7).
     outer: usize,
+    /// Generations per iteration (a planning variant's: real episodes).
+    per_iteration: usize,
     /// The env, with the observations the variant reads.
     env_config: EnvConfig,
 }
@@ -97,10 +99,7 @@ impl<'a> VariantSeed<'a> {
     ) -> Result<Self, ExperimentError> {
         let dir = rundir::seed_dir(out, variant.id, seed);
         std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
-        let outer = match variant.procedure {
-            Procedure::Iterative => config.study.iterations,
-            Procedure::OneShot => config.study.loops,
-        };
+        let (outer, per_iteration) = schedule(config, variant);
         let mut env_config: EnvConfig = config.env.clone();
         env_config.observation.mode = match variant.state {
             StateKind::Keypoints => foldenv::config::ObservationMode::Keypoints,
@@ -115,13 +114,15 @@ impl<'a> VariantSeed<'a> {
             progress,
             dir,
             outer,
+            per_iteration,
             env_config,
         })
     }
 
-    /// Variants 1–4 record every rollout and retrain V and M on them.
+    /// Variants 1–4 and those beyond the study record every rollout and retrain V and M
+    /// on them.
     fn iterative(&self) -> bool {
-        self.variant.procedure == Procedure::Iterative
+        self.variant.procedure.retrains()
     }
 
     /// A fresh start: the models of iteration 0 on the random data and C's initial search
@@ -180,12 +181,10 @@ impl<'a> VariantSeed<'a> {
         budget: &mut Budget,
         generations_run: &mut u64,
     ) -> Result<bool, ExperimentError> {
-        let (s, seed, variant) = (&self.config.study, self.seed, self.variant);
+        let (seed, variant) = (self.seed, self.variant);
         let it = state.iteration;
         let rollout_dir = rundir::rollouts_dir(&self.dir, it);
-        while state.generation_in_iteration < s.generations_per_iteration
-            && !self.budget_spent(state)
-        {
+        while state.generation_in_iteration < self.per_iteration && !self.budget_spent(state) {
             if budget.exhausted() {
                 return Ok(false);
             }
@@ -193,16 +192,48 @@ impl<'a> VariantSeed<'a> {
             let g = state.generations;
             let mut recorders: Vec<RolloutRecorder> = Vec::new();
             let restarts = state.restarts;
-            let record = run_generation(
-                &self.env_config,
-                m,
-                state,
-                seed,
-                &Search::of(self.config)?,
-                (variant.id, it),
-                &mut recorders,
-                RolloutRecorder::new,
-            )?;
+            let search = Search::of(self.config)?;
+            let (env, tag) = (&self.env_config, (variant.id, it));
+            let record = match variant.procedure {
+                Procedure::Dream => {
+                    let real = self
+                        .config
+                        .dream
+                        .real_rollout_after(state.generation_in_iteration);
+                    dream::run_dream_generation(
+                        self.config,
+                        env,
+                        m,
+                        state,
+                        seed,
+                        &search,
+                        tag,
+                        real,
+                        &mut recorders,
+                        RolloutRecorder::new,
+                    )?
+                }
+                Procedure::Plan => planner::run_plan_episode(
+                    self.config,
+                    env,
+                    m,
+                    state,
+                    seed,
+                    tag,
+                    &mut recorders,
+                    RolloutRecorder::new,
+                )?,
+                Procedure::Iterative | Procedure::OneShot => run_generation(
+                    env,
+                    m,
+                    state,
+                    seed,
+                    &search,
+                    tag,
+                    &mut recorders,
+                    RolloutRecorder::new,
+                )?,
+            };
             if self.iterative() {
                 std::fs::create_dir_all(&rollout_dir)
                     .map_err(|e| ExperimentError::io(&rollout_dir, e))?;
@@ -255,17 +286,26 @@ impl<'a> VariantSeed<'a> {
         self.progress.status(&format!(
             "{id} seed {seed}: held-out evaluation of iteration {it}"
         ));
-        let records = evaluate_heldout(self.config, &self.env_config, m, state, seed, (id, it))?;
+        let evaluate = match self.variant.procedure {
+            Procedure::Plan => evaluate_heldout_planned,
+            _ => evaluate_heldout,
+        };
+        let records = evaluate(self.config, &self.env_config, m, state, seed, (id, it))?;
         for r in &records {
             rundir::append_eval(&self.dir, r)?;
         }
-        if let [best, mean] = &records[..] {
-            self.progress.line(&format!(
+        match &records[..] {
+            [best, mean] => self.progress.line(&format!(
                 "{id:<18} seed {seed}  iteration {it} held-out norm: best {:.3}  mean {:.3}  (best on the training start {:.3})",
                 best.heldout_normalized_performance,
                 mean.heldout_normalized_performance,
                 best.train_start_normalized_performance
-            ));
+            )),
+            [planned] => self.progress.line(&format!(
+                "{id:<18} seed {seed}  iteration {it} held-out norm: planner {:.3}  (on the training start {:.3})",
+                planned.heldout_normalized_performance, planned.train_start_normalized_performance
+            )),
+            _ => {}
         }
         Ok(())
     }
@@ -288,9 +328,13 @@ impl<'a> VariantSeed<'a> {
                 .filter(|p| !p.starts_with(&rollout_dir))
                 .cloned()
                 .collect();
-            let mut rng = ChaCha8Rng::seed_from_u64(seeds::carry_over(self.seed, it));
-            earlier.shuffle(&mut rng);
-            earlier.truncate(self.config.study.carry_over_rollouts);
+            if self.variant.procedure == Procedure::Iterative {
+                let mut rng = ChaCha8Rng::seed_from_u64(seeds::carry_over(self.seed, it));
+                earlier.shuffle(&mut rng);
+                earlier.truncate(self.config.study.carry_over_rollouts);
+            }
+            // The variants beyond the study use M as a model, and a model is only as good
+            // as its data: they keep every rollout so far.
             state.training_data = new.into_iter().chain(earlier).collect();
         }
         state.iteration += 1;
@@ -314,13 +358,16 @@ impl<'a> VariantSeed<'a> {
             // `max_env_steps` ended the search early).
             None => self.models(state.iteration.saturating_sub(1), &state.training_data)?,
         };
+        let planner = match self.variant.procedure {
+            Procedure::Plan => Some(planner::Planner::of(self.config, &m)?),
+            _ => None,
+        };
         pictures::best_rollout(
             self.config,
             &self.env_config,
-            &m.perception,
-            &m.memory,
-            &m.brain,
+            &m,
             &state.best_params,
+            planner,
             self.seed,
             &rundir::best_dir(&self.dir),
         )?;
@@ -341,7 +388,7 @@ impl<'a> VariantSeed<'a> {
         let dir = self.dir.as_path();
         let iter_dir = rundir::models_dir(dir, iteration);
         let tag = format!("{} seed {seed} iteration {iteration}", variant.id);
-        let retrain = variant.procedure == Procedure::Iterative && iteration > 0;
+        let retrain = variant.procedure.retrains() && iteration > 0;
         let needs_data =
             variant.memory == MemoryKind::Trained || (variant.state == StateKind::Vae && retrain);
         // V and M read the training data from the files; eight rollouts spread over it stay
@@ -406,6 +453,14 @@ impl<'a> VariantSeed<'a> {
                     device,
                     &mdir,
                     (progress, &tag),
+                )?;
+                models::write_open_loop_errors(
+                    &m,
+                    &eps,
+                    holdout,
+                    &cfg,
+                    config,
+                    &mdir.join(rundir::OPEN_LOOP_JSON),
                 )?;
                 if iteration + 1 == config.study.iterations
                     || !rundir::mdrnn_dir(dir)

@@ -10,8 +10,10 @@
 //! RUN/VARIANT/seed-K/metrics.{jsonl,csv}      one GenerationRecord per line
 //! RUN/VARIANT/seed-K/eval.jsonl               two EvalRecords (best, mean) per iteration
 //! RUN/VARIANT/seed-K/state.json               SeedState: where to resume
-//! RUN/VARIANT/seed-K/models/iter-NN/{vae,mdrnn}/   V and M of each iteration
-//! RUN/VARIANT/seed-K/rollouts/iter-NN/        every rollout of each iteration (variants 1–4)
+//! RUN/VARIANT/seed-K/models/iter-NN/{vae,mdrnn}/   V and M of each iteration (M's with
+//!                                             open_loop.json, its k-step prediction errors)
+//! RUN/VARIANT/seed-K/rollouts/iter-NN/        every real rollout of each iteration (variants
+//!                                             1–4 and those beyond the study)
 //! RUN/VARIANT/seed-K/best/{final.png,rollout.gif,params.json}
 //! RUN/VARIANT/seed-K/vae/reconstructions.png, mdrnn/predictions.png
 //! RUN/report/                                 the report (report.md, index.html, figures)
@@ -74,6 +76,8 @@ pub const VAE_CHECKPOINT: &str = "vae";
 pub const MDRNN_CHECKPOINT: &str = "mdrnn";
 /// V's originals-over-reconstructions picture.
 pub const RECONSTRUCTIONS_PNG: &str = "reconstructions.png";
+/// M's open-loop prediction errors on its held-out episodes, next to its checkpoint.
+pub const OPEN_LOOP_JSON: &str = "open_loop.json";
 /// M's one-step predictions picture.
 pub const PREDICTIONS_PNG: &str = "predictions.png";
 /// The per-epoch loss log of `clothwm train vae|mdrnn`.

@@ -16,6 +16,12 @@ use serde::{Deserialize, Serialize};
 use super::{EVAL_JSONL, METRICS_CSV, METRICS_JSONL, RunDirError, write};
 
 /// One CMA-ES generation of one variant and seed: one line of `metrics.jsonl`.
+///
+/// A dream variant's generation runs in M: its candidate returns, mean and interval are
+/// returns in the dream, while `best_return` and the normalised performances are those of
+/// the real rollout of its best candidate (`dream_return` is that candidate's dream
+/// return), or the best so far in a generation without one. A planning variant's
+/// "generation" is one real episode planned with M: a single candidate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GenerationRecord {
     /// Variant id; must match the directory.
@@ -68,6 +74,19 @@ pub struct GenerationRecord {
     /// read as 0.
     #[serde(default)]
     pub restarts: u64,
+    /// Steps taken inside M so far: every dream episode's (dream variants) or every
+    /// sequence the planner scored (planning variants); 0 for the others, and not written.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub model_steps: u64,
+    /// Dream variants: the dream return of the candidate that ran in the real env this
+    /// generation, beside its real return `best_return`; none in other generations and
+    /// variants.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dream_return: Option<f64>,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 /// A float that may be written as `null`: serde_json writes NaN and infinities as `null`, so
@@ -88,7 +107,7 @@ pub(super) fn vec_f64_or_null<'de, D: serde::Deserializer<'de>>(
 }
 
 /// The header of `metrics.csv`.
-const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low,ci95_high,best_return,best_so_far_return,best_normalized_performance,best_so_far_normalized_performance,env_steps,wall_s,param_count,non_finite_positions,restarts,candidate_returns\n";
+const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low,ci95_high,best_return,best_so_far_return,best_normalized_performance,best_so_far_normalized_performance,env_steps,wall_s,param_count,non_finite_positions,restarts,model_steps,dream_return,candidate_returns\n";
 
 /// Appends one generation to `metrics.jsonl` and `metrics.csv` in `dir` (the CSV starts
 /// afresh, header first, at generation 0).
@@ -107,7 +126,7 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
     let r = record;
     let cands: Vec<String> = r.candidate_returns.iter().map(|c| format!("{c}")).collect();
     let row = format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{}\n",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{}\n",
         r.variant,
         r.seed,
         r.iteration,
@@ -124,6 +143,8 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
         r.param_count,
         r.non_finite_positions,
         r.restarts,
+        r.model_steps,
+        r.dream_return.map_or(String::new(), |d| d.to_string()),
         cands.join(";")
     );
     append(&csv, row.as_bytes())

@@ -24,6 +24,9 @@ pub struct SeedState {
     pub restarts: usize,
     /// Real env steps so far, random data included.
     pub env_steps: u64,
+    /// Steps inside M so far (dream and planning variants; 0 for the others).
+    #[serde(default)]
+    pub model_steps: u64,
     /// Wall time so far, seconds.
     pub wall_s: f64,
     /// Best mean return of any candidate so far.

@@ -5,7 +5,7 @@
 use super::{HALF_LN_2PI, LOG_SIGMA_LIMIT, Mdrnn, MdrnnArch};
 use crate::{Result, WmError};
 use burn::tensor::Device;
-use rand::RngExt;
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -251,6 +251,53 @@ impl MdrnnCell {
     }
 }
 
+impl MdrnnCell {
+    /// [`step`](Self::step) with the batch split over rayon's threads: the same result
+    /// bit for bit (each batch row is computed as alone), faster for large batches.
+    pub fn step_par(
+        &self,
+        z: &[f32],
+        a: &[f32],
+        state: &LstmState,
+    ) -> Result<(Vec<Mixture>, LstmState)> {
+        use rayon::prelude::*;
+        let (l, ad, hd) = (
+            self.arch.latent_dim,
+            self.arch.action_dim,
+            self.arch.hidden_dim,
+        );
+        let b = state.batch;
+        let chunk = b.div_ceil(rayon::current_num_threads().max(1)).max(1);
+        if chunk >= b || z.len() != b * l || a.len() != b * ad || state.h.len() != b * hd {
+            return self.step(z, a, state);
+        }
+        let parts: Vec<(Vec<Mixture>, LstmState)> = (0..b.div_ceil(chunk))
+            .into_par_iter()
+            .map(|p| {
+                let (lo, hi) = (p * chunk, ((p + 1) * chunk).min(b));
+                let part = LstmState {
+                    h: state.h[lo * hd..hi * hd].to_vec(),
+                    c: state.c[lo * hd..hi * hd].to_vec(),
+                    batch: hi - lo,
+                };
+                self.step(&z[lo * l..hi * l], &a[lo * ad..hi * ad], &part)
+            })
+            .collect::<Result<_>>()?;
+        let mut mixtures = Vec::with_capacity(b);
+        let mut next = LstmState {
+            h: Vec::with_capacity(b * hd),
+            c: Vec::with_capacity(b * hd),
+            batch: b,
+        };
+        for (m, s) in parts {
+            mixtures.extend(m);
+            next.h.extend(s.h);
+            next.c.extend(s.c);
+        }
+        Ok((mixtures, next))
+    }
+}
+
 /// Samples a next state from a mixture at temperature `tau` (World Models): component
 /// weights `softmax(log_pi / tau)`, then the component's Gaussian with σ scaled by `sqrt(tau)`.
 /// `tau = 0` (or below) returns the mean of the most likely component.
@@ -305,5 +352,130 @@ mod kernel_tests {
         super::axpy_rows_portable(&mut b, &x, &w);
         assert_eq!(a, b);
         assert!(a.iter().any(|v| *v != 0.25));
+    }
+}
+
+/// M's open-loop prediction error `k` steps ahead ([`MdrnnCell::open_loop_errors`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OpenLoopError {
+    /// Steps predicted ahead.
+    pub k: usize,
+    /// Mean squared error per state dimension of M's k-step prediction.
+    pub mse: f64,
+    /// The same for "nothing moves" (the state k steps earlier): the baseline a useful
+    /// model beats.
+    pub copy_mse: f64,
+    /// Mean absolute error of M's predicted reward for the k-th step.
+    pub reward_mae: f64,
+    /// Predictions averaged (start steps over all episodes).
+    pub windows: usize,
+}
+
+impl MdrnnCell {
+    /// Open-loop prediction errors on `episodes`, for each `k` in `ks`: M reads the real
+    /// states and actions up to a start step t, then predicts k steps from the real actions
+    /// alone, each next state the mean of its most likely component fed back as the input;
+    /// its prediction of step t + k is compared with the real state. Start steps are every
+    /// `stride`-th with `t + k` within the episode; a `k` longer than every episode has no
+    /// windows and NaN errors.
+    pub fn open_loop_errors(
+        &self,
+        episodes: &[crate::SequenceEpisode],
+        ks: &[usize],
+        stride: usize,
+    ) -> Result<Vec<OpenLoopError>> {
+        let (l, ad) = (self.arch.latent_dim, self.arch.action_dim);
+        for ep in episodes {
+            ep.check(l, ad)?;
+        }
+        ks.iter()
+            .map(|&k| {
+                let (mut mse, mut copy, mut reward, mut windows) = (0.0f64, 0.0f64, 0.0f64, 0);
+                for ep in episodes.iter().filter(|ep| k >= 1 && ep.len() >= k) {
+                    let starts: Vec<usize> = (0..=ep.len() - k).step_by(stride.max(1)).collect();
+                    let predicted = self.predict_open_loop(ep, &starts, k)?;
+                    for (&t, (z, r)) in starts.iter().zip(&predicted) {
+                        let real = &ep.states[(t + k) * l..(t + k + 1) * l];
+                        let before = &ep.states[t * l..(t + 1) * l];
+                        let sq = |p: &[f32]| -> f64 {
+                            p.iter()
+                                .zip(real)
+                                .map(|(a, b)| f64::from(a - b).powi(2))
+                                .sum::<f64>()
+                                / l as f64
+                        };
+                        mse += sq(z);
+                        copy += sq(before);
+                        reward += f64::from((r - ep.rewards[t + k - 1]).abs());
+                    }
+                    windows += starts.len();
+                }
+                let n = windows as f64;
+                let mean = |v: f64| if windows == 0 { f64::NAN } else { v / n };
+                Ok(OpenLoopError {
+                    k,
+                    mse: mean(mse),
+                    copy_mse: mean(copy),
+                    reward_mae: mean(reward),
+                    windows,
+                })
+            })
+            .collect()
+    }
+
+    /// From each start step of `ep`, M's open-loop prediction `k` steps ahead: the state
+    /// (its most likely component's mean, fed back each step) and the reward of the k-th
+    /// step.
+    fn predict_open_loop(
+        &self,
+        ep: &crate::SequenceEpisode,
+        starts: &[usize],
+        k: usize,
+    ) -> Result<Vec<(Vec<f32>, f32)>> {
+        let (l, ad) = (self.arch.latent_dim, self.arch.action_dim);
+        // M's memory before each start step, reading the real episode.
+        let last = starts.last().copied().unwrap_or(0);
+        let mut memories = Vec::with_capacity(starts.len());
+        let mut state = self.initial_state(1);
+        for t in 0..=last {
+            if starts.contains(&t) {
+                memories.push(state.clone());
+            }
+            if t < last {
+                let (_, next) = self.step(
+                    &ep.states[t * l..(t + 1) * l],
+                    &ep.actions[t * ad..(t + 1) * ad],
+                    &state,
+                )?;
+                state = next;
+            }
+        }
+        let mut batch = LstmState {
+            h: memories.iter().flat_map(|m| m.h.iter().copied()).collect(),
+            c: memories.iter().flat_map(|m| m.c.iter().copied()).collect(),
+            batch: starts.len(),
+        };
+        let mut z: Vec<f32> = starts
+            .iter()
+            .flat_map(|&t| ep.states[t * l..(t + 1) * l].iter().copied())
+            .collect();
+        let mut rewards = vec![0.0; starts.len()];
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        for j in 0..k {
+            let a: Vec<f32> = starts
+                .iter()
+                .flat_map(|&t| ep.actions[(t + j) * ad..(t + j + 1) * ad].iter().copied())
+                .collect();
+            let (mixtures, next) = self.step(&z, &a, &batch)?;
+            for ((zi, mix), r) in z.chunks_exact_mut(l).zip(&mixtures).zip(&mut rewards) {
+                zi.copy_from_slice(&sample_next(mix, 0.0, &mut rng));
+                *r = mix.reward;
+            }
+            batch = next;
+        }
+        Ok(z.chunks_exact(l)
+            .map(<[f32]>::to_vec)
+            .zip(rewards)
+            .collect())
     }
 }

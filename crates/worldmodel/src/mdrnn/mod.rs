@@ -41,7 +41,7 @@ mod fused;
 mod train;
 
 // M's episodes and the standardizer live in `data`; these paths stay for existing callers.
-pub use cell::{LstmState, MdrnnCell, Mixture, sample_next};
+pub use cell::{LstmState, MdrnnCell, Mixture, OpenLoopError, sample_next};
 pub(crate) use fused::HostWeights;
 pub use train::{MdrnnMetrics, train_mdrnn};
 pub(crate) use train::{assemble, train_step};

@@ -225,11 +225,23 @@ fn residual_model_beats_persistence_on_a_random_walk() {
             residual,
             ..small_config(l)
         };
-        train_mdrnn(&cfg, &train, &test, &Device::flex(), &mut |_| {}, None)
-            .unwrap()
-            .1
+        train_mdrnn(&cfg, &train, &test, &Device::flex(), &mut |_| {}, None).unwrap()
     };
-    let residual = fit(true);
+    let (model, residual) = fit(true);
+    // Open loop, M beats "nothing moves" one step ahead and still five steps ahead, and
+    // its error grows with the distance.
+    let errors = model
+        .to_cell(8)
+        .unwrap()
+        .open_loop_errors(&test, &[1, 5], 4)
+        .unwrap();
+    let [one, five] = [errors[0], errors[1]];
+    assert_eq!((one.k, five.k), (1, 5));
+    assert_eq!(one.windows, 16 * 8);
+    assert_eq!(five.windows, 16 * 7);
+    assert!(one.mse < 0.5 * one.copy_mse, "{one:?}");
+    assert!(five.mse < five.copy_mse, "{five:?}");
+    assert!(five.mse > one.mse, "{one:?} {five:?}");
     assert!(
         residual.test_nll < residual.baseline_nll - 1.0,
         "residual: test {} vs baseline {}",
@@ -244,7 +256,7 @@ fn residual_model_beats_persistence_on_a_random_walk() {
     );
     // Predicting absolute states with the same budget does not get there: copying a
     // state spread over [-3, 3] to within a step's change is the hard part.
-    let absolute = fit(false);
+    let (_, absolute) = fit(false);
     assert!(
         absolute.test_nll > residual.test_nll + 1.0,
         "absolute {} vs residual {}",
@@ -421,6 +433,72 @@ fn cell_matches_the_training_forward_for(residual: bool) {
 }
 
 #[test]
+fn open_loop_errors_follow_the_model_step_by_step() {
+    let arch = MdrnnArch {
+        latent_dim: 3,
+        action_dim: 8,
+        hidden_dim: 8,
+        gaussians: 2,
+        residual: true,
+    };
+    let cell = MdrnnCell::untrained(arch, 3).unwrap();
+    let ep = &random_walk(1, 6, 3, 4)[0];
+    let errors = cell
+        .open_loop_errors(std::slice::from_ref(ep), &[2, 9], 2)
+        .unwrap();
+    // k = 2 from the starts 0, 2, 4, by hand: read the real episode up to the start, then
+    // feed back the most likely means for two steps.
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let (mut mse, mut copy, mut reward) = (0.0f64, 0.0f64, 0.0f64);
+    for t in [0usize, 2, 4] {
+        let mut state = cell.initial_state(1);
+        for u in 0..t {
+            state = cell
+                .step(
+                    &ep.states[u * 3..u * 3 + 3],
+                    &ep.actions[u * 8..u * 8 + 8],
+                    &state,
+                )
+                .unwrap()
+                .1;
+        }
+        let mut z = ep.states[t * 3..t * 3 + 3].to_vec();
+        let mut r = 0.0;
+        for j in 0..2 {
+            let (mix, next) = cell
+                .step(&z, &ep.actions[(t + j) * 8..(t + j + 1) * 8], &state)
+                .unwrap();
+            z = sample_next(&mix[0], 0.0, &mut rng);
+            r = mix[0].reward;
+            state = next;
+        }
+        let real = &ep.states[(t + 2) * 3..(t + 3) * 3];
+        let sq = |p: &[f32]| {
+            p.iter()
+                .zip(real)
+                .map(|(a, b)| f64::from(a - b).powi(2))
+                .sum::<f64>()
+                / 3.0
+        };
+        mse += sq(&z);
+        copy += sq(&ep.states[t * 3..t * 3 + 3]);
+        reward += f64::from((r - ep.rewards[t + 1]).abs());
+    }
+    let e = errors[0];
+    assert_eq!((e.k, e.windows), (2, 3));
+    assert!(
+        (e.mse - mse / 3.0).abs() < 1e-9,
+        "{e:?} against {}",
+        mse / 3.0
+    );
+    assert!((e.copy_mse - copy / 3.0).abs() < 1e-9);
+    assert!((e.reward_mae - reward / 3.0).abs() < 1e-9);
+    // Nine steps ahead is beyond the 6-step episode: no windows, no number.
+    assert_eq!(errors[1].windows, 0);
+    assert!(errors[1].mse.is_nan());
+}
+
+#[test]
 fn batched_steps_equal_single_steps_and_sampling_follows_tau() {
     let arch = MdrnnArch {
         latent_dim: 3,
@@ -435,6 +513,9 @@ fn batched_steps_equal_single_steps_and_sampling_follows_tau() {
     let (mix2, st2) = cell.step(&z, &a, &cell.initial_state(2)).unwrap();
     let (mix1, st1) = cell.step(&z[3..], &a[8..], &cell.initial_state(1)).unwrap();
     assert_eq!(mix2[1], mix1[0]);
+    // Split over two threads, the batch gives the same bits.
+    let split = crate::in_pool(2, || cell.step_par(&z, &a, &cell.initial_state(2)).unwrap());
+    assert_eq!(split, (mix2.clone(), st2.clone()));
     assert_eq!(st2.h[8..], st1.h[..]);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mean_comp = (0..2)

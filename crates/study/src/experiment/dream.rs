@@ -1,0 +1,338 @@
+//! Inside M: C's episodes in the dream (Ha & Schmidhuber's Doom agent), and CEM's action
+//! sequences scored by rolling M forward. Both start from real states, encoded as the
+//! controller sees them, and step M's plain-Rust cell for the whole batch at once.
+
+use std::time::Instant;
+
+use foldenv::seeds::derive;
+use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, Recorder};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use worldmodel::{LstmState, MdrnnCell, sample_next};
+
+use super::agent::{Brain, Controller, Memory, Perception, evaluate};
+use super::{ExperimentError, Search, restart_if_stopped};
+use crate::assemble::Models;
+use crate::config::Config;
+use crate::rundir::{GenerationRecord, SeedState};
+use crate::seeds;
+use crate::stats::mean_ci95;
+
+/// How a dream runs: its length, M's temperature and when its done head ends an episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DreamSettings {
+    /// Steps at most (the env's horizon).
+    pub horizon: usize,
+    /// Temperature of M's samples (`dream.temperature`; 0: the most likely mean).
+    pub temperature: f32,
+    /// Done probability that ends an episode (`dream.done_threshold`).
+    pub done_threshold: f32,
+}
+
+/// One dream episode's outcome.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DreamOutcome {
+    /// Sum of M's predicted rewards.
+    pub episode_return: f64,
+    /// Steps before M's done head (or the horizon) ended it.
+    pub steps: usize,
+}
+
+/// The states the controller sees at the reset of each episode seed, as `perception`
+/// encodes them (one reset per distinct variation).
+pub fn start_states(
+    env_config: &EnvConfig,
+    perception: &Perception,
+    seeds: &[u64],
+) -> Result<Vec<Vec<f32>>, ExperimentError> {
+    let mut env = ClothFoldEnv::new(env_config.clone())?;
+    let count = env.variations().len() as u64;
+    let mut cache: Vec<(u64, Vec<f32>)> = Vec::new();
+    seeds
+        .iter()
+        .map(|&seed| {
+            let key = if count == 0 { 0 } else { seed % count };
+            if let Some((_, z)) = cache.iter().find(|(k, _)| *k == key) {
+                return Ok(z.clone());
+            }
+            let (obs, _) = env.reset(seed)?;
+            let z = perception.encode(std::slice::from_ref(&obs))?;
+            cache.push((key, z.clone()));
+            Ok(z)
+        })
+        .collect()
+}
+
+/// Runs one dream episode per entry of `starts` (each a start state), episode `i` with
+/// C's parameters `params[i / per_candidate]` and M's samples drawn from `sample_seeds[i]`.
+pub fn dream_evaluate(
+    cell: &MdrnnCell,
+    brain: &Brain,
+    params: &[Vec<f32>],
+    per_candidate: usize,
+    starts: &[Vec<f32>],
+    sample_seeds: &[u64],
+    settings: DreamSettings,
+) -> Result<Vec<DreamOutcome>, ExperimentError> {
+    let n = starts.len();
+    assert_eq!(sample_seeds.len(), n, "one sample seed per dream episode");
+    assert_eq!(
+        params.len() * per_candidate,
+        n,
+        "per_candidate episodes each"
+    );
+    let controllers: Vec<Controller> = params
+        .iter()
+        .map(|p| brain.build(p))
+        .collect::<Result<_, _>>()?;
+    let l = cell.arch().latent_dim;
+    let hd = cell.arch().hidden_dim;
+    let mut z: Vec<f32> = starts.concat();
+    if z.len() != n * l {
+        return Err(ExperimentError::Config(format!(
+            "dream start states have {} values, M expects {n} × {l}",
+            z.len()
+        )));
+    }
+    let mut rngs: Vec<ChaCha8Rng> = sample_seeds
+        .iter()
+        .map(|&s| ChaCha8Rng::seed_from_u64(s))
+        .collect();
+    let mut lstm = cell.initial_state(n);
+    let mut outcomes = vec![
+        DreamOutcome {
+            episode_return: 0.0,
+            steps: 0,
+        };
+        n
+    ];
+    let mut alive = vec![true; n];
+    for _ in 0..settings.horizon {
+        if !alive.iter().any(|&a| a) {
+            break;
+        }
+        let mut actions = vec![0.0f32; n * ACTION_DIM];
+        actions
+            .par_chunks_mut(ACTION_DIM)
+            .enumerate()
+            .try_for_each(|(i, out)| -> Result<(), ExperimentError> {
+                let a = controllers[i / per_candidate].act(
+                    &z[i * l..(i + 1) * l],
+                    &lstm.h[i * hd..(i + 1) * hd],
+                    None,
+                )?;
+                out.copy_from_slice(&a);
+                Ok(())
+            })?;
+        let (mixtures, next) = cell.step_par(&z, &actions, &lstm)?;
+        z.par_chunks_mut(l)
+            .zip(mixtures.par_iter())
+            .zip(rngs.par_iter_mut())
+            .zip(outcomes.par_iter_mut())
+            .zip(alive.par_iter_mut())
+            .for_each(|((((zi, mix), rng), out), live)| {
+                if !*live {
+                    return;
+                }
+                out.episode_return += f64::from(mix.reward);
+                out.steps += 1;
+                let done = 1.0 / (1.0 + (-mix.done_logit).exp());
+                if done >= settings.done_threshold {
+                    *live = false;
+                }
+                zi.copy_from_slice(&sample_next(mix, settings.temperature, rng));
+            });
+        lstm = next;
+    }
+    Ok(outcomes)
+}
+
+/// Scores CEM's action sequences (`n × h × ACTION_DIM`) in M: each starts from state `z`
+/// and M's memory `memory` (batch 1), takes its actions, and scores the sum of M's
+/// predicted rewards, its next states drawn at `temperature` (0: the most likely
+/// component's mean, drawing nothing; above 0 sequence `i` draws from
+/// `derive(sample_seed, [i])`). The sequences are stepped in one batch per thread; the
+/// scores do not depend on the thread count (batching changes no bit of M's step).
+pub fn score_in_model(
+    cell: &MdrnnCell,
+    z: &[f32],
+    memory: &LstmState,
+    seqs: &[f32],
+    h: usize,
+    temperature: f32,
+    sample_seed: u64,
+) -> Result<Vec<f64>, ExperimentError> {
+    let per_seq = (h * ACTION_DIM).max(1);
+    let n = seqs.len() / per_seq;
+    let chunk = n.div_ceil(rayon::current_num_threads().max(1)).max(1);
+    let scores: Vec<Vec<f64>> = seqs
+        .par_chunks(chunk * per_seq)
+        .enumerate()
+        .map(|(c, part)| {
+            let first = c * chunk;
+            score_batch(cell, z, memory, part, h, temperature, sample_seed, first)
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(scores.concat())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn score_batch(
+    cell: &MdrnnCell,
+    z: &[f32],
+    memory: &LstmState,
+    seqs: &[f32],
+    h: usize,
+    temperature: f32,
+    sample_seed: u64,
+    first: usize,
+) -> Result<Vec<f64>, ExperimentError> {
+    let n = seqs.len() / (h * ACTION_DIM).max(1);
+    let mut zb: Vec<f32> = z.repeat(n);
+    let mut state = LstmState {
+        h: memory.h.repeat(n),
+        c: memory.c.repeat(n),
+        batch: n,
+    };
+    let mut rngs: Vec<ChaCha8Rng> = (0..n)
+        .map(|i| ChaCha8Rng::seed_from_u64(derive(sample_seed, &[(first + i) as u64])))
+        .collect();
+    let l = z.len();
+    let mut scores = vec![0.0f64; n];
+    let mut actions = vec![0.0f32; n * ACTION_DIM];
+    for t in 0..h {
+        for (i, a) in actions.chunks_exact_mut(ACTION_DIM).enumerate() {
+            let at = (i * h + t) * ACTION_DIM;
+            a.copy_from_slice(&seqs[at..at + ACTION_DIM]);
+        }
+        let (mixtures, next) = cell.step(&zb, &actions, &state)?;
+        for (((score, mix), zi), rng) in scores
+            .iter_mut()
+            .zip(&mixtures)
+            .zip(zb.chunks_exact_mut(l))
+            .zip(&mut rngs)
+        {
+            *score += f64::from(mix.reward);
+            zi.copy_from_slice(&sample_next(mix, temperature, rng));
+        }
+        state = next;
+    }
+    Ok(scores)
+}
+
+/// Runs one CMA-ES generation inside M and folds it into `state`: asks for candidates,
+/// runs `dream.rollouts_per_candidate` dream episodes of each from the real start states of
+/// their episode seeds (as a real generation would use), tells CMA-ES their mean dream
+/// returns. With `real`, the generation's best candidate (by its dream return) then runs
+/// once in the real env, watched by `recorders` (refilled with `new_recorder`; empty
+/// otherwise): its real return and performance are the generation's best, and decide the
+/// best controller so far.
+#[allow(clippy::too_many_arguments)]
+pub fn run_dream_generation<R: Recorder + Send>(
+    config: &Config,
+    env_config: &EnvConfig,
+    models: &Models,
+    state: &mut SeedState,
+    seed: u64,
+    search: &Search,
+    tag: (&str, usize),
+    real: bool,
+    recorders: &mut Vec<R>,
+    new_recorder: impl Fn() -> R,
+) -> Result<GenerationRecord, ExperimentError> {
+    let t0 = Instant::now();
+    let g = state.generations;
+    let k = config.dream.rollouts_per_candidate;
+    let Memory::Rnn(cell) = &models.memory else {
+        return Err(ExperimentError::Config(
+            "a dream variant needs a trained MDN-RNN".into(),
+        ));
+    };
+    restart_if_stopped(state, models, seed, search)?;
+    let restarts = state.restarts as u64;
+    let candidates = state.es.ask();
+    let params: Vec<Vec<f32>> = candidates
+        .iter()
+        .map(|c| c.iter().map(|&v| v as f32).collect())
+        .collect();
+    let n = params.len() * k;
+    let episode_seeds: Vec<u64> = (0..n)
+        .map(|i| seeds::evaluation(seed, g, i / k, i % k))
+        .collect();
+    let sample_seeds: Vec<u64> = (0..n).map(|i| seeds::dream(seed, g, i)).collect();
+    let starts = start_states(env_config, &models.perception, &episode_seeds)?;
+    let settings = DreamSettings {
+        horizon: env_config.horizon,
+        temperature: config.dream.temperature as f32,
+        done_threshold: config.dream.done_threshold as f32,
+    };
+    let dreams = dream_evaluate(
+        cell,
+        &models.brain,
+        &params,
+        k,
+        &starts,
+        &sample_seeds,
+        settings,
+    )?;
+    let returns: Vec<f64> = dreams
+        .chunks(k)
+        .map(|c| c.iter().map(|o| o.episode_return).sum::<f64>() / k as f64)
+        .collect();
+    state.es.tell(&candidates, &returns)?;
+    state.model_steps += dreams.iter().map(|o| o.steps as u64).sum::<u64>();
+    let best = (0..returns.len())
+        .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
+        .ok_or_else(|| ExperimentError::Config("CMA-ES proposed no candidates".into()))?;
+    recorders.clear();
+    let (mut best_return, mut best_norm, mut dream_return) =
+        (state.best_return, state.best_normalized_performance, None);
+    let mut non_finite = 0;
+    if real {
+        recorders.push(new_recorder());
+        let outcome = evaluate(
+            env_config,
+            &models.perception,
+            &models.memory,
+            &models.brain,
+            &params[best..=best],
+            1,
+            &[seeds::evaluation(seed, g, best, 0)],
+            recorders,
+        )?;
+        let o = &outcome[0];
+        state.env_steps += o.steps as u64;
+        (best_return, best_norm) = (o.episode_return, f64::from(o.final_normalized_performance));
+        dream_return = Some(returns[best]);
+        non_finite = o.non_finite_positions;
+        if best_return > state.best_return {
+            state.best_return = best_return;
+            state.best_params = params[best].clone();
+        }
+        state.best_normalized_performance = state.best_normalized_performance.max(best_norm);
+    }
+    state.wall_s += t0.elapsed().as_secs_f64();
+    let ci = mean_ci95(&returns);
+    Ok(GenerationRecord {
+        variant: tag.0.to_string(),
+        seed,
+        iteration: tag.1 as u64,
+        generation: g as u64,
+        mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
+        ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
+        ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
+        candidate_returns: returns,
+        best_return,
+        best_so_far_return: state.best_return,
+        best_normalized_performance: best_norm,
+        best_so_far_normalized_performance: state.best_normalized_performance,
+        env_steps: state.env_steps,
+        wall_s: state.wall_s,
+        param_count: state.es.dim() as u64,
+        non_finite_positions: non_finite,
+        restarts,
+        model_steps: state.model_steps,
+        dream_return,
+    })
+}
