@@ -233,7 +233,16 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                     s.sequences_per_s,
                     s.checkpoint.display(),
                     s.wall_s
-                )
+                ) + &s
+                    .open_loop
+                    .iter()
+                    .map(|e| {
+                        format!(
+                            "\n  open loop, {:>2} steps ahead: mean squared error {:.4} (nothing moves: {:.4}), reward error {:.4} ({} windows)",
+                            e.k, e.mse, e.copy_mse, e.reward_mae, e.windows
+                        )
+                    })
+                    .collect::<String>()
             })?;
         }
         TrainCommand::Controller(a) => {

@@ -445,3 +445,127 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
     let _ = std::fs::remove_dir_all(&full);
     let _ = std::fs::remove_dir_all(&part);
 }
+
+/// The variants beyond the study on the smoke preset: real env steps only where the real
+/// env ran, steps inside M counted apart, M's open-loop errors and the CEM oracle written,
+/// the report's section present, and a resumed run (on one thread) equal to an
+/// uninterrupted one.
+#[test]
+fn smoke_beyond_variants_count_real_and_model_steps_and_resume_exactly() {
+    let out = temp_dir("smoke-beyond");
+    let done = run_smoke(&out, &["--variants", "beyond"]);
+    assert!(
+        done.status.success(),
+        "experiment failed: {}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    // configs/smoke.toml: horizon 16, 6 random rollouts, λ = 3; [dream] 2 iterations × 3
+    // generations, a real rollout every 2 (and at each iteration's last); [plan] 2 × 2
+    // episodes; [policy.cem] 2 refits × 6 sequences × 3 steps.
+    let (horizon, random) = (16u64, 6 * 16u64);
+    let cem: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("cem_oracle.json")).unwrap())
+            .unwrap();
+    assert!(
+        cem["normalized_performance"]
+            .as_f64()
+            .is_some_and(f64::is_finite)
+    );
+    // 14 plans of 3 steps, then 2 and 1: 2 × 6 × 45 simulated steps over 16 real ones.
+    assert_eq!(cem["sim_steps_per_step"].as_f64(), Some(540.0 / 16.0));
+    assert!(out.join("cem_oracle/final.png").exists());
+
+    for v in ["kp-dream", "rgb-dream"] {
+        let rows = metrics(&out, v);
+        assert_eq!(rows.len(), 6, "{v}: 2 iterations × 3 generations");
+        let real_at = [0, 2, 3, 5];
+        let mut steps = random;
+        let mut model = 0;
+        for (g, r) in rows.iter().enumerate() {
+            let real = real_at.contains(&g);
+            if real {
+                steps += horizon;
+            }
+            assert_eq!(r["env_steps"].as_u64(), Some(steps), "{v} gen {g}: {r}");
+            assert_eq!(r["dream_return"].is_number(), real, "{v} gen {g}: {r}");
+            let m = r["model_steps"].as_u64().unwrap();
+            assert!(
+                m > model && m <= model + 3 * 2 * horizon,
+                "{v} gen {g}: {r}"
+            );
+            model = m;
+            assert_eq!(r["candidate_returns"].as_array().unwrap().len(), 3);
+        }
+        assert_eq!(evals(&out, v).len(), 4, "{v}: 2 iterations × (best, mean)");
+    }
+    let rows = metrics(&out, "kp-plan");
+    assert_eq!(rows.len(), 4, "kp-plan: 2 iterations × 2 episodes");
+    for (g, r) in rows.iter().enumerate() {
+        assert_eq!(
+            r["env_steps"].as_u64(),
+            Some(random + (g as u64 + 1) * horizon)
+        );
+        assert_eq!(r["model_steps"].as_u64(), Some((g as u64 + 1) * 540), "{r}");
+        assert_eq!(r["candidate_returns"].as_array().unwrap().len(), 1);
+        assert!(r.get("dream_return").is_none());
+    }
+    let plan_evals = evals(&out, "kp-plan");
+    assert_eq!(
+        plan_evals.len(),
+        2,
+        "kp-plan: one planner evaluation per iteration"
+    );
+    assert!(plan_evals.iter().all(|e| e["controller"] == "best"));
+    for v in ["kp-dream", "rgb-dream", "kp-plan"] {
+        for it in ["iter-00", "iter-01"] {
+            let path = out
+                .join(v)
+                .join("seed-0/models")
+                .join(it)
+                .join("mdrnn/open_loop.json");
+            let record: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap())
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            // 16-step episodes: the 20-step prediction has no window and is left out.
+            let ks: Vec<u64> = record["errors"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|e| e["k"].as_u64().unwrap())
+                .collect();
+            assert_eq!(ks, [1, 5], "{}", path.display());
+        }
+    }
+    let md = std::fs::read_to_string(out.join("report/report.md")).unwrap();
+    for section in [
+        "Beyond the study: M as a model",
+        "The dream against reality",
+        "open-loop predictions",
+        "CEM dynamics oracle",
+    ] {
+        assert!(md.contains(section), "report.md lacks {section}");
+    }
+
+    let part = temp_dir("smoke-beyond-resume");
+    let args = ["--variants", "beyond", "--threads", "1"];
+    let stopped = run_smoke(
+        &part,
+        &[&args[..], &["--stop-after-generations", "8"]].concat(),
+    );
+    assert!(!stopped.status.success());
+    let resumed = run_smoke(&part, &[&args[..], &["--resume"]].concat());
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    for v in ["kp-dream", "rgb-dream", "kp-plan"] {
+        assert_eq!(
+            without_time(metrics(&out, v)),
+            without_time(metrics(&part, v)),
+            "{v}"
+        );
+        assert_eq!(evals(&out, v), evals(&part, v), "{v}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&part);
+}

@@ -461,6 +461,16 @@ pub fn markdown(doc: &Doc) -> String {
             from_report_dir(doc.run, g)
         ));
     }
+    let beyond = super::beyond::tables(doc.run);
+    if !beyond.is_empty() {
+        md.push_str("\n## Beyond the study: M as a model\n\n");
+        for t in &beyond {
+            let rows: Vec<Vec<String>> = t.rows.iter().map(|(_, r)| r.clone()).collect();
+            md.push_str(&format!("### {}\n\n", t.title));
+            md.push_str(&md_table(&t.header, &rows));
+            md.push_str(&format!("\n{}\n\n", t.note));
+        }
+    }
     let images = model_images(doc);
     if !images.is_empty() {
         md.push_str("\n## World-model diagnostics\n\n");
@@ -664,6 +674,15 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
             h.push_str(&fig(f));
         }
         h.push_str("</div>\n");
+    }
+    let beyond = super::beyond::tables(doc.run);
+    if !beyond.is_empty() {
+        h.push_str("<h2>Beyond the study <small>(M as a model)</small></h2>\n");
+        for t in &beyond {
+            h.push_str(&format!("<h3>{}</h3>\n", xml_escape(&t.title)));
+            h.push_str(&html_table(&t.header, &t.rows));
+            h.push_str(&format!("<p class=\"rule\">{}</p>\n", xml_escape(&t.note)));
+        }
     }
     h.push_str("<h2>Final cloth states and rollouts</h2>\n");
     if let Some(f) = doc.figures.iter().find(|f| f.name == "final_states") {

@@ -13,6 +13,7 @@
 //! ```
 
 pub mod analysis;
+pub mod beyond;
 pub mod document;
 pub mod error;
 pub mod figures;

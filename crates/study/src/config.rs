@@ -61,6 +61,40 @@ pub struct DreamConfig {
     /// A dream episode ends when M's done head gives at least this probability (or at the
     /// env's horizon). Default 0.5.
     pub done_threshold: f64,
+    /// Restarts of C's search in the dream (as `study.max_restarts`, with the study's
+    /// restart settings). Default 0: one search per iteration, as Ha & Schmidhuber's. In
+    /// the dream a stalled search is cheap to restart but IPOP's doubling populations are
+    /// not (quick's ten restarts reach λ = 4 096).
+    pub max_restarts: usize,
+    /// M's settings for these variants (see [`ModelOverrides`]).
+    pub mdrnn: ModelOverrides,
+}
+
+/// M's settings that the variants beyond the study may set apart from `[mdrnn]`: they use M
+/// as a model of the task rather than as a feature, so its predictions, the reward's
+/// above all, must be good, not merely its hidden state useful. Unset keys keep
+/// `[mdrnn]`'s.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelOverrides {
+    /// `mdrnn.max_epochs` for these variants.
+    pub max_epochs: Option<usize>,
+    /// `mdrnn.reward_weight` for these variants: M's loss divides the reward's squared error
+    /// by `latent_dim + 2` like every predicted dimension, so with 78 keypoints the reward
+    /// weighs 1/80 of the loss at the default weight 1.
+    pub reward_weight: Option<f64>,
+}
+
+impl ModelOverrides {
+    /// `mdrnn` with these overrides applied.
+    pub fn apply(&self, mdrnn: &mut worldmodel::MdrnnConfig) {
+        if let Some(e) = self.max_epochs {
+            mdrnn.max_epochs = e;
+        }
+        if let Some(w) = self.reward_weight {
+            mdrnn.reward_weight = w;
+        }
+    }
 }
 
 impl Default for DreamConfig {
@@ -72,6 +106,8 @@ impl Default for DreamConfig {
             temperature: 1.15,
             real_rollout_every: 5,
             done_threshold: 0.5,
+            max_restarts: 0,
+            mdrnn: ModelOverrides::default(),
         }
     }
 }
@@ -92,6 +128,8 @@ pub struct PlanConfig {
     /// forward on the mean of its most likely component; above 0 it samples as the dream
     /// does.
     pub temperature: f64,
+    /// M's settings for this variant (see [`ModelOverrides`]).
+    pub mdrnn: ModelOverrides,
 }
 
 impl Default for PlanConfig {
@@ -100,6 +138,7 @@ impl Default for PlanConfig {
             iterations: 3,
             episodes_per_iteration: 8,
             temperature: 0.0,
+            mdrnn: ModelOverrides::default(),
         }
     }
 }
@@ -132,7 +171,7 @@ impl DreamConfig {
     /// Whether generation `g` (0-based) of an iteration runs the dream's best candidate in
     /// the real env.
     pub fn real_rollout_after(&self, g: usize) -> bool {
-        g % self.real_rollout_every == 0 || g + 1 == self.generations_per_iteration
+        g.is_multiple_of(self.real_rollout_every) || g + 1 == self.generations_per_iteration
     }
 }
 

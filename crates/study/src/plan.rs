@@ -293,6 +293,12 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
 /// (counted as LSTM steps: the dream's episodes, every sequence the planner scores) and M
 /// retrained each iteration on every rollout so far.
 fn beyond_stage(config: &Config, v: &Variant, params: u64, popsize: u64) -> Stage {
+    let mut own = config.clone();
+    match v.procedure {
+        Procedure::Dream => config.dream.mdrnn.apply(&mut own.mdrnn),
+        _ => config.plan.mdrnn.apply(&mut own.mdrnn),
+    }
+    let config = &own;
     let s = &config.study;
     let h = config.env.horizon as u64;
     let (outer, per) = crate::experiment::schedule(config, v);

@@ -375,6 +375,9 @@ pub struct MdrnnSummary {
     pub state_dim: usize,
     /// The best model's checkpoint (`mdrnn.safetensors`).
     pub checkpoint: PathBuf,
+    /// The returned model's open-loop prediction errors on the held-out episodes,
+    /// `study.open_loop_steps` ahead.
+    pub open_loop: Vec<worldmodel::OpenLoopError>,
     /// Wall time of this call, seconds.
     pub wall_s: f64,
 }
@@ -437,10 +440,11 @@ pub fn train_mdrnn(
     };
     let mut log = LossLog::open(out, resume);
     let mut log_err = None;
-    let (_, metrics) = worldmodel::train_mdrnn(
+    let test = pick(&test_idx);
+    let (model, metrics) = worldmodel::train_mdrnn(
         &cfg,
         &pick(&train_idx),
-        &pick(&test_idx),
+        &test,
         device,
         &mut |p| {
             if let Err(e) = log.record(p) {
@@ -465,6 +469,11 @@ pub fn train_mdrnn(
         sequences_per_s: metrics.sequences_per_s,
         state_dim,
         checkpoint: checkpoint::weights_path(out, MDRNN_CHECKPOINT),
+        open_loop: model.to_cell(foldenv::ACTION_DIM)?.open_loop_errors(
+            &test,
+            &config.study.open_loop_steps,
+            config.study.open_loop_stride,
+        )?,
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }

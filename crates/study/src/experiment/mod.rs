@@ -184,6 +184,13 @@ pub fn run_experiment(
     progress.set_total(per_seed * seeds.len() as u64);
 
     pictures::oracle(config, out, progress)?;
+    if opts
+        .variants
+        .iter()
+        .any(|v| matches!(v.procedure, Procedure::Dream | Procedure::Plan))
+    {
+        pictures::cem_oracle(config, out, progress)?;
+    }
     let mut budget = Budget {
         left: opts.stop_after_generations,
     };

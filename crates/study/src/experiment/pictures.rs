@@ -55,6 +55,52 @@ pub fn oracle(config: &Config, out: &Path, progress: &dyn Progress) -> Result<()
     Ok(())
 }
 
+/// CEM scored by the simulator (`[policy.cem]`): the planner's ceiling, for runs with a
+/// dream or planning variant: `RUN/cem_oracle.json` and `RUN/cem_oracle/`.
+pub fn cem_oracle(
+    config: &Config,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<(), ExperimentError> {
+    if out.join(rundir::CEM_ORACLE_JSON).exists() {
+        return Ok(());
+    }
+    let c = &config.policy.cem;
+    progress.status(&format!(
+        "recording the CEM dynamics oracle ({} × {} sequences of {} steps per env step)",
+        c.iterations, c.population, c.horizon
+    ));
+    let t0 = std::time::Instant::now();
+    let dir = out.join(rundir::CEM_ORACLE_DIR);
+    mkdir(&dir)?;
+    let size = config.study.video_size_px;
+    let mut env = ClothFoldEnv::new(config.env.clone())?;
+    let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(&config.env))?;
+    let mut recorder = VideoRecorder::new(Some(gif), size, VideoEvery::Step, false);
+    let mut policy = make_policy(PolicyKind::CemOracle, &config.policy);
+    let s = run_episode(
+        &mut env,
+        policy.as_mut(),
+        config.study.base_seed,
+        &mut recorder,
+    )?;
+    if let Some(frame) = recorder.finish()? {
+        write_png(dir.join(FINAL_PNG), &frame)?;
+    }
+    let record = rundir::CemOracleRecord {
+        final_png: format!("{}/{FINAL_PNG}", rundir::CEM_ORACLE_DIR),
+        gif: format!("{}/{ROLLOUT_GIF}", rundir::CEM_ORACLE_DIR),
+        normalized_performance: s.final_normalized_performance.into(),
+        return_: s.episode_return,
+        sim_steps_per_step: c.episode_model_steps(s.steps) as f64 / s.steps.max(1) as f64,
+        wall_s: t0.elapsed().as_secs_f64(),
+    };
+    let json = serde_json::to_string_pretty(&record)
+        .map_err(|e| ExperimentError::Corrupt(out.join(rundir::CEM_ORACLE_JSON), e.to_string()))?;
+    rundir::write(&out.join(rundir::CEM_ORACLE_JSON), json.as_bytes())?;
+    Ok(())
+}
+
 /// Runs the best controller once more (or, given a planner, one more planned episode) and
 /// keeps its final frame, GIF and parameters (or the planner's settings) in `dir`.
 pub fn best_rollout(

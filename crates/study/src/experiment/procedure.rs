@@ -192,7 +192,10 @@ impl<'a> VariantSeed<'a> {
             let g = state.generations;
             let mut recorders: Vec<RolloutRecorder> = Vec::new();
             let restarts = state.restarts;
-            let search = Search::of(self.config)?;
+            let mut search = Search::of(self.config)?;
+            if variant.procedure == Procedure::Dream {
+                search.max_restarts = self.config.dream.max_restarts;
+            }
             let (env, tag) = (&self.env_config, (variant.id, it));
             let record = match variant.procedure {
                 Procedure::Dream => {
@@ -444,7 +447,12 @@ impl<'a> VariantSeed<'a> {
                     training_data.len()
                 ));
                 let eps = models::episodes_from_files(training_data, vae, &shared.standardizer)?;
-                let cfg = mdrnn_config(config, seed, iteration, zd);
+                let mut cfg = mdrnn_config(config, seed, iteration, zd);
+                match variant.procedure {
+                    Procedure::Dream => config.dream.mdrnn.apply(&mut cfg),
+                    Procedure::Plan => config.plan.mdrnn.apply(&mut cfg),
+                    Procedure::Iterative | Procedure::OneShot => {}
+                }
                 let mdir = rundir::mdrnn_dir(&iter_dir);
                 let m = models::train_or_load_mdrnn(
                     &cfg,

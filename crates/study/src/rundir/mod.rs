@@ -5,6 +5,8 @@
 //! ```text
 //! RUN/run.json, RUN/config.toml               what was run (RunMeta) and its whole config
 //! RUN/oracle.json, RUN/oracle/{final.png,rollout.gif}   the scripted fold, the task's ceiling
+//! RUN/cem_oracle.json, RUN/cem_oracle/        CEM scored by the simulator (runs with a dream or
+//!                                             planning variant): the planner's ceiling
 //! RUN/shared/seed-K/random/                   the random-policy rollouts of seed K (.npz)
 //! RUN/shared/seed-K/vae-0/                    V trained on them (shared by the RGB variants)
 //! RUN/VARIANT/seed-K/metrics.{jsonl,csv}      one GenerationRecord per line
@@ -50,6 +52,11 @@ pub use sweep::{SWEEP_JSON, SweepMeta};
 pub const RUN_JSON: &str = "run.json";
 /// The run's whole configuration as TOML: `RUN/config.toml`.
 pub const CONFIG_TOML: &str = "config.toml";
+/// The CEM dynamics oracle's result: `RUN/cem_oracle.json` (runs with a dream or planning
+/// variant).
+pub const CEM_ORACLE_JSON: &str = "cem_oracle.json";
+/// The CEM oracle's pictures: `RUN/cem_oracle/`.
+pub const CEM_ORACLE_DIR: &str = "cem_oracle";
 /// The scripted oracle's result: `RUN/oracle.json`.
 pub const ORACLE_JSON: &str = "oracle.json";
 /// The oracle's pictures: `RUN/oracle/`.
@@ -304,6 +311,36 @@ pub struct OracleRecord {
     /// The oracle rollout's return.
     #[serde(rename = "return")]
     pub return_: f64,
+}
+
+/// `RUN/cem_oracle.json`: CEM ([`foldenv::cem`], `[policy.cem]`) scored by the simulator
+/// itself through state save/restore, SoftGym's "dynamics oracle": what the planning
+/// variant's planner reaches with a perfect model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CemOracleRecord {
+    /// `cem_oracle/final.png`.
+    pub final_png: String,
+    /// `cem_oracle/rollout.gif`.
+    pub gif: String,
+    /// Its final normalised performance.
+    pub normalized_performance: f64,
+    /// Its return.
+    #[serde(rename = "return")]
+    pub return_: f64,
+    /// Env steps the planner simulated per real step.
+    pub sim_steps_per_step: f64,
+    /// Wall time of the episode, seconds.
+    pub wall_s: f64,
+}
+
+/// `models/iter-NN/mdrnn/open_loop.json`: M's open-loop prediction errors on its held-out
+/// episodes (only the step counts some episode was long enough for).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OpenLoopRecord {
+    /// Held-out episodes measured.
+    pub held_out_episodes: usize,
+    /// One entry per step count.
+    pub errors: Vec<worldmodel::OpenLoopError>,
 }
 
 impl OracleRecord {

@@ -1,6 +1,6 @@
 //! Reading a whole run directory back ([`load_run`]): what the report draws from.
 //!
-//! Only the seven known variant ids are read, in the study's order; any subset of variants
+//! Only the known variant ids are read, in the study's order; any subset of variants
 //! and seeds may be present. Missing images, seeds without metrics and empty metrics files
 //! are notes, never errors.
 
@@ -8,9 +8,10 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use super::{
-    EVAL_JSONL, EvalRecord, FINAL_PNG, METRICS_JSONL, ORACLE_JSON, OracleRecord, PREDICTIONS_PNG,
+    CEM_ORACLE_JSON, CemOracleRecord, EVAL_JSONL, EvalRecord, FINAL_PNG, METRICS_JSONL,
+    OPEN_LOOP_JSON, ORACLE_JSON, OpenLoopRecord, OracleRecord, PREDICTIONS_PNG,
     RECONSTRUCTIONS_PNG, ROLLOUT_GIF, RUN_JSON, RunDirError, RunMeta, best_dir, mdrnn_dir,
-    read_evals, read_json, read_metrics, vae_dir,
+    models_dir, read_evals, read_json, read_metrics, vae_dir,
 };
 use crate::rundir::GenerationRecord;
 use crate::variants::{MemoryKind, StateKind, VARIANTS, Variant};
@@ -47,6 +48,8 @@ pub struct SeedRun {
     pub vae_reconstructions: Option<PathBuf>,
     /// `mdrnn/predictions.png`, if it exists.
     pub mdrnn_predictions: Option<PathBuf>,
+    /// Each trained M's open-loop prediction errors, by iteration (`open_loop.json`).
+    pub open_loop: Vec<(usize, OpenLoopRecord)>,
 }
 
 /// All seeds of one variant.
@@ -67,6 +70,8 @@ pub struct RunData {
     pub meta: RunMeta,
     /// `oracle.json`, when present.
     pub oracle: Option<Oracle>,
+    /// `cem_oracle.json`, when present (runs with a dream or planning variant).
+    pub cem_oracle: Option<CemOracleRecord>,
     /// The variants with data, in the study's order.
     pub variants: Vec<VariantRun>,
     /// Things the reader skipped or noticed (missing images, truncated lines, ...), shown in
@@ -87,6 +92,12 @@ pub fn load_run(dir: &Path) -> Result<RunData, RunDirError> {
     let mut notes = Vec::new();
     let meta: RunMeta = read_json(&dir.join(RUN_JSON))?;
     let oracle = load_oracle(dir, &mut notes)?;
+    let cem_path = dir.join(CEM_ORACLE_JSON);
+    let cem_oracle = if cem_path.is_file() {
+        Some(read_json(&cem_path)?)
+    } else {
+        None
+    };
 
     let mut variants = Vec::new();
     for info in VARIANTS.iter() {
@@ -118,6 +129,7 @@ pub fn load_run(dir: &Path) -> Result<RunData, RunDirError> {
         dir: dir.to_path_buf(),
         meta,
         oracle,
+        cem_oracle,
         variants,
         notes,
     })
@@ -145,6 +157,22 @@ fn load_oracle(dir: &Path, notes: &mut Vec<String>) -> Result<Option<Oracle>, Ru
         final_png: existing(dir.join(&file.final_png), "oracle final frame", notes),
         gif: existing(dir.join(&file.gif), "oracle rollout GIF", notes),
     }))
+}
+
+/// Every `models/iter-NN/mdrnn/open_loop.json` of a seed, by iteration.
+fn read_open_loop(sdir: &Path) -> Result<Vec<(usize, OpenLoopRecord)>, RunDirError> {
+    let mut out = Vec::new();
+    for it in 0.. {
+        let models = models_dir(sdir, it);
+        if !models.is_dir() {
+            break;
+        }
+        let path = mdrnn_dir(&models).join(OPEN_LOOP_JSON);
+        if path.is_file() {
+            out.push((it, read_json(&path)?));
+        }
+    }
+    Ok(out)
 }
 
 fn load_seeds(
@@ -214,6 +242,7 @@ fn load_seeds(
             } else {
                 mdrnn.is_file().then_some(mdrnn)
             },
+            open_loop: read_open_loop(&sdir)?,
             dir: sdir,
             records,
             evals,
