@@ -33,8 +33,8 @@ pub struct ExperimentArgs {
     /// Comma-separated variant ids. The study's seven (`study`, the default): kp-wm, rgb-wm,
     /// kp-rnn-untrained, rgb-rnn-untrained, kp-only, vae-only, cnn. Beyond the study
     /// (`beyond`), M used as a model: kp-dream and rgb-dream (C trained by CMA-ES inside
-    /// M's dream, [dream]), kp-plan (CEM planning in M, [plan] and [policy.cem]). `all` is
-    /// all ten.
+    /// M's dream, [dream]), kp-plan and rgb-plan (CEM planning in M, [plan] and
+    /// [policy.cem]). `all` is all eleven.
     #[arg(long, default_value = "study")]
     variants: String,
     /// Seeds per variant (default: the config's `study.seeds`).

@@ -558,7 +558,7 @@ fn smoke_beyond_variants_count_real_and_model_steps_and_resume_exactly() {
         "{}",
         String::from_utf8_lossy(&resumed.stderr)
     );
-    for v in ["kp-dream", "rgb-dream", "kp-plan"] {
+    for v in ["kp-dream", "rgb-dream", "kp-plan", "rgb-plan"] {
         assert_eq!(
             without_time(metrics(&out, v)),
             without_time(metrics(&part, v)),

@@ -30,7 +30,7 @@ pub struct Config {
     pub cmaes: CmaesConfig,
     /// C trained inside M's dream (variants `kp-dream`, `rgb-dream`).
     pub dream: DreamConfig,
-    /// Planning with M (variant `kp-plan`; the planner itself is `[policy.cem]`).
+    /// Planning with M (variants `kp-plan`, `rgb-plan`; the planner itself is `[policy.cem]`).
     pub plan: PlanConfig,
     /// Figures and tables of the report.
     pub report: ReportConfig,
@@ -112,7 +112,7 @@ impl Default for DreamConfig {
     }
 }
 
-/// The planning variant's procedure: M is trained on the real rollouts so far, then
+/// The planning variants' procedure: M is trained on the real rollouts so far, then
 /// `episodes_per_iteration` real episodes are run by CEM over action sequences scored by
 /// rolling M forward from the current state (`[policy.cem]`, the planner of the
 /// `cem-oracle` policy), replanning every step; those episodes are M's data for the next

@@ -111,12 +111,26 @@ impl Plan {
         for v in variants {
             stages.push(variant_stage(config, v)?);
         }
+        let mut notes: Vec<String> = restart_note(config).into_iter().collect();
+        if variants
+            .iter()
+            .any(|v| matches!(v.procedure, Procedure::Dream | Procedure::Plan))
+        {
+            let c = &config.policy.cem;
+            notes.push(format!(
+                "the CEM dynamics oracle runs once before the variants: one episode planned by {} refits × {} sequences of {} steps, {} simulated env steps (not in the estimate)",
+                c.iterations,
+                c.population,
+                c.horizon,
+                c.episode_model_steps(config.env.horizon)
+            ));
+        }
         Ok(Self {
             preset: preset.to_string(),
             seeds,
             stages,
             calibration: None,
-            notes: restart_note(config).into_iter().collect(),
+            notes,
         })
     }
 

@@ -117,7 +117,7 @@ pub const STUDY_VARIANTS: usize = 7;
 /// keypoint variants in blues/greens, RGB variants in oranges/reds/purples; "with trained
 /// MDN-RNN" is the darkest shade of each family; the variants beyond the study in pinks,
 /// olives and greys.
-pub const VARIANTS: [Variant; 10] = [
+pub const VARIANTS: [Variant; 11] = [
     Variant {
         id: "kp-wm",
         state: StateKind::Keypoints,
@@ -208,6 +208,15 @@ pub const VARIANTS: [Variant; 10] = [
         label: "keypoints, CEM in M",
         rgb: (127, 127, 127),
     },
+    Variant {
+        id: "rgb-plan",
+        state: StateKind::Vae,
+        memory: MemoryKind::Trained,
+        procedure: Procedure::Plan,
+        description: "VAE latent: CEM planning in the MDN-RNN, replanning every step, iterative",
+        label: "VAE, CEM in M",
+        rgb: (255, 152, 150),
+    },
 ];
 
 /// Errors naming variants.
@@ -268,7 +277,7 @@ mod tests {
     fn parses_lists_in_study_order() {
         let v = parse_variants("cnn, kp-wm,cnn").unwrap();
         assert_eq!(v.iter().map(|v| v.id).collect::<Vec<_>>(), ["kp-wm", "cnn"]);
-        assert_eq!(parse_variants("all").unwrap().len(), 10);
+        assert_eq!(parse_variants("all").unwrap().len(), 11);
         let study = parse_variants("study").unwrap();
         assert_eq!(study.len(), 7);
         assert!(
@@ -278,7 +287,10 @@ mod tests {
         );
         let ids =
             |l: &str| -> Vec<&str> { parse_variants(l).unwrap().iter().map(|v| v.id).collect() };
-        assert_eq!(ids("beyond"), ["kp-dream", "rgb-dream", "kp-plan"]);
+        assert_eq!(
+            ids("beyond"),
+            ["kp-dream", "rgb-dream", "kp-plan", "rgb-plan"]
+        );
         assert_eq!(ids("kp-plan,kp-wm"), ["kp-wm", "kp-plan"]);
     }
 
@@ -325,7 +337,7 @@ mod tests {
             ]
         );
         assert_eq!(order("cnn"), 6);
-        assert_eq!(order("nope"), 10);
+        assert_eq!(order("nope"), 11);
         assert_eq!(by_id("vae-only").map(|v| v.label), Some("VAE only"));
     }
 }

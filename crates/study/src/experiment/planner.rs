@@ -1,4 +1,4 @@
-//! The planning variant in the real env: before every step, CEM ([`foldenv::cem`]) searches
+//! The planning variants in the real env: before every step, CEM ([`foldenv::cem`]) searches
 //! action sequences scored by rolling M forward from the current state and M's memory
 //! ([`score_in_model`]); the first action of the best is taken, M's memory advances on it,
 //! and the next step plans again.

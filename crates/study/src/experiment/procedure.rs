@@ -257,8 +257,17 @@ impl<'a> VariantSeed<'a> {
                 0 => String::new(),
                 n => format!("  NON-FINITE POSITIONS {n}"),
             };
+            // A dream generation's mean is the dream's; its real rollout, if any, is shown.
+            let (mean_label, real) = match record.dream_return {
+                Some(d) => (
+                    "dream mean",
+                    format!("  dream {d:>8.3} real {:>8.3}", record.best_return),
+                ),
+                None if variant.procedure == Procedure::Dream => ("dream mean", String::new()),
+                None => ("mean", String::new()),
+            };
             self.progress.line(&format!(
-                "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  mean {:>9.3}  norm {:>6.3}  env steps {:>9}  {:>7.1} s{blew_up}",
+                "{:<18} seed {seed}  gen {:>4}  best {:>9.3}  {mean_label} {:>9.3}{real}  norm {:>6.3}  env steps {:>9}  {:>7.1} s{blew_up}",
                 variant.id, g, state.best_return, record.mean_return, state.best_normalized_performance, state.env_steps, state.wall_s
             ));
             if state.restarts > restarts {
