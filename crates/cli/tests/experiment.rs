@@ -535,6 +535,16 @@ fn smoke_beyond_variants_count_real_and_model_steps_and_resume_exactly() {
             assert_eq!(ks, [1, 5], "{}", path.display());
         }
     }
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        summary["cem_oracle"]["normalized_performance"],
+        cem["normalized_performance"]
+    );
+    for v in ["kp-dream", "rgb-dream", "kp-plan", "rgb-plan"] {
+        assert!(summary["variants"][v]["best_normalized_performance"]["mean"].is_number());
+    }
     let md = std::fs::read_to_string(out.join("report/report.md")).unwrap();
     for section in [
         "Beyond the study: M as a model",

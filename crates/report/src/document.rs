@@ -379,7 +379,8 @@ fn figure_caption(name: &str) -> String {
         };
         return format!(
             "Sample efficiency of the {group} variants: best-so-far normalised performance (mean over seeds, 95% \
-             CI band across seeds) against {axis}; dashed: the scripted oracle."
+             CI band across seeds) against {axis}; dashed: the scripted oracle (and, grey, CEM \
+             planning on the simulator when the run has a dream or planning variant)."
         );
     }
     if name == SUMMARY_FIGURE {

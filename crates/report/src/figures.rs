@@ -375,12 +375,26 @@ pub(crate) fn oracle_line<DB: DrawingBackend>(
     o: f64,
     x_max: f64,
 ) -> Result<(), String> {
+    dashed_line(chart, o, x_max, BLACK, 10)
+}
+
+/// The CEM dynamics oracle's colour: grey, with short dashes.
+pub(crate) const CEM_ORACLE_RGB: RGBColor = RGBColor(110, 110, 110);
+
+/// A horizontal dashed line at `y` in `colour`, dashes `dash` pixels long.
+fn dashed_line<DB: DrawingBackend>(
+    chart: &mut LineChart<DB>,
+    y: f64,
+    x_max: f64,
+    colour: RGBColor,
+    dash: u32,
+) -> Result<(), String> {
     chart
         .draw_series(DashedLineSeries::new(
-            [(0.0, o), (x_max, o)],
-            10,
+            [(0.0, y), (x_max, y)],
+            dash,
             6,
-            BLACK.stroke_width(2),
+            colour.stroke_width(2),
         ))
         .map_err(err)?;
     Ok(())
@@ -593,6 +607,8 @@ pub struct SampleEfficiency<'a> {
     pub x: XAxis,
     /// The oracle's normalised performance, if known.
     pub oracle: Option<f64>,
+    /// The CEM dynamics oracle's, for a run with a dream or planning variant.
+    pub cem_oracle: Option<f64>,
     /// Base font size, pixels.
     pub font_px: u32,
 }
@@ -644,6 +660,13 @@ impl Plot for SampleEfficiency<'_> {
                 Swatch::Dashed(BLACK.to_rgba()),
             ));
         }
+        let cem = self.cem_oracle.filter(|o| o.is_finite());
+        if let Some(o) = cem {
+            legend.push((
+                format!("CEM on the simulator ({o:.2})"),
+                Swatch::Dashed(CEM_ORACLE_RGB.to_rgba()),
+            ));
+        }
         let band = match (same_n, counts.first()) {
             (true, Some(1)) => "single seed: no band".to_string(),
             (true, Some(n)) => format!("95% CI across {n} seeds"),
@@ -676,6 +699,7 @@ impl Plot for SampleEfficiency<'_> {
                 .flat_map(|c| self.points(c).iter())
                 .flat_map(|p| [p.value.low, p.value.high])
                 .chain(oracle)
+                .chain(cem)
                 .chain(std::iter::once(0.0)),
         );
         let x_desc = match self.x {
@@ -718,6 +742,9 @@ impl Plot for SampleEfficiency<'_> {
         }
         if let Some(o) = oracle {
             oracle_line(&mut chart, o, x_max)?;
+        }
+        if let Some(o) = cem {
+            dashed_line(&mut chart, o, x_max, CEM_ORACLE_RGB, 4)?;
         }
         draw_legend(&legend_area, &legend, fonts, &column_x)
     }

@@ -168,6 +168,7 @@ pub fn build_figures(
                     .collect(),
                 x,
                 oracle,
+                cem_oracle: run.cem_oracle.as_ref().map(|o| o.normalized_performance),
                 font_px: cfg.font_px,
             };
             out.push(render(&plot, cfg)?);

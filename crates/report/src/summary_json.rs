@@ -15,7 +15,10 @@
 //!   }, ... },
 //!   "findings": [ { "id": 1 | 2 | 3,
 //!                   "verdict": "supported" | "not supported" | "inconclusive" | "not tested" },
-//!                 ... ]
+//!                 ... ],
+//!   "cem_oracle": { "normalized_performance": number, "return": number,
+//!                   "sim_steps_per_step": number }   only in runs with a dream or planning
+//!                                                     variant (`cem_oracle.json`)
 //! }
 //! STAT = { "mean": number | null, "ci95": [low, high] | [null, null], "per_seed": [number | null, ...] }
 //! ```
@@ -95,7 +98,7 @@ pub fn wall_s(run: &RunData) -> f64 {
 
 /// The whole `summary.json` document.
 pub fn summary_json(run: &RunData, analysis: &Analysis, findings: &[Finding]) -> Value {
-    json!({
+    let mut doc = json!({
         "preset": run.meta.preset,
         "seeds": run.meta.seeds,
         "wall_s": number(wall_s(run)),
@@ -105,5 +108,13 @@ pub fn summary_json(run: &RunData, analysis: &Analysis, findings: &[Finding]) ->
             .enumerate()
             .map(|(i, f)| json!({"id": i + 1, "verdict": f.verdict.json_label()}))
             .collect::<Vec<_>>(),
-    })
+    });
+    if let Some(o) = &run.cem_oracle {
+        doc["cem_oracle"] = json!({
+            "normalized_performance": number(o.normalized_performance),
+            "return": number(o.return_),
+            "sim_steps_per_step": number(o.sim_steps_per_step),
+        });
+    }
+    doc
 }

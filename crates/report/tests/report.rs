@@ -120,7 +120,7 @@ fn write_report_writes_every_file() {
         assert!(!name.contains(".tmp-"), "{name}");
     }
     let md = fs::read_to_string(&out.report_md).unwrap();
-    for v in variants::VARIANTS {
+    for v in &variants::VARIANTS[..variants::STUDY_VARIANTS] {
         assert!(md.contains(&format!("learning_curve_{}.png", v.id)));
         assert!(md.contains(v.id));
     }
@@ -389,7 +389,16 @@ fn missing_run_json_is_an_error_naming_it() {
 
 #[test]
 fn each_variant_has_its_colour_in_every_figure_it_appears_in() {
-    let dir = synthetic(14);
+    // Every variant, those beyond the study included.
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SyntheticSpec {
+        variants: variants::VARIANTS
+            .iter()
+            .map(|v| v.id.to_string())
+            .collect(),
+        ..SyntheticSpec::default()
+    };
+    write_synthetic_run_with(dir.path(), 14, &spec).unwrap();
     let out = write_report(dir.path()).unwrap();
     let has_colour = |name: &str, rgb: (u8, u8, u8)| {
         let f = out.figures.iter().find(|f| f.name == name).unwrap();

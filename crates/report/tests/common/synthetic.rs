@@ -14,7 +14,7 @@ use report::ReportError;
 use report::io::png_bytes;
 use study::rundir::{EvalController, EvalRecord, append_eval, write as write_atomic};
 use study::stats::mean_ci95;
-use study::variants::{VARIANTS, by_id as variant_info};
+use study::variants::{STUDY_VARIANTS, VARIANTS, by_id as variant_info};
 
 /// What the fake run contains. Defaults: all seven variants, seeds 0 and 1, 3 iterations of
 /// 10 generations, 6 candidates of 4 rollouts of 100 steps, 300 random rollouts up front,
@@ -49,7 +49,11 @@ pub struct SyntheticSpec {
 impl Default for SyntheticSpec {
     fn default() -> Self {
         Self {
-            variants: VARIANTS.iter().map(|v| v.id.to_string()).collect(),
+            // The study's seven: the synthetic records are CMA-ES generations in the real env.
+            variants: VARIANTS[..STUDY_VARIANTS]
+                .iter()
+                .map(|v| v.id.to_string())
+                .collect(),
             seeds: vec![0, 1],
             iterations: 3,
             generations_per_iteration: 10,
