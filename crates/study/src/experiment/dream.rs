@@ -336,3 +336,99 @@ pub fn run_dream_generation<R: Recorder + Send>(
         dream_return,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use worldmodel::{LinearController, MdrnnArch};
+
+    fn cell() -> MdrnnCell {
+        let arch = MdrnnArch {
+            latent_dim: 4,
+            action_dim: ACTION_DIM,
+            hidden_dim: 8,
+            gaussians: 2,
+            residual: true,
+        };
+        MdrnnCell::untrained(arch, 9).unwrap()
+    }
+
+    fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(f)
+    }
+
+    #[test]
+    fn the_dream_follows_its_seeds_temperature_and_done_head() {
+        let cell = cell();
+        let brain = Brain::Linear { input_dim: 4 + 8 };
+        let params: Vec<Vec<f32>> = (0..2)
+            .map(|s| LinearController::random(12, s).params())
+            .collect();
+        let starts = vec![vec![0.1, -0.2, 0.3, 0.0]; 4];
+        let run = |seeds: &[u64], temperature: f32, done_threshold: f32| {
+            let settings = DreamSettings {
+                horizon: 7,
+                temperature,
+                done_threshold,
+            };
+            dream_evaluate(&cell, &brain, &params, 2, &starts, seeds, settings).unwrap()
+        };
+        let a = run(&[1, 2, 3, 4], 1.15, 1.1);
+        assert!(
+            a.iter().all(|o| o.steps == 7),
+            "never done: the horizon ends it"
+        );
+        assert_eq!(a, in_pool(1, || run(&[1, 2, 3, 4], 1.15, 1.1)));
+        assert_ne!(
+            a[0].episode_return,
+            run(&[5, 2, 3, 4], 1.15, 1.1)[0].episode_return
+        );
+        // The two episodes of a candidate differ only by their samples.
+        assert_ne!(a[0].episode_return, a[1].episode_return);
+        // At τ = 0 nothing is drawn: the seeds do not matter.
+        assert_eq!(run(&[1, 2, 3, 4], 0.0, 1.1), run(&[7, 8, 9, 10], 0.0, 1.1));
+        // A done probability is always at least 0: every episode ends after one step.
+        assert!(run(&[1, 2, 3, 4], 1.15, 0.0).iter().all(|o| o.steps == 1));
+    }
+
+    #[test]
+    fn model_scores_are_reward_sums_whatever_the_threads() {
+        let cell = cell();
+        let z = [0.3, 0.1, -0.4, 0.2];
+        let memory = cell.initial_state(1);
+        let (n, h) = (5, 3);
+        let seqs: Vec<f32> = (0..n * h * ACTION_DIM)
+            .map(|i| ((i * 37) as f32 * 0.11).sin())
+            .collect();
+        let one = in_pool(1, || {
+            score_in_model(&cell, &z, &memory, &seqs, h, 0.0, 0).unwrap()
+        });
+        let two = in_pool(2, || {
+            score_in_model(&cell, &z, &memory, &seqs, h, 0.0, 0).unwrap()
+        });
+        assert_eq!(one, two);
+        // Sequence 3 by hand: M's predicted rewards along its most likely means.
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let (mut zi, mut state, mut total) = (z.to_vec(), memory.clone(), 0.0f64);
+        for t in 0..h {
+            let a = &seqs[(3 * h + t) * ACTION_DIM..(3 * h + t + 1) * ACTION_DIM];
+            let (mix, next) = cell.step(&zi, a, &state).unwrap();
+            total += f64::from(mix[0].reward);
+            zi = sample_next(&mix[0], 0.0, &mut rng);
+            state = next;
+        }
+        assert_eq!(one[3], total);
+        // Sampling: seeded per sequence, so the threads still do not matter.
+        let hot = |threads| {
+            in_pool(threads, || {
+                score_in_model(&cell, &z, &memory, &seqs, h, 1.0, 4).unwrap()
+            })
+        };
+        assert_eq!(hot(1), hot(2));
+        assert_ne!(hot(1), one);
+    }
+}

@@ -1,8 +1,10 @@
 //! One variant and one seed, as the study runs it: start afresh (V and M of iteration 0, C's
 //! initial search state) or resume from `state.json`; then, for each iteration (or loop):
-//! the iteration's models (train V → train M on its data), its CMA-ES generations in the real
-//! env (each recorded and saved), and the next iteration's training set (its rollouts plus
-//! some drawn from all earlier); finally the best controller's rollout.
+//! the iteration's models (train V → train M on its data), its generations (each recorded
+//! and saved: CMA-ES in the real env, CMA-ES in M's dream with a real rollout now and then,
+//! or one real episode planned in M), and the next iteration's training set (its rollouts
+//! plus some drawn from all earlier, or all of them for the variants beyond the study);
+//! finally the best controller's (or the planner's) rollout.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -479,7 +481,7 @@ impl<'a> VariantSeed<'a> {
                     config,
                     &mdir.join(rundir::OPEN_LOOP_JSON),
                 )?;
-                if iteration + 1 == config.study.iterations
+                if iteration + 1 == self.outer
                     || !rundir::mdrnn_dir(dir)
                         .join(rundir::PREDICTIONS_PNG)
                         .exists()
