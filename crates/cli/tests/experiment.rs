@@ -254,7 +254,7 @@ fn bad_study_arguments_fail_before_any_work() {
     let out = temp_dir("bad-args");
     let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
     std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
-    let cases: [(Vec<&str>, &str); 12] = [
+    let cases: [(Vec<&str>, &str); 14] = [
         (
             vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
             "unknown variant `rgb-vm`",
@@ -297,6 +297,14 @@ fn bad_study_arguments_fail_before_any_work() {
         (
             vec!["--preset", "smoke", "--device", "tpu"],
             "device 'tpu': unknown device",
+        ),
+        (
+            vec!["--preset", "smoke", "--set", "dream.temperature=-1"],
+            "dream.temperature must be finite and >= 0, got -1",
+        ),
+        (
+            vec!["--preset", "smoke", "--set", "policy.cem.population=0"],
+            "policy.cem: horizon, population and iterations must be at least 1",
         ),
         (
             vec!["--preset", "smoke", "--sweep", "study.device=cpu,wgpu:7"],

@@ -17,10 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{ACTION_DIM, Action, ClothFoldEnv, EnvState, Observation};
 use crate::policy::Policy;
-use crate::seeds::derive;
-
-/// Stream id of the planner's samples (below [`CemConfig::seed`]).
-pub const STREAM_PLAN: u64 = 6;
+use crate::seeds::{STREAM_PLAN, derive};
 
 /// The planner's settings (`[policy.cem]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -11,6 +11,8 @@ pub const STREAM_MODEL: u64 = 3;
 pub const STREAM_SOAK: u64 = 4;
 /// Stream id of the episodes after a seeded reset ([`crate::vector::EpisodeSeeds`]).
 pub const STREAM_EPISODE: u64 = 5;
+/// Stream id of the CEM planner's samples ([`crate::cem`]).
+pub const STREAM_PLAN: u64 = 6;
 
 /// SplitMix64's finaliser: a bijective, well-mixing map on 64-bit integers.
 fn mix(mut z: u64) -> u64 {

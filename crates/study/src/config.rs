@@ -426,10 +426,13 @@ impl Config {
     }
 
     /// The config if the values checked on loading are in range (the policies' settings,
-    /// which every command may use); the rest is checked by what uses it.
+    /// which every command may use, and the dream's and planning's); the rest is checked by
+    /// what uses it.
     fn checked(self, origin: &str) -> Result<Self, ConfigError> {
         self.policy
             .validate()
+            .and_then(|()| self.dream.validate())
+            .and_then(|()| self.plan.validate())
             .map_err(|message| ConfigError::Parse {
                 origin: origin.to_string(),
                 message,

@@ -1,4 +1,4 @@
-//! The variants, by id: the study's seven, then three that go beyond it by using M as a
+//! The variants, by id: the study's seven, then four that go beyond it by using M as a
 //! model rather than a feature (C trained inside M's dream; planning with M); what each
 //! controller sees and remembers, how it is trained, and how the report shows it (label,
 //! group, colour).

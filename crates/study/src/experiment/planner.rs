@@ -5,8 +5,8 @@
 
 use std::time::Instant;
 
-use foldenv::cem::{Cem, CemConfig, STREAM_PLAN};
-use foldenv::seeds::derive;
+use foldenv::cem::{Cem, CemConfig};
+use foldenv::seeds::{STREAM_PLAN, derive};
 use foldenv::{ClothFoldEnv, EnvConfig, Recorder};
 use rayon::prelude::*;
 use worldmodel::MdrnnCell;
