@@ -6,8 +6,8 @@
 //!
 //! What scores a sequence is the caller's: [`CemOraclePolicy`] uses the simulator itself
 //! through [`ClothFoldEnv::state`] / [`ClothFoldEnv::restore`] (SoftGym's "dynamics oracle",
-//! the ceiling of a learned model with this planner); the study's `kp-plan` variant rolls
-//! its MDN-RNN forward instead.
+//! the ceiling of a learned model with this planner); the study's planning variants
+//! (`kp-plan`, `rgb-plan`) roll their MDN-RNN forward instead.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -62,7 +62,7 @@ pub(super) fn evaluate_heldout(
         .collect())
 }
 
-/// The planning variant's held-out evaluation: the planner with the iteration's M on the
+/// A planning variant's held-out evaluation: the planner with the iteration's M on the
 /// held-out cloths and the training start state, recorded as its "best" controller.
 pub(super) fn evaluate_heldout_planned(
     config: &Config,
