@@ -10,6 +10,8 @@ use foldenv::{EnvConfig, PolicyConfig};
 use serde::{Deserialize, Serialize};
 use worldmodel::{CnnControllerConfig, MdrnnConfig, VaeConfig};
 
+use crate::variants::Procedure;
+
 /// Everything one clothwm run is made of.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -87,7 +89,7 @@ pub struct ModelOverrides {
 
 impl ModelOverrides {
     /// `mdrnn` with these overrides applied.
-    pub fn apply(&self, mdrnn: &mut worldmodel::MdrnnConfig) {
+    fn apply(&self, mdrnn: &mut worldmodel::MdrnnConfig) {
         if let Some(e) = self.max_epochs {
             mdrnn.max_epochs = e;
         }
@@ -438,6 +440,18 @@ impl Config {
                 message,
             })?;
         Ok(self)
+    }
+
+    /// `[mdrnn]` for variants trained by `procedure`: with `[dream.mdrnn]`'s or
+    /// `[plan.mdrnn]`'s overrides for the variants beyond the study.
+    pub fn mdrnn_for(&self, procedure: Procedure) -> worldmodel::MdrnnConfig {
+        let mut m = self.mdrnn.clone();
+        match procedure {
+            Procedure::Dream => self.dream.mdrnn.apply(&mut m),
+            Procedure::Plan => self.plan.mdrnn.apply(&mut m),
+            Procedure::Iterative | Procedure::OneShot => {}
+        }
+        m
     }
 
     /// Loads a TOML file.

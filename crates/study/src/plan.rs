@@ -308,10 +308,7 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
 /// retrained each iteration on every rollout so far.
 fn beyond_stage(config: &Config, v: &Variant, params: u64, popsize: u64) -> Stage {
     let mut own = config.clone();
-    match v.procedure {
-        Procedure::Dream => config.dream.mdrnn.apply(&mut own.mdrnn),
-        _ => config.plan.mdrnn.apply(&mut own.mdrnn),
-    }
+    own.mdrnn = config.mdrnn_for(v.procedure);
     let config = &own;
     let s = &config.study;
     let h = config.env.horizon as u64;

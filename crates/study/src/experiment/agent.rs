@@ -114,8 +114,24 @@ impl Brain {
         })
     }
 
+    /// C for each candidate's parameters, for `episodes` episodes of `per_candidate` each
+    /// (episode `i` is run by controller `i / per_candidate`).
+    pub(super) fn controllers(
+        &self,
+        params: &[Vec<f32>],
+        per_candidate: usize,
+        episodes: usize,
+    ) -> Result<Vec<Controller>, ExperimentError> {
+        assert_eq!(
+            params.len() * per_candidate,
+            episodes,
+            "per_candidate episodes per candidate"
+        );
+        params.iter().map(|p| self.build(p)).collect()
+    }
+
     /// C with these parameters.
-    pub(super) fn build(&self, params: &[f32]) -> Result<Controller, ExperimentError> {
+    fn build(&self, params: &[f32]) -> Result<Controller, ExperimentError> {
         Ok(match self {
             Self::Linear { input_dim } => {
                 Controller::Linear(LinearController::from_params(*input_dim, params)?)
@@ -179,15 +195,7 @@ pub fn evaluate<R: Recorder + Send>(
 ) -> Result<Vec<EpisodeOutcome>, ExperimentError> {
     let n = seeds.len();
     assert_eq!(recorders.len(), n, "one recorder per rollout");
-    assert_eq!(
-        params.len() * per_candidate,
-        n,
-        "per_candidate rollouts per candidate"
-    );
-    let controllers: Vec<Controller> = params
-        .iter()
-        .map(|p| brain.build(p))
-        .collect::<Result<_, _>>()?;
+    let controllers = brain.controllers(params, per_candidate, n)?;
     let mut envs: Vec<ClothFoldEnv> = (0..n)
         .into_par_iter()
         .map(|_| ClothFoldEnv::new(env_config.clone()))

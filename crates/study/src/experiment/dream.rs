@@ -11,13 +11,12 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use worldmodel::{LstmState, MdrnnCell, sample_next};
 
-use super::agent::{Brain, Controller, Memory, Perception, evaluate};
-use super::{ExperimentError, Search, restart_if_stopped};
+use super::agent::{Brain, Memory, Perception, evaluate};
+use super::{ExperimentError, GenerationResult, Search, ask, best_index};
 use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{GenerationRecord, SeedState};
 use crate::seeds;
-use crate::stats::mean_ci95;
 
 /// How a dream runs: its length, M's temperature and when its done head ends an episode.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -77,15 +76,7 @@ pub fn dream_evaluate(
 ) -> Result<Vec<DreamOutcome>, ExperimentError> {
     let n = starts.len();
     assert_eq!(sample_seeds.len(), n, "one sample seed per dream episode");
-    assert_eq!(
-        params.len() * per_candidate,
-        n,
-        "per_candidate episodes each"
-    );
-    let controllers: Vec<Controller> = params
-        .iter()
-        .map(|p| brain.build(p))
-        .collect::<Result<_, _>>()?;
+    let controllers = brain.controllers(params, per_candidate, n)?;
     let l = cell.arch().latent_dim;
     let hd = cell.arch().hidden_dim;
     let mut z: Vec<f32> = starts.concat();
@@ -249,13 +240,7 @@ pub fn run_dream_generation<R: Recorder + Send>(
             "a dream variant needs a trained MDN-RNN".into(),
         ));
     };
-    restart_if_stopped(state, models, seed, search)?;
-    let restarts = state.restarts as u64;
-    let candidates = state.es.ask();
-    let params: Vec<Vec<f32>> = candidates
-        .iter()
-        .map(|c| c.iter().map(|&v| v as f32).collect())
-        .collect();
+    let (restarts, candidates, params) = ask(state, models, seed, search)?;
     let n = params.len() * k;
     let episode_seeds: Vec<u64> = (0..n)
         .map(|i| seeds::evaluation(seed, g, i / k, i % k))
@@ -282,9 +267,7 @@ pub fn run_dream_generation<R: Recorder + Send>(
         .collect();
     state.es.tell(&candidates, &returns)?;
     state.model_steps += dreams.iter().map(|o| o.steps as u64).sum::<u64>();
-    let best = (0..returns.len())
-        .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
-        .ok_or_else(|| ExperimentError::Config("CMA-ES proposed no candidates".into()))?;
+    let best = best_index(&returns)?;
     recorders.clear();
     let (mut best_return, mut best_norm, mut dream_return) =
         (state.best_return, state.best_normalized_performance, None);
@@ -313,28 +296,16 @@ pub fn run_dream_generation<R: Recorder + Send>(
         state.best_normalized_performance = state.best_normalized_performance.max(best_norm);
     }
     state.wall_s += t0.elapsed().as_secs_f64();
-    let ci = mean_ci95(&returns);
-    Ok(GenerationRecord {
-        variant: tag.0.to_string(),
-        seed,
-        iteration: tag.1 as u64,
-        generation: g as u64,
-        mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
-        ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
-        ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
-        candidate_returns: returns,
+    Ok(GenerationResult {
+        returns,
         best_return,
-        best_so_far_return: state.best_return,
         best_normalized_performance: best_norm,
-        best_so_far_normalized_performance: state.best_normalized_performance,
-        env_steps: state.env_steps,
-        wall_s: state.wall_s,
-        param_count: state.es.dim() as u64,
         non_finite_positions: non_finite,
         restarts,
-        model_steps: state.model_steps,
+        param_count: state.es.dim() as u64,
         dream_return,
-    })
+    }
+    .record(state, seed, tag, g))
 }
 
 #[cfg(test)]

@@ -47,9 +47,7 @@ pub(super) fn evaluate_heldout(
             &mut recorders,
         )
     };
-    let mut heldout_env = env_config.clone();
-    heldout_env.variations.count = k;
-    heldout_env.variations.seed = config.study.heldout_variation_seed;
+    let heldout_env = heldout_env(config, env_config);
     // Episode seed i picks held-out variation i.
     let heldout = run(&heldout_env, k, (0..2).flat_map(|_| 0..k as u64).collect())?;
     let start_seed = seeds::evaluation(seed, 0, 0, 0);
@@ -77,9 +75,7 @@ pub(super) fn evaluate_heldout_planned(
         return Ok(Vec::new());
     }
     let planner = Planner::of(config, m)?;
-    let mut heldout_env = env_config.clone();
-    heldout_env.variations.count = k;
-    heldout_env.variations.seed = config.study.heldout_variation_seed;
+    let heldout_env = heldout_env(config, env_config);
     let run = |env: &EnvConfig, seeds: Vec<u64>| -> Result<Vec<EpisodeOutcome>, ExperimentError> {
         let mut recorders = vec![(); seeds.len()];
         Ok(
@@ -99,6 +95,15 @@ pub(super) fn evaluate_heldout_planned(
         &heldout,
         &start[0],
     )])
+}
+
+/// The training env on `study.heldout_variations` variations drawn from
+/// `study.heldout_variation_seed`: episode seed i is held-out variation i.
+fn heldout_env(config: &Config, env_config: &EnvConfig) -> EnvConfig {
+    let mut env = env_config.clone();
+    env.variations.count = config.study.heldout_variations;
+    env.variations.seed = config.study.heldout_variation_seed;
+    env
 }
 
 fn record(

@@ -360,13 +360,16 @@ fn vae_config(config: &Config, seed: u64, iteration: usize) -> worldmodel::VaeCo
     c
 }
 
+/// M's configuration for a variant trained by `procedure` (with its `[dream.mdrnn]` or
+/// `[plan.mdrnn]` overrides), seeded for `iteration`.
 fn mdrnn_config(
     config: &Config,
+    procedure: Procedure,
     seed: u64,
     iteration: usize,
     latent_dim: usize,
 ) -> worldmodel::MdrnnConfig {
-    let mut c = mdrnn_config_for(&config.mdrnn, latent_dim);
+    let mut c = mdrnn_config_for(&config.mdrnn_for(procedure), latent_dim);
     c.seed = seeds::mdrnn(seed, iteration);
     c.resume = false;
     c
@@ -470,15 +473,7 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
     let t0 = Instant::now();
     let g = state.generations;
     let k = search.rollouts_per_candidate;
-    // Restarting here rather than after the last generation's tell leaves a finished
-    // search's state (and its held-out evaluation of the mean) with the run that stopped.
-    restart_if_stopped(state, models, seed, search)?;
-    let restarts = state.restarts as u64;
-    let candidates = state.es.ask();
-    let params: Vec<Vec<f32>> = candidates
-        .iter()
-        .map(|c| c.iter().map(|&v| v as f32).collect())
-        .collect();
+    let (restarts, candidates, params) = ask(state, models, seed, search)?;
     let seeds_g: Vec<u64> = (0..params.len() * k)
         .map(|i| seeds::evaluation(seed, g, i / k, i % k))
         .collect();
@@ -503,9 +498,7 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
     let returns = mean_of(&|o| o.episode_return);
     let norms = mean_of(&|o| f64::from(o.final_normalized_performance));
     state.es.tell(&candidates, &returns)?;
-    let best = (0..returns.len())
-        .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
-        .ok_or_else(|| ExperimentError::Config("CMA-ES proposed no candidates".into()))?;
+    let best = best_index(&returns)?;
     if returns[best] > state.best_return {
         state.best_return = returns[best];
         state.best_params = params[best].clone();
@@ -516,29 +509,99 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         .fold(state.best_normalized_performance, f64::max);
     state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
     state.wall_s += t0.elapsed().as_secs_f64();
-    let ci = mean_ci95(&returns);
-    let best_return = returns[best];
-    Ok(GenerationRecord {
-        variant: tag.0.to_string(),
-        seed,
-        iteration: tag.1 as u64,
-        generation: g as u64,
-        mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
-        ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
-        ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
-        candidate_returns: returns,
-        best_return,
-        best_so_far_return: state.best_return,
+    Ok(GenerationResult {
+        best_return: returns[best],
         best_normalized_performance: norms[best],
-        best_so_far_normalized_performance: state.best_normalized_performance,
-        env_steps: state.env_steps,
-        wall_s: state.wall_s,
-        param_count: state.es.dim() as u64,
+        returns,
         non_finite_positions: outcomes.iter().map(|o| o.non_finite_positions).sum(),
         restarts,
-        model_steps: 0,
+        param_count: state.es.dim() as u64,
         dream_return: None,
-    })
+    }
+    .record(state, seed, tag, g))
+}
+
+/// The candidates of the next generation, after restarting the search if it has stopped
+/// ([`restart_if_stopped`]; restarting here rather than after the last generation's tell
+/// leaves a finished search's state, and its held-out evaluation of the mean, with the run
+/// that stopped): the restarts so far, CMA-ES's candidates and C's parameters of each.
+#[allow(clippy::type_complexity)]
+pub(crate) fn ask(
+    state: &mut SeedState,
+    models: &Models,
+    seed: u64,
+    search: &Search,
+) -> Result<(u64, Vec<Vec<f64>>, Vec<Vec<f32>>), ExperimentError> {
+    restart_if_stopped(state, models, seed, search)?;
+    let candidates = state.es.ask();
+    let params = candidates
+        .iter()
+        .map(|c| c.iter().map(|&v| v as f32).collect())
+        .collect();
+    Ok((state.restarts as u64, candidates, params))
+}
+
+/// The candidate with the best return.
+pub(crate) fn best_index(returns: &[f64]) -> Result<usize, ExperimentError> {
+    (0..returns.len())
+        .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
+        .ok_or_else(|| ExperimentError::Config("CMA-ES proposed no candidates".into()))
+}
+
+/// What a generation found, before it becomes its [`GenerationRecord`]: the fields that
+/// differ between the procedures.
+pub(crate) struct GenerationResult {
+    /// The candidates' returns, as told to CMA-ES (a dream generation's are dream returns;
+    /// a planned episode is a single candidate).
+    pub returns: Vec<f64>,
+    /// The generation's best return (a dream generation's: its real rollout's, or the best
+    /// so far without one).
+    pub best_return: f64,
+    /// Its normalised performance.
+    pub best_normalized_performance: f64,
+    /// Non-finite positions of the generation's real rollouts.
+    pub non_finite_positions: u64,
+    /// Restarts of the search before the generation.
+    pub restarts: u64,
+    /// C's parameter count (0 for a planner).
+    pub param_count: u64,
+    /// The dream return of the candidate run in the real env, if any.
+    pub dream_return: Option<f64>,
+}
+
+impl GenerationResult {
+    /// The record of generation `generation`, with `state`'s bests, counters and time after
+    /// it; `tag` is the (variant id, iteration) it carries.
+    pub(crate) fn record(
+        self,
+        state: &SeedState,
+        seed: u64,
+        tag: (&str, usize),
+        generation: usize,
+    ) -> GenerationRecord {
+        let ci = mean_ci95(&self.returns);
+        GenerationRecord {
+            variant: tag.0.to_string(),
+            seed,
+            iteration: tag.1 as u64,
+            generation: generation as u64,
+            mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
+            ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
+            ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
+            candidate_returns: self.returns,
+            best_return: self.best_return,
+            best_so_far_return: state.best_return,
+            best_normalized_performance: self.best_normalized_performance,
+            best_so_far_normalized_performance: state.best_normalized_performance,
+            env_steps: state.env_steps,
+            wall_s: state.wall_s,
+            param_count: self.param_count,
+            non_finite_positions: self.non_finite_positions,
+            restarts: self.restarts,
+            model_steps: state.model_steps,
+            dream_return: self.dream_return,
+        }
+    }
 }
 
 /// IPOP-CMA-ES's restart: when the search has met one of its local stopping criteria

@@ -11,9 +11,9 @@ use foldenv::{ClothFoldEnv, EnvConfig, Recorder};
 use rayon::prelude::*;
 use worldmodel::MdrnnCell;
 
-use super::ExperimentError;
 use super::agent::{EpisodeOutcome, Memory, Perception};
 use super::dream::score_in_model;
+use super::{ExperimentError, GenerationResult};
 use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{GenerationRecord, SeedState};
@@ -133,27 +133,16 @@ pub fn run_plan_episode<R: Recorder + Send>(
     state.best_return = state.best_return.max(o.episode_return);
     state.best_normalized_performance = state.best_normalized_performance.max(norm);
     state.wall_s += t0.elapsed().as_secs_f64();
-    Ok(GenerationRecord {
-        variant: tag.0.to_string(),
-        seed,
-        iteration: tag.1 as u64,
-        generation: g as u64,
-        candidate_returns: vec![o.episode_return],
-        mean_return: o.episode_return,
-        ci95_low: f64::NAN,
-        ci95_high: f64::NAN,
+    Ok(GenerationResult {
+        returns: vec![o.episode_return],
         best_return: o.episode_return,
-        best_so_far_return: state.best_return,
         best_normalized_performance: norm,
-        best_so_far_normalized_performance: state.best_normalized_performance,
-        env_steps: state.env_steps,
-        wall_s: state.wall_s,
-        param_count: 0,
         non_finite_positions: o.non_finite_positions,
         restarts: 0,
-        model_steps: state.model_steps,
+        param_count: 0,
         dream_return: None,
-    })
+    }
+    .record(state, seed, tag, g))
 }
 
 impl<'a> Planner<'a> {

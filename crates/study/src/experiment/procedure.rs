@@ -458,12 +458,7 @@ impl<'a> VariantSeed<'a> {
                     training_data.len()
                 ));
                 let eps = models::episodes_from_files(training_data, vae, &shared.standardizer)?;
-                let mut cfg = mdrnn_config(config, seed, iteration, zd);
-                match variant.procedure {
-                    Procedure::Dream => config.dream.mdrnn.apply(&mut cfg),
-                    Procedure::Plan => config.plan.mdrnn.apply(&mut cfg),
-                    Procedure::Iterative | Procedure::OneShot => {}
-                }
+                let cfg = mdrnn_config(config, variant.procedure, seed, iteration, zd);
                 let mdir = rundir::mdrnn_dir(&iter_dir);
                 let m = models::train_or_load_mdrnn(
                     &cfg,
