@@ -173,26 +173,32 @@ impl HostEncoder {
         Ok(out)
     }
 
+    /// Encodes up to [`GROUP`] images into `out`. A partial group is padded with black
+    /// images, so every product has the shape of a full group's: the matrix products block
+    /// their sums by shape, and an image's latent then does not depend on how many images
+    /// share its batch (the study's rollouts run together in one process or apart on MPI
+    /// ranks, with the same result).
     fn encode_group(&self, images: &[u8], out: &mut [f32]) {
-        let g = images.len() / IMAGE_LEN;
+        let real = images.len() / IMAGE_LEN;
+        let g = GROUP;
         let mut x: Vec<f32> = images.iter().map(|&v| v as f32 * (1.0 / 255.0)).collect();
+        x.resize(g * IMAGE_LEN, 0.0);
         let mut side = IMAGE_SIZE;
         let mut cols = Vec::new();
         for conv in &self.convs {
             (x, side) = conv.forward(&x, g, side, &mut cols);
         }
         let flat = self.mu_weight.len() / self.latent_dim;
-        for row in out.chunks_exact_mut(self.latent_dim) {
-            row.copy_from_slice(&self.mu_bias);
-        }
+        let mut mu: Vec<f32> = self.mu_bias.repeat(g);
         matmul(
-            out,
+            &mut mu,
             (g, self.latent_dim, flat),
             rm(&x, flat),
             rm(&self.mu_weight, self.latent_dim),
             true,
             false,
         );
+        out.copy_from_slice(&mu[..real * self.latent_dim]);
     }
 }
 

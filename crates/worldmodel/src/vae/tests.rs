@@ -333,6 +333,23 @@ fn host_encoder_matches_the_module_and_ignores_threads() {
     assert!(vae.encoder().unwrap().encode_images(&[0u8; 100]).is_err());
 }
 
+/// A rollout's latents must not depend on which other rollouts share its batch: the study
+/// evaluates a generation's rollouts together in one process, or spread over MPI ranks.
+#[test]
+fn host_encoder_rows_do_not_depend_on_the_batch() {
+    let device = Device::flex();
+    let images = synthetic_images(19, 3);
+    let encoder = Vae::new(32, 4, &device).encoder().unwrap();
+    let all = encoder.encode_images(&images).unwrap();
+    for (i, image) in images.chunks(IMAGE_LEN).enumerate() {
+        assert_eq!(encoder.encode_images(image).unwrap(), all[i * 32..(i + 1) * 32]);
+    }
+    for start in 1..19 {
+        let tail = encoder.encode_images(&images[start * IMAGE_LEN..]).unwrap();
+        assert_eq!(tail, all[start * 32..], "images {start}..19");
+    }
+}
+
 /// Units of synthetic images held in memory, as a stand-in for rollout files; counts reads.
 struct Units {
     units: Vec<Vec<u8>>,
