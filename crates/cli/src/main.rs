@@ -1,6 +1,7 @@
 //! The `clothwm` command line: argument parsing, then a call into the library crates.
 
 mod bench_cmd;
+mod cluster;
 mod collect_cmd;
 mod env_cmd;
 mod study_cmd;

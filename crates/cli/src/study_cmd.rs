@@ -9,7 +9,7 @@ use clap::Args;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 use study::Config;
-use study::experiment::{ExperimentOptions, Progress, run_experiment};
+use study::experiment::{ExperimentOptions, Local, Progress, RolloutRunner, run_experiment_with};
 use study::plan::Plan;
 use study::rundir::SweepMeta;
 
@@ -52,7 +52,7 @@ pub struct ExperimentArgs {
     resume: bool,
     /// Rayon threads (default: all cores). Results do not depend on it.
     #[arg(long)]
-    threads: Option<usize>,
+    pub(crate) threads: Option<usize>,
     /// Print a JSON summary on stdout at the end (with --plan: the plan as JSON).
     #[arg(long)]
     json: bool,
@@ -73,6 +73,15 @@ pub struct ExperimentArgs {
     /// Stop after this many generations, as if interrupted (to test --resume).
     #[arg(long, hide = true)]
     stop_after_generations: Option<u64>,
+    /// (variant, seed) runs trained at once. Default 1; under mpirun, enough runs that
+    /// their generations' rollouts keep every worker thread busy. Results do not depend on
+    /// it.
+    #[arg(long, value_name = "N")]
+    parallel_runs: Option<usize>,
+    /// Under mpirun: a worker rank that answers nothing for this many seconds while it
+    /// holds rollouts (or does not take a message) stops the run, naming the rank.
+    #[arg(long, value_name = "SECONDS", default_value_t = 600.0)]
+    pub(crate) rank_timeout: f64,
 }
 
 struct Bars {
@@ -161,8 +170,36 @@ pub(crate) fn key_value(arg: &str, flag: &str) -> Result<(String, String)> {
 }
 
 /// Runs `clothwm experiment`: the study, then its report (or, with `--sweep`, one study and
-/// report per value, then the sweep's report).
+/// report per value, then the sweep's report). Under mpirun (the `mpi` feature), rank 0
+/// runs it with the rollouts on the other ranks.
 pub fn experiment(args: ExperimentArgs) -> Result<()> {
+    if !(args.rank_timeout.is_finite() && args.rank_timeout > 0.0) {
+        bail!(
+            "--rank-timeout must be a positive number of seconds, got {}",
+            args.rank_timeout
+        );
+    }
+    #[cfg(feature = "mpi")]
+    if let Some(cluster) = crate::cluster::Cluster::join()? {
+        return crate::cluster::experiment_on_ranks(args, cluster);
+    }
+    let ranks = crate::cluster::launched_ranks();
+    if ranks > 1 {
+        bail!(
+            "launched on {ranks} MPI ranks, but this clothwm was built without MPI: every rank would run the whole study into the same directory. Build it with `cargo build --release --features mpi` (Open MPI's libopenmpi-dev and libclang-dev installed), or run one process"
+        );
+    }
+    experiment_with(&args, &Local, (0, 0)).map(|_| ())
+}
+
+/// [`experiment`] with the rollouts on `runner`, which has `workers.0` worker ranks with
+/// `workers.1` threads in all (0: this process alone); returns the run directory.
+pub fn experiment_with(
+    args: &ExperimentArgs,
+    runner: &dyn RolloutRunner,
+    workers: (usize, usize),
+) -> Result<PathBuf> {
+    let (workers, worker_threads) = workers;
     let start = Instant::now();
     let (preset, mut config) = match (&args.preset, &args.config) {
         (_, Some(path)) => (path.display().to_string(), Config::load(path)?),
@@ -222,6 +259,26 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
     for (c, _) in &runs {
         study::train::parse_device(&c.study.device)?;
     }
+    // Rollouts a generation runs at once (CMA-ES's default λ is 4 + ⌊3 ln n⌋ ≥ 4 for C's
+    // hundreds of parameters; 8 stands for it here).
+    let per_generation =
+        config.cmaes.popsize.unwrap_or(8).max(1) * config.study.rollouts_per_candidate.max(1);
+    let pairs = variants.len() * seeds.max(1);
+    let parallel_runs = match args.parallel_runs {
+        Some(0) => bail!("--parallel-runs must be at least 1"),
+        Some(n) => n,
+        None if workers > 0 => worker_threads.div_ceil(per_generation).clamp(1, pairs),
+        None => 1,
+    };
+    let at_once = (parallel_runs.min(pairs) * per_generation).max(config.study.random_rollouts);
+    if workers > at_once {
+        bail!(
+            "{workers} worker ranks, but this run never has more than {at_once} rollouts to run at once ({} runs at once × {per_generation} per generation, or {} random rollouts): start at most {} ranks, or more runs (--seeds, --variants, --parallel-runs)",
+            parallel_runs.min(pairs),
+            config.study.random_rollouts,
+            at_once + 1
+        );
+    }
     let calibration = with_threads(args.threads, || study::plan::calibrate(&config))?
         .context("calibrating the plan's time estimates")?;
     let mut plans = Vec::new();
@@ -238,7 +295,7 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
                 println!("{}\n{plan}\n", dir.display());
             }
         }
-        return Ok(());
+        return Ok(out);
     }
     if let Some(s) = &sweep {
         match SweepMeta::load(&out)? {
@@ -275,8 +332,11 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             stop_after_generations: args
                 .stop_after_generations
                 .map(|n| n.saturating_sub(generations_run)),
+            parallel_runs,
         };
-        let summary = with_threads(args.threads, || run_experiment(c, &opts, &bars))?
+        let summary = with_threads(args.threads, || {
+            run_experiment_with(c, &opts, &bars, runner)
+        })?
             .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
         generations_run += summary.generations_run;
         bars.status("writing the report");
@@ -297,7 +357,7 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
     bars.status.finish_and_clear();
     bars.total.finish_and_clear();
     let output = ExperimentOutput {
-        dir: out,
+        dir: out.clone(),
         generations_run,
         wall_s: start.elapsed().as_secs_f64(),
         report_html,
@@ -312,7 +372,7 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
             output.report_html.display()
         );
     }
-    Ok(())
+    Ok(out)
 }
 
 /// Arguments of `clothwm report`.

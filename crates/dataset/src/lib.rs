@@ -31,7 +31,7 @@ pub const CHANNELS: usize = 3;
 /// Keypoints likewise: absent (`keypoint_dim == 0`, both empty) or present (`keypoints` is
 /// `T × K`, `initial_keypoints` empty or `K`). `performance` and `normalized_performance` are
 /// each empty or `T` long.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Rollout {
     /// Observations after each step, `T × H × W × 3` u8, row-major (`observations`).
     pub observations: Vec<u8>,

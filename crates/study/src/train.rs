@@ -704,15 +704,15 @@ pub fn train_controller(
     };
     while state.generations < options.generations && !budget_spent(&state) {
         let g = state.generations;
-        let record = run_generation(
+        let (record, _) = run_generation(
             &env_config,
             &models,
             &mut state,
             seed,
             &search,
             ("controller", 0),
-            &mut Vec::new(),
-            || (),
+            &crate::experiment::Local,
+            false,
         )?;
         last_mean = record.mean_return;
         rundir::append_record(out, &record)?;

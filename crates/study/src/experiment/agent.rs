@@ -18,6 +18,9 @@ pub enum Perception {
     /// The VAE's latent mean of the RGB observation: the model (for M's data and the
     /// pictures) and its encoder for rollouts, built once ([`Perception::vae`]).
     Vae(Box<Vae>, Box<VaeEncoder>),
+    /// V's encoder alone: what an MPI rank that only runs rollouts is sent
+    /// ([`super::rollouts`]).
+    Encoder(Box<VaeEncoder>),
     /// Raw pixels (the CNN controller reads the image itself; the state is empty).
     Pixels,
 }
@@ -34,6 +37,7 @@ impl Perception {
         match self {
             Self::Keypoints(s) => s.dim(),
             Self::Vae(v, _) => v.latent_dim(),
+            Self::Encoder(e) => e.latent_dim(),
             Self::Pixels => 0,
         }
     }
@@ -54,7 +58,7 @@ impl Perception {
                 s.apply_in_place(&mut out);
                 Ok(out)
             }
-            Self::Vae(_, encoder) => {
+            Self::Vae(_, encoder) | Self::Encoder(encoder) => {
                 let mut images = Vec::with_capacity(obs.len() * IMAGE_LEN);
                 for o in obs {
                     images
@@ -86,7 +90,7 @@ impl Memory {
 }
 
 /// C's architecture.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub enum Brain {
     /// Linear on [z, h] with tanh.
     Linear {
@@ -167,7 +171,7 @@ impl Controller {
 }
 
 /// The outcome of one rollout.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeOutcome {
     /// Sum of rewards.
     pub episode_return: f64,

@@ -6,8 +6,8 @@
 
 use foldenv::EnvConfig;
 
-use super::ExperimentError;
-use super::agent::{EpisodeOutcome, evaluate};
+use super::{ExperimentError, RolloutRunner};
+use super::agent::EpisodeOutcome;
 use super::planner::{Planner, evaluate_planner};
 use crate::assemble::Models;
 use crate::config::Config;
@@ -24,6 +24,7 @@ pub(super) fn evaluate_heldout(
     state: &SeedState,
     seed: u64,
     tag: (&str, usize),
+    runner: &dyn RolloutRunner,
 ) -> Result<Vec<EvalRecord>, ExperimentError> {
     let k = config.study.heldout_variations;
     if k == 0 || state.best_params.is_empty() {
@@ -35,17 +36,8 @@ pub(super) fn evaluate_heldout(
         state.es.mean().iter().map(|&v| v as f32).collect(),
     ];
     let run = |env: &EnvConfig, per: usize, episode_seeds: Vec<u64>| {
-        let mut recorders = vec![(); episode_seeds.len()];
-        evaluate(
-            env,
-            &m.perception,
-            &m.memory,
-            &m.brain,
-            &params,
-            per,
-            &episode_seeds,
-            &mut recorders,
-        )
+        let episodes = runner.evaluate(env, m, &params, per, &episode_seeds, false)?;
+        Ok::<_, ExperimentError>(episodes.into_iter().map(|e| e.outcome).collect::<Vec<_>>())
     };
     let heldout_env = heldout_env(config, env_config);
     // Episode seed i picks held-out variation i.

@@ -10,13 +10,17 @@ pub mod models;
 pub mod pictures;
 pub mod planner;
 mod procedure;
+pub mod pool;
+pub mod rollouts;
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
 use std::time::Instant;
 
 use dataset::{DatasetWriter, WriteMode};
 use foldenv::config::ObservationMode;
-use foldenv::{ClothFoldEnv, EnvConfig, PolicyKind, collect};
+use foldenv::{ClothFoldEnv, EnvConfig};
 use serde::Serialize;
 use worldmodel::{Device, Standardizer};
 
@@ -26,7 +30,7 @@ use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
 use crate::seeds;
 use crate::stats::mean_ci95;
 use crate::variants::{Procedure, StateKind, Variant};
-use agent::evaluate;
+pub use rollouts::{Local, RolloutRunner};
 
 /// Errors of a study run. Each names what failed and, where it helps, the file.
 #[derive(Debug, thiserror::Error)]
@@ -75,6 +79,9 @@ pub enum ExperimentError {
     /// Rendering or writing a picture failed.
     #[error(transparent)]
     Render(#[from] render::RenderError),
+    /// The MPI ranks that run the rollouts failed.
+    #[error(transparent)]
+    Pool(#[from] pool::PoolError),
 }
 
 impl ExperimentError {
@@ -111,6 +118,10 @@ pub struct ExperimentOptions {
     /// Stop (as if interrupted) once this many generations have run in this call; for
     /// testing `resume`. `None` runs to the end.
     pub stop_after_generations: Option<u64>,
+    /// (variant, seed) runs trained at once (1: one after the other). With rollouts spread
+    /// over MPI ranks, several runs keep more ranks busy than one generation can; the
+    /// results do not depend on it.
+    pub parallel_runs: usize,
 }
 
 /// Receives progress: one line per generation, and ticks of the whole run.
@@ -136,11 +147,23 @@ pub struct RunSummary {
     pub wall_s: f64,
 }
 
-/// Runs the study into its run directory (the report is written from it afterwards).
+/// Runs the study into its run directory (the report is written from it afterwards), every
+/// rollout in this process.
 pub fn run_experiment(
     config: &Config,
     opts: &ExperimentOptions,
     progress: &dyn Progress,
+) -> Result<RunSummary, ExperimentError> {
+    run_experiment_with(config, opts, progress, &Local)
+}
+
+/// [`run_experiment`] with the random data, the generations' rollouts and the held-out
+/// evaluations run by `runner` (the other MPI ranks, say).
+pub fn run_experiment_with(
+    config: &Config,
+    opts: &ExperimentOptions,
+    progress: &dyn Progress,
+    runner: &dyn RolloutRunner,
 ) -> Result<RunSummary, ExperimentError> {
     validate(config, opts)?;
     let start = Instant::now();
@@ -191,28 +214,59 @@ pub fn run_experiment(
     {
         pictures::cem_oracle(config, out, progress)?;
     }
-    let mut budget = Budget {
-        left: opts.stop_after_generations,
-    };
-    let mut generations_run = 0;
-    for &seed in &seeds {
-        let shared = Shared::prepare(config, opts, out, seed, &device, progress)?;
-        for variant in &opts.variants {
-            generations_run += procedure::run_variant(
-                config,
-                variant,
-                seed,
-                &shared,
-                out,
-                &device,
-                progress,
-                &mut budget,
-            )?;
+    let budget = Budget::new(opts.stop_after_generations);
+    let shared: Vec<Shared> = seeds
+        .iter()
+        .map(|&seed| Shared::prepare(config, opts, out, seed, &device, progress, runner))
+        .collect::<Result<_, _>>()?;
+    // Every (seed, variant) run, in the study's order; `parallel_runs` threads take them in
+    // turn.
+    let runs: Vec<(usize, &Variant)> = (0..seeds.len())
+        .flat_map(|s| opts.variants.iter().map(move |v| (s, v)))
+        .collect();
+    let next = AtomicUsize::new(0);
+    let generations_run = AtomicU64::new(0);
+    let first_error: Mutex<Option<ExperimentError>> = Mutex::new(None);
+    let work = || {
+        while let Some(&(s, variant)) = runs.get(next.fetch_add(1, Ordering::SeqCst)) {
             if budget.exhausted() {
-                return Err(ExperimentError::Interrupted(out.clone()));
+                return;
+            }
+            let done = procedure::run_variant(
+                config, variant, seeds[s], &shared[s], out, &device, progress, runner, &budget,
+            );
+            match done {
+                Ok(n) => {
+                    generations_run.fetch_add(n, Ordering::SeqCst);
+                }
+                Err(e) => {
+                    // The other runs stop after their current generation.
+                    budget.stop();
+                    first_error
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .get_or_insert(e);
+                    return;
+                }
             }
         }
+    };
+    std::thread::scope(|scope| {
+        for _ in 1..opts.parallel_runs.clamp(1, runs.len()) {
+            scope.spawn(work);
+        }
+        work();
+    });
+    if let Some(e) = first_error
+        .into_inner()
+        .unwrap_or_else(PoisonError::into_inner)
+    {
+        return Err(e);
     }
+    if budget.exhausted() {
+        return Err(ExperimentError::Interrupted(out.clone()));
+    }
+    let generations_run = generations_run.into_inner();
     meta.finished_unix_s = Some(unix_now());
     meta.save(out)?;
     Ok(RunSummary {
@@ -302,6 +356,7 @@ impl Shared {
         seed: u64,
         device: &Device,
         progress: &dyn Progress,
+        runner: &dyn RolloutRunner,
     ) -> Result<Self, ExperimentError> {
         let random_dir = rundir::random_dir(out, seed);
         let n = config.study.random_rollouts;
@@ -315,15 +370,7 @@ impl Shared {
             let writer = DatasetWriter::create(&random_dir, WriteMode::Overwrite)?;
             let mut env = config.env.clone();
             env.observation.mode = ObservationMode::Both;
-            collect::collect(
-                &env,
-                PolicyKind::Random,
-                &config.policy,
-                n,
-                seed,
-                writer,
-                &|| {},
-            )?;
+            runner.collect_random(&env, &config.policy, n, seed, writer, &|| {})?;
         }
         let data = dataset::Dataset::open(&random_dir)?;
         let random: Vec<PathBuf> = data.paths().to_vec();
@@ -375,19 +422,35 @@ fn mdrnn_config(
     c
 }
 
-/// How many more generations may run before the run stops as if interrupted.
+/// How many more generations may run before the run stops as if interrupted, shared by
+/// the runs trained at once.
 struct Budget {
-    left: Option<u64>,
+    /// Generations left; `u64::MAX` for no limit.
+    left: AtomicU64,
 }
 
 impl Budget {
-    fn exhausted(&self) -> bool {
-        self.left == Some(0)
-    }
-    fn spend(&mut self) {
-        if let Some(n) = &mut self.left {
-            *n = n.saturating_sub(1);
+    fn new(limit: Option<u64>) -> Self {
+        Self {
+            left: AtomicU64::new(limit.unwrap_or(u64::MAX)),
         }
+    }
+    fn exhausted(&self) -> bool {
+        self.left.load(Ordering::SeqCst) == 0
+    }
+    /// Takes one generation from the budget; `false` if none is left.
+    fn spend(&self) -> bool {
+        self.left
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| match n {
+                0 => None,
+                u64::MAX => Some(u64::MAX),
+                n => Some(n - 1),
+            })
+            .is_ok()
+    }
+    /// Lets no more generations start.
+    fn stop(&self) {
+        self.left.store(0, Ordering::SeqCst);
     }
 }
 
@@ -455,21 +518,21 @@ impl Search {
 
 /// Runs one CMA-ES generation in the real env and folds it into `state`: asks for
 /// candidates, runs `search.rollouts_per_candidate` rollouts of each (seeded from
-/// (generation, candidate, rollout)) watched by `recorders` (refilled with `new_recorder`),
-/// tells the returns, updates the bests, step and time counters and returns the generation's
-/// record. A search that has stopped is first restarted if restarts are left
+/// (generation, candidate, rollout)) on `runner`, tells the returns, updates the bests,
+/// step and time counters and returns the generation's record, with the rollouts if
+/// `record`. A search that has stopped is first restarted if restarts are left
 /// ([`restart_if_stopped`]). `tag` is the (variant id, iteration) the record carries.
 #[allow(clippy::too_many_arguments)]
-pub fn run_generation<R: foldenv::Recorder + Send>(
+pub fn run_generation(
     env_config: &EnvConfig,
     models: &Models,
     state: &mut SeedState,
     seed: u64,
     search: &Search,
     tag: (&str, usize),
-    recorders: &mut Vec<R>,
-    new_recorder: impl Fn() -> R,
-) -> Result<GenerationRecord, ExperimentError> {
+    runner: &dyn RolloutRunner,
+    record: bool,
+) -> Result<(GenerationRecord, Vec<dataset::Rollout>), ExperimentError> {
     let t0 = Instant::now();
     let g = state.generations;
     let k = search.rollouts_per_candidate;
@@ -477,18 +540,10 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
     let seeds_g: Vec<u64> = (0..params.len() * k)
         .map(|i| seeds::evaluation(seed, g, i / k, i % k))
         .collect();
-    recorders.clear();
-    recorders.extend((0..seeds_g.len()).map(|_| new_recorder()));
-    let outcomes = evaluate(
-        env_config,
-        &models.perception,
-        &models.memory,
-        &models.brain,
-        &params,
-        k,
-        &seeds_g,
-        recorders,
-    )?;
+    let episodes = runner.evaluate(env_config, models, &params, k, &seeds_g, record)?;
+    let (outcomes, rollouts): (Vec<agent::EpisodeOutcome>, Vec<Option<dataset::Rollout>>) =
+        episodes.into_iter().map(|e| (e.outcome, e.rollout)).unzip();
+    let rollouts: Vec<dataset::Rollout> = rollouts.into_iter().flatten().collect();
     let mean_of = |f: &dyn Fn(&agent::EpisodeOutcome) -> f64| -> Vec<f64> {
         outcomes
             .chunks(k)
@@ -509,7 +564,7 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         .fold(state.best_normalized_performance, f64::max);
     state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
     state.wall_s += t0.elapsed().as_secs_f64();
-    Ok(GenerationResult {
+    let record = GenerationResult {
         best_return: returns[best],
         best_normalized_performance: norms[best],
         returns,
@@ -518,7 +573,8 @@ pub fn run_generation<R: foldenv::Recorder + Send>(
         param_count: state.es.dim() as u64,
         dream_return: None,
     }
-    .record(state, seed, tag, g))
+    .record(state, seed, tag, g);
+    Ok((record, rollouts))
 }
 
 /// The candidates of the next generation, after restarting the search if it has stopped

@@ -18,8 +18,8 @@ use worldmodel::Device;
 use super::agent::Perception;
 use super::heldout::{evaluate_heldout, evaluate_heldout_planned};
 use super::{
-    Budget, ExperimentError, Progress, Search, Shared, dream, mdrnn_config, models, pictures,
-    planner, run_generation, schedule, vae_config,
+    Budget, ExperimentError, Progress, RolloutRunner, Search, Shared, dream, mdrnn_config,
+    models, pictures, planner, run_generation, schedule, vae_config,
 };
 use crate::assemble::{MemoryPart, Models};
 use crate::config::Config;
@@ -27,7 +27,16 @@ use crate::rundir::{self, SeedState};
 use crate::seeds;
 use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
 
-/// Runs (or resumes) one variant and seed; returns the generations run by this call.
+/// The rollouts recorded by `recorders`.
+fn recorded(recorders: Vec<RolloutRecorder>) -> Vec<dataset::Rollout> {
+    recorders
+        .into_iter()
+        .map(RolloutRecorder::into_rollout)
+        .collect()
+}
+
+/// Runs (or resumes) one variant and seed, its real rollouts on `runner`; returns the
+/// generations run by this call.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn run_variant(
     config: &Config,
@@ -37,9 +46,10 @@ pub(super) fn run_variant(
     out: &Path,
     device: &Device,
     progress: &dyn Progress,
-    budget: &mut Budget,
+    runner: &dyn RolloutRunner,
+    budget: &Budget,
 ) -> Result<u64, ExperimentError> {
-    let run = VariantSeed::new(config, variant, seed, shared, out, device, progress)?;
+    let run = VariantSeed::new(config, variant, seed, shared, out, device, progress, runner)?;
     let loaded = SeedState::load(&run.dir)?;
     if let Some(st) = &loaded
         && st.finished
@@ -79,6 +89,7 @@ struct VariantSeed<'a> {
     shared: &'a Shared,
     device: &'a Device,
     progress: &'a dyn Progress,
+    runner: &'a dyn RolloutRunner,
     /// `RUN/VARIANT/seed-K`.
     dir: PathBuf,
     /// Iterations (variants 1–4 and those beyond the study) or loops (5–7).
@@ -90,6 +101,7 @@ struct VariantSeed<'a> {
 }
 
 impl<'a> VariantSeed<'a> {
+    #[allow(clippy::too_many_arguments)]
     fn new(
         config: &'a Config,
         variant: &'a Variant,
@@ -98,6 +110,7 @@ impl<'a> VariantSeed<'a> {
         out: &Path,
         device: &'a Device,
         progress: &'a dyn Progress,
+        runner: &'a dyn RolloutRunner,
     ) -> Result<Self, ExperimentError> {
         let dir = rundir::seed_dir(out, variant.id, seed);
         std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
@@ -114,6 +127,7 @@ impl<'a> VariantSeed<'a> {
             shared,
             device,
             progress,
+            runner,
             dir,
             outer,
             per_iteration,
@@ -180,17 +194,16 @@ impl<'a> VariantSeed<'a> {
         &self,
         state: &mut SeedState,
         m: &Models,
-        budget: &mut Budget,
+        budget: &Budget,
         generations_run: &mut u64,
     ) -> Result<bool, ExperimentError> {
         let (seed, variant) = (self.seed, self.variant);
         let it = state.iteration;
         let rollout_dir = rundir::rollouts_dir(&self.dir, it);
         while state.generation_in_iteration < self.per_iteration && !self.budget_spent(state) {
-            if budget.exhausted() {
+            if !budget.spend() {
                 return Ok(false);
             }
-            budget.spend();
             let g = state.generations;
             let mut recorders: Vec<RolloutRecorder> = Vec::new();
             let restarts = state.restarts;
@@ -199,13 +212,14 @@ impl<'a> VariantSeed<'a> {
                 search.max_restarts = self.config.dream.max_restarts;
             }
             let (env, tag) = (&self.env_config, (variant.id, it));
-            let record = match variant.procedure {
+            let record_rollouts = self.iterative();
+            let (record, rollouts) = match variant.procedure {
                 Procedure::Dream => {
                     let real = self
                         .config
                         .dream
                         .real_rollout_after(state.generation_in_iteration);
-                    dream::run_dream_generation(
+                    let r = dream::run_dream_generation(
                         self.config,
                         env,
                         m,
@@ -216,18 +230,22 @@ impl<'a> VariantSeed<'a> {
                         real,
                         &mut recorders,
                         RolloutRecorder::new,
-                    )?
+                    )?;
+                    (r, recorded(recorders))
                 }
-                Procedure::Plan => planner::run_plan_episode(
-                    self.config,
-                    env,
-                    m,
-                    state,
-                    seed,
-                    tag,
-                    &mut recorders,
-                    RolloutRecorder::new,
-                )?,
+                Procedure::Plan => {
+                    let r = planner::run_plan_episode(
+                        self.config,
+                        env,
+                        m,
+                        state,
+                        seed,
+                        tag,
+                        &mut recorders,
+                        RolloutRecorder::new,
+                    )?;
+                    (r, recorded(recorders))
+                }
                 Procedure::Iterative | Procedure::OneShot => run_generation(
                     env,
                     m,
@@ -235,16 +253,16 @@ impl<'a> VariantSeed<'a> {
                     seed,
                     &search,
                     tag,
-                    &mut recorders,
-                    RolloutRecorder::new,
+                    self.runner,
+                    record_rollouts,
                 )?,
             };
-            if self.iterative() {
+            if record_rollouts {
                 std::fs::create_dir_all(&rollout_dir)
                     .map_err(|e| ExperimentError::io(&rollout_dir, e))?;
-                for (i, rec) in recorders.into_iter().enumerate() {
+                for (i, rollout) in rollouts.iter().enumerate() {
                     let path = rundir::rollout_file(&rollout_dir, g, i);
-                    rec.into_rollout().write_npz(&path)?;
+                    rollout.write_npz(&path)?;
                     state.all_data.push(path);
                 }
             }
@@ -300,11 +318,20 @@ impl<'a> VariantSeed<'a> {
         self.progress.status(&format!(
             "{id} seed {seed}: held-out evaluation of iteration {it}"
         ));
-        let evaluate = match self.variant.procedure {
-            Procedure::Plan => evaluate_heldout_planned,
-            _ => evaluate_heldout,
+        let records = match self.variant.procedure {
+            Procedure::Plan => {
+                evaluate_heldout_planned(self.config, &self.env_config, m, state, seed, (id, it))?
+            }
+            _ => evaluate_heldout(
+                self.config,
+                &self.env_config,
+                m,
+                state,
+                seed,
+                (id, it),
+                self.runner,
+            )?,
         };
-        let records = evaluate(self.config, &self.env_config, m, state, seed, (id, it))?;
         for r in &records {
             rundir::append_eval(&self.dir, r)?;
         }

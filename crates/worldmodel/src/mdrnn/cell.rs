@@ -62,7 +62,11 @@ impl Mixture {
 /// Plain-Rust MDN-RNN for single-step inference in rollouts (no burn, no allocation beyond
 /// the outputs). Built from a trained [`Mdrnn`] with [`Mdrnn::to_cell`], or seeded random for
 /// the "untrained" ablations with [`MdrnnCell::untrained`].
-#[derive(Clone, Debug, PartialEq)]
+///
+/// It serialises (for MPI ranks, which run rollouts) as its architecture's fields and its
+/// weights, checked for consistent sizes when read.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "CellWire", try_from = "CellWire")]
 pub struct MdrnnCell {
     pub(super) arch: MdrnnArch,
     pub(super) w_ih: Vec<f32>,
@@ -70,6 +74,70 @@ pub struct MdrnnCell {
     pub(super) bias: Vec<f32>,
     pub(super) head_w: Vec<f32>,
     pub(super) head_b: Vec<f32>,
+}
+
+/// [`MdrnnCell`] as it travels: every field plain, so that compact formats without field
+/// names read it back.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct CellWire {
+    latent_dim: usize,
+    action_dim: usize,
+    hidden_dim: usize,
+    gaussians: usize,
+    residual: bool,
+    w_ih: Vec<f32>,
+    w_hh: Vec<f32>,
+    bias: Vec<f32>,
+    head_w: Vec<f32>,
+    head_b: Vec<f32>,
+}
+
+impl From<MdrnnCell> for CellWire {
+    fn from(c: MdrnnCell) -> Self {
+        let a = c.arch;
+        Self {
+            latent_dim: a.latent_dim,
+            action_dim: a.action_dim,
+            hidden_dim: a.hidden_dim,
+            gaussians: a.gaussians,
+            residual: a.residual,
+            w_ih: c.w_ih,
+            w_hh: c.w_hh,
+            bias: c.bias,
+            head_w: c.head_w,
+            head_b: c.head_b,
+        }
+    }
+}
+
+impl TryFrom<CellWire> for MdrnnCell {
+    type Error = String;
+    fn try_from(w: CellWire) -> std::result::Result<Self, String> {
+        let (l, ad, hd) = (w.latent_dim, w.action_dim, w.hidden_dim);
+        let sizes_ok = w.w_ih.len() == (l + ad) * 4 * hd
+            && w.w_hh.len() == hd * 4 * hd
+            && w.bias.len() == 4 * hd
+            && w.head_w.len() == hd * w.head_b.len();
+        if !sizes_ok {
+            return Err(format!(
+                "an MDN-RNN cell's weights do not fit its shape (latent {l}, action {ad}, hidden {hd})"
+            ));
+        }
+        Ok(Self {
+            arch: MdrnnArch {
+                latent_dim: l,
+                action_dim: ad,
+                hidden_dim: hd,
+                gaussians: w.gaussians,
+                residual: w.residual,
+            },
+            w_ih: w.w_ih,
+            w_hh: w.w_hh,
+            bias: w.bias,
+            head_w: w.head_w,
+            head_b: w.head_b,
+        })
+    }
 }
 
 fn sigmoid_f(x: f32) -> f32 {

@@ -35,7 +35,7 @@ const STRIDE: usize = 2;
 
 /// One convolution as a product: weights `[(ky · 4 + kx) · C_in + c_in, C_out]`, the order
 /// of a channels-last patch.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 struct HostConv {
     cin: usize,
     cout: usize,
@@ -108,7 +108,7 @@ impl HostConv {
 
 /// V's encoder to latent means, on host buffers (see the module documentation). Built once
 /// from a VAE with [`Vae::encoder`] and reused for every batch.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HostEncoder {
     convs: Vec<HostConv>,
     /// Mean head `[1024, L]`, rows in channels-last order of the last feature map.
