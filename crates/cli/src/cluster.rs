@@ -6,11 +6,16 @@
 /// Ranks this process was launched with, as the launcher's environment says (Open MPI's
 /// `mpirun`, MPICH's and Slurm's PMI, PMIx), or 1.
 pub fn launched_ranks() -> usize {
-    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "SLURM_NTASKS"]
-        .iter()
-        .filter_map(|v| std::env::var(v).ok()?.trim().parse::<usize>().ok())
-        .find(|&n| n > 0)
-        .unwrap_or(1)
+    [
+        "OMPI_COMM_WORLD_SIZE",
+        "PMI_SIZE",
+        "PMIX_SIZE",
+        "SLURM_NTASKS",
+    ]
+    .iter()
+    .filter_map(|v| std::env::var(v).ok()?.trim().parse::<usize>().ok())
+    .find(|&n| n > 0)
+    .unwrap_or(1)
 }
 
 #[cfg(feature = "mpi")]
@@ -208,19 +213,17 @@ mod with_mpi {
             cluster.workers(),
             dispatcher.threads().iter().sum::<usize>(),
         );
-        let (study, served) = std::thread::scope(|s| {
-            let study = s.spawn(move || {
-                let runner = pool;
-                experiment_with(&args, &runner, workers)
-            });
-            let served = dispatcher.run();
-            (study.join(), served)
+        // The study's thread is not waited for after a worker's failure: it may be training
+        // for minutes before it next needs the workers.
+        let study = std::thread::spawn(move || {
+            let runner = pool;
+            experiment_with(&args, &runner, workers)
         });
-        let stats = match served {
+        let stats = match dispatcher.run() {
             Ok(stats) => stats,
             Err(e) => fatal(&cluster.world, &e),
         };
-        let out = match study {
+        let out = match study.join() {
             Ok(result) => result?,
             Err(_) => {
                 eprintln!("clothwm: the study's thread panicked");

@@ -337,7 +337,7 @@ pub fn experiment_with(
         let summary = with_threads(args.threads, || {
             run_experiment_with(c, &opts, &bars, runner)
         })?
-            .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
+        .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
         generations_run += summary.generations_run;
         bars.status("writing the report");
         let report = with_threads(args.threads, || {

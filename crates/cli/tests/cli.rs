@@ -219,3 +219,23 @@ fn soak_reports_what_a_blow_up_would_leave() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--steps must be at least 1"));
 }
+
+/// A build without the `mpi` feature launched on several ranks would have every rank run
+/// the whole study into one directory: it refuses, before any work, and says how to build.
+#[cfg(not(feature = "mpi"))]
+#[test]
+fn a_build_without_mpi_refuses_a_launch_on_several_ranks() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_clothwm"))
+        .args(["experiment", "--preset", "smoke", "--out"])
+        .arg(&out)
+        .env("OMPI_COMM_WORLD_SIZE", "4")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("launched on 4 MPI ranks"), "{err}");
+    assert!(err.contains("--features mpi"), "{err}");
+    assert!(!out.exists(), "no work before the check");
+}

@@ -105,8 +105,7 @@ pub fn collect(
                     name: "env",
                     reason: e.to_string(),
                 })?;
-                let (rollout, stats) =
-                    collect_one(env, policy, policy_config, seed, first + i)?;
+                let (rollout, stats) = collect_one(env, policy, policy_config, seed, first + i)?;
                 writer.write(i, &rollout)?;
                 on_done();
                 Ok(stats)

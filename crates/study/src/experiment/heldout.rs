@@ -6,9 +6,9 @@
 
 use foldenv::EnvConfig;
 
-use super::{ExperimentError, RolloutRunner};
 use super::agent::EpisodeOutcome;
 use super::planner::{Planner, evaluate_planner};
+use super::{ExperimentError, RolloutRunner};
 use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{EvalController, EvalRecord, SeedState};

@@ -9,8 +9,8 @@ mod heldout;
 pub mod models;
 pub mod pictures;
 pub mod planner;
-mod procedure;
 pub mod pool;
+mod procedure;
 pub mod rollouts;
 
 use std::path::{Path, PathBuf};

@@ -22,8 +22,8 @@ use serde::Serialize;
 
 use super::ExperimentError;
 use super::rollouts::{
-    AGENT_CACHE, AgentSpec, Answer, Episode, Reply, RolloutRunner, Task, Worker, build_id,
-    decode, encode, fnv1a,
+    AGENT_CACHE, AgentSpec, Answer, Episode, Reply, RolloutRunner, Task, Worker, build_id, decode,
+    encode, fnv1a,
 };
 use crate::assemble::Models;
 
@@ -50,7 +50,8 @@ pub trait WorkerTransport {
 pub enum PoolError {
     /// A worker sent nothing for too long while it held work.
     #[error(
-        "MPI rank {rank} sent nothing for {waited_s:.0} s while it ran {rollouts} rollouts (the limit is {timeout_s:.0} s): it hangs, or its node is lost"
+        "MPI rank {rank} sent nothing for {waited_s:.0} s {} (the limit is {timeout_s:.0} s): it hangs, or its node is lost",
+        doing(*rollouts)
     )]
     Hung {
         /// The rank.
@@ -95,6 +96,15 @@ pub enum PoolError {
     Stopped,
 }
 
+/// What a silent rank was doing, for [`PoolError::Hung`].
+fn doing(rollouts: usize) -> String {
+    match rollouts {
+        0 => "without taking its message".into(),
+        1 => "while it ran 1 rollout".into(),
+        n => format!("while it ran {n} rollouts"),
+    }
+}
+
 /// One unit's answer, as the dispatcher hands it back: (unit index, answer).
 type UnitResult = (usize, Result<Answer, PoolError>);
 
@@ -104,6 +114,8 @@ struct Request {
     agent: Option<(u64, Arc<Vec<u8>>)>,
     /// Encoded tasks, with the rollouts each holds.
     units: Vec<(Vec<u8>, usize)>,
+    /// Whether it is random data (counted apart in [`PoolStats`]).
+    random: bool,
     /// Where each unit's answer goes.
     answers: Sender<UnitResult>,
 }
@@ -129,6 +141,12 @@ pub struct PoolStats {
     pub bytes_received: u64,
     /// Seconds from each request's arrival to its last answer, summed.
     pub request_wall_s: f64,
+    /// Of those, the random data's: seconds, and the env steps its rollouts took.
+    pub random_wall_s: f64,
+    /// Env steps of the random rollouts.
+    pub random_env_steps: u64,
+    /// Env steps of the other rollouts (generations, held-out evaluations).
+    pub evaluate_env_steps: u64,
     /// Seconds the workers spent on the requests' tasks, summed over workers.
     pub worker_compute_s: f64,
     /// Seconds between handing out a unit and its answer beyond the worker's own time on
@@ -194,10 +212,7 @@ pub fn connect<T: Transport>(
             continue;
         };
         match decode::<Reply>(&bytes) {
-            Ok(Reply::Hello {
-                build,
-                threads: t,
-            }) if rank >= 1 && rank <= n => {
+            Ok(Reply::Hello { build, threads: t }) if rank >= 1 && rank <= n => {
                 if build != ours {
                     return Err(PoolError::Mismatch {
                         rank,
@@ -252,6 +267,7 @@ struct Serving {
     left: usize,
     arrived: Instant,
     agent: Option<(u64, Arc<Vec<u8>>)>,
+    random: bool,
 }
 
 impl<T: Transport> Dispatcher<T> {
@@ -284,6 +300,7 @@ impl<T: Transport> Dispatcher<T> {
                             left,
                             arrived: Instant::now(),
                             agent: req.agent,
+                            random: req.random,
                         }));
                         progressed = true;
                     }
@@ -347,8 +364,19 @@ impl<T: Transport> Dispatcher<T> {
                 self.stats.worker_compute_s += compute_s;
                 self.stats.round_trip_overhead_s +=
                     (flight.sent.elapsed().as_secs_f64() - compute_s).max(0.0);
-                if let Answer::Failed(message) = answer {
-                    return self.fail(&mut serving, PoolError::Failed { rank, message });
+                match &answer {
+                    Answer::Failed(message) => {
+                        let message = message.clone();
+                        return self.fail(&mut serving, PoolError::Failed { rank, message });
+                    }
+                    Answer::Episodes(e) => {
+                        self.stats.evaluate_env_steps +=
+                            e.iter().map(|e| e.outcome.steps as u64).sum::<u64>();
+                    }
+                    Answer::Random(r) => {
+                        self.stats.random_env_steps +=
+                            r.iter().map(|(_, s)| s.steps as u64).sum::<u64>();
+                    }
                 }
                 let done = match serving[flight.request].as_mut() {
                     Some(s) => {
@@ -361,7 +389,11 @@ impl<T: Transport> Dispatcher<T> {
                     None => false,
                 };
                 if done && let Some(s) = serving[flight.request].take() {
-                    self.stats.request_wall_s += s.arrived.elapsed().as_secs_f64();
+                    let wall = s.arrived.elapsed().as_secs_f64();
+                    self.stats.request_wall_s += wall;
+                    if s.random {
+                        self.stats.random_wall_s += wall;
+                    }
                 }
             }
             // Hung workers.
@@ -401,11 +433,7 @@ impl<T: Transport> Dispatcher<T> {
         &self.threads
     }
 
-    fn fail(
-        self,
-        serving: &mut [Option<Serving>],
-        err: PoolError,
-    ) -> Result<PoolStats, PoolError> {
+    fn fail(self, serving: &mut [Option<Serving>], err: PoolError) -> Result<PoolStats, PoolError> {
         for s in serving.iter_mut().filter_map(Option::take) {
             let _ = s.answers.send((usize::MAX, Err(err.clone())));
         }
@@ -434,10 +462,12 @@ impl Pool {
         units: Vec<(Vec<u8>, usize)>,
     ) -> Result<Receiver<UnitResult>, ExperimentError> {
         let (tx, rx) = mpsc::channel();
+        let random = agent.is_none();
         self.requests
             .send(Request {
                 agent,
                 units,
+                random,
                 answers: tx,
             })
             .map_err(|_| pool_error(PoolError::Stopped))?;
@@ -469,11 +499,11 @@ impl RolloutRunner for Pool {
         record: bool,
     ) -> Result<Vec<Episode>, ExperimentError> {
         let n = seeds.len();
-        let spec = encode(&AgentSpec::of(env, models)?);
-        let id = fnv1a(&spec);
+        let spec = AgentSpec::of(env, models)?;
+        let id = fnv1a(&encode(&spec));
         let agent_task = encode(&Task::Agent {
             id,
-            spec: Box::new(super::rollouts::decode(&spec)?),
+            spec: Box::new(spec),
         });
         let size = self.unit_size(n);
         let units: Vec<(Vec<u8>, usize)> = (0..n)
@@ -482,7 +512,9 @@ impl RolloutRunner for Pool {
                 let hi = (lo + size).min(n);
                 let task = Task::Evaluate {
                     agent: id,
-                    params: (lo..hi).map(|i| params[i / per_candidate].clone()).collect(),
+                    params: (lo..hi)
+                        .map(|i| params[i / per_candidate].clone())
+                        .collect(),
                     seeds: seeds[lo..hi].to_vec(),
                     record,
                 };
@@ -593,5 +625,239 @@ pub fn serve<T: WorkerTransport>(transport: &mut T, threads: usize) -> Result<()
             let reply = Reply::Done(answer, t0.elapsed().as_secs_f64());
             transport.send(&encode(&reply));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::mpsc::{Receiver, Sender, channel};
+
+    use super::*;
+    use crate::assemble::MemoryPart;
+    use crate::config::Config;
+    use crate::experiment::agent::Perception;
+    use crate::experiment::rollouts::Local;
+    use worldmodel::{Standardizer, Vae};
+
+    /// Rank 0's end of a job of threads.
+    struct Hub {
+        to: Vec<Sender<Vec<u8>>>,
+        from: Receiver<(usize, Vec<u8>)>,
+    }
+
+    impl Transport for Hub {
+        fn workers(&self) -> usize {
+            self.to.len()
+        }
+        fn send(&mut self, rank: usize, bytes: &[u8]) {
+            let _ = self.to[rank - 1].send(bytes.to_vec());
+        }
+        fn poll(&mut self) -> Option<(usize, Vec<u8>)> {
+            self.from.try_recv().ok()
+        }
+    }
+
+    /// A worker's end.
+    struct End {
+        rank: usize,
+        to: Sender<(usize, Vec<u8>)>,
+        from: Receiver<Vec<u8>>,
+    }
+
+    impl WorkerTransport for End {
+        fn send(&mut self, bytes: &[u8]) {
+            let _ = self.to.send((self.rank, bytes.to_vec()));
+        }
+        fn receive(&mut self) -> Vec<u8> {
+            self.from.recv().unwrap_or_else(|_| encode(&Task::Stop))
+        }
+    }
+
+    /// A job of `n` workers: rank 0's end and each worker's.
+    fn job(n: usize) -> (Hub, Vec<End>) {
+        let (up, from) = channel();
+        let (to, ends): (Vec<_>, Vec<_>) = (1..=n)
+            .map(|rank| {
+                let (tx, rx) = channel();
+                let end = End {
+                    rank,
+                    to: up.clone(),
+                    from: rx,
+                };
+                (tx, end)
+            })
+            .unzip();
+        (Hub { to, from }, ends)
+    }
+
+    fn rgb_models(config: &Config) -> Models {
+        let vae = Vae::new(8, 3, &worldmodel::Device::flex());
+        let perception = Perception::vae(vae).unwrap();
+        Models::assemble(config, 0, perception, MemoryPart::Untrained).unwrap()
+    }
+
+    fn smoke_env(config: &Config) -> EnvConfig {
+        let mut env = config.env.clone();
+        env.observation.mode = foldenv::config::ObservationMode::Both;
+        env
+    }
+
+    /// Runs `f` with a pool of `n` workers serving on threads; returns what `f` returned
+    /// and the dispatcher's result.
+    fn with_pool<T: Send>(
+        n: usize,
+        timeout: Duration,
+        f: impl FnOnce(&Pool) -> T + Send,
+    ) -> (T, Result<PoolStats, PoolError>) {
+        let (hub, ends) = job(n);
+        std::thread::scope(|s| {
+            for mut end in ends {
+                s.spawn(move || serve(&mut end, 1).unwrap());
+            }
+            let (pool, dispatcher) = connect(hub, timeout).unwrap();
+            let user = s.spawn(move || f(&pool));
+            let served = dispatcher.run();
+            (user.join().unwrap(), served)
+        })
+    }
+
+    #[test]
+    fn rollouts_on_workers_equal_rollouts_here_bit_for_bit() {
+        let config = Config::preset("smoke").unwrap();
+        let env = smoke_env(&config);
+        let models = rgb_models(&config);
+        let n_params = models.brain.num_params().unwrap();
+        let params: Vec<Vec<f32>> = (0..3)
+            .map(|c| {
+                (0..n_params)
+                    .map(|i| ((i * 7 + c * 13) % 11) as f32 * 0.05 - 0.25)
+                    .collect()
+            })
+            .collect();
+        let seeds: Vec<u64> = (0..6).map(|i| 100 + i).collect();
+        let here = Local
+            .evaluate(&env, &models, &params, 2, &seeds, true)
+            .unwrap();
+        for workers in [1, 3] {
+            let (there, served) = with_pool(workers, Duration::from_secs(60), |pool| {
+                pool.evaluate(&env, &models, &params, 2, &seeds, true)
+                    .unwrap()
+            });
+            let stats = served.unwrap();
+            assert_eq!(there.len(), here.len());
+            for (a, b) in there.iter().zip(&here) {
+                assert_eq!(a.outcome, b.outcome, "{workers} workers");
+                assert_eq!(a.rollout, b.rollout, "{workers} workers");
+            }
+            assert!(
+                here.iter()
+                    .all(|e| e.rollout.as_ref().is_some_and(|r| r.has_images()))
+            );
+            assert_eq!(stats.rollouts, 6);
+            assert_eq!(
+                stats.agents_sent as usize,
+                workers.min(stats.units as usize)
+            );
+        }
+    }
+
+    #[test]
+    fn random_data_on_workers_equals_random_data_here() {
+        let config = Config::preset("smoke").unwrap();
+        let env = smoke_env(&config);
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("here"), dir.path().join("there"));
+        let writer =
+            |d: &std::path::Path| DatasetWriter::create(d, dataset::WriteMode::New).unwrap();
+        Local
+            .collect_random(&env, &config.policy, 5, 9, writer(&a), &|| {})
+            .unwrap();
+        let (done, served) = with_pool(2, Duration::from_secs(60), |pool| {
+            pool.collect_random(&env, &config.policy, 5, 9, writer(&b), &|| {})
+        });
+        done.unwrap();
+        served.unwrap();
+        let files = |d: &std::path::Path| {
+            let mut v: Vec<_> = std::fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .collect();
+            v.sort();
+            v
+        };
+        let (fa, fb) = (files(&a), files(&b));
+        assert_eq!(fa.len(), 6, "five rollouts and the manifest");
+        for (x, y) in fa.iter().zip(&fb) {
+            assert_eq!(x.file_name(), y.file_name());
+            assert_eq!(
+                std::fs::read(x).unwrap(),
+                std::fs::read(y).unwrap(),
+                "{x:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_silent_worker_stops_the_pool_naming_its_rank() {
+        let config = Config::preset("smoke").unwrap();
+        let env = config.env.clone();
+        let standardizer = Standardizer {
+            mean: vec![0.0; 78],
+            std: vec![1.0; 78],
+        };
+        let models = Models::assemble(
+            &config,
+            0,
+            Perception::Keypoints(standardizer),
+            MemoryPart::None,
+        )
+        .unwrap();
+        let params = vec![models.brain.initial_params(0).unwrap()];
+        // Rank 1 greets, then takes its work and never answers.
+        let (hub, mut ends) = job(1);
+        let mut end = ends.pop().unwrap();
+        end.send(&encode(&Reply::Hello {
+            build: build_id(),
+            threads: 1,
+        }));
+        let (pool, dispatcher) = connect(hub, Duration::from_millis(300)).unwrap();
+        let (result, served) = std::thread::scope(|s| {
+            let user = s.spawn(move || pool.evaluate(&env, &models, &params, 1, &[1], false));
+            let served = dispatcher.run();
+            (user.join().unwrap(), served)
+        });
+        drop(end);
+        let err = served.unwrap_err();
+        assert!(matches!(err, PoolError::Hung { rank: 1, .. }), "{err}");
+        assert!(err.to_string().contains("MPI rank 1 sent nothing"), "{err}");
+        let err = result.unwrap_err().to_string();
+        assert!(err.contains("MPI rank 1"), "{err}");
+    }
+
+    #[test]
+    fn a_worker_of_another_build_is_refused_before_any_work() {
+        let (hub, ends) = job(2);
+        for (i, mut end) in ends.into_iter().enumerate() {
+            let build = if i == 1 {
+                "clothwm 0.0.0 binary 0".into()
+            } else {
+                build_id()
+            };
+            end.send(&encode(&Reply::Hello { build, threads: 2 }));
+        }
+        let err = connect(hub, Duration::from_secs(5)).err().unwrap();
+        assert!(matches!(err, PoolError::Mismatch { rank: 2, .. }), "{err}");
+        assert!(err.to_string().contains("another build"), "{err}");
+    }
+
+    #[test]
+    fn a_worker_that_never_greets_is_named() {
+        let (hub, mut ends) = job(2);
+        ends[0].send(&encode(&Reply::Hello {
+            build: build_id(),
+            threads: 1,
+        }));
+        let err = connect(hub, Duration::from_millis(200)).err().unwrap();
+        assert!(matches!(err, PoolError::Hung { rank: 2, .. }), "{err}");
     }
 }

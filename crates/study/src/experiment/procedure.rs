@@ -18,8 +18,8 @@ use worldmodel::Device;
 use super::agent::Perception;
 use super::heldout::{evaluate_heldout, evaluate_heldout_planned};
 use super::{
-    Budget, ExperimentError, Progress, RolloutRunner, Search, Shared, dream, mdrnn_config,
-    models, pictures, planner, run_generation, schedule, vae_config,
+    Budget, ExperimentError, Progress, RolloutRunner, Search, Shared, dream, mdrnn_config, models,
+    pictures, planner, run_generation, schedule, vae_config,
 };
 use crate::assemble::{MemoryPart, Models};
 use crate::config::Config;

@@ -342,7 +342,10 @@ fn host_encoder_rows_do_not_depend_on_the_batch() {
     let encoder = Vae::new(32, 4, &device).encoder().unwrap();
     let all = encoder.encode_images(&images).unwrap();
     for (i, image) in images.chunks(IMAGE_LEN).enumerate() {
-        assert_eq!(encoder.encode_images(image).unwrap(), all[i * 32..(i + 1) * 32]);
+        assert_eq!(
+            encoder.encode_images(image).unwrap(),
+            all[i * 32..(i + 1) * 32]
+        );
     }
     for start in 1..19 {
         let tail = encoder.encode_images(&images[start * IMAGE_LEN..]).unwrap();
