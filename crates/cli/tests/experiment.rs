@@ -224,14 +224,18 @@ fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
         }
     }
 
-    // Interrupted after 9 generations and resumed: the same metrics, generation for generation.
+    // Interrupted after 9 generations and resumed: the same metrics, generation for generation,
+    // with two and then three (variant, seed) runs trained at once.
     let part = temp_dir("smoke-resume");
-    let stopped = run_smoke(&part, &["--stop-after-generations", "9"]);
+    let stopped = run_smoke(
+        &part,
+        &["--stop-after-generations", "9", "--parallel-runs", "2"],
+    );
     assert!(!stopped.status.success());
     assert!(String::from_utf8_lossy(&stopped.stderr).contains("--resume"));
     let refused = run_smoke(&part, &[]);
     assert!(String::from_utf8_lossy(&refused.stderr).contains("already holds a run"));
-    let resumed = run_smoke(&part, &["--resume"]);
+    let resumed = run_smoke(&part, &["--resume", "--parallel-runs", "3"]);
     assert!(
         resumed.status.success(),
         "{}",

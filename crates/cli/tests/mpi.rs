@@ -137,10 +137,13 @@ fn mpi_ranks_give_the_metrics_of_one_process_and_survive_a_lost_rank() {
     let tmp = tempfile::tempdir().unwrap();
     let want = reference(tmp.path());
 
-    for ranks in [2, 3] {
+    // Three ranks also train three (variant, seed) runs at once.
+    for (ranks, runs) in [(2, "1"), (3, "3")] {
         let out = tmp.path().join(format!("np{ranks}"));
         let mut c = mpirun(ranks);
-        c.arg(BIN).args(experiment_args(&out));
+        c.arg(BIN)
+            .args(experiment_args(&out))
+            .args(["--parallel-runs", runs]);
         let o = run(c);
         ok(&o, &format!("{ranks} ranks"));
         assert_eq!(metrics(&out), want, "{ranks} ranks");

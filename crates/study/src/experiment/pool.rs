@@ -499,6 +499,9 @@ impl RolloutRunner for Pool {
         record: bool,
     ) -> Result<Vec<Episode>, ExperimentError> {
         let n = seeds.len();
+        if n == 0 {
+            return Ok(Vec::new());
+        }
         let spec = AgentSpec::of(env, models)?;
         let id = fnv1a(&encode(&spec));
         let agent_task = encode(&Task::Agent {
@@ -550,6 +553,10 @@ impl RolloutRunner for Pool {
         on_done: &(dyn Fn() + Sync),
     ) -> Result<(), ExperimentError> {
         foldenv::ClothFoldEnv::new(env.clone())?;
+        if rollouts == 0 {
+            collect::finish(env, PolicyKind::Random, seed, writer, &[])?;
+            return Ok(());
+        }
         let first = writer.first_index();
         // Random rollouts are many: units of one worker's threads, whatever the count.
         let size = self.threads.max(1);
