@@ -4,18 +4,14 @@
 //! rank would run the whole study into the same directory).
 
 /// Ranks this process was launched with, as the launcher's environment says (Open MPI's
-/// `mpirun`, MPICH's and Slurm's PMI, PMIx), or 1.
+/// `mpirun`, PMI's launchers, a Slurm job step started by `srun`; not `SLURM_NTASKS`, which
+/// a batch script's own single process sees too), or 1.
 pub fn launched_ranks() -> usize {
-    [
-        "OMPI_COMM_WORLD_SIZE",
-        "PMI_SIZE",
-        "PMIX_SIZE",
-        "SLURM_NTASKS",
-    ]
-    .iter()
-    .filter_map(|v| std::env::var(v).ok()?.trim().parse::<usize>().ok())
-    .find(|&n| n > 0)
-    .unwrap_or(1)
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "SLURM_STEP_NUM_TASKS"]
+        .iter()
+        .filter_map(|v| std::env::var(v).ok()?.trim().parse::<usize>().ok())
+        .find(|&n| n > 0)
+        .unwrap_or(1)
 }
 
 #[cfg(feature = "mpi")]
