@@ -88,8 +88,10 @@ fn reference(tmp: &Path) -> Vec<(PathBuf, Vec<String>)> {
     m
 }
 
-/// The pid of `rank` of the job `mpirun` started, from the ranks' environments.
-fn rank_pid(rank: usize, timeout: Duration) -> u32 {
+/// The pid of `rank` of the job `mpirun` started into `out`, from the ranks' command lines
+/// and environments.
+fn rank_pid(rank: usize, out: &Path, timeout: Duration) -> u32 {
+    let out = out.display().to_string();
     let start = Instant::now();
     loop {
         for entry in std::fs::read_dir("/proc").unwrap().flatten() {
@@ -99,7 +101,8 @@ fn rank_pid(rank: usize, timeout: Duration) -> u32 {
             let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
                 continue;
             };
-            if !cmd.starts_with(BIN.as_bytes()) {
+            let ours = cmd.split(|&b| b == 0).any(|arg| arg == out.as_bytes());
+            if !cmd.starts_with(BIN.as_bytes()) || !ours {
                 continue;
             }
             let env = std::fs::read(entry.path().join("environ")).unwrap_or_default();
@@ -164,7 +167,7 @@ fn mpi_ranks_give_the_metrics_of_one_process_and_survive_a_lost_rank() {
         .spawn()
         .unwrap();
     wait_for_generations(&out, 2, &mut child);
-    kill("-KILL", rank_pid(2, Duration::from_secs(30)));
+    kill("-KILL", rank_pid(2, &out, Duration::from_secs(30)));
     let o = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     println!("--- killed worker rank 2 ---\n{err}");
@@ -191,7 +194,7 @@ fn mpi_ranks_give_the_metrics_of_one_process_and_survive_a_lost_rank() {
         .spawn()
         .unwrap();
     wait_for_generations(&out, 1, &mut child);
-    let pid = rank_pid(1, Duration::from_secs(30));
+    let pid = rank_pid(1, &out, Duration::from_secs(30));
     kill("-STOP", pid);
     let o = child.wait_with_output().unwrap();
     // The job's abort ends the stopped rank too; make sure of it.
