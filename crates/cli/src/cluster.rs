@@ -226,6 +226,9 @@ mod with_mpi {
                 cluster.abort(101)
             }
         };
+        if stats.requests == 0 {
+            return Ok(());
+        }
         eprintln!(
             "MPI: {} worker ranks ({} threads), {} requests, {} rollouts in {} units; {:.1} ms per request beyond the workers' balanced share; {:.1} MB sent, {:.1} MB received",
             stats.workers,
@@ -240,8 +243,12 @@ mod with_mpi {
         write_stats(&out, &stats)
     }
 
-    /// Writes the pool's figures to `RUN/mpi.json` (through a temporary file).
+    /// Writes the pool's figures to `RUN/mpi.json` (through a temporary file); nothing when
+    /// there is no run directory (`--plan`).
     fn write_stats(out: &std::path::Path, stats: &pool::PoolStats) -> Result<()> {
+        if !out.is_dir() {
+            return Ok(());
+        }
         let mut v = serde_json::to_value(stats)?;
         v["overhead_ms_per_request"] = stats.overhead_ms_per_request().into();
         let path = out.join("mpi.json");
