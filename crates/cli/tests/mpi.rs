@@ -3,7 +3,7 @@
 //! that ends the run with an error naming it and a resume that loses and repeats nothing,
 //! and a rank of another build refused before any work.
 //!
-//! `cargo test --release -p clothwm --features mpi --test mpi`
+//! `cargo test --release --workspace --features clothwm/mpi --test mpi`
 #![cfg(feature = "mpi")]
 
 use std::path::{Path, PathBuf};
