@@ -270,6 +270,14 @@ pub fn experiment_with(
         None if workers > 0 => worker_threads.div_ceil(per_generation).clamp(1, pairs),
         None => 1,
     };
+    let uses_v = variants
+        .iter()
+        .any(|v| v.state == study::variants::StateKind::Vae);
+    if workers > 0 && uses_v && runs.iter().any(|(c, _)| c.study.device != "cpu") {
+        bail!(
+            "under mpirun V encodes on the CPU on every rank, and a GPU's rounding differs: run the study with --device cpu (study.device = \"cpu\")"
+        );
+    }
     let at_once = (parallel_runs.min(pairs) * per_generation).max(config.study.random_rollouts);
     if workers > at_once {
         bail!(
