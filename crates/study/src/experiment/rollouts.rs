@@ -12,7 +12,7 @@ use std::collections::VecDeque;
 
 use dataset::{DatasetWriter, Rollout};
 use foldenv::collect::{self, RolloutStats};
-use foldenv::{ClothFoldEnv, EnvConfig, PolicyConfig, PolicyKind, RolloutRecorder};
+use foldenv::{ClothFoldEnv, EnvConfig, PolicyConfig, PolicyKind, Recorder, RolloutRecorder};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use worldmodel::{MdrnnCell, Standardizer, VaeEncoder};
@@ -106,53 +106,53 @@ impl RolloutRunner for Local {
 /// [`evaluate`] with a recorder per rollout when `record`, none otherwise.
 fn run_episodes(
     env: &EnvConfig,
-    (perception, memory, brain): (&Perception, &Memory, &Brain),
+    agent: (&Perception, &Memory, &Brain),
     params: &[Vec<f32>],
     per_candidate: usize,
     seeds: &[u64],
     record: bool,
 ) -> Result<Vec<Episode>, ExperimentError> {
-    let n = seeds.len();
+    let run = (env, agent, params, per_candidate, seeds);
     if record {
-        let mut recs: Vec<RolloutRecorder> = (0..n).map(|_| RolloutRecorder::new()).collect();
-        let outcomes = evaluate(
-            env,
-            perception,
-            memory,
-            brain,
-            params,
-            per_candidate,
-            seeds,
-            &mut recs,
-        )?;
-        Ok(outcomes
-            .into_iter()
-            .zip(recs)
-            .map(|(outcome, r)| Episode {
-                outcome,
-                rollout: Some(r.into_rollout()),
-            })
-            .collect())
+        let recorders = seeds.iter().map(|_| RolloutRecorder::new()).collect();
+        watched(run, recorders, |r| Some(r.into_rollout()))
     } else {
-        let mut recs = vec![(); n];
-        let outcomes = evaluate(
-            env,
-            perception,
-            memory,
-            brain,
-            params,
-            per_candidate,
-            seeds,
-            &mut recs,
-        )?;
-        Ok(outcomes
-            .into_iter()
-            .map(|outcome| Episode {
-                outcome,
-                rollout: None,
-            })
-            .collect())
+        watched(run, vec![(); seeds.len()], |()| None)
     }
+}
+
+/// The rollouts of `run` (env, agent, C's parameters, rollouts per candidate, seeds), each
+/// watched by its recorder, which `rollout` turns into what the episode keeps.
+#[allow(clippy::type_complexity)]
+fn watched<R: Recorder + Send>(
+    (env, (perception, memory, brain), params, per_candidate, seeds): (
+        &EnvConfig,
+        (&Perception, &Memory, &Brain),
+        &[Vec<f32>],
+        usize,
+        &[u64],
+    ),
+    mut recorders: Vec<R>,
+    rollout: fn(R) -> Option<Rollout>,
+) -> Result<Vec<Episode>, ExperimentError> {
+    let outcomes = evaluate(
+        env,
+        perception,
+        memory,
+        brain,
+        params,
+        per_candidate,
+        seeds,
+        &mut recorders,
+    )?;
+    Ok(outcomes
+        .into_iter()
+        .zip(recorders)
+        .map(|(outcome, r)| Episode {
+            outcome,
+            rollout: rollout(r),
+        })
+        .collect())
 }
 
 /// What a rank needs to run an agent's rollouts: the env and V, M and C's architecture,
