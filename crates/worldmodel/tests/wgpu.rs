@@ -5,7 +5,7 @@
 //! software Vulkan (Debian: `mesa-vulkan-drivers`) provides one:
 //!
 //! ```sh
-//! cargo test --release -p worldmodel --features wgpu --test wgpu -- --nocapture
+//! cargo test --profile gpu-test -p worldmodel --features wgpu --test wgpu -- --nocapture
 //! ```
 #![cfg(feature = "wgpu")]
 
