@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import argparse
 import time
-import tomllib
+import tomllib  # Python >= 3.11
 
 import numpy as np
 

@@ -4,8 +4,11 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import clothwm
+
+pytest.importorskip("tomllib")  # the example reads the env's config with it (Python >= 3.11)
 
 
 def load_example():
