@@ -56,6 +56,29 @@ impl<R: Recorder + ?Sized> Recorder for &mut R {
     }
 }
 
+/// A recorder that may be absent records when it is there (one type for "record" and
+/// "don't" in the same batch of episodes).
+impl<R: Recorder> Recorder for Option<R> {
+    fn on_reset(&mut self, env: &mut ClothFoldEnv, obs: &Observation) -> Result<(), EnvError> {
+        self.as_mut().map_or(Ok(()), |r| r.on_reset(env, obs))
+    }
+    fn wants_frames(&self) -> bool {
+        self.as_ref().is_some_and(R::wants_frames)
+    }
+    fn on_frame(&mut self, env: &mut ClothFoldEnv) -> Result<(), EnvError> {
+        self.as_mut().map_or(Ok(()), |r| r.on_frame(env))
+    }
+    fn on_step(
+        &mut self,
+        env: &mut ClothFoldEnv,
+        action: &Action,
+        step: &Step,
+    ) -> Result<(), EnvError> {
+        self.as_mut()
+            .map_or(Ok(()), |r| r.on_step(env, action, step))
+    }
+}
+
 /// Forwards to several recorders in order.
 impl<A: Recorder, B: Recorder> Recorder for (A, B) {
     fn on_reset(&mut self, env: &mut ClothFoldEnv, obs: &Observation) -> Result<(), EnvError> {

@@ -4,8 +4,8 @@ use dataset::{Dataset, DatasetWriter, Rollout, WriteMode};
 use foldenv::collect::collect;
 use foldenv::config::ObservationMode;
 use foldenv::{
-    ClothFoldEnv, EnvConfig, PolicyConfig, PolicyKind, RolloutRecorder, VideoEvery, VideoRecorder,
-    make_policy, run_episode,
+    ClothFoldEnv, EnvConfig, PolicyConfig, PolicyKind, Recorder, RolloutRecorder, VideoEvery,
+    VideoRecorder, make_policy, run_episode,
 };
 
 fn small() -> EnvConfig {
@@ -56,6 +56,22 @@ fn the_rollout_recorder_makes_a_valid_dataset_rollout() {
     let path = dir.path().join("r.npz");
     r.write_npz(&path).unwrap();
     assert_eq!(Rollout::read_npz(&path).unwrap(), r);
+}
+
+#[test]
+fn an_optional_recorder_records_only_when_present() {
+    let mut env = ClothFoldEnv::new(small()).unwrap();
+    let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
+    let mut alone = RolloutRecorder::new();
+    run_episode(&mut env, policy.as_mut(), 4, &mut alone).unwrap();
+    let mut present = Some(RolloutRecorder::new());
+    run_episode(&mut env, policy.as_mut(), 4, &mut present).unwrap();
+    assert_eq!(present.unwrap().into_rollout(), alone.into_rollout());
+    let mut absent: Option<VideoRecorder> = None;
+    assert!(!absent.wants_frames());
+    run_episode(&mut env, policy.as_mut(), 4, &mut absent).unwrap();
+    let video = Some(VideoRecorder::new(None, 16, VideoEvery::Frame, false));
+    assert!(video.wants_frames());
 }
 
 #[test]

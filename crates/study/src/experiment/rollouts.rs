@@ -12,7 +12,7 @@ use std::collections::VecDeque;
 
 use dataset::{DatasetWriter, Rollout};
 use foldenv::collect::{self, RolloutStats};
-use foldenv::{ClothFoldEnv, EnvConfig, PolicyConfig, PolicyKind, Recorder, RolloutRecorder};
+use foldenv::{ClothFoldEnv, EnvConfig, PolicyConfig, PolicyKind, RolloutRecorder};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use worldmodel::{MdrnnCell, Standardizer, VaeEncoder};
@@ -106,35 +106,16 @@ impl RolloutRunner for Local {
 /// [`evaluate`] with a recorder per rollout when `record`, none otherwise.
 fn run_episodes(
     env: &EnvConfig,
-    agent: (&Perception, &Memory, &Brain),
+    (perception, memory, brain): (&Perception, &Memory, &Brain),
     params: &[Vec<f32>],
     per_candidate: usize,
     seeds: &[u64],
     record: bool,
 ) -> Result<Vec<Episode>, ExperimentError> {
-    let run = (env, agent, params, per_candidate, seeds);
-    if record {
-        let recorders = seeds.iter().map(|_| RolloutRecorder::new()).collect();
-        watched(run, recorders, |r| Some(r.into_rollout()))
-    } else {
-        watched(run, vec![(); seeds.len()], |()| None)
-    }
-}
-
-/// The rollouts of `run` (env, agent, C's parameters, rollouts per candidate, seeds), each
-/// watched by its recorder, which `rollout` turns into what the episode keeps.
-#[allow(clippy::type_complexity)]
-fn watched<R: Recorder + Send>(
-    (env, (perception, memory, brain), params, per_candidate, seeds): (
-        &EnvConfig,
-        (&Perception, &Memory, &Brain),
-        &[Vec<f32>],
-        usize,
-        &[u64],
-    ),
-    mut recorders: Vec<R>,
-    rollout: fn(R) -> Option<Rollout>,
-) -> Result<Vec<Episode>, ExperimentError> {
+    let mut recorders: Vec<Option<RolloutRecorder>> = seeds
+        .iter()
+        .map(|_| record.then(RolloutRecorder::new))
+        .collect();
     let outcomes = evaluate(
         env,
         perception,
@@ -150,7 +131,7 @@ fn watched<R: Recorder + Send>(
         .zip(recorders)
         .map(|(outcome, r)| Episode {
             outcome,
-            rollout: rollout(r),
+            rollout: r.map(RolloutRecorder::into_rollout),
         })
         .collect())
 }
