@@ -410,7 +410,7 @@ pub fn report(args: ReportArgs) -> Result<()> {
         // The sweep's settings are its first run's (all values share the [report] section).
         let cfg = match runs.first() {
             Some((_, dir)) => match study::rundir::RunMeta::load(dir)? {
-                Some(meta) => meta.config(dir)?.report,
+                Some(meta) => meta.report_config(dir)?,
                 None => study::config::ReportConfig::default(),
             },
             None => study::config::ReportConfig::default(),

@@ -21,9 +21,9 @@
 //!   the smallest final `env_steps` over every seed of every variant, so all reached it.
 
 use crate::ReportConfig;
-use study::rundir::{EvalController, EvalRecord, RunData, SeedRun, VariantRun};
-use study::stats::{MeanCi, mean_ci95};
-use study::variants::Variant;
+use runformat::rundir::{EvalController, EvalRecord, RunData, SeedRun, VariantRun};
+use runformat::stats::{MeanCi, mean_ci95};
+use runformat::variants::Variant;
 
 /// Curves of one seed, one entry per generation.
 #[derive(Clone, Debug, PartialEq)]

@@ -3,9 +3,9 @@
 //! M's open-loop prediction errors, and the CEM dynamics oracle. Each table is a header,
 //! rows and a note, written into both documents.
 
-use study::rundir::{RunData, SeedRun};
-use study::stats::mean_ci95;
-use study::variants::Procedure;
+use runformat::rundir::{RunData, SeedRun};
+use runformat::stats::mean_ci95;
+use runformat::variants::Procedure;
 
 use super::document::{Row, fmt_ci};
 
@@ -85,7 +85,7 @@ fn reach_table(run: &RunData) -> Table {
                     s.evals
                         .iter()
                         .rev()
-                        .find(|e| e.controller == study::rundir::EvalController::Best)
+                        .find(|e| e.controller == runformat::rundir::EvalController::Best)
                 })
                 .map(|e| e.heldout_normalized_performance)
                 .collect();

@@ -11,10 +11,10 @@ use super::findings::{Comparison, Finding, Verdict};
 use super::montage::xml_escape;
 use super::summary_figure::SUMMARY_FIGURE;
 use crate::ReportConfig;
-use study::plan::{duration_unit, fmt_duration};
-use study::rundir::{RunData, SeedRun};
-use study::stats::MeanCi;
-use study::variants::Group;
+use runformat::durations::{duration_unit, fmt_duration};
+use runformat::rundir::{RunData, SeedRun};
+use runformat::stats::MeanCi;
+use runformat::variants::Group;
 
 /// Everything both documents are written from.
 pub struct Doc<'a> {

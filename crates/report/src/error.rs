@@ -6,7 +6,7 @@
 pub enum ReportError {
     /// The run directory could not be read, or the report not written into it.
     #[error(transparent)]
-    Run(#[from] study::rundir::RunDirError),
+    Run(#[from] runformat::rundir::RunDirError),
     /// The report settings are out of range.
     #[error("invalid report settings: {0}")]
     Config(String),

@@ -16,7 +16,7 @@ use plotters::style::FontStyle;
 use super::analysis::{CurvePoint, VariantCurves};
 use super::error::ReportError;
 use crate::ReportConfig;
-use study::variants::{Group, Variant};
+use runformat::variants::{Group, Variant};
 
 /// DejaVu Sans, embedded so figures render on machines without fonts (licence next to it).
 pub(crate) static FONT_TTF: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");

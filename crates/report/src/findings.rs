@@ -3,7 +3,7 @@
 //! Every comparison uses the same metric: each seed's best normalised performance (training,
 //! best so far). For a pair (A, B) the report computes the difference of the means over seeds,
 //! d = mean(A) − mean(B), with its 95% Welch interval [low, high] (Welch–Satterthwaite degrees
-//! of freedom, [`study::stats::welch_diff_ci95`]). The rules (also printed in the report):
+//! of freedom, [`runformat::stats::welch_diff_ci95`]). The rules (also printed in the report):
 //!
 //! - "A beats B" (findings 1 and 2), per pair: **supported** when low > 0; **not supported**
 //!   when high < 0; **inconclusive** otherwise (the interval contains 0).
@@ -20,7 +20,7 @@
 //!
 //! For an inconclusive pair the report says how many seeds per variant a decisive answer
 //! would need if the observed difference and spreads held: the smallest n (up to
-//! [`MAX_SEEDS`]) with t_{0.975, ν_n} · s_p · √(2/n) < g ([`study::stats::seeds_needed`]).
+//! [`MAX_SEEDS`]) with t_{0.975, ν_n} · s_p · √(2/n) < g ([`runformat::stats::seeds_needed`]).
 //! Here s_p = √((s_A² + s_B²)/2) is the pooled standard deviation of the two variants' seeds
 //! for equal seed counts, ν_n = (n − 1)(s_A² + s_B²)² / (s_A⁴ + s_B⁴) the Welch–Satterthwaite
 //! degrees of freedom of n seeds each (2n − 2 for equal spreads), so n equal to the observed
@@ -32,8 +32,8 @@
 
 use super::analysis::{Analysis, VariantSummary};
 use super::figures::format_steps;
-use study::stats::{DiffCi, MeanCi, sample_std, seeds_needed, welch_diff_ci95};
-use study::variants::order as variant_order;
+use runformat::stats::{DiffCi, MeanCi, sample_std, seeds_needed, welch_diff_ci95};
+use runformat::variants::order as variant_order;
 
 /// The most seeds per variant the report will suggest; beyond it, "more than".
 pub const MAX_SEEDS: usize = 1000;
@@ -213,7 +213,7 @@ pub fn seeds_to_decide(question: Question, a: &[f64], b: &[f64]) -> SeedsNeeded 
     let finite =
         |xs: &[f64]| -> Vec<f64> { xs.iter().copied().filter(|x| x.is_finite()).collect() };
     let (a, b) = (finite(a), finite(b));
-    let (Some(ma), Some(mb)) = (study::stats::mean(&a), study::stats::mean(&b)) else {
+    let (Some(ma), Some(mb)) = (runformat::stats::mean(&a), runformat::stats::mean(&b)) else {
         return SeedsNeeded::Unknown;
     };
     let d = ma - mb;

@@ -1,10 +1,10 @@
-//! The study report: reads a run directory (through [`study::rundir`], the on-disk contract)
+//! The study report: reads a run directory (through [`runformat::rundir`], the on-disk contract)
 //! and writes `RUN/report/` — `report.md`, a self-contained `index.html`, every figure as
 //! PNG and SVG, and `summary.json` (the numbers and verdicts for programs, [`summary_json`]).
 //!
 //! Pipeline: [`load_run`] → [`analysis::analyse`] (curves, summaries) →
 //! [`findings::evaluate_findings`] → figures ([`figures`], [`summary_figure`], [`montage`]) →
-//! documents ([`document`], [`summary_json`]). Every file is written whole ([`study::rundir::write`]). The settings are
+//! documents ([`document`], [`summary_json`]). Every file is written whole ([`runformat::rundir::write`]). The settings are
 //! the run's own `[report]` section unless the caller passes others.
 //!
 //! ```no_run
@@ -30,8 +30,8 @@ use std::path::{Path, PathBuf};
 pub use analysis::{Analysis, analyse};
 pub use error::ReportError;
 pub use findings::{Finding, Verdict, evaluate_findings};
-pub use study::config::ReportConfig;
-pub use study::rundir::{
+pub use runformat::ReportConfig;
+pub use runformat::rundir::{
     GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run, report_dir,
 };
 pub use sweep::{SweepOutputs, write_sweep_report};
@@ -73,7 +73,7 @@ pub struct ReportOutputs {
 /// run was started with (the `[report]` section of the configuration in its `run.json`).
 pub fn write_report(run_dir: &Path) -> Result<ReportOutputs, ReportError> {
     let run = load_run(run_dir)?;
-    let cfg = run.meta.config(run_dir)?.report;
+    let cfg = run.meta.report_config(run_dir)?;
     cfg.validate().map_err(ReportError::Config)?;
     write_run_report(&run, &cfg)
 }
@@ -97,8 +97,8 @@ fn write_run_report(run: &RunData, cfg: &ReportConfig) -> Result<ReportOutputs, 
     for f in &figures {
         let png = dir.join(format!("{}.png", f.name));
         let svg = dir.join(format!("{}.svg", f.name));
-        study::rundir::write(&png, &f.png)?;
-        study::rundir::write(&svg, f.svg.as_bytes())?;
+        runformat::rundir::write(&png, &f.png)?;
+        runformat::rundir::write(&svg, f.svg.as_bytes())?;
         figure_files.push(FigureFiles {
             name: f.name.clone(),
             png,
@@ -120,9 +120,9 @@ fn write_run_report(run: &RunData, cfg: &ReportConfig) -> Result<ReportOutputs, 
     let report_md = dir.join("report.md");
     let index_html = dir.join("index.html");
     let summary = dir.join("summary.json");
-    study::rundir::write(&report_md, md.as_bytes())?;
-    study::rundir::write(&index_html, html.as_bytes())?;
-    study::rundir::write_json_pretty(
+    runformat::rundir::write(&report_md, md.as_bytes())?;
+    runformat::rundir::write(&index_html, html.as_bytes())?;
+    runformat::rundir::write_json_pretty(
         &summary,
         &summary_json::summary_json(run, &analysis, &findings),
     )?;

@@ -7,7 +7,7 @@ use plotters::prelude::*;
 
 use super::analysis::VariantSummary;
 use super::figures::{Fonts, GRID, Plot, Swatch, draw_legend, err, layout, variant_colour};
-use study::stats::MeanCi;
+use runformat::stats::MeanCi;
 
 /// File stem of the summary figure.
 pub const SUMMARY_FIGURE: &str = "summary_normalized_performance";

@@ -35,8 +35,8 @@ use serde_json::{Map, Value, json};
 use super::analysis::{Analysis, VariantSummary, analyse};
 use super::findings::Finding;
 use crate::ReportConfig;
-use study::rundir::RunData;
-use study::stats::MeanCi;
+use runformat::rundir::RunData;
+use runformat::stats::MeanCi;
 
 /// A number, or null when it is not finite.
 fn number(x: f64) -> Value {

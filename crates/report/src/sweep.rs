@@ -6,10 +6,10 @@
 
 use std::path::Path;
 
+use runformat::rundir::{RUN_JSON, RunData, SweepMeta, load_run, report_dir};
+use runformat::stats::{MeanCi, mean_ci95};
+use runformat::variants::VARIANTS;
 use serde_json::{Map, Value, json};
-use study::rundir::{RUN_JSON, RunData, SweepMeta, load_run, report_dir};
-use study::stats::{MeanCi, mean_ci95};
-use study::variants::VARIANTS;
 
 use crate::analysis::{Analysis, VariantCurves, VariantSummary, analyse, best_at_budget};
 use crate::document::{CSS, Row, data_uri, fmt_ci, html_table, md_table};
@@ -173,8 +173,8 @@ pub fn write_sweep_report(dir: &Path, cfg: &ReportConfig) -> Result<SweepOutputs
         let rendered = render(&fig, cfg)?;
         let png = out_dir.join(format!("{}.png", rendered.name));
         let svg = out_dir.join(format!("{}.svg", rendered.name));
-        study::rundir::write(&png, &rendered.png)?;
-        study::rundir::write(&svg, rendered.svg.as_bytes())?;
+        runformat::rundir::write(&png, &rendered.png)?;
+        runformat::rundir::write(&svg, rendered.svg.as_bytes())?;
         embedded.push((rendered.name.clone(), rendered.png));
         figures.push(FigureFiles {
             name: rendered.name,
@@ -187,10 +187,10 @@ pub fn write_sweep_report(dir: &Path, cfg: &ReportConfig) -> Result<SweepOutputs
     let report_md = out_dir.join("report.md");
     let index_html = out_dir.join("index.html");
     let summary_json = out_dir.join("summary.json");
-    study::rundir::write(&report_md, md.as_bytes())?;
-    study::rundir::write(&index_html, html.as_bytes())?;
+    runformat::rundir::write(&report_md, md.as_bytes())?;
+    runformat::rundir::write(&index_html, html.as_bytes())?;
     let summary = sweep_summary(&meta, &values);
-    study::rundir::write(&summary_json, format!("{summary:#}\n").as_bytes())?;
+    runformat::rundir::write(&summary_json, format!("{summary:#}\n").as_bytes())?;
     Ok(SweepOutputs {
         dir: out_dir,
         report_md,

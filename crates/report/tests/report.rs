@@ -6,8 +6,8 @@ mod common;
 
 use common::synthetic::{SyntheticSpec, write_synthetic_run, write_synthetic_run_with};
 use report::*;
-use study::rundir::RunDirError;
-use study::variants;
+use runformat::rundir::RunDirError;
+use runformat::variants;
 
 fn synthetic(seed: u64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("temp dir");

@@ -9,8 +9,8 @@ mod common;
 use common::synthetic::{SyntheticSpec, write_synthetic_run_with};
 use report::findings::SeedsNeeded;
 use report::*;
+use runformat::stats::{mean, t_quantile_975};
 use serde_json::Value;
-use study::stats::{mean, t_quantile_975};
 
 fn run_with(spec: &SyntheticSpec, seed: u64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -318,8 +318,8 @@ fn heldout_columns_hold_the_last_evaluations() {
                 .unwrap()
                 .clone()
         };
-        let best = last(study::rundir::EvalController::Best);
-        let mean = last(study::rundir::EvalController::Mean);
+        let best = last(runformat::rundir::EvalController::Best);
+        let mean = last(runformat::rundir::EvalController::Mean);
         assert_eq!(
             seed_summary.heldout_mean,
             mean.heldout_normalized_performance

@@ -1,5 +1,7 @@
-//! `study`: the experiment's configuration and presets, the seven variants, the study built
-//! on them, and the run directory it leaves (which the `report` crate reads).
+//! `study`: the experiment's configuration and presets, the study built on the variants,
+//! and the run directory it leaves. The run directory's format, the variant table and the
+//! statistics are the `runformat` crate's (re-exported here as [`rundir`], [`variants`] and
+//! [`stats`]), which the `report` crate reads with.
 
 pub mod assemble;
 pub mod config;
@@ -7,9 +9,9 @@ pub mod experiment;
 pub mod plan;
 pub mod rundir;
 pub mod seeds;
-pub mod stats;
 pub mod train;
-pub mod variants;
+
+pub use runformat::{stats, variants};
 
 pub use config::{Config, ConfigError, PRESETS};
 pub use variants::{VARIANTS, Variant, parse_variants};

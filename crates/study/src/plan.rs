@@ -445,21 +445,7 @@ fn env_rate(env: &EnvConfig, threads: usize, steps: usize) -> Result<f64, Experi
     Ok((n * steps) as f64 / t0.elapsed().as_secs_f64().max(1e-9))
 }
 
-/// Seconds as `42 s`, `12.5 min`, `3.2 h` or `4.2 days`.
-pub fn fmt_duration(s: f64) -> String {
-    let (div, unit, dec) = duration_unit(s);
-    format!("{:.*} {unit}", dec, s / div)
-}
-
-/// The unit a duration of `s` seconds reads best in: (seconds per unit, name, decimals).
-pub fn duration_unit(s: f64) -> (f64, &'static str, usize) {
-    match s.abs() {
-        a if a >= 172_800.0 => (86_400.0, "days", 1),
-        a if a >= 7200.0 => (3600.0, "h", 1),
-        a if a >= 120.0 => (60.0, "min", 1),
-        _ => (1.0, "s", 0),
-    }
-}
+pub use runformat::durations::{duration_unit, fmt_duration};
 
 /// Thousands separated by thin spaces: 2 500 000.
 fn fmt_count(n: u64) -> String {

@@ -12,9 +12,9 @@ use serde::{Deserialize, Serialize};
 
 use report::ReportError;
 use report::io::png_bytes;
-use study::rundir::{EvalController, EvalRecord, append_eval, write as write_atomic};
-use study::stats::mean_ci95;
-use study::variants::{STUDY_VARIANTS, VARIANTS, by_id as variant_info};
+use runformat::rundir::{EvalController, EvalRecord, append_eval, write as write_atomic};
+use runformat::stats::mean_ci95;
+use runformat::variants::{STUDY_VARIANTS, VARIANTS, by_id as variant_info};
 
 /// What the fake run contains. Defaults: all seven variants, seeds 0 and 1, 3 iterations of
 /// 10 generations, 6 candidates of 4 rollouts of 100 steps, 300 random rollouts up front,

@@ -228,10 +228,7 @@ pub fn write_open_loop_errors(
         &config.study.open_loop_steps,
         config.study.open_loop_stride,
     )?;
-    let record = rundir::OpenLoopRecord {
-        held_out_episodes: test.len(),
-        errors: errors.into_iter().filter(|e| e.windows > 0).collect(),
-    };
+    let record = rundir::open_loop_record(test.len(), &errors);
     let json = serde_json::to_string_pretty(&record)
         .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()))?;
     rundir::write(path, json.as_bytes())?;

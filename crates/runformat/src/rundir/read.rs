@@ -7,13 +7,13 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use super::GenerationRecord;
 use super::{
     CEM_ORACLE_JSON, CemOracleRecord, EVAL_JSONL, EvalRecord, FINAL_PNG, METRICS_JSONL,
     OPEN_LOOP_JSON, ORACLE_JSON, OpenLoopRecord, OracleRecord, PREDICTIONS_PNG,
     RECONSTRUCTIONS_PNG, ROLLOUT_GIF, RUN_JSON, RunDirError, RunMeta, best_dir, mdrnn_dir,
     models_dir, read_evals, read_json, read_metrics, vae_dir,
 };
-use crate::rundir::GenerationRecord;
 use crate::variants::{MemoryKind, StateKind, VARIANTS, Variant};
 
 /// The scripted oracle's result, with image paths resolved (and checked to exist).
