@@ -38,60 +38,36 @@ fn vec_err(e: VecEnvError) -> PyErr {
     }
 }
 
-/// The env configuration: a preset's or a file's `[env]` section (defaults otherwise), then
-/// each `(dotted key under env, TOML value)` override in order.
+/// The env configuration: a preset's or a file's `[env]` section (defaults otherwise),
+/// loaded as the CLI loads a whole configuration ([`presets::Source`]), then each
+/// `(dotted key under env, TOML value)` override in order.
 fn env_config(
     preset: Option<&str>,
     config: Option<&str>,
     overrides: &[(String, String)],
 ) -> PyResult<EnvConfig> {
-    let (text, origin) = match (preset, config) {
-        (Some(_), Some(_)) => {
-            return Err(PyValueError::new_err(
-                "give a preset or a config file, not both",
-            ));
+    let py_err = |e: presets::ConfigError| PyValueError::new_err(e.to_string());
+    let source = presets::Source::of(
+        preset,
+        config.map(std::path::Path::new),
+        presets::Source::Defaults,
+    )
+    .map_err(py_err)?;
+    let env = match source.table().map_err(py_err)?.remove("env") {
+        Some(toml::Value::Table(env)) => env,
+        Some(_) => {
+            return Err(PyValueError::new_err(format!(
+                "invalid config {}: `env` must be a section",
+                source.origin()
+            )));
         }
-        (Some(name), None) => (
-            presets::text(name)
-                .map_err(PyValueError::new_err)?
-                .to_string(),
-            format!("preset `{name}`"),
-        ),
-        (None, Some(path)) => (
-            std::fs::read_to_string(path).map_err(|e| {
-                PyValueError::new_err(format!("cannot read config file {path}: {e}"))
-            })?,
-            format!("config file {path}"),
-        ),
-        (None, None) => (String::new(), "the defaults".to_string()),
+        None => toml::Table::new(),
     };
-    let parse_err = |m: String| PyValueError::new_err(format!("invalid config {origin}: {m}"));
-    let mut root: toml::Table = text
-        .parse()
-        .map_err(|e: toml::de::Error| parse_err(e.to_string().trim_end().to_string()))?;
-    if let Some(unknown) = root
-        .keys()
-        .find(|k| !presets::SECTIONS.contains(&k.as_str()))
-    {
-        return Err(parse_err(format!(
-            "unknown section `{unknown}`; a clothwm config has {}",
-            presets::SECTIONS.join(", ")
-        )));
-    }
-    let env = root
-        .remove("env")
-        .unwrap_or_else(|| toml::Value::Table(toml::Table::new()));
-    let mut cfg: EnvConfig = env.try_into().map_err(|e: toml::de::Error| {
-        parse_err(format!("in [env]: {}", e.to_string().trim_end()))
-    })?;
+    let mut cfg: EnvConfig =
+        presets::from_table(env, &format!("{} [env]", source.origin())).map_err(py_err)?;
     for (key, value) in overrides {
-        let bad = |m: String| PyValueError::new_err(format!("cannot set env.{key} = {value}: {m}"));
-        // Through the full table (defaults filled in), so every section exists.
-        let mut table = toml::Table::try_from(&cfg).map_err(|e| bad(e.to_string()))?;
-        presets::set_dotted(&mut table, key, value).map_err(bad)?;
-        cfg = table
-            .try_into()
-            .map_err(|e: toml::de::Error| bad(e.to_string().trim_end().to_string()))?;
+        cfg = presets::set(&cfg, key, value)
+            .map_err(|m| PyValueError::new_err(format!("cannot set env.{key} = {value}: {m}")))?;
     }
     Ok(cfg)
 }

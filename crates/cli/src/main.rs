@@ -12,6 +12,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use study::Config;
+use study::config::Source;
 
 /// clothwm: sample-efficient robot learning with structured world models, on folding a
 /// cloth in half with two grippers.
@@ -50,7 +51,9 @@ enum Command {
 /// Where the configuration comes from.
 #[derive(Args, Clone, Debug)]
 pub struct ConfigArgs {
-    /// A preset shipped with clothwm: smoke, quick, paper or paper-variations (default: built-in defaults).
+    /// A preset shipped with clothwm: smoke (seconds, for tests), quick (minutes on a
+    /// laptop), paper (the study's numbers) or paper-variations (paper on SoftGym's 1 000
+    /// cloth variations).
     #[arg(long, value_name = "NAME", conflicts_with = "config")]
     preset: Option<String>,
     /// A TOML config file; keys not given take their documented defaults.
@@ -67,13 +70,17 @@ pub struct ConfigArgs {
 }
 
 impl ConfigArgs {
-    /// Loads the configuration these arguments name.
+    /// Loads the configuration these arguments name (the built-in defaults when they name
+    /// no preset or file).
     pub fn load(&self) -> Result<Config> {
-        let mut config = match (&self.preset, &self.config) {
-            (Some(name), _) => Config::preset(name)?,
-            (None, Some(path)) => Config::load(path)?,
-            (None, None) => Config::default(),
-        };
+        self.load_or(Source::Defaults).map(|(_, config)| config)
+    }
+
+    /// Loads the configuration these arguments name, `default` when they name no preset or
+    /// file, with its name (the preset's, or the file's path) for the run to record.
+    pub fn load_or(&self, default: Source) -> Result<(String, Config)> {
+        let source = Source::of(self.preset.as_deref(), self.config.as_deref(), default)?;
+        let mut config = Config::from_source(&source)?;
         if let Some(grid) = self.cloth {
             config.env.sim.cloth.grid = Some(grid);
         }
@@ -81,7 +88,7 @@ impl ConfigArgs {
             let (key, value) = study_cmd::key_value(set, "--set")?;
             config.set(&key, &value)?;
         }
-        Ok(config)
+        Ok((source.name(), config))
     }
 }
 

@@ -9,27 +9,19 @@ use clap::Args;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 use study::Config;
+use study::config::Source;
 use study::experiment::{ExperimentOptions, Local, Progress, RolloutRunner, run_experiment_with};
 use study::plan::Plan;
 use study::rundir::SweepMeta;
 
-use crate::with_threads;
+use crate::{ConfigArgs, with_threads};
 
 /// Arguments of `clothwm experiment`.
 #[derive(Args)]
 pub struct ExperimentArgs {
-    /// Preset: smoke (seconds, for tests), quick (minutes, all seven variants on a laptop),
-    /// paper (the study's numbers) or paper-variations (paper on SoftGym's 1 000 cloth
-    /// variations).
-    #[arg(long, value_name = "NAME", conflicts_with = "config")]
-    preset: Option<String>,
-    /// A TOML config file instead of a preset.
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// Cloth resolution as particles along x and z, e.g. 96x58 (SoftGym's); overrides the
-    /// config's spacing.
-    #[arg(long, value_name = "NXxNZ", value_parser = crate::parse_grid)]
-    cloth: Option<[usize; 2]>,
+    /// The configuration (default: the quick preset).
+    #[command(flatten)]
+    source: ConfigArgs,
     /// Comma-separated variant ids. The study's seven (`study`, the default): kp-wm, rgb-wm,
     /// kp-rnn-untrained, rgb-rnn-untrained, kp-only, vae-only, cnn. Beyond the study
     /// (`beyond`), M used as a model: kp-dream and rgb-dream (C trained by CMA-ES inside
@@ -61,10 +53,6 @@ pub struct ExperimentArgs {
     /// — and exit without training. Every run prints this plan when it starts.
     #[arg(long)]
     plan: bool,
-    /// Set one config value, e.g. `--set cmaes.sigma0=0.5` (repeatable; any dotted key of
-    /// `clothwm config`).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    sets: Vec<String>,
     /// Run the chosen variants once per value of one config key, e.g.
     /// `--sweep cmaes.popsize=3,8,16`, each into OUT/KEY=VALUE/ (each resumes on its own);
     /// the sweep's report compares the values at equal real env steps.
@@ -201,18 +189,7 @@ pub fn experiment_with(
 ) -> Result<PathBuf> {
     let (workers, worker_threads) = workers;
     let start = Instant::now();
-    let (preset, mut config) = match (&args.preset, &args.config) {
-        (_, Some(path)) => (path.display().to_string(), Config::load(path)?),
-        (Some(name), None) => (name.clone(), Config::preset(name)?),
-        (None, None) => ("quick".to_string(), Config::preset("quick")?),
-    };
-    if let Some(grid) = args.cloth {
-        config.env.sim.cloth.grid = Some(grid);
-    }
-    for set in &args.sets {
-        let (key, value) = key_value(set, "--set")?;
-        config.set(&key, &value)?;
-    }
+    let (preset, mut config) = args.source.load_or(Source::Preset("quick".into()))?;
     if let Some(device) = &args.device {
         config.study.device = device.clone();
     }
@@ -256,8 +233,11 @@ pub fn experiment_with(
             .collect::<Result<_>>()?,
         None => vec![(config.clone(), out.clone())],
     };
+    // What the study needs beyond values in range (--seeds included), before the plan's
+    // calibration.
     for (c, _) in &runs {
         study::train::parse_device(&c.study.device)?;
+        c.validate_experiment(seeds).map_err(anyhow::Error::msg)?;
     }
     // Rollouts a generation runs at once (CMA-ES's default λ is 4 + ⌊3 ln n⌋ ≥ 4 for C's
     // hundreds of parameters; 8 stands for it here).

@@ -127,7 +127,7 @@ fn bad_inputs_are_clear_errors() {
     std::fs::create_dir_all(&dir).unwrap();
     let typo = dir.join("typo.toml");
     std::fs::write(&typo, "[env]\nhorizn = 3\n").unwrap();
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 7] = [
         (
             &["env", "rollout", "--config", typo.to_str().unwrap()],
             "horizn",
@@ -147,6 +147,14 @@ fn bad_inputs_are_clear_errors() {
         (
             &["env", "rollout", "--cloth", "1x9"],
             "at least 2 particles",
+        ),
+        (
+            &["config", "--preset", "quick", "--set", "cmaes.sigma0=nan"],
+            "sigma0 = NaN must be positive and finite",
+        ),
+        (
+            &["config", "--set", "study.seeds=0"],
+            "study.seeds must be at least 1",
         ),
     ];
     for (args, expected) in cases {

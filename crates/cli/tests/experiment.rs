@@ -258,7 +258,7 @@ fn bad_study_arguments_fail_before_any_work() {
     let out = temp_dir("bad-args");
     let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
     std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
-    let cases: [(Vec<&str>, &str); 14] = [
+    let cases: [(Vec<&str>, &str); 18] = [
         (
             vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
             "unknown variant `rgb-vm`",
@@ -313,6 +313,24 @@ fn bad_study_arguments_fail_before_any_work() {
         (
             vec!["--preset", "smoke", "--sweep", "study.device=cpu,wgpu:7"],
             "device 'wgpu:7'",
+        ),
+        // Refused when the config is loaded, not after the plan's calibration or the
+        // random data.
+        (
+            vec!["--preset", "smoke", "--set", "cmaes.sigma0=nan"],
+            "setting cmaes.sigma0=nan: cmaes: invalid config: sigma0 = NaN must be positive and finite",
+        ),
+        (
+            vec!["--preset", "smoke", "--set", "cmaes.popsize=1"],
+            "popsize = 1 must be at least 2",
+        ),
+        (
+            vec!["--preset", "smoke", "--plan", "--seeds", "0"],
+            "the number of seeds (--seeds, or study.seeds) must be at least 1",
+        ),
+        (
+            vec!["--preset", "smoke", "--sweep", "cmaes.sigma0=0.5,nan"],
+            "sigma0 = NaN",
         ),
     ];
     for (extra, expected) in cases {

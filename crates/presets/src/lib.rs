@@ -1,7 +1,16 @@
-//! The presets shipped with clothwm, as TOML text, and dotted-key overrides of a TOML table.
+//! The presets shipped with clothwm, as TOML text, and the one way a configuration is
+//! loaded: a [`Source`] (a preset, a file or the defaults) read into a TOML table whose
+//! sections are checked, deserialised into the caller's type ([`from_table`]), then
+//! dotted-key overrides applied to it ([`set`]).
 //!
 //! Kept apart from the study's `Config` so that a program that only needs the environment
-//! (the Python package) can read a preset's `[env]` section without the models.
+//! (the Python package) loads a preset's or a file's `[env]` section the way the CLI loads
+//! the whole configuration, without building the models.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 /// The presets shipped with clothwm: name, what it is for, TOML text.
 pub const PRESETS: [(&str, &str, &str); 4] = [
@@ -49,6 +58,146 @@ pub fn names() -> [&'static str; 4] {
     PRESETS.map(|(n, _, _)| n)
 }
 
+/// Errors loading a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, has an unknown key, a value of the wrong type or out of range.
+    #[error("invalid config {origin}: {message}")]
+    Parse {
+        /// The file or preset it came from.
+        origin: String,
+        /// The parser's or the check's message, naming the key (and line).
+        message: String,
+    },
+    /// No preset has this name.
+    #[error("unknown preset `{name}`; available presets: {available}")]
+    UnknownPreset {
+        /// The name asked for.
+        name: String,
+        /// The names that exist.
+        available: String,
+    },
+    /// Both a preset and a file were given.
+    #[error("give a preset or a config file, not both")]
+    PresetAndFile,
+}
+
+/// Where a configuration comes from.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum Source {
+    /// Every key at its documented default.
+    #[default]
+    Defaults,
+    /// A preset shipped with clothwm, by name.
+    Preset(String),
+    /// A TOML file; keys it does not give take their defaults.
+    File(PathBuf),
+}
+
+impl Source {
+    /// The source a program's two optional arguments name (at most one of them); `default`
+    /// when they name none.
+    pub fn of(
+        preset: Option<&str>,
+        file: Option<&Path>,
+        default: Source,
+    ) -> Result<Self, ConfigError> {
+        match (preset, file) {
+            (Some(_), Some(_)) => Err(ConfigError::PresetAndFile),
+            (Some(name), None) => Ok(Self::Preset(name.to_string())),
+            (None, Some(path)) => Ok(Self::File(path.to_path_buf())),
+            (None, None) => Ok(default),
+        }
+    }
+
+    /// The name a run records it by: the preset's name, the file's path, or `defaults`.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Defaults => "defaults".to_string(),
+            Self::Preset(name) => name.clone(),
+            Self::File(path) => path.display().to_string(),
+        }
+    }
+
+    /// How errors name it: ``preset `quick` ``, the file's path, or `the defaults`.
+    pub fn origin(&self) -> String {
+        match self {
+            Self::Defaults => "the defaults".to_string(),
+            Self::Preset(name) => format!("preset `{name}`"),
+            Self::File(path) => path.display().to_string(),
+        }
+    }
+
+    /// Its TOML table, with its sections checked ([`parse`]).
+    pub fn table(&self) -> Result<toml::Table, ConfigError> {
+        match self {
+            Self::Defaults => Ok(toml::Table::new()),
+            Self::Preset(name) => {
+                let text = text(name).map_err(|_| ConfigError::UnknownPreset {
+                    name: name.clone(),
+                    available: names().join(", "),
+                })?;
+                parse(text, &self.origin())
+            }
+            Self::File(path) => {
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+                parse(&text, &self.origin())
+            }
+        }
+    }
+}
+
+/// Parses a clothwm config document into its table; an unknown top-level section is an
+/// error that lists the known ones. `origin` names the document in errors.
+pub fn parse(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
+    let bad = |message: String| ConfigError::Parse {
+        origin: origin.to_string(),
+        message,
+    };
+    let root: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| bad(e.to_string().trim_end().to_string()))?;
+    if let Some(unknown) = root.keys().find(|k| !SECTIONS.contains(&k.as_str())) {
+        return Err(bad(format!(
+            "unknown section `{unknown}`; a clothwm config has {}",
+            SECTIONS.join(", ")
+        )));
+    }
+    Ok(root)
+}
+
+/// `table` as a `T` (unknown keys and ill-typed values are the type's own errors, which
+/// name the key); `origin` names the document in errors.
+pub fn from_table<T: DeserializeOwned>(table: toml::Table, origin: &str) -> Result<T, ConfigError> {
+    table
+        .try_into()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })
+}
+
+/// `value` with the dotted `key` set to `raw` ([`set_dotted`]), through its whole table
+/// (every default filled in, so every section on the way exists); the message names the
+/// part of the key or the value that is wrong. `value` itself is left as it was.
+pub fn set<T: Serialize + DeserializeOwned>(value: &T, key: &str, raw: &str) -> Result<T, String> {
+    let mut root = toml::Table::try_from(value).map_err(|e| e.to_string())?;
+    set_dotted(&mut root, key, raw)?;
+    root.try_into()
+        .map_err(|e: toml::de::Error| e.to_string().trim_end().to_string())
+}
+
 /// Sets `key` (dotted, e.g. `cmaes.popsize`) in `root` to `value`, read as a TOML value (a
 /// number, `true`, `[96, 58]`, a quoted string) or as a plain string when it is not one.
 /// Every section on the way must exist already; the last part may be new (the caller's
@@ -81,6 +230,87 @@ pub fn parse_value(value: &str) -> toml::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Solver {
+        substeps: u32,
+    }
+
+    #[derive(Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Env {
+        horizon: u32,
+        solver: Solver,
+    }
+
+    #[derive(Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Doc {
+        env: Env,
+    }
+
+    #[test]
+    fn a_source_is_a_preset_a_file_or_the_default_never_two() {
+        let file = Path::new("my.toml");
+        let of = |p, f| Source::of(p, f, Source::Preset("quick".into()));
+        assert_eq!(of(None, None).unwrap(), Source::Preset("quick".into()));
+        assert_eq!(of(Some("smoke"), None).unwrap().name(), "smoke");
+        assert_eq!(of(None, Some(file)).unwrap().name(), "my.toml");
+        assert!(matches!(
+            of(Some("smoke"), Some(file)),
+            Err(ConfigError::PresetAndFile)
+        ));
+        assert!(Source::Defaults.table().unwrap().is_empty());
+        let err = Source::Preset("fast".into())
+            .table()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("`fast`") && err.contains("smoke, quick"),
+            "{err}"
+        );
+        let err = Source::File("/no/such/clothwm.toml".into())
+            .table()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("cannot read config file /no/such/clothwm.toml"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_document_with_an_unknown_section_is_refused_naming_it() {
+        assert!(parse("[env]\nhorizon = 5\n[cmaes]\npopsize = 4\n", "t").is_ok());
+        let err = parse("[evn]\nhorizon = 5\n", "file.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("file.toml") && err.contains("unknown section `evn`"),
+            "{err}"
+        );
+        let err = parse("[env\n", "file.toml").unwrap_err().to_string();
+        assert!(err.contains("invalid config file.toml"), "{err}");
+    }
+
+    #[test]
+    fn set_reaches_a_section_the_document_left_out_and_names_a_bad_key() {
+        let doc: Doc = from_table(parse("[env]\nhorizon = 7\n", "t").unwrap(), "t").unwrap();
+        assert_eq!(doc.env.horizon, 7);
+        let changed = set(&doc, "env.solver.substeps", "12").unwrap();
+        assert_eq!(changed.env.solver.substeps, 12);
+        assert_eq!(changed.env.horizon, 7);
+        assert_eq!(doc.env.solver.substeps, 0, "the original is left as it was");
+        let err = set(&doc, "env.solver.substepz", "3").unwrap_err();
+        assert!(err.contains("substepz"), "{err}");
+        let err = set(&doc, "env.horizon", "\"long\"").unwrap_err();
+        assert!(err.contains("horizon"), "{err}");
+        let err = from_table::<Doc>(parse("[env]\nhorizn = 7\n", "t").unwrap(), "doc")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("doc") && err.contains("horizn"), "{err}");
+    }
 
     #[test]
     fn every_preset_is_a_toml_table_and_unknown_names_list_the_known() {

@@ -3,7 +3,7 @@
 //! Every field has a documented default in the struct that owns it; a preset file only
 //! lists what differs. Unknown keys are errors that name the key.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use cmaes::CmaesConfig;
 use foldenv::{EnvConfig, PolicyConfig};
@@ -301,6 +301,71 @@ impl Default for StudyConfig {
     }
 }
 
+impl StudyConfig {
+    /// Checks every value is in range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.iterations == 0 || self.generations_per_iteration == 0 || self.loops == 0 {
+            return Err(
+                "study.iterations, study.generations_per_iteration and study.loops must be at least 1"
+                    .into(),
+            );
+        }
+        if self.rollouts_per_candidate == 0 {
+            return Err("study.rollouts_per_candidate must be at least 1".into());
+        }
+        if self.random_rollouts < 2 {
+            return Err("study.random_rollouts must be at least 2 (V and M hold some out)".into());
+        }
+        if self.seeds == 0 {
+            return Err("study.seeds must be at least 1".into());
+        }
+        if !(self.holdout_fraction > 0.0 && self.holdout_fraction < 1.0) {
+            return Err(format!(
+                "study.holdout_fraction must lie strictly between 0 and 1, got {}",
+                self.holdout_fraction
+            ));
+        }
+        if !(16..=2048).contains(&self.video_size_px) {
+            return Err(format!(
+                "study.video_size_px must be between 16 and 2048, got {}",
+                self.video_size_px
+            ));
+        }
+        self.validate_search()
+    }
+
+    /// Checks the settings of C's search and its restarts (`memory_sigma_scale`,
+    /// `local_restart_*`, `restart_popsize_factor`); the error names the key.
+    pub fn validate_search(&self) -> Result<(), String> {
+        if !(self.memory_sigma_scale.is_finite() && self.memory_sigma_scale > 0.0) {
+            return Err(format!(
+                "study.memory_sigma_scale must be positive, got {}",
+                self.memory_sigma_scale
+            ));
+        }
+        if let Some(f) = self.local_restart_sigma_factor
+            && !(f.is_finite() && f > 0.0)
+        {
+            return Err(format!(
+                "study.local_restart_sigma_factor must be positive, got {f}"
+            ));
+        }
+        if !self.local_restart_above.is_finite() {
+            return Err(format!(
+                "study.local_restart_above must be a number, got {}",
+                self.local_restart_above
+            ));
+        }
+        if !(1.0..=16.0).contains(&self.restart_popsize_factor) {
+            return Err(format!(
+                "study.restart_popsize_factor must be between 1 and 16, got {}",
+                self.restart_popsize_factor
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The presets shipped with clothwm: name, what it is for, TOML text.
 pub use presets::PRESETS;
 
@@ -308,58 +373,84 @@ pub use presets::PRESETS;
 /// directory's format so the report reads it without the study.
 pub use runformat::ReportConfig;
 
-/// Errors loading a configuration.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("cannot read config file {path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-    /// The TOML is malformed, has an unknown key or a value of the wrong type.
-    #[error("invalid config {origin}: {message}")]
-    Parse {
-        /// The file or preset it came from.
-        origin: String,
-        /// The parser's message, naming the key and line.
-        message: String,
-    },
-    /// No preset has this name.
-    #[error("unknown preset `{name}`; available presets: {available}")]
-    UnknownPreset {
-        /// The name asked for.
-        name: String,
-        /// The names that exist.
-        available: String,
-    },
-}
+/// Errors loading a configuration (the loader is the `presets` crate's).
+pub use presets::{ConfigError, Source};
 
 impl Config {
-    /// Parses a TOML document; `origin` names it in errors.
-    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            origin: origin.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
-        config.checked(origin)
+    /// Loads the configuration `source` names; every value is checked ([`Config::validate`]).
+    pub fn from_source(source: &Source) -> Result<Self, ConfigError> {
+        Self::from_table(source.table()?, &source.origin())
     }
 
-    /// The config if the values checked on loading are in range (the policies' settings,
-    /// which every command may use, and the dream's and planning's); the rest is checked by
-    /// what uses it.
+    /// Parses a TOML document; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        Self::from_table(presets::parse(text, origin)?, origin)
+    }
+
+    /// Loads a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        Self::from_source(&Source::File(path.to_path_buf()))
+    }
+
+    /// One of the embedded presets (`smoke`, `quick`, `paper`, `paper-variations`).
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        Self::from_source(&Source::Preset(name.to_string()))
+    }
+
+    fn from_table(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
+        presets::from_table::<Self>(table, origin)?.checked(origin)
+    }
+
+    /// The config if every value is in range ([`Config::validate`]); `origin` names it in
+    /// the error.
     fn checked(self, origin: &str) -> Result<Self, ConfigError> {
-        self.policy
-            .validate()
-            .and_then(|()| self.dream.validate())
-            .and_then(|()| self.plan.validate())
-            .map_err(|message| ConfigError::Parse {
-                origin: origin.to_string(),
-                message,
-            })?;
+        self.validate().map_err(|message| ConfigError::Parse {
+            origin: origin.to_string(),
+            message,
+        })?;
         Ok(self)
+    }
+
+    /// Checks that every value is in range, so that a bad one (a NaN σ0, zero seeds, a
+    /// population of one) is refused when the config is loaded, before any work; the
+    /// message names the key. What only running the study needs beyond this is
+    /// [`Config::validate_experiment`]; the env's own settings are checked by the env.
+    pub fn validate(&self) -> Result<(), String> {
+        self.policy.validate()?;
+        self.study.validate()?;
+        self.dream.validate()?;
+        self.plan.validate()?;
+        self.report.validate().map_err(|m| format!("report: {m}"))?;
+        // CMA-ES checks its settings whatever the dimension when a search starts; a
+        // one-parameter search checks them now.
+        cmaes::Cmaes::new(&[0.0], self.cmaes.clone()).map_err(|e| format!("cmaes: {e}"))?;
+        self.vae.validate().map_err(|e| e.to_string())?;
+        for procedure in [Procedure::Iterative, Procedure::Dream, Procedure::Plan] {
+            self.mdrnn_for(procedure)
+                .validate()
+                .map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    }
+
+    /// Checks what running the study with `seeds` seeds needs beyond values in range: at
+    /// least one seed, V's 64 × 64 images, and held-out cloths that are not training's.
+    pub fn validate_experiment(&self, seeds: usize) -> Result<(), String> {
+        if seeds == 0 {
+            return Err("the number of seeds (--seeds, or study.seeds) must be at least 1".into());
+        }
+        let s = &self.study;
+        let v = &self.env.variations;
+        if s.heldout_variations > 0 && v.count > 0 && s.heldout_variation_seed == v.seed {
+            return Err("study.heldout_variation_seed equals env.variations.seed: the held-out cloths would be training's own; choose another seed".into());
+        }
+        let r = &self.env.render;
+        if (r.width, r.height) != (64, 64) {
+            return Err(
+                "env.render must be 64 × 64: V and the CNN controller read 64 × 64 images".into(),
+            );
+        }
+        Ok(())
     }
 
     /// `[mdrnn]` for variants trained by `procedure`: with `[dream.mdrnn]`'s or
@@ -374,39 +465,17 @@ impl Config {
         m
     }
 
-    /// Loads a TOML file.
-    pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_toml(&text, &path.display().to_string())
-    }
-
-    /// One of the embedded presets (`smoke`, `quick`, `paper`, `paper-variations`).
-    pub fn preset(name: &str) -> Result<Self, ConfigError> {
-        let text = presets::text(name).map_err(|_| ConfigError::UnknownPreset {
-            name: name.to_string(),
-            available: presets::names().join(", "),
-        })?;
-        Self::from_toml(text, &format!("preset `{name}`"))
-    }
-
     /// Sets one value by its dotted key, e.g. `cmaes.popsize` = `16` or `env.horizon` = `50`:
     /// the value is read as a TOML value (a number, `true`, `[96, 58]`, a quoted string),
     /// or as a plain string when it is not one. An unknown key or a value of the wrong type
     /// is an error naming the key.
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), ConfigError> {
         let origin = format!("setting {key}={value}");
-        let bad = |message: String| ConfigError::Parse {
-            origin: origin.clone(),
-            message,
-        };
-        let mut root = toml::Table::try_from(&*self).map_err(|e| bad(e.to_string()))?;
-        presets::set_dotted(&mut root, key, value).map_err(bad)?;
-        let config: Self = root
-            .try_into()
-            .map_err(|e: toml::de::Error| bad(e.to_string().trim_end().to_string()))?;
+        let config: Self =
+            presets::set(&*self, key, value).map_err(|message| ConfigError::Parse {
+                origin: origin.clone(),
+                message,
+            })?;
         *self = config.checked(&origin)?;
         Ok(())
     }
@@ -515,5 +584,65 @@ mod tests {
         let cfg = Config::preset("quick").unwrap();
         let again = Config::from_toml(&cfg.to_toml(), "round trip").unwrap();
         assert_eq!(cfg, again);
+    }
+
+    #[test]
+    fn a_value_out_of_range_is_refused_on_loading_naming_the_key() {
+        for (key, value, named) in [
+            ("cmaes.sigma0", "nan", "sigma0"),
+            ("cmaes.sigma0", "0", "sigma0"),
+            ("cmaes.popsize", "1", "popsize"),
+            ("cmaes.popsize", "0", "popsize"),
+            ("study.seeds", "0", "study.seeds"),
+            (
+                "study.rollouts_per_candidate",
+                "0",
+                "rollouts_per_candidate",
+            ),
+            ("study.holdout_fraction", "1.0", "holdout_fraction"),
+            ("study.memory_sigma_scale", "nan", "memory_sigma_scale"),
+            ("report.threshold_fraction", "0", "threshold_fraction"),
+            ("vae.learning_rate", "-1", "learning_rate"),
+            ("dream.mdrnn.reward_weight", "inf", "weights"),
+        ] {
+            let mut cfg = Config::preset("smoke").unwrap();
+            let err = cfg.set(key, value).unwrap_err().to_string();
+            assert!(err.contains(named), "{key}={value}: {err}");
+            assert_eq!(
+                cfg,
+                Config::preset("smoke").unwrap(),
+                "{key}: nothing changed"
+            );
+            let text = format!(
+                "[{}]\n{} = {value}\n",
+                key.split('.').next().unwrap(),
+                key.split_once('.').unwrap().1
+            );
+            let err = Config::from_toml(&text, "file.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("file.toml") && err.contains(named),
+                "{text}: {err}"
+            );
+        }
+    }
+
+    #[test]
+    fn running_the_study_needs_a_seed_64_pixel_images_and_unseen_held_out_cloths() {
+        let smoke = Config::preset("smoke").unwrap();
+        assert_eq!(smoke.validate_experiment(1), Ok(()));
+        let err = smoke.validate_experiment(0).unwrap_err();
+        assert!(err.contains("--seeds"), "{err}");
+        let mut big = smoke.clone();
+        big.set("env.render.width", "128").unwrap();
+        assert!(big.validate_experiment(1).unwrap_err().contains("64 × 64"));
+        let mut same = Config::preset("paper-variations").unwrap();
+        same.study.heldout_variation_seed = same.env.variations.seed;
+        assert!(
+            same.validate_experiment(1)
+                .unwrap_err()
+                .contains("heldout_variation_seed")
+        );
     }
 }

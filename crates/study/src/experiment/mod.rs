@@ -277,43 +277,14 @@ pub fn run_experiment_with(
 }
 
 fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentError> {
-    let s = &config.study;
-    let bad = |m: &str| Err(ExperimentError::Config(m.to_string()));
     if opts.variants.is_empty() {
-        return bad("no variants to run");
+        return Err(ExperimentError::Config("no variants to run".into()));
     }
-    if opts.seeds == 0 {
-        return bad("--seeds must be at least 1");
-    }
-    if s.iterations == 0 || s.generations_per_iteration == 0 || s.loops == 0 {
-        return bad(
-            "study.iterations, study.generations_per_iteration and study.loops must be at least 1",
-        );
-    }
-    if s.rollouts_per_candidate == 0 {
-        return bad("study.rollouts_per_candidate must be at least 1");
-    }
-    if s.random_rollouts < 2 {
-        return bad("study.random_rollouts must be at least 2 (V and M hold some out)");
-    }
-    Search::of(config)?;
-    if !(s.holdout_fraction > 0.0 && s.holdout_fraction < 1.0) {
-        return bad("study.holdout_fraction must lie strictly between 0 and 1");
-    }
-    let v = &config.env.variations;
-    if s.heldout_variations > 0 && v.count > 0 && s.heldout_variation_seed == v.seed {
-        return bad(
-            "study.heldout_variation_seed equals env.variations.seed: the held-out cloths would be training's own; choose another seed",
-        );
-    }
-    if !(16..=2048).contains(&s.video_size_px) {
-        return bad("study.video_size_px must be between 16 and 2048");
-    }
-    let r = &config.env.render;
-    if (r.width, r.height) != (64, 64) {
-        return bad("env.render must be 64 × 64: V and the CNN controller read 64 × 64 images");
-    }
-    config.report.validate().map_err(ExperimentError::Config)?;
+    // A config built in code has not been through the loader's checks.
+    config
+        .validate()
+        .and_then(|()| config.validate_experiment(opts.seeds))
+        .map_err(ExperimentError::Config)?;
     ClothFoldEnv::new(config.env.clone())?;
     Ok(())
 }
@@ -479,31 +450,7 @@ impl Search {
     /// The config's search settings; an error if one is out of range.
     pub fn of(config: &Config) -> Result<Self, ExperimentError> {
         let study = &config.study;
-        if !(study.memory_sigma_scale.is_finite() && study.memory_sigma_scale > 0.0) {
-            return Err(ExperimentError::Config(format!(
-                "study.memory_sigma_scale must be positive, got {}",
-                study.memory_sigma_scale
-            )));
-        }
-        if let Some(f) = study.local_restart_sigma_factor
-            && !(f.is_finite() && f > 0.0)
-        {
-            return Err(ExperimentError::Config(format!(
-                "study.local_restart_sigma_factor must be positive, got {f}"
-            )));
-        }
-        if !study.local_restart_above.is_finite() {
-            return Err(ExperimentError::Config(format!(
-                "study.local_restart_above must be a number, got {}",
-                study.local_restart_above
-            )));
-        }
-        if !(1.0..=16.0).contains(&study.restart_popsize_factor) {
-            return Err(ExperimentError::Config(format!(
-                "study.restart_popsize_factor must be between 1 and 16, got {}",
-                study.restart_popsize_factor
-            )));
-        }
+        study.validate_search().map_err(ExperimentError::Config)?;
         Ok(Self {
             rollouts_per_candidate: study.rollouts_per_candidate,
             max_restarts: study.max_restarts,
