@@ -243,8 +243,8 @@ mod with_mpi {
         write_stats(&out, &stats)
     }
 
-    /// Writes the pool's figures to `RUN/mpi.json` (through a temporary file); nothing when
-    /// there is no run directory (`--plan`).
+    /// Writes the pool's figures to `RUN/mpi.json`, whole (through `atomicio`); nothing
+    /// when there is no run directory (`--plan`).
     fn write_stats(out: &std::path::Path, stats: &pool::PoolStats) -> Result<()> {
         if !out.is_dir() {
             return Ok(());
@@ -252,9 +252,8 @@ mod with_mpi {
         let mut v = serde_json::to_value(stats)?;
         v["overhead_ms_per_request"] = stats.overhead_ms_per_request().into();
         let path = out.join("mpi.json");
-        let tmp = out.join(".mpi.json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&v)? + "\n")
-            .and_then(|_| std::fs::rename(&tmp, &path))
+        let json = serde_json::to_string_pretty(&v)? + "\n";
+        study::rundir::write(&path, json.as_bytes())
             .with_context(|| format!("cannot write {}", path.display()))
     }
 
