@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numbers
-import os
 from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
@@ -73,35 +72,15 @@ class ClothFoldEnv(gym.Env):
 
     def __init__(
         self,
-        obs_mode: Optional[str] = "keypoints",
-        image_size: Union[None, int, Sequence[int]] = None,
-        cloth: Optional[Sequence[int]] = None,
-        horizon: Optional[int] = None,
-        action_repeat: Optional[int] = None,
-        variations: Optional[int] = None,
-        variation_seed: Optional[int] = None,
-        preset: Optional[str] = None,
-        config: Union[None, str, "os.PathLike[str]"] = None,
-        overrides: Optional[Mapping[str, Any]] = None,
+        *,
         render_mode: Optional[str] = None,
         render_size: Union[int, Sequence[int]] = 256,
+        **settings: Any,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self._core = _core.Env(
-            **core_settings(
-                obs_mode=obs_mode,
-                image_size=image_size,
-                cloth=cloth,
-                horizon=horizon,
-                action_repeat=action_repeat,
-                variations=variations,
-                variation_seed=variation_seed,
-                preset=preset,
-                config=config,
-                overrides=overrides,
-            )
-        )
+        # The env's settings (obs_mode to overrides, above) are `core_settings`' keywords.
+        self._core = _core.Env(**core_settings(**settings))
         self.render_mode = render_mode
         self._render_hw = _size(render_size, "render_size")
         desc = self._core.describe()

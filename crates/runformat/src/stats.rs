@@ -128,9 +128,20 @@ fn ln_gamma(x: f64) -> f64 {
     0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + sum.ln()
 }
 
+/// Below this a Lentz denominator counts as zero and is replaced by it.
+const TINY: f64 = 1e-300;
+
+/// One step of the modified Lentz recurrence with partial numerator `aa`: the new (c, d),
+/// each denominator kept away from zero.
+fn lentz_step(aa: f64, c: f64, d: f64) -> (f64, f64) {
+    let away_from_zero = |v: f64| if v.abs() < TINY { TINY } else { v };
+    let c = away_from_zero(1.0 + aa / c);
+    let d = 1.0 / away_from_zero(1.0 + aa * d);
+    (c, d)
+}
+
 /// The continued fraction of the incomplete beta function (modified Lentz's method).
 fn beta_continued_fraction(a: f64, b: f64, x: f64) -> f64 {
-    const TINY: f64 = 1e-300;
     let (qab, qap, qam) = (a + b, a + 1.0, a - 1.0);
     let mut c = 1.0;
     let mut d = 1.0 - qab * x / qap;
@@ -144,27 +155,11 @@ fn beta_continued_fraction(a: f64, b: f64, x: f64) -> f64 {
         let m2 = 2.0 * m;
         // Even step.
         let aa = m * (b - m) * x / ((qam + m2) * (a + m2));
-        d = 1.0 + aa * d;
-        if d.abs() < TINY {
-            d = TINY;
-        }
-        c = 1.0 + aa / c;
-        if c.abs() < TINY {
-            c = TINY;
-        }
-        d = 1.0 / d;
+        (c, d) = lentz_step(aa, c, d);
         h *= d * c;
         // Odd step.
         let aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2));
-        d = 1.0 + aa * d;
-        if d.abs() < TINY {
-            d = TINY;
-        }
-        c = 1.0 + aa / c;
-        if c.abs() < TINY {
-            c = TINY;
-        }
-        d = 1.0 / d;
+        (c, d) = lentz_step(aa, c, d);
         let del = d * c;
         h *= del;
         if (del - 1.0).abs() < 1e-15 {
