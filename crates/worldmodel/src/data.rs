@@ -40,9 +40,22 @@ pub fn image_count(images: &[u8]) -> Result<usize> {
 /// Converts u8 HWC images to an f32 NCHW tensor in [0, 1], mirroring image i left-right where
 /// `flip[i]` is true. The conversion runs in parallel on the host, one copy into the tensor.
 pub fn images_to_tensor(images: &[u8], flip: Option<&[bool]>, device: &Device) -> Tensor<4> {
-    let n = images.len() / IMAGE_LEN;
-    let mut data = vec![0f32; n * IMAGE_LEN];
     const S: usize = IMAGE_SIZE;
+    let data = unit_images(images, flip, |y, x, c| c * S * S + y * S + x);
+    let n = images.len() / IMAGE_LEN;
+    Tensor::from_data(TensorData::new(data, [n, CHANNELS, S, S]), device)
+}
+
+/// u8 HWC images as f32 values in [0, 1], image by image in parallel, mirrored left-right
+/// where `flip[i]` is true; the value of pixel `(y, x)`, channel `c` of an image goes to
+/// `place(y, x, c)` within its image (NCHW for burn's tensors, HWC for the host layers).
+pub(crate) fn unit_images(
+    images: &[u8],
+    flip: Option<&[bool]>,
+    place: impl Fn(usize, usize, usize) -> usize + Sync,
+) -> Vec<f32> {
+    const S: usize = IMAGE_SIZE;
+    let mut data = vec![0f32; images.len() / IMAGE_LEN * IMAGE_LEN];
     data.par_chunks_mut(IMAGE_LEN)
         .zip(images.par_chunks(IMAGE_LEN))
         .enumerate()
@@ -53,12 +66,12 @@ pub fn images_to_tensor(images: &[u8], flip: Option<&[bool]>, device: &Device) -
                     let sx = if mirror { S - 1 - x } else { x };
                     let s = (y * S + sx) * CHANNELS;
                     for c in 0..CHANNELS {
-                        dst[c * S * S + y * S + x] = src[s + c] as f32 * (1.0 / 255.0);
+                        dst[place(y, x, c)] = src[s + c] as f32 * (1.0 / 255.0);
                     }
                 }
             }
         });
-    Tensor::from_data(TensorData::new(data, [n, CHANNELS, S, S]), device)
+    data
 }
 
 /// Converts f32 NCHW values in [0, 1] back to u8 HWC images.

@@ -1,8 +1,10 @@
-//! `worldmodel`: V (convolutional VAE), M (MDN-RNN) and C (controllers), on burn.
+//! `worldmodel`: V (convolutional VAE), M (MDN-RNN) and C (controllers), on burn with a
+//! hand-written CPU backend.
 //!
 //! The three parts of Ha & Schmidhuber's World Models, trained separately, one directory or
 //! file per role:
-//! - [`vae`]: V, a convolutional VAE on 64 × 64 × 3 images ([`Vae`], [`train_vae`]);
+//! - [`vae`]: V, a convolutional VAE on 64 × 64 × 3 images ([`Vae`], [`train_vae`]), and its
+//!   encoder for rollouts ([`VaeEncoder`]);
 //! - [`mdrnn`]: M, an LSTM with a mixture-density head over the next state ([`Mdrnn`],
 //!   [`train_mdrnn`]), plus a plain-Rust single-step copy for rollouts ([`MdrnnCell`]);
 //! - [`controller`]: C, a linear and a small CNN controller in plain Rust, with their
@@ -10,7 +12,18 @@
 //! - [`data`]: what V and M are fed: the image layout ([`IMAGE_SIZE`], [`IMAGE_LEN`]), the
 //!   holdout split, M's episodes and the [`Standardizer`] of keypoint states;
 //! - [`train`]: the one training loop of V and M (resume, per-epoch seeding, the plateau
-//!   schedule and early stopping, best and last checkpoints, [`EpochProgress`]).
+//!   schedule and early stopping, best and last checkpoints, [`EpochProgress`]);
+//! - `host`: the CPU backend: matrix products, V's (transposed) convolution and dense layers
+//!   on channels-last host buffers, forward and backward, and the reordering of burn's
+//!   weights into them.
+//!
+//! What runs where: the burn modules hold the weights (seeded initialisation, checkpoints)
+//! and run on GPUs. On burn's CPU backend (the default) V and M bypass burn's tensors: V's
+//! training step and held-out loss (`vae/train_step.rs`) and its encoder (`vae/encoder.rs`)
+//! run the host layers; M's training step and held-out loss (`mdrnn/train_step.rs`) and its
+//! rollout step (`mdrnn/cell.rs`) share one LSTM cell (`mdrnn/lstm.rs`) and one head layout
+//! and mixture density (`mdrnn/head.rs`). Tests hold each host pass to burn's autodiff of
+//! the module ([`Vae::forward`], [`Mdrnn::forward`]).
 //!
 //! Training uses [`adam::HostAdam`] (Adam fused into one host pass per parameter, about
 //! twice as fast as burn's tensor-op Adam on the CPU) and writes resumable checkpoints

@@ -2,7 +2,10 @@
 //! the trained weights, without tensors; [`sample_next`] draws the next state from its
 //! mixture.
 
-use super::{HALF_LN_2PI, LOG_SIGMA_LIMIT, Mdrnn, MdrnnArch};
+use super::head::{HALF_LN_2PI, HeadLayout, LOG_SIGMA_LIMIT, gaussian_log_density};
+use super::lstm::{CellOut, cell_update};
+use super::{Mdrnn, MdrnnArch};
+use crate::host::log_sum_exp;
 use crate::{Result, WmError};
 use burn::tensor::Device;
 use rand::{RngExt, SeedableRng};
@@ -40,22 +43,42 @@ impl Mixture {
     /// same log-sum-exp as [`gmm_nll`](super::gmm_nll).
     pub fn nll(&self, z: &[f32]) -> f32 {
         let l = z.len();
-        let k = self.log_pi.len();
-        let lls: Vec<f32> = (0..k)
+        let lls: Vec<f32> = (0..self.log_pi.len())
             .map(|c| {
-                let mut ll = self.log_pi[c] - HALF_LN_2PI * l as f32;
                 let means = &self.means[c * l..(c + 1) * l];
-                let log_sigmas = &self.log_sigmas[c * l..(c + 1) * l];
-                for ((zd, m), ls) in z.iter().zip(means).zip(log_sigmas) {
-                    let ls = ls.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
-                    let s = (zd - m) * (-ls).exp();
-                    ll += -0.5 * s * s - ls;
-                }
-                ll
+                gaussian_log_density(
+                    self.log_pi[c] - HALF_LN_2PI * l as f32,
+                    z,
+                    |d| means[d],
+                    &self.log_sigmas[c * l..(c + 1) * l],
+                )
             })
             .collect();
-        let m = lls.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-        -(m + lls.iter().map(|v| (v - m).exp()).sum::<f32>().ln())
+        -log_sum_exp(&lls)
+    }
+
+    /// The mixture in one row `o` of the head's output, for the current state `z` (added to
+    /// the means of a residual model).
+    fn of_head(arch: MdrnnArch, o: &[f32], z: &[f32]) -> Self {
+        let head = HeadLayout::of(arch);
+        let logits = &o[head.logits()];
+        let lse = log_sum_exp(logits);
+        let mut means = o[head.means()].to_vec();
+        if arch.residual {
+            for comp in means.chunks_exact_mut(arch.latent_dim) {
+                comp.iter_mut().zip(z).for_each(|(m, zd)| *m += zd);
+            }
+        }
+        Self {
+            means,
+            log_sigmas: o[head.log_sigmas()]
+                .iter()
+                .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
+                .collect(),
+            log_pi: logits.iter().map(|v| v - lse).collect(),
+            reward: o[head.reward()],
+            done_logit: o[head.done()],
+        }
     }
 }
 
@@ -138,10 +161,6 @@ impl TryFrom<CellWire> for MdrnnCell {
             head_b: w.head_b,
         })
     }
-}
-
-fn sigmoid_f(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
 }
 
 /// `out += x · W` for a row-major `W` of `x.len()` rows of `out.len()` columns.
@@ -253,7 +272,6 @@ impl MdrnnCell {
             latent_dim: l,
             action_dim: ad,
             hidden_dim: hd,
-            gaussians: k,
             ..
         } = self.arch;
         let b = state.batch;
@@ -277,44 +295,27 @@ impl MdrnnCell {
         rows_acc(&mut gates, z, l, 0, l, &self.w_ih[..l * 4 * hd]);
         rows_acc(&mut gates, a, ad, 0, ad, &self.w_ih[l * 4 * hd..]);
         rows_acc(&mut gates, &state.h, hd, 0, hd, &self.w_hh);
+        let mut tanh_c = vec![0.0; hd];
         for i in 0..b {
-            let g_i = &gates[i * 4 * hd..(i + 1) * 4 * hd];
-            let c_old = &state.c[i * hd..(i + 1) * hd];
-            for j in 0..hd {
-                let ig = sigmoid_f(g_i[j]);
-                let fg = sigmoid_f(g_i[hd + j]);
-                let og = sigmoid_f(g_i[2 * hd + j]);
-                let g = g_i[3 * hd + j].tanh();
-                let c = fg * c_old[j] + ig * g;
-                next.c[i * hd + j] = c;
-                next.h[i * hd + j] = og * c.tanh();
-            }
+            let row = i * hd..(i + 1) * hd;
+            cell_update(
+                &mut gates[i * 4 * hd..(i + 1) * 4 * hd],
+                Some(&state.c[row.clone()]),
+                CellOut {
+                    c: &mut next.c[row.clone()],
+                    tanh_c: &mut tanh_c,
+                    h: &mut next.h[row],
+                },
+            );
         }
         let head_dim = self.arch.head_dim();
         let mut out: Vec<f32> = self.head_b.repeat(b);
         rows_acc(&mut out, &next.h, hd, 0, hd, &self.head_w);
-        let mut mixtures = Vec::with_capacity(b);
-        for (o, z_i) in out.chunks_exact(head_dim).zip(z.chunks_exact(l)) {
-            let logits = &o[2 * k * l..2 * k * l + k];
-            let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-            let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
-            let mut means = o[..k * l].to_vec();
-            if self.arch.residual {
-                for comp in means.chunks_exact_mut(l) {
-                    comp.iter_mut().zip(z_i).for_each(|(m, zd)| *m += zd);
-                }
-            }
-            mixtures.push(Mixture {
-                means,
-                log_sigmas: o[k * l..2 * k * l]
-                    .iter()
-                    .map(|v| v.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT))
-                    .collect(),
-                log_pi: logits.iter().map(|v| v - lse).collect(),
-                reward: o[2 * k * l + k],
-                done_logit: o[2 * k * l + k + 1],
-            });
-        }
+        let mixtures = out
+            .chunks_exact(head_dim)
+            .zip(z.chunks_exact(l))
+            .map(|(o, z_i)| Mixture::of_head(self.arch, o, z_i))
+            .collect();
         Ok((mixtures, next))
     }
 }

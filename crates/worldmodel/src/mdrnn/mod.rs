@@ -15,12 +15,23 @@
 //! state, so M learns the change of the state rather than copying it; the means it reports
 //! ([`MdnOutput::mus`], [`Mixture::means`]) are absolute either way.
 //!
-//! Training uses a burn module with its own fused LSTM ([`Mdrnn`]); rollouts use a plain-Rust
-//! copy of the weights ([`MdrnnCell`]), which steps batch 1 without tensor overheads.
+//! The weights live in a burn module ([`Mdrnn`]: initialisation, checkpoints, GPUs); on the
+//! CPU, training runs a fused host pass over the same weights and rollouts a plain-Rust copy
+//! of them ([`MdrnnCell`]), which steps a few states without tensor overheads.
 //!
-//! This file holds the model, its forward pass and loss, and saving and loading; `cell.rs` the
-//! plain-Rust step; `train.rs` its training ([`train_mdrnn`]) in the shared loop of
-//! [`crate::train`].
+//! Files by role:
+//! - this file: the burn module, its forward pass ([`Mdrnn::forward`]) and loss
+//!   ([`gmm_nll`]), which run on GPUs and define what the host passes compute; saving and
+//!   loading;
+//! - `lstm.rs`: the LSTM cell on host buffers, shared by the two host passes;
+//! - `head.rs`: the layout of the head's output (shared with the module) and the mixture's
+//!   log-density on the host;
+//! - `train_step.rs`: on the CPU, the training step and held-out loss as one fused forward
+//!   and backward pass (BPTT) over a batch of windows;
+//! - `cell.rs`: the single step for rollouts ([`MdrnnCell`]) and [`sample_next`];
+//! - `train.rs`: the training ([`train_mdrnn`]) in the shared loop of [`crate::train`]:
+//!   windows, batches, steps (`train_step.rs` on the CPU, burn's autodiff elsewhere),
+//!   gradient clipping, evaluation and baselines.
 
 use crate::checkpoint::{self, CheckpointInfo};
 use crate::data::to_vec;
@@ -37,21 +48,22 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 mod cell;
-mod fused;
+mod head;
+mod lstm;
 mod train;
+mod train_step;
 
-// M's episodes and the standardizer live in `data`; these paths stay for existing callers.
 pub use cell::{LstmState, MdrnnCell, Mixture, OpenLoopError, sample_next};
-pub(crate) use fused::HostWeights;
+pub(crate) use head::HALF_LN_2PI;
+use head::HeadLayout;
+pub use head::LOG_SIGMA_LIMIT;
+use lstm::SIGMOID_GATES;
 pub use train::{MdrnnMetrics, train_mdrnn};
 pub(crate) use train::{assemble, train_step};
+pub(crate) use train_step::HostWeights;
 
 /// Architecture id written into checkpoints.
 pub const ARCHITECTURE: &str = "mdrnn-lstm-gmm-v1";
-/// Log-sigmas are clamped to `[-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT]` (σ between 9e-4 and 1 100)
-/// so the log-likelihood stays finite in f32 whatever the network outputs.
-pub const LOG_SIGMA_LIMIT: f32 = 7.0;
-pub(crate) const HALF_LN_2PI: f32 = 0.918_938_5;
 
 /// Configuration of the MDN-RNN and its training.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -196,11 +208,12 @@ pub struct MdrnnArch {
 impl MdrnnArch {
     /// Width of the head output: `(2 · latent + 1) · gaussians + 2`.
     pub fn head_dim(&self) -> usize {
-        (2 * self.latent_dim + 1) * self.gaussians + 2
+        HeadLayout::of(*self).width()
     }
 }
 
-/// One LSTM layer with fused gate weights, gate order (input, forget, output, cell).
+/// One LSTM layer with fused gate weights, gate order (input, forget, output, cell), as the
+/// host cell of `lstm.rs`.
 #[derive(Module, Debug)]
 pub struct FusedLstm {
     /// Input weights `[input, 4 · hidden]`.
@@ -278,7 +291,9 @@ impl Mdrnn {
 
     /// Runs the LSTM over sequences from a zero state: states `[B, T, L]`, actions
     /// `[B, T, A]`; returns the head outputs for the `B · T` steps (row `b · T + t`), with
-    /// the current state added to the means of a residual model.
+    /// the current state added to the means of a residual model. This is what M trains
+    /// with on GPUs; on the CPU, training and the held-out loss run the fused host pass of
+    /// `train_step.rs`, which tests hold to this one's autodiff.
     pub fn forward(&self, states: Tensor<3>, actions: Tensor<3>, arch: MdrnnArch) -> MdnOutput {
         let [b, t, l] = states.dims();
         let current = self
@@ -300,8 +315,8 @@ impl Mdrnn {
         for step in 0..t {
             let x_t = x.clone().narrow(1, step, 1).reshape([b, in_dim]);
             let gates = x_t.matmul(w_ih.clone()) + bias.clone() + h.matmul(w_hh.clone());
-            let ifo = sigmoid(gates.clone().narrow(1, 0, 3 * h_dim));
-            let g = tanh(gates.narrow(1, 3 * h_dim, h_dim));
+            let ifo = sigmoid(gates.clone().narrow(1, 0, SIGMOID_GATES * h_dim));
+            let g = tanh(gates.narrow(1, SIGMOID_GATES * h_dim, h_dim));
             let i = ifo.clone().narrow(1, 0, h_dim);
             let f = ifo.clone().narrow(1, h_dim, h_dim);
             let o = ifo.narrow(1, 2 * h_dim, h_dim);
@@ -320,16 +335,16 @@ impl Mdrnn {
     fn head_outputs(&self, h: Tensor<2>, arch: MdrnnArch) -> MdnOutput {
         let [n, _] = h.dims();
         let (k, l) = (arch.gaussians, arch.latent_dim);
+        let head = HeadLayout::of(arch);
         let out = self.head.forward(h);
-        let mus = out.clone().narrow(1, 0, k * l).reshape([n, k, l]);
-        let log_sigmas = out
-            .clone()
-            .narrow(1, k * l, k * l)
+        let part = |r: std::ops::Range<usize>| out.clone().narrow(1, r.start, r.len());
+        let mus = part(head.means()).reshape([n, k, l]);
+        let log_sigmas = part(head.log_sigmas())
             .reshape([n, k, l])
             .clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
-        let log_pi = log_softmax(out.clone().narrow(1, 2 * k * l, k), 1);
-        let reward = out.clone().narrow(1, 2 * k * l + k, 1).reshape([n]);
-        let done_logit = out.narrow(1, 2 * k * l + k + 1, 1).reshape([n]);
+        let log_pi = log_softmax(part(head.logits()), 1);
+        let reward = part(head.reward()..head.reward() + 1).reshape([n]);
+        let done_logit = part(head.done()..head.done() + 1).reshape([n]);
         MdnOutput {
             mus,
             log_sigmas,
@@ -431,15 +446,8 @@ pub fn save_mdrnn(
     name: &str,
     metrics: Option<&MdrnnMetrics>,
 ) -> Result<()> {
-    checkpoint::save_trained(
-        model,
-        dir,
-        name,
-        ARCHITECTURE,
-        &config.arch(),
-        config,
-        metrics,
-    )
+    let arch = config.arch();
+    checkpoint::save_trained(model, dir, name, ARCHITECTURE, &arch, config, metrics)
 }
 
 /// Loads an MDN-RNN checkpoint that must have the shape `expected`.

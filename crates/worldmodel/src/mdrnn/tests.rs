@@ -747,12 +747,12 @@ fn fused_matches_autodiff_for(residual: bool) {
     let burn_grads = GradientsParams::from_grads(burn_loss.total.backward(), &model);
 
     let weights = model.host_weights().unwrap();
-    let mut grads = super::fused::HostWeights::zeros(arch);
-    let loss = super::fused::loss_and_grads(
+    let mut grads = super::train_step::HostWeights::zeros(arch);
+    let loss = super::train_step::loss_and_grads(
         &weights,
         arch,
         &batch.as_ref(cfg.seq_len),
-        super::fused::LossWeights {
+        super::train_step::LossWeights {
             reward: cfg.reward_weight,
             done: cfg.done_weight,
         },
@@ -812,12 +812,12 @@ fn fused_host_step_is_identical_for_any_thread_count() {
     let batch = random_batch(cfg.batch_size, cfg.seq_len, &cfg, 4);
     let run = |threads: usize| {
         crate::in_pool(threads, || {
-            let mut grads = super::fused::HostWeights::zeros(arch);
-            let loss = super::fused::loss_and_grads(
+            let mut grads = super::train_step::HostWeights::zeros(arch);
+            let loss = super::train_step::loss_and_grads(
                 &weights,
                 arch,
                 &batch.as_ref(cfg.seq_len),
-                super::fused::LossWeights {
+                super::train_step::LossWeights {
                     reward: 1.0,
                     done: 1.0,
                 },

@@ -2,11 +2,12 @@
 //! "next = this" baselines, gradient clipping, and [`train_mdrnn`], which runs them in the
 //! shared loop ([`crate::train`]).
 
-use super::fused::{self, BatchRef, HostWeights, LossWeights};
+use super::train_step::{self, BatchRef, HostWeights, LossWeights};
 use super::{ARCHITECTURE, Mdrnn, MdrnnConfig, bce_with_logits, gmm_nll};
 use crate::adam::HostAdam;
 use crate::checkpoint::CheckpointInfo;
 use crate::data::{SequenceEpisode, to_vec};
+use crate::host::on_host;
 use crate::train::{self, EpochLoss, EpochProgress, Run, Schedule, Training, schedule_of};
 use crate::{Result, WmError};
 use burn::module::{Module, ModuleVisitor, Param};
@@ -93,12 +94,6 @@ impl Batch {
     }
 }
 
-/// Whether M trains with the fused host step ([`fused`]) on `device`: on the CPU backend.
-/// Other devices (GPUs) run burn's autodiff of [`Mdrnn::forward`].
-fn on_host(device: &Device) -> bool {
-    device.clone().inner() == Device::flex()
-}
-
 fn loss_weights(cfg: &MdrnnConfig) -> LossWeights {
     LossWeights {
         reward: cfg.reward_weight,
@@ -120,7 +115,7 @@ pub(crate) fn train_step(
     let (mut grads, loss, nll) = if on_host(device) {
         let w = model.host_weights()?;
         let mut g = HostWeights::zeros(cfg.arch());
-        let l = fused::loss_and_grads(
+        let l = train_step::loss_and_grads(
             &w,
             cfg.arch(),
             &batch.as_ref(cfg.seq_len),
@@ -253,7 +248,7 @@ fn evaluate(
         let w = chunk.len() as f64;
         let (t, l, m, e) = match &host {
             Some(weights) => {
-                let loss = fused::loss_and_grads(
+                let loss = train_step::loss_and_grads(
                     weights,
                     cfg.arch(),
                     &batch.as_ref(cfg.seq_len),

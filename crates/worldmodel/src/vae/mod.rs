@@ -8,11 +8,21 @@
 //! sigmoid at the end), 1 → 5 → 13 → 30 → 64 pixels.
 //! Loss per image: summed squared error over the 64 · 64 · 3 values + KL divergence to N(0, I).
 //!
-//! This file holds the model, its forward pass and loss, and saving and loading; `train.rs`
-//! its training ([`train_vae`]) in the shared loop of [`crate::train`].
+//! Files by role:
+//! - this file: the burn module (initialisation, checkpoints, [`Vae::forward`] and
+//!   [`vae_loss`], which run on GPUs and define what the CPU path computes), saving and
+//!   loading;
+//! - `encoder.rs`: V's encoder for rollouts ([`VaeEncoder`]): on the CPU the host layers of
+//!   [`crate::host::conv`] ([`HostEncoder`]), elsewhere the module;
+//! - `train_step.rs`: on the CPU, the training step (a hand-written forward and backward
+//!   pass on the same host layers, weights and Adam's moments kept on the host) and the
+//!   held-out loss;
+//! - `train.rs`: the training ([`train_vae`]) in the shared loop of [`crate::train`]:
+//!   batches, steps (`train_step.rs` on the CPU, burn's autodiff elsewhere) and evaluation.
 
 use crate::checkpoint::{self, CheckpointInfo};
 use crate::data::to_vec;
+use crate::host::on_host;
 use crate::init::{linear, torch_uniform};
 use crate::{Result, WmError};
 use burn::module::Module;
@@ -26,12 +36,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-mod host;
-pub(crate) mod host_train;
+mod encoder;
 mod train;
+pub(crate) mod train_step;
 
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor, tensor_to_images};
-pub use host::{HostEncoder, VaeEncoder};
+pub use encoder::{HostEncoder, VaeEncoder};
 pub(crate) use train::VaeSteps;
 pub use train::{ImageSource, VaeMetrics, evaluate_vae, train_vae, train_vae_streaming};
 
@@ -247,7 +257,9 @@ impl Vae {
     /// The training forward pass: encodes `images` `[B, 3, 64, 64]`, draws the latent by the
     /// reparameterisation `z = mu + exp(logvar / 2) · eps` from the standard-normal noise `eps`
     /// `[B, latent]` (drawn by the caller, who owns the random stream) and decodes it.
-    /// Returns `(reconstruction, mu, logvar)`, what [`vae_loss`] takes.
+    /// Returns `(reconstruction, mu, logvar)`, what [`vae_loss`] takes. This is what V
+    /// trains with on GPUs; on the CPU, training and the held-out loss run the same pass on
+    /// host buffers (`train_step.rs`), which tests hold to this one's autodiff.
     pub fn forward(&self, images: Tensor<4>, eps: Tensor<2>) -> (Tensor<4>, Tensor<2>, Tensor<2>) {
         let (mu, logvar) = self.encode(images);
         let z = mu.clone() + logvar.clone().mul_scalar(0.5).exp() * eps;
@@ -259,7 +271,7 @@ impl Vae {
     /// this is [`HostEncoder`], whose groups of images do not depend on `batch_size`; to
     /// encode many batches, build it once with [`Vae::encoder`].
     pub fn encode_images(&self, images: &[u8], batch_size: usize) -> Result<Vec<f32>> {
-        if host::on_host(&self.device()) {
+        if on_host(&self.device()) {
             return HostEncoder::of(self)?.encode_images(images);
         }
         self.encode_images_on_device(images, batch_size)
@@ -267,7 +279,7 @@ impl Vae {
 
     /// V's encoder for repeated use: host buffers on the CPU, this module on a GPU.
     pub fn encoder(&self) -> Result<VaeEncoder> {
-        Ok(if host::on_host(&self.device()) {
+        Ok(if on_host(&self.device()) {
             VaeEncoder::Host(HostEncoder::of(self)?)
         } else {
             VaeEncoder::Module(Box::new(self.clone()))
@@ -400,15 +412,8 @@ pub fn save_vae(
     config: &VaeConfig,
     metrics: Option<&VaeMetrics>,
 ) -> Result<()> {
-    checkpoint::save_trained(
-        model,
-        dir,
-        name,
-        ARCHITECTURE,
-        &model.arch(),
-        config,
-        metrics,
-    )
+    let arch = model.arch();
+    checkpoint::save_trained(model, dir, name, ARCHITECTURE, &arch, config, metrics)
 }
 
 /// Loads a VAE saved by [`train_vae`] or [`save_vae`]. With `expected_latent_dim` the

@@ -498,9 +498,9 @@ fn host_training_step_matches_burn_autodiff() {
     let expected = [loss.clone(), rec, kl].map(|t| to_vec(t).unwrap()[0] as f64);
     let burn = burn::optim::GradientsParams::from_grads(loss.backward(), &vae);
 
-    let weights = host_train::HostVae::of(&vae).unwrap();
+    let weights = train_step::HostVae::of(&vae).unwrap();
     let mut grad = weights.zeros_like();
-    let got = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, 0.0, &mut grad);
+    let got = train_step::loss_and_grads(&weights, &images, Some(&flips), &eps, 0.0, &mut grad);
     for (what, e, g) in [
         ("total", expected[0], got.total),
         ("recon", expected[1], got.recon),
@@ -528,7 +528,7 @@ fn host_training_step_matches_burn_autodiff() {
     let in_pool = |threads: usize| {
         crate::in_pool(threads, || {
             let mut g = weights.zeros_like();
-            let l = host_train::loss_and_grads(&weights, &images, Some(&flips), &eps, 0.0, &mut g);
+            let l = train_step::loss_and_grads(&weights, &images, Some(&flips), &eps, 0.0, &mut g);
             (l, g)
         })
     };
@@ -651,10 +651,10 @@ fn kl_floor_clamps_each_image_on_the_host_as_in_autodiff() {
     assert!(hi > lo, "the images' KLs differ: {kl:?}");
     let floor = 0.5 * (lo + hi);
 
-    let weights = host_train::HostVae::of(&vae).unwrap();
+    let weights = train_step::HostVae::of(&vae).unwrap();
     let host = |floor: f64| {
         let mut grad = weights.zeros_like();
-        let loss = host_train::loss_and_grads(&weights, &images, None, &eps, floor, &mut grad);
+        let loss = train_step::loss_and_grads(&weights, &images, None, &eps, floor, &mut grad);
         (
             loss,
             vae_grads(&vae, &grad.gradients_of(&vae, &Device::flex())),

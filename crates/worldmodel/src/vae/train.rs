@@ -1,12 +1,12 @@
 //! Training V: one epoch of minibatches, the held-out evaluation, and [`train_vae`], which
 //! runs them in the shared loop ([`crate::train`]).
 
-use super::host::on_host;
-use super::host_train::HostTrainer;
+use super::train_step::{self, HostTrainer, HostVae};
 use super::{ARCHITECTURE, Vae, VaeArch, VaeConfig, vae_loss};
 use crate::adam::HostAdam;
 use crate::checkpoint::CheckpointInfo;
 use crate::data::{IMAGE_LEN, IMAGE_SIZE, image_count, images_to_tensor};
+use crate::host::on_host;
 use crate::train::{self, EpochLoss, EpochProgress, Run, Schedule, Training, schedule_of};
 use crate::{Result, WmError};
 use burn::module::Module;
@@ -87,7 +87,9 @@ fn standard_normal(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
 
 /// Evaluates the mean per-image loss `(total, recon, kl)` on `images`, with sampling noise
 /// drawn from `seed` (so the value is reproducible) and each image's KL counted as at least
-/// `kl_floor` ([`VaeConfig::kl_floor`]).
+/// `kl_floor` ([`VaeConfig::kl_floor`]). On the CPU this is the forward pass and loss of the
+/// training step (`train_step.rs`), on other devices burn's [`Vae::forward`] and
+/// [`vae_loss`].
 pub fn evaluate_vae(
     model: &Vae,
     images: &[u8],
@@ -100,6 +102,7 @@ pub fn evaluate_vae(
         return Err(WmError::Data("no images to evaluate".into()));
     }
     let device = model.device();
+    let host = on_host(&device).then(|| HostVae::of(model)).transpose()?;
     let model = model.valid();
     let latent = model.latent_dim();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -107,17 +110,25 @@ pub fn evaluate_vae(
     for start in (0..n).step_by(batch_size.max(1)) {
         let end = (start + batch_size.max(1)).min(n);
         let b = end - start;
-        let x = images_to_tensor(&images[start * IMAGE_LEN..end * IMAGE_LEN], None, &device);
-        let eps = Tensor::from_data(
-            TensorData::new(standard_normal(&mut rng, b * latent), [b, latent]),
-            &device,
-        );
-        let (recon, mu, logvar) = model.forward(x.clone(), eps);
-        let (t, r, k) = vae_loss(recon, x, mu, logvar, kl_floor);
+        let batch = &images[start * IMAGE_LEN..end * IMAGE_LEN];
+        let eps = standard_normal(&mut rng, b * latent);
+        let (t, r, k) = match &host {
+            Some(weights) => {
+                let loss = train_step::loss(weights, batch, &eps, kl_floor);
+                (loss.total, loss.recon, loss.kl)
+            }
+            None => {
+                let x = images_to_tensor(batch, None, &device);
+                let eps = Tensor::from_data(TensorData::new(eps, [b, latent]), &device);
+                let (recon, mu, logvar) = model.forward(x.clone(), eps);
+                let (t, r, k) = vae_loss(recon, x, mu, logvar, kl_floor);
+                [t, r, k].map(|v| v.into_scalar::<f32>() as f64).into()
+            }
+        };
         let w = b as f64;
-        tot += t.into_scalar::<f32>() as f64 * w;
-        rec += r.into_scalar::<f32>() as f64 * w;
-        kl += k.into_scalar::<f32>() as f64 * w;
+        tot += t * w;
+        rec += r * w;
+        kl += k * w;
     }
     let n = n as f64;
     Ok((tot / n, rec / n, kl / n))

@@ -1,5 +1,5 @@
-//! M's training step on the CPU as one fused forward and backward pass over a batch of
-//! windows, in plain Rust on host buffers.
+//! M's training step and held-out loss on the CPU as one fused forward and backward pass
+//! over a batch of windows, in plain Rust on host buffers: [`loss_and_grads`].
 //!
 //! burn's autodiff runs the BPTT as about thirty small tensor operations per time step, each
 //! allocating and recording a graph node; on the CPU that bookkeeping, not arithmetic, was
@@ -12,8 +12,9 @@
 //!   backward for a few sequences, by a kernel that streams the weights once
 //!   ([`recurrent_product`]); the batch is cut into chunks of [`CHUNK`] sequences that run
 //!   their recurrences in parallel, with no synchronisation between steps;
-//! - gate activations, the mixture loss and its gradient are element-wise loops over
-//!   preallocated buffers.
+//! - gate activations (the LSTM cell of `lstm.rs`, which the rollout step shares), the
+//!   mixture loss (the head layout and log-density of `head.rs`) and its gradient are
+//!   element-wise loops over preallocated buffers.
 //!
 //! Deterministic for any thread count: the chunks do not depend on it, `gemm` splits work
 //! over output tiles and never over the inner dimension, and sums over rows (the bias
@@ -25,8 +26,10 @@
 //! against `bench/pytorch_reference.py --threads 2`, batch 16 × 32 steps, LSTM 256):
 //! 946–1 097 sequences/s against 1 136–1 192 (0.80–0.97×); burn's autodiff gave 344–362.
 
-use super::{HALF_LN_2PI, LOG_SIGMA_LIMIT, MdrnnArch};
-use crate::host::{add_column_sums, matmul, rm, tr};
+use super::MdrnnArch;
+use super::head::{HALF_LN_2PI, HeadLayout, LOG_SIGMA_LIMIT, gaussian_log_density};
+use super::lstm::{CellOut, cell_update};
+use crate::host::{add_column_sums, affine, log_sum_exp, matmul, rm, sigmoid, tr};
 use rayon::prelude::*;
 
 /// M's weights as host buffers, row-major, in the layout of the burn module: `w_ih`
@@ -171,16 +174,6 @@ fn tiles_fma<const M: usize>(out: &mut [f32], a: &[f32], w: &[f32], (n, k): (usi
     }
 }
 
-/// `ln Σ exp(v)`, shifted by the maximum so that it neither overflows nor gives NaN.
-fn log_sum_exp(v: &[f32]) -> f32 {
-    let m = v.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-    m + v.iter().map(|x| (x - m).exp()).sum::<f32>().ln()
-}
-
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
 /// Sequences per task of the recurrence. The batch is cut into chunks of this many
 /// sequences whatever the thread count, and each chunk runs its whole recurrence as one task,
 /// so the arithmetic, and so every bit of the result, does not depend on the threads.
@@ -213,6 +206,12 @@ impl Layout {
         Self { chunks, t, src }
     }
 
+    /// The first row of each chunk and, last, the number of rows.
+    fn bounds(&self) -> impl Iterator<Item = usize> + '_ {
+        let starts = self.chunks.iter().map(|&(first, _)| first * self.t);
+        starts.chain(std::iter::once(self.src.len()))
+    }
+
     /// Splits a buffer of `width` values per row into the chunks' regions.
     fn regions<'a>(&self, mut buf: &'a mut [f32], width: usize) -> Vec<&'a mut [f32]> {
         let mut out = Vec::with_capacity(self.chunks.len());
@@ -225,14 +224,12 @@ impl Layout {
     }
 
     /// The chunks' regions of a read-only buffer of `width` values per row.
-    fn regions_of<'a>(&self, mut buf: &'a [f32], width: usize) -> Vec<&'a [f32]> {
-        let mut out = Vec::with_capacity(self.chunks.len());
-        for &(_, m) in &self.chunks {
-            let (region, rest) = buf.split_at(m * self.t * width);
-            out.push(region);
-            buf = rest;
-        }
-        out
+    fn regions_of<'a>(&self, buf: &'a [f32], width: usize) -> Vec<&'a [f32]> {
+        let bounds: Vec<usize> = self.bounds().collect();
+        bounds
+            .windows(2)
+            .map(|w| &buf[w[0] * width..w[1] * width])
+            .collect()
     }
 }
 
@@ -275,18 +272,16 @@ fn recur_forward(
         let c_prev = (step > 0).then(|| &c_prev[(step - 1) * m * hd..]);
         let tc_now = &mut tanh_c[step * m * hd..(step + 1) * m * hd];
         for bi in 0..m {
-            let g = &mut g_t[bi * g_dim..(bi + 1) * g_dim];
-            let (ifo, cell) = g.split_at_mut(3 * hd);
-            ifo.iter_mut().for_each(|v| *v = sigmoid(*v));
-            cell.iter_mut().for_each(|v| *v = v.tanh());
-            for j in 0..hd {
-                let old = c_prev.map_or(0.0, |cp| cp[bi * hd + j]);
-                let cj = ifo[hd + j] * old + ifo[j] * cell[j];
-                let tcj = cj.tanh();
-                c_now[bi * hd + j] = cj;
-                tc_now[bi * hd + j] = tcj;
-                h_now[bi * hd + j] = ifo[2 * hd + j] * tcj;
-            }
+            let row = bi * hd..(bi + 1) * hd;
+            cell_update(
+                &mut g_t[bi * g_dim..(bi + 1) * g_dim],
+                c_prev.map(|cp| &cp[row.clone()]),
+                CellOut {
+                    c: &mut c_now[row.clone()],
+                    tanh_c: &mut tc_now[row.clone()],
+                    h: &mut h_now[row],
+                },
+            );
         }
     }
 }
@@ -295,7 +290,7 @@ fn recur_forward(
 fn forward(w: &HostWeights, arch: MdrnnArch, batch: &BatchRef) -> Forward {
     let (l, a, hd) = (arch.latent_dim, arch.action_dim, arch.hidden_dim);
     let (b, t) = (batch.batch, batch.seq_len);
-    let (i_dim, g_dim, o_dim, n) = (l + a, 4 * hd, arch.head_dim(), b * t);
+    let (i_dim, g_dim, n) = (l + a, 4 * hd, b * t);
     let layout = Layout::new(b, t);
     let mut x = vec![0.0f32; n * i_dim];
     for (row, &src) in x.chunks_exact_mut(i_dim).zip(&layout.src) {
@@ -303,15 +298,7 @@ fn forward(w: &HostWeights, arch: MdrnnArch, batch: &BatchRef) -> Forward {
         row[l..].copy_from_slice(&batch.actions[src * a..(src + 1) * a]);
     }
     // Pre-activations of every step's input part; the recurrence adds `h · W_hh`.
-    let mut gates: Vec<f32> = w.bias.repeat(n);
-    matmul(
-        &mut gates,
-        (n, g_dim, i_dim),
-        rm(&x, i_dim),
-        rm(&w.w_ih, g_dim),
-        true,
-        true,
-    );
+    let mut gates = affine(&x, &w.w_ih, &w.bias, true);
     let mut c = vec![0.0f32; n * hd];
     let mut tanh_c = vec![0.0f32; n * hd];
     let mut h = vec![0.0f32; n * hd];
@@ -324,15 +311,7 @@ fn forward(w: &HostWeights, arch: MdrnnArch, batch: &BatchRef) -> Forward {
         .zip(layout.regions(&mut h, hd))
         .zip(sizes)
         .for_each(|((((g, c), tc), h), m)| recur_forward(&w.w_hh, (m, t, hd), g, c, tc, h));
-    let mut out: Vec<f32> = w.head_b.repeat(n);
-    matmul(
-        &mut out,
-        (n, o_dim, hd),
-        rm(&h, hd),
-        rm(&w.head_w, o_dim),
-        true,
-        true,
-    );
+    let out = affine(&h, &w.head_w, &w.head_b, true);
     Forward {
         layout,
         x,
@@ -346,7 +325,6 @@ fn forward(w: &HostWeights, arch: MdrnnArch, batch: &BatchRef) -> Forward {
 
 /// One chunk's recurrence backward: `d_h` holds the head's gradient of each step's `h` and
 /// gains the recurrent part; `d_gates` receives the gradients of the gate pre-activations.
-#[allow(clippy::too_many_arguments)]
 fn recur_backward(
     w_hh_t: &[f32],
     (m, t, hd): (usize, usize, usize),
@@ -392,7 +370,6 @@ type RowLoss = (f64, f64, f64, f64);
 /// The loss of one step's head output `o` against the next state `y`, reward `r` and done
 /// `d` (current state `z` for a residual model); writes the gradient of
 /// `nll + rw · (r̂ − r)² + dw · bce(d̂, d)`, times `scale`, into `grad` when given.
-#[allow(clippy::too_many_arguments)]
 fn row_loss(
     arch: MdrnnArch,
     o: &[f32],
@@ -402,8 +379,10 @@ fn row_loss(
     scale: f32,
     grad: Option<&mut [f32]>,
 ) -> RowLoss {
+    let head = HeadLayout::of(arch);
     let (k, l) = (arch.gaussians, arch.latent_dim);
-    let logits = &o[2 * k * l..2 * k * l + k];
+    let (means, log_sigmas) = (&o[head.means()], &o[head.log_sigmas()]);
+    let logits = &o[head.logits()];
     let lse_logits = log_sum_exp(logits);
     let offset = |dim: usize| if arch.residual { z[dim] } else { 0.0 };
     // Per component: log-likelihood of `y` plus the log weight; and the mixture mean.
@@ -411,13 +390,15 @@ fn row_loss(
     let mut mean = vec![0f32; l];
     for c in 0..k {
         let log_pi = logits[c] - lse_logits;
-        let mut ll = -HALF_LN_2PI * l as f32;
-        for dim in 0..l {
-            let mu = o[c * l + dim] + offset(dim);
-            let ls = o[k * l + c * l + dim].clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
-            let s = (y[dim] - mu) * (-ls).exp();
-            ll += -0.5 * s * s - ls;
-            mean[dim] += log_pi.exp() * mu;
+        let mu = |dim: usize| means[c * l + dim] + offset(dim);
+        let ll = gaussian_log_density(
+            -HALF_LN_2PI * l as f32,
+            y,
+            mu,
+            &log_sigmas[c * l..(c + 1) * l],
+        );
+        for (dim, m) in mean.iter_mut().enumerate() {
+            *m += log_pi.exp() * mu(dim);
         }
         x[c] = ll + log_pi;
     }
@@ -428,31 +409,33 @@ fn row_loss(
         .sum();
     let lse_x = log_sum_exp(&x);
     let nll = -lse_x;
-    let (r_hat, d_hat) = (o[2 * k * l + k], o[2 * k * l + k + 1]);
+    let (r_hat, d_hat) = (o[head.reward()], o[head.done()]);
     let sq = (r_hat - r) * (r_hat - r);
     let bce = d_hat.max(0.0) - d_hat * d + (-d_hat.abs()).exp().ln_1p();
     if let Some(g) = grad {
+        let (g_means, rest) = g.split_at_mut(head.log_sigmas().start);
+        let (g_log_sigmas, g_rest) = rest.split_at_mut(k * l);
         for c in 0..k {
             // Responsibility of component c, and its mixture weight.
             let resp = (x[c] - lse_x).exp();
             let pi = (logits[c] - lse_logits).exp();
             for dim in 0..l {
-                let mu = o[c * l + dim] + offset(dim);
-                let raw = o[k * l + c * l + dim];
+                let mu = means[c * l + dim] + offset(dim);
+                let raw = log_sigmas[c * l + dim];
                 let ls = raw.clamp(-LOG_SIGMA_LIMIT, LOG_SIGMA_LIMIT);
                 let inv = (-ls).exp();
                 let s = (y[dim] - mu) * inv;
-                g[c * l + dim] = -scale * resp * s * inv;
-                g[k * l + c * l + dim] = if raw.abs() <= LOG_SIGMA_LIMIT {
+                g_means[c * l + dim] = -scale * resp * s * inv;
+                g_log_sigmas[c * l + dim] = if raw.abs() <= LOG_SIGMA_LIMIT {
                     -scale * resp * (s * s - 1.0)
                 } else {
                     0.0
                 };
             }
-            g[2 * k * l + c] = scale * (pi - resp);
+            g_rest[c] = scale * (pi - resp);
         }
-        g[2 * k * l + k] = scale * weights.reward as f32 * 2.0 * (r_hat - r);
-        g[2 * k * l + k + 1] = scale * weights.done as f32 * (sigmoid(d_hat) - d);
+        g[head.reward()] = scale * weights.reward as f32 * 2.0 * (r_hat - r);
+        g[head.done()] = scale * weights.done as f32 * (sigmoid(d_hat) - d);
     }
     (nll as f64, sq as f64, bce as f64, mean_sq)
 }

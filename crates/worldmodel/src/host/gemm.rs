@@ -1,5 +1,4 @@
-//! Matrix products on host buffers for the CPU paths that bypass burn's tensors (M's fused
-//! training step, V's encoder), through the `gemm` crate that burn's CPU backend uses.
+//! Matrix products on host buffers, through the `gemm` crate that burn's CPU backend uses.
 //!
 //! `gemm` splits a product over tiles of the output, never over the inner dimension, so
 //! every output is the same sequence of multiply-adds whatever the number of threads.
@@ -9,7 +8,6 @@ use rayon::prelude::*;
 /// `dst (m × n) [+]= lhs (m × k) · rhs (k × n)` for strided views: element `(i, j)` of a view
 /// with strides `(rs, cs)` is at `i · rs + j · cs`. `parallel` lets a large product use the
 /// rayon threads; inside a task that is already one of many, pass false.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn matmul(
     dst: &mut [f32],
     (m, n, k): (usize, usize, usize),
@@ -86,4 +84,22 @@ pub(crate) fn add_column_sums(out: &mut [f32], a: &[f32]) {
             }
         }
     });
+}
+
+/// `x · W + b` for the rows of the row-major `x`, `W` `[in, out]` row-major and `b` `[out]`:
+/// the bias repeated per row, the product added onto it.
+pub(crate) fn affine(x: &[f32], weight: &[f32], bias: &[f32], parallel: bool) -> Vec<f32> {
+    let o = bias.len();
+    let i = weight.len() / o.max(1);
+    let rows = x.len() / i;
+    let mut y: Vec<f32> = bias.repeat(rows);
+    matmul(
+        &mut y,
+        (rows, o, i),
+        rm(x, i),
+        rm(weight, o),
+        true,
+        parallel,
+    );
+    y
 }
