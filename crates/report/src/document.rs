@@ -511,8 +511,9 @@ dl.facts dt { color: #666; } dl.facts dd { margin: 0; }
 table { border-collapse: collapse; font-size: 13.5px; margin: 8px 0 10px; }
 th, td { border-bottom: 1px solid #e3e3e3; padding: 5px 10px; text-align: right; }
 th { background: #f3f3f3; font-weight: 600; } td:first-child, th:first-child { text-align: left; }
-td:not(:first-child) { white-space: nowrap; font-variant-numeric: tabular-nums; }
-td:first-child { min-width: 250px; }
+td:not(:first-child) { font-variant-numeric: tabular-nums; }
+td:first-child { min-width: 160px; }
+.table { overflow-x: auto; max-width: 100%; }
 .swatch { display: inline-block; width: 12px; height: 12px; border-radius: 2px; margin-right: 6px; vertical-align: -1px; }
 .verdict { display: inline-block; padding: 1px 8px; border-radius: 10px; font-size: 13px; font-weight: 600; }
 .supported { background: #d8f0dc; color: #1e6b2c; } .not-supported { background: #f8d7d5; color: #8f1d17; }
@@ -535,9 +536,11 @@ pub(crate) fn data_uri(mime: &str, bytes: &[u8]) -> String {
     )
 }
 
-/// An HTML table, cells escaped; a row's swatch is drawn before its first cell.
+/// An HTML table, cells escaped; a row's swatch is drawn before its first cell. Its cells
+/// wrap, so the summary's twelve columns fit a 1 400-pixel window; a table wider than the
+/// page still scrolls inside its own box instead of being cut off.
 pub(crate) fn html_table(header: &[String], rows: &[Row]) -> String {
-    let mut out = String::from("<table><thead><tr>");
+    let mut out = String::from("<div class=\"table\"><table><thead><tr>");
     for h in header {
         out.push_str(&format!("<th>{}</th>", xml_escape(h)));
     }
@@ -555,7 +558,7 @@ pub(crate) fn html_table(header: &[String], rows: &[Row]) -> String {
         }
         out.push_str("</tr>\n");
     }
-    out.push_str("</tbody></table>\n");
+    out.push_str("</tbody></table></div>\n");
     out
 }
 
