@@ -140,9 +140,14 @@ impl EventWriter {
 
     /// Writes one event as one record, and flushes it.
     pub fn write(&mut self, event: &Event) -> io::Result<()> {
-        self.file.write_all(&record(&proto::encode_event(event)))?;
+        self.file.write_all(&record(&encode(event)))?;
         self.file.flush()
     }
+}
+
+/// An event's protocol-buffer bytes (the data of its record).
+pub fn encode(event: &Event) -> Vec<u8> {
+    proto::encode_event(event)
 }
 
 /// `data` framed as one record of a TensorFlow record file.

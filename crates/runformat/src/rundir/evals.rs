@@ -60,7 +60,8 @@ pub fn append_eval(dir: &Path, record: &EvalRecord) -> Result<(), RunDirError> {
         message: e.to_string(),
     })?;
     line.push('\n');
-    append(&path, line.as_bytes())
+    append(&path, line.as_bytes())?;
+    super::tensorboard::append_evaluation(dir, record)
 }
 
 /// Parses one `eval.jsonl` of `variant` and `seed`.
@@ -94,7 +95,8 @@ pub fn truncate_evals(dir: &Path, iterations: usize) -> Result<(), RunDirError> 
         .filter(|r| r.iteration < iterations as u64)
         .collect();
     if kept.is_empty() {
-        return std::fs::remove_file(&path).map_err(|e| RunDirError::io(&path, e));
+        std::fs::remove_file(&path).map_err(|e| RunDirError::io(&path, e))?;
+        return super::tensorboard::rewrite(dir);
     }
     let mut text = String::new();
     for r in &kept {
@@ -105,7 +107,8 @@ pub fn truncate_evals(dir: &Path, iterations: usize) -> Result<(), RunDirError> 
         text.push_str(&line);
         text.push('\n');
     }
-    write(&path, text.as_bytes())
+    write(&path, text.as_bytes())?;
+    super::tensorboard::rewrite(dir)
 }
 
 #[cfg(test)]

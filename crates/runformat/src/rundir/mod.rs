@@ -12,6 +12,8 @@
 //! RUN/VARIANT/seed-K/metrics.{jsonl,csv}      one GenerationRecord per line
 //! RUN/VARIANT/seed-K/eval.jsonl               two EvalRecords (best, mean) per iteration
 //! RUN/VARIANT/seed-K/state.json               SeedState: where to resume
+//! RUN/VARIANT/seed-K/events.out.tfevents.clothwm   the same curves for TensorBoard (and in
+//!                                             each model directory, V's or M's losses per epoch)
 //! RUN/VARIANT/seed-K/models/iter-NN/{vae,mdrnn}/   V and M of each iteration (M's with
 //!                                             open_loop.json, its k-step prediction errors)
 //! RUN/VARIANT/seed-K/rollouts/iter-NN/        every real rollout of each iteration (variants
@@ -32,6 +34,7 @@ mod evals;
 mod read;
 mod records;
 mod sweep;
+mod tensorboard;
 
 use std::path::{Path, PathBuf};
 
@@ -45,6 +48,7 @@ pub use records::{
     GenerationRecord, append_record, read_metrics, remove_records, truncate_lines, truncate_records,
 };
 pub use sweep::{SWEEP_JSON, SweepMeta};
+pub use tensorboard::{EpochScalars, append_epoch, events_path};
 
 /// What was run: `RUN/run.json`.
 pub const RUN_JSON: &str = "run.json";

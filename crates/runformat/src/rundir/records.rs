@@ -119,6 +119,7 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
     })?;
     line.push('\n');
     append(&jsonl, line.as_bytes())?;
+    super::tensorboard::append_generation(dir, record)?;
     let csv = dir.join(METRICS_CSV);
     if !csv.exists() || record.generation == 0 {
         write(&csv, CSV_HEADER.as_bytes())?;
@@ -154,7 +155,8 @@ pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDir
 /// written after the last saved state, so a resumed run neither loses nor repeats one).
 pub fn truncate_records(dir: &Path, generations: usize) -> Result<(), RunDirError> {
     truncate_lines(&dir.join(METRICS_JSONL), generations)?;
-    truncate_lines(&dir.join(METRICS_CSV), generations + 1)
+    truncate_lines(&dir.join(METRICS_CSV), generations + 1)?;
+    super::tensorboard::rewrite(dir)
 }
 
 /// Keeps the first `n` lines of `path`, rewriting it whole when that drops any.
@@ -170,12 +172,13 @@ pub fn truncate_lines(path: &Path, n: usize) -> Result<(), RunDirError> {
     Ok(())
 }
 
-/// Removes the metrics and evaluation files of `dir`, for a variant and seed that starts
+/// Removes the metrics, evaluation and TensorBoard files of `dir`, for a variant and seed that starts
 /// afresh.
 pub fn remove_records(dir: &Path) {
     let _ = std::fs::remove_file(dir.join(METRICS_JSONL));
     let _ = std::fs::remove_file(dir.join(METRICS_CSV));
     let _ = std::fs::remove_file(dir.join(EVAL_JSONL));
+    let _ = std::fs::remove_file(super::tensorboard::events_path(dir));
 }
 
 pub(super) fn append(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
