@@ -93,7 +93,8 @@ struct Bars {
 }
 
 impl Bars {
-    /// The run's bar (generations) and a status line below it; hidden when `quiet`.
+    /// The run's bar (real env steps, as the plan counts them) and a status line below
+    /// it; hidden when `quiet`.
     fn new(quiet: bool) -> Self {
         let multi = MultiProgress::new();
         if quiet {
@@ -101,7 +102,7 @@ impl Bars {
         }
         let total = multi.add(ProgressBar::new(0)).with_style(
             ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] [{bar:30}] {pos}/{len} generations  ETA {eta}",
+                "{spinner} [{elapsed_precise}] [{bar:30}] {human_pos}/{human_len} real env steps  ETA {eta}",
             )
             .expect("valid template")
             .progress_chars("=> "),
@@ -259,10 +260,19 @@ pub fn experiment_with(
     for (c, _) in &runs {
         study::train::parse_device(&c.study.device)?;
     }
-    // Rollouts a generation runs at once (CMA-ES's default λ is 4 + ⌊3 ln n⌋ ≥ 4 for C's
-    // hundreds of parameters; 8 stands for it here).
-    let per_generation =
-        config.cmaes.popsize.unwrap_or(8).max(1) * config.study.rollouts_per_candidate.max(1);
+    let mut plans = Vec::new();
+    for (c, _) in &runs {
+        plans.push(Plan::new(c, &preset, &variants, seeds)?);
+    }
+    // Rollouts a generation runs at once: the largest λ any variant's search has (the
+    // plan's, from the config or CMA-ES's default for C's parameter count).
+    let largest_popsize = plans
+        .iter()
+        .flat_map(|p| &p.stages)
+        .map(|st| st.popsize as usize)
+        .max()
+        .unwrap_or(1);
+    let per_generation = largest_popsize.max(1) * config.study.rollouts_per_candidate.max(1);
     let pairs = variants.len() * seeds.max(1);
     let parallel_runs = match args.parallel_runs {
         Some(0) => bail!("--parallel-runs must be at least 1"),
@@ -289,11 +299,8 @@ pub fn experiment_with(
     }
     let calibration = with_threads(args.threads, || study::plan::calibrate(&config))?
         .context("calibrating the plan's time estimates")?;
-    let mut plans = Vec::new();
-    for (c, _) in &runs {
-        let mut plan = Plan::new(c, &preset, &variants, seeds)?;
+    for plan in &mut plans {
         plan.estimate(calibration.clone());
-        plans.push(plan);
     }
     if args.plan {
         if args.json {

@@ -64,6 +64,42 @@ fn run_smoke(out: &Path, extra: &[&str]) -> Output {
     clothwm(&args)
 }
 
+/// What the plan (`--plan --json`, with the run's arguments `extra`) predicts for each of
+/// `variants` is what the run in `out` recorded: its generations, and its real env steps
+/// (the last line of its metrics).
+fn assert_the_plan_predicted(out: &Path, extra: &[&str], variants: &[&str]) {
+    let plan = clothwm(
+        &[
+            &["experiment", "--preset", "smoke", "--plan", "--json"][..],
+            extra,
+        ]
+        .concat(),
+    );
+    assert!(
+        plan.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plan.stderr)
+    );
+    let plans: Value = serde_json::from_slice(&plan.stdout).expect("plans as JSON");
+    let stages = plans[0]["stages"].as_array().unwrap();
+    for v in variants {
+        let stage = stages.iter().find(|s| s["name"] == *v).unwrap();
+        let planned =
+            stage["data_env_steps"].as_u64().unwrap() + stage["env_steps"].as_u64().unwrap();
+        let rows = metrics(out, v);
+        assert_eq!(
+            rows.last().unwrap()["env_steps"].as_u64(),
+            Some(planned),
+            "{v}: the plan's real env steps"
+        );
+        assert_eq!(
+            stage["generations"].as_u64(),
+            Some(rows.len() as u64),
+            "{v}: the plan's generations"
+        );
+    }
+}
+
 #[test]
 fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
     let out = temp_dir("smoke");
@@ -169,6 +205,8 @@ fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
             );
         }
     }
+
+    assert_the_plan_predicted(&out, &[], &VARIANTS);
 
     // The machine-readable summary: every variant, three findings with a verdict.
     let summary: Value =
@@ -521,6 +559,11 @@ fn smoke_beyond_variants_count_real_and_model_steps_and_resume_exactly() {
         assert_eq!(r["candidate_returns"].as_array().unwrap().len(), 1);
         assert!(r.get("dream_return").is_none());
     }
+    assert_the_plan_predicted(
+        &out,
+        &["--variants", "beyond"],
+        &["kp-dream", "rgb-dream", "kp-plan", "rgb-plan"],
+    );
     let plan_evals = evals(&out, "kp-plan");
     assert_eq!(
         plan_evals.len(),

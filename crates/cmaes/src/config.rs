@@ -156,6 +156,15 @@ impl Default for CmaesConfig {
     }
 }
 
+impl CmaesConfig {
+    /// The population size λ of a run in `n` dimensions: `popsize` if set, else Hansen's
+    /// default 4 + ⌊3 ln n⌋.
+    pub fn popsize_for(&self, n: usize) -> usize {
+        self.popsize
+            .unwrap_or(4 + (3.0 * (n as f64).ln()).floor() as usize)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

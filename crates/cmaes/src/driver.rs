@@ -93,7 +93,7 @@ fn run<F: FnMut(&[f64]) -> f64>(es: &mut Cmaes, f: &mut F, max_evals: u64) -> St
 
 /// IPOP-CMA-ES settings (Auger & Hansen 2005, "A restart CMA evolution strategy with
 /// increasing population size").
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IpopConfig {
     /// Restarts after the first run (default 9, the paper's).
@@ -108,6 +108,25 @@ impl Default for IpopConfig {
             max_restarts: 9,
             popsize_factor: 2.0,
         }
+    }
+}
+
+impl IpopConfig {
+    /// Why the run `es`, after `restarts` restarts, is to be replaced by a new one: it has
+    /// met a local stopping criterion (TolFun, TolX, condition, no effect,
+    /// `stop.max_generations`) and restarts are left. `None` while it goes on, and once it
+    /// has stopped for good. For callers that drive the strategy themselves (ask/tell), as
+    /// [`ipop`] does.
+    pub fn restart_reason(&self, es: &Cmaes, restarts: usize) -> Option<StopReason> {
+        if restarts >= self.max_restarts {
+            return None;
+        }
+        es.should_stop().filter(|r| r.is_local())
+    }
+
+    /// λ of the run that replaces one of λ = `popsize`: `popsize × popsize_factor`, rounded.
+    pub fn next_popsize(&self, popsize: usize) -> usize {
+        (popsize as f64 * self.popsize_factor).round() as usize
     }
 }
 
@@ -158,7 +177,7 @@ pub fn ipop<F: FnMut(&[f64]) -> f64>(
         if !stop.is_local() {
             break;
         }
-        popsize = Some((es.popsize() as f64 * ipop.popsize_factor).round() as usize);
+        popsize = Some(ipop.next_popsize(es.popsize()));
     }
     let (best_x, best_f) = best.ok_or(CmaesError::NoFiniteFitness)?;
     Ok(Outcome {

@@ -676,9 +676,7 @@ fn validated_params(config: &CmaesConfig, n: usize) -> Result<Params, CmaesError
             config.sigma0
         ));
     }
-    let lambda = config
-        .popsize
-        .unwrap_or(4 + (3.0 * (n as f64).ln()).floor() as usize);
+    let lambda = config.popsize_for(n);
     if lambda < 2 {
         return bad(format!("popsize = {lambda} must be at least 2"));
     }

@@ -3,9 +3,11 @@
 //! time from a few seconds of calibration on this machine (`clothwm experiment --plan`, and
 //! the head of every run).
 //!
-//! The counts are exact for what the procedure runs (they follow the same config fields);
-//! training counts are upper bounds where early stopping may end V or M sooner. The times
-//! are estimates: throughputs measured on small synthetic work, multiplied out.
+//! The counts are exact for what the procedure runs: they walk the procedure's own schedule
+//! ([`Schedule::walk`]), generation kinds and carry-over rule, and count M's windows and
+//! V's and M's splits with the functions their training uses; training counts are upper
+//! bounds where early stopping may end V or M sooner. The times are estimates: throughputs
+//! measured on small synthetic work, multiplied out.
 
 use std::fmt;
 use std::time::Instant;
@@ -16,11 +18,11 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
-use worldmodel::{BenchConfig, LinearController};
+use worldmodel::{BenchConfig, LinearController, holdout_split};
 
 use crate::assemble::mdrnn_config_for;
 use crate::config::Config;
-use crate::experiment::{ExperimentError, total_generations};
+use crate::experiment::{ExperimentError, GenerationKind, Schedule, carried_over};
 use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
 
 /// The work of one stage of one seed.
@@ -30,6 +32,10 @@ pub struct Stage {
     pub name: String,
     /// Real env steps the stage counts (the budget the study compares at).
     pub env_steps: u64,
+    /// Real env steps of the random data that a variant's count starts from (0 for the
+    /// other stages and for a variant that does not use the random data): a variant's
+    /// metrics end at `data_env_steps + env_steps`.
+    pub data_env_steps: u64,
     /// Env steps of the held-out evaluation (not counted as training).
     pub eval_steps: u64,
     /// Whether the env renders the RGB observation in these steps.
@@ -171,30 +177,47 @@ impl Plan {
     }
 }
 
-/// Images V trains on when trained on `rollouts` rollouts: every observation of the
-/// training split, each epoch.
+/// Images V trains on when trained on `rollouts` rollouts of the horizon's length: every
+/// observation of the rollouts its split trains on, each epoch.
 fn vae_images(config: &Config, rollouts: u64) -> u64 {
-    let images = rollouts * (config.env.horizon as u64 + 1);
-    let train = (images as f64 * (1.0 - config.study.holdout_fraction)).round() as u64;
-    train * config.vae.max_epochs as u64
+    let train = train_split(config, rollouts);
+    train * (config.env.horizon as u64 + 1) * config.vae.max_epochs as u64
 }
 
-/// MDN-RNN windows of one epoch over `rollouts` episodes of the horizon's length.
-fn mdrnn_windows(config: &Config, rollouts: u64) -> u64 {
+/// MDN-RNN windows M (with its settings `mdrnn`) trains on over `rollouts` episodes of the
+/// horizon's length, all epochs.
+fn mdrnn_windows(config: &Config, mdrnn: &worldmodel::MdrnnConfig, rollouts: u64) -> u64 {
+    // Windows of `seq_len` steps start every `window_stride` steps of an episode (M's
+    // training, `worldmodel::train_mdrnn`).
     let (h, t, stride) = (
         config.env.horizon,
-        config.mdrnn.seq_len,
-        config.mdrnn.window_stride.max(1),
+        mdrnn.seq_len,
+        mdrnn.window_stride.max(1),
     );
     let per_episode = if h >= t { (h - t) / stride + 1 } else { 0 } as u64;
-    let train = (rollouts as f64 * (1.0 - config.study.holdout_fraction)).round() as u64;
-    train * per_episode * config.mdrnn.max_epochs as u64
+    train_split(config, rollouts) * per_episode * mdrnn.max_epochs as u64
 }
 
+/// Rollouts of `rollouts` that V's and M's split trains on (`study.holdout_fraction` held
+/// out).
+fn train_split(config: &Config, rollouts: u64) -> u64 {
+    holdout_split(rollouts as usize, config.study.holdout_fraction, 0)
+        .0
+        .len() as u64
+}
+
+/// The stage of one variant, counted by walking its schedule as the procedure does
+/// ([`Schedule::walk`]): each generation's real rollouts by its kind
+/// ([`GenerationKind::of`]), the search ending at `study.max_env_steps`, each iteration's
+/// training set kept as the procedure keeps it ([`carried_over`]), V retrained after
+/// iteration 0 and M in every iteration where the variant retrains, the held-out
+/// evaluation after every iteration begun, and the steps inside M (the dream's episodes,
+/// every sequence the planner scores) counted as LSTM steps.
 fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError> {
     let s = &config.study;
     let h = config.env.horizon as u64;
     let k = s.rollouts_per_candidate as u64;
+    let mdrnn = config.mdrnn_for(v.procedure);
     let keypoint_dim = {
         let mut env = config.env.clone();
         env.observation.mode = ObservationMode::Keypoints;
@@ -208,48 +231,39 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
     };
     let hd = match v.memory {
         MemoryKind::None => 0,
-        _ => mdrnn_config_for(&config.mdrnn, zd).hidden_dim,
+        _ => mdrnn_config_for(&mdrnn, zd).hidden_dim,
     };
     let params = match v.state {
         StateKind::Pixels => config.cnn.num_params()?,
         _ => LinearController::num_params_for(zd + hd),
-    } as u64;
-    let popsize = config
-        .cmaes
-        .popsize
-        .unwrap_or(4 + (3.0 * (params as f64).ln()).floor() as usize) as u64;
-    if matches!(v.procedure, Procedure::Dream | Procedure::Plan) {
-        return Ok(beyond_stage(config, v, params, popsize));
-    }
-    let per_generation = popsize * k * h;
+    };
+    let popsize = config.cmaes.popsize_for(params) as u64;
+    let rollouts_of =
+        |g: usize| GenerationKind::of(config, v.procedure, g).real_rollouts(popsize, k);
+    let random = s.random_rollouts as u64;
     let data_steps = if v.state == StateKind::Pixels {
         0
     } else {
-        s.random_rollouts as u64 * h
+        random * h
     };
-    // `max_env_steps` ends the search after the generation that reaches it.
-    let generations = match s.max_env_steps {
-        Some(max) => (max.saturating_sub(data_steps).div_ceil(per_generation))
-            .min(total_generations(config, v) as u64),
-        None => total_generations(config, v) as u64,
-    };
-    let outer = generations.div_ceil(s.generations_per_iteration as u64);
-    let steps = generations * per_generation;
-    let per_iteration_rollouts = popsize * k * s.generations_per_iteration as u64;
-    // Rollouts each iteration's models train on: the random data first, then the previous
-    // iteration's rollouts plus up to `carry_over_rollouts` earlier ones.
-    let training_sets: Vec<u64> = (0..outer)
-        .map(|it| {
-            if it == 0 {
-                s.random_rollouts as u64
-            } else {
-                let earlier = s.random_rollouts as u64 + (it - 1) * per_iteration_rollouts;
-                per_iteration_rollouts + earlier.min(s.carry_over_rollouts as u64)
-            }
-        })
+    let iterations = Schedule::of(config, v).walk(data_steps, |g| rollouts_of(g) * h);
+    let outer = iterations.len() as u64;
+    let generations: u64 = iterations.iter().map(|&n| n as u64).sum();
+    // The rollouts each iteration records, and the sets each iteration's models train on:
+    // the random data first, then the last iteration's rollouts and those kept of earlier.
+    let recorded: Vec<u64> = iterations
+        .iter()
+        .map(|&n| (0..n).map(rollouts_of).sum())
         .collect();
-    let iterative = v.procedure == Procedure::Iterative;
-    let vae_images_total = if v.state == StateKind::Vae && iterative {
+    let steps = recorded.iter().sum::<u64>() * h;
+    let mut training_sets = vec![random];
+    for it in 1..iterations.len() {
+        let earlier = random + recorded[..it - 1].iter().sum::<u64>();
+        let kept = carried_over(config, v.procedure, earlier as usize) as u64;
+        training_sets.push(recorded[it - 1] + kept);
+    }
+    let retrains = v.procedure.retrains();
+    let vae_images_total = if v.state == StateKind::Vae && retrains {
         training_sets[1..]
             .iter()
             .map(|&n| vae_images(config, n))
@@ -258,29 +272,42 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
         0
     };
     let mdrnn_total = if v.memory == MemoryKind::Trained {
-        let sets = if iterative {
+        let sets = if retrains {
             &training_sets[..]
         } else {
             &training_sets[..1]
         };
-        sets.iter().map(|&n| mdrnn_windows(config, n)).sum()
+        sets.iter().map(|&n| mdrnn_windows(config, &mdrnn, n)).sum()
     } else {
         0
+    };
+    // The held-out evaluation: the best controller and CMA-ES's mean, or the planner.
+    let eval_episodes = match v.procedure {
+        Procedure::Plan => s.heldout_variations as u64 + 1,
+        _ => 2 * (s.heldout_variations as u64 + 1),
     };
     let eval_steps = if s.heldout_variations > 0 {
-        outer * 2 * (s.heldout_variations as u64 + 1) * h
+        outer * eval_episodes * h
     } else {
         0
     };
+    let plan_steps = config.policy.cem.episode_model_steps(config.env.horizon);
+    let model_steps = match v.procedure {
+        Procedure::Dream => generations * popsize * config.dream.rollouts_per_candidate as u64 * h,
+        Procedure::Plan => (generations + outer * eval_episodes) * plan_steps,
+        Procedure::Iterative | Procedure::OneShot => 0,
+    };
     let searched = steps + eval_steps;
+    let plans = v.procedure == Procedure::Plan;
     Ok(Stage {
         name: v.id.to_string(),
         env_steps: steps,
+        data_env_steps: data_steps,
         eval_steps,
         rendered: v.state != StateKind::Keypoints,
         generations,
-        popsize,
-        params,
+        popsize: if plans { 1 } else { popsize },
+        params: if plans { 0 } else { params as u64 },
         vae_images: vae_images_total,
         mdrnn_windows: mdrnn_total,
         encoded_images: if v.state == StateKind::Vae {
@@ -291,7 +318,7 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
         rnn_steps: if v.memory == MemoryKind::None {
             0
         } else {
-            searched
+            model_steps + searched
         },
         cnn_steps: if v.state == StateKind::Pixels {
             searched
@@ -300,87 +327,6 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
         },
         est_s: 0.0,
     })
-}
-
-/// The stage of a dream or planning variant: its real rollouts (the dream's best candidate
-/// every `dream.real_rollout_every` generations; each planned episode), the steps inside M
-/// (counted as LSTM steps: the dream's episodes, every sequence the planner scores) and M
-/// retrained each iteration on every rollout so far.
-fn beyond_stage(config: &Config, v: &Variant, params: u64, popsize: u64) -> Stage {
-    let mut own = config.clone();
-    own.mdrnn = config.mdrnn_for(v.procedure);
-    let config = &own;
-    let s = &config.study;
-    let h = config.env.horizon as u64;
-    let (outer, per) = crate::experiment::schedule(config, v);
-    let (real_per_iteration, model_steps_per_iteration) = match v.procedure {
-        Procedure::Dream => {
-            let d = &config.dream;
-            let real = (0..per).filter(|&g| d.real_rollout_after(g)).count() as u64;
-            (
-                real,
-                per as u64 * popsize * d.rollouts_per_candidate as u64 * h,
-            )
-        }
-        _ => (
-            per as u64,
-            per as u64 * config.policy.cem.episode_model_steps(config.env.horizon),
-        ),
-    };
-    let random = s.random_rollouts as u64;
-    let training_sets: Vec<u64> = (0..outer as u64)
-        .map(|it| random + it * real_per_iteration)
-        .collect();
-    let iterative_vae = v.state == StateKind::Vae;
-    let eval_episodes = match v.procedure {
-        Procedure::Plan => s.heldout_variations as u64 + 1,
-        _ => 2 * (s.heldout_variations as u64 + 1),
-    };
-    let eval_steps = if s.heldout_variations > 0 {
-        outer as u64 * eval_episodes * h
-    } else {
-        0
-    };
-    let steps = outer as u64 * real_per_iteration * h;
-    let planned_eval = match v.procedure {
-        Procedure::Plan => {
-            outer as u64 * eval_episodes * config.policy.cem.episode_model_steps(config.env.horizon)
-        }
-        _ => 0,
-    };
-    Stage {
-        name: v.id.to_string(),
-        env_steps: steps,
-        eval_steps,
-        rendered: v.state != StateKind::Keypoints,
-        generations: (outer * per) as u64,
-        popsize: if v.procedure == Procedure::Plan {
-            1
-        } else {
-            popsize
-        },
-        params: if v.procedure == Procedure::Plan {
-            0
-        } else {
-            params
-        },
-        vae_images: if iterative_vae {
-            training_sets[1..]
-                .iter()
-                .map(|&n| vae_images(config, n))
-                .sum()
-        } else {
-            0
-        },
-        mdrnn_windows: training_sets
-            .iter()
-            .map(|&n| mdrnn_windows(config, n))
-            .sum(),
-        encoded_images: if iterative_vae { steps + eval_steps } else { 0 },
-        rnn_steps: outer as u64 * model_steps_per_iteration + planned_eval + steps + eval_steps,
-        cnn_steps: 0,
-        est_s: 0.0,
-    }
 }
 
 /// Measures this machine's throughputs on small work shaped like `config`'s: a few env
@@ -583,33 +529,6 @@ impl fmt::Display for Plan {
 mod tests {
     use super::*;
     use crate::variants::VARIANTS;
-
-    #[test]
-    fn smoke_plan_counts_what_the_procedure_runs() {
-        let config = Config::preset("smoke").unwrap();
-        let plan = Plan::new(&config, "smoke", &VARIANTS, 1).unwrap();
-        let (s, h) = (&config.study, config.env.horizon as u64);
-        assert_eq!(plan.stages[0].env_steps, s.random_rollouts as u64 * h);
-        let kp_only = plan.stages.iter().find(|st| st.name == "kp-only").unwrap();
-        let gens = (s.loops * s.generations_per_iteration) as u64;
-        let lambda = config.cmaes.popsize.unwrap() as u64;
-        assert_eq!(kp_only.generations, gens);
-        assert_eq!(kp_only.env_steps, gens * lambda * h);
-        assert_eq!(
-            kp_only.eval_steps,
-            s.loops as u64 * 2 * (s.heldout_variations as u64 + 1) * h
-        );
-        assert_eq!((kp_only.vae_images, kp_only.mdrnn_windows), (0, 0));
-        // rgb-wm retrains V after iteration 0 and M in every iteration.
-        let rgb_wm = plan.stages.iter().find(|st| st.name == "rgb-wm").unwrap();
-        assert!(rgb_wm.vae_images > 0 && rgb_wm.mdrnn_windows > 0 && rgb_wm.rendered);
-        assert_eq!(rgb_wm.encoded_images, rgb_wm.env_steps + rgb_wm.eval_steps);
-        let vae_only = plan.stages.iter().find(|st| st.name == "vae-only").unwrap();
-        assert_eq!(
-            vae_only.vae_images, 0,
-            "the one-shot variants keep V of iteration 0"
-        );
-    }
 
     #[test]
     fn restarts_say_how_they_bend_the_counts() {

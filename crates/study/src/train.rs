@@ -21,7 +21,7 @@ use foldenv::{ACTION_DIM, ClothFoldEnv};
 use serde::{Deserialize, Serialize};
 use worldmodel::checkpoint;
 use worldmodel::{IMAGE_LEN, ImageSource, gather_images, holdout_split};
-use worldmodel::{MdrnnArch, MdrnnCell, SequenceEpisode, Standardizer, Vae};
+use worldmodel::{MdrnnArch, MdrnnCell, Standardizer, Vae};
 
 use crate::assemble::{MemoryPart, Models, mdrnn_config_for};
 
@@ -30,7 +30,9 @@ pub use worldmodel::{BenchConfig, BenchReport, Device, EpochProgress, parse_devi
 use crate::config::Config;
 use crate::experiment::ExperimentError;
 use crate::experiment::agent::{Brain, Memory, Perception, evaluate};
-use crate::experiment::{Search, models, pictures, run_generation};
+use crate::experiment::{
+    Engine, GenerationKind, Local, Position, Schedule, Search, models, pictures,
+};
 use crate::rundir::{
     self, BEST_JSON, LOSSES_CSV, MDRNN_CHECKPOINT, OPTIONS_JSON, STANDARDIZER_JSON,
     STATE_SOURCE_JSON, SeedState, VAE_CHECKPOINT,
@@ -86,19 +88,26 @@ pub enum StateSource {
     Pixels,
 }
 
+/// `s` as one of the two `words`, or as `PREFIX:DIR` (a non-empty DIR) made by `with_dir`.
+fn parse_source<T>(
+    s: &str,
+    words: [(&str, T); 2],
+    prefix: &str,
+    with_dir: fn(PathBuf) -> T,
+) -> Option<T> {
+    match s.strip_prefix(prefix) {
+        Some(dir) if !dir.is_empty() => Some(with_dir(PathBuf::from(dir))),
+        _ => words.into_iter().find(|(w, _)| *w == s).map(|(_, t)| t),
+    }
+}
+
 impl std::str::FromStr for StateSource {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "keypoints" => Ok(Self::Keypoints),
-            "pixels" => Ok(Self::Pixels),
-            _ => match s.strip_prefix("vae:") {
-                Some(dir) if !dir.is_empty() => Ok(Self::Vae(PathBuf::from(dir))),
-                _ => Err(format!(
-                    "`{s}` is not a state; use vae:DIR (a trained VAE), keypoints or pixels"
-                )),
-            },
-        }
+        let words = [("keypoints", Self::Keypoints), ("pixels", Self::Pixels)];
+        parse_source(s, words, "vae:", Self::Vae).ok_or_else(|| {
+            format!("`{s}` is not a state; use vae:DIR (a trained VAE), keypoints or pixels")
+        })
     }
 }
 
@@ -116,16 +125,10 @@ pub enum MemorySource {
 impl std::str::FromStr for MemorySource {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "untrained" => Ok(Self::Untrained),
-            "none" => Ok(Self::None),
-            _ => match s.strip_prefix("mdrnn:") {
-                Some(dir) if !dir.is_empty() => Ok(Self::Mdrnn(PathBuf::from(dir))),
-                _ => Err(format!(
-                    "`{s}` is not a memory; use mdrnn:DIR (a trained MDN-RNN), untrained or none"
-                )),
-            },
-        }
+        let words = [("untrained", Self::Untrained), ("none", Self::None)];
+        parse_source(s, words, "mdrnn:", Self::Mdrnn).ok_or_else(|| {
+            format!("`{s}` is not a memory; use mdrnn:DIR (a trained MDN-RNN), untrained or none")
+        })
     }
 }
 
@@ -197,6 +200,25 @@ impl LossLog {
         Self { path, rows }
     }
 
+    /// Runs `train` with an epoch callback that records each epoch in `out`'s log before
+    /// `progress` hears of it; a failed write is the error once training has ended.
+    fn around<T>(
+        out: &Path,
+        resume: bool,
+        progress: &mut dyn FnMut(&EpochProgress),
+        train: impl FnOnce(&mut dyn FnMut(&EpochProgress)) -> std::result::Result<T, ExperimentError>,
+    ) -> Result<T> {
+        let mut log = Self::open(out, resume);
+        let mut log_err = None;
+        let value = train(&mut |p| {
+            if let Err(e) = log.record(p) {
+                log_err.get_or_insert(e);
+            }
+            progress(p)
+        })?;
+        log_err.map_or(Ok(value), Err)
+    }
+
     fn record(&mut self, p: &EpochProgress) -> Result<()> {
         self.rows.retain(|(e, _)| *e < p.epoch);
         self.rows.push((
@@ -255,47 +277,30 @@ pub fn train_vae(
     let mut cfg = config.vae.clone();
     cfg.resume = resume;
     // Whole rollouts are held out; V reads the images from the files a buffer at a time.
-    let (train_idx, test_idx) = holdout_split(paths.len(), config.study.holdout_fraction, cfg.seed);
-    if test_idx.is_empty() {
+    let (_, held_out_files) = holdout_split(paths.len(), config.study.holdout_fraction, cfg.seed);
+    if held_out_files.is_empty() {
         return Err(TrainError::Input(format!(
             "{} holds {} rollout(s): V needs at least 2, one of them held out",
             data.display(),
             paths.len()
         )));
     }
-    let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
-    let (train_paths, test_paths) = (pick(&train_idx), pick(&test_idx));
-    let (train, test) = (
-        models::RolloutImages {
-            paths: &train_paths,
-        },
-        models::RolloutImages { paths: &test_paths },
-    );
-    let mut log = LossLog::open(out, resume);
-    let mut log_err = None;
-    let (vae, metrics) = worldmodel::train_vae_streaming(
-        &cfg,
-        &train,
-        &test,
-        device,
-        &mut |p| {
-            if let Err(e) = log.record(p) {
-                log_err.get_or_insert(e);
-            }
-            progress(p)
-        },
-        Some(out),
-    )?;
-    if let Some(e) = log_err {
-        return Err(e);
-    }
+    let holdout = config.study.holdout_fraction;
+    let fit = LossLog::around(out, resume, progress, |on_epoch| {
+        models::fit_vae(&cfg, &paths, holdout, device, out, on_epoch)
+    })?;
+    let (vae, metrics) = (fit.vae, fit.metrics);
     // Eight held-out images, evenly spread over the first held-out rollout.
-    let first = test.images(0)?;
+    let first = models::RolloutImages {
+        paths: &paths[fit.test[0]..=fit.test[0]],
+    }
+    .images(0)?;
     let n = first.len() / IMAGE_LEN;
     let held_out: Vec<usize> = (0..8).map(|i| i * (n - 1) / 7).collect();
     pictures::image_reconstructions(&vae, &gather_images(&first, &held_out), out)?;
     rundir::mark_done(out)?;
     let count = |idx: &[usize]| -> usize { idx.iter().map(|&i| counts[i]).sum() };
+    let (train_idx, test_idx) = (fit.train, fit.test);
     Ok(VaeSummary {
         train_loss: metrics.train_loss,
         test_loss: metrics.test_loss,
@@ -433,30 +438,10 @@ pub fn train_mdrnn(
             state_dim,
         },
     )?;
-    let (train_idx, test_idx) =
-        holdout_split(episodes.len(), config.study.holdout_fraction, cfg.seed);
-    let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
-        idx.iter().map(|&i| episodes[i].clone()).collect()
-    };
-    let mut log = LossLog::open(out, resume);
-    let mut log_err = None;
-    let test = pick(&test_idx);
-    let (model, metrics) = worldmodel::train_mdrnn(
-        &cfg,
-        &pick(&train_idx),
-        &test,
-        device,
-        &mut |p| {
-            if let Err(e) = log.record(p) {
-                log_err.get_or_insert(e);
-            }
-            progress(p)
-        },
-        Some(out),
-    )?;
-    if let Some(e) = log_err {
-        return Err(e);
-    }
+    let holdout = config.study.holdout_fraction;
+    let (model, metrics, test) = LossLog::around(out, resume, progress, |on_epoch| {
+        models::fit_mdrnn(&cfg, &episodes, holdout, device, out, on_epoch)
+    })?;
     rundir::mark_done(out)?;
     Ok(MdrnnSummary {
         train_nll: metrics.train_nll,
@@ -469,11 +454,7 @@ pub fn train_mdrnn(
         sequences_per_s: metrics.sequences_per_s,
         state_dim,
         checkpoint: checkpoint::weights_path(out, MDRNN_CHECKPOINT),
-        open_loop: model.to_cell(foldenv::ACTION_DIM)?.open_loop_errors(
-            &test,
-            &config.study.open_loop_steps,
-            config.study.open_loop_stride,
-        )?,
+        open_loop: models::open_loop_errors(&model, &test, config)?,
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }
@@ -694,28 +675,28 @@ pub fn train_controller(
     rundir::truncate_records(out, state.generations)?;
     let mut generations_run = 0;
     let mut last_mean = f64::NAN;
-    // `study.max_env_steps` ends the search after the generation that reaches it, as in
+    // One iteration of the asked generations, ended early by `study.max_env_steps` as in
     // the study.
-    let budget_spent = |s: &SeedState| {
-        config
-            .study
-            .max_env_steps
-            .is_some_and(|max| s.env_steps >= max)
+    let schedule = Schedule {
+        iterations: 1,
+        generations_per_iteration: options.generations,
+        max_env_steps: config.study.max_env_steps,
     };
-    while state.generations < options.generations && !budget_spent(&state) {
-        let g = state.generations;
-        let (record, _) = run_generation(
-            &env_config,
-            &models,
-            &mut state,
-            seed,
-            &search,
-            ("controller", 0),
-            &crate::experiment::Local,
-            false,
-        )?;
+    let engine = Engine {
+        config,
+        env: &env_config,
+        models: &models,
+        seed,
+        search,
+        runner: &Local,
+        dir: out,
+        variant: "controller",
+        record_rollouts: false,
+    };
+    while schedule.runs_generation(Position::of(&state)) {
+        let record = engine.step(&mut state, GenerationKind::Real)?;
+        let g = record.generation;
         last_mean = record.mean_return;
-        rundir::append_record(out, &record)?;
         to_json(
             &out.join(BEST_JSON),
             &serde_json::json!({
@@ -725,13 +706,11 @@ pub fn train_controller(
                 "params": state.best_params,
             }),
         )?;
-        state.generations += 1;
-        state.generation_in_iteration += 1;
-        state.finished = state.generations >= options.generations || budget_spent(&state);
+        state.finished = !schedule.runs_generation(Position::of(&state));
         state.save(out)?;
         generations_run += 1;
         progress(&GenerationSummary {
-            generation: g,
+            generation: g as usize,
             generations: options.generations,
             mean_return: last_mean,
             best_return: record.best_return,

@@ -170,6 +170,34 @@ impl Controller {
     }
 }
 
+/// The actions of `n` rollouts at once (`n × ACTION_DIM`): rollout `i`'s by controller
+/// `i / per_candidate` from its row of the states `z` and of the memories `h` (`n` rows
+/// each, `h` empty without memory) and, for the CNN, its image `rgb(i)`.
+pub(super) fn act_all<'a>(
+    controllers: &[Controller],
+    per_candidate: usize,
+    n: usize,
+    z: &[f32],
+    h: &[f32],
+    rgb: impl Fn(usize) -> Option<&'a [u8]> + Sync,
+) -> Result<Vec<f32>, ExperimentError> {
+    let (zd, hd) = (z.len() / n.max(1), h.len() / n.max(1));
+    let mut actions = vec![0.0f32; n * ACTION_DIM];
+    actions
+        .par_chunks_mut(ACTION_DIM)
+        .enumerate()
+        .try_for_each(|(i, out)| -> Result<(), ExperimentError> {
+            let a = controllers[i / per_candidate].act(
+                &z[i * zd..(i + 1) * zd],
+                &h[i * hd..(i + 1) * hd],
+                rgb(i),
+            )?;
+            out.copy_from_slice(&a);
+            Ok(())
+        })?;
+    Ok(actions)
+}
+
 /// The outcome of one rollout.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeOutcome {
@@ -214,7 +242,6 @@ pub fn evaluate<R: Recorder + Send>(
             Ok(obs)
         })
         .collect::<Result<_, ExperimentError>>()?;
-    let (zd, hd) = (perception.state_dim(), memory.hidden_dim());
     let mut lstm = match memory {
         Memory::Rnn(cell) => Some(cell.initial_state(n)),
         Memory::None => None,
@@ -231,19 +258,9 @@ pub fn evaluate<R: Recorder + Send>(
     for _ in 0..env_config.horizon {
         let z = perception.encode(&obs)?;
         let h: &[f32] = lstm.as_ref().map(|s| s.h.as_slice()).unwrap_or(&[]);
-        let mut actions = vec![0.0f32; n * ACTION_DIM];
-        actions
-            .par_chunks_mut(ACTION_DIM)
-            .enumerate()
-            .try_for_each(|(i, out)| -> Result<(), ExperimentError> {
-                let a = controllers[i / per_candidate].act(
-                    &z[i * zd..(i + 1) * zd],
-                    &h[i * hd..(i + 1) * hd],
-                    obs[i].rgb.as_deref(),
-                )?;
-                out.copy_from_slice(&a);
-                Ok(())
-            })?;
+        let actions = act_all(&controllers, per_candidate, n, &z, h, |i| {
+            obs[i].rgb.as_deref()
+        })?;
         if let (Memory::Rnn(cell), Some(state)) = (memory, &lstm) {
             let (_, next) = cell.step(&z, &actions, state)?;
             lstm = Some(next);

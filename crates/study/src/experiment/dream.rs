@@ -2,20 +2,17 @@
 //! sequences scored by rolling M forward. Both start from real states, encoded as the
 //! controller sees them, and step M's plain-Rust cell for the whole batch at once.
 
-use std::time::Instant;
-
 use foldenv::seeds::derive;
-use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, Recorder};
+use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, RolloutRecorder};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use worldmodel::{LstmState, MdrnnCell, sample_next};
 
-use super::agent::{Brain, Memory, Perception, evaluate};
-use super::{ExperimentError, GenerationResult, Search, ask, best_index};
-use crate::assemble::Models;
-use crate::config::Config;
-use crate::rundir::{GenerationRecord, SeedState};
+use super::ExperimentError;
+use super::agent::{Brain, Memory, Perception, act_all, evaluate};
+use super::engine::{Engine, Generation, RealBest, ask, best_index};
+use crate::rundir::SeedState;
 use crate::seeds;
 
 /// How a dream runs: its length, M's temperature and when its done head ends an episode.
@@ -78,7 +75,6 @@ pub fn dream_evaluate(
     assert_eq!(sample_seeds.len(), n, "one sample seed per dream episode");
     let controllers = brain.controllers(params, per_candidate, n)?;
     let l = cell.arch().latent_dim;
-    let hd = cell.arch().hidden_dim;
     let mut z: Vec<f32> = starts.concat();
     if z.len() != n * l {
         return Err(ExperimentError::Config(format!(
@@ -103,19 +99,7 @@ pub fn dream_evaluate(
         if !alive.iter().any(|&a| a) {
             break;
         }
-        let mut actions = vec![0.0f32; n * ACTION_DIM];
-        actions
-            .par_chunks_mut(ACTION_DIM)
-            .enumerate()
-            .try_for_each(|(i, out)| -> Result<(), ExperimentError> {
-                let a = controllers[i / per_candidate].act(
-                    &z[i * l..(i + 1) * l],
-                    &lstm.h[i * hd..(i + 1) * hd],
-                    None,
-                )?;
-                out.copy_from_slice(&a);
-                Ok(())
-            })?;
+        let actions = act_all(&controllers, per_candidate, n, &z, &lstm.h, |_| None)?;
         let (mixtures, next) = cell.step_par(&z, &actions, &lstm)?;
         z.par_chunks_mut(l)
             .zip(mixtures.par_iter())
@@ -212,27 +196,19 @@ fn score_batch(
     Ok(scores)
 }
 
-/// Runs one CMA-ES generation inside M and folds it into `state`: asks for candidates,
-/// runs `dream.rollouts_per_candidate` dream episodes of each from the real start states of
-/// their episode seeds (as a real generation would use), tells CMA-ES their mean dream
-/// returns. With `real`, the generation's best candidate (by its dream return) then runs
-/// once in the real env, watched by `recorders` (refilled with `new_recorder`; empty
-/// otherwise): its real return and performance are the generation's best, and decide the
-/// best controller so far.
-#[allow(clippy::too_many_arguments)]
-pub fn run_dream_generation<R: Recorder + Send>(
-    config: &Config,
-    env_config: &EnvConfig,
-    models: &Models,
+/// One CMA-ES generation inside M: asks for candidates, runs
+/// `dream.rollouts_per_candidate` dream episodes of each from the real start states of their
+/// episode seeds (as a real generation would use), tells CMA-ES their mean dream returns.
+/// With `real_rollout`, the generation's best candidate (by its dream return) then runs
+/// once in the real env (recorded when the engine records): its real return and
+/// performance are the generation's best.
+pub(crate) fn dream_generation(
+    engine: &Engine<'_>,
     state: &mut SeedState,
-    seed: u64,
-    search: &Search,
-    tag: (&str, usize),
-    real: bool,
-    recorders: &mut Vec<R>,
-    new_recorder: impl Fn() -> R,
-) -> Result<GenerationRecord, ExperimentError> {
-    let t0 = Instant::now();
+    real_rollout: bool,
+) -> Result<Generation, ExperimentError> {
+    let (config, env_config, models, seed) =
+        (engine.config, engine.env, engine.models, engine.seed);
     let g = state.generations;
     let k = config.dream.rollouts_per_candidate;
     let Memory::Rnn(cell) = &models.memory else {
@@ -240,7 +216,8 @@ pub fn run_dream_generation<R: Recorder + Send>(
             "a dream variant needs a trained MDN-RNN".into(),
         ));
     };
-    let (restarts, candidates, params) = ask(state, models, seed, search)?;
+    let asked = ask(state, models, seed, &engine.search)?;
+    let params = &asked.params;
     let n = params.len() * k;
     let episode_seeds: Vec<u64> = (0..n)
         .map(|i| seeds::evaluation(seed, g, i / k, i % k))
@@ -255,7 +232,7 @@ pub fn run_dream_generation<R: Recorder + Send>(
     let dreams = dream_evaluate(
         cell,
         &models.brain,
-        &params,
+        params,
         k,
         &starts,
         &sample_seeds,
@@ -265,16 +242,22 @@ pub fn run_dream_generation<R: Recorder + Send>(
         .chunks(k)
         .map(|c| c.iter().map(|o| o.episode_return).sum::<f64>() / k as f64)
         .collect();
-    state.es.tell(&candidates, &returns)?;
-    state.model_steps += dreams.iter().map(|o| o.steps as u64).sum::<u64>();
+    state.es.tell(&asked.candidates, &returns)?;
     let best = best_index(&returns)?;
-    recorders.clear();
-    let (mut best_return, mut best_norm, mut dream_return) =
-        (state.best_return, state.best_normalized_performance, None);
-    let mut non_finite = 0;
-    if real {
-        recorders.push(new_recorder());
-        let outcome = evaluate(
+    let mut generation = Generation {
+        real: None,
+        env_steps: 0,
+        model_steps: dreams.iter().map(|o| o.steps as u64).sum(),
+        non_finite_positions: 0,
+        restarts: asked.restarts,
+        param_count: state.es.dim() as u64,
+        dream_return: None,
+        rollouts: Vec::new(),
+        returns,
+    };
+    if real_rollout {
+        let mut recorders = vec![engine.record_rollouts.then(RolloutRecorder::new)];
+        let o = evaluate(
             env_config,
             &models.perception,
             &models.memory,
@@ -282,30 +265,26 @@ pub fn run_dream_generation<R: Recorder + Send>(
             &params[best..=best],
             1,
             &[seeds::evaluation(seed, g, best, 0)],
-            recorders,
-        )?;
-        let o = &outcome[0];
-        state.env_steps += o.steps as u64;
-        (best_return, best_norm) = (o.episode_return, f64::from(o.final_normalized_performance));
-        dream_return = Some(returns[best]);
-        non_finite = o.non_finite_positions;
-        if best_return > state.best_return {
-            state.best_return = best_return;
-            state.best_params = params[best].clone();
-        }
-        state.best_normalized_performance = state.best_normalized_performance.max(best_norm);
+            &mut recorders,
+        )?
+        .remove(0);
+        let norm = f64::from(o.final_normalized_performance);
+        generation.real = Some(RealBest {
+            episode_return: o.episode_return,
+            normalized_performance: norm,
+            normalized_performances: vec![norm],
+            params: Some(params[best].clone()),
+        });
+        generation.env_steps = o.steps as u64;
+        generation.non_finite_positions = o.non_finite_positions;
+        generation.dream_return = Some(generation.returns[best]);
+        generation.rollouts = recorders
+            .into_iter()
+            .flatten()
+            .map(RolloutRecorder::into_rollout)
+            .collect();
     }
-    state.wall_s += t0.elapsed().as_secs_f64();
-    Ok(GenerationResult {
-        returns,
-        best_return,
-        best_normalized_performance: best_norm,
-        non_finite_positions: non_finite,
-        restarts,
-        param_count: state.es.dim() as u64,
-        dream_return,
-    }
-    .record(state, seed, tag, g))
+    Ok(generation)
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@
 
 pub mod agent;
 pub mod dream;
+pub mod engine;
 mod heldout;
 pub mod models;
 pub mod pictures;
@@ -19,17 +20,18 @@ use std::sync::{Mutex, PoisonError};
 use std::time::Instant;
 
 use dataset::{DatasetWriter, WriteMode};
+use foldenv::ClothFoldEnv;
 use foldenv::config::ObservationMode;
-use foldenv::{ClothFoldEnv, EnvConfig};
 use serde::Serialize;
 use worldmodel::{Device, Standardizer};
 
 use crate::assemble::{Models, mdrnn_config_for};
 use crate::config::Config;
-use crate::rundir::{self, GenerationRecord, RunDirError, RunMeta, SeedState};
+use crate::rundir::{self, RunDirError, RunMeta, SeedState};
 use crate::seeds;
-use crate::stats::mean_ci95;
 use crate::variants::{Procedure, StateKind, Variant};
+pub use engine::{Engine, GenerationKind};
+pub(crate) use procedure::carried_over;
 pub use rollouts::{Local, RolloutRunner};
 
 /// Errors of a study run. Each names what failed and, where it helps, the file.
@@ -126,9 +128,10 @@ pub struct ExperimentOptions {
 
 /// Receives progress: one line per generation, and ticks of the whole run.
 pub trait Progress: Sync {
-    /// Total units of work (generations) of the run.
+    /// Total units of work of the run: the real env steps its plan counts (random data and
+    /// every variant's search, all seeds; [`crate::plan::Plan::seed_env_steps`]).
     fn set_total(&self, total: u64);
-    /// `n` units of work done.
+    /// `n` units of work (real env steps) done.
     fn advance(&self, n: u64);
     /// A line worth printing (a generation's summary, a training stage).
     fn line(&self, text: &str);
@@ -199,12 +202,9 @@ pub fn run_experiment_with(
     }
     meta.save(out)?;
 
-    let per_seed: u64 = opts
-        .variants
-        .iter()
-        .map(|v| total_generations(config, v) as u64)
-        .sum();
-    progress.set_total(per_seed * seeds.len() as u64);
+    // The bar counts real env steps, stage by stage as the plan lists them.
+    let plan = crate::plan::Plan::new(config, &opts.preset, &opts.variants, seeds.len())?;
+    progress.set_total(plan.seed_env_steps() * seeds.len() as u64);
 
     pictures::oracle(config, out, progress)?;
     if opts
@@ -318,25 +318,107 @@ fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentE
     Ok(())
 }
 
-/// A variant's schedule: its iterations (or loops) and the generations of each (a
-/// planning variant's generation is one real episode).
-pub fn schedule(config: &Config, variant: &Variant) -> (usize, usize) {
-    let s = &config.study;
-    match variant.procedure {
-        Procedure::Iterative => (s.iterations, s.generations_per_iteration),
-        Procedure::OneShot => (s.loops, s.generations_per_iteration),
-        Procedure::Dream => (
-            config.dream.iterations,
-            config.dream.generations_per_iteration,
-        ),
-        Procedure::Plan => (config.plan.iterations, config.plan.episodes_per_iteration),
+/// A variant's schedule: its iterations (or loops), the generations of each (a planning
+/// variant's generation is one real episode), and the real env steps after which its
+/// search ends (`study.max_env_steps`). The procedure walks it; the plan walks it too, so
+/// the two cannot disagree.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Schedule {
+    /// Iterations (variants 1–4 and those beyond the study) or loops (5–7).
+    pub iterations: usize,
+    /// Generations per iteration.
+    pub generations_per_iteration: usize,
+    /// Real env steps, random data included, after which no generation starts.
+    pub max_env_steps: Option<u64>,
+}
+
+/// Where a run stands in its [`Schedule`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Position {
+    /// The iteration in progress.
+    pub iteration: usize,
+    /// Generations finished within it.
+    pub generation_in_iteration: usize,
+    /// Real env steps so far, random data included.
+    pub env_steps: u64,
+}
+
+impl Position {
+    /// Where `state` stands.
+    pub fn of(state: &SeedState) -> Self {
+        Self {
+            iteration: state.iteration,
+            generation_in_iteration: state.generation_in_iteration,
+            env_steps: state.env_steps,
+        }
     }
 }
 
-/// Generations a variant runs in total.
-pub fn total_generations(config: &Config, variant: &Variant) -> usize {
-    let (outer, per) = schedule(config, variant);
-    outer * per
+impl Schedule {
+    /// The schedule of `variant` under `config`.
+    pub fn of(config: &Config, variant: &Variant) -> Self {
+        let s = &config.study;
+        let (iterations, generations_per_iteration) = match variant.procedure {
+            Procedure::Iterative => (s.iterations, s.generations_per_iteration),
+            Procedure::OneShot => (s.loops, s.generations_per_iteration),
+            Procedure::Dream => (
+                config.dream.iterations,
+                config.dream.generations_per_iteration,
+            ),
+            Procedure::Plan => (config.plan.iterations, config.plan.episodes_per_iteration),
+        };
+        Self {
+            iterations,
+            generations_per_iteration,
+            max_env_steps: s.max_env_steps,
+        }
+    }
+
+    /// Generations the schedule runs when no budget ends it early.
+    pub fn total_generations(&self) -> usize {
+        self.iterations * self.generations_per_iteration
+    }
+
+    /// Whether `env_steps` have used the budget.
+    pub fn budget_spent(&self, env_steps: u64) -> bool {
+        self.max_env_steps.is_some_and(|max| env_steps >= max)
+    }
+
+    /// Whether the iteration at `at` runs: one is left, and it has begun or the budget is
+    /// not spent (an iteration ends early once the budget is spent; one not begun is not
+    /// started).
+    pub fn runs_iteration(&self, at: Position) -> bool {
+        at.iteration < self.iterations
+            && !(self.budget_spent(at.env_steps) && at.generation_in_iteration == 0)
+    }
+
+    /// Whether another generation of the iteration at `at` runs: one is left in it and the
+    /// budget is not spent (the search ends after the generation that reaches it).
+    pub fn runs_generation(&self, at: Position) -> bool {
+        at.generation_in_iteration < self.generations_per_iteration
+            && !self.budget_spent(at.env_steps)
+    }
+
+    /// The generations each iteration runs, from `start_env_steps` real env steps, when
+    /// generation `g` of an iteration takes `steps(g)`: the schedule as the procedure
+    /// walks it, one entry per iteration begun.
+    pub fn walk(&self, start_env_steps: u64, steps: impl Fn(usize) -> u64) -> Vec<usize> {
+        let mut at = Position {
+            env_steps: start_env_steps,
+            ..Position::default()
+        };
+        let mut iterations = Vec::new();
+        while self.runs_iteration(at) {
+            while self.runs_generation(at) {
+                at.env_steps += steps(at.generation_in_iteration);
+                at.generation_in_iteration += 1;
+            }
+            iterations.push(at.generation_in_iteration);
+            at.iteration += 1;
+            at.generation_in_iteration = 0;
+        }
+        iterations
+    }
 }
 
 /// What the variants of one seed share: the random data, its keypoint statistics, and V
@@ -378,6 +460,7 @@ impl Shared {
         let rollouts = models::load_rollouts_without_images(&random)?;
         let standardizer = Standardizer::fit_rollouts(&rollouts)?;
         let random_steps = rollouts.iter().map(|r| r.len() as u64).sum();
+        progress.advance(random_steps);
         let vae0_dir = rundir::shared_vae_dir(out, seed);
         if opts.variants.iter().any(|v| v.state == StateKind::Vae) {
             progress.status(&format!("seed {seed}: training V on the random rollouts"));
@@ -388,7 +471,8 @@ impl Shared {
                 config.study.holdout_fraction,
                 device,
                 &vae0_dir,
-                (progress, &format!("seed {seed}")),
+                progress,
+                &format!("seed {seed}"),
             )?;
         }
         Ok(Self {
@@ -459,10 +543,9 @@ impl Budget {
 pub struct Search {
     /// Rollouts per candidate (`study.rollouts_per_candidate`).
     pub rollouts_per_candidate: usize,
-    /// Restarts allowed (`study.max_restarts`).
-    pub max_restarts: usize,
-    /// λ growth per restart (`study.restart_popsize_factor`).
-    pub restart_popsize_factor: f64,
+    /// IPOP's restarts allowed (`study.max_restarts`) and λ growth per restart
+    /// (`study.restart_popsize_factor`).
+    pub ipop: cmaes::IpopConfig,
     /// σ0's scale for C's weights on h (`study.memory_sigma_scale`).
     pub memory_sigma_scale: f64,
     /// The first run's step size (`cmaes.sigma0`), which every restart starts from.
@@ -506,8 +589,10 @@ impl Search {
         }
         Ok(Self {
             rollouts_per_candidate: study.rollouts_per_candidate,
-            max_restarts: study.max_restarts,
-            restart_popsize_factor: study.restart_popsize_factor,
+            ipop: cmaes::IpopConfig {
+                max_restarts: study.max_restarts,
+                popsize_factor: study.restart_popsize_factor,
+            },
             memory_sigma_scale: study.memory_sigma_scale,
             sigma0: config.cmaes.sigma0,
             local_restart_sigma_factor: study.local_restart_sigma_factor,
@@ -516,154 +601,11 @@ impl Search {
     }
 }
 
-/// Runs one CMA-ES generation in the real env and folds it into `state`: asks for
-/// candidates, runs `search.rollouts_per_candidate` rollouts of each (seeded from
-/// (generation, candidate, rollout)) on `runner`, tells the returns, updates the bests,
-/// step and time counters and returns the generation's record, with the rollouts if
-/// `record`. A search that has stopped is first restarted if restarts are left
-/// ([`restart_if_stopped`]). `tag` is the (variant id, iteration) the record carries.
-#[allow(clippy::too_many_arguments)]
-pub fn run_generation(
-    env_config: &EnvConfig,
-    models: &Models,
-    state: &mut SeedState,
-    seed: u64,
-    search: &Search,
-    tag: (&str, usize),
-    runner: &dyn RolloutRunner,
-    record: bool,
-) -> Result<(GenerationRecord, Vec<dataset::Rollout>), ExperimentError> {
-    let t0 = Instant::now();
-    let g = state.generations;
-    let k = search.rollouts_per_candidate;
-    let (restarts, candidates, params) = ask(state, models, seed, search)?;
-    let seeds_g: Vec<u64> = (0..params.len() * k)
-        .map(|i| seeds::evaluation(seed, g, i / k, i % k))
-        .collect();
-    let episodes = runner.evaluate(env_config, models, &params, k, &seeds_g, record)?;
-    let (outcomes, rollouts): (Vec<agent::EpisodeOutcome>, Vec<Option<dataset::Rollout>>) =
-        episodes.into_iter().map(|e| (e.outcome, e.rollout)).unzip();
-    let rollouts: Vec<dataset::Rollout> = rollouts.into_iter().flatten().collect();
-    let mean_of = |f: &dyn Fn(&agent::EpisodeOutcome) -> f64| -> Vec<f64> {
-        outcomes
-            .chunks(k)
-            .map(|c| c.iter().map(f).sum::<f64>() / k as f64)
-            .collect()
-    };
-    let returns = mean_of(&|o| o.episode_return);
-    let norms = mean_of(&|o| f64::from(o.final_normalized_performance));
-    state.es.tell(&candidates, &returns)?;
-    let best = best_index(&returns)?;
-    if returns[best] > state.best_return {
-        state.best_return = returns[best];
-        state.best_params = params[best].clone();
-    }
-    state.best_normalized_performance = norms
-        .iter()
-        .copied()
-        .fold(state.best_normalized_performance, f64::max);
-    state.env_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
-    state.wall_s += t0.elapsed().as_secs_f64();
-    let record = GenerationResult {
-        best_return: returns[best],
-        best_normalized_performance: norms[best],
-        returns,
-        non_finite_positions: outcomes.iter().map(|o| o.non_finite_positions).sum(),
-        restarts,
-        param_count: state.es.dim() as u64,
-        dream_return: None,
-    }
-    .record(state, seed, tag, g);
-    Ok((record, rollouts))
-}
-
-/// The candidates of the next generation, after restarting the search if it has stopped
-/// ([`restart_if_stopped`]; restarting here rather than after the last generation's tell
-/// leaves a finished search's state, and its held-out evaluation of the mean, with the run
-/// that stopped): the restarts so far, CMA-ES's candidates and C's parameters of each.
-#[allow(clippy::type_complexity)]
-pub(crate) fn ask(
-    state: &mut SeedState,
-    models: &Models,
-    seed: u64,
-    search: &Search,
-) -> Result<(u64, Vec<Vec<f64>>, Vec<Vec<f32>>), ExperimentError> {
-    restart_if_stopped(state, models, seed, search)?;
-    let candidates = state.es.ask();
-    let params = candidates
-        .iter()
-        .map(|c| c.iter().map(|&v| v as f32).collect())
-        .collect();
-    Ok((state.restarts as u64, candidates, params))
-}
-
-/// The candidate with the best return.
-pub(crate) fn best_index(returns: &[f64]) -> Result<usize, ExperimentError> {
-    (0..returns.len())
-        .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
-        .ok_or_else(|| ExperimentError::Config("CMA-ES proposed no candidates".into()))
-}
-
-/// What a generation found, before it becomes its [`GenerationRecord`]: the fields that
-/// differ between the procedures.
-pub(crate) struct GenerationResult {
-    /// The candidates' returns, as told to CMA-ES (a dream generation's are dream returns;
-    /// a planned episode is a single candidate).
-    pub returns: Vec<f64>,
-    /// The generation's best return (a dream generation's: its real rollout's, or the best
-    /// so far without one).
-    pub best_return: f64,
-    /// Its normalised performance.
-    pub best_normalized_performance: f64,
-    /// Non-finite positions of the generation's real rollouts.
-    pub non_finite_positions: u64,
-    /// Restarts of the search before the generation.
-    pub restarts: u64,
-    /// C's parameter count (0 for a planner).
-    pub param_count: u64,
-    /// The dream return of the candidate run in the real env, if any.
-    pub dream_return: Option<f64>,
-}
-
-impl GenerationResult {
-    /// The record of generation `generation`, with `state`'s bests, counters and time after
-    /// it; `tag` is the (variant id, iteration) it carries.
-    pub(crate) fn record(
-        self,
-        state: &SeedState,
-        seed: u64,
-        tag: (&str, usize),
-        generation: usize,
-    ) -> GenerationRecord {
-        let ci = mean_ci95(&self.returns);
-        GenerationRecord {
-            variant: tag.0.to_string(),
-            seed,
-            iteration: tag.1 as u64,
-            generation: generation as u64,
-            mean_return: ci.as_ref().map_or(f64::NAN, |c| c.mean),
-            ci95_low: ci.as_ref().map_or(f64::NAN, |c| c.low),
-            ci95_high: ci.as_ref().map_or(f64::NAN, |c| c.high),
-            candidate_returns: self.returns,
-            best_return: self.best_return,
-            best_so_far_return: state.best_return,
-            best_normalized_performance: self.best_normalized_performance,
-            best_so_far_normalized_performance: state.best_normalized_performance,
-            env_steps: state.env_steps,
-            wall_s: state.wall_s,
-            param_count: self.param_count,
-            non_finite_positions: self.non_finite_positions,
-            restarts: self.restarts,
-            model_steps: state.model_steps,
-            dream_return: self.dream_return,
-        }
-    }
-}
-
-/// IPOP-CMA-ES's restart: when the search has met one of its local stopping criteria
-/// (`cmaes.stop`) and fewer than `search.max_restarts` restarts were made, replaces it with
-/// a new run from a freshly drawn controller (the k-th restart's own seeds), λ multiplied by
-/// `search.restart_popsize_factor`, the rest of the configuration unchanged. With
+/// IPOP-CMA-ES's restart, by `cmaes`'s rule ([`cmaes::IpopConfig::restart_reason`]): when
+/// the search has met one of its local stopping criteria (`cmaes.stop`) and fewer than
+/// `search.ipop.max_restarts` restarts were made, replaces it with a new run from a freshly
+/// drawn controller (the k-th restart's own seeds), λ multiplied by
+/// `search.ipop.popsize_factor`, the rest of the configuration unchanged. With
 /// `search.local_restart_sigma_factor` set and a best normalised performance so far of at
 /// least `search.local_restart_above`, the restart is local instead: from the best
 /// controller so far, σ0 times that factor, λ unchanged. The best controller so far stays
@@ -674,10 +616,7 @@ pub fn restart_if_stopped(
     seed: u64,
     search: &Search,
 ) -> Result<Option<cmaes::StopReason>, ExperimentError> {
-    if state.restarts >= search.max_restarts {
-        return Ok(None);
-    }
-    let Some(reason) = state.es.should_stop().filter(|r| r.is_local()) else {
+    let Some(reason) = search.ipop.restart_reason(&state.es, state.restarts) else {
         return Ok(None);
     };
     let k = state.restarts + 1;
@@ -695,8 +634,7 @@ pub fn restart_if_stopped(
             state.best_params.iter().map(|&v| f64::from(v)).collect()
         }
         None => {
-            config.popsize =
-                Some((state.es.popsize() as f64 * search.restart_popsize_factor).round() as usize);
+            config.popsize = Some(search.ipop.next_popsize(state.es.popsize()));
             models
                 .brain
                 .initial_params(init_seed)?

@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 
 use dataset::Rollout;
 use worldmodel::{
-    Device, EpochProgress, Mdrnn, MdrnnConfig, SequenceEpisode, Standardizer, Vae, VaeConfig,
-    VaeEncoder, load_mdrnn, load_vae, train_mdrnn,
+    Device, EpochProgress, Mdrnn, MdrnnConfig, MdrnnMetrics, OpenLoopError, SequenceEpisode,
+    Standardizer, Vae, VaeConfig, VaeEncoder, VaeMetrics, load_mdrnn, load_vae, train_mdrnn,
 };
 use worldmodel::{ImageSource, WmError, holdout_split, train_vae_streaming};
 
@@ -91,43 +91,76 @@ pub fn all_images(rollouts: &[Rollout]) -> Vec<u8> {
     out
 }
 
+/// V trained on the images of rollout files, and how the files were split.
+pub struct VaeFit {
+    /// V, the best on the held-out images.
+    pub vae: Vae,
+    /// Its training metrics.
+    pub metrics: VaeMetrics,
+    /// Indices of the files V trained on.
+    pub train: Vec<usize>,
+    /// Indices of the files held out.
+    pub test: Vec<usize>,
+}
+
+/// Trains V on the images of the rollout files at `paths`, whole rollouts held out
+/// (`holdout` of them, drawn by `config.seed`), with its checkpoints in `dir` (resumed
+/// from there when `config.resume`). The images are read `config.stream_buffer` rollouts
+/// at a time ([`train_vae_streaming`]), so memory holds one buffer of images, not the data
+/// set. `on_epoch` hears every epoch. What `clothwm train vae` and the study both train.
+pub fn fit_vae(
+    config: &VaeConfig,
+    paths: &[PathBuf],
+    holdout: f64,
+    device: &Device,
+    dir: &Path,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<VaeFit, ExperimentError> {
+    let (train, test) = holdout_split(paths.len(), holdout, config.seed);
+    let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
+    let (train_paths, test_paths) = (pick(&train), pick(&test));
+    let (vae, metrics) = train_vae_streaming(
+        config,
+        &RolloutImages {
+            paths: &train_paths,
+        },
+        &RolloutImages { paths: &test_paths },
+        device,
+        on_epoch,
+        Some(dir),
+    )?;
+    Ok(VaeFit {
+        vae,
+        metrics,
+        train,
+        test,
+    })
+}
+
 /// Trains V on the images of the rollout files at `paths` into `dir` (created if missing;
-/// checkpoint `vae`), or loads it when `dir` already holds a finished one. The images are
-/// read `config.stream_buffer` rollouts at a time ([`train_vae_streaming`]) and whole
-/// rollouts are held out, so memory holds one buffer of images, not the data set. Each
-/// epoch is a status line starting with `tag`.
+/// checkpoint `vae`) by [`fit_vae`], or loads it when `dir` already holds a finished one.
+/// Each epoch is a status line starting with `tag`.
 pub fn train_or_load_vae_from_files(
     config: &VaeConfig,
     paths: &[PathBuf],
     holdout: f64,
     device: &Device,
     dir: &Path,
-    (progress, tag): (&dyn Progress, &str),
+    progress: &dyn Progress,
+    tag: &str,
 ) -> Result<Vae, ExperimentError> {
     std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
-    if rundir::is_done(dir) {
-        return Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0);
+    if !rundir::is_done(dir) {
+        let fit = fit_vae(config, paths, holdout, device, dir, &mut |p| {
+            progress.status(&format!(
+                "{tag}: V epoch {}/{}: test loss {:.1}",
+                p.epoch, p.max_epochs, p.test_loss
+            ))
+        })?;
+        // Keep exactly what a later resume would load.
+        worldmodel::save_vae(&fit.vae, dir, VAE_CHECKPOINT, config, None)?;
+        rundir::mark_done(dir)?;
     }
-    let (train, test) = holdout_split(paths.len(), holdout, config.seed);
-    let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
-    let (train, test) = (pick(&train), pick(&test));
-    let mut on_epoch = |p: &EpochProgress| {
-        progress.status(&format!(
-            "{tag}: V epoch {}/{}: test loss {:.1}",
-            p.epoch, p.max_epochs, p.test_loss
-        ))
-    };
-    let (vae, _metrics) = train_vae_streaming(
-        config,
-        &RolloutImages { paths: &train },
-        &RolloutImages { paths: &test },
-        device,
-        &mut on_epoch,
-        Some(dir),
-    )?;
-    // Keep exactly what a later resume would load.
-    worldmodel::save_vae(&vae, dir, VAE_CHECKPOINT, config, None)?;
-    rundir::mark_done(dir)?;
     Ok(load_vae(dir, VAE_CHECKPOINT, Some(config.latent_dim), device)?.0)
 }
 
@@ -170,46 +203,79 @@ fn episode_of(
     })
 }
 
-/// Trains M on the episodes into `dir` (created if missing; checkpoint `mdrnn`), or loads it
-/// when done. Each epoch is a status line starting with `tag`.
+/// The episodes M trains on and those it holds out: whole episodes, `holdout` of them,
+/// drawn by `seed` (M's).
+pub fn split_episodes(
+    episodes: &[SequenceEpisode],
+    holdout: f64,
+    seed: u64,
+) -> (Vec<SequenceEpisode>, Vec<SequenceEpisode>) {
+    let (train, test) = holdout_split(episodes.len(), holdout, seed);
+    let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
+        idx.iter().map(|&i| episodes[i].clone()).collect()
+    };
+    (pick(&train), pick(&test))
+}
+
+/// Trains M on `episodes`, split by [`split_episodes`], with its checkpoints in `dir`
+/// (resumed from there when `config.resume`); `on_epoch` hears every epoch. Returns M,
+/// its metrics and the held-out episodes. What `clothwm train mdrnn` and the study both
+/// train.
+pub fn fit_mdrnn(
+    config: &MdrnnConfig,
+    episodes: &[SequenceEpisode],
+    holdout: f64,
+    device: &Device,
+    dir: &Path,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<(Mdrnn, MdrnnMetrics, Vec<SequenceEpisode>), ExperimentError> {
+    let (train, test) = split_episodes(episodes, holdout, config.seed);
+    let (model, metrics) = train_mdrnn(config, &train, &test, device, on_epoch, Some(dir))?;
+    Ok((model, metrics, test))
+}
+
+/// Trains M on the episodes into `dir` (created if missing; checkpoint `mdrnn`) by
+/// [`fit_mdrnn`], or loads it when done. Each epoch is a status line starting with `tag`.
 pub fn train_or_load_mdrnn(
     config: &MdrnnConfig,
     episodes: &[SequenceEpisode],
     holdout: f64,
     device: &Device,
     dir: &Path,
-    (progress, tag): (&dyn Progress, &str),
+    progress: &dyn Progress,
+    tag: &str,
 ) -> Result<Mdrnn, ExperimentError> {
     std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
-    if rundir::is_done(dir) {
-        return Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0);
+    if !rundir::is_done(dir) {
+        let (model, _, _) = fit_mdrnn(config, episodes, holdout, device, dir, &mut |p| {
+            progress.status(&format!(
+                "{tag}: M epoch {}/{}: test loss {:.3}",
+                p.epoch, p.max_epochs, p.test_loss
+            ))
+        })?;
+        worldmodel::save_mdrnn(&model, config, dir, MDRNN_CHECKPOINT, None)?;
+        rundir::mark_done(dir)?;
     }
-    let (train_idx, test_idx) = holdout_split(episodes.len(), holdout, config.seed);
-    let pick = |idx: &[usize]| -> Vec<SequenceEpisode> {
-        idx.iter().map(|&i| episodes[i].clone()).collect()
-    };
-    let mut on_epoch = |p: &EpochProgress| {
-        progress.status(&format!(
-            "{tag}: M epoch {}/{}: test loss {:.3}",
-            p.epoch, p.max_epochs, p.test_loss
-        ))
-    };
-    let (model, _metrics) = train_mdrnn(
-        config,
-        &pick(&train_idx),
-        &pick(&test_idx),
-        device,
-        &mut on_epoch,
-        Some(dir),
-    )?;
-    worldmodel::save_mdrnn(&model, config, dir, MDRNN_CHECKPOINT, None)?;
-    rundir::mark_done(dir)?;
     Ok(load_mdrnn(dir, MDRNN_CHECKPOINT, config.arch(), device)?.0)
 }
 
-/// Measures M's open-loop prediction errors (`study.open_loop_steps` ahead) on the episodes
-/// its training held out, and writes them to `path` (kept when it exists: a resumed run
-/// measured them already).
+/// M's open-loop prediction errors on the held-out episodes `test`,
+/// `study.open_loop_steps` ahead (every `study.open_loop_stride` steps).
+pub fn open_loop_errors(
+    m: &Mdrnn,
+    test: &[SequenceEpisode],
+    config: &crate::config::Config,
+) -> Result<Vec<OpenLoopError>, ExperimentError> {
+    Ok(m.to_cell(foldenv::ACTION_DIM)?.open_loop_errors(
+        test,
+        &config.study.open_loop_steps,
+        config.study.open_loop_stride,
+    )?)
+}
+
+/// Measures M's open-loop prediction errors ([`open_loop_errors`]) on the episodes its
+/// training held out, and writes those with a window to `path` (kept when it exists: a
+/// resumed run measured them already).
 pub fn write_open_loop_errors(
     m: &Mdrnn,
     episodes: &[SequenceEpisode],
@@ -221,16 +287,13 @@ pub fn write_open_loop_errors(
     if path.exists() {
         return Ok(());
     }
-    let (_, test_idx) = holdout_split(episodes.len(), holdout, mdrnn.seed);
-    let test: Vec<SequenceEpisode> = test_idx.iter().map(|&i| episodes[i].clone()).collect();
-    let errors = m.to_cell(foldenv::ACTION_DIM)?.open_loop_errors(
-        &test,
-        &config.study.open_loop_steps,
-        config.study.open_loop_stride,
-    )?;
+    let (_, test) = split_episodes(episodes, holdout, mdrnn.seed);
     let record = rundir::OpenLoopRecord {
         held_out_episodes: test.len(),
-        errors: errors.into_iter().filter(|e| e.windows > 0).collect(),
+        errors: open_loop_errors(m, &test, config)?
+            .into_iter()
+            .filter(|e| e.windows > 0)
+            .collect(),
     };
     let json = serde_json::to_string_pretty(&record)
         .map_err(|e| ExperimentError::Corrupt(path.to_path_buf(), e.to_string()))?;

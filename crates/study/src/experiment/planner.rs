@@ -3,20 +3,19 @@
 //! ([`score_in_model`]); the first action of the best is taken, M's memory advances on it,
 //! and the next step plans again.
 
-use std::time::Instant;
-
 use foldenv::cem::{Cem, CemConfig};
 use foldenv::seeds::{STREAM_PLAN, derive};
-use foldenv::{ClothFoldEnv, EnvConfig, Recorder};
+use foldenv::{ClothFoldEnv, EnvConfig, Recorder, RolloutRecorder};
 use rayon::prelude::*;
 use worldmodel::MdrnnCell;
 
+use super::ExperimentError;
 use super::agent::{EpisodeOutcome, Memory, Perception};
 use super::dream::score_in_model;
-use super::{ExperimentError, GenerationResult};
+use super::engine::{Engine, Generation, RealBest};
 use crate::assemble::Models;
 use crate::config::Config;
-use crate::rundir::{GenerationRecord, SeedState};
+use crate::rundir::SeedState;
 use crate::seeds;
 
 /// What the planner plans with: M, the planner's settings and M's temperature while
@@ -101,48 +100,43 @@ fn planned_episode(
     Ok((out, model_steps))
 }
 
-/// Runs one real episode planned with M (the planning variant's "generation") and folds
-/// it into `state`, watched by `recorders` (refilled with one `new_recorder`).
-#[allow(clippy::too_many_arguments)]
-pub fn run_plan_episode<R: Recorder + Send>(
-    config: &Config,
-    env_config: &EnvConfig,
-    models: &Models,
-    state: &mut SeedState,
-    seed: u64,
-    tag: (&str, usize),
-    recorders: &mut Vec<R>,
-    new_recorder: impl Fn() -> R,
-) -> Result<GenerationRecord, ExperimentError> {
-    let t0 = Instant::now();
-    let g = state.generations;
-    let planner = Planner::of(config, models)?;
-    recorders.clear();
-    recorders.push(new_recorder());
+/// One real episode planned with M, the planning variant's "generation" (recorded when the
+/// engine records); its return is the generation's one candidate's.
+pub(crate) fn planned_generation(
+    engine: &Engine<'_>,
+    state: &SeedState,
+) -> Result<Generation, ExperimentError> {
+    let planner = Planner::of(engine.config, engine.models)?;
+    let mut recorders = vec![engine.record_rollouts.then(RolloutRecorder::new)];
     let (o, model_steps) = evaluate_planner(
-        env_config,
-        &models.perception,
+        engine.env,
+        &engine.models.perception,
         planner,
-        &[seeds::evaluation(seed, g, 0, 0)],
-        recorders,
+        &[seeds::evaluation(engine.seed, state.generations, 0, 0)],
+        &mut recorders,
     )?
     .remove(0);
-    state.env_steps += o.steps as u64;
-    state.model_steps += model_steps;
     let norm = f64::from(o.final_normalized_performance);
-    state.best_return = state.best_return.max(o.episode_return);
-    state.best_normalized_performance = state.best_normalized_performance.max(norm);
-    state.wall_s += t0.elapsed().as_secs_f64();
-    Ok(GenerationResult {
+    Ok(Generation {
         returns: vec![o.episode_return],
-        best_return: o.episode_return,
-        best_normalized_performance: norm,
+        real: Some(RealBest {
+            episode_return: o.episode_return,
+            normalized_performance: norm,
+            normalized_performances: vec![norm],
+            params: None,
+        }),
+        env_steps: o.steps as u64,
+        model_steps,
         non_finite_positions: o.non_finite_positions,
         restarts: 0,
         param_count: 0,
         dream_return: None,
-    }
-    .record(state, seed, tag, g))
+        rollouts: recorders
+            .into_iter()
+            .flatten()
+            .map(RolloutRecorder::into_rollout)
+            .collect(),
+    })
 }
 
 impl<'a> Planner<'a> {

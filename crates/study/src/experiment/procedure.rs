@@ -9,7 +9,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use foldenv::{EnvConfig, RolloutRecorder};
+use foldenv::EnvConfig;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -18,22 +18,14 @@ use worldmodel::Device;
 use super::agent::Perception;
 use super::heldout::{evaluate_heldout, evaluate_heldout_planned};
 use super::{
-    Budget, ExperimentError, Progress, RolloutRunner, Search, Shared, dream, mdrnn_config, models,
-    pictures, planner, run_generation, schedule, vae_config,
+    Budget, Engine, ExperimentError, GenerationKind, Position, Progress, RolloutRunner, Schedule,
+    Search, Shared, mdrnn_config, models, pictures, planner, vae_config,
 };
 use crate::assemble::{MemoryPart, Models};
 use crate::config::Config;
 use crate::rundir::{self, SeedState};
 use crate::seeds;
 use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
-
-/// The rollouts recorded by `recorders`.
-fn recorded(recorders: Vec<RolloutRecorder>) -> Vec<dataset::Rollout> {
-    recorders
-        .into_iter()
-        .map(RolloutRecorder::into_rollout)
-        .collect()
-}
 
 /// Runs (or resumes) one variant and seed, its real rollouts on `runner`; returns the
 /// generations run by this call.
@@ -54,7 +46,7 @@ pub(super) fn run_variant(
     if let Some(st) = &loaded
         && st.finished
     {
-        progress.advance(st.generations as u64);
+        progress.advance(run.search_steps(st));
         return Ok(0);
     }
     let (mut state, mut models) = match loaded {
@@ -65,10 +57,7 @@ pub(super) fn run_variant(
         }
     };
     let mut generations_run = 0;
-    // An iteration ends early once `max_env_steps` is spent; one not begun is not started.
-    while state.iteration < run.outer
-        && !(run.budget_spent(&state) && state.generation_in_iteration == 0)
-    {
+    while run.schedule.runs_iteration(Position::of(&state)) {
         run.ensure_models(&mut state, &mut models)?;
         let m = &models.as_ref().expect("models built above").1;
         if !run.generations(&mut state, m, budget, &mut generations_run)? {
@@ -79,6 +68,18 @@ pub(super) fn run_variant(
     }
     run.record_best(&mut state, models.map(|(_, m)| m))?;
     Ok(generations_run)
+}
+
+/// How many of `earlier` rollouts (all before the iteration that ends) the next
+/// iteration's training set keeps beside the iteration's own: up to
+/// `study.carry_over_rollouts`, drawn at random, for the study's iterative variants; every
+/// one for the variants beyond the study, which use M as a model, and a model is only as
+/// good as its data.
+pub(crate) fn carried_over(config: &Config, procedure: Procedure, earlier: usize) -> usize {
+    match procedure {
+        Procedure::Iterative => earlier.min(config.study.carry_over_rollouts),
+        Procedure::OneShot | Procedure::Dream | Procedure::Plan => earlier,
+    }
 }
 
 /// One variant and seed of a run: what every step reads.
@@ -92,10 +93,8 @@ struct VariantSeed<'a> {
     runner: &'a dyn RolloutRunner,
     /// `RUN/VARIANT/seed-K`.
     dir: PathBuf,
-    /// Iterations (variants 1–4 and those beyond the study) or loops (5–7).
-    outer: usize,
-    /// Generations per iteration (a planning variant's: real episodes).
-    per_iteration: usize,
+    /// Its iterations (or loops) and generations.
+    schedule: Schedule,
     /// The env, with the observations the variant reads.
     env_config: EnvConfig,
 }
@@ -114,7 +113,6 @@ impl<'a> VariantSeed<'a> {
     ) -> Result<Self, ExperimentError> {
         let dir = rundir::seed_dir(out, variant.id, seed);
         std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
-        let (outer, per_iteration) = schedule(config, variant);
         let mut env_config: EnvConfig = config.env.clone();
         env_config.observation.mode = match variant.state {
             StateKind::Keypoints => foldenv::config::ObservationMode::Keypoints,
@@ -129,8 +127,7 @@ impl<'a> VariantSeed<'a> {
             progress,
             runner,
             dir,
-            outer,
-            per_iteration,
+            schedule: Schedule::of(config, variant),
             env_config,
         })
     }
@@ -141,6 +138,23 @@ impl<'a> VariantSeed<'a> {
         self.variant.procedure.retrains()
     }
 
+    /// The real env steps a fresh start counts: the random data's, for the variants that
+    /// use it.
+    fn start_steps(&self) -> u64 {
+        let uses_data = self.variant.state != StateKind::Pixels;
+        if uses_data {
+            self.shared.random_steps
+        } else {
+            0
+        }
+    }
+
+    /// The real env steps of `state`'s search (the progress the plan counts for the
+    /// variant's stage).
+    fn search_steps(&self, state: &SeedState) -> u64 {
+        state.env_steps.saturating_sub(self.start_steps())
+    }
+
     /// A fresh start: the models of iteration 0 on the random data and C's initial search
     /// state, with the random data's env steps (variants that use it) and the models' time.
     fn start(&self) -> Result<(SeedState, Models), ExperimentError> {
@@ -148,12 +162,7 @@ impl<'a> VariantSeed<'a> {
         let t_models = Instant::now();
         let m = self.models(0, &self.shared.random)?;
         let mut st = m.fresh_state(self.config, self.seed, None)?;
-        let uses_data = self.variant.state != StateKind::Pixels;
-        st.env_steps = if uses_data {
-            self.shared.random_steps
-        } else {
-            0
-        };
+        st.env_steps = self.start_steps();
         st.wall_s = t_models.elapsed().as_secs_f64();
         st.training_data = self.shared.random.clone();
         st.all_data = self.shared.random.clone();
@@ -165,7 +174,7 @@ impl<'a> VariantSeed<'a> {
     fn resume(&self, state: SeedState) -> Result<SeedState, ExperimentError> {
         rundir::truncate_records(&self.dir, state.generations)?;
         rundir::truncate_evals(&self.dir, state.iteration)?;
-        self.progress.advance(state.generations as u64);
+        self.progress.advance(self.search_steps(&state));
         Ok(state)
     }
 
@@ -188,8 +197,8 @@ impl<'a> VariantSeed<'a> {
         Ok(())
     }
 
-    /// The rest of the current iteration's CMA-ES generations, each recorded and saved;
-    /// `false` when the budget stopped them first.
+    /// The rest of the current iteration's generations, each run by the engine, saved and
+    /// said; `false` when the budget stopped them first.
     fn generations(
         &self,
         state: &mut SeedState,
@@ -198,80 +207,35 @@ impl<'a> VariantSeed<'a> {
         generations_run: &mut u64,
     ) -> Result<bool, ExperimentError> {
         let (seed, variant) = (self.seed, self.variant);
-        let it = state.iteration;
-        let rollout_dir = rundir::rollouts_dir(&self.dir, it);
-        while state.generation_in_iteration < self.per_iteration && !self.budget_spent(state) {
+        let mut search = Search::of(self.config)?;
+        if variant.procedure == Procedure::Dream {
+            search.ipop.max_restarts = self.config.dream.max_restarts;
+        }
+        let engine = Engine {
+            config: self.config,
+            env: &self.env_config,
+            models: m,
+            seed,
+            search,
+            runner: self.runner,
+            dir: &self.dir,
+            variant: variant.id,
+            record_rollouts: self.iterative(),
+        };
+        while self.schedule.runs_generation(Position::of(state)) {
             if !budget.spend() {
                 return Ok(false);
             }
-            let g = state.generations;
-            let mut recorders: Vec<RolloutRecorder> = Vec::new();
-            let restarts = state.restarts;
-            let mut search = Search::of(self.config)?;
-            if variant.procedure == Procedure::Dream {
-                search.max_restarts = self.config.dream.max_restarts;
-            }
-            let (env, tag) = (&self.env_config, (variant.id, it));
-            let record_rollouts = self.iterative();
-            let (record, rollouts) = match variant.procedure {
-                Procedure::Dream => {
-                    let real = self
-                        .config
-                        .dream
-                        .real_rollout_after(state.generation_in_iteration);
-                    let r = dream::run_dream_generation(
-                        self.config,
-                        env,
-                        m,
-                        state,
-                        seed,
-                        &search,
-                        tag,
-                        real,
-                        &mut recorders,
-                        RolloutRecorder::new,
-                    )?;
-                    (r, recorded(recorders))
-                }
-                Procedure::Plan => {
-                    let r = planner::run_plan_episode(
-                        self.config,
-                        env,
-                        m,
-                        state,
-                        seed,
-                        tag,
-                        &mut recorders,
-                        RolloutRecorder::new,
-                    )?;
-                    (r, recorded(recorders))
-                }
-                Procedure::Iterative | Procedure::OneShot => run_generation(
-                    env,
-                    m,
-                    state,
-                    seed,
-                    &search,
-                    tag,
-                    self.runner,
-                    record_rollouts,
-                )?,
-            };
-            if record_rollouts {
-                std::fs::create_dir_all(&rollout_dir)
-                    .map_err(|e| ExperimentError::io(&rollout_dir, e))?;
-                for (i, rollout) in rollouts.iter().enumerate() {
-                    let path = rundir::rollout_file(&rollout_dir, g, i);
-                    rollout.write_npz(&path)?;
-                    state.all_data.push(path);
-                }
-            }
-            rundir::append_record(&self.dir, &record)?;
-            state.generations += 1;
-            state.generation_in_iteration += 1;
+            let (g, restarts, steps) = (state.generations, state.restarts, state.env_steps);
+            let kind = GenerationKind::of(
+                self.config,
+                variant.procedure,
+                state.generation_in_iteration,
+            );
+            let record = engine.step(state, kind)?;
             state.save(&self.dir)?;
             *generations_run += 1;
-            self.progress.advance(1);
+            self.progress.advance(state.env_steps - steps);
             // A blow-up is said on the line of the generation it happened in.
             let blew_up = match record.non_finite_positions {
                 0 => String::new(),
@@ -301,14 +265,6 @@ impl<'a> VariantSeed<'a> {
             }
         }
         Ok(true)
-    }
-
-    /// Whether the variant has used `study.max_env_steps`.
-    fn budget_spent(&self, state: &SeedState) -> bool {
-        self.config
-            .study
-            .max_env_steps
-            .is_some_and(|max| state.env_steps >= max)
     }
 
     /// Runs the best controller and the CMA-ES mean on the held-out cloths and the training
@@ -372,10 +328,12 @@ impl<'a> VariantSeed<'a> {
             if self.variant.procedure == Procedure::Iterative {
                 let mut rng = ChaCha8Rng::seed_from_u64(seeds::carry_over(self.seed, it));
                 earlier.shuffle(&mut rng);
-                earlier.truncate(self.config.study.carry_over_rollouts);
             }
-            // The variants beyond the study use M as a model, and a model is only as good
-            // as its data: they keep every rollout so far.
+            earlier.truncate(carried_over(
+                self.config,
+                self.variant.procedure,
+                earlier.len(),
+            ));
             state.training_data = new.into_iter().chain(earlier).collect();
         }
         state.iteration += 1;
@@ -395,7 +353,7 @@ impl<'a> VariantSeed<'a> {
         ));
         let m = match models {
             Some(m) => m,
-            // The models of the last iteration run (fewer than `outer` when
+            // The models of the last iteration run (fewer than the schedule's when
             // `max_env_steps` ended the search early).
             None => self.models(state.iteration.saturating_sub(1), &state.training_data)?,
         };
@@ -456,7 +414,8 @@ impl<'a> VariantSeed<'a> {
                         holdout,
                         device,
                         &rundir::vae_dir(&iter_dir),
-                        (progress, &tag),
+                        progress,
+                        &tag,
                     )?
                 } else {
                     worldmodel::load_vae(
@@ -488,12 +447,7 @@ impl<'a> VariantSeed<'a> {
                 let cfg = mdrnn_config(config, variant.procedure, seed, iteration, zd);
                 let mdir = rundir::mdrnn_dir(&iter_dir);
                 let m = models::train_or_load_mdrnn(
-                    &cfg,
-                    &eps,
-                    holdout,
-                    device,
-                    &mdir,
-                    (progress, &tag),
+                    &cfg, &eps, holdout, device, &mdir, progress, &tag,
                 )?;
                 models::write_open_loop_errors(
                     &m,
@@ -503,7 +457,7 @@ impl<'a> VariantSeed<'a> {
                     config,
                     &mdir.join(rundir::OPEN_LOOP_JSON),
                 )?;
-                if iteration + 1 == self.outer
+                if iteration + 1 == self.schedule.iterations
                     || !rundir::mdrnn_dir(dir)
                         .join(rundir::PREDICTIONS_PNG)
                         .exists()
