@@ -5,8 +5,10 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use foldenv::{
-    ClothFoldEnv, PolicyKind, Recorder, VideoEvery, VideoRecorder, bench::bench_env, make_policy,
-    run_episode, soak::soak,
+    ClothFoldEnv, PolicyKind, Recorder, VideoEvery, VideoRecorder,
+    bench::bench_env,
+    make_policy, run_episode,
+    soak::{SoakReport, SoakSettings, SoakTotals, soak},
 };
 use indicatif::{ProgressBar, ProgressStyle};
 use render::{GifWriter, write_png};
@@ -21,8 +23,9 @@ pub enum EnvCommand {
     Rollout(RolloutArgs),
     /// Measure env steps per second (physics; rendering once observations are images).
     Bench(BenchArgs),
-    /// Run many env steps of random policies over many seeds and report, as JSON, what a
-    /// blow-up would leave behind: non-finite positions, particle speed, edge strain.
+    /// Run many env steps of random policies over many seeds and report what a blow-up would
+    /// leave behind: non-finite positions, particle speed, edge strain (its maximum, its
+    /// 99.9th percentile over frames, how often an edge is over twice its rest length).
     Soak(SoakArgs),
 }
 
@@ -109,6 +112,16 @@ pub struct SoakArgs {
     /// Rayon threads for the episodes (default: all cores). Results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
+    /// An edge longer than this many times its rest length counts as over-stretched; the
+    /// soak reports the fraction of physics frames with such an edge.
+    #[arg(long, value_name = "RATIO", default_value_t = SoakSettings::default().overstretch_ratio)]
+    overstretch_ratio: f32,
+    /// Quantile of the frames' largest edge strains to report (0.999: the 99.9th percentile).
+    #[arg(long, value_name = "Q", default_value_t = SoakSettings::default().strain_quantile)]
+    strain_quantile: f64,
+    /// Print one JSON object on stdout instead of a human-readable summary.
+    #[arg(long)]
+    json: bool,
 }
 
 fn parse_policy(s: &str) -> Result<PolicyKind, String> {
@@ -132,6 +145,15 @@ fn soak_cmd(args: SoakArgs) -> Result<()> {
     if args.policies.is_empty() {
         bail!("--policies needs at least one policy");
     }
+    let settings = SoakSettings {
+        total_steps: args.steps,
+        base_seed: args.seed,
+        overstretch_ratio: args.overstretch_ratio,
+        strain_quantile: args.strain_quantile,
+    };
+    if let Some(reason) = settings.problem() {
+        bail!("--overstretch-ratio / --strain-quantile: {reason}");
+    }
     let bar = ProgressBar::new(args.steps).with_style(
         ProgressStyle::with_template(
             "{spinner} soaking [{bar:30}] {pos}/{len} env steps  {per_sec}  ETA {eta}",
@@ -144,15 +166,63 @@ fn soak_cmd(args: SoakArgs) -> Result<()> {
             &config.env,
             &config.policy,
             &args.policies,
-            args.steps,
-            args.seed,
+            &settings,
             &|n| bar.inc(n),
         )
     })?
     .context("the soak failed")?;
     bar.finish_and_clear();
-    println!("{}", serde_json::to_string(&report)?);
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print_soak(&report);
+    }
     Ok(())
+}
+
+/// The soak's figures as a table: all policies together, then each one.
+fn print_soak(report: &SoakReport) {
+    println!(
+        "{} env steps on {} particles, {} thread(s), base seed {}: {:.1} env steps/s in {:.1} s",
+        report.totals.steps,
+        report.particles,
+        report.threads,
+        report.base_seed,
+        report.steps_per_s,
+        report.wall_s
+    );
+    let over = format!("over {}× rest", report.overstretch_ratio);
+    let quantile = format!("strain q{}", report.strain_quantile);
+    println!(
+        "  {:<10} {:>9} {:>9} {:>10} {:>11} {:>10} {:>16} {:>13} {:>12}",
+        "policy",
+        "steps",
+        "episodes",
+        "non-finite",
+        "max speed",
+        "max strain",
+        quantile,
+        over,
+        "both holding"
+    );
+    let row = |name: &str, t: &SoakTotals| {
+        println!(
+            "  {:<10} {:>9} {:>9} {:>10} {:>7.2} m/s {:>10.3} {:>16.3} {:>12.4}% {:>11.1}%",
+            name,
+            t.steps,
+            t.episodes,
+            t.non_finite_positions,
+            t.max_particle_speed_mps,
+            t.max_edge_strain,
+            t.edge_strain_quantile,
+            100.0 * t.overstretched_frame_fraction,
+            100.0 * t.both_holding_fraction
+        );
+    };
+    row("all", &report.totals);
+    for p in &report.policies {
+        row(&p.policy, &p.totals);
+    }
 }
 
 #[derive(Serialize)]

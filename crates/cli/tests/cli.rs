@@ -1,22 +1,8 @@
 //! The `clothwm` binary as a user runs it.
 
-use std::process::{Command, Output};
+mod common;
 
-fn clothwm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_clothwm"))
-        .args(args)
-        .output()
-        .expect("the clothwm binary runs")
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "clothwm failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
-}
+use common::{clothwm, json};
 
 #[test]
 fn rollout_json_reports_the_episode() {
@@ -179,24 +165,35 @@ fn every_command_explains_itself() {
 
 #[test]
 fn soak_reports_what_a_blow_up_would_leave() {
-    let v = json(&clothwm(&[
-        "env",
-        "soak",
-        "--steps",
-        "40",
-        "--seed",
-        "2",
-        "--cloth",
-        "12x8",
-        "--threads",
-        "2",
-    ]));
+    let soak = |extra: &[&str]| {
+        let args = [
+            &[
+                "env",
+                "soak",
+                "--steps",
+                "40",
+                "--seed",
+                "2",
+                "--cloth",
+                "12x8",
+                "--threads",
+                "2",
+            ][..],
+            extra,
+        ]
+        .concat();
+        clothwm(&args)
+    };
+    let v = json(&soak(&["--json"]));
     for key in [
         "steps",
         "episodes",
+        "frames",
         "non_finite_positions",
         "max_particle_speed_mps",
         "max_edge_strain",
+        "edge_strain_quantile",
+        "overstretched_frame_fraction",
         "both_holding_fraction",
         "steps_per_s",
     ] {
@@ -204,6 +201,8 @@ fn soak_reports_what_a_blow_up_would_leave() {
     }
     assert_eq!(v["steps"], 40);
     assert_eq!(v["non_finite_positions"], 0, "{v}");
+    assert_eq!(v["overstretch_ratio"], 2.0);
+    assert_eq!(v["strain_quantile"], 0.999);
     let policies = v["policies"].as_array().expect("per-policy figures");
     let names: Vec<&str> = policies
         .iter()
@@ -215,9 +214,29 @@ fn soak_reports_what_a_blow_up_would_leave() {
         assert_eq!(p["non_finite_positions"], 0, "{p}");
         assert!(p["max_particle_speed_mps"].as_f64().unwrap() > 0.0, "{p}");
     }
+    // The frames' median largest strain as the threshold: at most about half the frames over it
+    // (the ratio goes through an f32 near 1, which may move it past a neighbour).
+    let median = json(&soak(&["--json", "--strain-quantile", "0.5"]))["edge_strain_quantile"]
+        .as_f64()
+        .unwrap();
+    let ratio = format!("{}", 1.0 + median);
+    let v = json(&soak(&["--json", "--overstretch-ratio", &ratio]));
+    let fraction = v["overstretched_frame_fraction"].as_f64().unwrap();
+    assert!(fraction > 0.0 && fraction <= 0.51, "{v}");
+    assert!(v["edge_strain_quantile"].as_f64() <= v["max_edge_strain"].as_f64());
+
+    let text = soak(&[]);
+    assert!(text.status.success());
+    let text = String::from_utf8_lossy(&text.stdout);
+    for column in ["max strain", "strain q0.999", "over 2× rest", "brownian"] {
+        assert!(text.contains(column), "{column} missing from {text}");
+    }
     let out = clothwm(&["env", "soak", "--steps", "0"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--steps must be at least 1"));
+    let out = soak(&["--overstretch-ratio", "0.5"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--overstretch-ratio"));
 }
 
 /// A build without the `mpi` feature launched on several ranks would have every rank run
@@ -227,7 +246,7 @@ fn soak_reports_what_a_blow_up_would_leave() {
 fn a_build_without_mpi_refuses_a_launch_on_several_ranks() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = Command::new(env!("CARGO_BIN_EXE_clothwm"))
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_clothwm"))
         .args(["experiment", "--preset", "smoke", "--out"])
         .arg(&out)
         .env("OMPI_COMM_WORLD_SIZE", "4")
