@@ -1,8 +1,11 @@
 //! `clothwm experiment` end to end on the smoke preset, as a user runs it.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::clothwm;
 use serde_json::Value;
 
 const VARIANTS: [&str; 7] = [
@@ -15,17 +18,8 @@ const VARIANTS: [&str; 7] = [
     "cnn",
 ];
 
-fn clothwm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_clothwm"))
-        .args(args)
-        .output()
-        .expect("the clothwm binary runs")
-}
-
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("clothwm-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    common::fresh_path(name)
 }
 
 fn metrics(run: &Path, variant: &str) -> Vec<Value> {
@@ -37,11 +31,7 @@ fn evals(run: &Path, variant: &str) -> Vec<Value> {
 }
 
 fn json_lines(run: &Path, variant: &str, file: &str) -> Vec<Value> {
-    let text = std::fs::read_to_string(run.join(variant).join("seed-0").join(file))
-        .unwrap_or_else(|e| panic!("{variant}: {e}"));
-    text.lines()
-        .map(|l| serde_json::from_str(l).expect("a JSON line"))
-        .collect()
+    common::json_lines(&run.join(variant).join("seed-0").join(file))
 }
 
 /// The metrics without wall-clock fields, for comparing runs.
@@ -258,63 +248,37 @@ fn bad_study_arguments_fail_before_any_work() {
     let out = temp_dir("bad-args");
     let typo = std::env::temp_dir().join(format!("clothwm-typo-{}.toml", std::process::id()));
     std::fs::write(&typo, "[study]\niteratons = 3\n").unwrap();
-    let cases: [(Vec<&str>, &str); 14] = [
+    // (arguments after `--preset smoke`, what the error says)
+    let smoke_cases: [(&[&str], &str); 12] = [
+        (&["--variants", "kp-wm,rgb-vm"], "unknown variant `rgb-vm`"),
+        (&["--cloth", "1x4"], "at least 2 particles"),
+        (&["--cloth", "big"], "write it as NXxNZ"),
+        (&["--sweep", "cmaes.popsiz=3,4"], "popsiz"),
+        (&["--sweep", "cmaes.popsize"], "KEY=VALUE"),
+        (&["--sweep", "cmaes.popsize=3,,4"], "empty value"),
+        (&["--set", "study.seeds=many"], "seeds"),
         (
-            vec!["--preset", "smoke", "--variants", "kp-wm,rgb-vm"],
-            "unknown variant `rgb-vm`",
-        ),
-        (
-            vec!["--preset", "smoke", "--cloth", "1x4"],
-            "at least 2 particles",
-        ),
-        (
-            vec!["--preset", "smoke", "--cloth", "big"],
-            "write it as NXxNZ",
-        ),
-        (vec!["--preset", "huge"], "unknown preset `huge`"),
-        (vec!["--config", typo.to_str().unwrap()], "iteratons"),
-        (
-            vec!["--preset", "smoke", "--sweep", "cmaes.popsiz=3,4"],
-            "popsiz",
-        ),
-        (
-            vec!["--preset", "smoke", "--sweep", "cmaes.popsize"],
-            "KEY=VALUE",
-        ),
-        (
-            vec!["--preset", "smoke", "--sweep", "cmaes.popsize=3,,4"],
-            "empty value",
-        ),
-        (
-            vec!["--preset", "smoke", "--set", "study.seeds=many"],
-            "seeds",
-        ),
-        (
-            vec![
-                "--preset",
-                "smoke",
-                "--set",
-                "study.restart_popsize_factor=0",
-            ],
+            &["--set", "study.restart_popsize_factor=0"],
             "restart_popsize_factor must be between 1 and 16, got 0",
         ),
+        (&["--device", "tpu"], "device 'tpu': unknown device"),
         (
-            vec!["--preset", "smoke", "--device", "tpu"],
-            "device 'tpu': unknown device",
-        ),
-        (
-            vec!["--preset", "smoke", "--set", "dream.temperature=-1"],
+            &["--set", "dream.temperature=-1"],
             "dream.temperature must be finite and >= 0, got -1",
         ),
         (
-            vec!["--preset", "smoke", "--set", "policy.cem.population=0"],
+            &["--set", "policy.cem.population=0"],
             "policy.cem: horizon, population and iterations must be at least 1",
         ),
-        (
-            vec!["--preset", "smoke", "--sweep", "study.device=cpu,wgpu:7"],
-            "device 'wgpu:7'",
-        ),
+        (&["--sweep", "study.device=cpu,wgpu:7"], "device 'wgpu:7'"),
     ];
+    let cases = smoke_cases
+        .iter()
+        .map(|(extra, expected)| ([&["--preset", "smoke"][..], extra].concat(), *expected))
+        .chain([
+            (vec!["--preset", "huge"], "unknown preset `huge`"),
+            (vec!["--config", typo.to_str().unwrap()], "iteratons"),
+        ]);
     for (extra, expected) in cases {
         let mut args = vec!["experiment", "--out", out.to_str().unwrap()];
         args.extend(extra);

@@ -1,50 +1,32 @@
 //! `clothwm train vae|mdrnn|controller` and `clothwm bench models --help` as a user runs them.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::{clothwm, failure, json, json_file, json_lines, s};
 use serde_json::Value;
 
-fn clothwm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_clothwm"))
-        .args(args)
-        .output()
-        .expect("the clothwm binary runs")
-}
+/// Epochs of M in the test that it learns: enough to beat a state-blind model on six smoke
+/// rollouts, which one epoch of a handful of windows is not.
+const MDRNN_EPOCHS: &str = "20";
+
+/// How far below the state-blind Gaussian's held-out NLL (nats per dimension) M must land.
+const NLL_MARGIN: f64 = 0.5;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("clothwm-train-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_dir(&format!("train-{name}"))
 }
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn json(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "clothwm failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
-}
-
-/// A failed run's stderr; asserts it failed cleanly (exit 1, an `error:` line, no panic).
-fn failure(out: &Output) -> String {
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert_eq!(
-        out.status.code(),
-        Some(1),
-        "expected a clean failure: {err}"
-    );
-    assert!(
-        err.starts_with("error:") && !err.contains("panicked"),
-        "{err}"
-    );
-    err
+/// `clothwm train KIND --preset smoke --out OUT`, with `--data DATA` when given, then `extra`.
+fn train(kind: &str, data: Option<&Path>, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["train", kind, "--preset", "smoke", "--out", s(out)];
+    if let Some(data) = data {
+        args.extend(["--data", s(data)]);
+    }
+    args.extend_from_slice(extra);
+    clothwm(&args)
 }
 
 /// Six smoke-preset rollouts in `dir/data`.
@@ -84,25 +66,19 @@ fn mdrnn_metrics_finite(v: &Value) {
     }
 }
 
+/// `clothwm train mdrnn --json` on `data` with `--state STATE`, into `out`, plus `extra`.
+fn train_mdrnn(data: &Path, state: &str, out: &Path, extra: &[&str]) -> Value {
+    let args = [&["--state", state, "--json"][..], extra].concat();
+    json(&train("mdrnn", Some(data), out, &args))
+}
+
 #[test]
 fn train_vae_writes_checkpoint_losses_and_reconstructions() {
     let dir = temp_dir("vae");
     let data = smoke_data(&dir);
     let out = dir.join("vae");
-    let args = [
-        "train",
-        "vae",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&data),
-        "--out",
-        s(&out),
-        "--epochs",
-        "1",
-        "--json",
-    ];
-    let v = json(&clothwm(&args));
+    let args = ["--epochs", "1", "--json"];
+    let v = json(&train("vae", Some(&data), &out, &args));
     for key in ["train_loss", "test_loss", "images_per_s"] {
         assert!(finite(&v, key) > 0.0, "`{key}` not positive in {v}");
     }
@@ -113,36 +89,86 @@ fn train_vae_writes_checkpoint_losses_and_reconstructions() {
     let losses = std::fs::read_to_string(out.join("losses.csv")).unwrap();
     assert_eq!(losses.lines().count(), 2, "header + one epoch: {losses}");
     // A second run into the same directory must ask for --resume rather than overwrite.
-    assert!(failure(&clothwm(&args)).contains("--resume"));
+    assert!(failure(&train("vae", Some(&data), &out, &args)).contains("--resume"));
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Held-out NLL per dimension of the best state-blind model of M's targets: a diagonal
+/// Gaussian with the mean and variance of the training episodes' next states. The targets
+/// are those of M's windows (`seq_len` steps every `window_stride`) on M's split, as in M's
+/// own evaluation.
+fn unconditional_gaussian_nll(data: &Path, standardizer: &worldmodel::Standardizer) -> f64 {
+    let config = study::Config::preset("smoke").unwrap();
+    let (seq_len, stride) = (config.mdrnn.seq_len, config.mdrnn.window_stride);
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(data)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "npz"))
+        .collect();
+    paths.sort();
+    let episodes: Vec<worldmodel::SequenceEpisode> = paths
+        .iter()
+        .map(|p| {
+            let rollout = dataset::Rollout::read_npz(p).unwrap();
+            worldmodel::SequenceEpisode::from_keypoints(&rollout, standardizer).unwrap()
+        })
+        .collect();
+    let (train, test) = worldmodel::holdout_split(
+        episodes.len(),
+        config.study.holdout_fraction,
+        config.mdrnn.seed,
+    );
+    let dim = standardizer.dim();
+    // Every target (the state after a step) of the episodes' windows, as f64 rows.
+    let targets = |idx: &[usize]| -> Vec<Vec<f64>> {
+        let mut rows = Vec::new();
+        for &e in idx {
+            let states = &episodes[e].states;
+            let steps = states.len() / dim - 1;
+            let mut start = 0;
+            while start + seq_len <= steps {
+                for t in start + 1..=start + seq_len {
+                    let row = &states[t * dim..(t + 1) * dim];
+                    rows.push(row.iter().map(|&x| f64::from(x)).collect());
+                }
+                start += stride;
+            }
+        }
+        rows
+    };
+    let (fit, held_out) = (targets(&train), targets(&test));
+    assert!(!fit.is_empty() && !held_out.is_empty());
+    let mut nll = 0.0;
+    for d in 0..dim {
+        let n = fit.len() as f64;
+        let mean = fit.iter().map(|r| r[d]).sum::<f64>() / n;
+        let var = (fit.iter().map(|r| (r[d] - mean).powi(2)).sum::<f64>() / n).max(1e-8);
+        let log_norm = 0.5 * (2.0 * std::f64::consts::PI * var).ln();
+        let sq: f64 = held_out.iter().map(|r| (r[d] - mean).powi(2)).sum();
+        nll += log_norm + sq / (2.0 * var) / held_out.len() as f64;
+    }
+    nll / dim as f64
+}
+
 #[test]
-fn train_mdrnn_on_keypoints_reports_finite_nlls() {
+fn m_on_keypoints_predicts_held_out_states_better_than_a_state_blind_gaussian() {
     let dir = temp_dir("mdrnn");
     let data = smoke_data(&dir);
     let out = dir.join("mdrnn");
-    let v = json(&clothwm(&[
-        "train",
-        "mdrnn",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&data),
-        "--state",
-        "keypoints",
-        "--out",
-        s(&out),
-        "--json",
-    ]));
+    let v = train_mdrnn(&data, "keypoints", &out, &["--epochs", MDRNN_EPOCHS]);
     mdrnn_metrics_finite(&v);
     assert!(out.join("mdrnn.safetensors").is_file());
-    let st: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("standardizer.json")).unwrap())
-            .unwrap();
+    let standardizer: worldmodel::Standardizer =
+        serde_json::from_value(json_file(&out.join("standardizer.json"))).unwrap();
     assert_eq!(
-        st["mean"].as_array().unwrap().len(),
+        standardizer.dim(),
         v["state_dim"].as_u64().unwrap() as usize
+    );
+    let blind = unconditional_gaussian_nll(&data, &standardizer);
+    let m = finite(&v, "test_nll");
+    assert!(
+        m < blind - NLL_MARGIN,
+        "M's held-out NLL {m:.3} is not {NLL_MARGIN} below the state-blind Gaussian's {blind:.3}: M learned nothing from the state"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -184,29 +210,21 @@ fn train_controller(
     resume: bool,
 ) -> Value {
     let mut args = vec![
-        "train",
-        "controller",
-        "--preset",
-        "smoke",
         "--state",
         "keypoints",
-        "--data",
-        s(data),
         "--generations",
         generations,
         "--popsize",
         "4",
         "--rollouts-per-candidate",
         "1",
-        "--out",
-        s(out),
         "--json",
     ];
     args.extend_from_slice(extra);
     if resume {
         args.push("--resume");
     }
-    json(&clothwm(&args))
+    json(&train("controller", Some(data), out, &args))
 }
 
 #[test]
@@ -231,8 +249,7 @@ fn train_controller_is_monotone_thread_independent_and_resumes_exactly() {
     assert_eq!(best[0], cands[0]);
     assert!(best.iter().zip(&cands).all(|(b, c)| b >= c));
     assert_eq!(finite(&v, "best_return"), best[3]);
-    let params: Value =
-        serde_json::from_str(&std::fs::read_to_string(one.join("best.json")).unwrap()).unwrap();
+    let params = json_file(&one.join("best.json"));
     assert_eq!(
         params["params"].as_array().unwrap().len() as u64,
         v["param_count"].as_u64().unwrap()
@@ -278,25 +295,22 @@ fn a_stalled_search_restarts_with_a_larger_population_and_resumes_exactly() {
     let whole = dir.join("whole");
     let v = run(&whole, "7", false);
     assert_eq!(v["restarts"], 2);
-    let lines: Vec<Value> = std::fs::read_to_string(whole.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    let restarts: Vec<u64> = lines
+    let lines = json_lines(&whole.join("metrics.jsonl"));
+    let field = |key: &str| -> Vec<&Value> { lines.iter().map(|r| &r[key]).collect() };
+    let restarts: Vec<u64> = field("restarts")
         .iter()
-        .map(|r| r["restarts"].as_u64().unwrap())
+        .map(|r| r.as_u64().unwrap())
         .collect();
-    let lambdas: Vec<usize> = lines
+    let lambdas: Vec<usize> = field("candidate_returns")
         .iter()
-        .map(|r| r["candidate_returns"].as_array().unwrap().len())
+        .map(|r| r.as_array().unwrap().len())
         .collect();
     // Each run stops after its second generation; the third run has no restart left.
     assert_eq!(restarts, [0, 0, 1, 1, 2, 2, 2]);
     assert_eq!(lambdas, [4, 4, 8, 8, 16, 16, 16]);
-    let best: Vec<f64> = lines
+    let best: Vec<f64> = field("best_so_far_return")
         .iter()
-        .map(|r| r["best_so_far_return"].as_f64().unwrap())
+        .map(|r| r.as_f64().unwrap())
         .collect();
     assert!(
         best.windows(2).all(|w| w[1] >= w[0]),
@@ -359,8 +373,7 @@ fn a_blow_up_is_counted_in_the_controller_metrics() {
         s(&out),
         "--json",
     ]));
-    let line = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
-    let record: Value = serde_json::from_str(line.trim()).unwrap();
+    let record = &json_lines(&out.join("metrics.jsonl"))[0];
     let count = record["non_finite_positions"].as_u64().unwrap();
     assert!(count > 0, "a blow-up went uncounted: {record}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -380,16 +393,7 @@ fn shrink(img: &[u8]) -> Vec<u8> {
 fn bad_inputs_are_clear_errors() {
     let dir = temp_dir("bad");
     let missing = dir.join("no-such-dataset");
-    let err = failure(&clothwm(&[
-        "train",
-        "vae",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&missing),
-        "--out",
-        s(&dir.join("v")),
-    ]));
+    let err = failure(&train("vae", Some(&missing), &dir.join("v"), &[]));
     assert!(
         err.contains("no-such-dataset") && err.contains("does not exist"),
         "{err}"
@@ -398,62 +402,25 @@ fn bad_inputs_are_clear_errors() {
     // An MDN-RNN directory where a VAE is expected.
     let data = smoke_data(&dir);
     let m = dir.join("m");
-    json(&clothwm(&[
-        "train",
-        "mdrnn",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&data),
-        "--state",
-        "keypoints",
-        "--out",
-        s(&m),
-        "--json",
-    ]));
-    let err = failure(&clothwm(&[
-        "train",
-        "mdrnn",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&data),
-        "--state",
-        &format!("vae:{}", s(&m)),
-        "--out",
-        s(&dir.join("m2")),
-    ]));
+    train_mdrnn(&data, "keypoints", &m, &[]);
+    let vae_state = format!("vae:{}", s(&m));
+    let extra = ["--state", &vae_state];
+    let err = failure(&train("mdrnn", Some(&data), &dir.join("m2"), &extra));
     assert!(err.contains("vae.json") && err.contains("MDN-RNN"), "{err}");
 
     // A restart factor out of range, named before any generation runs.
-    let out = dir.join("bad-factor");
-    let err = failure(&clothwm(&[
-        "train",
-        "controller",
-        "--preset",
-        "smoke",
+    let extra = [
         "--state",
         "keypoints",
-        "--data",
-        s(&data),
         "--set",
         "study.restart_popsize_factor=NaN",
-        "--out",
-        s(&out),
-    ]));
+    ];
+    let err = failure(&train("controller", Some(&data), &dir.join("f"), &extra));
     assert!(err.contains("restart_popsize_factor"), "{err}");
 
     // A keypoint controller without anything to fit its standardizer on.
-    let err = failure(&clothwm(&[
-        "train",
-        "controller",
-        "--preset",
-        "smoke",
-        "--state",
-        "keypoints",
-        "--out",
-        s(&dir.join("c")),
-    ]));
+    let extra = ["--state", "keypoints"];
+    let err = failure(&train("controller", None, &dir.join("c"), &extra));
     assert!(err.contains("--data"), "{err}");
 
     // 32×32 images: V takes 64×64 only.
@@ -469,16 +436,7 @@ fn bad_inputs_are_clear_errors() {
     r.image_hw = [32, 32];
     let bad_file = small.join("rollout_000000.npz");
     r.write_npz(&bad_file).unwrap();
-    let err = failure(&clothwm(&[
-        "train",
-        "vae",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&small),
-        "--out",
-        s(&dir.join("v2")),
-    ]));
+    let err = failure(&train("vae", Some(&small), &dir.join("v2"), &[]));
     assert!(
         err.contains("rollout_000000.npz") && err.contains("64×64"),
         "{err}"
@@ -508,79 +466,23 @@ fn vae_states_flow_into_mdrnn_and_controller() {
     let dir = temp_dir("vae-chain");
     let data = smoke_data(&dir);
     let (v, mv, mk) = (dir.join("v"), dir.join("mv"), dir.join("mk"));
-    let vae = json(&clothwm(&[
-        "train",
-        "vae",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&data),
-        "--out",
-        s(&v),
-        "--json",
-    ]));
+    let vae = json(&train("vae", Some(&data), &v, &["--json"]));
     let vae_state = format!("vae:{}", s(&v));
-    let m = json(&clothwm(&[
-        "train",
-        "mdrnn",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&data),
-        "--state",
-        &vae_state,
-        "--out",
-        s(&mv),
-        "--json",
-    ]));
+    let m = train_mdrnn(&data, &vae_state, &mv, &[]);
     mdrnn_metrics_finite(&m);
-    let sidecar: Value =
-        serde_json::from_str(&std::fs::read_to_string(v.join("vae.json")).unwrap()).unwrap();
+    let sidecar = json_file(&v.join("vae.json"));
     assert_eq!(m["state_dim"], sidecar["arch"]["latent_dim"], "{vae}");
-    let c = json(&clothwm(&[
-        "train",
-        "controller",
-        "--preset",
-        "smoke",
-        "--state",
-        &vae_state,
-        "--memory",
-        &format!("mdrnn:{}", s(&mv)),
-        "--generations",
-        "1",
-        "--popsize",
-        "2",
-        "--out",
-        s(&dir.join("c")),
-        "--json",
-    ]));
+    let controller = |memory: &Path, out: &Path, extra: &[&str]| {
+        let memory = format!("mdrnn:{}", s(memory));
+        let args = [&["--state", &vae_state, "--memory", &memory][..], extra].concat();
+        train("controller", None, out, &args)
+    };
+    let extra = ["--generations", "1", "--popsize", "2", "--json"];
+    let c = json(&controller(&mv, &dir.join("c"), &extra));
     finite(&c, "best_return");
     // An MDN-RNN trained on keypoints cannot serve a VAE-state controller.
-    json(&clothwm(&[
-        "train",
-        "mdrnn",
-        "--preset",
-        "smoke",
-        "--data",
-        s(&data),
-        "--state",
-        "keypoints",
-        "--out",
-        s(&mk),
-        "--json",
-    ]));
-    let err = failure(&clothwm(&[
-        "train",
-        "controller",
-        "--preset",
-        "smoke",
-        "--state",
-        &vae_state,
-        "--memory",
-        &format!("mdrnn:{}", s(&mk)),
-        "--out",
-        s(&dir.join("c2")),
-    ]));
+    train_mdrnn(&data, "keypoints", &mk, &[]);
+    let err = failure(&controller(&mk, &dir.join("c2"), &[]));
     assert!(
         err.contains("state_source.json") && err.contains("Keypoints"),
         "{err}"
