@@ -14,7 +14,14 @@ from . import _core
 from ._config import core_settings, iter_seeds
 from .env import ACTION_DIM, as_action, observation_spaces
 
-INFO_KEYS = ("performance", "normalized_performance", "held", "step", "variation")
+INFO_KEYS = (
+    "performance",
+    "normalized_performance",
+    "held",
+    "step",
+    "variation",
+    "non_finite_positions",
+)
 
 
 class ClothFoldVectorEnv(VectorEnv):
@@ -34,8 +41,10 @@ class ClothFoldVectorEnv(VectorEnv):
             themselves, which the next step overwrites.
 
     `info` holds, per env, performance, normalized_performance, held ((n, 2), -1 for
-    nothing), step, variation and keypoints ((n, K), whatever the observation mode), each
-    with Gymnasium's "_key" mask.
+    nothing), step, variation, non_finite_positions (the positions that came out of a
+    substep NaN or infinite this episode and were put back: 0 unless the simulation blew
+    up) and keypoints ((n, K), whatever the observation mode), each with Gymnasium's
+    "_key" mask.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}

@@ -513,6 +513,10 @@ impl VecEnv {
         )?;
         d.set_item("step", col_i(|o| o.info.step as i64))?;
         d.set_item("variation", col_i(|o| o.info.variation as i64))?;
+        d.set_item(
+            "non_finite_positions",
+            col_i(|o| o.info.non_finite_positions as i64),
+        )?;
         let held: Vec<i64> = o
             .iter()
             .flat_map(|o| o.info.held.map(|h| h.map_or(-1, |p| p as i64)))

@@ -131,3 +131,34 @@ def test_the_thread_count_does_not_change_a_result(fast):
             obs, *_ = envs.step(a)
         runs.append(obs)
     assert np.array_equal(runs[0], runs[1])
+
+
+# Gravity near float32's limit, which validation accepts: the cloth blows up once lifted.
+ABSURD = {"sim.solver.gravity_mps2": -3e38, "sim.solver.max_speed_mps": 3e38}
+
+
+def test_a_blow_up_shows_in_the_vector_infos_as_in_a_lone_env(fast):
+    n, steps, seeds = 2, 8, [1, 2]
+    kw = dict(fast, horizon=20, overrides=ABSURD)
+    # Random actions that grab and lift env 0's cloth within 5 steps (env 1's stays down).
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 8)).astype(np.float32)
+    envs = clothwm.make_vec(n, **kw)
+    _, info = envs.reset(seed=seeds)
+    assert list(info["non_finite_positions"]) == [0, 0], "nothing simulated yet"
+    for a in actions:
+        _, _, _, _, info = envs.step(a)
+    counts = info["non_finite_positions"]
+    assert info["_non_finite_positions"].all()
+    assert counts.shape == (n,) and np.issubdtype(counts.dtype, np.integer)
+    assert counts[0] > 0, f"a blow-up went unseen: {counts}"
+    for i, seed in enumerate(seeds):
+        lone = clothwm.ClothFoldEnv(**kw)
+        lone.reset(seed=seed)
+        for a in actions:
+            *_, lone_info = lone.step(a[i])
+        assert counts[i] == lone_info["non_finite_positions"], f"env {i}"
+    calm = clothwm.make_vec(n, **dict(kw, overrides=None))
+    calm.reset(seed=seeds)
+    for a in actions:
+        *_, info = calm.step(a)
+    assert list(info["non_finite_positions"]) == [0, 0]
