@@ -139,6 +139,13 @@ pub struct CmaesConfig {
     pub stop: StopConfig,
 }
 
+impl CmaesConfig {
+    /// This config with `direction` in place of its own.
+    pub fn towards(self, direction: Direction) -> Self {
+        Self { direction, ..self }
+    }
+}
+
 impl Default for CmaesConfig {
     fn default() -> Self {
         Self {

@@ -52,11 +52,7 @@ pub fn minimize<F: FnMut(&[f64]) -> f64>(
     config: CmaesConfig,
     max_evals: u64,
 ) -> Result<Outcome, CmaesError> {
-    let config = CmaesConfig {
-        direction: Direction::Minimize,
-        ..config
-    };
-    optimize(f, x0, config, max_evals)
+    optimize(f, x0, config.towards(Direction::Minimize), max_evals)
 }
 
 /// [`optimize`] with `Direction::Maximize`.
@@ -66,11 +62,7 @@ pub fn maximize<F: FnMut(&[f64]) -> f64>(
     config: CmaesConfig,
     max_evals: u64,
 ) -> Result<Outcome, CmaesError> {
-    let config = CmaesConfig {
-        direction: Direction::Maximize,
-        ..config
-    };
-    optimize(f, x0, config, max_evals)
+    optimize(f, x0, config.towards(Direction::Maximize), max_evals)
 }
 
 /// Steps `es` until it stops or the budget (counted from its current evaluations) is spent.
