@@ -150,16 +150,19 @@ fn independent_order(n: usize, span: usize) -> impl Iterator<Item = usize> {
     phase(0).chain(phase(1))
 }
 
+/// A grid of `nx` × `nz` particles with the default cloth otherwise, for the tests here and
+/// in [`crate::refine`].
+#[cfg(test)]
+pub(crate) fn grid(nx: usize, nz: usize) -> Grid {
+    Grid::new(&ClothParams {
+        grid: Some([nx, nz]),
+        ..ClothParams::default()
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn grid(nx: usize, nz: usize) -> Grid {
-        Grid::new(&ClothParams {
-            grid: Some([nx, nz]),
-            ..ClothParams::default()
-        })
-    }
 
     #[test]
     fn constraint_counts_match_the_spring_grid() {

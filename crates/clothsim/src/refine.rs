@@ -77,14 +77,7 @@ impl Refinement {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ClothParams;
-
-    fn grid(nx: usize, nz: usize) -> Grid {
-        Grid::new(&ClothParams {
-            grid: Some([nx, nz]),
-            ..ClothParams::default()
-        })
-    }
+    use crate::grid::grid;
 
     #[test]
     fn refined_points_lie_on_the_finer_rest_grid() {
