@@ -54,30 +54,29 @@ fn reads_numpy_savez_with_float64_as_float32() {
 
 #[test]
 fn refuses_fortran_order_and_big_endian_naming_file_and_array() {
-    let fortran = fixture("wm_fortran.npz");
-    match Rollout::read_npz(&fortran) {
-        Err(err @ DatasetError::FortranOrder { .. }) => {
-            let text = err.to_string();
-            assert!(
-                text.contains("wm_fortran.npz") && text.contains("`actions`"),
-                "{text}"
-            );
-        }
-        other => panic!(
-            "expected a Fortran-order error, got {:?}",
-            other.map(|r| r.len())
+    let cases: [(&str, fn(&DatasetError) -> bool, &str); 2] = [
+        (
+            "wm_fortran.npz",
+            |e| matches!(e, DatasetError::FortranOrder { .. }),
+            "`actions`",
         ),
-    }
-    let big = fixture("wm_big_endian.npz");
-    match Rollout::read_npz(&big) {
-        Err(err @ DatasetError::Dtype { .. }) => {
-            let text = err.to_string();
-            assert!(
-                text.contains("wm_big_endian.npz") && text.contains(">f8"),
-                "{text}"
-            );
+        (
+            "wm_big_endian.npz",
+            |e| matches!(e, DatasetError::Dtype { .. }),
+            ">f8",
+        ),
+    ];
+    for (name, is_expected, detail) in cases {
+        match Rollout::read_npz(fixture(name)) {
+            Err(err) if is_expected(&err) => {
+                let text = err.to_string();
+                assert!(text.contains(name) && text.contains(detail), "{text}");
+            }
+            other => panic!(
+                "{name}: not the expected error: {:?}",
+                other.map(|r| r.len())
+            ),
         }
-        other => panic!("expected a dtype error, got {:?}", other.map(|r| r.len())),
     }
 }
 
