@@ -52,9 +52,12 @@ fn reads_numpy_savez_with_float64_as_float32() {
     check_world_models_values(&rollout);
 }
 
+/// Whether an error is the kind a case expects.
+type IsExpected = fn(&DatasetError) -> bool;
+
 #[test]
 fn refuses_fortran_order_and_big_endian_naming_file_and_array() {
-    let cases: [(&str, fn(&DatasetError) -> bool, &str); 2] = [
+    let cases: [(&str, IsExpected, &str); 2] = [
         (
             "wm_fortran.npz",
             |e| matches!(e, DatasetError::FortranOrder { .. }),
