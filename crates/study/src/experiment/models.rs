@@ -119,6 +119,7 @@ pub fn fit_vae(
     let (train, test) = holdout_split(paths.len(), holdout, config.seed);
     let pick = |idx: &[usize]| -> Vec<PathBuf> { idx.iter().map(|&i| paths[i].clone()).collect() };
     let (train_paths, test_paths) = (pick(&train), pick(&test));
+    let mut failed = None;
     let (vae, metrics) = train_vae_streaming(
         config,
         &RolloutImages {
@@ -126,9 +127,10 @@ pub fn fit_vae(
         },
         &RolloutImages { paths: &test_paths },
         device,
-        on_epoch,
+        &mut logged_epochs(dir, "vae", on_epoch, &mut failed),
         Some(dir),
     )?;
+    failed.map_or(Ok(()), Err)?;
     Ok(VaeFit {
         vae,
         metrics,
@@ -230,8 +232,40 @@ pub fn fit_mdrnn(
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<(Mdrnn, MdrnnMetrics, Vec<SequenceEpisode>), ExperimentError> {
     let (train, test) = split_episodes(episodes, holdout, config.seed);
-    let (model, metrics) = train_mdrnn(config, &train, &test, device, on_epoch, Some(dir))?;
+    let mut failed = None;
+    let (model, metrics) = train_mdrnn(
+        config,
+        &train,
+        &test,
+        device,
+        &mut logged_epochs(dir, "mdrnn", on_epoch, &mut failed),
+        Some(dir),
+    )?;
+    failed.map_or(Ok(()), Err)?;
     Ok((model, metrics, test))
+}
+
+/// `on_epoch`, with every epoch also appended to the TensorBoard file of the model's
+/// directory `dir` as `name/train_loss`, `name/test_loss` and `name/learning_rate`; the
+/// first write that fails is kept in `failed` (training goes on; the caller reports it).
+fn logged_epochs<'a>(
+    dir: &'a Path,
+    name: &'a str,
+    on_epoch: &'a mut dyn FnMut(&EpochProgress),
+    failed: &'a mut Option<rundir::RunDirError>,
+) -> impl FnMut(&EpochProgress) + 'a {
+    move |p: &EpochProgress| {
+        let scalars = rundir::EpochScalars {
+            epoch: p.epoch,
+            train_loss: p.train_loss,
+            test_loss: p.test_loss,
+            learning_rate: p.learning_rate,
+        };
+        if let Err(e) = rundir::append_epoch(dir, name, &scalars) {
+            failed.get_or_insert(e);
+        }
+        on_epoch(p)
+    }
 }
 
 /// Trains M on the episodes into `dir` (created if missing; checkpoint `mdrnn`) by
