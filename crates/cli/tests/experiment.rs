@@ -315,7 +315,10 @@ fn bad_study_arguments_fail_before_any_work() {
             &["--set", "cmaes.sigma0=nan"],
             "setting cmaes.sigma0=nan: cmaes: invalid config: sigma0 = NaN must be positive and finite",
         ),
-        (&["--set", "cmaes.popsize=1"], "popsize = 1 must be at least 2"),
+        (
+            &["--set", "cmaes.popsize=1"],
+            "popsize = 1 must be at least 2",
+        ),
         (
             &["--plan", "--seeds", "0"],
             "the number of seeds (--seeds, or study.seeds) must be at least 1",
