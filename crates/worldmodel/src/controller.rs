@@ -475,44 +475,65 @@ mod tests {
         assert!(cnn.set_params(&[0.0; 3]).is_err());
     }
 
+    /// The flat layout the type documents (W row-major, 8 rows of `input_dim`, then b) is
+    /// the one `act` reads: a vector written by hand, for the input [z, h] = [2, -1], gives
+    /// the actions worked out by hand (pre-activations 0, ±atanh(1/2), ±20, 1/4).
     #[test]
-    fn linear_outputs_bounded_and_match_formula() {
-        let mut c = LinearController::new(3);
-        // Big weights saturate tanh but stay within [-1, 1].
-        c.set_params(&[
-            100.0, -50.0, 3.0, 1.0, 2.0, 3.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8,
-        ])
-        .unwrap();
-        let x = [0.3, -0.2, 1.5];
-        let a = c.act(&x).unwrap();
-        assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
-        let expected0 = (100.0f32 * 0.3 + 50.0 * 0.2 + 3.0 * 1.5 + 0.1).tanh();
-        assert!((a[0] - expected0).abs() < 1e-6);
-        let expected1 = (1.0f32 * 0.3 - 2.0 * 0.2 + 3.0 * 1.5 + 0.2).tanh();
-        assert!((a[1] - expected1).abs() < 1e-6);
-        assert_eq!(c.act_zh(&x[..1], &x[1..]), a);
+    fn a_hand_written_parameter_vector_gives_the_hand_computed_action() {
+        let atanh_half = 0.5 * 3f32.ln(); // tanh(atanh_half) = 1/2
+        #[rustfmt::skip]
+        let params = [
+            // W: row r is action r's weights on (z, h).
+            1.0, 2.0,     // 2 - 2 = 0
+            1.0, 0.0,     // 2, + bias -2 = 0
+            0.0, -1.0,    // 1, + bias atanh_half - 1
+            0.25, 0.0,    // 0.5, + bias atanh_half - 0.5
+            -0.25, 0.0,   // -0.5, + bias 0.5 - atanh_half
+            10.0, 0.0,    // 20: saturated
+            0.0, 20.0,    // -20: saturated
+            0.0, 0.0,     // the bias alone
+            // b
+            0.0, -2.0, atanh_half - 1.0, atanh_half - 0.5, 0.5 - atanh_half, 0.0, 0.0, 0.25,
+        ];
+        let c = LinearController::from_params(2, &params).unwrap();
+        assert_eq!(c.params(), params, "the flat vector round-trips");
+        let a = c.act(&[2.0, -1.0]).unwrap();
+        let expected = [0.0, 0.0, 0.5, 0.5, -0.5, 1.0, -1.0, 0.244_918_66];
+        for (i, (got, want)) in a.iter().zip(expected).enumerate() {
+            assert!(
+                (got - want).abs() < 1e-6,
+                "action {i}: {got} against {want}"
+            );
+        }
+        assert_eq!(c.act_zh(&[2.0], &[-1.0]), a, "[z, h] as two slices");
         assert!(c.act(&[1.0]).is_err());
     }
 
     #[test]
-    fn cnn_param_count_and_bounded_outputs() {
+    fn cnn_params_round_trip_and_every_one_counts() {
         let cfg = CnnControllerConfig::default();
         assert_eq!(
             cfg.num_params().unwrap(),
             3 * 8 * 25 + 8 + 8 * 8 * 9 + 8 + 8 * 288 + 8
         );
-        let mut c = CnnController::random(cfg, 5).unwrap();
+        let c = CnnController::random(cfg.clone(), 5).unwrap();
         assert_eq!(c.num_params(), 3504);
         let img: Vec<u8> = (0..IMAGE_LEN).map(|i| (i * 37 % 251) as u8).collect();
         let a = c.act(&img).unwrap();
-        assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
-        // Scaling every parameter up saturates but stays in range, and changes the output.
-        let p: Vec<f32> = c.params().iter().map(|v| v * 50.0).collect();
-        c.set_params(&p).unwrap();
-        let b = c.act(&img).unwrap();
-        assert!(b.iter().all(|v| (-1.0..=1.0).contains(v)));
-        assert_ne!(a, b);
+        // The flat vector into a fresh controller: the same actions, bit for bit.
+        let p = c.params();
+        let mut d = CnnController::random(cfg, 6).unwrap();
+        assert_ne!(d.act(&img).unwrap(), a, "another seed, another controller");
+        d.set_params(&p).unwrap();
+        assert_eq!(d.params(), p);
+        assert_eq!(d.act(&img).unwrap(), a);
+        // The last output bias moves the last action and no other.
+        let mut q = p.clone();
+        *q.last_mut().unwrap() += 0.5;
+        d.set_params(&q).unwrap();
+        let b = d.act(&img).unwrap();
+        assert_eq!(b[..ACTION_DIM - 1], a[..ACTION_DIM - 1]);
+        assert_ne!(b[ACTION_DIM - 1], a[ACTION_DIM - 1]);
         assert!(c.act(&img[1..]).is_err());
     }
 
