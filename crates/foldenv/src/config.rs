@@ -76,6 +76,26 @@ pub struct ObservationConfig {
     pub keypoints: KeypointLayout,
     /// Keypoint grid columns × rows (used by `grid`). Default [6, 4] (the study: 24 points).
     pub keypoint_grid: [usize; 2],
+    /// Where the keypoint vector's positions are measured from. Default `world` (the study).
+    pub keypoint_origin: KeypointOrigin,
+}
+
+/// The origin of the keypoint vector's positions (keypoints and pickers alike).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KeypointOrigin {
+    /// The world's origin: absolute positions, as the study's 78-float vector.
+    World,
+    /// The cloth's centre on the floor: the mean x and z of the keypoints, heights kept
+    /// above the floor. The vector then says where the cloth's points and the pickers are
+    /// relative to the cloth, the same for a cloth anywhere on the table, which is what a
+    /// controller trained on some cloths needs to act on others.
+    Cloth,
+    /// Every keypoint relative to each picker (all keypoints from picker 0, then from
+    /// picker 1), then the pickers as in `cloth`: 3 × (2 × keypoints + 2) values. What a
+    /// picker must do next (reach a corner, carry it over another) is then a difference the
+    /// vector holds as it is, not one a controller must compute.
+    Pickers,
 }
 
 /// Which observations the env produces each step.
@@ -173,6 +193,7 @@ impl Default for ObservationConfig {
             mode: ObservationMode::Both,
             keypoints: KeypointLayout::Grid,
             keypoint_grid: [6, 4],
+            keypoint_origin: KeypointOrigin::World,
         }
     }
 }

@@ -6,7 +6,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use render::{Frame, RenderError, Renderer, Scene};
 
-use crate::config::{EnvConfig, ObservationMode};
+use crate::config::{EnvConfig, KeypointOrigin, ObservationMode};
 use crate::layout;
 use crate::reward::{Performance, performance};
 use crate::space::{BoxSpace, ImageSpace, ObservationSpace};
@@ -468,9 +468,14 @@ impl ClothFoldEnv {
         keypoints
     }
 
-    /// Length of the keypoint vector: 3 × (keypoints + pickers), 78 by default.
+    /// Length of the keypoint vector: 3 × (keypoints + pickers), 78 by default; with
+    /// keypoints from each picker (`keypoint_origin = "pickers"`), 3 × (2 × keypoints + 2).
     pub fn keypoint_len(&self) -> usize {
-        3 * (self.episode.keypoints.len() + NUM_PICKERS)
+        let k = self.episode.keypoints.len();
+        match self.config.observation.keypoint_origin {
+            KeypointOrigin::World | KeypointOrigin::Cloth => 3 * (k + NUM_PICKERS),
+            KeypointOrigin::Pickers => 3 * (NUM_PICKERS * k + NUM_PICKERS),
+        }
     }
 
     /// Writes the keypoint vector into `out`, which has [`keypoint_len`](Self::keypoint_len)
@@ -478,9 +483,30 @@ impl ClothFoldEnv {
     fn fill_keypoints(&self, out: &mut [f32]) {
         let pos = self.episode.sim.positions();
         let points = self.episode.keypoints.iter().map(|&i| pos[i]);
+        let cloth_centre = || {
+            let sum = points.clone().fold(Vec3A::ZERO, |s, p| s + p);
+            let centre = sum / self.episode.keypoints.len() as f32;
+            Vec3A::new(centre.x, 0.0, centre.z)
+        };
         let pickers = self.episode.sim.pickers().iter().map(|p| p.pos);
-        for (o, p) in out.chunks_exact_mut(3).zip(points.chain(pickers)) {
-            o.copy_from_slice(&[p.x, p.y, p.z]);
+        let mut write = |values: &mut dyn Iterator<Item = Vec3A>| {
+            for (o, p) in out.chunks_exact_mut(3).zip(values) {
+                o.copy_from_slice(&[p.x, p.y, p.z]);
+            }
+        };
+        match self.config.observation.keypoint_origin {
+            KeypointOrigin::World => write(&mut points.chain(pickers)),
+            KeypointOrigin::Cloth => {
+                let origin = cloth_centre();
+                write(&mut points.chain(pickers).map(|p| p - origin));
+            }
+            KeypointOrigin::Pickers => {
+                let origin = cloth_centre();
+                let from = |picker: Vec3A| points.clone().map(move |p| p - picker);
+                let held: Vec<Vec3A> = pickers.collect();
+                let relative = held.iter().flat_map(|&picker| from(picker));
+                write(&mut relative.chain(held.iter().map(|&p| p - origin)));
+            }
         }
     }
 

@@ -21,7 +21,7 @@ pub mod soak;
 pub mod space;
 pub mod vector;
 
-pub use config::{EnvConfig, KeypointLayout};
+pub use config::{EnvConfig, KeypointLayout, KeypointOrigin};
 pub use env::{
     ACTION_DIM, Action, ClothFoldEnv, EnvError, EnvState, Info, NUM_PICKERS, Observation, Step,
 };

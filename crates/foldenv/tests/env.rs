@@ -2,8 +2,8 @@
 
 use foldenv::config::ObservationMode;
 use foldenv::{
-    Action, ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, PolicyConfig, PolicyKind, Recorder,
-    Step, make_policy, run_episode,
+    Action, ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, KeypointOrigin, PolicyConfig,
+    PolicyKind, Recorder, Step, make_policy, run_episode,
 };
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -203,6 +203,55 @@ fn keypoint_observation_has_78_floats_or_18_with_corners() {
     config.observation.keypoints = KeypointLayout::Corners;
     let mut env = ClothFoldEnv::new(config).unwrap();
     assert_eq!(env.reset(0).unwrap().0.keypoints.len(), 18);
+}
+
+#[test]
+fn keypoints_measured_from_the_cloth_or_the_pickers_are_the_world_ones_shifted() {
+    // The same episode (a rotated, resized variation, with the pickers moved) observed
+    // with each origin.
+    let observe = |origin: KeypointOrigin| {
+        let mut config = coarse();
+        config.variations.count = 3;
+        config.observation.mode = ObservationMode::Keypoints;
+        config.observation.keypoint_origin = origin;
+        let mut env = ClothFoldEnv::new(config).unwrap();
+        env.reset(2).unwrap();
+        let action: Action = [0.5, -0.3, 0.2, 1.0, -0.4, -0.2, 0.6, 1.0];
+        let mut obs = None;
+        for _ in 0..6 {
+            obs = Some(env.step(&action).unwrap().obs);
+        }
+        let space = env.observation_space().keypoints().map(|k| k.dim());
+        (obs.unwrap().keypoints, space)
+    };
+    let (world, _) = observe(KeypointOrigin::World);
+    let (cloth, _) = observe(KeypointOrigin::Cloth);
+    let (pickers, dim) = observe(KeypointOrigin::Pickers);
+    let at = |v: &[f32], i: usize| Vec3A::from_slice(&v[3 * i..3 * i + 3]);
+    let k = 24;
+    let points: Vec<Vec3A> = (0..k).map(|i| at(&world, i)).collect();
+    let picker = [at(&world, k), at(&world, k + 1)];
+    let mean = points.iter().fold(Vec3A::ZERO, |s, &p| s + p) / k as f32;
+    let centre = Vec3A::new(mean.x, 0.0, mean.z);
+    assert!(centre.length() > 1e-3, "the cloth is not at the origin");
+    let near = |a: Vec3A, b: Vec3A| (a - b).abs().max_element() < 1e-5;
+    assert_eq!(cloth.len(), 78);
+    for (i, &p) in points.iter().chain(&picker).enumerate() {
+        assert!(near(at(&cloth, i), p - centre), "cloth origin, value {i}");
+    }
+    assert_eq!(
+        (pickers.len(), dim),
+        (3 * (2 * k + 2), Some(3 * (2 * k + 2)))
+    );
+    for (j, &from) in picker.iter().enumerate() {
+        for (i, &p) in points.iter().enumerate() {
+            assert!(
+                near(at(&pickers, j * k + i), p - from),
+                "picker {j}, keypoint {i}"
+            );
+        }
+        assert!(near(at(&pickers, 2 * k + j), from - centre), "picker {j}");
+    }
 }
 
 #[test]
