@@ -208,6 +208,12 @@ pub struct StudyConfig {
     pub loops: usize,
     /// Rollouts per candidate; its return is their mean. Default 4 (the study).
     pub rollouts_per_candidate: usize,
+    /// Every candidate of a generation runs from the same `rollouts_per_candidate` start
+    /// states (with `env.variations`, the same cloths), drawn anew each generation: common
+    /// random numbers, so that candidates are ranked by how they fold rather than by which
+    /// cloths they happened to draw. Off, every rollout draws its own (the study). Default
+    /// false.
+    pub common_start_states: bool,
     /// Earlier rollouts drawn at random into each retraining set. Default 50.
     pub carry_over_rollouts: usize,
     /// Seeds per variant when `--seeds` is not given. Default 2.
@@ -281,6 +287,7 @@ impl Default for StudyConfig {
             generations_per_iteration: 10,
             loops: 40,
             rollouts_per_candidate: 4,
+            common_start_states: false,
             carry_over_rollouts: 50,
             seeds: 2,
             base_seed: 0,

@@ -156,17 +156,32 @@ impl Engine<'_> {
     }
 }
 
+/// The episode seeds of generation `g`'s `popsize × k` rollouts, candidate-major: from
+/// (generation, candidate, rollout), or, when the candidates share their start states, from
+/// (generation, rollout) alone.
+fn episode_seeds(seed: u64, g: usize, popsize: usize, k: usize, common: bool) -> Vec<u64> {
+    let candidate = |i: usize| if common { 0 } else { i / k };
+    (0..popsize * k)
+        .map(|i| seeds::evaluation(seed, g, candidate(i), i % k))
+        .collect()
+}
+
 impl Engine<'_> {
     /// CMA-ES in the real env: asks for candidates, runs `search.rollouts_per_candidate`
-    /// rollouts of each (seeded from (generation, candidate, rollout)) on the runner and
-    /// tells the candidates' mean returns.
+    /// rollouts of each (seeded from (generation, candidate, rollout), or from (generation,
+    /// rollout) when the candidates share their start states) on the runner and tells the
+    /// candidates' mean returns.
     fn real(&self, state: &mut SeedState) -> Result<Generation, ExperimentError> {
         let (g, k) = (state.generations, self.search.rollouts_per_candidate);
         let asked = ask(state, self.models, self.seed, &self.search)?;
         let params = &asked.params;
-        let seeds_g: Vec<u64> = (0..params.len() * k)
-            .map(|i| seeds::evaluation(self.seed, g, i / k, i % k))
-            .collect();
+        let seeds_g = episode_seeds(
+            self.seed,
+            g,
+            params.len(),
+            k,
+            self.search.common_start_states,
+        );
         let episodes = self.runner.evaluate(
             self.env,
             self.models,
@@ -294,4 +309,28 @@ pub(crate) fn best_index(returns: &[f64]) -> Result<usize, ExperimentError> {
     (0..returns.len())
         .max_by(|&a, &b| returns[a].total_cmp(&returns[b]))
         .ok_or_else(|| ExperimentError::Config("CMA-ES proposed no candidates".into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn candidates_share_start_states_only_when_asked() {
+        let own = episode_seeds(7, 3, 4, 2, false);
+        let shared = episode_seeds(7, 3, 4, 2, true);
+        assert_eq!(own.len(), 8);
+        // Each rollout its own start state ...
+        let mut distinct = own.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        assert_eq!(distinct.len(), 8);
+        // ... or every candidate the first candidate's two.
+        for c in shared.chunks(2) {
+            assert_eq!(c, &own[..2]);
+        }
+        assert_ne!(shared[0], shared[1]);
+        // A new generation draws new ones.
+        assert_ne!(episode_seeds(7, 4, 4, 2, true)[..2], shared[..2]);
+    }
 }

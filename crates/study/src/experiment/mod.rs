@@ -199,6 +199,20 @@ pub fn run_experiment_with(
             )));
         }
         meta.started_unix_s = old.started_unix_s;
+        // A resume may run more seeds, or only some variants (`--until-decided`): the run
+        // holds what either call ran.
+        let mut variants = old.variants.clone();
+        variants.extend(
+            meta.variants
+                .iter()
+                .filter(|v| !old.variants.contains(v))
+                .cloned(),
+        );
+        variants.sort_by_key(|id| runformat::variants::order(id));
+        meta.variants = variants;
+        meta.seeds
+            .extend(old.seeds.iter().filter(|s| !seeds.contains(s)));
+        meta.seeds.sort_unstable();
     }
     meta.save(out)?;
 
@@ -514,6 +528,9 @@ impl Budget {
 pub struct Search {
     /// Rollouts per candidate (`study.rollouts_per_candidate`).
     pub rollouts_per_candidate: usize,
+    /// The candidates of a generation share their start states
+    /// (`study.common_start_states`).
+    pub common_start_states: bool,
     /// IPOP's restarts allowed (`study.max_restarts`) and λ growth per restart
     /// (`study.restart_popsize_factor`).
     pub ipop: cmaes::IpopConfig,
@@ -536,6 +553,7 @@ impl Search {
         study.validate_search().map_err(ExperimentError::Config)?;
         Ok(Self {
             rollouts_per_candidate: study.rollouts_per_candidate,
+            common_start_states: study.common_start_states,
             ipop: cmaes::IpopConfig {
                 max_restarts: study.max_restarts,
                 popsize_factor: study.restart_popsize_factor,
