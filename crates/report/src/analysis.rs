@@ -21,6 +21,7 @@
 //!   the smallest final `env_steps` over every seed of every variant, so all reached it.
 
 use crate::ReportConfig;
+use runformat::FindingsBasis;
 use runformat::rundir::{EvalController, EvalRecord, RunData, SeedRun, VariantRun};
 use runformat::stats::{MeanCi, mean_ci95};
 use runformat::variants::Variant;
@@ -370,7 +371,26 @@ pub struct VariantSummary {
 impl VariantSummary {
     /// Each seed's best normalised performance, in seed order.
     pub fn best_norm_per_seed(&self) -> Vec<f64> {
-        self.seeds.iter().map(|s| s.best_norm).collect()
+        self.per_seed(FindingsBasis::Training)
+    }
+
+    /// Each seed's number on `basis`, in seed order (NaN where a seed has none).
+    pub fn per_seed(&self, basis: FindingsBasis) -> Vec<f64> {
+        let of = |s: &SeedSummary| match basis {
+            FindingsBasis::Heldout => s.heldout_best,
+            FindingsBasis::HeldoutMean => s.heldout_mean,
+            FindingsBasis::Training => s.best_norm,
+        };
+        self.seeds.iter().map(of).collect()
+    }
+
+    /// The mean and 95% interval over seeds on `basis`.
+    pub fn ci(&self, basis: FindingsBasis) -> MeanCi {
+        match basis {
+            FindingsBasis::Heldout => self.heldout_best,
+            FindingsBasis::HeldoutMean => self.heldout_mean,
+            FindingsBasis::Training => self.best_norm,
+        }
     }
 }
 
@@ -396,6 +416,8 @@ pub struct Analysis {
     pub threshold_fraction: f64,
     /// The equivalence margin of "no notable difference" ([`ReportConfig::equivalence_margin`]).
     pub equivalence_margin: f64,
+    /// What the findings are judged on ([`ReportConfig::findings_on`]).
+    pub findings_on: FindingsBasis,
     /// The budgets of the budget-matched table: [`ReportConfig::budget_steps`], then the full
     /// budget (absent for a run without generations).
     pub budgets: Vec<Budget>,
@@ -507,6 +529,7 @@ pub fn analyse(run: &RunData, cfg: &ReportConfig) -> Analysis {
         notes,
         threshold_fraction: cfg.threshold_fraction,
         equivalence_margin: cfg.equivalence_margin,
+        findings_on: cfg.findings_on,
         budgets,
     }
 }

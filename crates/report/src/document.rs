@@ -171,26 +171,41 @@ fn fmt_diff(c: &Comparison) -> String {
     }
 }
 
+/// The finding's pairs on the measure its verdict rests on, then (marked "beside") on the
+/// other one.
 fn finding_rows(f: &Finding) -> Vec<Vec<String>> {
-    f.comparisons
-        .iter()
-        .map(|c| {
-            vec![
-                format!("{} vs {}", c.a, c.b),
-                c.a_ci.map_or("absent".into(), |x| fmt_interval(&x)),
-                c.b_ci.map_or("absent".into(), |x| fmt_interval(&x)),
-                fmt_diff(c),
-                c.verdict.label().into(),
-                c.seeds_needed.map_or("—".into(), |n| n.label()),
-            ]
-        })
+    let row = |c: &Comparison, beside: bool| {
+        let with_seeds = |ci: Option<MeanCi>| {
+            ci.filter(|x| x.n > 0).map_or("absent".into(), |x| {
+                format!("{} · {} seeds", fmt_interval(&x), x.n)
+            })
+        };
+        let verdict = if beside {
+            format!("beside: {}", c.verdict.label())
+        } else {
+            c.verdict.label().into()
+        };
+        vec![
+            c.basis.label().into(),
+            format!("{} vs {}", c.a, c.b),
+            with_seeds(c.a_ci),
+            with_seeds(c.b_ci),
+            fmt_diff(c),
+            verdict,
+            c.seeds_needed.map_or("—".into(), |n| n.label()),
+        ]
+    };
+    let judged = f.comparisons.iter().map(|c| row(c, false));
+    judged
+        .chain(f.beside.iter().map(|c| row(c, true)))
         .collect()
 }
 
-const FINDING_HEADER: [&str; 6] = [
+const FINDING_HEADER: [&str; 7] = [
+    "measured on",
     "pair (A vs B)",
-    "A: mean [95% CI]",
-    "B: mean [95% CI]",
+    "A: mean [95% CI] · seeds",
+    "B: mean [95% CI] · seeds",
     "A − B [95% Welch CI]",
     "verdict",
     "seeds for a decisive answer",
@@ -403,10 +418,11 @@ pub fn markdown(doc: &Doc) -> String {
     md.push_str("\n## Findings of the study, judged on this run\n\n");
     for (i, f) in doc.findings.iter().enumerate() {
         md.push_str(&format!(
-            "### {}. {} — **{}**\n\n*Study:* {}\n\n",
+            "### {}. {} — **{}** on {}\n\n*Study:* {}\n\n",
             i + 1,
             f.title,
             f.verdict.label(),
+            f.basis.label(),
             f.study
         ));
         if f.verdict != Verdict::NotTested
@@ -604,10 +620,11 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
     h.push_str("</dl>\n<h2>Findings of the study, judged on this run</h2>\n");
     for (i, f) in doc.findings.iter().enumerate() {
         h.push_str(&format!(
-            "<h3>{}. {} {}</h3>\n<p class=\"study\"><b>Study:</b> {}</p>\n",
+            "<h3>{}. {} {} <small>on {}</small></h3>\n<p class=\"study\"><b>Study:</b> {}</p>\n",
             i + 1,
             xml_escape(f.title),
             verdict_badge(f.verdict),
+            xml_escape(f.basis.label()),
             xml_escape(f.study)
         ));
         let header: Vec<String> = FINDING_HEADER.iter().map(|s| s.to_string()).collect();

@@ -1,7 +1,10 @@
 //! The study's three findings, each judged against this run.
 //!
-//! Every comparison uses the same metric: each seed's best normalised performance (training,
-//! best so far). For a pair (A, B) the report computes the difference of the means over seeds,
+//! Every comparison uses the same metric, [`ReportConfig::findings_on`](crate::ReportConfig):
+//! by default each seed's held-out normalised performance (its best controller on cloth
+//! variations training never saw, at its last evaluation), with the training best-so-far
+//! shown beside it; a finding whose variants have no held-out evaluation is judged on
+//! training, and says so. For a pair (A, B) the report computes the difference of the means over seeds,
 //! d = mean(A) − mean(B), with its 95% Welch interval [low, high] (Welch–Satterthwaite degrees
 //! of freedom, [`runformat::stats::welch_diff_ci95`]). The rules (also printed in the report):
 //!
@@ -32,6 +35,7 @@
 
 use super::analysis::{Analysis, VariantSummary};
 use super::figures::format_steps;
+use runformat::FindingsBasis;
 use runformat::stats::{DiffCi, MeanCi, sample_std, seeds_needed, welch_diff_ci95};
 use runformat::variants::order as variant_order;
 
@@ -111,9 +115,11 @@ impl SeedsNeeded {
     }
 }
 
-/// One pair of variants compared on best normalised performance.
+/// One pair of variants compared on one per-seed number.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Comparison {
+    /// The number compared.
+    pub basis: FindingsBasis,
     /// First variant id (the one claimed better, for [`Question::ABeatsB`]).
     pub a: &'static str,
     /// Second variant id.
@@ -132,6 +138,13 @@ pub struct Comparison {
     pub seeds_needed: Option<SeedsNeeded>,
 }
 
+impl Finding {
+    /// The verdict the pairs shown beside would give (not tested when there are none).
+    pub fn beside_verdict(&self) -> Verdict {
+        combine(&self.beside)
+    }
+}
+
 impl Comparison {
     /// mean(A) − mean(B), also without an interval; `None` when a variant is absent.
     pub fn mean_difference(&self) -> Option<f64> {
@@ -148,8 +161,15 @@ pub struct Finding {
     pub study: &'static str,
     /// The rule used to judge it here.
     pub rule: String,
-    /// The pairs compared.
+    /// What the verdict rests on: the configured basis, or training when none of the
+    /// finding's variants was evaluated on held-out cloths.
+    pub basis: FindingsBasis,
+    /// The pairs compared, on `basis`.
     pub comparisons: Vec<Comparison>,
+    /// The same pairs on the other measure (training when the verdict rests on held-out
+    /// cloths, held-out otherwise; empty without held-out numbers), shown beside the verdict
+    /// and not part of it.
+    pub beside: Vec<Comparison>,
     /// The combined verdict.
     pub verdict: Verdict,
     /// Further numbers shown with the finding but not part of the verdict (sample
@@ -157,8 +177,8 @@ pub struct Finding {
     pub context: Vec<String>,
 }
 
-const RULE_COMMON: &str = "Per pair, on each seed's best normalised performance: d = mean(A) − mean(B) over seeds with \
-its 95% Welch interval [low, high] (Welch–Satterthwaite degrees of freedom).";
+const RULE_COMMON: &str = "Per pair, on each seed's number: d = mean(A) − mean(B) over seeds with its 95% Welch \
+interval [low, high] (Welch–Satterthwaite degrees of freedom).";
 
 const RULE_COMBINE: &str = "A variant with fewer than two seeds gives no interval: inconclusive. Combined: not \
 supported if any pair is, supported if all pairs are, else inconclusive. For an inconclusive pair, the seeds per \
@@ -235,13 +255,19 @@ pub fn seeds_to_decide(question: Question, a: &[f64], b: &[f64]) -> SeedsNeeded 
     }
 }
 
-fn compare(analysis: &Analysis, q: Question, a: &'static str, b: &'static str) -> Comparison {
+fn compare(
+    analysis: &Analysis,
+    basis: FindingsBasis,
+    q: Question,
+    a: &'static str,
+    b: &'static str,
+) -> Comparison {
     let (sa, sb) = (analysis.summary(a), analysis.summary(b));
-    let ci = |s: Option<&VariantSummary>| s.map(|s| s.best_norm);
+    let ci = |s: Option<&VariantSummary>| s.map(|s| s.ci(basis));
     let (a_ci, b_ci) = (ci(sa), ci(sb));
     let (verdict, diff, seeds_needed) = match (sa, sb) {
         (Some(x), Some(y)) => {
-            let (xs, ys) = (x.best_norm_per_seed(), y.best_norm_per_seed());
+            let (xs, ys) = (x.per_seed(basis), y.per_seed(basis));
             let diff = welch_diff_ci95(&xs, &ys);
             let verdict = judge(q, diff.as_ref());
             let needed = (verdict == Verdict::Inconclusive).then(|| seeds_to_decide(q, &xs, &ys));
@@ -250,6 +276,7 @@ fn compare(analysis: &Analysis, q: Question, a: &'static str, b: &'static str) -
         _ => (Verdict::NotTested, None, None),
     };
     Comparison {
+        basis,
         a,
         b,
         a_ci,
@@ -258,6 +285,15 @@ fn compare(analysis: &Analysis, q: Question, a: &'static str, b: &'static str) -
         verdict,
         seeds_needed,
     }
+}
+
+/// True when some variant of `pairs` has a held-out number on `basis` for some seed.
+fn has_heldout(analysis: &Analysis, basis: FindingsBasis, pairs: &[(&str, &str)]) -> bool {
+    pairs
+        .iter()
+        .flat_map(|&(a, b)| [a, b])
+        .filter_map(|id| analysis.summary(id))
+        .any(|s| s.per_seed(basis).iter().any(|x| x.is_finite()))
 }
 
 fn combine(comparisons: &[Comparison]) -> Verdict {
@@ -284,11 +320,37 @@ fn finding(
     q: Question,
     pairs: &[(&'static str, &'static str)],
 ) -> Finding {
-    let comparisons: Vec<Comparison> = pairs
-        .iter()
-        .map(|&(a, b)| compare(analysis, q, a, b))
-        .collect();
+    let configured = analysis.findings_on;
+    let heldout = match configured {
+        FindingsBasis::Training => FindingsBasis::Heldout,
+        other => other,
+    };
+    let evaluated = has_heldout(analysis, heldout, pairs);
+    let basis = if evaluated {
+        configured
+    } else {
+        FindingsBasis::Training
+    };
+    let other = match basis {
+        FindingsBasis::Training => evaluated.then_some(heldout),
+        _ => Some(FindingsBasis::Training),
+    };
+    let on = |basis: FindingsBasis| -> Vec<Comparison> {
+        pairs
+            .iter()
+            .map(|&(a, b)| compare(analysis, basis, q, a, b))
+            .collect()
+    };
+    let comparisons = on(basis);
+    let beside = other.map(on).unwrap_or_default();
     let mut context = Vec::new();
+    if basis != configured {
+        context.push(format!(
+            "Judged on {}: none of its variants was evaluated on held-out cloths (study.heldout_variations = 0, or \
+             no iteration finished).",
+            basis.label()
+        ));
+    }
     let mut ids: Vec<&str> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
     ids.sort_by_key(|id| variant_order(id));
     ids.dedup();
@@ -322,7 +384,9 @@ fn finding(
         context,
         rule: rule_text(q),
         verdict: combine(&comparisons),
+        basis,
         comparisons,
+        beside,
     }
 }
 
@@ -468,6 +532,7 @@ mod tests {
     #[test]
     fn combine_rule() {
         let c = |v| Comparison {
+            basis: FindingsBasis::Heldout,
             a: "x",
             b: "y",
             a_ci: None,

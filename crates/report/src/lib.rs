@@ -30,10 +30,10 @@ use std::path::{Path, PathBuf};
 pub use analysis::{Analysis, analyse};
 pub use error::ReportError;
 pub use findings::{Finding, Verdict, evaluate_findings};
-pub use runformat::ReportConfig;
 pub use runformat::rundir::{
     GenerationRecord, Oracle, RunData, RunMeta, SeedRun, VariantRun, load_run, report_dir,
 };
+pub use runformat::{FindingsBasis, ReportConfig};
 pub use sweep::{SweepOutputs, write_sweep_report};
 
 use figures::{LearningCurve, RenderedFigure, SampleEfficiency, XAxis, render};

@@ -14,7 +14,11 @@
 //!       "heldout_normalized_performance": STAT    best controller at its last evaluation
 //!   }, ... },
 //!   "findings": [ { "id": 1 | 2 | 3,
-//!                   "verdict": "supported" | "not supported" | "inconclusive" | "not tested" },
+//!                   "verdict": "supported" | "not supported" | "inconclusive" | "not tested",
+//!                   "judged_on": "heldout" | "heldout_mean" | "training",
+//!                   "seeds": { VARIANT_ID: int, ... },   seeds with a value on judged_on
+//!                   "beside": { "on": string, "verdict": string } | null },
+//!                                                    the verdict the other measure would give
 //!                 ... ],
 //!   "cem_oracle": { "normalized_performance": number, "return": number,
 //!                   "sim_steps_per_step": number }   only in runs with a dream or planning
@@ -96,6 +100,31 @@ pub fn wall_s(run: &RunData) -> f64 {
     }
 }
 
+/// One finding's entry in `findings`.
+fn finding_object(id: usize, f: &Finding) -> Value {
+    let mut seeds = Map::new();
+    for c in &f.comparisons {
+        for (v, ci) in [(c.a, c.a_ci), (c.b, c.b_ci)] {
+            if let Some(ci) = ci {
+                seeds.insert(v.to_string(), json!(ci.n));
+            }
+        }
+    }
+    let beside = f.beside.first().map(|c| {
+        json!({
+            "on": c.basis.json_label(),
+            "verdict": f.beside_verdict().json_label(),
+        })
+    });
+    json!({
+        "id": id,
+        "verdict": f.verdict.json_label(),
+        "judged_on": f.basis.json_label(),
+        "seeds": seeds,
+        "beside": beside,
+    })
+}
+
 /// The whole `summary.json` document.
 pub fn summary_json(run: &RunData, analysis: &Analysis, findings: &[Finding]) -> Value {
     let mut doc = json!({
@@ -106,7 +135,7 @@ pub fn summary_json(run: &RunData, analysis: &Analysis, findings: &[Finding]) ->
         "findings": findings
             .iter()
             .enumerate()
-            .map(|(i, f)| json!({"id": i + 1, "verdict": f.verdict.json_label()}))
+            .map(|(i, f)| finding_object(i + 1, f))
             .collect::<Vec<_>>(),
     });
     if let Some(o) = &run.cem_oracle {

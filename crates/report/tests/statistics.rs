@@ -87,7 +87,11 @@ fn close(a: f64, b: f64) -> bool {
 fn verdicts_follow_the_interval_of_the_difference() {
     let dir = run_with(&three_seeds(), 31);
     let base = load_run(dir.path()).unwrap();
-    let cfg = ReportConfig::default();
+    // The rules on the training numbers, which the test sets per seed.
+    let cfg = ReportConfig {
+        findings_on: FindingsBasis::Training,
+        ..ReportConfig::default()
+    };
 
     // Finding 3, supported: both pairs differ by about nothing, with small spreads.
     let mut run = base.clone();
@@ -144,6 +148,56 @@ fn verdicts_follow_the_interval_of_the_difference() {
     let md = fs::read_to_string(&out.report_md).unwrap();
     assert!(md.contains("seeds for a decisive answer"));
     assert!(!md.contains("(A − B) / |B|"));
+}
+
+#[test]
+fn findings_rest_on_heldout_cloths_with_training_beside() {
+    let spec = three_seeds();
+    let dir = run_with(&spec, 36);
+    let run = load_run(dir.path()).unwrap();
+    let f = evaluate_findings(&analyse(&run, &ReportConfig::default()));
+    let welch = |values: &dyn Fn(&str) -> Vec<f64>, a: &str, b: &str| {
+        runformat::stats::welch_diff_ci95(&values(a), &values(b)).unwrap()
+    };
+    let heldout = |id: &str| heldout_from_files(dir.path(), id, &spec.seeds);
+    let training = |id: &str| finals_from_files(dir.path(), id, &spec.seeds);
+    for finding in &f {
+        assert_eq!(finding.basis, FindingsBasis::Heldout);
+        assert_eq!(finding.beside.len(), finding.comparisons.len());
+        for (c, t) in finding.comparisons.iter().zip(&finding.beside) {
+            assert_eq!(
+                (c.basis, t.basis),
+                (FindingsBasis::Heldout, FindingsBasis::Training)
+            );
+            assert_eq!((c.a, c.b), (t.a, t.b));
+            let (dc, dt) = (c.diff.unwrap(), t.diff.unwrap());
+            let (wc, wt) = (welch(&heldout, c.a, c.b), welch(&training, c.a, c.b));
+            assert!(close(dc.diff, wc.diff) && close(dc.low, wc.low), "{c:?}");
+            assert!(close(dt.diff, wt.diff) && close(dt.high, wt.high), "{t:?}");
+        }
+    }
+    // The synthetic run's held-out numbers differ from its training ones, so a verdict on
+    // the one is not the other's.
+    assert!(f.iter().any(|x| x.comparisons[0].diff != x.beside[0].diff));
+    let md = fs::read_to_string(&write_report(dir.path()).unwrap().report_md).unwrap();
+    assert!(md.contains("on held-out cloths (best controller)"), "{md}");
+    assert!(md.contains("beside: "), "{md}");
+
+    // Without held-out evaluations the findings fall back to training, and say so.
+    let spec = SyntheticSpec {
+        heldout_variations: 0,
+        ..three_seeds()
+    };
+    let dir = run_with(&spec, 37);
+    let f = evaluate_findings(&analyse(
+        &load_run(dir.path()).unwrap(),
+        &ReportConfig::default(),
+    ));
+    for finding in &f {
+        assert_eq!(finding.basis, FindingsBasis::Training);
+        assert!(finding.beside.is_empty());
+        assert!(finding.context[0].contains("none of its variants was evaluated"));
+    }
 }
 
 #[test]
@@ -244,7 +298,18 @@ fn summary_json_has_the_schema_and_the_runs_numbers() {
     assert_eq!(findings.len(), 3);
     for (i, f) in findings.iter().enumerate() {
         assert_eq!(f["id"].as_u64(), Some(i as u64 + 1));
-        assert_eq!(f.as_object().unwrap().len(), 2);
+        assert_eq!(f.as_object().unwrap().len(), 5);
+        assert_eq!(f["judged_on"], "heldout");
+        assert_eq!(f["beside"]["on"], "training");
+        assert_eq!(
+            f["beside"]["verdict"],
+            out.findings[i].beside_verdict().json_label()
+        );
+        // Every variant of the finding, with the seeds its held-out number rests on.
+        for c in &out.findings[i].comparisons {
+            assert_eq!(f["seeds"][c.a].as_u64(), Some(3), "{}", c.a);
+            assert_eq!(f["seeds"][c.b].as_u64(), Some(3), "{}", c.b);
+        }
         let verdict = f["verdict"].as_str().unwrap();
         assert!(
             ["supported", "not supported", "inconclusive", "not tested"].contains(&verdict),

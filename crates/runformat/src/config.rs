@@ -28,6 +28,42 @@ pub struct ReportConfig {
     /// table compares the variants' best-so-far normalised performance, besides the full
     /// budget every variant reached. Default [10 000, 50 000].
     pub budget_steps: Vec<u64>,
+    /// What the findings are judged on. Default `heldout`: a verdict on cloths training
+    /// never saw cannot rest on a trajectory memorised on its own start state.
+    pub findings_on: FindingsBasis,
+}
+
+/// Each seed's number that the findings compare (the others are shown beside it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FindingsBasis {
+    /// The best controller's mean normalised performance on the held-out cloth variations,
+    /// at the seed's last evaluation (`eval.jsonl`).
+    Heldout,
+    /// The same for the CMA-ES mean, the centre of the search distribution.
+    HeldoutMean,
+    /// The best-so-far normalised performance found in training (the study's measure).
+    Training,
+}
+
+impl FindingsBasis {
+    /// The words the report uses.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Heldout => "held-out cloths (best controller)",
+            Self::HeldoutMean => "held-out cloths (CMA-ES mean)",
+            Self::Training => "training (best so far)",
+        }
+    }
+
+    /// The word used in `summary.json`.
+    pub fn json_label(self) -> &'static str {
+        match self {
+            Self::Heldout => "heldout",
+            Self::HeldoutMean => "heldout_mean",
+            Self::Training => "training",
+        }
+    }
 }
 
 impl Default for ReportConfig {
@@ -40,6 +76,7 @@ impl Default for ReportConfig {
             font_px: 26,
             equivalence_margin: 0.1,
             budget_steps: vec![10_000, 50_000],
+            findings_on: FindingsBasis::Heldout,
         }
     }
 }

@@ -13,5 +13,5 @@ pub mod rundir;
 pub mod stats;
 pub mod variants;
 
-pub use config::ReportConfig;
+pub use config::{FindingsBasis, ReportConfig};
 pub use variants::{VARIANTS, Variant, parse_variants};
