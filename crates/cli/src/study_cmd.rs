@@ -13,6 +13,7 @@ use study::config::Source;
 use study::experiment::{ExperimentOptions, Local, Progress, RolloutRunner, run_experiment_with};
 use study::plan::Plan;
 use study::rundir::SweepMeta;
+use study::variants::Variant;
 
 use crate::{ConfigArgs, with_threads};
 
@@ -58,6 +59,18 @@ pub struct ExperimentArgs {
     /// the sweep's report compares the values at equal real env steps.
     #[arg(long, value_name = "KEY=V1,V2,...")]
     sweep: Option<String>,
+    /// After the run, add seeds to the variants of every still-inconclusive pair of the
+    /// findings (judged as the report judges them: on held-out cloths by default), a round
+    /// of --seeds-per-round at a time, re-judging after each, until every finding is decided
+    /// or --max-seeds is reached. Resumable with --resume.
+    #[arg(long)]
+    until_decided: bool,
+    /// With --until-decided: the most seeds any variant gets.
+    #[arg(long, value_name = "N", default_value_t = 12)]
+    max_seeds: usize,
+    /// With --until-decided: seeds added per round to each undecided variant.
+    #[arg(long, value_name = "K", default_value_t = 2)]
+    seeds_per_round: usize,
     /// Stop after this many generations, as if interrupted (to test --resume).
     #[arg(long, hide = true)]
     stop_after_generations: Option<u64>,
@@ -211,6 +224,20 @@ pub fn experiment_with(
     };
     let variants = study::parse_variants(&args.variants)?;
     let seeds = args.seeds.unwrap_or(config.study.seeds);
+    if args.until_decided {
+        if sweep.is_some() {
+            bail!("--until-decided decides one run's findings; it does not go with --sweep");
+        }
+        if args.seeds_per_round == 0 {
+            bail!("--seeds-per-round must be at least 1");
+        }
+        if args.max_seeds < seeds {
+            bail!(
+                "--max-seeds {} is below the {seeds} seeds the run starts with",
+                args.max_seeds
+            );
+        }
+    }
     let out = args.out.clone().unwrap_or_else(|| {
         let name = std::path::Path::new(&preset)
             .file_stem()
@@ -335,10 +362,46 @@ pub fn experiment_with(
         .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
         generations_run += summary.generations_run;
         bars.status("writing the report");
-        let report = with_threads(args.threads, || {
+        let mut report = with_threads(args.threads, || {
             report::write_report_with(&summary.dir, &c.report)
         })?
         .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
+        if args.until_decided {
+            let mut seeds_now = seeds;
+            loop {
+                let undecided = undecided_variants(&report.findings, &variants);
+                if undecided.is_empty() || seeds_now >= args.max_seeds {
+                    bars.println(&decided_line(&report.findings, &undecided, seeds_now));
+                    break;
+                }
+                seeds_now = (seeds_now + args.seeds_per_round).min(args.max_seeds);
+                let ids: Vec<&str> = undecided.iter().map(|v| v.id).collect();
+                bars.println(&format!(
+                    "still inconclusive: {} seeds for {}",
+                    seeds_now,
+                    ids.join(", ")
+                ));
+                let round = ExperimentOptions {
+                    variants: undecided,
+                    seeds: seeds_now,
+                    resume: true,
+                    stop_after_generations: args
+                        .stop_after_generations
+                        .map(|n| n.saturating_sub(generations_run)),
+                    ..opts.clone()
+                };
+                let summary = with_threads(args.threads, || {
+                    run_experiment_with(c, &round, &bars, runner)
+                })?
+                .with_context(|| format!("the study in {} stopped", round.out.display()))?;
+                generations_run += summary.generations_run;
+                bars.status("writing the report");
+                report = with_threads(args.threads, || {
+                    report::write_report_with(&summary.dir, &c.report)
+                })?
+                .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
+            }
+        }
         report_html = report.index_html;
     }
     if sweep.is_some() {
@@ -368,6 +431,54 @@ pub fn experiment_with(
         );
     }
     Ok(out)
+}
+
+/// The variants of `chosen` in some tested pair of `findings` whose verdict is still
+/// inconclusive, in the study's order.
+fn undecided_variants(findings: &[report::Finding], chosen: &[Variant]) -> Vec<Variant> {
+    let open: Vec<&str> = findings
+        .iter()
+        .flat_map(|f| &f.comparisons)
+        .filter(|c| c.verdict == report::Verdict::Inconclusive)
+        .flat_map(|c| [c.a, c.b])
+        .collect();
+    chosen
+        .iter()
+        .filter(|v| open.contains(&v.id))
+        .cloned()
+        .collect()
+}
+
+/// The last line of `--until-decided`: each finding's verdict and the seeds it rests on.
+fn decided_line(findings: &[report::Finding], undecided: &[Variant], seeds: usize) -> String {
+    let verdicts: Vec<String> = findings
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let mut n: Vec<usize> = f
+                .comparisons
+                .iter()
+                .flat_map(|c| [c.a_ci, c.b_ci])
+                .flatten()
+                .map(|ci| ci.n)
+                .collect();
+            n.sort_unstable();
+            n.dedup();
+            let n: Vec<String> = n.iter().map(usize::to_string).collect();
+            format!(
+                "finding {}: {} ({} seeds)",
+                i + 1,
+                f.verdict.label(),
+                n.join("–")
+            )
+        })
+        .collect();
+    let why = if undecided.is_empty() {
+        "every finding decided".to_string()
+    } else {
+        format!("--max-seeds {seeds} reached with pairs still inconclusive")
+    };
+    format!("{why}: {}", verdicts.join("; "))
 }
 
 /// Arguments of `clothwm report`.

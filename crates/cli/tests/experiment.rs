@@ -613,3 +613,79 @@ fn smoke_beyond_variants_count_real_and_model_steps_and_resume_exactly() {
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&part);
 }
+
+#[test]
+fn until_decided_adds_seeds_only_where_a_pair_is_undecided_and_resumes() {
+    let out = temp_dir("until-decided");
+    let args = [
+        "--variants",
+        "kp-only,cnn",
+        "--seeds",
+        "2",
+        "--until-decided",
+        "--max-seeds",
+        "3",
+        "--seeds-per-round",
+        "1",
+    ];
+    let first = run_smoke(&out, &args);
+    let stderr = String::from_utf8_lossy(&first.stderr);
+    assert!(first.status.success(), "{stderr}");
+    let seed_dirs = |variant: &str| {
+        std::fs::read_dir(out.join(variant))
+            .unwrap()
+            .filter(|e| {
+                let name = e.as_ref().unwrap().file_name();
+                name.to_string_lossy().starts_with("seed-")
+            })
+            .count()
+    };
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report/summary.json")).unwrap())
+            .unwrap();
+    // Findings 1 and 2 compare kp-only with cnn (finding 3 is not tested here). A variant
+    // got the third seed exactly when the pair was still inconclusive at two, and a verdict
+    // still inconclusive at the end rests on the most seeds allowed.
+    let findings = summary["findings"].as_array().unwrap();
+    assert_eq!(findings[2]["verdict"], "not tested");
+    let (kp, cnn) = (seed_dirs("kp-only"), seed_dirs("cnn"));
+    assert_eq!(kp, cnn, "both variants of the one pair get the same seeds");
+    assert!(kp == 2 || kp == 3, "{kp} seeds");
+    for f in &findings[..2] {
+        assert_eq!(f["judged_on"], "heldout");
+        assert_eq!(f["seeds"]["kp-only"].as_u64(), Some(kp as u64), "{f}");
+        if f["verdict"] == "inconclusive" {
+            assert_eq!(kp, 3, "an undecided pair below --max-seeds: {f}");
+        }
+    }
+    let decided = findings[..2].iter().all(|f| f["verdict"] != "inconclusive");
+    let line = if decided {
+        "every finding decided"
+    } else {
+        "--max-seeds 3 reached"
+    };
+    assert!(stderr.contains(line), "{stderr}");
+    let meta: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+    let seeds: Vec<u64> = (0..kp as u64).collect();
+    assert_eq!(meta["seeds"], serde_json::json!(seeds));
+    assert_eq!(meta["variants"], serde_json::json!(["kp-only", "cnn"]));
+
+    // The same command resumed finds every round done.
+    let again = run_smoke(&out, &[&args[..], &["--resume", "--json"]].concat());
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let printed: Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(printed["generations_run"], 0);
+
+    // Fewer seeds allowed than the run starts with: refused before any work.
+    let bad = run_smoke(
+        &temp_dir("until-decided-bad"),
+        &["--seeds", "2", "--until-decided", "--max-seeds", "1"],
+    );
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--max-seeds 1"));
+}
