@@ -129,7 +129,8 @@ def test_presets_and_overrides_reach_the_env():
     env = clothwm.ClothFoldEnv(preset="quick", horizon=7, cloth=(20, 12), overrides={"action_repeat": 2})
     d = env.describe()
     assert (d["horizon"], d["cloth_grid"], d["action_repeat"]) == (7, (20, 12), 2)
-    assert d["keypoint_len"] == 78 and d["obs_mode"] == "keypoints"
+    # quick's 4 corners seen from each picker, then the pickers: 3 × (2 × 4 + 2)
+    assert d["keypoint_len"] == 30 and d["obs_mode"] == "keypoints"
     corners = clothwm.ClothFoldEnv(overrides={"observation.keypoints": "corners"})
     assert corners.observation_space.shape == (18,), "SoftGym's 4 corners and 2 pickers"
 

@@ -1,6 +1,9 @@
 //! Index sets derived from the particle grid: the fold's A/B pairs, keypoints, corners.
 
-use crate::config::{KeypointLayout, ObservationConfig};
+use glam::Vec3A;
+
+use crate::config::{KeypointLayout, KeypointOrigin, ObservationConfig};
+use crate::env::NUM_PICKERS;
 
 /// Particle index of (row, col) in an `nx`-wide grid (row along z, col along x).
 pub fn index(nx: usize, row: usize, col: usize) -> usize {
@@ -61,6 +64,41 @@ pub fn keypoint_indices(grid: [usize; 2], config: &ObservationConfig) -> Vec<usi
             index(nx, nz - 1, 0),
             index(nx, nz - 1, nx - 1),
         ],
+    }
+}
+
+/// The keypoints as a row-major grid of columns × rows: the configured grid, or 2 × 2 for
+/// the corners.
+pub fn keypoint_mesh(config: &ObservationConfig) -> [usize; 2] {
+    match config.keypoints {
+        KeypointLayout::Grid => config.keypoint_grid,
+        KeypointLayout::Corners => [2, 2],
+    }
+}
+
+/// The `k` keypoints' and then the pickers' positions in a keypoint vector written with
+/// `origin`: world positions for `world`, positions from the cloth's centre otherwise (for
+/// `pickers`, picker 0's offsets plus its position from the centre). `None` when the
+/// vector's length is not the one `origin` writes for `k` keypoints.
+pub fn keypoint_positions(vector: &[f32], k: usize, origin: KeypointOrigin) -> Option<Vec<Vec3A>> {
+    let at = |i: usize| Vec3A::new(vector[3 * i], vector[3 * i + 1], vector[3 * i + 2]);
+    match origin {
+        KeypointOrigin::World | KeypointOrigin::Cloth => {
+            (vector.len() == 3 * (k + NUM_PICKERS)).then(|| (0..k + NUM_PICKERS).map(at).collect())
+        }
+        KeypointOrigin::Pickers => {
+            if vector.len() != 3 * (NUM_PICKERS * k + NUM_PICKERS) {
+                return None;
+            }
+            let pickers = NUM_PICKERS * k;
+            let picker0 = at(pickers);
+            let points = (0..k).map(|i| at(i) + picker0);
+            Some(
+                points
+                    .chain((pickers..pickers + NUM_PICKERS).map(at))
+                    .collect(),
+            )
+        }
     }
 }
 

@@ -3,7 +3,7 @@
 use foldenv::config::ObservationMode;
 use foldenv::{
     Action, ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, KeypointOrigin, PolicyConfig,
-    PolicyKind, Recorder, Step, make_policy, run_episode,
+    PolicyKind, Recorder, Step, layout, make_policy, run_episode,
 };
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -252,6 +252,14 @@ fn keypoints_measured_from_the_cloth_or_the_pickers_are_the_world_ones_shifted()
         }
         assert!(near(at(&pickers, 2 * k + j), from - centre), "picker {j}");
     }
+    // Read back, each vector gives the same positions from the cloth's centre.
+    let from_cloth = layout::keypoint_positions(&cloth, k, KeypointOrigin::Cloth).unwrap();
+    let from_pickers = layout::keypoint_positions(&pickers, k, KeypointOrigin::Pickers).unwrap();
+    for (i, (a, b)) in from_cloth.iter().zip(&from_pickers).enumerate() {
+        assert!(near(*a, *b), "position {i}");
+    }
+    assert_eq!(from_pickers.len(), k + 2);
+    assert!(layout::keypoint_positions(&cloth, k, KeypointOrigin::Pickers).is_none());
 }
 
 #[test]

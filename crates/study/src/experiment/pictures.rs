@@ -5,7 +5,8 @@ use std::path::Path;
 
 use dataset::Rollout;
 use foldenv::{
-    ClothFoldEnv, EnvConfig, PolicyKind, VideoEvery, VideoRecorder, make_policy, run_episode,
+    ClothFoldEnv, EnvConfig, PolicyKind, VideoEvery, VideoRecorder, layout, make_policy,
+    run_episode,
 };
 use glam::Vec3A;
 use rand::SeedableRng;
@@ -253,12 +254,19 @@ pub fn mdrnn_predictions(
         }
         None => {
             let camera = Camera::new(&config.env.render.camera)?;
-            let grid = config.env.observation.keypoint_grid;
+            let observation = &config.env.observation;
+            let grid = layout::keypoint_mesh(observation);
+            let positions = |mut state: Vec<f32>| {
+                standardizer.invert_in_place(&mut state);
+                layout::keypoint_positions(&state, grid[0] * grid[1], observation.keypoint_origin)
+                    .ok_or(ExperimentError::Config(format!(
+                        "M's states have {} values, not a keypoint vector of the configured layout",
+                        state.len()
+                    )))
+            };
             for (t, z) in &predicted {
-                let mut truth = episode.states[(t + 1) * l..(t + 2) * l].to_vec();
-                standardizer.invert_in_place(&mut truth);
-                let mut pred = z.clone();
-                standardizer.invert_in_place(&mut pred);
+                let truth = positions(episode.states[(t + 1) * l..(t + 2) * l].to_vec())?;
+                let pred = positions(z.clone())?;
                 let mut frame = Frame::filled(192, 192, [235, 235, 235]);
                 draw_mesh(&mut frame, &camera, &truth, grid, [0, 160, 60]);
                 draw_mesh(&mut frame, &camera, &pred, grid, [220, 0, 200]);
@@ -275,19 +283,18 @@ pub fn mdrnn_predictions(
     Ok(())
 }
 
-/// Draws the keypoint grid (`cols × rows` points, row-major xyz, then pickers) as a mesh.
+/// Draws the keypoint grid (`cols × rows` points, row-major, then pickers) as a mesh.
 fn draw_mesh(
     frame: &mut Frame,
     camera: &Camera,
-    keypoints: &[f32],
+    keypoints: &[Vec3A],
     grid: [usize; 2],
     colour: [u8; 3],
 ) {
     let [cols, rows] = grid;
     let (w, h) = (frame.width, frame.height);
     let px = |i: usize| -> Option<(f32, f32)> {
-        let p = Vec3A::new(keypoints[3 * i], keypoints[3 * i + 1], keypoints[3 * i + 2]);
-        camera.project(p, w, h).map(|(x, y, _)| (x, y))
+        camera.project(keypoints[i], w, h).map(|(x, y, _)| (x, y))
     };
     for r in 0..rows {
         for c in 0..cols {
