@@ -29,6 +29,107 @@ fn hold(sim: &Sim, target_y: f32) -> Vec<PickerCommand> {
         .collect()
 }
 
+/// One command per picker with its pick flag: a random move of up to 1 cm along each axis.
+fn random_commands(rng: &mut ChaCha8Rng, pick: &[bool; 2]) -> Vec<PickerCommand> {
+    pick.iter()
+        .map(|&pick| PickerCommand {
+            delta_m: Vec3A::new(
+                rng.random_range(-0.01..=0.01),
+                rng.random_range(-0.01..=0.01),
+                rng.random_range(-0.01..=0.01),
+            ),
+            pick,
+        })
+        .collect()
+}
+
+/// How far outside the pickers' box a particle can be: (1 + tether slack) × the cloth's
+/// diagonal from a held particle, which is within grasp reach of its picker.
+fn scene_reach(sim: &Sim) -> f32 {
+    let size = sim.params().cloth.size_m;
+    1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m()
+}
+
+/// Asserts that every particle is finite, at or above `floor` and within `reach` of picker
+/// 0's box.
+fn assert_in_scene(sim: &Sim, frame: usize, floor: f32, reach: f32) {
+    let b = sim.pickers()[0].bounds;
+    for p in sim.positions() {
+        assert!(p.is_finite(), "frame {frame}");
+        assert!(p.y >= floor, "frame {frame}: below the floor {p}");
+        assert!(p.y <= b.max.y + reach, "frame {frame}: too high {p}");
+        assert!(
+            p.x >= b.min.x - reach && p.x <= b.max.x + reach,
+            "frame {frame}: left the scene {p}"
+        );
+        assert!(
+            p.z >= b.min.z - reach && p.z <= b.max.z + reach,
+            "frame {frame}: left the scene {p}"
+        );
+    }
+}
+
+/// The mean distance between mirrored particles (columns `c` and `nx - 1 - c` of a row)
+/// over the flat cloth's.
+fn mirror_gap_ratio(sim: &Sim) -> f32 {
+    let [nx, nz] = sim.grid();
+    let (pos, init) = (sim.positions(), sim.initial_positions());
+    let (mut gap, mut gap0) = (0.0, 0.0);
+    for row in 0..nz {
+        for col in 0..nx / 2 {
+            let (a, b) = (row * nx + col, row * nx + nx - 1 - col);
+            gap += pos[a].distance(pos[b]);
+            gap0 += init[a].distance(init[b]);
+        }
+    }
+    gap / gap0
+}
+
+/// Particles of the A half (`a`), those of them within horizontal distance `r` of a B
+/// particle (`stacked`), such (A, B) pairs (`pairs`) and those with A the upper one
+/// (`a_on_top`): `(a, stacked, pairs, a_on_top)`.
+fn a_over_b(sim: &Sim, r: f32) -> (usize, usize, usize, usize) {
+    let [nx, _] = sim.grid();
+    let pos = sim.positions();
+    let (mut a_count, mut stacked, mut pairs, mut a_on_top) = (0, 0, 0, 0);
+    for a in (0..pos.len()).filter(|&i| i % nx < nx / 2) {
+        a_count += 1;
+        let mut over_b = false;
+        for b in (0..pos.len()).filter(|&i| i % nx >= nx - nx / 2) {
+            let d = pos[a] - pos[b];
+            if d.x * d.x + d.z * d.z < r * r {
+                over_b = true;
+                pairs += 1;
+                a_on_top += usize::from(d.y > 0.0);
+            }
+        }
+        stacked += usize::from(over_b);
+    }
+    (a_count, stacked, pairs, a_on_top)
+}
+
+/// The picker box 2 m wide and deep, from the floor up to `top` metres.
+fn floor_box(top: f32) -> Aabb {
+    Aabb {
+        min: Vec3A::new(-1.0, 0.0, -1.0),
+        max: Vec3A::new(1.0, top, 1.0),
+    }
+}
+
+/// Adds a picker 2 mm clear of the cloth above `particle`, in the box up to 0.7 m.
+fn add_picker_over(sim: &mut Sim, particle: Vec3A) {
+    let above = sim.params().picker.radius_m + sim.particle_radius_m() + 0.002;
+    sim.add_picker(particle + Vec3A::new(0.0, above, 0.0), floor_box(0.7));
+}
+
+/// The picker box of the cube from −1 m to 1 m along every axis.
+fn cube() -> Aabb {
+    Aabb {
+        min: Vec3A::splat(-1.0),
+        max: Vec3A::splat(1.0),
+    }
+}
+
 #[test]
 fn cloth_at_rest_stays_at_rest() {
     let mut sim = Sim::new(&params(20, 12)).unwrap();
@@ -50,13 +151,8 @@ fn cloth_at_rest_stays_at_rest() {
 fn hanging_strain(nx: usize, nz: usize) -> (f32, Sim) {
     let mut sim = Sim::new(&params(nx, nz)).unwrap();
     let p = sim.initial_positions().to_vec();
-    let bounds = Aabb {
-        min: Vec3A::new(-1.0, 0.0, -1.0),
-        max: Vec3A::new(1.0, 0.7, 1.0),
-    };
-    let above = sim.params().picker.radius_m + sim.particle_radius_m() + 0.002;
     for corner in [p[0], p[nx - 1]] {
-        sim.add_picker(corner + Vec3A::new(0.0, above, 0.0), bounds);
+        add_picker_over(&mut sim, corner);
     }
     for _ in 0..400 {
         let c = hold(&sim, 0.6);
@@ -98,27 +194,9 @@ fn scripted_fold_keeps_layers_apart_and_folds_a_over_b() {
         );
         assert!(frames < 1000, "script did not finish");
     }
-    let [nx, nz] = sim.grid();
-    let pos = sim.positions();
-    let init = sim.initial_positions();
-    let half = |i: usize| i % nx < nx / 2;
     // Wherever an A particle and a B particle are within a spacing of each other
     // horizontally, the A particle is the upper one.
-    let s = sim.spacing_m()[0];
-    let (mut a_count, mut stacked, mut pairs, mut a_on_top) = (0, 0, 0, 0);
-    for a in (0..pos.len()).filter(|&i| half(i)) {
-        a_count += 1;
-        let mut over_b = false;
-        for b in (0..pos.len()).filter(|&i| i % nx >= nx - nx / 2) {
-            let d = pos[a] - pos[b];
-            if d.x * d.x + d.z * d.z < s * s {
-                over_b = true;
-                pairs += 1;
-                a_on_top += usize::from(d.y > 0.0);
-            }
-        }
-        stacked += usize::from(over_b);
-    }
+    let (a_count, stacked, pairs, a_on_top) = a_over_b(&sim, sim.spacing_m()[0]);
     assert!(
         2 * stacked > a_count,
         "only {stacked} of {a_count} A particles over B"
@@ -129,19 +207,8 @@ fn scripted_fold_keeps_layers_apart_and_folds_a_over_b() {
     );
     // The A half lies over its mirror image: the mean distance between mirrored particles
     // is under 30% of the flat cloth's (a perfect fold would make it ~ one layer).
-    let (mut gap, mut gap0) = (0.0, 0.0);
-    for row in 0..nz {
-        for col in 0..nx / 2 {
-            let (a, b) = (row * nx + col, row * nx + nx - 1 - col);
-            gap += pos[a].distance(pos[b]);
-            gap0 += init[a].distance(init[b]);
-        }
-    }
-    assert!(
-        gap / gap0 < 0.3,
-        "mean A-B distance {} of the flat cloth's",
-        gap / gap0
-    );
+    let gap = mirror_gap_ratio(&sim);
+    assert!(gap < 0.3, "mean A-B distance {gap} of the flat cloth's");
     assert!(sim.pickers().iter().all(|p| p.held.is_none()));
 }
 
@@ -151,41 +218,16 @@ fn random_commands_never_break_the_cloth() {
     PickerLayout::default().add_pickers(&mut sim);
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let mut pick = [false; 2];
-    // A particle is at most (1 + tether slack) × its rest distance from a held particle,
-    // which is within grasp reach of its picker; a free cloth stops by friction.
-    let size = sim.params().cloth.size_m;
-    let reach = 1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m();
+    // A free cloth stops by friction.
+    let reach = scene_reach(&sim);
     for frame in 0..3000 {
         if frame % 8 == 0 {
             pick = [rng.random_bool(0.5), rng.random_bool(0.5)];
         }
-        let c: Vec<PickerCommand> = pick
-            .iter()
-            .map(|&pick| PickerCommand {
-                delta_m: Vec3A::new(
-                    rng.random_range(-0.01..=0.01),
-                    rng.random_range(-0.01..=0.01),
-                    rng.random_range(-0.01..=0.01),
-                ),
-                pick,
-            })
-            .collect();
+        let c = random_commands(&mut rng, &pick);
         let stats = sim.step_frame(&c);
         assert_eq!(stats.non_finite_positions, 0, "frame {frame}");
-        let b = sim.pickers()[0].bounds;
-        for p in sim.positions() {
-            assert!(p.is_finite(), "frame {frame}");
-            assert!(p.y >= 0.0, "frame {frame}: below the floor {p}");
-            assert!(p.y <= b.max.y + reach, "frame {frame}: too high {p}");
-            assert!(
-                p.x >= b.min.x - reach && p.x <= b.max.x + reach,
-                "frame {frame}: {p}"
-            );
-            assert!(
-                p.z >= b.min.z - reach && p.z <= b.max.z + reach,
-                "frame {frame}: {p}"
-            );
-        }
+        assert_in_scene(&sim, frame, 0.0, reach);
     }
     assert!(
         sim.velocities()
@@ -199,10 +241,7 @@ fn random_commands_never_break_the_cloth() {
 fn picking_grabs_the_nearest_free_particle_in_reach() {
     let mut sim = Sim::new(&params(24, 16)).unwrap();
     let p = sim.initial_positions().to_vec();
-    let bounds = Aabb {
-        min: Vec3A::splat(-1.0),
-        max: Vec3A::splat(1.0),
-    };
+    let bounds = cube();
     let reach = sim.grasp_reach_m();
     // Picker 0 just within reach of particle 11, nearer to it than to any other.
     let dir = Vec3A::new(0.0, 1.0, 0.0);
@@ -250,10 +289,7 @@ fn picking_grabs_the_nearest_free_particle_in_reach() {
 fn held_particle_follows_the_picker_displacement() {
     let mut sim = Sim::new(&params(10, 6)).unwrap();
     let p = sim.initial_positions().to_vec();
-    let bounds = Aabb {
-        min: Vec3A::splat(-1.0),
-        max: Vec3A::splat(1.0),
-    };
+    let bounds = cube();
     sim.add_picker(
         p[0] + Vec3A::new(0.0, sim.grasp_reach_m() * 0.9, 0.0),
         bounds,
@@ -334,12 +370,7 @@ fn a_cloth_at_rest_keeps_thin_neighbour_lists() {
         p.solver.collision_rest_skin_factor = rest_skin;
         let mut sim = Sim::new(&p).unwrap();
         let corner = sim.initial_positions()[0];
-        let bounds = Aabb {
-            min: Vec3A::new(-1.0, 0.0, -1.0),
-            max: Vec3A::new(1.0, 0.7, 1.0),
-        };
-        let above = sim.params().picker.radius_m + sim.particle_radius_m() + 0.002;
-        sim.add_picker(corner + Vec3A::new(0.0, above, 0.0), bounds);
+        add_picker_over(&mut sim, corner);
         for _ in 0..20 {
             sim.step_frame(&[]);
         }
@@ -494,37 +525,20 @@ fn coarse_run(
     if above_corners {
         let [nx, nz] = sim.grid();
         let p = sim.initial_positions().to_vec();
-        let bounds = Aabb {
-            min: Vec3A::new(-1.0, 0.0, -1.0),
-            max: Vec3A::new(1.0, 0.5, 1.0),
-        };
+        let bounds = floor_box(0.5);
         for corner in [p[0], p[(nz - 1) * nx]] {
             sim.add_picker(corner + Vec3A::new(0.0, 0.05, 0.0), bounds);
         }
     } else {
         PickerLayout::default().add_pickers(&mut sim);
     }
-    let size = sim.params().cloth.size_m;
-    let reach = 1.1 * (size[0] * size[0] + size[1] * size[1]).sqrt() + sim.grasp_reach_m();
+    let reach = scene_reach(&sim);
     let mut frame = 0;
     while let Some(c) = next(&sim, frame) {
         let stats = sim.step_frame(&c);
         frame += 1;
         assert_eq!(stats.non_finite_positions, 0, "frame {frame}");
-        let b = sim.pickers()[0].bounds;
-        for p in sim.positions() {
-            assert!(p.is_finite(), "frame {frame}");
-            assert!(p.y >= -1e-3, "frame {frame}: below the floor {p}");
-            assert!(p.y <= b.max.y + reach, "frame {frame}: too high {p}");
-            assert!(
-                p.x >= b.min.x - reach && p.x <= b.max.x + reach,
-                "frame {frame}: left the scene {p}"
-            );
-            assert!(
-                p.z >= b.min.z - reach && p.z <= b.max.z + reach,
-                "frame {frame}: left the scene {p}"
-            );
-        }
+        assert_in_scene(&sim, frame, -1e-3, reach);
         if check_strain {
             let (_, strain) = sim.stretch_strain();
             assert!(strain < 0.3, "frame {frame}: edge strain {strain}");
@@ -541,21 +555,10 @@ fn coarse_cloth_folds_without_tearing_or_leaving_the_scene() {
             .get_or_insert_with(|| FoldScript::new(sim, &FoldParams::default()))
             .next_commands(sim)
     });
+    let gap = mirror_gap_ratio(&sim);
+    assert!(gap < 0.5, "mean A-B distance {gap} of the flat cloth's");
     let [nx, nz] = sim.grid();
-    let (pos, init) = (sim.positions(), sim.initial_positions());
-    let (mut gap, mut gap0) = (0.0, 0.0);
-    for row in 0..nz {
-        for col in 0..nx / 2 {
-            let (a, b) = (row * nx + col, row * nx + nx - 1 - col);
-            gap += pos[a].distance(pos[b]);
-            gap0 += init[a].distance(init[b]);
-        }
-    }
-    assert!(
-        gap / gap0 < 0.5,
-        "mean A-B distance {} of the flat cloth's",
-        gap / gap0
-    );
+    let pos = sim.positions();
     // The folded cloth is as thin as a fine one's (two layers of a 1–2 cm collision
     // distance), not two layers of 1.8 × the 4 cm spacing (the A half at ~11 cm).
     let a_height = (0..pos.len())
@@ -565,17 +568,7 @@ fn coarse_cloth_folds_without_tearing_or_leaving_the_scene() {
         / (nz * (nx / 2)) as f32;
     assert!(a_height < 0.045, "A half at a mean height of {a_height} m");
     // The thin layers did not pass through each other: over B, A is on top.
-    let s = sim.spacing_m()[0];
-    let (mut pairs, mut a_on_top) = (0, 0);
-    for a in (0..pos.len()).filter(|&i| i % nx < nx / 2) {
-        for b in (0..pos.len()).filter(|&i| i % nx >= nx - nx / 2) {
-            let d = pos[a] - pos[b];
-            if d.x * d.x + d.z * d.z < 0.25 * s * s {
-                pairs += 1;
-                a_on_top += usize::from(d.y > 0.0);
-            }
-        }
-    }
+    let (_, _, pairs, a_on_top) = a_over_b(&sim, 0.5 * sim.spacing_m()[0]);
     assert!(
         pairs > 0 && a_on_top == pairs,
         "A on top in {a_on_top} of {pairs}"
@@ -628,18 +621,7 @@ fn coarse_cloth_survives_random_commands() {
         if frame % 8 == 0 {
             pick = [rng.random_bool(0.5), rng.random_bool(0.5)];
         }
-        Some(
-            pick.iter()
-                .map(|&pick| PickerCommand {
-                    delta_m: Vec3A::new(
-                        rng.random_range(-0.01..=0.01),
-                        rng.random_range(-0.01..=0.01),
-                        rng.random_range(-0.01..=0.01),
-                    ),
-                    pick,
-                })
-                .collect(),
-        )
+        Some(random_commands(&mut rng, &pick))
     });
 }
 
