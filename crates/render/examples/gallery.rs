@@ -7,8 +7,8 @@ use std::path::PathBuf;
 
 use glam::Vec3A;
 use render::{
-    Frame, GifWriter, RenderError, RenderParams, Renderer, Scene, SyntheticCloth,
-    draw_world_points, montage, write_png,
+    Frame, GifWriter, RenderError, RenderParams, Renderer, SyntheticCloth, draw_world_points,
+    montage, write_png,
 };
 
 fn keypoints(cloth: &SyntheticCloth, positions: &[Vec3A]) -> Vec<Vec3A> {
@@ -56,12 +56,7 @@ fn main() -> Result<(), RenderError> {
             let lift = Vec3A::new(0.0, 0.05, 0.0);
             [p[0] + lift, p[(cloth.nz - 1) * cloth.nx] + lift]
         };
-        let scene = Scene {
-            positions: &p,
-            grid: cloth.grid(),
-            pickers: &pickers,
-            picker_radius_m: 0.05,
-        };
+        let scene = cloth.scene(&p, &pickers);
         let f64 = renderer.render_frame(&scene);
         write_png(out_dir.join(format!("{name}_64.png")), &f64)?;
         let f256 = renderer.render_frame_size(&scene, 256, 256)?;
@@ -90,26 +85,12 @@ fn main() -> Result<(), RenderError> {
         ..SyntheticCloth::default()
     };
     let p = rotated.positions();
-    let scene = Scene {
-        positions: &p,
-        grid: rotated.grid(),
-        pickers: &[],
-        picker_radius_m: 0.05,
-    };
+    let scene = rotated.scene(&p, &[]);
     write_png(
         out_dir.join("rotated_256.png"),
         &renderer.render_frame_size(&scene, 256, 256)?,
     )?;
-    let big720 = renderer.render_frame_size(
-        &Scene {
-            positions: &p,
-            grid: rotated.grid(),
-            pickers: &[],
-            picker_radius_m: 0.05,
-        },
-        720,
-        720,
-    )?;
+    let big720 = renderer.render_frame_size(&scene, 720, 720)?;
     write_png(out_dir.join("rotated_720.png"), &big720)?;
 
     let gif_path = out_dir.join("fold.gif");
@@ -120,12 +101,7 @@ fn main() -> Result<(), RenderError> {
             ..SyntheticCloth::default()
         };
         let p = cloth.positions();
-        let scene = Scene {
-            positions: &p,
-            grid: cloth.grid(),
-            pickers: &[],
-            picker_radius_m: 0.05,
-        };
+        let scene = cloth.scene(&p, &[]);
         gif.push(&renderer.render_frame_size(&scene, 256, 256)?)?;
     }
     println!("wrote {}", gif.finish()?.display());

@@ -33,12 +33,7 @@ const PICKERS: [Vec3A; 2] = [Vec3A::new(-0.3, 0.1, -0.1), Vec3A::new(-0.3, 0.1, 
 /// A scene of `cloth` at `positions` (its positions, computed once by the caller) with the
 /// two pickers.
 fn bench_scene<'a>(cloth: &SyntheticCloth, positions: &'a [Vec3A]) -> Scene<'a> {
-    Scene {
-        positions,
-        grid: cloth.grid(),
-        pickers: &PICKERS,
-        picker_radius_m: 0.05,
-    }
+    cloth.scene(positions, &PICKERS)
 }
 
 fn main() -> Result<(), render::RenderError> {

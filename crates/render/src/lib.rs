@@ -28,7 +28,7 @@ pub use frame::{Frame, draw_points, draw_world_points, montage};
 pub use output::{GIF_QUANTISE_SPEED, GifWriter, write_png};
 pub use params::{CameraParams, RenderParams};
 pub use raster::{Renderer, Scene, Surface};
-pub use synthetic::SyntheticCloth;
+pub use synthetic::{PICKER_RADIUS_M, SyntheticCloth};
 
 #[cfg(test)]
 mod tests;

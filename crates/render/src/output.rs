@@ -189,12 +189,7 @@ mod tests {
         };
         let p = cloth.positions();
         let pickers = [glam::Vec3A::new(-0.3, 0.1, -0.1)];
-        let scene = crate::Scene {
-            positions: &p,
-            grid: cloth.grid(),
-            pickers: &pickers,
-            picker_radius_m: 0.05,
-        };
+        let scene = cloth.scene(&p, &pickers);
         let mut r = crate::Renderer::new(&crate::RenderParams::default()).unwrap();
         r.render_frame_size(&scene, w, h).unwrap()
     }

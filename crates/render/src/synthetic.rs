@@ -5,6 +5,9 @@
 use glam::Vec3A;
 use serde::{Deserialize, Serialize};
 
+/// SoftGym's picker radius in metres: the pickers of a [`SyntheticCloth::scene`].
+pub const PICKER_RADIUS_M: f32 = 0.05;
+
 /// A rectangular particle grid, optionally folded: the left half of the columns
 /// (col < nx/2) rotates about the centre line x = 0 and comes to rest upside down on top of
 /// the right half, `gap_m` above it.
@@ -58,6 +61,17 @@ impl SyntheticCloth {
             nx,
             nz,
             ..Self::default()
+        }
+    }
+
+    /// The scene of this cloth at `positions` (its [`Self::positions`]) with pickers of
+    /// SoftGym's radius ([`PICKER_RADIUS_M`]) at `pickers`.
+    pub fn scene<'a>(&self, positions: &'a [Vec3A], pickers: &'a [Vec3A]) -> crate::Scene<'a> {
+        crate::Scene {
+            positions,
+            grid: self.grid(),
+            pickers,
+            picker_radius_m: PICKER_RADIUS_M,
         }
     }
 

@@ -4,16 +4,9 @@ use glam::Vec3A;
 
 use crate::{Camera, RenderParams, Renderer, Scene, Surface, SyntheticCloth};
 
-const PICKER_RADIUS_M: f32 = 0.05;
-
 fn render(params: &RenderParams, cloth: &SyntheticCloth, pickers: &[Vec3A]) -> (Vec<u8>, Renderer) {
     let positions = cloth.positions();
-    let scene = Scene {
-        positions: &positions,
-        grid: cloth.grid(),
-        pickers,
-        picker_radius_m: PICKER_RADIUS_M,
-    };
+    let scene = cloth.scene(&positions, pickers);
     let mut r = Renderer::new(params).unwrap();
     let rgb = r.render(&scene).to_vec();
     (rgb, r)
@@ -257,18 +250,8 @@ fn identical_states_give_identical_bytes() {
         ..SyntheticCloth::flat(96, 58)
     };
     let (pa, pb) = (a.positions(), b.positions());
-    let sa = Scene {
-        positions: &pa,
-        grid: a.grid(),
-        pickers: &pickers,
-        picker_radius_m: 0.05,
-    };
-    let sb = Scene {
-        positions: &pb,
-        grid: b.grid(),
-        pickers: &[],
-        picker_radius_m: 0.05,
-    };
+    let sa = a.scene(&pa, &pickers);
+    let sb = b.scene(&pb, &[]);
     let mut r1 = Renderer::new(&params).unwrap();
     let mut r2 = Renderer::new(&params).unwrap();
     let first = r1.render(&sa).to_vec();
@@ -417,12 +400,7 @@ fn translate_sequence(params: &RenderParams, step_m: f32, frames: usize) -> Flic
             ..SyntheticCloth::flat(49, 30)
         };
         let p = cloth.positions();
-        let scene = Scene {
-            positions: &p,
-            grid: cloth.grid(),
-            pickers: &[],
-            picker_radius_m: 0.05,
-        };
+        let scene = cloth.scene(&p, &[]);
         let lin: Vec<f32> = r
             .render(&scene)
             .iter()
@@ -585,12 +563,7 @@ fn large_frames_lower_the_supersample_factor() {
     let params = RenderParams::default();
     let cloth = SyntheticCloth::flat(49, 30);
     let p = cloth.positions();
-    let scene = Scene {
-        positions: &p,
-        grid: cloth.grid(),
-        pickers: &[],
-        picker_radius_m: 0.05,
-    };
+    let scene = cloth.scene(&p, &[]);
     let mut r = Renderer::new(&params).unwrap();
     r.render_size(&scene, 256, 256).unwrap();
     assert_eq!(r.last_supersample(), 4);

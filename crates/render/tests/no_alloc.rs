@@ -4,7 +4,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use glam::Vec3A;
-use render::{RenderParams, Renderer, Scene, SyntheticCloth};
+use render::{RenderParams, Renderer, SyntheticCloth};
 
 struct Counting;
 
@@ -36,18 +36,8 @@ fn steady_state_rendering_does_not_allocate() {
     };
     let (a, b) = (flat.positions(), folded.positions());
     let pickers = [Vec3A::new(-0.3, 0.1, -0.1), Vec3A::new(-0.3, 0.1, 0.1)];
-    let sa = Scene {
-        positions: &a,
-        grid: flat.grid(),
-        pickers: &pickers,
-        picker_radius_m: 0.05,
-    };
-    let sb = Scene {
-        positions: &b,
-        grid: folded.grid(),
-        pickers: &pickers,
-        picker_radius_m: 0.05,
-    };
+    let sa = flat.scene(&a, &pickers);
+    let sb = folded.scene(&b, &pickers);
     let mut renderer = Renderer::new(&RenderParams::default()).unwrap();
     // Warm up both sizes an env would alternate between (observation and video frame).
     renderer.render(&sa);
