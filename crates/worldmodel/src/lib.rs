@@ -74,6 +74,15 @@ pub use vae::{
 /// Result type of this crate.
 pub type Result<T> = std::result::Result<T, WmError>;
 
+/// A test's scratch directory, `name-<pid>` under the system's temporary directory, removed
+/// if an earlier run left it.
+#[cfg(test)]
+pub(crate) fn fresh_test_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
 /// Runs `f` in a rayon pool of `threads` threads (tests that results do not depend on it).
 #[cfg(test)]
 pub(crate) fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {

@@ -340,8 +340,7 @@ fn residual_flag_is_in_the_checkpoint_arch_and_old_sidecars_read_as_absolute() {
     assert_ne!(new, old);
     // A residual checkpoint does not load as an absolute one.
     let device = Device::flex();
-    let dir = std::env::temp_dir().join(format!("wm-mdrnn-residual-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = crate::fresh_test_dir("wm-mdrnn-residual");
     let small = MdrnnConfig {
         latent_dim: 4,
         hidden_dim: 8,
@@ -432,16 +431,20 @@ fn cell_matches_the_training_forward_for(residual: bool) {
     assert!(cell.step(&[0.0; 4], &[0.0; 8], &state).is_err());
 }
 
-#[test]
-fn open_loop_errors_follow_the_model_step_by_step() {
-    let arch = MdrnnArch {
+/// A residual M of 3-dim states, 8 hidden units and 2 Gaussians.
+fn small_arch() -> MdrnnArch {
+    MdrnnArch {
         latent_dim: 3,
         action_dim: 8,
         hidden_dim: 8,
         gaussians: 2,
         residual: true,
-    };
-    let cell = MdrnnCell::untrained(arch, 3).unwrap();
+    }
+}
+
+#[test]
+fn open_loop_errors_follow_the_model_step_by_step() {
+    let cell = MdrnnCell::untrained(small_arch(), 3).unwrap();
     let ep = &random_walk(1, 6, 3, 4)[0];
     let errors = cell
         .open_loop_errors(std::slice::from_ref(ep), &[2, 9], 2)
@@ -500,14 +503,7 @@ fn open_loop_errors_follow_the_model_step_by_step() {
 
 #[test]
 fn batched_steps_equal_single_steps_and_sampling_follows_tau() {
-    let arch = MdrnnArch {
-        latent_dim: 3,
-        action_dim: 8,
-        hidden_dim: 8,
-        gaussians: 2,
-        residual: true,
-    };
-    let cell = MdrnnCell::untrained(arch, 1).unwrap();
+    let cell = MdrnnCell::untrained(small_arch(), 1).unwrap();
     let z = [0.1, -0.2, 0.3, 1.0, 0.5, -0.5];
     let a: Vec<f32> = (0..16).map(|i| (i as f32 * 0.37).sin()).collect();
     let (mix2, st2) = cell.step(&z, &a, &cell.initial_state(2)).unwrap();
@@ -536,8 +532,7 @@ fn batched_steps_equal_single_steps_and_sampling_follows_tau() {
 #[test]
 fn checkpoint_round_trip_and_wrong_model_errors() {
     let device = Device::flex();
-    let dir = std::env::temp_dir().join(format!("wm-mdrnn-ckpt-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = crate::fresh_test_dir("wm-mdrnn-ckpt");
     let config = MdrnnConfig {
         latent_dim: 6,
         hidden_dim: 16,
@@ -575,8 +570,7 @@ fn checkpoint_round_trip_and_wrong_model_errors() {
 #[test]
 fn training_is_deterministic_and_resumes() {
     let l = 3;
-    let train = linear_system(6, 20, l, 1);
-    let test = linear_system(2, 20, l, 2);
+    let (train, test) = linear_train_test(l);
     let cfg = MdrnnConfig {
         max_epochs: 3,
         ..small_config(l)
@@ -594,8 +588,7 @@ fn training_is_deterministic_and_resumes() {
     let c = run(1, &cfg, None);
     assert_eq!(a.train_loss_history, b.train_loss_history);
     assert_eq!(a.train_loss_history, c.train_loss_history, "1 vs 2 threads");
-    let dir = std::env::temp_dir().join(format!("wm-mdrnn-resume-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = crate::fresh_test_dir("wm-mdrnn-resume");
     run(
         2,
         &MdrnnConfig {
@@ -650,8 +643,7 @@ fn rejects_bad_episodes() {
 #[test]
 fn plateau_and_early_stopping_follow_the_held_out_loss() {
     let l = 3;
-    let train = linear_system(6, 20, l, 1);
-    let test = linear_system(2, 20, l, 2);
+    let (train, test) = linear_train_test(l);
     // A rate too high to settle, so the held-out loss stalls, the rate falls and the run stops.
     let cfg = MdrnnConfig {
         learning_rate: 0.05,
@@ -700,6 +692,12 @@ fn plateau_and_early_stopping_follow_the_held_out_loss() {
     assert_eq!(m.test_loss_history.len(), seen.len());
 }
 
+/// Six training and two held-out episodes of 20 steps of the linear system with `l`-dim
+/// states.
+fn linear_train_test(l: usize) -> (Vec<SequenceEpisode>, Vec<SequenceEpisode>) {
+    (linear_system(6, 20, l, 1), linear_system(2, 20, l, 2))
+}
+
 /// A batch of `b` random windows of `t` steps, with rewards, and dones of both values.
 fn random_batch(b: usize, t: usize, cfg: &MdrnnConfig, seed: u64) -> super::train::Batch {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -718,6 +716,26 @@ fn random_batch(b: usize, t: usize, cfg: &MdrnnConfig, seed: u64) -> super::trai
         .collect();
     let wins: Vec<_> = (0..b).map(|e| (e, 0)).collect();
     super::train::assemble(&episodes, &wins, cfg)
+}
+
+/// The fused host step's loss and gradients on `batch`, with the reward and done terms
+/// weighted `reward` and `done`.
+fn fused_step(
+    weights: &super::train_step::HostWeights,
+    batch: &super::train::Batch,
+    cfg: &MdrnnConfig,
+    reward: f64,
+    done: f64,
+) -> (super::train_step::HostLoss, super::train_step::HostWeights) {
+    let mut grads = super::train_step::HostWeights::zeros(cfg.arch());
+    let loss = super::train_step::loss_and_grads(
+        weights,
+        cfg.arch(),
+        &batch.as_ref(cfg.seq_len),
+        super::train_step::LossWeights { reward, done },
+        Some(&mut grads),
+    );
+    (loss, grads)
 }
 
 /// The fused host step's loss and gradients against burn's autodiff of the same loss.
@@ -747,17 +765,7 @@ fn fused_matches_autodiff_for(residual: bool) {
     let burn_grads = GradientsParams::from_grads(burn_loss.total.backward(), &model);
 
     let weights = model.host_weights().unwrap();
-    let mut grads = super::train_step::HostWeights::zeros(arch);
-    let loss = super::train_step::loss_and_grads(
-        &weights,
-        arch,
-        &batch.as_ref(cfg.seq_len),
-        super::train_step::LossWeights {
-            reward: cfg.reward_weight,
-            done: cfg.done_weight,
-        },
-        Some(&mut grads),
-    );
+    let (loss, grads) = fused_step(&weights, &batch, &cfg, cfg.reward_weight, cfg.done_weight);
     let got = [loss.total, loss.nll, loss.reward_mse, loss.mean_sq_error];
     for (what, (e, g)) in ["total", "nll", "reward mse", "mean sq. error"]
         .iter()
@@ -810,22 +818,8 @@ fn fused_host_step_is_identical_for_any_thread_count() {
     let arch = cfg.arch();
     let weights = Mdrnn::new(arch, 3, &Device::flex()).host_weights().unwrap();
     let batch = random_batch(cfg.batch_size, cfg.seq_len, &cfg, 4);
-    let run = |threads: usize| {
-        crate::in_pool(threads, || {
-            let mut grads = super::train_step::HostWeights::zeros(arch);
-            let loss = super::train_step::loss_and_grads(
-                &weights,
-                arch,
-                &batch.as_ref(cfg.seq_len),
-                super::train_step::LossWeights {
-                    reward: 1.0,
-                    done: 1.0,
-                },
-                Some(&mut grads),
-            );
-            (loss, grads)
-        })
-    };
+    let run =
+        |threads: usize| crate::in_pool(threads, || fused_step(&weights, &batch, &cfg, 1.0, 1.0));
     let one = run(1);
     assert!(one.0.total.is_finite());
     assert!(one.1.w_hh.iter().any(|v| *v != 0.0));

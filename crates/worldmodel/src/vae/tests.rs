@@ -144,8 +144,7 @@ fn same_seed_same_weights_and_losses_whatever_the_thread_count() {
 #[test]
 fn checkpoint_round_trip_and_mismatch_errors() {
     let device = Device::flex();
-    let dir = std::env::temp_dir().join(format!("wm-vae-ckpt-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = crate::fresh_test_dir("wm-vae-ckpt");
     let config = VaeConfig::default();
     let vae = Vae::new(32, 9, &device);
     save_vae(&vae, &dir, "v", &config, None).unwrap();
@@ -228,8 +227,7 @@ fn checkpoint_round_trip_and_mismatch_errors() {
 #[test]
 fn resume_continues_exactly_where_it_stopped() {
     let device = Device::flex();
-    let dir = std::env::temp_dir().join(format!("wm-vae-resume-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = crate::fresh_test_dir("wm-vae-resume");
     let train = synthetic_images(32, 1);
     let test = synthetic_images(8, 2);
     let full = VaeConfig {
