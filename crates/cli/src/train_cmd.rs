@@ -163,65 +163,75 @@ fn on_epoch(bar: &ProgressBar) -> impl FnMut(&EpochProgress) + '_ {
     }
 }
 
+/// Trains V or M with a progress bar over its epochs and prints its summary (`text`):
+/// `epochs`, when given, replaces the config's maximum, the setting `max_epochs` picks.
+fn train_net<S: serde::Serialize + Send>(
+    c: &Common,
+    epochs: Option<usize>,
+    max_epochs: fn(&mut study::Config) -> &mut usize,
+    what: &str,
+    train: impl FnOnce(
+        &study::Config,
+        &train::Device,
+        &mut dyn FnMut(&EpochProgress),
+    ) -> train::Result<S>
+    + Send,
+    text: impl FnOnce(&S) -> String,
+) -> Result<()> {
+    let mut config = c.source.load()?;
+    if let Some(e) = epochs {
+        *max_epochs(&mut config) = e;
+    }
+    let device = c.device(&config)?;
+    let bar = progress_bar(*max_epochs(&mut config), what, "epoch", c.json);
+    let s = with_threads(c.threads, || train(&config, &device, &mut on_epoch(&bar)))??;
+    bar.finish_and_clear();
+    print_summary(c.json, &s, text)
+}
+
 /// Runs `clothwm train ...`.
 pub fn run(cmd: TrainCommand) -> Result<()> {
     match cmd {
         TrainCommand::Vae(a) => {
             let c = &a.common;
-            let mut config = c.source.load()?;
-            if let Some(e) = a.epochs {
-                config.vae.max_epochs = e;
-            }
-            let device = c.device(&config)?;
-            let bar = progress_bar(config.vae.max_epochs, "training V", "epoch", c.json);
-            let s = with_threads(c.threads, || {
-                train::train_vae(
-                    &config,
-                    &a.data,
-                    &c.out,
-                    c.resume,
-                    &device,
-                    &mut on_epoch(&bar),
-                )
-            })??;
-            bar.finish_and_clear();
-            print_summary(c.json, &s, |s| {
-                format!(
-                    "V: {} epochs, train loss {:.2}, test loss {:.2}, {:.0} images/s ({} train / {} held-out images); {} and {} in {:.1} s",
-                    s.epochs,
-                    s.train_loss,
-                    s.test_loss,
-                    s.images_per_s,
-                    s.train_images,
-                    s.test_images,
-                    s.checkpoint.display(),
-                    s.reconstructions.display(),
-                    s.wall_s
-                )
-            })?;
+            train_net(
+                c,
+                a.epochs,
+                |config| &mut config.vae.max_epochs,
+                "training V",
+                |config, device, progress| {
+                    train::train_vae(config, &a.data, &c.out, c.resume, device, progress)
+                },
+                |s| {
+                    format!(
+                        "V: {} epochs, train loss {:.2}, test loss {:.2}, {:.0} images/s ({} train / {} held-out images); {} and {} in {:.1} s",
+                        s.epochs,
+                        s.train_loss,
+                        s.test_loss,
+                        s.images_per_s,
+                        s.train_images,
+                        s.test_images,
+                        s.checkpoint.display(),
+                        s.reconstructions.display(),
+                        s.wall_s
+                    )
+                },
+            )?;
         }
         TrainCommand::Mdrnn(a) => {
             let c = &a.common;
-            let mut config = c.source.load()?;
-            if let Some(e) = a.epochs {
-                config.mdrnn.max_epochs = e;
-            }
-            let device = c.device(&config)?;
-            let bar = progress_bar(config.mdrnn.max_epochs, "training M", "epoch", c.json);
-            let s = with_threads(c.threads, || {
-                train::train_mdrnn(
-                    &config,
-                    &a.data,
-                    &a.state,
-                    &c.out,
-                    c.resume,
-                    &device,
-                    &mut on_epoch(&bar),
-                )
-            })??;
-            bar.finish_and_clear();
-            print_summary(c.json, &s, |s| {
-                format!(
+            train_net(
+                c,
+                a.epochs,
+                |config| &mut config.mdrnn.max_epochs,
+                "training M",
+                |config, device, progress| {
+                    train::train_mdrnn(
+                        config, &a.data, &a.state, &c.out, c.resume, device, progress,
+                    )
+                },
+                |s| {
+                    format!(
                     "M: {} epochs on {}-dim states, NLL train {:.4}, test {:.4} (next = this baseline {:.4}), mean squared error {:.4} (baseline {:.4}), {:.1} sequences/s; {} in {:.1} s",
                     s.epochs,
                     s.state_dim,
@@ -243,7 +253,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                         )
                     })
                     .collect::<String>()
-            })?;
+                },
+            )?;
         }
         TrainCommand::Controller(a) => {
             let c = &a.common;
