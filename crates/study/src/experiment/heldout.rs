@@ -14,9 +14,11 @@ use crate::config::Config;
 use crate::rundir::{EvalController, EvalRecord, SeedState};
 use crate::seeds;
 
-/// Evaluates the best controller and the CMA-ES mean of `state` with the models `m`;
+/// Evaluates the best controller and the CMA-ES mean of `state` with the models `m`, or with
+/// `plan` the planner with the iteration's M (recorded as the "best" controller);
 /// `env_config` is the variant's training env, `tag` its (variant id, iteration). Returns
 /// nothing when the evaluation is off (`heldout_variations = 0`) or no candidate has run.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn evaluate_heldout(
     config: &Config,
     env_config: &EnvConfig,
@@ -25,68 +27,54 @@ pub(super) fn evaluate_heldout(
     seed: u64,
     tag: (&str, usize),
     runner: &dyn RolloutRunner,
+    plan: bool,
 ) -> Result<Vec<EvalRecord>, ExperimentError> {
     let k = config.study.heldout_variations;
-    if k == 0 || state.best_params.is_empty() {
+    if k == 0 || (!plan && state.best_params.is_empty()) {
         return Ok(Vec::new());
     }
-    let controllers = [EvalController::Best, EvalController::Mean];
-    let params = vec![
-        state.best_params.clone(),
-        state.es.mean().iter().map(|&v| v as f32).collect(),
-    ];
-    let run = |env: &EnvConfig, per: usize, episode_seeds: Vec<u64>| {
-        let episodes = runner.evaluate(env, m, &params, per, &episode_seeds, false)?;
-        Ok::<_, ExperimentError>(episodes.into_iter().map(|e| e.outcome).collect::<Vec<_>>())
-    };
     let heldout_env = heldout_env(config, env_config);
-    // Episode seed i picks held-out variation i.
-    let heldout = run(&heldout_env, k, (0..2).flat_map(|_| 0..k as u64).collect())?;
     let start_seed = seeds::evaluation(seed, 0, 0, 0);
-    let start = run(env_config, 1, vec![start_seed; 2])?;
+    // Each controller's k held-out episodes, one after the other, and its start episode.
+    let (controllers, heldout, start): (&[EvalController], _, _) = if plan {
+        let planner = Planner::of(config, m)?;
+        let run =
+            |env: &EnvConfig, seeds: Vec<u64>| -> Result<Vec<EpisodeOutcome>, ExperimentError> {
+                let mut recorders = vec![(); seeds.len()];
+                Ok(
+                    evaluate_planner(env, &m.perception, planner, &seeds, &mut recorders)?
+                        .into_iter()
+                        .map(|(o, _)| o)
+                        .collect(),
+                )
+            };
+        (
+            &[EvalController::Best],
+            run(&heldout_env, (0..k as u64).collect())?,
+            run(env_config, vec![start_seed])?,
+        )
+    } else {
+        let params = vec![
+            state.best_params.clone(),
+            state.es.mean().iter().map(|&v| v as f32).collect(),
+        ];
+        let run = |env: &EnvConfig, per: usize, episode_seeds: Vec<u64>| {
+            let episodes = runner.evaluate(env, m, &params, per, &episode_seeds, false)?;
+            Ok::<_, ExperimentError>(episodes.into_iter().map(|e| e.outcome).collect::<Vec<_>>())
+        };
+        // Episode seed i picks held-out variation i.
+        (
+            &[EvalController::Best, EvalController::Mean],
+            run(&heldout_env, k, (0..2).flat_map(|_| 0..k as u64).collect())?,
+            run(env_config, 1, vec![start_seed; 2])?,
+        )
+    };
     Ok(controllers
         .iter()
         .zip(heldout.chunks(k))
         .zip(&start)
         .map(|((&controller, held), start)| record(state, seed, tag, controller, held, start))
         .collect())
-}
-
-/// A planning variant's held-out evaluation: the planner with the iteration's M on the
-/// held-out cloths and the training start state, recorded as its "best" controller.
-pub(super) fn evaluate_heldout_planned(
-    config: &Config,
-    env_config: &EnvConfig,
-    m: &Models,
-    state: &SeedState,
-    seed: u64,
-    tag: (&str, usize),
-) -> Result<Vec<EvalRecord>, ExperimentError> {
-    let k = config.study.heldout_variations;
-    if k == 0 {
-        return Ok(Vec::new());
-    }
-    let planner = Planner::of(config, m)?;
-    let heldout_env = heldout_env(config, env_config);
-    let run = |env: &EnvConfig, seeds: Vec<u64>| -> Result<Vec<EpisodeOutcome>, ExperimentError> {
-        let mut recorders = vec![(); seeds.len()];
-        Ok(
-            evaluate_planner(env, &m.perception, planner, &seeds, &mut recorders)?
-                .into_iter()
-                .map(|(o, _)| o)
-                .collect(),
-        )
-    };
-    let heldout = run(&heldout_env, (0..k as u64).collect())?;
-    let start = run(env_config, vec![seeds::evaluation(seed, 0, 0, 0)])?;
-    Ok(vec![record(
-        state,
-        seed,
-        tag,
-        EvalController::Best,
-        &heldout,
-        &start[0],
-    )])
 }
 
 /// The training env on `study.heldout_variations` variations drawn from

@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use worldmodel::Device;
 
 use super::agent::Perception;
-use super::heldout::{evaluate_heldout, evaluate_heldout_planned};
+use super::heldout::evaluate_heldout;
 use super::{
     Budget, Engine, ExperimentError, GenerationKind, Position, Progress, RolloutRunner, Schedule,
     Search, Shared, mdrnn_config, models, pictures, planner, vae_config,
@@ -274,20 +274,16 @@ impl<'a> VariantSeed<'a> {
         self.progress.status(&format!(
             "{id} seed {seed}: held-out evaluation of iteration {it}"
         ));
-        let records = match self.variant.procedure {
-            Procedure::Plan => {
-                evaluate_heldout_planned(self.config, &self.env_config, m, state, seed, (id, it))?
-            }
-            _ => evaluate_heldout(
-                self.config,
-                &self.env_config,
-                m,
-                state,
-                seed,
-                (id, it),
-                self.runner,
-            )?,
-        };
+        let records = evaluate_heldout(
+            self.config,
+            &self.env_config,
+            m,
+            state,
+            seed,
+            (id, it),
+            self.runner,
+            self.variant.procedure == Procedure::Plan,
+        )?;
         for r in &records {
             rundir::append_eval(&self.dir, r)?;
         }
