@@ -141,59 +141,46 @@ pub fn score_in_model(
     let per_seq = (h * ACTION_DIM).max(1);
     let n = seqs.len() / per_seq;
     let chunk = n.div_ceil(rayon::current_num_threads().max(1)).max(1);
+    let l = z.len();
+    // Sequences `first..` of the chunk `seqs`, stepped as one batch.
+    let score_batch = |first: usize, seqs: &[f32]| -> Result<Vec<f64>, ExperimentError> {
+        let n = seqs.len() / per_seq;
+        let mut zb: Vec<f32> = z.repeat(n);
+        let mut state = LstmState {
+            h: memory.h.repeat(n),
+            c: memory.c.repeat(n),
+            batch: n,
+        };
+        let mut rngs: Vec<ChaCha8Rng> = (0..n)
+            .map(|i| ChaCha8Rng::seed_from_u64(derive(sample_seed, &[(first + i) as u64])))
+            .collect();
+        let mut scores = vec![0.0f64; n];
+        let mut actions = vec![0.0f32; n * ACTION_DIM];
+        for t in 0..h {
+            for (i, a) in actions.chunks_exact_mut(ACTION_DIM).enumerate() {
+                let at = (i * h + t) * ACTION_DIM;
+                a.copy_from_slice(&seqs[at..at + ACTION_DIM]);
+            }
+            let (mixtures, next) = cell.step(&zb, &actions, &state)?;
+            for (((score, mix), zi), rng) in scores
+                .iter_mut()
+                .zip(&mixtures)
+                .zip(zb.chunks_exact_mut(l))
+                .zip(&mut rngs)
+            {
+                *score += f64::from(mix.reward);
+                zi.copy_from_slice(&sample_next(mix, temperature, rng));
+            }
+            state = next;
+        }
+        Ok(scores)
+    };
     let scores: Vec<Vec<f64>> = seqs
         .par_chunks(chunk * per_seq)
         .enumerate()
-        .map(|(c, part)| {
-            let first = c * chunk;
-            score_batch(cell, z, memory, part, h, temperature, sample_seed, first)
-        })
+        .map(|(c, part)| score_batch(c * chunk, part))
         .collect::<Result<_, _>>()?;
     Ok(scores.concat())
-}
-
-#[allow(clippy::too_many_arguments)]
-fn score_batch(
-    cell: &MdrnnCell,
-    z: &[f32],
-    memory: &LstmState,
-    seqs: &[f32],
-    h: usize,
-    temperature: f32,
-    sample_seed: u64,
-    first: usize,
-) -> Result<Vec<f64>, ExperimentError> {
-    let n = seqs.len() / (h * ACTION_DIM).max(1);
-    let mut zb: Vec<f32> = z.repeat(n);
-    let mut state = LstmState {
-        h: memory.h.repeat(n),
-        c: memory.c.repeat(n),
-        batch: n,
-    };
-    let mut rngs: Vec<ChaCha8Rng> = (0..n)
-        .map(|i| ChaCha8Rng::seed_from_u64(derive(sample_seed, &[(first + i) as u64])))
-        .collect();
-    let l = z.len();
-    let mut scores = vec![0.0f64; n];
-    let mut actions = vec![0.0f32; n * ACTION_DIM];
-    for t in 0..h {
-        for (i, a) in actions.chunks_exact_mut(ACTION_DIM).enumerate() {
-            let at = (i * h + t) * ACTION_DIM;
-            a.copy_from_slice(&seqs[at..at + ACTION_DIM]);
-        }
-        let (mixtures, next) = cell.step(&zb, &actions, &state)?;
-        for (((score, mix), zi), rng) in scores
-            .iter_mut()
-            .zip(&mixtures)
-            .zip(zb.chunks_exact_mut(l))
-            .zip(&mut rngs)
-        {
-            *score += f64::from(mix.reward);
-            zi.copy_from_slice(&sample_next(mix, temperature, rng));
-        }
-        state = next;
-    }
-    Ok(scores)
 }
 
 /// One CMA-ES generation inside M: asks for candidates, runs
