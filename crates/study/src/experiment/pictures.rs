@@ -5,7 +5,8 @@ use std::path::Path;
 
 use dataset::Rollout;
 use foldenv::{
-    ClothFoldEnv, EnvConfig, PolicyKind, VideoEvery, VideoRecorder, make_policy, run_episode,
+    ClothFoldEnv, EnvConfig, EpisodeSummary, PolicyKind, VideoEvery, VideoRecorder, make_policy,
+    run_episode,
 };
 use glam::Vec3A;
 use rand::SeedableRng;
@@ -33,24 +34,38 @@ fn mkdir(dir: &Path) -> Result<(), ExperimentError> {
     std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))
 }
 
+/// Runs one episode of the policy `kind` from the study's base seed into `dir`: its GIF
+/// ([`ROLLOUT_GIF`]) and last frame ([`FINAL_PNG`]).
+fn record_policy(
+    config: &Config,
+    kind: PolicyKind,
+    dir: &Path,
+) -> Result<EpisodeSummary, ExperimentError> {
+    mkdir(dir)?;
+    let size = config.study.video_size_px;
+    let mut env = ClothFoldEnv::new(config.env.clone())?;
+    let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(&config.env))?;
+    let mut recorder = VideoRecorder::new(Some(gif), size, VideoEvery::Step, false);
+    let mut policy = make_policy(kind, &config.policy);
+    let s = run_episode(
+        &mut env,
+        policy.as_mut(),
+        config.study.base_seed,
+        &mut recorder,
+    )?;
+    if let Some(frame) = recorder.finish()? {
+        write_png(dir.join(FINAL_PNG), &frame)?;
+    }
+    Ok(s)
+}
+
 /// The scripted fold, the ceiling of every plot: `RUN/oracle.json` and `RUN/oracle/`.
 pub fn oracle(config: &Config, out: &Path, progress: &dyn Progress) -> Result<(), ExperimentError> {
     if out.join(rundir::ORACLE_JSON).exists() {
         return Ok(());
     }
     progress.status("recording the scripted oracle");
-    let dir = out.join(ORACLE_DIR);
-    mkdir(&dir)?;
-    let size = config.study.video_size_px;
-    let mut env = ClothFoldEnv::new(config.env.clone())?;
-    let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(&config.env))?;
-    let mut recorder = VideoRecorder::new(Some(gif), size, VideoEvery::Step, false);
-    let mut policy = make_policy(PolicyKind::Scripted, &config.policy);
-    let seed = config.study.base_seed;
-    let s = run_episode(&mut env, policy.as_mut(), seed, &mut recorder)?;
-    if let Some(frame) = recorder.finish()? {
-        write_png(dir.join(FINAL_PNG), &frame)?;
-    }
+    let s = record_policy(config, PolicyKind::Scripted, &out.join(ORACLE_DIR))?;
     OracleRecord::new(s.episode_return, s.final_normalized_performance.into()).save(out)?;
     Ok(())
 }
@@ -71,22 +86,11 @@ pub fn cem_oracle(
         c.iterations, c.population, c.horizon
     ));
     let t0 = std::time::Instant::now();
-    let dir = out.join(rundir::CEM_ORACLE_DIR);
-    mkdir(&dir)?;
-    let size = config.study.video_size_px;
-    let mut env = ClothFoldEnv::new(config.env.clone())?;
-    let gif = GifWriter::create(dir.join(ROLLOUT_GIF), size, size, gif_delay_cs(&config.env))?;
-    let mut recorder = VideoRecorder::new(Some(gif), size, VideoEvery::Step, false);
-    let mut policy = make_policy(PolicyKind::CemOracle, &config.policy);
-    let s = run_episode(
-        &mut env,
-        policy.as_mut(),
-        config.study.base_seed,
-        &mut recorder,
+    let s = record_policy(
+        config,
+        PolicyKind::CemOracle,
+        &out.join(rundir::CEM_ORACLE_DIR),
     )?;
-    if let Some(frame) = recorder.finish()? {
-        write_png(dir.join(FINAL_PNG), &frame)?;
-    }
     let record = rundir::CemOracleRecord {
         final_png: format!("{}/{FINAL_PNG}", rundir::CEM_ORACLE_DIR),
         gif: format!("{}/{ROLLOUT_GIF}", rundir::CEM_ORACLE_DIR),
