@@ -10,22 +10,9 @@ pub use state::SeedState;
 
 /// The `open_loop.json` record of M's open-loop `errors` on `held_out_episodes` held-out
 /// episodes: only the step counts some episode was long enough for.
-pub fn open_loop_record(
-    held_out_episodes: usize,
-    errors: &[worldmodel::OpenLoopError],
-) -> OpenLoopRecord {
+pub fn open_loop_record(held_out_episodes: usize, errors: &[OpenLoopError]) -> OpenLoopRecord {
     OpenLoopRecord {
         held_out_episodes,
-        errors: errors
-            .iter()
-            .filter(|e| e.windows > 0)
-            .map(|e| OpenLoopError {
-                k: e.k,
-                mse: e.mse,
-                copy_mse: e.copy_mse,
-                reward_mae: e.reward_mae,
-                windows: e.windows,
-            })
-            .collect(),
+        errors: errors.iter().filter(|e| e.windows > 0).copied().collect(),
     }
 }

@@ -11,6 +11,9 @@ use burn::tensor::Device;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+/// M's open-loop prediction error `k` steps ahead ([`MdrnnCell::open_loop_errors`]), the
+/// type `open_loop.json` records.
+pub use runformat::rundir::OpenLoopError;
 
 /// LSTM state of a batch of rollouts, plain Rust.
 #[derive(Clone, Debug, PartialEq)]
@@ -422,22 +425,6 @@ mod kernel_tests {
         assert_eq!(a, b);
         assert!(a.iter().any(|v| *v != 0.25));
     }
-}
-
-/// M's open-loop prediction error `k` steps ahead ([`MdrnnCell::open_loop_errors`]).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct OpenLoopError {
-    /// Steps predicted ahead.
-    pub k: usize,
-    /// Mean squared error per state dimension of M's k-step prediction.
-    pub mse: f64,
-    /// The same for "nothing moves" (the state k steps earlier): the baseline a useful
-    /// model beats.
-    pub copy_mse: f64,
-    /// Mean absolute error of M's predicted reward for the k-th step.
-    pub reward_mae: f64,
-    /// Predictions averaged (start steps over all episodes).
-    pub windows: usize,
 }
 
 impl MdrnnCell {
