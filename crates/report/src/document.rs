@@ -655,30 +655,24 @@ pub fn html(doc: &Doc, extra_notes: &mut Vec<String>) -> String {
             cap = xml_escape(&figure_caption(&f.name)),
         )
     };
-    let learning: Vec<&RenderedFigure> = doc
-        .figures
-        .iter()
-        .filter(|f| f.name.starts_with("learning_curve_"))
-        .collect();
-    if !learning.is_empty() {
-        h.push_str("<h2>Learning curves</h2>\n<div class=\"grid2\">\n");
-        for f in learning {
-            h.push_str(&fig(f));
+    // The figures whose names start with `prefix`, two to a row under the heading `title`
+    // (nothing when there are none).
+    let mut grid = |title: &str, prefix: &str| {
+        let figures: Vec<&RenderedFigure> = doc
+            .figures
+            .iter()
+            .filter(|f| f.name.starts_with(prefix))
+            .collect();
+        if !figures.is_empty() {
+            h.push_str(&format!("<h2>{title}</h2>\n<div class=\"grid2\">\n"));
+            for f in figures {
+                h.push_str(&fig(f));
+            }
+            h.push_str("</div>\n");
         }
-        h.push_str("</div>\n");
-    }
-    let efficiency: Vec<&RenderedFigure> = doc
-        .figures
-        .iter()
-        .filter(|f| f.name.starts_with("sample_efficiency_"))
-        .collect();
-    if !efficiency.is_empty() {
-        h.push_str("<h2>Sample efficiency</h2>\n<div class=\"grid2\">\n");
-        for f in efficiency {
-            h.push_str(&fig(f));
-        }
-        h.push_str("</div>\n");
-    }
+    };
+    grid("Learning curves", "learning_curve_");
+    grid("Sample efficiency", "sample_efficiency_");
     let beyond = super::beyond::tables(doc.run);
     if !beyond.is_empty() {
         h.push_str("<h2>Beyond the study <small>(M as a model)</small></h2>\n");

@@ -13,7 +13,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
-use super::analysis::{CurvePoint, VariantCurves};
+use super::analysis::{CurvePoint, SeedCurves, VariantCurves};
 use super::error::ReportError;
 use crate::ReportConfig;
 use runformat::variants::{Group, Variant};
@@ -422,13 +422,11 @@ impl Plot for LearningCurve<'_> {
         let n_seeds = c.seeds.len();
         let multi = n_seeds >= 2;
 
+        // A legend entry's text with several seeds, and with one.
+        let label =
+            |several: &str, one: &str| -> String { if multi { several } else { one }.into() };
         let mut legend: Vec<(String, Swatch)> = vec![(
-            if multi {
-                "best so far, mean over seeds"
-            } else {
-                "best so far"
-            }
-            .into(),
+            label("best so far, mean over seeds", "best so far"),
             Swatch::Line(colour.to_rgba(), 3),
         )];
         if multi {
@@ -442,21 +440,17 @@ impl Plot for LearningCurve<'_> {
             ));
         }
         legend.push((
-            if multi {
-                "generation mean return, mean over seeds"
-            } else {
-                "generation mean return"
-            }
-            .into(),
+            label(
+                "generation mean return, mean over seeds",
+                "generation mean return",
+            ),
             Swatch::Line(grey.to_rgba(), 2),
         ));
         legend.push((
-            if multi {
-                "generation mean, 95% CI across seeds"
-            } else {
-                "generation mean, 95% CI over candidates"
-            }
-            .into(),
+            label(
+                "generation mean, 95% CI across seeds",
+                "generation mean, 95% CI over candidates",
+            ),
             Swatch::Band(grey.mix(0.25)),
         ));
         if !c.iteration_starts.is_empty() {
@@ -514,64 +508,61 @@ impl Plot for LearningCurve<'_> {
                 .map(|p| (p.generation as f64, p.value.low, p.value.high))
                 .collect()
         };
-        // Generation mean: band, per-seed thin lines, mean line.
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                band_points(&tri(&c.mean_return)),
-                grey.mix(0.16).filled(),
-            )))
-            .map_err(err)?;
-        if multi {
-            for s in &c.seeds {
+        // One statistic: its band (when `band`), the seeds' thin lines (`per_seed`, with
+        // several seeds) and its mean line, in `colour` with the band's and the seeds' mixes
+        // and the mean line's width.
+        let mut draw_statistic = |pts: &[CurvePoint],
+                                  per_seed: fn(&SeedCurves) -> &[f64],
+                                  band: bool,
+                                  colour: RGBColor,
+                                  (band_mix, seed_mix, width): (f64, f64, u32)|
+         -> Result<(), String> {
+            if band {
                 chart
-                    .draw_series(LineSeries::new(
-                        s.mean_return
-                            .iter()
-                            .enumerate()
-                            .map(|(g, &v)| (g as f64, v))
-                            .filter(|(_, v)| v.is_finite()),
-                        grey.mix(0.4).stroke_width(1),
-                    ))
+                    .draw_series(std::iter::once(Polygon::new(
+                        band_points(&tri(pts)),
+                        colour.mix(band_mix).filled(),
+                    )))
                     .map_err(err)?;
             }
-        }
-        chart
-            .draw_series(LineSeries::new(
-                c.mean_return
-                    .iter()
-                    .map(|p| (p.generation as f64, p.value.mean)),
-                grey.stroke_width(2),
-            ))
-            .map_err(err)?;
-        // Best so far: band across seeds, per-seed thin lines, mean line.
-        if multi {
+            if multi {
+                for s in &c.seeds {
+                    chart
+                        .draw_series(LineSeries::new(
+                            per_seed(s)
+                                .iter()
+                                .enumerate()
+                                .map(|(g, &v)| (g as f64, v))
+                                .filter(|(_, v)| v.is_finite()),
+                            colour.mix(seed_mix).stroke_width(1),
+                        ))
+                        .map_err(err)?;
+                }
+            }
             chart
-                .draw_series(std::iter::once(Polygon::new(
-                    band_points(&tri(&c.best_so_far_return)),
-                    colour.mix(0.2).filled(),
-                )))
+                .draw_series(LineSeries::new(
+                    pts.iter().map(|p| (p.generation as f64, p.value.mean)),
+                    colour.stroke_width(width),
+                ))
                 .map_err(err)?;
-            for s in &c.seeds {
-                chart
-                    .draw_series(LineSeries::new(
-                        s.best_so_far_return
-                            .iter()
-                            .enumerate()
-                            .map(|(g, &v)| (g as f64, v))
-                            .filter(|(_, v)| v.is_finite()),
-                        colour.mix(0.6).stroke_width(1),
-                    ))
-                    .map_err(err)?;
-            }
-        }
-        chart
-            .draw_series(LineSeries::new(
-                c.best_so_far_return
-                    .iter()
-                    .map(|p| (p.generation as f64, p.value.mean)),
-                colour.stroke_width(3),
-            ))
-            .map_err(err)?;
+            Ok(())
+        };
+        // Generation mean: band, per-seed thin lines, mean line.
+        draw_statistic(
+            &c.mean_return,
+            |s| &s.mean_return,
+            true,
+            grey,
+            (0.16, 0.4, 2),
+        )?;
+        // Best so far: band across seeds, per-seed thin lines, mean line.
+        draw_statistic(
+            &c.best_so_far_return,
+            |s| &s.best_so_far_return,
+            multi,
+            colour,
+            (0.2, 0.6, 3),
+        )?;
         draw_legend(&legend_area, &legend, fonts, &column_x)
     }
 }
