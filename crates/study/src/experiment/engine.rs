@@ -12,7 +12,9 @@ use std::time::Instant;
 use dataset::Rollout;
 use foldenv::EnvConfig;
 
-use super::{ExperimentError, RolloutRunner, Search, agent, dream, planner, restart_if_stopped};
+use super::{
+    Evaluation, ExperimentError, RolloutRunner, Search, agent, dream, planner, restart_if_stopped,
+};
 use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{self, GenerationRecord, SeedState};
@@ -167,14 +169,14 @@ impl Engine<'_> {
         let seeds_g: Vec<u64> = (0..params.len() * k)
             .map(|i| seeds::evaluation(self.seed, g, i / k, i % k))
             .collect();
-        let episodes = self.runner.evaluate(
-            self.env,
-            self.models,
+        let episodes = self.runner.evaluate(&Evaluation {
+            env: self.env,
+            models: self.models,
             params,
-            k,
-            &seeds_g,
-            self.record_rollouts,
-        )?;
+            per_candidate: k,
+            seeds: &seeds_g,
+            record: self.record_rollouts,
+        })?;
         let (outcomes, rollouts): (Vec<agent::EpisodeOutcome>, Vec<Option<Rollout>>) =
             episodes.into_iter().map(|e| (e.outcome, e.rollout)).unzip();
         let mean_of = |f: &dyn Fn(&agent::EpisodeOutcome) -> f64| -> Vec<f64> {

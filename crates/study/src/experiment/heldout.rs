@@ -8,7 +8,7 @@ use foldenv::EnvConfig;
 
 use super::agent::EpisodeOutcome;
 use super::planner::{Planner, evaluate_planner};
-use super::{ExperimentError, RolloutRunner};
+use super::{Evaluation, ExperimentError, RolloutRunner};
 use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{EvalController, EvalRecord, SeedState};
@@ -59,7 +59,14 @@ pub(super) fn evaluate_heldout(
             state.es.mean().iter().map(|&v| v as f32).collect(),
         ];
         let run = |env: &EnvConfig, per: usize, episode_seeds: Vec<u64>| {
-            let episodes = runner.evaluate(env, m, &params, per, &episode_seeds, false)?;
+            let episodes = runner.evaluate(&Evaluation {
+                env,
+                models: m,
+                params: &params,
+                per_candidate: per,
+                seeds: &episode_seeds,
+                record: false,
+            })?;
             Ok::<_, ExperimentError>(episodes.into_iter().map(|e| e.outcome).collect::<Vec<_>>())
         };
         // Episode seed i picks held-out variation i.

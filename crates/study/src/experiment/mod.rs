@@ -32,7 +32,7 @@ use crate::seeds;
 use crate::variants::{Procedure, StateKind, Variant};
 pub use engine::{Engine, GenerationKind};
 pub(crate) use procedure::carried_over;
-pub use rollouts::{Local, RolloutRunner};
+pub use rollouts::{Evaluation, Local, RandomCollection, RolloutRunner};
 
 /// Errors of a study run. Each names what failed and, where it helps, the file.
 #[derive(Debug, thiserror::Error)]
@@ -423,7 +423,14 @@ impl Shared {
             let writer = DatasetWriter::create(&random_dir, WriteMode::Overwrite)?;
             let mut env = config.env.clone();
             env.observation.mode = ObservationMode::Both;
-            runner.collect_random(&env, &config.policy, n, seed, writer, &|| {})?;
+            runner.collect_random(RandomCollection {
+                env: &env,
+                policy: &config.policy,
+                rollouts: n,
+                seed,
+                writer,
+                on_done: &|| {},
+            })?;
         }
         let data = dataset::Dataset::open(&random_dir)?;
         let random: Vec<PathBuf> = data.paths().to_vec();

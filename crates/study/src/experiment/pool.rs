@@ -16,16 +16,15 @@ use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::time::{Duration, Instant};
 
 use dataset::{DatasetWriter, Rollout};
+use foldenv::PolicyKind;
 use foldenv::collect::{self, RolloutStats};
-use foldenv::{EnvConfig, PolicyConfig, PolicyKind};
 use serde::Serialize;
 
 use super::ExperimentError;
 use super::rollouts::{
-    AGENT_CACHE, AgentSpec, Answer, Episode, Reply, RolloutRunner, Task, Worker, build_id, decode,
-    encode, fnv1a,
+    AGENT_CACHE, AgentSpec, Answer, Episode, Evaluation, RandomCollection, Reply, RolloutRunner,
+    Task, Worker, build_id, decode, encode, fnv1a,
 };
-use crate::assemble::Models;
 
 /// Moves messages between the first rank (0) and the workers (1..=`workers()`).
 pub trait Transport {
@@ -489,15 +488,15 @@ fn next(rx: &Receiver<UnitResult>) -> Result<(usize, Answer), ExperimentError> {
 }
 
 impl RolloutRunner for Pool {
-    fn evaluate(
-        &self,
-        env: &EnvConfig,
-        models: &Models,
-        params: &[Vec<f32>],
-        per_candidate: usize,
-        seeds: &[u64],
-        record: bool,
-    ) -> Result<Vec<Episode>, ExperimentError> {
+    fn evaluate(&self, batch: &Evaluation<'_>) -> Result<Vec<Episode>, ExperimentError> {
+        let Evaluation {
+            env,
+            models,
+            params,
+            per_candidate,
+            seeds,
+            record,
+        } = *batch;
         let n = seeds.len();
         if n == 0 {
             return Ok(Vec::new());
@@ -543,15 +542,15 @@ impl RolloutRunner for Pool {
         Ok(episodes)
     }
 
-    fn collect_random(
-        &self,
-        env: &EnvConfig,
-        policy: &PolicyConfig,
-        rollouts: usize,
-        seed: u64,
-        writer: DatasetWriter,
-        on_done: &(dyn Fn() + Sync),
-    ) -> Result<(), ExperimentError> {
+    fn collect_random(&self, job: RandomCollection<'_>) -> Result<(), ExperimentError> {
+        let RandomCollection {
+            env,
+            policy,
+            rollouts,
+            seed,
+            writer,
+            on_done,
+        } = job;
         foldenv::ClothFoldEnv::new(env.clone())?;
         if rollouts == 0 {
             collect::finish(env, PolicyKind::Random, seed, writer, &[])?;
@@ -639,8 +638,10 @@ pub fn serve<T: WorkerTransport>(transport: &mut T, threads: usize) -> Result<()
 mod tests {
     use std::sync::mpsc::{Receiver, Sender, channel};
 
+    use foldenv::EnvConfig;
+
     use super::*;
-    use crate::assemble::MemoryPart;
+    use crate::assemble::{MemoryPart, Models};
     use crate::config::Config;
     use crate::experiment::agent::Perception;
     use crate::experiment::rollouts::Local;
@@ -742,13 +743,18 @@ mod tests {
             })
             .collect();
         let seeds: Vec<u64> = (0..6).map(|i| 100 + i).collect();
-        let here = Local
-            .evaluate(&env, &models, &params, 2, &seeds, true)
-            .unwrap();
+        let batch = Evaluation {
+            env: &env,
+            models: &models,
+            params: &params,
+            per_candidate: 2,
+            seeds: &seeds,
+            record: true,
+        };
+        let here = Local.evaluate(&batch).unwrap();
         for workers in [1, 3] {
             let (there, served) = with_pool(workers, Duration::from_secs(60), |pool| {
-                pool.evaluate(&env, &models, &params, 2, &seeds, true)
-                    .unwrap()
+                pool.evaluate(&batch).unwrap()
             });
             let stats = served.unwrap();
             assert_eq!(there.len(), here.len());
@@ -774,13 +780,17 @@ mod tests {
         let env = smoke_env(&config);
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("here"), dir.path().join("there"));
-        let writer =
-            |d: &std::path::Path| DatasetWriter::create(d, dataset::WriteMode::New).unwrap();
-        Local
-            .collect_random(&env, &config.policy, 5, 9, writer(&a), &|| {})
-            .unwrap();
+        let job = |d: &std::path::Path| RandomCollection {
+            env: &env,
+            policy: &config.policy,
+            rollouts: 5,
+            seed: 9,
+            writer: DatasetWriter::create(d, dataset::WriteMode::New).unwrap(),
+            on_done: &|| {},
+        };
+        Local.collect_random(job(&a)).unwrap();
         let (done, served) = with_pool(2, Duration::from_secs(60), |pool| {
-            pool.collect_random(&env, &config.policy, 5, 9, writer(&b), &|| {})
+            pool.collect_random(job(&b))
         });
         done.unwrap();
         served.unwrap();
@@ -829,7 +839,16 @@ mod tests {
         }));
         let (pool, dispatcher) = connect(hub, Duration::from_millis(300)).unwrap();
         let (result, served) = std::thread::scope(|s| {
-            let user = s.spawn(move || pool.evaluate(&env, &models, &params, 1, &[1], false));
+            let user = s.spawn(move || {
+                pool.evaluate(&Evaluation {
+                    env: &env,
+                    models: &models,
+                    params: &params,
+                    per_candidate: 1,
+                    seeds: &[1],
+                    record: false,
+                })
+            });
             let served = dispatcher.run();
             (user.join().unwrap(), served)
         });

@@ -30,31 +30,48 @@ pub struct Episode {
     pub rollout: Option<Rollout>,
 }
 
+/// Rollouts of one agent for a [`RolloutRunner`]: one per entry of `seeds` in `env` with
+/// the agent `models`, rollout `i` with C's parameters `params[i / per_candidate]`.
+#[derive(Clone, Copy)]
+pub struct Evaluation<'a> {
+    /// The env.
+    pub env: &'a EnvConfig,
+    /// The agent.
+    pub models: &'a Models,
+    /// C's parameters, one entry per candidate.
+    pub params: &'a [Vec<f32>],
+    /// Rollouts of each candidate.
+    pub per_candidate: usize,
+    /// Each rollout's episode seed.
+    pub seeds: &'a [u64],
+    /// Whether to record each rollout.
+    pub record: bool,
+}
+
+/// Random rollouts for a [`RolloutRunner`]: `rollouts` of them from `seed` in `env`, written
+/// into `writer` (then its manifest), `on_done` called after each is written.
+pub struct RandomCollection<'a> {
+    /// The env.
+    pub env: &'a EnvConfig,
+    /// The random policy's settings.
+    pub policy: &'a PolicyConfig,
+    /// How many rollouts.
+    pub rollouts: usize,
+    /// The dataset's seed.
+    pub seed: u64,
+    /// Where they go.
+    pub writer: DatasetWriter,
+    /// Called after each rollout is written.
+    pub on_done: &'a (dyn Fn() + Sync),
+}
+
 /// Runs the study's rollouts: a generation's episodes and the random data.
 pub trait RolloutRunner: Sync {
-    /// Runs one rollout per entry of `seeds` in `env` with the agent `models`; rollout `i`
-    /// uses C's parameters `params[i / per_candidate]`. Records each rollout if `record`.
-    fn evaluate(
-        &self,
-        env: &EnvConfig,
-        models: &Models,
-        params: &[Vec<f32>],
-        per_candidate: usize,
-        seeds: &[u64],
-        record: bool,
-    ) -> Result<Vec<Episode>, ExperimentError>;
+    /// Runs the rollouts of `batch`, recording each if it asks.
+    fn evaluate(&self, batch: &Evaluation<'_>) -> Result<Vec<Episode>, ExperimentError>;
 
-    /// Collects `rollouts` random rollouts from `seed` into `writer` (then its manifest),
-    /// calling `on_done` after each is written.
-    fn collect_random(
-        &self,
-        env: &EnvConfig,
-        policy: &PolicyConfig,
-        rollouts: usize,
-        seed: u64,
-        writer: DatasetWriter,
-        on_done: &(dyn Fn() + Sync),
-    ) -> Result<(), ExperimentError>;
+    /// Collects the random rollouts of `job`.
+    fn collect_random(&self, job: RandomCollection<'_>) -> Result<(), ExperimentError>;
 }
 
 /// Every rollout in this process, in parallel over its threads.
@@ -62,42 +79,27 @@ pub trait RolloutRunner: Sync {
 pub struct Local;
 
 impl RolloutRunner for Local {
-    fn evaluate(
-        &self,
-        env: &EnvConfig,
-        models: &Models,
-        params: &[Vec<f32>],
-        per_candidate: usize,
-        seeds: &[u64],
-        record: bool,
-    ) -> Result<Vec<Episode>, ExperimentError> {
+    fn evaluate(&self, batch: &Evaluation<'_>) -> Result<Vec<Episode>, ExperimentError> {
+        let m = batch.models;
         run_episodes(
-            env,
-            (&models.perception, &models.memory, &models.brain),
-            params,
-            per_candidate,
-            seeds,
-            record,
+            batch.env,
+            (&m.perception, &m.memory, &m.brain),
+            batch.params,
+            batch.per_candidate,
+            batch.seeds,
+            batch.record,
         )
     }
 
-    fn collect_random(
-        &self,
-        env: &EnvConfig,
-        policy: &PolicyConfig,
-        rollouts: usize,
-        seed: u64,
-        writer: DatasetWriter,
-        on_done: &(dyn Fn() + Sync),
-    ) -> Result<(), ExperimentError> {
+    fn collect_random(&self, job: RandomCollection<'_>) -> Result<(), ExperimentError> {
         collect::collect(
-            env,
+            job.env,
             PolicyKind::Random,
-            policy,
-            rollouts,
-            seed,
-            writer,
-            on_done,
+            job.policy,
+            job.rollouts,
+            job.seed,
+            job.writer,
+            job.on_done,
         )?;
         Ok(())
     }
