@@ -42,6 +42,31 @@ fn without_time(mut rows: Vec<Value>) -> Vec<Value> {
     rows
 }
 
+/// Asserts that the run `resumed` (into `part`) succeeded and that its `variants` wrote
+/// what the uninterrupted run into `out` wrote, wall times aside.
+fn assert_resumed_as_uninterrupted(resumed: &Output, out: &Path, part: &Path, variants: &[&str]) {
+    common::assert_success(resumed);
+    for v in variants {
+        assert_eq!(
+            without_time(metrics(out, v)),
+            without_time(metrics(part, v)),
+            "{v}"
+        );
+        assert_eq!(evals(out, v), evals(part, v), "{v}");
+    }
+}
+
+/// The plans `clothwm experiment --preset smoke --plan --json` prints with `extra`.
+fn smoke_plans(extra: &[&str]) -> Value {
+    common::json(&clothwm(
+        &[
+            &["experiment", "--preset", "smoke", "--plan", "--json"][..],
+            extra,
+        ]
+        .concat(),
+    ))
+}
+
 fn run_smoke(out: &Path, extra: &[&str]) -> Output {
     let mut args = vec![
         "experiment",
@@ -58,19 +83,7 @@ fn run_smoke(out: &Path, extra: &[&str]) -> Output {
 /// `variants` is what the run in `out` recorded: its generations, and its real env steps
 /// (the last line of its metrics).
 fn assert_the_plan_predicted(out: &Path, extra: &[&str], variants: &[&str]) {
-    let plan = clothwm(
-        &[
-            &["experiment", "--preset", "smoke", "--plan", "--json"][..],
-            extra,
-        ]
-        .concat(),
-    );
-    assert!(
-        plan.status.success(),
-        "{}",
-        String::from_utf8_lossy(&plan.stderr)
-    );
-    let plans: Value = serde_json::from_slice(&plan.stdout).expect("plans as JSON");
+    let plans = smoke_plans(extra);
     let stages = plans[0]["stages"].as_array().unwrap();
     for v in variants {
         let stage = stages.iter().find(|s| s["name"] == *v).unwrap();
@@ -264,19 +277,7 @@ fn smoke_study_writes_a_consistent_report_and_resumes_exactly() {
     let refused = run_smoke(&part, &[]);
     assert!(String::from_utf8_lossy(&refused.stderr).contains("already holds a run"));
     let resumed = run_smoke(&part, &["--resume", "--parallel-runs", "3"]);
-    assert!(
-        resumed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&resumed.stderr)
-    );
-    for v in VARIANTS {
-        assert_eq!(
-            without_time(metrics(&out, v)),
-            without_time(metrics(&part, v)),
-            "{v}"
-        );
-        assert_eq!(evals(&out, v), evals(&part, v), "{v}");
-    }
+    assert_resumed_as_uninterrupted(&resumed, &out, &part, &VARIANTS);
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&part);
 }
@@ -359,19 +360,7 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
         "study.max_env_steps=200",
     ];
     // The plan, without training.
-    let plan_out = clothwm(
-        &[
-            &["experiment", "--preset", "smoke", "--plan", "--json"][..],
-            &sweep[..],
-        ]
-        .concat(),
-    );
-    assert!(
-        plan_out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&plan_out.stderr)
-    );
-    let plans: Value = serde_json::from_slice(&plan_out.stdout).expect("plans as JSON");
+    let plans = smoke_plans(&sweep[..]);
     assert_eq!(
         plans.as_array().map(Vec::len),
         Some(2),
@@ -380,11 +369,7 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
 
     let full = temp_dir("sweep");
     let done = run_smoke(&full, &sweep);
-    assert!(
-        done.status.success(),
-        "{}",
-        String::from_utf8_lossy(&done.stderr)
-    );
+    common::assert_success(&done);
     for (i, lambda) in [3usize, 4].into_iter().enumerate() {
         let run = full.join(format!("cmaes.popsize={lambda}"));
         let rows = metrics(&run, "kp-only");
@@ -454,11 +439,7 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
     );
     assert!(String::from_utf8_lossy(&other.stderr).contains("holds a sweep of"));
     let resumed = run_smoke(&part, &[&sweep[..], &["--resume"]].concat());
-    assert!(
-        resumed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&resumed.stderr)
-    );
+    common::assert_success(&resumed);
     for lambda in [3, 4] {
         let dir = format!("cmaes.popsize={lambda}");
         assert_eq!(
@@ -597,19 +578,12 @@ fn smoke_beyond_variants_count_real_and_model_steps_and_resume_exactly() {
     );
     assert!(!stopped.status.success());
     let resumed = run_smoke(&part, &[&args[..], &["--resume"]].concat());
-    assert!(
-        resumed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&resumed.stderr)
+    assert_resumed_as_uninterrupted(
+        &resumed,
+        &out,
+        &part,
+        &["kp-dream", "rgb-dream", "kp-plan", "rgb-plan"],
     );
-    for v in ["kp-dream", "rgb-dream", "kp-plan", "rgb-plan"] {
-        assert_eq!(
-            without_time(metrics(&out, v)),
-            without_time(metrics(&part, v)),
-            "{v}"
-        );
-        assert_eq!(evals(&out, v), evals(&part, v), "{v}");
-    }
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&part);
 }

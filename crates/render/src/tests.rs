@@ -117,16 +117,20 @@ fn classify(rgb: &[u8]) -> Counts {
     c
 }
 
+/// Pixels of the last frame at least half covered by cloth.
+fn cloth_pixels(r: &Renderer) -> usize {
+    r.coverage(Surface::is_cloth)
+        .iter()
+        .filter(|&&v| v >= 0.5)
+        .count()
+}
+
 #[test]
 fn flat_cloth_is_orange_with_pink_band() {
     let params = RenderParams::default();
     let (rgb, r) = render(&params, &SyntheticCloth::flat(96, 58), &[]);
     let c = classify(&rgb);
-    let cloth_px = r
-        .coverage(Surface::is_cloth)
-        .iter()
-        .filter(|&&v| v >= 0.5)
-        .count();
+    let cloth_px = cloth_pixels(&r);
     assert!(
         c.orange as f32 > 0.8 * cloth_px as f32,
         "{c:?} of {cloth_px}"
@@ -163,11 +167,7 @@ fn fold_shows_both_sides() {
     };
     let (rgb, r) = render(&params, &folded, &[]);
     let c = classify(&rgb);
-    let cloth_px = r
-        .coverage(Surface::is_cloth)
-        .iter()
-        .filter(|&&v| v >= 0.5)
-        .count();
+    let cloth_px = cloth_pixels(&r);
     assert!(
         c.pink as f32 > 0.6 * cloth_px as f32,
         "top layer shows its back: {c:?} of {cloth_px}"

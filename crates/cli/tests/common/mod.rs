@@ -35,13 +35,18 @@ pub fn s(p: &Path) -> &str {
     p.to_str().expect("temp paths are UTF-8")
 }
 
-/// The one JSON object a successful run printed on stdout.
-pub fn json(out: &Output) -> Value {
+/// Asserts that a run succeeded, showing its stderr if it did not.
+pub fn assert_success(out: &Output) {
     assert!(
         out.status.success(),
         "clothwm failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// The JSON a successful run printed on stdout.
+pub fn json(out: &Output) -> Value {
+    assert_success(out);
     serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
 }
 
