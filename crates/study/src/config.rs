@@ -155,18 +155,18 @@ impl DreamConfig {
         {
             return Err("dream: iterations, generations_per_iteration, rollouts_per_candidate and real_rollout_every must be at least 1".into());
         }
-        if !(self.temperature.is_finite() && self.temperature >= 0.0) {
-            return Err(format!(
-                "dream.temperature must be finite and >= 0, got {}",
-                self.temperature
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.done_threshold) {
-            return Err(format!(
-                "dream.done_threshold must be in [0, 1], got {}",
-                self.done_threshold
-            ));
-        }
+        require(
+            self.temperature.is_finite() && self.temperature >= 0.0,
+            "dream.temperature",
+            "be finite and >= 0",
+            self.temperature,
+        )?;
+        require(
+            (0.0..=1.0).contains(&self.done_threshold),
+            "dream.done_threshold",
+            "be in [0, 1]",
+            self.done_threshold,
+        )?;
         Ok(())
     }
 
@@ -183,12 +183,12 @@ impl PlanConfig {
         if self.iterations == 0 || self.episodes_per_iteration == 0 {
             return Err("plan: iterations and episodes_per_iteration must be at least 1".into());
         }
-        if !(self.temperature.is_finite() && self.temperature >= 0.0) {
-            return Err(format!(
-                "plan.temperature must be finite and >= 0, got {}",
-                self.temperature
-            ));
-        }
+        require(
+            self.temperature.is_finite() && self.temperature >= 0.0,
+            "plan.temperature",
+            "be finite and >= 0",
+            self.temperature,
+        )?;
         Ok(())
     }
 }
@@ -319,50 +319,60 @@ impl StudyConfig {
         if self.seeds == 0 {
             return Err("study.seeds must be at least 1".into());
         }
-        if !(self.holdout_fraction > 0.0 && self.holdout_fraction < 1.0) {
-            return Err(format!(
-                "study.holdout_fraction must lie strictly between 0 and 1, got {}",
-                self.holdout_fraction
-            ));
-        }
-        if !(16..=2048).contains(&self.video_size_px) {
-            return Err(format!(
-                "study.video_size_px must be between 16 and 2048, got {}",
-                self.video_size_px
-            ));
-        }
+        require(
+            self.holdout_fraction > 0.0 && self.holdout_fraction < 1.0,
+            "study.holdout_fraction",
+            "lie strictly between 0 and 1",
+            self.holdout_fraction,
+        )?;
+        require(
+            (16..=2048).contains(&self.video_size_px),
+            "study.video_size_px",
+            "be between 16 and 2048",
+            self.video_size_px,
+        )?;
         self.validate_search()
     }
 
     /// Checks the settings of C's search and its restarts (`memory_sigma_scale`,
     /// `local_restart_*`, `restart_popsize_factor`); the error names the key.
     pub fn validate_search(&self) -> Result<(), String> {
-        if !(self.memory_sigma_scale.is_finite() && self.memory_sigma_scale > 0.0) {
-            return Err(format!(
-                "study.memory_sigma_scale must be positive, got {}",
-                self.memory_sigma_scale
-            ));
+        require(
+            self.memory_sigma_scale.is_finite() && self.memory_sigma_scale > 0.0,
+            "study.memory_sigma_scale",
+            "be positive",
+            self.memory_sigma_scale,
+        )?;
+        if let Some(f) = self.local_restart_sigma_factor {
+            require(
+                f.is_finite() && f > 0.0,
+                "study.local_restart_sigma_factor",
+                "be positive",
+                f,
+            )?;
         }
-        if let Some(f) = self.local_restart_sigma_factor
-            && !(f.is_finite() && f > 0.0)
-        {
-            return Err(format!(
-                "study.local_restart_sigma_factor must be positive, got {f}"
-            ));
-        }
-        if !self.local_restart_above.is_finite() {
-            return Err(format!(
-                "study.local_restart_above must be a number, got {}",
-                self.local_restart_above
-            ));
-        }
-        if !(1.0..=16.0).contains(&self.restart_popsize_factor) {
-            return Err(format!(
-                "study.restart_popsize_factor must be between 1 and 16, got {}",
-                self.restart_popsize_factor
-            ));
-        }
+        require(
+            self.local_restart_above.is_finite(),
+            "study.local_restart_above",
+            "be a number",
+            self.local_restart_above,
+        )?;
+        require(
+            (1.0..=16.0).contains(&self.restart_popsize_factor),
+            "study.restart_popsize_factor",
+            "be between 1 and 16",
+            self.restart_popsize_factor,
+        )?;
         Ok(())
+    }
+}
+
+/// `Err("KEY must MUST, got VALUE")` unless `ok`: the message of a setting out of range.
+fn require(ok: bool, key: &str, must: &str, value: impl std::fmt::Display) -> Result<(), String> {
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("{key} must {must}, got {value}"))
     }
 }
 
