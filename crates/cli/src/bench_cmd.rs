@@ -6,7 +6,7 @@ use indicatif::ProgressBar;
 use study::Config;
 use study::train::{self, BenchConfig};
 
-use crate::with_threads;
+use crate::{print_result, with_threads};
 
 /// What to benchmark.
 #[derive(Subcommand)]
@@ -49,9 +49,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         train::bench_models(&config, &BenchConfig::default(), a.rollouts, &device)
     })??;
     spinner.finish_and_clear();
-    if a.json {
-        println!("{}", serde_json::to_string(&r)?);
-    } else {
+    print_result(a.json, &r, |r| {
         let m = &r.models;
         println!(
             "device {} ({} threads)\n  V train   {:>10.1} images/s\n  V encode  {:>10.1} images/s\n  M train   {:>10.1} sequences/s\n  LSTM step {:>10.1} µs\n  C rollout {:>10.1} env steps/s ({} linear keypoint rollouts, smoke env)",
@@ -64,6 +62,5 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             r.controller_rollout_steps_per_s,
             r.controller_rollouts
         );
-    }
-    Ok(())
+    })
 }

@@ -7,9 +7,8 @@ use clap::Args;
 use dataset::{DatasetWriter, WriteMode};
 use foldenv::PolicyKind;
 use foldenv::collect::collect;
-use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::{ConfigArgs, with_threads};
+use crate::{ConfigArgs, progress_bar, with_threads};
 
 /// Arguments of `clothwm collect`.
 #[derive(Args)]
@@ -56,12 +55,9 @@ pub fn run(args: CollectArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create the output directory {}", args.out.display()))?;
     let writer = DatasetWriter::create(&args.out, mode)?;
-    let bar = ProgressBar::new(args.rollouts as u64).with_style(
-        ProgressStyle::with_template(
-            "{spinner} collecting [{bar:30}] {pos}/{len} rollouts  {per_sec}  ETA {eta}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
+    let bar = progress_bar(
+        args.rollouts as u64,
+        "{spinner} collecting [{bar:30}] {pos}/{len} rollouts  {per_sec}  ETA {eta}",
     );
     if args.json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());

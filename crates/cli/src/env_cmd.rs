@@ -10,11 +10,11 @@ use foldenv::{
     make_policy, run_episode,
     soak::{SoakReport, SoakSettings, SoakTotals, soak},
 };
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use render::{GifWriter, write_png};
 use serde::Serialize;
 
-use crate::{ConfigArgs, with_threads};
+use crate::{ConfigArgs, print_result, progress_bar, with_threads};
 
 /// Commands on the ClothFold environment.
 #[derive(Subcommand)]
@@ -154,12 +154,9 @@ fn soak_cmd(args: SoakArgs) -> Result<()> {
     if let Some(reason) = settings.problem() {
         bail!("--overstretch-ratio / --strain-quantile: {reason}");
     }
-    let bar = ProgressBar::new(args.steps).with_style(
-        ProgressStyle::with_template(
-            "{spinner} soaking [{bar:30}] {pos}/{len} env steps  {per_sec}  ETA {eta}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
+    let bar = progress_bar(
+        args.steps,
+        "{spinner} soaking [{bar:30}] {pos}/{len} env steps  {per_sec}  ETA {eta}",
     );
     let report = with_threads(args.threads, || {
         soak(
@@ -172,12 +169,7 @@ fn soak_cmd(args: SoakArgs) -> Result<()> {
     })?
     .context("the soak failed")?;
     bar.finish_and_clear();
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print_soak(&report);
-    }
-    Ok(())
+    print_result(args.json, &report, print_soak)
 }
 
 /// The soak's figures as a table: all policies together, then each one.
@@ -257,12 +249,9 @@ fn rollout(args: RolloutArgs) -> Result<()> {
         // seconds.
         let mut bar = StepBar(
             (args.policy == PolicyKind::CemOracle && !args.json).then(|| {
-                ProgressBar::new(config.env.horizon as u64).with_style(
-                    ProgressStyle::with_template(
-                        "{spinner} planning [{bar:30}] {pos}/{len} env steps  ETA {eta}",
-                    )
-                    .expect("valid template")
-                    .progress_chars("=> "),
+                progress_bar(
+                    config.env.horizon as u64,
+                    "{spinner} planning [{bar:30}] {pos}/{len} env steps  ETA {eta}",
                 )
             }),
         );
@@ -307,9 +296,7 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             wall_s: start.elapsed().as_secs_f64(),
         })
     })??;
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
+    print_result(args.json, &report, |report| {
         let s = &report.summary;
         println!(
             "{} policy, seed {}, {}×{} cloth ({} particles), {} steps in {:.2} s",
@@ -335,8 +322,7 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             );
         }
         println!("  non-finite positions    {}", s.non_finite_positions);
-    }
-    Ok(())
+    })
 }
 
 /// Ticks a progress bar once per env step.
@@ -383,9 +369,7 @@ fn bench(args: BenchArgs) -> Result<()> {
             args.repeats.max(1),
         )?)
     })??;
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
+    print_result(args.json, &report, |report| {
         println!(
             "{} particles, {} thread(s), {} policy, rendering {}: {:.1} env steps/s (fastest of {} runs: {}), {:.0} frames/s, {:.1} ns per particle-substep ({:.2} ms per step); render 64 px {:.2} ms, 256 px {:.2} ms",
             report.particles,
@@ -406,6 +390,5 @@ fn bench(args: BenchArgs) -> Result<()> {
             report.render_ms_64,
             report.render_ms_256
         );
-    }
-    Ok(())
+    })
 }

@@ -105,6 +105,29 @@ fn parse_grid(s: &str) -> Result<[usize; 2], String> {
     Ok([nx, nz])
 }
 
+/// A bar of `len` steps drawn as `template` (indicatif's) says, filled with `=> `.
+pub fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
+    indicatif::ProgressBar::new(len).with_style(
+        indicatif::ProgressStyle::with_template(template)
+            .expect("valid template")
+            .progress_chars("=> "),
+    )
+}
+
+/// Prints a command's result: one JSON object with `--json`, else what `human` prints.
+pub fn print_result<S: serde::Serialize>(
+    json: bool,
+    result: &S,
+    human: impl FnOnce(&S),
+) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(result)?);
+    } else {
+        human(result);
+    }
+    Ok(())
+}
+
 /// Runs `f` on a rayon pool of `threads` threads (all cores when `None`).
 pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T> {
     let mut builder = rayon::ThreadPoolBuilder::new();

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar};
 use serde::Serialize;
 use study::Config;
 use study::config::Source;
@@ -14,7 +14,7 @@ use study::experiment::{ExperimentOptions, Local, Progress, RolloutRunner, run_e
 use study::plan::Plan;
 use study::rundir::SweepMeta;
 
-use crate::{ConfigArgs, with_threads};
+use crate::{ConfigArgs, print_result, with_threads};
 
 /// Arguments of `clothwm experiment`.
 #[derive(Args)]
@@ -88,13 +88,10 @@ impl Bars {
         if quiet {
             multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
         }
-        let total = multi.add(ProgressBar::new(0)).with_style(
-            ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] [{bar:30}] {human_pos}/{human_len} real env steps  ETA {eta}",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        );
+        let total = multi.add(crate::progress_bar(
+            0,
+            "{spinner} [{elapsed_precise}] [{bar:30}] {human_pos}/{human_len} real env steps  ETA {eta}",
+        ));
         let status = multi.add(ProgressBar::new_spinner());
         status.enable_steady_tick(std::time::Duration::from_millis(200));
         Self {
@@ -283,13 +280,11 @@ pub fn experiment_with(
         plan.estimate(calibration.clone());
     }
     if args.plan {
-        if args.json {
-            println!("{}", serde_json::to_string(&plans)?);
-        } else {
+        print_result(args.json, &plans, |plans| {
             for (plan, (_, dir)) in plans.iter().zip(&runs) {
                 println!("{}\n{plan}\n", dir.display());
             }
-        }
+        })?;
         return Ok(out);
     }
     if let Some(s) = &sweep {
@@ -357,16 +352,14 @@ pub fn experiment_with(
         wall_s: start.elapsed().as_secs_f64(),
         report_html,
     };
-    if args.json {
-        println!("{}", serde_json::to_string(&output)?);
-    } else {
+    print_result(args.json, &output, |output| {
         println!(
             "done in {:.1} s: {} generations; report: {}",
             output.wall_s,
             output.generations_run,
             output.report_html.display()
         );
-    }
+    })?;
     Ok(out)
 }
 

@@ -4,10 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{ProgressBar, ProgressDrawTarget};
 use study::train::{self, ControllerOptions, EpochProgress, MemorySource, StateSource};
 
-use crate::{ConfigArgs, with_threads};
+use crate::{ConfigArgs, print_result, with_threads};
 
 /// The model to train.
 #[derive(Subcommand)]
@@ -124,32 +124,15 @@ pub struct ControllerArgs {
 
 /// A progress bar over `total` units (`epoch`, `generation`) of `what`; hidden with `--json`.
 fn progress_bar(total: usize, what: &str, unit: &str, json: bool) -> ProgressBar {
-    let bar = ProgressBar::new(total as u64).with_style(
-        ProgressStyle::with_template(&format!(
-            "{{spinner}} {what} [{{bar:30}}] {unit} {{pos}}/{{len}}  {{msg}}  ETA {{eta}}"
-        ))
-        .expect("valid template")
-        .progress_chars("=> "),
+    let bar = crate::progress_bar(
+        total as u64,
+        &format!("{{spinner}} {what} [{{bar:30}}] {unit} {{pos}}/{{len}}  {{msg}}  ETA {{eta}}"),
     );
     if json {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     bar
-}
-
-/// Prints a command's summary: one JSON object with `--json`, else the line `text` makes.
-fn print_summary<S: serde::Serialize>(
-    json: bool,
-    s: &S,
-    text: impl FnOnce(&S) -> String,
-) -> Result<()> {
-    if json {
-        println!("{}", serde_json::to_string(s)?);
-    } else {
-        println!("{}", text(s));
-    }
-    Ok(())
 }
 
 fn on_epoch(bar: &ProgressBar) -> impl FnMut(&EpochProgress) + '_ {
@@ -186,7 +169,7 @@ fn train_net<S: serde::Serialize + Send>(
     let bar = progress_bar(*max_epochs(&mut config), what, "epoch", c.json);
     let s = with_threads(c.threads, || train(&config, &device, &mut on_epoch(&bar)))??;
     bar.finish_and_clear();
-    print_summary(c.json, &s, text)
+    print_result(c.json, &s, |s| println!("{}", text(s)))
 }
 
 /// Runs `clothwm train ...`.
@@ -282,8 +265,8 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
                 })
             })??;
             bar.finish_and_clear();
-            print_summary(c.json, &s, |s| {
-                format!(
+            print_result(c.json, &s, |s| {
+                println!(
                     "C: {} generations ({} this call), {} parameters, best mean return {:.4} (normalized performance {:.3}), last generation's mean {:.4}, {} env steps; {} in {:.1} s",
                     s.generations,
                     s.generations_run,
