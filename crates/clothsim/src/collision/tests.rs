@@ -50,40 +50,17 @@ fn the_cell_grid_visits_every_point_within_its_reach() {
 #[test]
 fn neighbour_lists_find_exactly_the_close_non_neighbours() {
     // Two stacked 6 x 6 sheets built as one 6 x 12 grid folded onto itself.
-    let grid = Grid::new(&ClothParams {
-        size_m: [0.05, 0.11],
-        grid: Some([6, 12]),
-        ..ClothParams::default()
-    });
-    let s = grid.spacing_m[0];
-    let mut pos = grid.rest_positions(0.0, 0.0);
-    for row in 6..12 {
-        for col in 0..6 {
-            let mirror = pos[grid.index(11 - row, col)];
-            pos[grid.index(row, col)] = mirror + Vec3A::new(0.0, 1.5 * s, 0.0);
-        }
-    }
+    let (grid, s, pos) = folded_grid([0.05, 0.11], [6, 12], 1.5);
     for filter_factor in [0.0, 2.9] {
         let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, filter_factor * s);
         sc.refresh(&Team::solo(), &pos, &grid);
         let r = sc.distance_m + sc.skin_m;
-        let mut n_listed = 0;
-        for i in 0..pos.len() {
-            let listed = &partners(&sc, i);
-            n_listed += listed.len();
-            for j in 0..pos.len() {
-                let want = i != j
-                    && pos[i].distance_squared(pos[j]) < r * r
-                    && grid.rest_distance_sq(i, j) >= sc.filter_m * sc.filter_m;
-                let count = listed.iter().filter(|&&k| k as usize == j).count();
-                assert_eq!(
-                    count,
-                    usize::from(want),
-                    "pair {i} {j}, filter {filter_factor}"
-                );
-            }
-        }
-        assert!(n_listed > 0);
+        let want = |i: usize, j: usize| {
+            i != j
+                && pos[i].distance_squared(pos[j]) < r * r
+                && grid.rest_distance_sq(i, j) >= sc.filter_m * sc.filter_m
+        };
+        assert_lists_exactly(&sc, pos.len(), want, &format!("filter {filter_factor}"));
     }
     let mut sc = SelfCollision::new(pos.len(), 1.8 * s, 0.5 * 1.8 * s, 2.9 * s);
     sc.refresh(&Team::solo(), &pos, &grid);
@@ -94,6 +71,47 @@ fn neighbour_lists_find_exactly_the_close_non_neighbours() {
     let top = grid.index(8, 2);
     assert!(delta[top].y > 0.0);
     assert!(delta[grid.index(3, 2)].y < 0.0);
+}
+
+/// A grid of `n` = [columns, rows] particles over `size_m` folded onto itself: the upper half
+/// of the rows lies mirrored over the lower half, `lift` spacings above it. Returns the grid,
+/// its spacing and the positions.
+fn folded_grid(size_m: [f32; 2], n: [usize; 2], lift: f32) -> (Grid, f32, Vec<Vec3A>) {
+    let grid = Grid::new(&ClothParams {
+        size_m,
+        grid: Some(n),
+        ..ClothParams::default()
+    });
+    let s = grid.spacing_m[0];
+    let mut pos = grid.rest_positions(0.0, 0.0);
+    let [cols, rows] = n;
+    for row in rows / 2..rows {
+        for col in 0..cols {
+            let mirror = pos[grid.index(rows - 1 - row, col)];
+            pos[grid.index(row, col)] = mirror + Vec3A::new(0.0, lift * s, 0.0);
+        }
+    }
+    (grid, s, pos)
+}
+
+/// Asserts that the lists of `sc` over `n` points pair exactly the `(i, j)` that `want`
+/// says, each once, and some at all; `what` names the case.
+fn assert_lists_exactly(
+    sc: &SelfCollision,
+    n: usize,
+    want: impl Fn(usize, usize) -> bool,
+    what: &str,
+) {
+    let mut n_listed = 0;
+    for i in 0..n {
+        let listed = &partners(sc, i);
+        n_listed += listed.len();
+        for j in 0..n {
+            let count = listed.iter().filter(|&&k| k as usize == j).count();
+            assert_eq!(count, usize::from(want(i, j)), "{what}: pair {i} {j}");
+        }
+    }
+    assert!(n_listed > 0, "{what}: nothing listed");
 }
 
 /// The corrections of the last pass, taken one by one.
@@ -305,19 +323,7 @@ fn cached_patch_pairs_keep_the_lists_exact_on_a_crumpling_grid() {
 #[test]
 fn refined_neighbour_lists_pair_exactly_the_points_of_cells_two_apart() {
     // A 5 x 10 particle grid folded onto itself, refined 3x.
-    let grid = Grid::new(&ClothParams {
-        size_m: [0.16, 0.36],
-        grid: Some([5, 10]),
-        ..ClothParams::default()
-    });
-    let s = grid.spacing_m[0];
-    let mut pos = grid.rest_positions(0.0, 0.0);
-    for row in 5..10 {
-        for col in 0..5 {
-            let mirror = pos[grid.index(9 - row, col)];
-            pos[grid.index(row, col)] = mirror + Vec3A::new(0.0, 0.4 * s, 0.0);
-        }
-    }
+    let (grid, s, pos) = folded_grid([0.16, 0.36], [5, 10], 0.4);
     for f in [2, 3] {
         let r = crate::refine::Refinement::new(grid, s / f as f32);
         assert_eq!(r.factor, f);
@@ -331,18 +337,11 @@ fn refined_neighbour_lists_pair_exactly_the_points_of_cells_two_apart() {
             let c = |k: usize, n: usize| (k / f).min(n - 2);
             [c(u / r.fine.nx, grid.nz), c(u % r.fine.nx, grid.nx)]
         };
-        let mut n_listed = 0;
-        for u in 0..points.len() {
-            let listed = &partners(&sc, u);
-            n_listed += listed.len();
-            for v in 0..points.len() {
-                let ([a, b], [c, d]) = (cell(u), cell(v));
-                let want = points[u].distance_squared(points[v]) < radius * radius
-                    && a.abs_diff(c).max(b.abs_diff(d)) >= 2;
-                let count = listed.iter().filter(|&&k| k as usize == v).count();
-                assert_eq!(count, usize::from(want), "factor {f}: pair {u} {v}");
-            }
-        }
-        assert!(n_listed > 0);
+        let want = |u: usize, v: usize| {
+            let ([a, b], [c, d]) = (cell(u), cell(v));
+            points[u].distance_squared(points[v]) < radius * radius
+                && a.abs_diff(c).max(b.abs_diff(d)) >= 2
+        };
+        assert_lists_exactly(&sc, points.len(), want, &format!("factor {f}"));
     }
 }
