@@ -336,10 +336,7 @@ fn single_seed_run_has_no_intervals() {
 #[test]
 fn seeds_of_unequal_length_aggregate_over_those_present() {
     let dir = synthetic(13);
-    let path = dir.path().join("vae-only/seed-1/metrics.jsonl");
-    let text = fs::read_to_string(&path).unwrap();
-    let kept: String = text.lines().take(12).map(|l| format!("{l}\n")).collect();
-    fs::write(&path, kept).unwrap();
+    common::keep_lines(&dir.path().join("vae-only/seed-1/metrics.jsonl"), 12);
     let run = load_run(dir.path()).unwrap();
     let a = analyse(&run, &ReportConfig::default());
     let c = a.curves.iter().find(|c| c.info.id == "vae-only").unwrap();

@@ -395,29 +395,22 @@ fn budget_matched_values_on_a_constructed_run() {
     let rgb = a.summary("rgb-wm").unwrap();
     assert!(kp.at_budget[0].is_some());
     assert!(rgb.at_budget[0].is_none());
-    let g3: Vec<f64> = run
-        .variant("kp-only")
-        .unwrap()
-        .seeds
-        .iter()
-        .map(|s| s.records[3].best_so_far_normalized_performance)
-        .collect();
+    let at_generation = |variant: &str, g: usize| -> Vec<f64> {
+        run.variant(variant)
+            .unwrap()
+            .seeds
+            .iter()
+            .map(|s| s.records[g].best_so_far_normalized_performance)
+            .collect()
+    };
+    let g3 = at_generation("kp-only", 3);
     assert!(close(kp.at_budget[0].unwrap().mean, mean(&g3).unwrap()));
     // At the full budget (72k) rgb-wm is at generation (72 000 − 30 000) / 2 400 − 1 = 16.5 → 16.
-    let g16: Vec<f64> = run
-        .variant("rgb-wm")
-        .unwrap()
-        .seeds
-        .iter()
-        .map(|s| s.records[16].best_so_far_normalized_performance)
-        .collect();
+    let g16 = at_generation("rgb-wm", 16);
     assert!(close(rgb.at_budget[2].unwrap().mean, mean(&g16).unwrap()));
 
     // A seed killed early lowers the full budget and blanks the budgets it did not reach.
-    let path = dir.path().join("kp-only/seed-1/metrics.jsonl");
-    let text = fs::read_to_string(&path).unwrap();
-    let kept: String = text.lines().take(3).map(|l| format!("{l}\n")).collect();
-    fs::write(&path, kept).unwrap();
+    common::keep_lines(&dir.path().join("kp-only/seed-1/metrics.jsonl"), 3);
     let run = load_run(dir.path()).unwrap();
     let a = analyse(&run, &ReportConfig::default());
     assert_eq!(
