@@ -717,9 +717,7 @@ mod tests {
         ];
         for (i, entry) in cases.into_iter().enumerate() {
             let key = entry.0;
-            let path = dir.path().join(format!("shape{i}.npz"));
-            write_raw_npz(&path, &replace(world_models_entries(3), entry));
-            let err = read_err(&path);
+            let err = read_replaced(&dir.path().join(format!("shape{i}.npz")), entry);
             assert!(
                 matches!(&err, DatasetError::Shape { key: k, .. } if k == key),
                 "{err:?}"
@@ -739,9 +737,7 @@ mod tests {
         ];
         for (i, entry) in cases.into_iter().enumerate() {
             let (key, descr) = (entry.0, entry.1);
-            let path = dir.path().join(format!("dtype{i}.npz"));
-            write_raw_npz(&path, &replace(world_models_entries(3), entry));
-            let err = read_err(&path);
+            let err = read_replaced(&dir.path().join(format!("dtype{i}.npz")), entry);
             assert!(
                 matches!(&err, DatasetError::Dtype { key: k, found, .. } if k == key && found == descr),
                 "{err:?}"
@@ -769,9 +765,7 @@ mod tests {
         ];
         for (i, entry) in cases.into_iter().enumerate() {
             let key = entry.0;
-            let path = dir.path().join(format!("bad{i}.npz"));
-            write_raw_npz(&path, &replace(world_models_entries(3), entry));
-            let err = read_err(&path);
+            let err = read_replaced(&dir.path().join(format!("bad{i}.npz")), entry);
             assert!(
                 matches!(&err, DatasetError::BadNpy { key: k, .. } if k == key),
                 "{err:?}"
@@ -791,6 +785,16 @@ mod tests {
             (1, vec![1.0, 2.0, 3.0])
         );
         assert_eq!(rollout.image_hw, [2, 2]);
+    }
+
+    /// The error reading the World Models file of 3 steps with `entry` in place of the array
+    /// of its key, written to `path`.
+    fn read_replaced(
+        path: &Path,
+        entry: (&'static str, &'static str, Vec<usize>, Vec<u8>),
+    ) -> DatasetError {
+        write_raw_npz(path, &replace(world_models_entries(3), entry));
+        read_err(path)
     }
 
     /// The error reading `path` gives (panics, without printing the rollout, if none).
