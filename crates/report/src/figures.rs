@@ -508,15 +508,20 @@ impl Plot for LearningCurve<'_> {
                 .map(|p| (p.generation as f64, p.value.low, p.value.high))
                 .collect()
         };
-        // One statistic: its band (when `band`), the seeds' thin lines (`per_seed`, with
-        // several seeds) and its mean line, in `colour` with the band's and the seeds' mixes
-        // and the mean line's width.
-        let mut draw_statistic = |pts: &[CurvePoint],
-                                  per_seed: fn(&SeedCurves) -> &[f64],
-                                  band: bool,
-                                  colour: RGBColor,
-                                  (band_mix, seed_mix, width): (f64, f64, u32)|
-         -> Result<(), String> {
+        // The generation mean, then the best so far: each its band (the mean's always, the
+        // best's across seeds), the seeds' thin lines (with several seeds) and its mean line.
+        let mean_return: fn(&SeedCurves) -> &[f64] = |s| &s.mean_return;
+        let best_so_far: fn(&SeedCurves) -> &[f64] = |s| &s.best_so_far_return;
+        for (pts, per_seed, band, colour, (band_mix, seed_mix, width)) in [
+            (&c.mean_return, mean_return, true, grey, (0.16, 0.4, 2)),
+            (
+                &c.best_so_far_return,
+                best_so_far,
+                multi,
+                colour,
+                (0.2, 0.6, 3),
+            ),
+        ] {
             if band {
                 chart
                     .draw_series(std::iter::once(Polygon::new(
@@ -545,24 +550,7 @@ impl Plot for LearningCurve<'_> {
                     colour.stroke_width(width),
                 ))
                 .map_err(err)?;
-            Ok(())
-        };
-        // Generation mean: band, per-seed thin lines, mean line.
-        draw_statistic(
-            &c.mean_return,
-            |s| &s.mean_return,
-            true,
-            grey,
-            (0.16, 0.4, 2),
-        )?;
-        // Best so far: band across seeds, per-seed thin lines, mean line.
-        draw_statistic(
-            &c.best_so_far_return,
-            |s| &s.best_so_far_return,
-            multi,
-            colour,
-            (0.2, 0.6, 3),
-        )?;
+        }
         draw_legend(&legend_area, &legend, fonts, &column_x)
     }
 }
