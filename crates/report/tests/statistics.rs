@@ -45,18 +45,22 @@ fn set_final_best(run: &mut RunData, id: &str, values: &[f64]) {
     }
 }
 
+/// The JSON lines of `file` of seed `seed` of variant `id`.
+fn seed_lines(run_dir: &std::path::Path, id: &str, seed: u64, file: &str) -> Vec<Value> {
+    let text = fs::read_to_string(run_dir.join(format!("{id}/seed-{seed}/{file}"))).unwrap();
+    text.lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
 /// Each seed's final best normalised performance, read from its metrics.jsonl.
 fn finals_from_files(run_dir: &std::path::Path, id: &str, seeds: &[u64]) -> Vec<f64> {
     seeds
         .iter()
-        .map(|s| {
-            let text =
-                fs::read_to_string(run_dir.join(format!("{id}/seed-{s}/metrics.jsonl"))).unwrap();
-            text.lines()
-                .map(|l| {
-                    let v: Value = serde_json::from_str(l).unwrap();
-                    v["best_so_far_normalized_performance"].as_f64().unwrap()
-                })
+        .map(|&s| {
+            seed_lines(run_dir, id, s, "metrics.jsonl")
+                .iter()
+                .map(|v| v["best_so_far_normalized_performance"].as_f64().unwrap())
                 .fold(f64::NEG_INFINITY, f64::max)
         })
         .collect()
@@ -66,11 +70,9 @@ fn finals_from_files(run_dir: &std::path::Path, id: &str, seeds: &[u64]) -> Vec<
 fn heldout_from_files(run_dir: &std::path::Path, id: &str, seeds: &[u64]) -> Vec<f64> {
     seeds
         .iter()
-        .map(|s| {
-            let text =
-                fs::read_to_string(run_dir.join(format!("{id}/seed-{s}/eval.jsonl"))).unwrap();
-            text.lines()
-                .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .map(|&s| {
+            seed_lines(run_dir, id, s, "eval.jsonl")
+                .into_iter()
                 .rfind(|v| v["controller"] == "best")
                 .unwrap()["heldout_normalized_performance"]
                 .as_f64()

@@ -185,10 +185,8 @@ mod tests {
         assert!(no_memory.initial_stds(0.1).iter().all(|&s| s == 1.0));
     }
 
-    /// Runs the search two generations on a constant fitness: with a stagnation window of
-    /// 1 and an unreachable tolerance it has stopped.
-    fn stalled(config: &Config, models: &Models, best_normalized_performance: f64) -> SeedState {
-        let mut state = models.fresh_state(config, 0, None).unwrap();
+    /// Runs the search of `state` two generations on a constant fitness.
+    fn flat_generations(state: &mut SeedState) {
         for _ in 0..2 {
             let candidates = state.es.ask();
             state
@@ -196,6 +194,13 @@ mod tests {
                 .tell(&candidates, &vec![-16.0; candidates.len()])
                 .unwrap();
         }
+    }
+
+    /// [`flat_generations`] from a fresh state: with a stagnation window of 1 and an
+    /// unreachable tolerance the search has stopped.
+    fn stalled(config: &Config, models: &Models, best_normalized_performance: f64) -> SeedState {
+        let mut state = models.fresh_state(config, 0, None).unwrap();
+        flat_generations(&mut state);
         assert!(state.es.should_stop().is_some());
         state.best_params = vec![0.25; state.es.dim()];
         state.best_normalized_performance = best_normalized_performance;
@@ -240,13 +245,7 @@ mod tests {
         assert_eq!(nothing.es.mean(), &fresh[..]);
 
         // A fresh restart after a local one starts from σ0 again, not from σ0 × 0.2.
-        for _ in 0..2 {
-            let candidates = folds.es.ask();
-            folds
-                .es
-                .tell(&candidates, &vec![-16.0; candidates.len()])
-                .unwrap();
-        }
+        flat_generations(&mut folds);
         folds.best_normalized_performance = 0.0;
         restart_if_stopped(&mut folds, &models, 0, &search).unwrap();
         assert_eq!((folds.restarts, folds.es.popsize()), (2, 8));
