@@ -1,6 +1,7 @@
 //! End-to-end tests of the report on synthetic runs.
 
 use std::fs;
+use std::path::Path;
 
 mod common;
 
@@ -148,6 +149,21 @@ fn index_html_is_self_contained() {
     assert_eq!(html.matches("data:image/gif;base64,").count(), 8);
 }
 
+/// Writes `lines` to `path`, each ending in a newline.
+fn write_lines(path: &Path, lines: &[impl std::fmt::Display]) {
+    let body: String = lines.iter().map(|l| format!("{l}\n")).collect();
+    fs::write(path, body).unwrap();
+}
+
+/// Asserts that reading the run in `dir` fails at line `line` of a metrics file.
+fn assert_bad_metrics_line(dir: &Path, line: usize) {
+    let got = load_run(dir);
+    assert!(
+        matches!(got, Err(RunDirError::MetricsLine { line: l, .. }) if l == line),
+        "{got:?}"
+    );
+}
+
 #[test]
 fn malformed_metrics_line_names_file_and_line() {
     let dir = synthetic(5);
@@ -155,7 +171,7 @@ fn malformed_metrics_line_names_file_and_line() {
     let text = fs::read_to_string(&path).unwrap();
     let mut lines: Vec<String> = text.lines().map(String::from).collect();
     lines[2] = lines[2].replace("\"mean_return\"", "\"mean_retrun\"");
-    fs::write(&path, lines.join("\n") + "\n").unwrap();
+    write_lines(&path, &lines);
     match load_run(dir.path()) {
         Err(RunDirError::MetricsLine {
             path: p,
@@ -173,11 +189,8 @@ fn malformed_metrics_line_names_file_and_line() {
 
     // Broken JSON in the middle, with the file ending in a newline: an error too.
     lines[2] = "{\"variant\": \"cnn\", ".into();
-    fs::write(&path, lines.join("\n") + "\n").unwrap();
-    assert!(matches!(
-        load_run(dir.path()),
-        Err(RunDirError::MetricsLine { line: 3, .. })
-    ));
+    write_lines(&path, &lines);
+    assert_bad_metrics_line(dir.path(), 3);
 }
 
 #[test]
@@ -201,9 +214,7 @@ fn truncated_last_line_is_skipped_with_a_note() {
     );
     // The same broken line followed by a newline is not a truncation but an error.
     fs::write(&path, format!("{}\n", &text[..cut])).unwrap();
-    assert!(
-        matches!(load_run(dir.path()), Err(RunDirError::MetricsLine { line, .. }) if line == n)
-    );
+    assert_bad_metrics_line(dir.path(), n);
 }
 
 #[test]
@@ -449,8 +460,7 @@ fn null_floats_read_as_nan_and_do_not_break_the_report() {
     lines[0]["best_normalized_performance"] = serde_json::Value::Null;
     lines[0]["best_so_far_normalized_performance"] = serde_json::Value::Null;
     lines[3]["candidate_returns"][0] = serde_json::Value::Null;
-    let body: String = lines.iter().map(|v| format!("{v}\n")).collect();
-    fs::write(&path, body).unwrap();
+    write_lines(&path, &lines);
     let run = load_run(dir.path()).unwrap();
     let rec = &run.variant("rgb-wm").unwrap().seeds[0].records;
     assert!(rec[0].mean_return.is_nan() && rec[3].candidate_returns[0].is_nan());
@@ -465,12 +475,8 @@ fn null_floats_read_as_nan_and_do_not_break_the_report() {
 
     // A missing field is still an error.
     lines[1].as_object_mut().unwrap().remove("env_steps");
-    let body: String = lines.iter().map(|v| format!("{v}\n")).collect();
-    fs::write(&path, body).unwrap();
-    assert!(matches!(
-        load_run(dir.path()),
-        Err(RunDirError::MetricsLine { line: 2, .. })
-    ));
+    write_lines(&path, &lines);
+    assert_bad_metrics_line(dir.path(), 2);
 }
 
 #[test]
