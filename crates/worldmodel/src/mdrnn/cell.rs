@@ -409,24 +409,6 @@ pub fn sample_next(mixture: &Mixture, tau: f32, rng: &mut ChaCha8Rng) -> Vec<f32
         .collect()
 }
 
-#[cfg(test)]
-mod kernel_tests {
-    #[test]
-    fn vector_and_portable_axpy_agree_bitwise() {
-        let (rows, cols) = (37, 1029);
-        let x: Vec<f32> = (0..rows).map(|i| ((i * 7) as f32 * 0.31).sin()).collect();
-        let w: Vec<f32> = (0..rows * cols)
-            .map(|i| ((i * 13) as f32 * 0.017).cos())
-            .collect();
-        let mut a = vec![0.25f32; cols];
-        let mut b = a.clone();
-        super::rows_acc(&mut a, &x, rows, 0, rows, &w);
-        super::axpy_rows_portable(&mut b, &x, &w);
-        assert_eq!(a, b);
-        assert!(a.iter().any(|v| *v != 0.25));
-    }
-}
-
 impl MdrnnCell {
     /// Open-loop prediction errors on `episodes`, for each `k` in `ks`: M reads the real
     /// states and actions up to a start step t, then predicts k steps from the real actions
@@ -533,5 +515,23 @@ impl MdrnnCell {
             .map(<[f32]>::to_vec)
             .zip(rewards)
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod kernel_tests {
+    #[test]
+    fn vector_and_portable_axpy_agree_bitwise() {
+        let (rows, cols) = (37, 1029);
+        let x: Vec<f32> = (0..rows).map(|i| ((i * 7) as f32 * 0.31).sin()).collect();
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|i| ((i * 13) as f32 * 0.017).cos())
+            .collect();
+        let mut a = vec![0.25f32; cols];
+        let mut b = a.clone();
+        super::rows_acc(&mut a, &x, rows, 0, rows, &w);
+        super::axpy_rows_portable(&mut b, &x, &w);
+        assert_eq!(a, b);
+        assert!(a.iter().any(|v| *v != 0.25));
     }
 }
