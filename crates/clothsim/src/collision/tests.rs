@@ -73,15 +73,20 @@ fn neighbour_lists_find_exactly_the_close_non_neighbours() {
     assert!(delta[grid.index(3, 2)].y < 0.0);
 }
 
+/// A grid of `n` = [columns, rows] particles over `size_m` metres.
+fn sized_grid(size_m: [f32; 2], n: [usize; 2]) -> Grid {
+    Grid::new(&ClothParams {
+        size_m,
+        grid: Some(n),
+        ..ClothParams::default()
+    })
+}
+
 /// A grid of `n` = [columns, rows] particles over `size_m` folded onto itself: the upper half
 /// of the rows lies mirrored over the lower half, `lift` spacings above it. Returns the grid,
 /// its spacing and the positions.
 fn folded_grid(size_m: [f32; 2], n: [usize; 2], lift: f32) -> (Grid, f32, Vec<Vec3A>) {
-    let grid = Grid::new(&ClothParams {
-        size_m,
-        grid: Some(n),
-        ..ClothParams::default()
-    });
+    let grid = sized_grid(size_m, n);
     let s = grid.spacing_m[0];
     let mut pos = grid.rest_positions(0.0, 0.0);
     let [cols, rows] = n;
@@ -153,11 +158,7 @@ fn assert_lists_exact(sc: &SelfCollision, pos: &[Vec3A], grid: &Grid) {
 fn the_pass_is_the_mean_push_of_each_particles_contacts() {
     // A 12 x 10 grid jittered and folded so that many pairs touch, some particles
     // fixed; the pass must match the definition evaluated pair by pair from each side.
-    let grid = Grid::new(&ClothParams {
-        size_m: [0.11, 0.09],
-        grid: Some([12, 10]),
-        ..ClothParams::default()
-    });
+    let grid = sized_grid([0.11, 0.09], [12, 10]);
     let s = grid.spacing_m[0];
     let mut rng = 0x2545_f491_4f6c_dd1du64;
     let mut jitter = move || {
@@ -268,11 +269,7 @@ fn cached_patch_pairs_keep_the_lists_exact_on_a_crumpling_grid() {
     // An odd 9 x 7 grid squeezed while its far rows are lifted, step by step: pairs
     // four columns apart come within the search radius, and the patch cache must
     // follow.
-    let grid = Grid::new(&ClothParams {
-        size_m: [0.08, 0.06],
-        grid: Some([9, 7]),
-        ..ClothParams::default()
-    });
+    let grid = sized_grid([0.08, 0.06], [9, 7]);
     let s = grid.spacing_m[0];
     let rest = grid.rest_positions(0.0, 0.0);
     let d = 1.8 * s;
