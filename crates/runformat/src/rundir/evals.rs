@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::records::{append, f64_or_null, read_jsonl, vec_f64_or_null};
+use super::records::{append, f64_or_null, read_jsonl, read_seed_jsonl, vec_f64_or_null};
 use super::{EVAL_JSONL, RunDirError, write};
 
 /// Which controller an evaluation ran.
@@ -71,14 +71,8 @@ pub fn read_evals(
     seed: u64,
     notes: &mut Vec<String>,
 ) -> Result<Vec<EvalRecord>, RunDirError> {
-    read_jsonl(path, notes, |r: &EvalRecord| {
-        (r.variant != variant || r.seed != seed).then(|| {
-            format!(
-                "evaluation is for variant `{}` seed {}, but the file is under `{variant}/seed-{seed}`",
-                r.variant, r.seed
-            )
-        })
-    })
+    let owner: fn(&EvalRecord) -> (&str, u64) = |r| (&r.variant, r.seed);
+    read_seed_jsonl(path, (variant, seed), "evaluation", owner, notes)
 }
 
 /// Keeps the evaluations of the first `iterations` iterations in `dir`'s `eval.jsonl`

@@ -198,12 +198,23 @@ pub fn read_metrics(
     seed: u64,
     notes: &mut Vec<String>,
 ) -> Result<Vec<GenerationRecord>, RunDirError> {
-    read_jsonl(path, notes, |r: &GenerationRecord| {
-        (r.variant != variant || r.seed != seed).then(|| {
-            format!(
-                "record is for variant `{}` seed {}, but the file is under `{variant}/seed-{seed}`",
-                r.variant, r.seed
-            )
+    let owner: fn(&GenerationRecord) -> (&str, u64) = |r| (&r.variant, r.seed);
+    read_seed_jsonl(path, (variant, seed), "record", owner, notes)
+}
+
+/// [`read_jsonl`] of a file of `variant` and `seed`, whose every record (a `what`) must be
+/// theirs; `owner` gives a record's variant and seed.
+pub(super) fn read_seed_jsonl<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    (variant, seed): (&str, u64),
+    what: &str,
+    owner: fn(&T) -> (&str, u64),
+    notes: &mut Vec<String>,
+) -> Result<Vec<T>, RunDirError> {
+    read_jsonl(path, notes, |r: &T| {
+        let (v, s) = owner(r);
+        (v != variant || s != seed).then(|| {
+            format!("{what} is for variant `{v}` seed {s}, but the file is under `{variant}/seed-{seed}`")
         })
     })
 }
