@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::records::{append, f64_or_null, read_jsonl, read_seed_jsonl, vec_f64_or_null};
+use super::records::{append_json_line, f64_or_null, read_jsonl, read_seed_jsonl, vec_f64_or_null};
 use super::{EVAL_JSONL, RunDirError, write};
 
 /// Which controller an evaluation ran.
@@ -54,13 +54,7 @@ pub struct EvalRecord {
 
 /// Appends one evaluation to `eval.jsonl` in `dir`.
 pub fn append_eval(dir: &Path, record: &EvalRecord) -> Result<(), RunDirError> {
-    let path = dir.join(EVAL_JSONL);
-    let mut line = serde_json::to_string(record).map_err(|e| RunDirError::Json {
-        path: path.clone(),
-        message: e.to_string(),
-    })?;
-    line.push('\n');
-    append(&path, line.as_bytes())?;
+    append_json_line(&dir.join(EVAL_JSONL), record)?;
     super::tensorboard::append_evaluation(dir, record)
 }
 

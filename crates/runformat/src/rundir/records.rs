@@ -112,13 +112,7 @@ const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low
 /// Appends one generation to `metrics.jsonl` and `metrics.csv` in `dir` (the CSV starts
 /// afresh, header first, at generation 0).
 pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDirError> {
-    let jsonl = dir.join(METRICS_JSONL);
-    let mut line = serde_json::to_string(record).map_err(|e| RunDirError::Json {
-        path: jsonl.clone(),
-        message: e.to_string(),
-    })?;
-    line.push('\n');
-    append(&jsonl, line.as_bytes())?;
+    append_json_line(&dir.join(METRICS_JSONL), record)?;
     super::tensorboard::append_generation(dir, record)?;
     let csv = dir.join(METRICS_CSV);
     if !csv.exists() || record.generation == 0 {
@@ -179,6 +173,16 @@ pub fn remove_records(dir: &Path) {
     let _ = std::fs::remove_file(dir.join(METRICS_CSV));
     let _ = std::fs::remove_file(dir.join(EVAL_JSONL));
     let _ = std::fs::remove_file(super::tensorboard::events_path(dir));
+}
+
+/// Appends `record` to the JSON-lines file at `path`, as one line.
+pub(super) fn append_json_line<T: Serialize>(path: &Path, record: &T) -> Result<(), RunDirError> {
+    let mut line = serde_json::to_string(record).map_err(|e| RunDirError::Json {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    line.push('\n');
+    append(path, line.as_bytes())
 }
 
 pub(super) fn append(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
