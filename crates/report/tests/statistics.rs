@@ -45,18 +45,22 @@ fn set_final_best(run: &mut RunData, id: &str, values: &[f64]) {
     }
 }
 
+/// The JSON lines of `file` of seed `seed` of variant `id`.
+fn seed_lines(run_dir: &std::path::Path, id: &str, seed: u64, file: &str) -> Vec<Value> {
+    let text = fs::read_to_string(run_dir.join(format!("{id}/seed-{seed}/{file}"))).unwrap();
+    text.lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
 /// Each seed's final best normalised performance, read from its metrics.jsonl.
 fn finals_from_files(run_dir: &std::path::Path, id: &str, seeds: &[u64]) -> Vec<f64> {
     seeds
         .iter()
-        .map(|s| {
-            let text =
-                fs::read_to_string(run_dir.join(format!("{id}/seed-{s}/metrics.jsonl"))).unwrap();
-            text.lines()
-                .map(|l| {
-                    let v: Value = serde_json::from_str(l).unwrap();
-                    v["best_so_far_normalized_performance"].as_f64().unwrap()
-                })
+        .map(|&s| {
+            seed_lines(run_dir, id, s, "metrics.jsonl")
+                .iter()
+                .map(|v| v["best_so_far_normalized_performance"].as_f64().unwrap())
                 .fold(f64::NEG_INFINITY, f64::max)
         })
         .collect()
@@ -66,11 +70,9 @@ fn finals_from_files(run_dir: &std::path::Path, id: &str, seeds: &[u64]) -> Vec<
 fn heldout_from_files(run_dir: &std::path::Path, id: &str, seeds: &[u64]) -> Vec<f64> {
     seeds
         .iter()
-        .map(|s| {
-            let text =
-                fs::read_to_string(run_dir.join(format!("{id}/seed-{s}/eval.jsonl"))).unwrap();
-            text.lines()
-                .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .map(|&s| {
+            seed_lines(run_dir, id, s, "eval.jsonl")
+                .into_iter()
                 .rfind(|v| v["controller"] == "best")
                 .unwrap()["heldout_normalized_performance"]
                 .as_f64()
@@ -460,29 +462,22 @@ fn budget_matched_values_on_a_constructed_run() {
     let rgb = a.summary("rgb-wm").unwrap();
     assert!(kp.at_budget[0].is_some());
     assert!(rgb.at_budget[0].is_none());
-    let g3: Vec<f64> = run
-        .variant("kp-only")
-        .unwrap()
-        .seeds
-        .iter()
-        .map(|s| s.records[3].best_so_far_normalized_performance)
-        .collect();
+    let at_generation = |variant: &str, g: usize| -> Vec<f64> {
+        run.variant(variant)
+            .unwrap()
+            .seeds
+            .iter()
+            .map(|s| s.records[g].best_so_far_normalized_performance)
+            .collect()
+    };
+    let g3 = at_generation("kp-only", 3);
     assert!(close(kp.at_budget[0].unwrap().mean, mean(&g3).unwrap()));
     // At the full budget (72k) rgb-wm is at generation (72 000 − 30 000) / 2 400 − 1 = 16.5 → 16.
-    let g16: Vec<f64> = run
-        .variant("rgb-wm")
-        .unwrap()
-        .seeds
-        .iter()
-        .map(|s| s.records[16].best_so_far_normalized_performance)
-        .collect();
+    let g16 = at_generation("rgb-wm", 16);
     assert!(close(rgb.at_budget[2].unwrap().mean, mean(&g16).unwrap()));
 
     // A seed killed early lowers the full budget and blanks the budgets it did not reach.
-    let path = dir.path().join("kp-only/seed-1/metrics.jsonl");
-    let text = fs::read_to_string(&path).unwrap();
-    let kept: String = text.lines().take(3).map(|l| format!("{l}\n")).collect();
-    fs::write(&path, kept).unwrap();
+    common::keep_lines(&dir.path().join("kp-only/seed-1/metrics.jsonl"), 3);
     let run = load_run(dir.path()).unwrap();
     let a = analyse(&run, &ReportConfig::default());
     assert_eq!(

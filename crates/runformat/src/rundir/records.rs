@@ -112,13 +112,7 @@ const CSV_HEADER: &str = "variant,seed,iteration,generation,mean_return,ci95_low
 /// Appends one generation to `metrics.jsonl` and `metrics.csv` in `dir` (the CSV starts
 /// afresh, header first, at generation 0).
 pub fn append_record(dir: &Path, record: &GenerationRecord) -> Result<(), RunDirError> {
-    let jsonl = dir.join(METRICS_JSONL);
-    let mut line = serde_json::to_string(record).map_err(|e| RunDirError::Json {
-        path: jsonl.clone(),
-        message: e.to_string(),
-    })?;
-    line.push('\n');
-    append(&jsonl, line.as_bytes())?;
+    append_json_line(&dir.join(METRICS_JSONL), record)?;
     super::tensorboard::append_generation(dir, record)?;
     let csv = dir.join(METRICS_CSV);
     if !csv.exists() || record.generation == 0 {
@@ -181,6 +175,16 @@ pub fn remove_records(dir: &Path) {
     let _ = std::fs::remove_file(super::tensorboard::events_path(dir));
 }
 
+/// Appends `record` to the JSON-lines file at `path`, as one line.
+pub(super) fn append_json_line<T: Serialize>(path: &Path, record: &T) -> Result<(), RunDirError> {
+    let mut line = serde_json::to_string(record).map_err(|e| RunDirError::Json {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    line.push('\n');
+    append(path, line.as_bytes())
+}
+
 pub(super) fn append(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)
@@ -198,12 +202,23 @@ pub fn read_metrics(
     seed: u64,
     notes: &mut Vec<String>,
 ) -> Result<Vec<GenerationRecord>, RunDirError> {
-    read_jsonl(path, notes, |r: &GenerationRecord| {
-        (r.variant != variant || r.seed != seed).then(|| {
-            format!(
-                "record is for variant `{}` seed {}, but the file is under `{variant}/seed-{seed}`",
-                r.variant, r.seed
-            )
+    let owner: fn(&GenerationRecord) -> (&str, u64) = |r| (&r.variant, r.seed);
+    read_seed_jsonl(path, (variant, seed), "record", owner, notes)
+}
+
+/// [`read_jsonl`] of a file of `variant` and `seed`, whose every record (a `what`) must be
+/// theirs; `owner` gives a record's variant and seed.
+pub(super) fn read_seed_jsonl<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    (variant, seed): (&str, u64),
+    what: &str,
+    owner: fn(&T) -> (&str, u64),
+    notes: &mut Vec<String>,
+) -> Result<Vec<T>, RunDirError> {
+    read_jsonl(path, notes, |r: &T| {
+        let (v, s) = owner(r);
+        (v != variant || s != seed).then(|| {
+            format!("{what} is for variant `{v}` seed {s}, but the file is under `{variant}/seed-{seed}`")
         })
     })
 }

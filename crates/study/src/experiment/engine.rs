@@ -12,7 +12,9 @@ use std::time::Instant;
 use dataset::Rollout;
 use foldenv::EnvConfig;
 
-use super::{ExperimentError, RolloutRunner, Search, agent, dream, planner, restart_if_stopped};
+use super::{
+    Evaluation, ExperimentError, RolloutRunner, Search, agent, dream, planner, restart_if_stopped,
+};
 use crate::assemble::Models;
 use crate::config::Config;
 use crate::rundir::{self, GenerationRecord, SeedState};
@@ -182,14 +184,14 @@ impl Engine<'_> {
             k,
             self.search.common_start_states,
         );
-        let episodes = self.runner.evaluate(
-            self.env,
-            self.models,
+        let episodes = self.runner.evaluate(&Evaluation {
+            env: self.env,
+            models: self.models,
             params,
-            k,
-            &seeds_g,
-            self.record_rollouts,
-        )?;
+            per_candidate: k,
+            seeds: &seeds_g,
+            record: self.record_rollouts,
+        })?;
         let (outcomes, rollouts): (Vec<agent::EpisodeOutcome>, Vec<Option<Rollout>>) =
             episodes.into_iter().map(|e| (e.outcome, e.rollout)).unzip();
         let mean_of = |f: &dyn Fn(&agent::EpisodeOutcome) -> f64| -> Vec<f64> {

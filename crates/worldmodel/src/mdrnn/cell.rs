@@ -11,6 +11,9 @@ use burn::tensor::Device;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+/// M's open-loop prediction error `k` steps ahead ([`MdrnnCell::open_loop_errors`]), the
+/// type `open_loop.json` records.
+pub use runformat::rundir::OpenLoopError;
 
 /// LSTM state of a batch of rollouts, plain Rust.
 #[derive(Clone, Debug, PartialEq)]
@@ -406,40 +409,6 @@ pub fn sample_next(mixture: &Mixture, tau: f32, rng: &mut ChaCha8Rng) -> Vec<f32
         .collect()
 }
 
-#[cfg(test)]
-mod kernel_tests {
-    #[test]
-    fn vector_and_portable_axpy_agree_bitwise() {
-        let (rows, cols) = (37, 1029);
-        let x: Vec<f32> = (0..rows).map(|i| ((i * 7) as f32 * 0.31).sin()).collect();
-        let w: Vec<f32> = (0..rows * cols)
-            .map(|i| ((i * 13) as f32 * 0.017).cos())
-            .collect();
-        let mut a = vec![0.25f32; cols];
-        let mut b = a.clone();
-        super::rows_acc(&mut a, &x, rows, 0, rows, &w);
-        super::axpy_rows_portable(&mut b, &x, &w);
-        assert_eq!(a, b);
-        assert!(a.iter().any(|v| *v != 0.25));
-    }
-}
-
-/// M's open-loop prediction error `k` steps ahead ([`MdrnnCell::open_loop_errors`]).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct OpenLoopError {
-    /// Steps predicted ahead.
-    pub k: usize,
-    /// Mean squared error per state dimension of M's k-step prediction.
-    pub mse: f64,
-    /// The same for "nothing moves" (the state k steps earlier): the baseline a useful
-    /// model beats.
-    pub copy_mse: f64,
-    /// Mean absolute error of M's predicted reward for the k-th step.
-    pub reward_mae: f64,
-    /// Predictions averaged (start steps over all episodes).
-    pub windows: usize,
-}
-
 impl MdrnnCell {
     /// Open-loop prediction errors on `episodes`, for each `k` in `ks`: M reads the real
     /// states and actions up to a start step t, then predicts k steps from the real actions
@@ -546,5 +515,23 @@ impl MdrnnCell {
             .map(<[f32]>::to_vec)
             .zip(rewards)
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod kernel_tests {
+    #[test]
+    fn vector_and_portable_axpy_agree_bitwise() {
+        let (rows, cols) = (37, 1029);
+        let x: Vec<f32> = (0..rows).map(|i| ((i * 7) as f32 * 0.31).sin()).collect();
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|i| ((i * 13) as f32 * 0.017).cos())
+            .collect();
+        let mut a = vec![0.25f32; cols];
+        let mut b = a.clone();
+        super::rows_acc(&mut a, &x, rows, 0, rows, &w);
+        super::axpy_rows_portable(&mut b, &x, &w);
+        assert_eq!(a, b);
+        assert!(a.iter().any(|v| *v != 0.25));
     }
 }
