@@ -503,9 +503,8 @@ impl ClothFoldEnv {
             KeypointOrigin::Pickers => {
                 let origin = cloth_centre();
                 let from = |picker: Vec3A| points.clone().map(move |p| p - picker);
-                let held: Vec<Vec3A> = pickers.collect();
-                let relative = held.iter().flat_map(|&picker| from(picker));
-                write(&mut relative.chain(held.iter().map(|&p| p - origin)));
+                let relative = pickers.clone().flat_map(from);
+                write(&mut relative.chain(pickers.map(|p| p - origin)));
             }
         }
     }

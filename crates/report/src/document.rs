@@ -245,8 +245,8 @@ final step count over every seed of every variant, so all of them reached it. â€
 budget, or had spent it (on random-data rollouts) before its first generation.";
 
 /// Why the summary shows held-out numbers next to training ones.
-const HELDOUT_NOTE: &str = "Training columns are the best-so-far normalised performance found during training, from \
-the training start state; held-out columns run the same controllers (at the last evaluation) on cloth variations \
+const HELDOUT_NOTE: &str = "Training columns are the best-so-far normalised performance found during training, on \
+the training start state or, when the run trains on cloth variations, on those; held-out columns run the same controllers (at the last evaluation) on cloth variations \
 never trained on, averaged over them. A controller found by luck on one start state shows a high training and a \
 low held-out score; the CMA-ES mean is the search distribution's centre, less prone to such luck. â€” : no \
 eval.jsonl (see the notes).";
