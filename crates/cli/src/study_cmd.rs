@@ -351,16 +351,20 @@ pub fn experiment_with(
                 .map(|n| n.saturating_sub(generations_run)),
             parallel_runs,
         };
-        let summary = with_threads(args.threads, || {
-            run_experiment_with(c, &opts, &bars, runner)
-        })?
-        .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
-        generations_run += summary.generations_run;
-        bars.status("writing the report");
-        let mut report = with_threads(args.threads, || {
-            report::write_report_with(&summary.dir, &c.report)
-        })?
-        .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
+        // The study into `opts.out`, then its report; returns the generations run.
+        let run_and_report = |opts: &ExperimentOptions| -> Result<(u64, report::ReportOutputs)> {
+            let summary =
+                with_threads(args.threads, || run_experiment_with(c, opts, &bars, runner))?
+                    .with_context(|| format!("the study in {} stopped", opts.out.display()))?;
+            bars.status("writing the report");
+            let report = with_threads(args.threads, || {
+                report::write_report_with(&summary.dir, &c.report)
+            })?
+            .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
+            Ok((summary.generations_run, report))
+        };
+        let (n, mut report) = run_and_report(&opts)?;
+        generations_run += n;
         if args.until_decided {
             let mut seeds_now = seeds;
             loop {
@@ -385,16 +389,9 @@ pub fn experiment_with(
                         .map(|n| n.saturating_sub(generations_run)),
                     ..opts.clone()
                 };
-                let summary = with_threads(args.threads, || {
-                    run_experiment_with(c, &round, &bars, runner)
-                })?
-                .with_context(|| format!("the study in {} stopped", round.out.display()))?;
-                generations_run += summary.generations_run;
-                bars.status("writing the report");
-                report = with_threads(args.threads, || {
-                    report::write_report_with(&summary.dir, &c.report)
-                })?
-                .with_context(|| format!("cannot write the report of {}", summary.dir.display()))?;
+                let (n, next) = run_and_report(&round)?;
+                generations_run += n;
+                report = next;
             }
         }
         report_html = report.index_html;
