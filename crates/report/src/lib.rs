@@ -197,9 +197,11 @@ pub fn build_figures(
             .iter()
             .find(|x| x.seed == s.best_seed)
             .map_or(f64::NAN, |x| x.best_norm);
+        let shown = seed.and_then(|x| x.best_rollout_normalized_performance);
+        let detail = tile_detail(s.best_seed, best, shown);
         tiles.push(Tile {
             title: s.info.id.to_string(),
-            detail: format!("seed {}, norm. perf. {best:.3}", s.best_seed),
+            detail,
             rgb: s.info.rgb,
             image,
         });
@@ -219,4 +221,34 @@ pub fn build_figures(
         out.push(render_montage(&tiles, cfg.montage_tile_px)?);
     }
     Ok(out)
+}
+
+/// A montage tile's caption: the seed and its training best, and the score of the rollout
+/// the tile shows where that differs (on cloth variations the picture's rollout need not run
+/// on the cloth the training best was found on).
+fn tile_detail(seed: u64, best: f64, shown: Option<f64>) -> String {
+    match shown {
+        Some(shown) if (shown - best).abs() > 5e-4 => {
+            format!("seed {seed}, this rollout {shown:.3} (best {best:.3})")
+        }
+        _ => format!("seed {seed}, norm. perf. {best:.3}"),
+    }
+}
+
+#[cfg(test)]
+mod tile_tests {
+    use super::tile_detail;
+
+    #[test]
+    fn a_tile_names_its_own_rollouts_score_when_it_is_not_the_best() {
+        assert_eq!(tile_detail(3, 0.67, None), "seed 3, norm. perf. 0.670");
+        assert_eq!(
+            tile_detail(3, 0.67, Some(0.6702)),
+            "seed 3, norm. perf. 0.670"
+        );
+        assert_eq!(
+            tile_detail(3, 0.67, Some(-0.294)),
+            "seed 3, this rollout -0.294 (best 0.670)"
+        );
+    }
 }

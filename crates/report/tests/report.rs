@@ -58,6 +58,22 @@ fn load_run_reads_every_record() {
             .is_some()
     );
     assert!(run.notes.is_empty(), "{:?}", run.notes);
+    // The synthetic run records no best rollout's score; one written beside it is read.
+    assert!(
+        run.variants
+            .iter()
+            .flat_map(|v| &v.seeds)
+            .all(|s| s.best_rollout_normalized_performance.is_none())
+    );
+    let params = dir.path().join("kp-only/seed-0/best/params.json");
+    fs::write(
+        &params,
+        r#"{"final_normalized_performance": -0.25, "params": [0.5]}"#,
+    )
+    .unwrap();
+    let run = load_run(dir.path()).unwrap();
+    let seed = &run.variant("kp-only").unwrap().seeds[0];
+    assert_eq!(seed.best_rollout_normalized_performance, Some(-0.25));
 }
 
 #[test]

@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 use super::GenerationRecord;
 use super::{
     CEM_ORACLE_JSON, CemOracleRecord, EVAL_JSONL, EvalRecord, FINAL_PNG, METRICS_JSONL,
-    OPEN_LOOP_JSON, ORACLE_JSON, OpenLoopRecord, OracleRecord, PREDICTIONS_PNG,
+    OPEN_LOOP_JSON, ORACLE_JSON, OpenLoopRecord, OracleRecord, PARAMS_JSON, PREDICTIONS_PNG,
     RECONSTRUCTIONS_PNG, ROLLOUT_GIF, RUN_JSON, RunDirError, RunMeta, best_dir, mdrnn_dir,
-    models_dir, read_evals, read_json, read_metrics, vae_dir,
+    models_dir, read_evals, read_json, read_json_if_exists, read_metrics, vae_dir,
 };
 use crate::variants::{MemoryKind, StateKind, VARIANTS, Variant};
 
@@ -42,6 +42,10 @@ pub struct SeedRun {
     pub evals: Vec<EvalRecord>,
     /// `best/final.png`, if it exists.
     pub best_final_png: Option<PathBuf>,
+    /// The final normalised performance of the rollout `best/final.png` shows (from
+    /// `best/params.json`), if recorded. With cloth variations it runs on a start state of
+    /// its own, so it can differ from the training best.
+    pub best_rollout_normalized_performance: Option<f64>,
     /// `best/rollout.gif`, if it exists.
     pub best_gif: Option<PathBuf>,
     /// `vae/reconstructions.png`, if it exists.
@@ -133,6 +137,13 @@ pub fn load_run(dir: &Path) -> Result<RunData, RunDirError> {
         variants,
         notes,
     })
+}
+
+/// `final_normalized_performance` of a best rollout's `params.json`; `None` when the file
+/// or the number is missing (a run that stopped before its pictures).
+fn best_rollout_score(path: &Path) -> Option<f64> {
+    let value: serde_json::Value = read_json_if_exists(path).ok().flatten()?;
+    value["final_normalized_performance"].as_f64()
 }
 
 fn existing(path: PathBuf, what: &str, notes: &mut Vec<String>) -> Option<PathBuf> {
@@ -231,6 +242,7 @@ fn load_seeds(
         seeds.push(SeedRun {
             seed,
             best_final_png: existing(best.join(FINAL_PNG), "best final frame", notes),
+            best_rollout_normalized_performance: best_rollout_score(&best.join(PARAMS_JSON)),
             best_gif: existing(best.join(ROLLOUT_GIF), "best rollout GIF", notes),
             vae_reconstructions: if wants_vae {
                 existing(vae, "VAE reconstructions", notes)
