@@ -471,11 +471,10 @@ impl ClothFoldEnv {
     /// Length of the keypoint vector: 3 × (keypoints + pickers), 78 by default; with
     /// keypoints from each picker (`keypoint_origin = "pickers"`), 3 × (2 × keypoints + 2).
     pub fn keypoint_len(&self) -> usize {
-        let k = self.episode.keypoints.len();
-        match self.config.observation.keypoint_origin {
-            KeypointOrigin::World | KeypointOrigin::Cloth => 3 * (k + NUM_PICKERS),
-            KeypointOrigin::Pickers => 3 * (NUM_PICKERS * k + NUM_PICKERS),
-        }
+        layout::keypoint_vector_len(
+            self.episode.keypoints.len(),
+            self.config.observation.keypoint_origin,
+        )
     }
 
     /// Writes the keypoint vector into `out`, which has [`keypoint_len`](Self::keypoint_len)

@@ -76,30 +76,36 @@ pub fn keypoint_mesh(config: &ObservationConfig) -> [usize; 2] {
     }
 }
 
+/// Length of a keypoint vector of `k` keypoints written with `origin`: 3 × (k + pickers),
+/// or 3 × (pickers × k + pickers) with the keypoints seen from each picker.
+pub fn keypoint_vector_len(k: usize, origin: KeypointOrigin) -> usize {
+    match origin {
+        KeypointOrigin::World | KeypointOrigin::Cloth => 3 * (k + NUM_PICKERS),
+        KeypointOrigin::Pickers => 3 * (NUM_PICKERS * k + NUM_PICKERS),
+    }
+}
+
 /// The `k` keypoints' and then the pickers' positions in a keypoint vector written with
 /// `origin`: world positions for `world`, positions from the cloth's centre otherwise (for
 /// `pickers`, picker 0's offsets plus its position from the centre). `None` when the
 /// vector's length is not the one `origin` writes for `k` keypoints.
 pub fn keypoint_positions(vector: &[f32], k: usize, origin: KeypointOrigin) -> Option<Vec<Vec3A>> {
-    let at = |i: usize| Vec3A::new(vector[3 * i], vector[3 * i + 1], vector[3 * i + 2]);
-    match origin {
-        KeypointOrigin::World | KeypointOrigin::Cloth => {
-            (vector.len() == 3 * (k + NUM_PICKERS)).then(|| (0..k + NUM_PICKERS).map(at).collect())
-        }
-        KeypointOrigin::Pickers => {
-            if vector.len() != 3 * (NUM_PICKERS * k + NUM_PICKERS) {
-                return None;
-            }
-            let pickers = NUM_PICKERS * k;
-            let picker0 = at(pickers);
-            let points = (0..k).map(|i| at(i) + picker0);
-            Some(
-                points
-                    .chain((pickers..pickers + NUM_PICKERS).map(at))
-                    .collect(),
-            )
-        }
+    if vector.len() != keypoint_vector_len(k, origin) {
+        return None;
     }
+    let at = |i: usize| Vec3A::new(vector[3 * i], vector[3 * i + 1], vector[3 * i + 2]);
+    // Where the pickers' positions start, and what turns the first k values into
+    // positions: nothing, or picker 0's position from the centre (its offsets come first).
+    let (pickers, shift) = match origin {
+        KeypointOrigin::World | KeypointOrigin::Cloth => (k, Vec3A::ZERO),
+        KeypointOrigin::Pickers => (NUM_PICKERS * k, at(NUM_PICKERS * k)),
+    };
+    let keypoints = (0..k).map(|i| at(i) + shift);
+    Some(
+        keypoints
+            .chain((pickers..pickers + NUM_PICKERS).map(at))
+            .collect(),
+    )
 }
 
 #[cfg(test)]
