@@ -13,7 +13,10 @@ use crate::{ConfigArgs, progress_bar, with_threads};
 /// Arguments of `clothwm collect`.
 #[derive(Args)]
 pub struct CollectArgs {
-    /// Policy generating the rollouts (the study collects with `random`).
+    /// Policy generating the rollouts: random (uniform actions, the study's), brownian,
+    /// zero, pick-drag (grasps a random particle, drags it along a random arc, releases:
+    /// data in which the cloth is pulled, settings in [policy.pick_drag]), scripted or
+    /// cem-oracle.
     #[arg(long, default_value = "random", value_parser = |s: &str| s.parse::<PolicyKind>())]
     policy: PolicyKind,
     /// Number of rollouts to write.
@@ -89,14 +92,15 @@ pub fn run(args: CollectArgs) -> Result<()> {
         println!("{v}");
     } else {
         println!(
-            "wrote {} rollouts ({} in {}) in {:.1} s: {:.2} rollouts/s, {:.1} MB on disk; mean normalized performance {:.3}",
+            "wrote {} rollouts ({} in {}) in {:.1} s: {:.2} rollouts/s, {:.1} MB on disk; mean normalized performance {:.3}; a picker holds a particle after {:.1} % of the steps",
             summary.rollouts,
             summary.total_rollouts,
             args.out.display(),
             secs,
             summary.rollouts as f64 / secs,
             bytes as f64 / 1e6,
-            summary.mean_final_normalized_performance
+            summary.mean_final_normalized_performance,
+            100.0 * summary.grasp_fraction
         );
     }
     Ok(())

@@ -32,8 +32,9 @@ pub enum EnvCommand {
 /// Arguments of `clothwm env rollout`.
 #[derive(Args)]
 pub struct RolloutArgs {
-    /// Policy: random (uniform actions), brownian (random walk), zero (idle), scripted
-    /// (the hand-written fold) or cem-oracle (SoftGym's dynamics oracle: CEM over action
+    /// Policy: random (uniform actions), brownian (random walk), zero (idle), pick-drag
+    /// (grasp a random particle, drag it along a random arc, release, settle; settings in
+    /// [policy.pick_drag]), scripted (the hand-written fold) or cem-oracle (SoftGym's dynamics oracle: CEM over action
     /// sequences scored by the simulator itself, settings in [policy.cem]; slow: each step
     /// simulates iterations × population × horizon steps).
     #[arg(long, default_value = "scripted", value_parser = parse_policy)]
@@ -322,6 +323,12 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             );
         }
         println!("  non-finite positions    {}", s.non_finite_positions);
+        println!(
+            "  steps with a grasp      {} of {} ({:.1} %)",
+            s.grasp_steps,
+            s.steps,
+            100.0 * s.grasp_steps as f64 / s.steps.max(1) as f64
+        );
     })
 }
 

@@ -39,6 +39,8 @@ pub struct CollectSummary {
     /// Particle positions the simulator found NaN or infinite (and put back), summed over
     /// the rollouts written: 0 unless one blew up.
     pub non_finite_positions: u64,
+    /// Fraction of the env steps after which a picker held a particle.
+    pub grasp_fraction: f64,
 }
 
 /// The seed of the rollout with (global) index `index` in a dataset collected from `seed`.
@@ -57,6 +59,9 @@ pub struct RolloutStats {
     pub steps: usize,
     /// Non-finite particle positions put back during the rollout.
     pub non_finite_positions: u64,
+    /// Env steps after which a picker held a particle.
+    #[serde(default)]
+    pub grasp_steps: usize,
 }
 
 /// Runs the rollout of global index `index` of a dataset of `policy` collected from `seed`
@@ -78,6 +83,7 @@ pub fn collect_one(
         final_normalized_performance: s.final_normalized_performance,
         steps: s.steps,
         non_finite_positions: s.non_finite_positions,
+        grasp_steps: s.grasp_steps,
     };
     Ok((recorder.into_rollout(), stats))
 }
@@ -131,10 +137,12 @@ pub fn finish(
     });
     let manifest = writer.finish(manifest)?;
     let n = results.len().max(1) as f64;
+    let env_steps: usize = results.iter().map(|r| r.steps).sum();
+    let grasp_steps: usize = results.iter().map(|r| r.grasp_steps).sum();
     Ok(CollectSummary {
         rollouts: results.len(),
         total_rollouts: manifest.num_rollouts,
-        env_steps: results.iter().map(|r| r.steps).sum(),
+        env_steps,
         mean_return: results.iter().map(|r| r.episode_return).sum::<f64>() / n,
         mean_final_normalized_performance: results
             .iter()
@@ -142,5 +150,6 @@ pub fn finish(
             .sum::<f64>()
             / n,
         non_finite_positions: results.iter().map(|r| r.non_finite_positions).sum(),
+        grasp_fraction: grasp_steps as f64 / env_steps.max(1) as f64,
     })
 }

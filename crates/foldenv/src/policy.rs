@@ -1,5 +1,6 @@
-//! Policies that ship with the environment: `random`, `brownian`, `zero` and the `scripted`
-//! fold that proves the simulator can fold and sets the top of every plot.
+//! Policies that ship with the environment: `random`, `brownian`, `zero`, the `pick-drag`
+//! exploration that grasps, and the `scripted` fold that proves the simulator can fold and
+//! sets the top of every plot.
 
 use glam::Vec3A;
 use rand::{RngExt, SeedableRng};
@@ -32,6 +33,11 @@ pub enum PolicyKind {
     Brownian,
     /// All zeros: pickers stay put and hold nothing.
     Zero,
+    /// Exploration that grasps: each picker picks a random particle, drags it along a random
+    /// path, releases it and lets the cloth settle, again and again
+    /// ([`PickDragPolicy`], settings in `[policy.pick_drag]`).
+    #[serde(rename = "pick-drag")]
+    PickDrag,
     /// The hand-written fold.
     Scripted,
     /// SoftGym's dynamics oracle: CEM over action sequences scored by the simulator
@@ -42,7 +48,14 @@ pub enum PolicyKind {
 
 impl PolicyKind {
     /// All policy names, for help texts and errors.
-    pub const NAMES: [&'static str; 5] = ["random", "brownian", "zero", "scripted", "cem-oracle"];
+    pub const NAMES: [&'static str; 6] = [
+        "random",
+        "brownian",
+        "zero",
+        "pick-drag",
+        "scripted",
+        "cem-oracle",
+    ];
 
     /// The policy's name.
     pub fn name(self) -> &'static str {
@@ -50,6 +63,7 @@ impl PolicyKind {
             Self::Random => "random",
             Self::Brownian => "brownian",
             Self::Zero => "zero",
+            Self::PickDrag => "pick-drag",
             Self::Scripted => "scripted",
             Self::CemOracle => "cem-oracle",
         }
@@ -63,6 +77,7 @@ impl std::str::FromStr for PolicyKind {
             "random" => Ok(Self::Random),
             "brownian" => Ok(Self::Brownian),
             "zero" => Ok(Self::Zero),
+            "pick-drag" => Ok(Self::PickDrag),
             "scripted" => Ok(Self::Scripted),
             "cem-oracle" => Ok(Self::CemOracle),
             other => Err(format!(
@@ -79,6 +94,8 @@ impl std::str::FromStr for PolicyKind {
 pub struct PolicyConfig {
     /// Standard deviation of the Brownian policy's per-step action change. Default 0.3.
     pub brownian_std: f32,
+    /// The pick-drag exploration's strokes.
+    pub pick_drag: PickDragConfig,
     /// The scripted fold's waypoints.
     pub scripted: ScriptedConfig,
     /// The CEM planner of the `cem-oracle` policy (and of the study's planning variants).
@@ -88,7 +105,99 @@ pub struct PolicyConfig {
 impl PolicyConfig {
     /// Checks every value is in range; the error names the key.
     pub fn validate(&self) -> Result<(), String> {
+        self.pick_drag.validate()?;
         self.cem.validate()
+    }
+}
+
+/// The `pick-drag` exploration: strokes of grasp, drag, release and settle, with every
+/// stroke's particle, path and pace drawn from the episode's seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PickDragConfig {
+    /// Height above the chosen particle a picker moves to before it descends to grasp,
+    /// metres. Default 0.08.
+    pub hover_height_m: f32,
+    /// Range of a drag's horizontal distance, metres. Default [0.05, 0.3].
+    pub distance_range_m: [f32; 2],
+    /// Range of the peak height a drag lifts the held particle by, metres. Default [0.0, 0.2].
+    pub lift_range_m: [f32; 2],
+    /// Range of a drag's pace, as a fraction of the largest move per env step. Default
+    /// [0.3, 1.0].
+    pub pace_range: [f32; 2],
+    /// Range of env steps the cloth is left to settle after a release. Default [1, 4].
+    pub settle_steps_range: [usize; 2],
+    /// Chance that a stroke moves both pickers together (one drag for both, started when
+    /// both hold); otherwise each picker drags on its own path. Default 0.5.
+    pub together_probability: f32,
+    /// Largest number of steps reaching or grasping a particle may take before the stroke
+    /// is given up. Default 12.
+    pub phase_timeout_steps: usize,
+}
+
+impl Default for PickDragConfig {
+    fn default() -> Self {
+        Self {
+            hover_height_m: 0.08,
+            distance_range_m: [0.05, 0.3],
+            lift_range_m: [0.0, 0.2],
+            pace_range: [0.3, 1.0],
+            settle_steps_range: [1, 4],
+            together_probability: 0.5,
+            phase_timeout_steps: 12,
+        }
+    }
+}
+
+impl PickDragConfig {
+    /// Checks every value is in range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let key = |name: &str| format!("policy.pick_drag.{name}");
+        let range = |name: &str, [lo, hi]: [f32; 2], min: f32| {
+            if lo.is_finite() && hi.is_finite() && min <= lo && lo <= hi {
+                Ok(())
+            } else {
+                Err(format!(
+                    "{} = [{lo}, {hi}]: needs {min} <= low <= high, finite",
+                    key(name)
+                ))
+            }
+        };
+        range("distance_range_m", self.distance_range_m, 0.0)?;
+        range("lift_range_m", self.lift_range_m, 0.0)?;
+        range("pace_range", self.pace_range, 0.0)?;
+        if !(self.pace_range[0] > 0.0 && self.pace_range[1] <= 1.0) {
+            return Err(format!(
+                "{} = {:?}: a pace is a fraction of the largest move, in (0, 1]",
+                key("pace_range"),
+                self.pace_range
+            ));
+        }
+        if !(self.hover_height_m.is_finite() && self.hover_height_m >= 0.0) {
+            return Err(format!(
+                "{} = {}: needs a height >= 0",
+                key("hover_height_m"),
+                self.hover_height_m
+            ));
+        }
+        let [lo, hi] = self.settle_steps_range;
+        if lo > hi {
+            return Err(format!(
+                "{} = [{lo}, {hi}]: needs low <= high",
+                key("settle_steps_range")
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.together_probability) {
+            return Err(format!(
+                "{} = {}: a probability, in [0, 1]",
+                key("together_probability"),
+                self.together_probability
+            ));
+        }
+        if self.phase_timeout_steps == 0 {
+            return Err(format!("{} must be at least 1", key("phase_timeout_steps")));
+        }
+        Ok(())
     }
 }
 
@@ -116,6 +225,7 @@ impl Default for PolicyConfig {
     fn default() -> Self {
         Self {
             brownian_std: 0.3,
+            pick_drag: PickDragConfig::default(),
             scripted: ScriptedConfig::default(),
             cem: CemConfig::default(),
         }
@@ -142,6 +252,7 @@ pub fn make_policy(kind: PolicyKind, config: &PolicyConfig) -> Box<dyn Policy + 
         PolicyKind::Random => Box::new(RandomPolicy::new()),
         PolicyKind::Brownian => Box::new(BrownianPolicy::new(config.brownian_std)),
         PolicyKind::Zero => Box::new(ZeroPolicy),
+        PolicyKind::PickDrag => Box::new(PickDragPolicy::new(config.pick_drag.clone())),
         PolicyKind::Scripted => Box::new(ScriptedPolicy::new(config.scripted.clone())),
         PolicyKind::CemOracle => Box::new(
             CemOraclePolicy::new(config.cem.clone())
@@ -219,6 +330,230 @@ impl Policy for ZeroPolicy {
     fn reset(&mut self, _seed: u64) {}
     fn act(&mut self, _obs: &Observation, _env: &ClothFoldEnv) -> Action {
         [0.0; ACTION_DIM]
+    }
+}
+
+/// What one picker of the pick-drag exploration is doing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Stroke {
+    /// Move above the chosen particle.
+    Reach(usize),
+    /// Descend onto it, pick flag on, until it is held.
+    Grasp(usize),
+    /// Holding, waiting for the other picker to hold too (a stroke together).
+    Wait,
+    /// Carry the held particle along the path, step `k` of `n`.
+    Drag {
+        k: usize,
+        n: usize,
+        from: Vec3A,
+        to: Vec3A,
+        lift: f32,
+    },
+    /// Let go, then leave the cloth be for this many more steps.
+    Settle(usize),
+    /// The stroke is over: wait for the other picker before the next one.
+    Idle,
+}
+
+/// One drag's path, drawn at the start of a stroke.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct DragPath {
+    /// Horizontal displacement of the held particle, metres.
+    offset: Vec3A,
+    /// Peak height of the arc above the straight line, metres.
+    lift: f32,
+    /// Fraction of the largest move per env step.
+    pace: f32,
+}
+
+/// Exploration that grasps, so that a learned model sees what matters: the cloth pulled by
+/// a held particle. Each stroke, every picker goes above a random particle, descends and
+/// grasps it, drags it along a random arc (direction, distance, lift and pace drawn per
+/// stroke), releases it and lets the cloth settle for a few steps. A stroke moves both
+/// pickers together (one path, started once both hold) or each on its own path.
+pub struct PickDragPolicy {
+    config: PickDragConfig,
+    rng: ChaCha8Rng,
+    stroke: [Stroke; NUM_PICKERS],
+    stage_steps: [usize; NUM_PICKERS],
+    paths: [DragPath; NUM_PICKERS],
+    together: bool,
+}
+
+impl PickDragPolicy {
+    /// A pick-drag exploration with the given strokes (reseeded by `reset`).
+    pub fn new(config: PickDragConfig) -> Self {
+        let path = DragPath {
+            offset: Vec3A::ZERO,
+            lift: 0.0,
+            pace: 1.0,
+        };
+        Self {
+            config,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            stroke: [Stroke::Idle; NUM_PICKERS],
+            stage_steps: [0; NUM_PICKERS],
+            paths: [path; NUM_PICKERS],
+            together: false,
+        }
+    }
+
+    fn draw(&mut self, [lo, hi]: [f32; 2]) -> f32 {
+        if lo < hi {
+            self.rng.random_range(lo..=hi)
+        } else {
+            lo
+        }
+    }
+
+    fn draw_path(&mut self) -> DragPath {
+        let angle = self.rng.random_range(0.0..std::f32::consts::TAU);
+        let distance = self.draw(self.config.distance_range_m);
+        DragPath {
+            offset: Vec3A::new(angle.cos(), 0.0, angle.sin()) * distance,
+            lift: self.draw(self.config.lift_range_m),
+            pace: self.draw(self.config.pace_range),
+        }
+    }
+
+    /// Starts a stroke for both pickers on a cloth of `particles` particles.
+    fn start_stroke(&mut self, particles: usize) {
+        self.together = self.rng.random::<f32>() < self.config.together_probability;
+        let shared = self.draw_path();
+        for i in 0..NUM_PICKERS {
+            self.paths[i] = if self.together || i == 0 {
+                shared
+            } else {
+                self.draw_path()
+            };
+            let particle = self.rng.random_range(0..particles);
+            self.set(i, Stroke::Reach(particle));
+        }
+    }
+
+    fn set(&mut self, picker: usize, stroke: Stroke) {
+        self.stroke[picker] = stroke;
+        self.stage_steps[picker] = 0;
+    }
+
+    fn settle(&mut self, picker: usize) {
+        let [lo, hi] = self.config.settle_steps_range;
+        let steps = self.rng.random_range(lo..=hi);
+        self.set(picker, Stroke::Settle(steps));
+    }
+
+    /// The drag of `picker` along its path, from where it is now.
+    fn drag(&self, picker: usize, from: Vec3A, step_reach: f32, env: &ClothFoldEnv) -> Stroke {
+        let path = self.paths[picker];
+        let to = env.clip_to_box(from + path.offset);
+        let per_step = (path.pace * step_reach).max(f32::EPSILON);
+        let n = ((from.distance(to) / per_step).ceil() as usize).max(1);
+        Stroke::Drag {
+            k: 0,
+            n,
+            from,
+            to,
+            lift: path.lift,
+        }
+    }
+}
+
+impl Policy for PickDragPolicy {
+    fn reset(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.stroke = [Stroke::Idle; NUM_PICKERS];
+        self.stage_steps = [0; NUM_PICKERS];
+    }
+
+    fn act(&mut self, _obs: &Observation, env: &ClothFoldEnv) -> Action {
+        let sim = env.sim();
+        let pos = sim.positions();
+        let pickers = sim.pickers();
+        let r = sim.params().picker.radius_m;
+        let step_reach = env.config().action.max_displacement_m * env.config().action_repeat as f32;
+        let timeout = self.config.phase_timeout_steps;
+        if self.stroke.iter().all(|s| *s == Stroke::Idle) {
+            self.start_stroke(pos.len());
+        }
+        // A stroke together starts its drag once both hold, or alone once the other gave up.
+        let waiting = |s: &Stroke| matches!(s, Stroke::Reach(_) | Stroke::Grasp(_) | Stroke::Wait);
+        let stroke = self.stroke;
+        for (i, picker) in pickers.iter().enumerate() {
+            let other = stroke[1 - i];
+            if stroke[i] == Stroke::Wait && (other == Stroke::Wait || !waiting(&other)) {
+                self.stroke[i] = self.drag(i, picker.pos, step_reach, env);
+            }
+        }
+
+        let mut action = [0.0; ACTION_DIM];
+        for i in 0..NUM_PICKERS {
+            self.stage_steps[i] += 1;
+            let here = pickers[i].pos;
+            let timed_out = self.stage_steps[i] > timeout;
+            let (target, pick) = match self.stroke[i] {
+                Stroke::Reach(p) => {
+                    let target = pos[p] + Vec3A::Y * self.config.hover_height_m;
+                    if here.distance(target) < 1e-3 || timed_out {
+                        self.set(i, Stroke::Grasp(p));
+                    }
+                    (target, false)
+                }
+                Stroke::Grasp(p) => {
+                    if pickers[i].held.is_some() {
+                        let next = if self.together {
+                            Stroke::Wait
+                        } else {
+                            self.drag(i, here, step_reach, env)
+                        };
+                        self.set(i, next);
+                        (here, true)
+                    } else {
+                        if timed_out {
+                            self.settle(i);
+                        }
+                        (pos[p] + Vec3A::Y * (0.5 * r), true)
+                    }
+                }
+                Stroke::Wait => (here, true),
+                Stroke::Drag {
+                    k,
+                    n,
+                    from,
+                    to,
+                    lift,
+                } => {
+                    let s = (k + 1) as f32 / n as f32;
+                    let target =
+                        from.lerp(to, s) + Vec3A::Y * (lift * (std::f32::consts::PI * s).sin());
+                    if k + 1 >= n || pickers[i].held.is_none() {
+                        self.settle(i);
+                    } else {
+                        self.stroke[i] = Stroke::Drag {
+                            k: k + 1,
+                            n,
+                            from,
+                            to,
+                            lift,
+                        };
+                    }
+                    (target, true)
+                }
+                Stroke::Settle(left) => {
+                    self.stroke[i] = if left <= 1 {
+                        Stroke::Idle
+                    } else {
+                        Stroke::Settle(left - 1)
+                    };
+                    (here, false)
+                }
+                Stroke::Idle => (here, false),
+            };
+            let d = (target - here) / step_reach;
+            action[4 * i..4 * i + 3].copy_from_slice(&[d.x, d.y, d.z]);
+            action[4 * i + 3] = if pick { 1.0 } else { -1.0 };
+        }
+        action.map(|v| v.clamp(-1.0, 1.0))
     }
 }
 

@@ -25,6 +25,9 @@ pub struct EpisodeSummary {
     /// Particle positions the simulator found NaN or infinite (and put back) in the
     /// episode: 0 unless it blew up.
     pub non_finite_positions: u64,
+    /// Env steps after which a picker held a particle: what a learned model of the cloth
+    /// sees of grasping (the study's uniform random policy grasps on few).
+    pub grasp_steps: usize,
 }
 
 /// Resets `env` with `seed`, runs `policy` to the horizon and summarises the episode.
@@ -47,6 +50,7 @@ pub fn run_episode(
         max_normalized_performance: info.normalized_performance,
         state_hash: String::new(),
         non_finite_positions: 0,
+        grasp_steps: 0,
     };
     loop {
         let action = policy.act(&obs, env);
@@ -58,6 +62,7 @@ pub fn run_episode(
         recorder.on_step(env, &action, &step)?;
         obs = step.obs;
         summary.steps += 1;
+        summary.grasp_steps += usize::from(step.info.held.iter().any(Option::is_some));
         summary.episode_return += f64::from(step.reward);
         summary.final_performance = step.info.performance;
         summary.final_normalized_performance = step.info.normalized_performance;

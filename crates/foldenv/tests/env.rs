@@ -437,3 +437,53 @@ fn a_blow_up_is_counted_in_the_info() {
         "counted since the reset"
     );
 }
+
+#[test]
+fn pick_drag_grasps_far_more_often_than_random_and_repeats_for_a_seed() {
+    let mut env = ClothFoldEnv::new(coarse()).unwrap();
+    let grasped = |kind: PolicyKind, env: &mut ClothFoldEnv| -> (usize, usize, Vec<String>) {
+        let mut policy = make_policy(kind, &PolicyConfig::default());
+        let (mut grasps, mut steps, mut hashes) = (0, 0, Vec::new());
+        for seed in 0..4 {
+            let s = run_episode(env, policy.as_mut(), seed, &mut ()).unwrap();
+            assert_eq!(s.non_finite_positions, 0, "{kind:?} seed {seed}");
+            grasps += s.grasp_steps;
+            steps += s.steps;
+            hashes.push(s.state_hash);
+        }
+        (grasps, steps, hashes)
+    };
+    let (random, steps, _) = grasped(PolicyKind::Random, &mut env);
+    let (pick_drag, _, hashes) = grasped(PolicyKind::PickDrag, &mut env);
+    assert!(
+        pick_drag >= 2 * random && pick_drag * 3 >= steps,
+        "pick-drag holds on {pick_drag} of {steps} steps, random on {random}"
+    );
+    assert_eq!(hashes, grasped(PolicyKind::PickDrag, &mut env).2);
+    assert_eq!(
+        hashes
+            .iter()
+            .collect::<std::collections::HashSet<_>>()
+            .len(),
+        4
+    );
+}
+
+#[test]
+fn pick_drag_settings_out_of_range_are_refused_by_name() {
+    let mut config = PolicyConfig::default();
+    config.pick_drag.distance_range_m = [0.3, 0.1];
+    let err = config.validate().unwrap_err();
+    assert!(err.contains("policy.pick_drag.distance_range_m"), "{err}");
+    config.pick_drag = Default::default();
+    config.pick_drag.pace_range = [0.0, 1.0];
+    assert!(config.validate().unwrap_err().contains("pace_range"));
+    config.pick_drag = Default::default();
+    config.pick_drag.together_probability = f32::NAN;
+    assert!(
+        config
+            .validate()
+            .unwrap_err()
+            .contains("together_probability")
+    );
+}

@@ -200,6 +200,9 @@ impl PlanConfig {
 pub struct StudyConfig {
     /// Rollouts of the random policy collected before training. Default 1 500.
     pub random_rollouts: usize,
+    /// The policy of those rollouts: `random` (the study's uniform random actions, default)
+    /// or any built-in policy, e.g. `pick-drag`, whose data grasps the cloth.
+    pub random_policy: foldenv::PolicyKind,
     /// Iterations of the iterative procedure (variants 1–4). Default 20.
     pub iterations: usize,
     /// CMA-ES generations per iteration, and per loop of variants 5–7. Default 10.
@@ -283,6 +286,7 @@ impl Default for StudyConfig {
     fn default() -> Self {
         Self {
             random_rollouts: 1500,
+            random_policy: foldenv::PolicyKind::Random,
             iterations: 20,
             generations_per_iteration: 10,
             loops: 40,

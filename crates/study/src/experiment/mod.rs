@@ -427,11 +427,18 @@ impl Shared {
     ) -> Result<Self, ExperimentError> {
         let random_dir = rundir::random_dir(out, seed);
         let n = config.study.random_rollouts;
-        let complete = dataset::Dataset::open(&random_dir)
-            .ok()
-            .filter(|d| d.manifest().is_some() && d.len() == n);
+        let kind = config.study.random_policy;
+        // Data of another policy (`study.random_policy` changed on resume) is collected anew.
+        let complete = dataset::Dataset::open(&random_dir).ok().filter(|d| {
+            d.manifest()
+                .is_some_and(|m| m.extra["policy"].as_str() == Some(kind.name()))
+                && d.len() == n
+        });
         if complete.is_none() {
-            progress.status(&format!("seed {seed}: collecting {n} random rollouts"));
+            progress.status(&format!(
+                "seed {seed}: collecting {n} rollouts of the {} policy",
+                kind.name()
+            ));
             std::fs::create_dir_all(&random_dir)
                 .map_err(|e| ExperimentError::io(&random_dir, e))?;
             let writer = DatasetWriter::create(&random_dir, WriteMode::Overwrite)?;
@@ -439,6 +446,7 @@ impl Shared {
             env.observation.mode = ObservationMode::Both;
             runner.collect_random(RandomCollection {
                 env: &env,
+                kind,
                 policy: &config.policy,
                 rollouts: n,
                 seed,

@@ -16,7 +16,6 @@ use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::time::{Duration, Instant};
 
 use dataset::{DatasetWriter, Rollout};
-use foldenv::PolicyKind;
 use foldenv::collect::{self, RolloutStats};
 use serde::Serialize;
 
@@ -545,6 +544,7 @@ impl RolloutRunner for Pool {
     fn collect_random(&self, job: RandomCollection<'_>) -> Result<(), ExperimentError> {
         let RandomCollection {
             env,
+            kind,
             policy,
             rollouts,
             seed,
@@ -553,7 +553,7 @@ impl RolloutRunner for Pool {
         } = job;
         foldenv::ClothFoldEnv::new(env.clone())?;
         if rollouts == 0 {
-            collect::finish(env, PolicyKind::Random, seed, writer, &[])?;
+            collect::finish(env, kind, seed, writer, &[])?;
             return Ok(());
         }
         let first = writer.first_index();
@@ -565,6 +565,7 @@ impl RolloutRunner for Pool {
                 let hi = (lo + size).min(rollouts);
                 let task = Task::Random {
                     env: Box::new(env.clone()),
+                    kind,
                     policy: policy.clone(),
                     seed,
                     indices: (first + lo..first + hi).collect(),
@@ -598,7 +599,7 @@ impl RolloutRunner for Pool {
                 stats.len()
             )));
         }
-        collect::finish(env, PolicyKind::Random, seed, writer, &stats)?;
+        collect::finish(env, kind, seed, writer, &stats)?;
         Ok(())
     }
 }
@@ -782,6 +783,7 @@ mod tests {
         let (a, b) = (dir.path().join("here"), dir.path().join("there"));
         let job = |d: &std::path::Path| RandomCollection {
             env: &env,
+            kind: foldenv::PolicyKind::PickDrag,
             policy: &config.policy,
             rollouts: 5,
             seed: 9,

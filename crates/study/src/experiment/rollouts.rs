@@ -53,7 +53,9 @@ pub struct Evaluation<'a> {
 pub struct RandomCollection<'a> {
     /// The env.
     pub env: &'a EnvConfig,
-    /// The random policy's settings.
+    /// Which policy collects them (`study.random_policy`).
+    pub kind: PolicyKind,
+    /// The policies' settings.
     pub policy: &'a PolicyConfig,
     /// How many rollouts.
     pub rollouts: usize,
@@ -94,7 +96,7 @@ impl RolloutRunner for Local {
     fn collect_random(&self, job: RandomCollection<'_>) -> Result<(), ExperimentError> {
         collect::collect(
             job.env,
-            PolicyKind::Random,
+            job.kind,
             job.policy,
             job.rollouts,
             job.seed,
@@ -249,7 +251,9 @@ pub enum Task {
     Random {
         /// The env.
         env: Box<EnvConfig>,
-        /// The random policy's settings.
+        /// Which policy collects them.
+        kind: PolicyKind,
+        /// The policies' settings.
         policy: PolicyConfig,
         /// The dataset's seed.
         seed: u64,
@@ -347,10 +351,11 @@ impl Worker {
             } => Some(self.evaluate(agent, &params, &seeds, record)),
             Task::Random {
                 env,
+                kind,
                 policy,
                 seed,
                 indices,
-            } => Some(random(&env, &policy, seed, &indices)),
+            } => Some(random(&env, (kind, &policy), seed, &indices)),
             Task::Stop => None,
         }
     }
@@ -379,7 +384,12 @@ impl Worker {
     }
 }
 
-fn random(env: &EnvConfig, policy: &PolicyConfig, seed: u64, indices: &[usize]) -> Answer {
+fn random(
+    env: &EnvConfig,
+    (kind, policy): (PolicyKind, &PolicyConfig),
+    seed: u64,
+    indices: &[usize],
+) -> Answer {
     let out: Result<Vec<(Rollout, RolloutStats)>, foldenv::EnvError> = indices
         .par_iter()
         .map_init(
@@ -389,7 +399,7 @@ fn random(env: &EnvConfig, policy: &PolicyConfig, seed: u64, indices: &[usize]) 
                     name: "env",
                     reason: err.to_string(),
                 })?;
-                collect::collect_one(e, PolicyKind::Random, policy, seed, i)
+                collect::collect_one(e, kind, policy, seed, i)
             },
         )
         .collect();
