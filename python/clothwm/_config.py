@@ -8,7 +8,7 @@ import numbers
 import os
 from typing import Any, Iterable, Mapping, Optional, Sequence, Tuple, Union
 
-OBS_MODES = ("keypoints", "rgb", "both")
+OBS_MODES = ("keypoints", "rgb", "both", "particles")
 
 
 def toml_value(value: Any, key: str) -> str:

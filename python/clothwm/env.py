@@ -39,6 +39,16 @@ def observation_spaces(desc: Mapping[str, Any]) -> Tuple[spaces.Space, spaces.Bo
         return keypoints, keypoints, rgb
     if mode == "rgb":
         return rgb, keypoints, rgb
+    if mode == "particles":
+        n = desc["num_particles"]
+        particles = spaces.Dict(
+            {
+                "particles": spaces.Box(-np.inf, np.inf, (n, 3), np.float32),
+                "pickers": spaces.Box(-np.inf, np.inf, (2, 3), np.float32),
+                "held": spaces.Box(-1, n - 1, (2,), np.int32),
+            }
+        )
+        return particles, keypoints, rgb
     return spaces.Dict({"keypoints": keypoints, "rgb": rgb}), keypoints, rgb
 
 
@@ -53,7 +63,10 @@ class ClothFoldEnv(gym.Env):
 
     Keyword arguments (None keeps the configuration's value):
         obs_mode: "keypoints" (78 floats: 24 cloth points and the two pickers, metres),
-            "rgb" (an (H, W, 3) uint8 camera image) or "both" (a Dict of the two).
+            "rgb" (an (H, W, 3) uint8 camera image), "both" (a Dict of the two) or
+            "particles" (a Dict: "particles", every particle's position, (N, 3) float32;
+            "pickers", their centres, (2, 3); "held", the particle each holds, (2,) int32,
+            -1 for none). Particles need one cloth size: no variations.
         image_size: the observation image, an int or (height, width). Default 64.
         cloth: particles along x and z, e.g. (96, 58) (SoftGym's). Default 49 × 30 (a
             0.6 × 0.368 m cloth at 0.0125 m spacing).
@@ -85,6 +98,12 @@ class ClothFoldEnv(gym.Env):
         self._render_hw = _size(render_size, "render_size")
         desc = self._core.describe()
         self._mode = desc["obs_mode"]
+        if self._mode == "particles" and desc["variations"] > 0:
+            raise ValueError(
+                "obs_mode='particles' observes a fixed number of particles, and cloth "
+                f"variations (variations={desc['variations']}) change the cloth's size at every "
+                "reset; use variations=0, or obs_mode='keypoints'"
+            )
         self.horizon = desc["horizon"]
         self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self.observation_space, _, _ = observation_spaces(desc)
@@ -95,6 +114,9 @@ class ClothFoldEnv(gym.Env):
             return keypoints
         if self._mode == "rgb":
             return rgb
+        if self._mode == "particles":
+            particles, pickers, held = self._core.particles()
+            return {"particles": particles, "pickers": pickers, "held": held}
         return {"keypoints": keypoints, "rgb": rgb}
 
     def reset(

@@ -143,6 +143,7 @@ fn describe<'py>(py: Python<'py>, env: &ClothFoldEnv) -> PyResult<Bound<'py, PyD
         foldenv::config::ObservationMode::Keypoints => "keypoints",
         foldenv::config::ObservationMode::Rgb => "rgb",
         foldenv::config::ObservationMode::Both => "both",
+        foldenv::config::ObservationMode::Particles => "particles",
     };
     d.set_item("obs_mode", mode)?;
     d.set_item("horizon", c.horizon)?;
@@ -150,6 +151,7 @@ fn describe<'py>(py: Python<'py>, env: &ClothFoldEnv) -> PyResult<Bound<'py, PyD
     d.set_item("variations", c.variations.count)?;
     let [nx, nz] = env.sim().grid();
     d.set_item("cloth_grid", (nx, nz))?;
+    d.set_item("num_particles", env.sim().positions().len())?;
     Ok(d)
 }
 
@@ -272,6 +274,26 @@ impl Env {
         observe(py, &mut self.env)
     }
 
+    /// The cloth as particles now: every particle's position (N, 3) float32, the pickers'
+    /// centres (2, 3) float32 and the particle each holds (2,) int32, −1 for none.
+    #[allow(clippy::type_complexity)]
+    fn particles<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(
+        Bound<'py, PyArray2<f32>>,
+        Bound<'py, PyArray2<f32>>,
+        Bound<'py, PyArray1<i32>>,
+    )> {
+        let p = foldenv::Particles::of(self.env.sim());
+        let n = p.len();
+        Ok((
+            PyArray1::from_vec(py, p.positions).reshape([n, 3])?,
+            PyArray1::from_vec(py, p.pickers.as_flattened().to_vec()).reshape([2, 3])?,
+            PyArray1::from_vec(py, p.held.to_vec()),
+        ))
+    }
+
     /// The diagnostics now.
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         info_dict(py, &self.env.info(), self.env.keypoint_vector())
@@ -319,6 +341,7 @@ impl ScriptedPolicy {
         let obs = Observation {
             keypoints: env.env.keypoint_vector(),
             rgb: None,
+            particles: None,
         };
         let mut policy = self
             .policy

@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 import clothwm
 
 
-@pytest.mark.parametrize("mode", ["keypoints", "rgb", "both"])
+@pytest.mark.parametrize("mode", ["keypoints", "rgb", "both", "particles"])
 def test_check_env_passes_on_every_observation_mode(mode, fast):
     env = gym.make(clothwm.ENV_ID, obs_mode=mode, render_mode="rgb_array", **fast)
     with warnings.catch_warnings():
@@ -23,6 +23,13 @@ def test_check_env_passes_on_every_observation_mode(mode, fast):
         assert obs.shape == (78,) and obs.dtype == np.float32
     elif mode == "rgb":
         assert obs.shape == (24, 32, 3) and obs.dtype == np.uint8
+    elif mode == "particles":
+        n = env.unwrapped.describe()["num_particles"]
+        nx, nz = env.unwrapped.describe()["cloth_grid"]
+        assert n == nx * nz and obs["particles"].shape == (n, 3)
+        assert obs["pickers"].shape == (2, 3) and list(obs["held"]) == [-1, -1]
+        # The keypoints are particles: the first is the cloth's first corner.
+        assert np.array_equal(obs["particles"][0], info["keypoints"][:3])
     else:
         assert set(obs) == {"keypoints", "rgb"}
     # The keypoints are in info whatever the mode.
@@ -232,3 +239,23 @@ def test_datasets_are_plain_npz(tmp_path):
     assert actions.shape == (obs.shape[0], 8)
     assert data["keypoints"].shape == (obs.shape[0], 78)
     assert np.all(np.abs(actions) <= 1)
+
+
+def test_particles_follow_a_grasp_and_refuse_variations(fast):
+    env = clothwm.ClothFoldEnv(obs_mode="particles", **dict(fast, horizon=20))
+    oracle = clothwm.ScriptedPolicy()
+    obs, _ = env.reset(seed=0)
+    held = set()
+    while not held:
+        obs, _, _, truncated, _ = env.step(oracle(env))
+        held = {int(h) for h in obs["held"] if h >= 0}
+        assert not truncated, "the scripted fold grasps within 20 steps"
+    assert held, "the scripted fold grasps within its first steps"
+    for h in held:
+        # A held particle sits within a picker's reach of that picker's centre.
+        gaps = np.linalg.norm(obs["pickers"] - obs["particles"][h], axis=1)
+        assert gaps.min() < 0.06, gaps
+    with pytest.raises(ValueError, match="variations"):
+        clothwm.ClothFoldEnv(obs_mode="particles", variations=3, **fast)
+    with pytest.raises(ValueError, match="not particles"):
+        clothwm.make_vec(2, obs_mode="particles", **fast)

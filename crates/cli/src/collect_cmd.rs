@@ -39,6 +39,11 @@ pub struct CollectArgs {
     /// Replace an existing dataset in DIR.
     #[arg(long)]
     overwrite: bool,
+    /// Store every particle's position and what each picker holds (npz keys `particles`,
+    /// (T+1) × N × 3, and `held`, T × 2), for a learned particle model, instead of images:
+    /// the same as `--set env.observation.mode=particles`.
+    #[arg(long)]
+    particles: bool,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     json: bool,
@@ -46,7 +51,10 @@ pub struct CollectArgs {
 
 /// Runs `clothwm collect`.
 pub fn run(args: CollectArgs) -> Result<()> {
-    let config = args.source.load()?;
+    let mut config = args.source.load()?;
+    if args.particles {
+        config.env.observation.mode = foldenv::config::ObservationMode::Particles;
+    }
     if args.rollouts == 0 {
         bail!("--rollouts must be at least 1");
     }

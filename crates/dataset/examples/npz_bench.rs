@@ -89,6 +89,7 @@ fn rollout(images: &str) -> Rollout {
         keypoint_dim: K,
         performance: floats(T),
         normalized_performance: floats(T),
+        ..Rollout::default()
     }
 }
 

@@ -22,6 +22,9 @@ pub use npz::NpzOptions;
 /// Colour channels per pixel in `observations` (RGB).
 pub const CHANNELS: usize = 3;
 
+/// Columns of `held`: one per picker.
+pub const PICKERS: usize = 2;
+
 /// One episode, as stored on disk. `T` is the number of env steps.
 ///
 /// Layout invariants (checked by [`Rollout::layout_problem`] before writing and after reading):
@@ -30,7 +33,9 @@ pub const CHANNELS: usize = 3;
 /// (`observations` has `T × H × W × 3` bytes, `initial_observation` is empty or `H × W × 3`).
 /// Keypoints likewise: absent (`keypoint_dim == 0`, both empty) or present (`keypoints` is
 /// `T × K`, `initial_keypoints` empty or `K`). `performance` and `normalized_performance` are
-/// each empty or `T` long.
+/// each empty or `T` long. Particles are absent (`num_particles == 0`, `particles` and `held`
+/// empty) or present (`particles` is `(T + 1) × N × 3`, `held` is `T × 2`, each entry a
+/// particle index below `N` or −1).
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Rollout {
     /// Observations after each step, `T × H × W × 3` u8, row-major (`observations`).
@@ -57,6 +62,13 @@ pub struct Rollout {
     pub performance: Vec<f32>,
     /// Normalised performance after each step, `T` f32 (`normalized_performance`).
     pub normalized_performance: Vec<f32>,
+    /// Every particle's position before the first step and after each step,
+    /// `(T + 1) × N × 3` f32, metres (`particles`).
+    pub particles: Vec<f32>,
+    /// Particles `N` of the cloth (0 when particles are not stored).
+    pub num_particles: usize,
+    /// The particle each picker holds after each step, −1 for none, `T × 2` i32 (`held`).
+    pub held: Vec<i32>,
 }
 
 impl Rollout {
@@ -103,6 +115,22 @@ impl Rollout {
         row(&self.keypoints, self.keypoint_dim, t)
     }
 
+    /// True when particles are stored (`num_particles > 0`).
+    pub fn has_particles(&self) -> bool {
+        self.num_particles > 0
+    }
+
+    /// Every particle's position (`N × 3` floats) before step `t`: `t = 0` is the start,
+    /// `t = T` the end; None when particles are not stored or `t > T`.
+    pub fn particles_at(&self, t: usize) -> Option<&[f32]> {
+        row(&self.particles, self.num_particles * 3, t)
+    }
+
+    /// The particle each picker holds after step `t` (−1 for none), if stored and `t < T`.
+    pub fn held_at(&self, t: usize) -> Option<&[i32]> {
+        row(&self.held, PICKERS, t)
+    }
+
     /// Describes the first violated layout invariant (see the type's docs), or `None` when
     /// the rollout is consistent and can be written.
     pub fn layout_problem(&self) -> Option<String> {
@@ -119,6 +147,7 @@ impl Rollout {
         let frame = self.frame_len();
         let k = self.keypoint_dim;
         let a = self.action_dim;
+        let n = self.num_particles;
         let checks = [
             expect(
                 "terminals",
@@ -176,6 +205,22 @@ impl Rollout {
                 &format!("0 or T = {t}"),
                 either(0, t)(self.normalized_performance.len()),
             ),
+            expect(
+                "particles",
+                self.particles.len(),
+                &format!("(T + 1) × N × 3 = {} × {n} × 3", t + 1),
+                (t + 1).checked_mul(n).and_then(|tn| tn.checked_mul(3)),
+            ),
+            expect(
+                "held",
+                self.held.len(),
+                &format!("T × {PICKERS} = {t} × {PICKERS}, or 0 without particles"),
+                Some(if n == 0 { 0 } else { t * PICKERS }),
+            ),
+            self.held
+                .iter()
+                .find(|&&h| h < -1 || (h >= 0 && h as usize >= n))
+                .map(|h| format!("held names particle {h} of a cloth of {n}")),
         ];
         checks.into_iter().flatten().next()
     }
@@ -219,7 +264,12 @@ pub(crate) mod testutil {
         let initial_keypoints = floats(k);
         let performance = floats(t);
         let normalized_performance = floats(t);
+        let num_particles = 4;
+        let particles = floats((t + 1) * num_particles * 3);
         let terminals = (0..t).map(|_| rng.random::<bool>()).collect();
+        let held = (0..t * crate::PICKERS)
+            .map(|_| rng.random_range(-1..num_particles as i32))
+            .collect();
         Rollout {
             observations,
             image_hw: hw,
@@ -233,6 +283,9 @@ pub(crate) mod testutil {
             keypoint_dim: k,
             performance,
             normalized_performance,
+            particles,
+            num_particles,
+            held,
         }
     }
 
@@ -259,6 +312,9 @@ pub(crate) mod testutil {
         assert_eq!(bits(&a.performance), bits(&b.performance), "performance");
         let (na, nb) = (&a.normalized_performance, &b.normalized_performance);
         assert_eq!(bits(na), bits(nb), "normalized_performance");
+        assert_eq!(bits(&a.particles), bits(&b.particles), "particles");
+        assert_eq!(a.num_particles, b.num_particles, "num_particles");
+        assert_eq!(a.held, b.held, "held");
     }
 }
 
@@ -270,6 +326,27 @@ mod tests {
     fn random_rollout_is_consistent_and_accessors_index_rows() {
         let r = random_rollout(1, 5, [2, 3], 8, 6);
         assert_eq!(r.layout_problem(), None);
+        assert_eq!(r.particles_at(0), Some(&r.particles[..12]));
+        assert_eq!(
+            r.particles_at(5),
+            Some(&r.particles[60..72]),
+            "after the last step"
+        );
+        assert_eq!(r.particles_at(6), None);
+        assert_eq!(r.held_at(4), Some(&r.held[8..10]));
+        assert_eq!(r.held_at(5), None);
+        let mut bad = r.clone();
+        bad.held[3] = 4;
+        assert!(
+            bad.layout_problem()
+                .unwrap()
+                .contains("particle 4 of a cloth of 4")
+        );
+        bad.held.pop();
+        assert!(bad.layout_problem().unwrap().contains("held"));
+        let mut bad = r.clone();
+        bad.particles.truncate(5 * 12);
+        assert!(bad.layout_problem().unwrap().contains("particles"));
         assert_eq!(r.observation(4), Some(&r.observations[4 * 18..5 * 18]));
         assert_eq!(r.observation(5), None);
         assert_eq!(r.action(1).map(<[f32]>::len), Some(8));

@@ -11,6 +11,8 @@
 //! | `initial_keypoints` | `K` | `<f4` | when non-empty |
 //! | `performance` | `T` | `<f4` | when non-empty |
 //! | `normalized_performance` | `T` | `<f4` | when non-empty |
+//! | `particles` | `(T + 1) × N × 3` | `<f4` | when particles are stored |
+//! | `held` | `T × 2` | `<i4` | when particles are stored (−1: the picker holds nothing) |
 //!
 //! Empty fields are omitted rather than written as zero-size arrays, so a keypoint-only
 //! dataset has no `observations` and an image-only one no `keypoints`; reading an absent
@@ -61,6 +63,7 @@ impl Default for NpzOptions {
 const EXPECT_U8: &str = "`|u1` (uint8)";
 const EXPECT_BOOL: &str = "`|b1` (bool)";
 const EXPECT_FLOAT: &str = "`<f4` (float32) or `<f8` (float64, rounded to float32)";
+const EXPECT_I32: &str = "`<i4` (int32) or `<i8` (int64 within the int32 range)";
 
 impl Rollout {
     /// Writes the rollout to `path` as a compressed `.npz` with [`NpzOptions::default`].
@@ -168,6 +171,17 @@ impl Rollout {
             let data = f32_bytes(&self.normalized_performance);
             put("normalized_performance", "<f4", &[t], &data)?;
         }
+        if self.has_particles() {
+            let n = self.num_particles;
+            put(
+                "particles",
+                "<f4",
+                &[t + 1, n, 3],
+                &f32_bytes(&self.particles),
+            )?;
+            let held: Vec<u8> = self.held.iter().flat_map(|h| h.to_le_bytes()).collect();
+            put("held", "<i4", &[t, crate::PICKERS], &held)?;
+        }
         let buffered = zip.finish().map_err(zip_err)?;
         buffered
             .into_inner()
@@ -201,6 +215,13 @@ impl Rollout {
         })?;
         let performance = archive.optional_floats("performance", |s| s == [t])?;
         let normalized = archive.optional_floats("normalized_performance", |s| s == [t])?;
+        let particles =
+            archive.optional_floats("particles", |s| s.len() == 3 && s[0] == t + 1 && s[2] == 3)?;
+        let num_particles = particles.as_ref().map_or(0, |p| p.shape[1]);
+        let held = archive.optional_i32("held", |s| s == [t, crate::PICKERS])?;
+        if particles.is_some() != held.is_some() {
+            return Err(archive.missing(if held.is_none() { "held" } else { "particles" }));
+        }
 
         // Initial arrays without their per-step arrays only make sense for an empty rollout.
         if observations.is_none() && initial_observation.is_some() && t > 0 {
@@ -226,6 +247,9 @@ impl Rollout {
             keypoint_dim,
             performance: performance.map(|p| p.values).unwrap_or_default(),
             normalized_performance: normalized.map(|p| p.values).unwrap_or_default(),
+            particles: particles.map(|p| p.values).unwrap_or_default(),
+            num_particles,
+            held: held.unwrap_or_default(),
         };
         // The shape checks above should make this unreachable; keep the invariant explicit.
         match rollout.layout_problem() {
@@ -445,6 +469,40 @@ impl<R: Read + io::Seek> NpzReader<R> {
             .collect()
     }
 
+    /// An optional integer array whose shape must satisfy `ok`, as i32.
+    fn optional_i32(
+        &mut self,
+        key: &str,
+        ok: impl Fn(&[usize]) -> bool,
+    ) -> Result<Option<Vec<i32>>> {
+        let item = |d: &str| match d {
+            "<i4" => Some(4),
+            "<i8" => Some(8),
+            _ => None,
+        };
+        let Some((header, data)) = self.raw(key, item, EXPECT_I32)? else {
+            return Ok(None);
+        };
+        if !ok(&header.shape) {
+            return Err(self.shape_error(key, &header.shape, expected_shape(key)));
+        }
+        if header.descr == "<i4" {
+            return Ok(Some(
+                data.chunks_exact(4)
+                    .map(|b| i32::from_le_bytes(b.try_into().unwrap_or([0; 4])))
+                    .collect(),
+            ));
+        }
+        data.chunks_exact(8)
+            .map(|b| {
+                let v = i64::from_le_bytes(b.try_into().unwrap_or([0; 8]));
+                i32::try_from(v)
+                    .map_err(|_| self.bad(key, format!("{v} is beyond the int32 range")))
+            })
+            .collect::<Result<_>>()
+            .map(Some)
+    }
+
     /// An optional u8 array; `hw` extracts `[H, W]` from a valid shape, None when invalid.
     fn optional_u8(
         &mut self,
@@ -482,6 +540,8 @@ fn expected_shape(key: &str) -> String {
         "initial_observation" => "(H, W, 3) matching observations",
         "keypoints" => "(T, K)",
         "initial_keypoints" => "(K,) matching keypoints",
+        "particles" => "(T + 1, N, 3)",
+        "held" => "(T, 2)",
         _ => "(T,)",
     }
     .into()
@@ -561,7 +621,7 @@ mod tests {
             assert_bit_identical(&rollout, &back);
             let mut names = entry_names(&path);
             names.sort();
-            assert_eq!(names.len(), 9, "all nine arrays written: {names:?}");
+            assert_eq!(names.len(), 11, "all eleven arrays written: {names:?}");
         }
     }
 
@@ -571,6 +631,9 @@ mod tests {
         let mut rollout = random_rollout(3, 10, [0, 0], 8, 78);
         rollout.initial_keypoints.clear();
         rollout.performance.clear();
+        rollout.particles.clear();
+        rollout.held.clear();
+        rollout.num_particles = 0;
         let path = dir.path().join("kp_only.npz");
         rollout.write_npz(&path).expect("write");
         let names = entry_names(&path);
@@ -579,6 +642,11 @@ mod tests {
             "{names:?}"
         );
         assert!(!names.contains(&"performance.npy".to_string()), "{names:?}");
+        assert!(
+            !names
+                .iter()
+                .any(|n| n == "particles.npy" || n == "held.npy")
+        );
         assert!(
             names.contains(&"normalized_performance.npy".to_string()),
             "{names:?}"
@@ -714,6 +782,7 @@ mod tests {
             ("rewards", "<f4", vec![3, 1], f32_bytes(&[0.0; 3])),
             ("keypoints", "<f4", vec![2, 3], f32_bytes(&[0.0; 6])),
             ("performance", "<f4", vec![4], f32_bytes(&[0.0; 4])),
+            ("particles", "<f4", vec![3, 2, 3], f32_bytes(&[0.0; 18])),
         ];
         for (i, entry) in cases.into_iter().enumerate() {
             let key = entry.0;
@@ -724,6 +793,45 @@ mod tests {
             );
             assert!(err.to_string().contains(&format!("shape{i}.npz")), "{err}");
         }
+    }
+
+    #[test]
+    fn particles_need_their_held_column_and_int64_held_is_read() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let particles = ("particles", "<f4", vec![4, 2, 3], f32_bytes(&[0.5; 24]));
+        let path = dir.path().join("no_held.npz");
+        write_raw_npz(&path, &replace(world_models_entries(3), particles.clone()));
+        let err = read_err(&path);
+        assert!(
+            matches!(&err, DatasetError::MissingKey { key, .. } if key == "held"),
+            "{err:?}"
+        );
+        // numpy's default integer is int64: read as int32 when it fits.
+        let held: Vec<u8> = [-1i64, 0, 1, -1, 1, 1]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let path = dir.path().join("i8.npz");
+        let entries = replace(world_models_entries(3), particles);
+        write_raw_npz(&path, &replace(entries, ("held", "<i8", vec![3, 2], held)));
+        let r = Rollout::read_npz(&path).expect("int64 held");
+        assert_eq!((r.num_particles, r.held_at(1)), (2, Some(&[1, -1][..])));
+        assert_eq!(r.particles_at(3), Some(&[0.5; 6][..]));
+        let path = dir.path().join("wrong_particle.npz");
+        let entries = replace(
+            world_models_entries(3),
+            ("particles", "<f4", vec![4, 2, 3], f32_bytes(&[0.0; 24])),
+        );
+        let held: Vec<u8> = [0i32, 0, 2, 0, 0, 0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        write_raw_npz(&path, &replace(entries, ("held", "<i4", vec![3, 2], held)));
+        assert!(
+            read_err(&path)
+                .to_string()
+                .contains("particle 2 of a cloth of 2")
+        );
     }
 
     #[test]

@@ -15,7 +15,7 @@ fn maybe_floats(present: bool, n: usize) -> impl Strategy<Value = Vec<f32>> {
 }
 
 /// A rollout of 1 to 5 steps: images present or not (and the initial one), keypoints
-/// present or not, the performance columns present or not.
+/// present or not, the performance columns present or not, particles present or not.
 fn rollout() -> impl Strategy<Value = Rollout> {
     (
         1usize..6,
@@ -26,9 +26,10 @@ fn rollout() -> impl Strategy<Value = Rollout> {
         1usize..5,
         prop_oneof![Just(0usize), 1usize..7],
         any::<[bool; 3]>(),
+        prop_oneof![Just(0usize), 1usize..5],
     )
         .prop_flat_map(
-            |(t, hw, a, k, [initial_image, initial_keypoints, performance])| {
+            |(t, hw, a, k, [initial_image, initial_keypoints, performance], n)| {
                 let frame = hw[0] * hw[1] * 3;
                 (
                     (
@@ -44,11 +45,19 @@ fn rollout() -> impl Strategy<Value = Rollout> {
                         maybe_floats(performance, t),
                         maybe_floats(performance, t),
                     ),
+                    (
+                        floats(if n > 0 { (t + 1) * n * 3 } else { 0 }),
+                        prop::collection::vec(
+                            -1..n.max(1) as i32,
+                            if n > 0 { t * dataset::PICKERS } else { 0 },
+                        ),
+                    ),
                 )
                     .prop_map(
                         move |(
                             (observations, initial_observation, actions, rewards, terminals),
                             (keypoints, initial_keypoints, performance, normalized_performance),
+                            (particles, held),
                         )| Rollout {
                             observations,
                             image_hw: hw,
@@ -62,6 +71,9 @@ fn rollout() -> impl Strategy<Value = Rollout> {
                             keypoint_dim: k,
                             performance,
                             normalized_performance,
+                            particles,
+                            num_particles: n,
+                            held,
                         },
                     )
             },
@@ -76,6 +88,7 @@ fn bits(r: &Rollout) -> impl PartialEq + std::fmt::Debug {
         (b(&r.actions), r.action_dim, b(&r.rewards), &r.terminals),
         (b(&r.keypoints), b(&r.initial_keypoints), r.keypoint_dim),
         (b(&r.performance), b(&r.normalized_performance)),
+        (b(&r.particles), r.num_particles, &r.held),
     )
 }
 

@@ -108,12 +108,21 @@ pub enum ObservationMode {
     Rgb,
     /// Both.
     Both,
+    /// Every particle's position, the pickers' centres and the particle each holds: the
+    /// cloth as a learned particle model sees it (no rendering; the keypoint vector is
+    /// still filled).
+    Particles,
 }
 
 impl ObservationMode {
     /// True when the RGB image is rendered.
     pub fn has_rgb(self) -> bool {
-        !matches!(self, Self::Keypoints)
+        matches!(self, Self::Rgb | Self::Both)
+    }
+
+    /// True when every particle's position is observed.
+    pub fn has_particles(self) -> bool {
+        self == Self::Particles
     }
 }
 

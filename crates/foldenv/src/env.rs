@@ -82,6 +82,47 @@ pub struct Observation {
     pub keypoints: Vec<f32>,
     /// The camera image, `H × W × 3` u8 row-major, when the observation mode includes it.
     pub rgb: Option<Vec<u8>>,
+    /// Every particle and the pickers, in the `particles` observation mode.
+    pub particles: Option<Particles>,
+}
+
+/// The cloth as particles: what a learned particle model reads and predicts.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Particles {
+    /// Every particle's position, `N × 3` f32 (x, y, z), metres, in the simulator's order
+    /// (row-major over the cloth grid).
+    pub positions: Vec<f32>,
+    /// The pickers' centres, metres.
+    pub pickers: [[f32; 3]; NUM_PICKERS],
+    /// The particle each picker holds, −1 for none.
+    pub held: [i32; NUM_PICKERS],
+}
+
+impl Particles {
+    /// The particles of `sim` now.
+    pub fn of(sim: &Sim) -> Self {
+        let positions = sim
+            .positions()
+            .iter()
+            .flat_map(|p| [p.x, p.y, p.z])
+            .collect();
+        let pickers = sim.pickers();
+        Self {
+            positions,
+            pickers: std::array::from_fn(|i| pickers[i].pos.to_array()),
+            held: std::array::from_fn(|i| pickers[i].held.map_or(-1, |h| h as i32)),
+        }
+    }
+
+    /// Number of particles `N`.
+    pub fn len(&self) -> usize {
+        self.positions.len() / 3
+    }
+
+    /// True for a cloth of no particles (never for a built env).
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
 }
 
 /// Diagnostics after a reset or step.
@@ -268,6 +309,7 @@ impl ClothFoldEnv {
             obs: Observation {
                 keypoints: Vec::new(),
                 rgb: None,
+                particles: None,
             },
             reward,
             terminated: false,
@@ -353,6 +395,10 @@ impl ClothFoldEnv {
             ObservationMode::Keypoints => ObservationSpace::Keypoints(keypoints),
             ObservationMode::Rgb => ObservationSpace::Rgb(rgb),
             ObservationMode::Both => ObservationSpace::Both { keypoints, rgb },
+            ObservationMode::Particles => ObservationSpace::Particles {
+                keypoints,
+                particles: self.episode.sim.positions().len(),
+            },
         }
     }
 
@@ -368,9 +414,16 @@ impl ClothFoldEnv {
         } else {
             None
         };
+        let particles = self
+            .config
+            .observation
+            .mode
+            .has_particles()
+            .then(|| Particles::of(&self.episode.sim));
         Observation {
             keypoints: self.keypoint_vector(),
             rgb,
+            particles,
         }
     }
 

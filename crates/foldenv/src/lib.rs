@@ -23,7 +23,8 @@ pub mod vector;
 
 pub use config::{EnvConfig, KeypointLayout, KeypointOrigin};
 pub use env::{
-    ACTION_DIM, Action, ClothFoldEnv, EnvError, EnvState, Info, NUM_PICKERS, Observation, Step,
+    ACTION_DIM, Action, ClothFoldEnv, EnvError, EnvState, Info, NUM_PICKERS, Observation,
+    Particles, Step,
 };
 pub use policy::{Policy, PolicyConfig, PolicyKind, make_policy};
 pub use record::{Recorder, RolloutRecorder, VideoEvery, VideoRecorder};

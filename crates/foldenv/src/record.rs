@@ -191,7 +191,8 @@ pub fn draw_keypoints(env: &ClothFoldEnv, frame: &mut Frame) {
 }
 
 /// Builds a [`dataset::Rollout`] from an episode: images (if rendered), actions, rewards,
-/// keypoints and performance after every step.
+/// keypoints and performance after every step, and every particle and what the pickers hold
+/// in the `particles` observation mode.
 #[derive(Default)]
 pub struct RolloutRecorder {
     rollout: Rollout,
@@ -220,6 +221,10 @@ impl Recorder for RolloutRecorder {
             r.image_hw = env.image_hw();
             r.initial_observation = rgb.clone();
         }
+        if let Some(p) = &obs.particles {
+            r.num_particles = p.len();
+            r.particles = p.positions.clone();
+        }
         Ok(())
     }
     fn on_step(
@@ -239,6 +244,10 @@ impl Recorder for RolloutRecorder {
         r.performance.push(step.info.performance);
         r.normalized_performance
             .push(step.info.normalized_performance);
+        if let Some(p) = &step.obs.particles {
+            r.particles.extend_from_slice(&p.positions);
+            r.held.extend_from_slice(&p.held);
+        }
         Ok(())
     }
 }

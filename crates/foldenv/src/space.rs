@@ -79,13 +79,23 @@ pub enum ObservationSpace {
         /// The camera image.
         rgb: ImageSpace,
     },
+    /// `particles` mode: the keypoint vector and the cloth's particles (`N × 3` unbounded
+    /// positions, the pickers' centres, and per picker the particle held in −1..N).
+    Particles {
+        /// The keypoint vector.
+        keypoints: BoxSpace,
+        /// Particles `N` of the cloth.
+        particles: usize,
+    },
 }
 
 impl ObservationSpace {
     /// The keypoint part, when the mode declares one.
     pub fn keypoints(&self) -> Option<&BoxSpace> {
         match self {
-            Self::Keypoints(k) | Self::Both { keypoints: k, .. } => Some(k),
+            Self::Keypoints(k)
+            | Self::Both { keypoints: k, .. }
+            | Self::Particles { keypoints: k, .. } => Some(k),
             Self::Rgb(_) => None,
         }
     }
@@ -94,7 +104,15 @@ impl ObservationSpace {
     pub fn rgb(&self) -> Option<&ImageSpace> {
         match self {
             Self::Rgb(r) | Self::Both { rgb: r, .. } => Some(r),
-            Self::Keypoints(_) => None,
+            Self::Keypoints(_) | Self::Particles { .. } => None,
+        }
+    }
+
+    /// Particles `N` of the cloth, when the mode declares them.
+    pub fn particles(&self) -> Option<usize> {
+        match self {
+            Self::Particles { particles, .. } => Some(*particles),
+            _ => None,
         }
     }
 
@@ -107,7 +125,19 @@ impl ObservationSpace {
             (None, None) => true,
             _ => false,
         };
-        keypoints_ok && rgb_ok
+        let particles_ok = match (self.particles(), &obs.particles) {
+            (Some(n), Some(p)) => {
+                p.positions.len() == 3 * n
+                    && p.positions
+                        .iter()
+                        .chain(p.pickers.as_flattened())
+                        .all(|v| v.is_finite())
+                    && p.held.iter().all(|&h| h >= -1 && (h as i64) < n as i64)
+            }
+            (None, None) => true,
+            _ => false,
+        };
+        keypoints_ok && rgb_ok && particles_ok
     }
 }
 
@@ -156,6 +186,7 @@ mod tests {
         let obs = |rgb: Option<usize>| Observation {
             keypoints: vec![0.5, -0.5],
             rgb: rgb.map(|n| vec![7; n]),
+            particles: None,
         };
         let both = ObservationSpace::Both {
             keypoints: keypoints.clone(),
@@ -174,5 +205,35 @@ mod tests {
             "an image the mode does not declare"
         );
         assert_eq!(image.shape(), [2, 3, 3]);
+        let particles = ObservationSpace::Particles {
+            keypoints: unit_box(2),
+            particles: 2,
+        };
+        assert!(!particles.contains(&obs(None)), "particles missing");
+        let with = |positions: Vec<f32>, held: [i32; 2]| Observation {
+            particles: Some(crate::env::Particles {
+                positions,
+                pickers: [[0.0; 3]; 2],
+                held,
+            }),
+            ..obs(None)
+        };
+        assert!(particles.contains(&with(vec![0.0; 6], [-1, 1])));
+        assert!(
+            !particles.contains(&with(vec![0.0; 6], [2, -1])),
+            "no particle 2"
+        );
+        assert!(
+            !particles.contains(&with(vec![0.0; 3], [-1, -1])),
+            "one particle short"
+        );
+        assert!(
+            !particles.contains(&with(vec![f32::NAN; 6], [-1, -1])),
+            "NaN"
+        );
+        assert!(
+            !kp.contains(&with(vec![0.0; 6], [-1, -1])),
+            "particles kp does not declare"
+        );
     }
 }

@@ -90,6 +90,11 @@ pub enum VecEnvError {
     /// A vector env needs at least one env.
     #[error("a vector env needs at least one env, got 0")]
     Empty,
+    /// The `particles` observation is not batched.
+    #[error(
+        "a vector env batches keypoints and images, not particles (env.observation.mode = \"particles\"); step single envs for particles"
+    )]
+    Particles,
 }
 
 /// The batch buffers observations are written into: env `i`'s keypoints at
@@ -113,6 +118,9 @@ impl VecEnv {
     pub fn new(config: &EnvConfig, n: usize) -> Result<Self, VecEnvError> {
         if n == 0 {
             return Err(VecEnvError::Empty);
+        }
+        if config.observation.mode.has_particles() {
+            return Err(VecEnvError::Particles);
         }
         let envs = (0..n)
             .into_par_iter()

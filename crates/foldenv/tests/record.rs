@@ -59,6 +59,60 @@ fn the_rollout_recorder_makes_a_valid_dataset_rollout() {
 }
 
 #[test]
+fn particle_rollouts_hold_every_particle_and_the_grasps_of_the_episode() {
+    let mut c = small();
+    c.horizon = 20;
+    c.observation.mode = ObservationMode::Particles;
+    let mut env = ClothFoldEnv::new(c).unwrap();
+    let (obs, _) = env.reset(1).unwrap();
+    let n = env.sim().positions().len();
+    assert!(obs.rgb.is_none(), "the particles mode renders nothing");
+    assert!(env.observation_space().contains(&obs));
+    assert_eq!(obs.particles.as_ref().map(foldenv::Particles::len), Some(n));
+
+    let mut policy = make_policy(PolicyKind::PickDrag, &PolicyConfig::default());
+    let mut rec = RolloutRecorder::new();
+    let summary = run_episode(&mut env, policy.as_mut(), 1, &mut rec).unwrap();
+    let r = rec.into_rollout();
+    assert_eq!(r.layout_problem(), None);
+    assert_eq!((r.num_particles, r.len(), r.has_images()), (n, 20, false));
+    let last: Vec<f32> = env
+        .sim()
+        .positions()
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z])
+        .collect();
+    assert_eq!(r.particles_at(20), Some(&last[..]), "the final state");
+    assert_eq!(
+        r.particles_at(0),
+        Some(&obs.particles.unwrap().positions[..])
+    );
+    let grasping = (0..20)
+        .filter(|&t| r.held_at(t).unwrap().iter().any(|&h| h >= 0))
+        .count();
+    assert_eq!(grasping, summary.grasp_steps);
+    assert!(grasping > 0, "pick-drag grasps within 20 steps");
+    // A held particle moves with its picker: it is within reach of the picker's centre.
+    let keypoints = r.keypoints_at(19).unwrap();
+    for (i, &h) in r.held_at(19).unwrap().iter().enumerate() {
+        if h >= 0 {
+            let p = &r.particles_at(20).unwrap()[3 * h as usize..3 * h as usize + 3];
+            let picker = &keypoints[keypoints.len() - 6 + 3 * i..keypoints.len() - 3 + 3 * i];
+            let gap: f32 = p.iter().zip(picker).map(|(a, b)| (a - b) * (a - b)).sum();
+            assert!(
+                gap.sqrt() < 0.06,
+                "picker {i} holds particle {h} {} m away",
+                gap.sqrt()
+            );
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.npz");
+    r.write_npz(&path).unwrap();
+    assert_eq!(Rollout::read_npz(&path).unwrap(), r);
+}
+
+#[test]
 fn an_optional_recorder_records_only_when_present() {
     let mut env = ClothFoldEnv::new(small()).unwrap();
     let mut policy = make_policy(PolicyKind::Random, &PolicyConfig::default());
