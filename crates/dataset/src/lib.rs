@@ -34,8 +34,8 @@ pub const PICKERS: usize = 2;
 /// Keypoints likewise: absent (`keypoint_dim == 0`, both empty) or present (`keypoints` is
 /// `T × K`, `initial_keypoints` empty or `K`). `performance` and `normalized_performance` are
 /// each empty or `T` long. Particles are absent (`num_particles == 0`, `particles` and `held`
-/// empty) or present (`particles` is `(T + 1) × N × 3`, `held` is `T × 2`, each entry a
-/// particle index below `N` or −1).
+/// empty) or present (`particles` is `(T + 1) × N × 3`, `pickers` `(T + 1) × 2 × 3`, `held`
+/// `T × 2`, each entry a particle index below `N` or −1).
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Rollout {
     /// Observations after each step, `T × H × W × 3` u8, row-major (`observations`).
@@ -69,6 +69,9 @@ pub struct Rollout {
     pub num_particles: usize,
     /// The particle each picker holds after each step, −1 for none, `T × 2` i32 (`held`).
     pub held: Vec<i32>,
+    /// The pickers' centres before the first step and after each step, `(T + 1) × 2 × 3`
+    /// f32, metres (`pickers`), stored with the particles.
+    pub pickers: Vec<f32>,
 }
 
 impl Rollout {
@@ -124,6 +127,11 @@ impl Rollout {
     /// `t = T` the end; None when particles are not stored or `t > T`.
     pub fn particles_at(&self, t: usize) -> Option<&[f32]> {
         row(&self.particles, self.num_particles * 3, t)
+    }
+
+    /// The pickers' centres (`2 × 3` floats) before step `t`, as [`particles_at`](Self::particles_at).
+    pub fn pickers_at(&self, t: usize) -> Option<&[f32]> {
+        row(&self.pickers, PICKERS * 3, t)
     }
 
     /// The particle each picker holds after step `t` (−1 for none), if stored and `t < T`.
@@ -217,6 +225,15 @@ impl Rollout {
                 &format!("T × {PICKERS} = {t} × {PICKERS}, or 0 without particles"),
                 Some(if n == 0 { 0 } else { t * PICKERS }),
             ),
+            expect(
+                "pickers",
+                self.pickers.len(),
+                &format!(
+                    "(T + 1) × {PICKERS} × 3 = {} × {PICKERS} × 3, or 0 without particles",
+                    t + 1
+                ),
+                Some(if n == 0 { 0 } else { (t + 1) * PICKERS * 3 }),
+            ),
             self.held
                 .iter()
                 .find(|&&h| h < -1 || (h >= 0 && h as usize >= n))
@@ -266,6 +283,7 @@ pub(crate) mod testutil {
         let normalized_performance = floats(t);
         let num_particles = 4;
         let particles = floats((t + 1) * num_particles * 3);
+        let pickers = floats((t + 1) * crate::PICKERS * 3);
         let terminals = (0..t).map(|_| rng.random::<bool>()).collect();
         let held = (0..t * crate::PICKERS)
             .map(|_| rng.random_range(-1..num_particles as i32))
@@ -286,6 +304,7 @@ pub(crate) mod testutil {
             particles,
             num_particles,
             held,
+            pickers,
         }
     }
 
@@ -315,6 +334,7 @@ pub(crate) mod testutil {
         assert_eq!(bits(&a.particles), bits(&b.particles), "particles");
         assert_eq!(a.num_particles, b.num_particles, "num_particles");
         assert_eq!(a.held, b.held, "held");
+        assert_eq!(bits(&a.pickers), bits(&b.pickers), "pickers");
     }
 }
 
@@ -335,6 +355,10 @@ mod tests {
         assert_eq!(r.particles_at(6), None);
         assert_eq!(r.held_at(4), Some(&r.held[8..10]));
         assert_eq!(r.held_at(5), None);
+        assert_eq!(r.pickers_at(5), Some(&r.pickers[30..36]));
+        let mut bad = r.clone();
+        bad.pickers.clear();
+        assert!(bad.layout_problem().unwrap().contains("pickers"));
         let mut bad = r.clone();
         bad.held[3] = 4;
         assert!(

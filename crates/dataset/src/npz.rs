@@ -13,6 +13,7 @@
 //! | `normalized_performance` | `T` | `<f4` | when non-empty |
 //! | `particles` | `(T + 1) × N × 3` | `<f4` | when particles are stored |
 //! | `held` | `T × 2` | `<i4` | when particles are stored (−1: the picker holds nothing) |
+//! | `pickers` | `(T + 1) × 2 × 3` | `<f4` | when particles are stored |
 //!
 //! Empty fields are omitted rather than written as zero-size arrays, so a keypoint-only
 //! dataset has no `observations` and an image-only one no `keypoints`; reading an absent
@@ -181,6 +182,8 @@ impl Rollout {
             )?;
             let held: Vec<u8> = self.held.iter().flat_map(|h| h.to_le_bytes()).collect();
             put("held", "<i4", &[t, crate::PICKERS], &held)?;
+            let pickers = f32_bytes(&self.pickers);
+            put("pickers", "<f4", &[t + 1, crate::PICKERS, 3], &pickers)?;
         }
         let buffered = zip.finish().map_err(zip_err)?;
         buffered
@@ -219,8 +222,15 @@ impl Rollout {
             archive.optional_floats("particles", |s| s.len() == 3 && s[0] == t + 1 && s[2] == 3)?;
         let num_particles = particles.as_ref().map_or(0, |p| p.shape[1]);
         let held = archive.optional_i32("held", |s| s == [t, crate::PICKERS])?;
-        if particles.is_some() != held.is_some() {
-            return Err(archive.missing(if held.is_none() { "held" } else { "particles" }));
+        let pickers = archive.optional_floats("pickers", |s| s == [t + 1, crate::PICKERS, 3])?;
+        for (key, present) in [
+            ("particles", particles.is_some()),
+            ("held", held.is_some()),
+            ("pickers", pickers.is_some()),
+        ] {
+            if !present && (particles.is_some() || held.is_some() || pickers.is_some()) {
+                return Err(archive.missing(key));
+            }
         }
 
         // Initial arrays without their per-step arrays only make sense for an empty rollout.
@@ -250,6 +260,7 @@ impl Rollout {
             particles: particles.map(|p| p.values).unwrap_or_default(),
             num_particles,
             held: held.unwrap_or_default(),
+            pickers: pickers.map(|p| p.values).unwrap_or_default(),
         };
         // The shape checks above should make this unreachable; keep the invariant explicit.
         match rollout.layout_problem() {
@@ -542,6 +553,7 @@ fn expected_shape(key: &str) -> String {
         "initial_keypoints" => "(K,) matching keypoints",
         "particles" => "(T + 1, N, 3)",
         "held" => "(T, 2)",
+        "pickers" => "(T + 1, 2, 3)",
         _ => "(T,)",
     }
     .into()
@@ -621,7 +633,7 @@ mod tests {
             assert_bit_identical(&rollout, &back);
             let mut names = entry_names(&path);
             names.sort();
-            assert_eq!(names.len(), 11, "all eleven arrays written: {names:?}");
+            assert_eq!(names.len(), 12, "all twelve arrays written: {names:?}");
         }
     }
 
@@ -633,6 +645,7 @@ mod tests {
         rollout.performance.clear();
         rollout.particles.clear();
         rollout.held.clear();
+        rollout.pickers.clear();
         rollout.num_particles = 0;
         let path = dir.path().join("kp_only.npz");
         rollout.write_npz(&path).expect("write");
@@ -812,7 +825,8 @@ mod tests {
             .flat_map(|v| v.to_le_bytes())
             .collect();
         let path = dir.path().join("i8.npz");
-        let entries = replace(world_models_entries(3), particles);
+        let pickers = ("pickers", "<f4", vec![4, 2, 3], f32_bytes(&[0.25; 24]));
+        let entries = replace(replace(world_models_entries(3), particles), pickers.clone());
         write_raw_npz(&path, &replace(entries, ("held", "<i8", vec![3, 2], held)));
         let r = Rollout::read_npz(&path).expect("int64 held");
         assert_eq!((r.num_particles, r.held_at(1)), (2, Some(&[1, -1][..])));
@@ -822,6 +836,7 @@ mod tests {
             world_models_entries(3),
             ("particles", "<f4", vec![4, 2, 3], f32_bytes(&[0.0; 24])),
         );
+        let entries = replace(entries, pickers);
         let held: Vec<u8> = [0i32, 0, 2, 0, 0, 0]
             .iter()
             .flat_map(|v| v.to_le_bytes())

@@ -47,6 +47,11 @@ fn rollout() -> impl Strategy<Value = Rollout> {
                     ),
                     (
                         floats(if n > 0 { (t + 1) * n * 3 } else { 0 }),
+                        floats(if n > 0 {
+                            (t + 1) * dataset::PICKERS * 3
+                        } else {
+                            0
+                        }),
                         prop::collection::vec(
                             -1..n.max(1) as i32,
                             if n > 0 { t * dataset::PICKERS } else { 0 },
@@ -57,7 +62,7 @@ fn rollout() -> impl Strategy<Value = Rollout> {
                         move |(
                             (observations, initial_observation, actions, rewards, terminals),
                             (keypoints, initial_keypoints, performance, normalized_performance),
-                            (particles, held),
+                            (particles, pickers, held),
                         )| Rollout {
                             observations,
                             image_hw: hw,
@@ -74,6 +79,7 @@ fn rollout() -> impl Strategy<Value = Rollout> {
                             particles,
                             num_particles: n,
                             held,
+                            pickers,
                         },
                     )
             },
@@ -88,7 +94,7 @@ fn bits(r: &Rollout) -> impl PartialEq + std::fmt::Debug {
         (b(&r.actions), r.action_dim, b(&r.rewards), &r.terminals),
         (b(&r.keypoints), b(&r.initial_keypoints), r.keypoint_dim),
         (b(&r.performance), b(&r.normalized_performance)),
-        (b(&r.particles), r.num_particles, &r.held),
+        (b(&r.particles), r.num_particles, &r.held, b(&r.pickers)),
     )
 }
 

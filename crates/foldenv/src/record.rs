@@ -224,6 +224,7 @@ impl Recorder for RolloutRecorder {
         if let Some(p) = &obs.particles {
             r.num_particles = p.len();
             r.particles = p.positions.clone();
+            r.pickers = p.pickers.as_flattened().to_vec();
         }
         Ok(())
     }
@@ -247,6 +248,7 @@ impl Recorder for RolloutRecorder {
         if let Some(p) = &step.obs.particles {
             r.particles.extend_from_slice(&p.positions);
             r.held.extend_from_slice(&p.held);
+            r.pickers.extend_from_slice(p.pickers.as_flattened());
         }
         Ok(())
     }

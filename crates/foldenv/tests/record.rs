@@ -94,10 +94,11 @@ fn particle_rollouts_hold_every_particle_and_the_grasps_of_the_episode() {
     assert!(grasping > 0, "pick-drag grasps within 20 steps");
     // A held particle moves with its picker: it is within reach of the picker's centre.
     let keypoints = r.keypoints_at(19).unwrap();
+    assert_eq!(r.pickers_at(20), Some(&keypoints[keypoints.len() - 6..]));
     for (i, &h) in r.held_at(19).unwrap().iter().enumerate() {
         if h >= 0 {
             let p = &r.particles_at(20).unwrap()[3 * h as usize..3 * h as usize + 3];
-            let picker = &keypoints[keypoints.len() - 6 + 3 * i..keypoints.len() - 3 + 3 * i];
+            let picker = &r.pickers_at(20).unwrap()[3 * i..3 * i + 3];
             let gap: f32 = p.iter().zip(picker).map(|(a, b)| (a - b) * (a - b)).sum();
             assert!(
                 gap.sqrt() < 0.06,
