@@ -1,4 +1,5 @@
-//! `clothwm train vae|mdrnn|controller`: train V, M or C on its own, outside the study.
+//! `clothwm train vae|mdrnn|controller|dynamics`: train V, M or C on its own, outside the
+//! study, or the learned cloth model.
 
 use std::path::PathBuf;
 
@@ -28,6 +29,132 @@ pub enum TrainCommand {
     /// mean and 95% CI), best.json (best parameters) and state.json (the CMA-ES state, saved
     /// every generation so --resume continues exactly).
     Controller(ControllerArgs),
+    /// The learned cloth model: a mesh graph network over the particles of rollouts
+    /// collected with `clothwm collect --particles` (one cloth, no variations), settings in
+    /// [dynamics]. Holds out the last rollouts (dynamics.holdout_fraction) and reports the
+    /// open-loop error at each of dynamics.horizons against "nothing moves". Writes
+    /// dynamics.json (the model) and training.json (losses per epoch, open-loop errors)
+    /// into --out.
+    Dynamics(DynamicsArgs),
+}
+
+/// Arguments of `clothwm train dynamics`.
+#[derive(Args)]
+pub struct DynamicsArgs {
+    /// Dataset directory (rollout_*.npz with particles).
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// Output directory (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Epochs (default: the config's dynamics.epochs).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Rayon threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON object with the results on stdout (and no progress bar); its
+    /// `open_loop` lists `{steps, model, nothing_moves}`, mean squared position errors (m²).
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    source: ConfigArgs,
+}
+
+/// What `clothwm train dynamics` reports.
+#[derive(serde::Serialize)]
+struct DynamicsSummary {
+    rollouts: usize,
+    heldout_rollouts: usize,
+    particles: usize,
+    edges: usize,
+    parameters: usize,
+    epochs: Vec<study::train::dynamics::DynamicsEpoch>,
+    open_loop: Vec<study::train::dynamics::OpenLoopError>,
+    env_steps_per_s: f64,
+    wall_s: f64,
+    model: PathBuf,
+}
+
+fn train_dynamics(a: &DynamicsArgs) -> Result<()> {
+    use anyhow::Context;
+    let mut config = a.source.load()?;
+    if let Some(e) = a.epochs {
+        config.dynamics.epochs = e;
+        config.validate().map_err(anyhow::Error::msg)?;
+    }
+    let data = dataset::Dataset::open(&a.data)?;
+    let rollouts = data
+        .paths()
+        .iter()
+        .map(dataset::Rollout::read_npz)
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create the output directory {}", a.out.display()))?;
+    let bar = progress_bar(
+        config.dynamics.epochs,
+        "training the cloth model",
+        "epoch",
+        a.json,
+    );
+    let start = std::time::Instant::now();
+    let trained = with_threads(a.threads, || {
+        study::train::dynamics::train_dynamics(&rollouts, &config.dynamics, &mut |e| {
+            bar.set_position(e.epoch as u64);
+            bar.set_message(format!(
+                "loss {:.4}  held-out 1-step error {:.2e} m²",
+                e.train_loss, e.heldout_one_step
+            ));
+        })
+    })??;
+    bar.finish_and_clear();
+    let wall_s = start.elapsed().as_secs_f64();
+    let model = a.out.join("dynamics.json");
+    trained.model.save(&model)?;
+    let train_steps: usize = rollouts[..trained.heldout[0]].iter().map(|r| r.len()).sum();
+    let summary = DynamicsSummary {
+        rollouts: rollouts.len(),
+        heldout_rollouts: trained.heldout.len(),
+        particles: trained.graph.nodes,
+        edges: trained.graph.edges(),
+        parameters: trained.model.params.len(),
+        env_steps_per_s: (train_steps * config.dynamics.epochs) as f64
+            / trained
+                .epochs
+                .last()
+                .map_or(wall_s, |e| e.seconds)
+                .max(1e-9),
+        epochs: trained.epochs,
+        open_loop: trained.open_loop,
+        wall_s,
+        model,
+    };
+    let json = serde_json::to_vec_pretty(&summary)?;
+    atomicio::write(a.out.join("training.json"), json)
+        .with_context(|| format!("cannot write {}", a.out.join("training.json").display()))?;
+    print_result(a.json, &summary, |s| {
+        println!(
+            "cloth model: {} particles, {} edges, {} parameters; {} epochs on {} rollouts ({} held out) in {:.1} s ({:.0} env steps/s); {}",
+            s.particles,
+            s.edges,
+            s.parameters,
+            s.epochs.len(),
+            s.rollouts - s.heldout_rollouts,
+            s.heldout_rollouts,
+            s.wall_s,
+            s.env_steps_per_s,
+            s.model.display()
+        );
+        for e in &s.open_loop {
+            println!(
+                "  open loop, {:>2} steps ahead: mean squared position error {:.3e} m² (nothing moves: {:.3e}, ratio {:.2})",
+                e.steps,
+                e.model,
+                e.nothing_moves,
+                e.model / e.nothing_moves.max(f64::MIN_POSITIVE)
+            );
+        }
+    })
 }
 
 /// Options every training command takes.
@@ -175,6 +302,7 @@ fn train_net<S: serde::Serialize + Send>(
 /// Runs `clothwm train ...`.
 pub fn run(cmd: TrainCommand) -> Result<()> {
     match cmd {
+        TrainCommand::Dynamics(a) => train_dynamics(&a)?,
         TrainCommand::Vae(a) => {
             let c = &a.common;
             train_net(

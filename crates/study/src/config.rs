@@ -36,6 +36,9 @@ pub struct Config {
     pub plan: PlanConfig,
     /// Figures and tables of the report.
     pub report: ReportConfig,
+    /// The learned cloth model (a mesh graph network over the particles) and its training
+    /// (`clothwm train dynamics`).
+    pub dynamics: worldmodel::dynamics::DynamicsConfig,
 }
 
 /// The dream variants' procedure (Ha & Schmidhuber's Doom agent): M is trained on the real
@@ -442,6 +445,7 @@ impl Config {
         self.dream.validate()?;
         self.plan.validate()?;
         self.report.validate().map_err(|m| format!("report: {m}"))?;
+        self.dynamics.validate()?;
         // CMA-ES checks its settings whatever the dimension when a search starts; a
         // one-parameter search checks them now.
         cmaes::Cmaes::new(&[0.0], self.cmaes.clone()).map_err(|e| format!("cmaes: {e}"))?;

@@ -25,6 +25,7 @@ use worldmodel::{MdrnnArch, MdrnnCell, Standardizer, Vae};
 
 use crate::assemble::{MemoryPart, Models, mdrnn_config_for};
 
+pub use worldmodel::dynamics;
 pub use worldmodel::{BenchConfig, BenchReport, Device, EpochProgress, parse_device};
 
 use crate::config::Config;

@@ -11,6 +11,8 @@
 //!   parameters as one flat vector for CMA-ES;
 //! - [`data`]: what V and M are fed: the image layout ([`IMAGE_SIZE`], [`IMAGE_LEN`]), the
 //!   holdout split, M's episodes and the [`Standardizer`] of keypoint states;
+//! - [`dynamics`]: a learned cloth model, a mesh graph network over the particles
+//!   ([`dynamics::GraphDynamics`], [`dynamics::train_dynamics`]), on the host backend;
 //! - [`train`]: the one training loop of V and M (resume, per-epoch seeding, the plateau
 //!   schedule and early stopping, best and last checkpoints, [`EpochProgress`]);
 //! - `host`: the CPU backend: matrix products, V's (transposed) convolution and dense layers
@@ -42,6 +44,7 @@ pub mod checkpoint;
 pub mod controller;
 pub mod data;
 mod device;
+pub mod dynamics;
 mod error;
 mod host;
 mod init;

@@ -1,4 +1,4 @@
-//! The CPU backend of V and M: host buffers and hand-written passes that bypass burn's
+//! The CPU backend of V, M and the graph dynamics model: host buffers and hand-written passes that bypass burn's
 //! tensors where the CPU backend's bookkeeping, not arithmetic, would dominate.
 //!
 //! burn stays for the modules themselves (initialisation, checkpoints) and for every other
@@ -15,7 +15,8 @@
 //! The models' own passes use them: `vae/encoder.rs` (V's encoder for rollouts),
 //! `vae/train_step.rs` (V's training step and held-out loss), `mdrnn/train_step.rs` (M's
 //! BPTT) and `mdrnn/cell.rs` (M's single step for rollouts); M's LSTM cell and mixture head
-//! are in `mdrnn/lstm.rs` and `mdrnn/head.rs`.
+//! are in `mdrnn/lstm.rs` and `mdrnn/head.rs`; the graph network's layers, forward and
+//! backward, in `dynamics/model.rs`.
 
 pub(crate) mod conv;
 mod gemm;

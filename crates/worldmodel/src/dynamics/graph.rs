@@ -1,0 +1,116 @@
+//! The cloth as a graph: one node per particle, directed mesh edges between neighbours of
+//! the cloth grid with their rest lengths, found from the flat cloth a rollout starts from.
+
+use crate::{Result, WmError};
+
+/// The mesh edges of a cloth, each undirected edge stored once per direction.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClothGraph {
+    /// Particles `N`.
+    pub nodes: usize,
+    /// Sender of each directed edge.
+    pub senders: Vec<u32>,
+    /// Receiver of each directed edge.
+    pub receivers: Vec<u32>,
+    /// Rest length of each directed edge, metres.
+    pub rest: Vec<f32>,
+}
+
+impl ClothGraph {
+    /// The graph of a cloth whose rest state is `positions` (`N × 3`, flat): every pair of
+    /// particles closer than `reach` × the grid spacing (the distance from particle 0 to
+    /// its nearest particle) is an edge. `reach` 1.5 joins the 8 neighbours of a grid
+    /// particle: stretch and shear, as the simulator's constraints.
+    pub fn from_rest(positions: &[f32], reach: f32) -> Result<Self> {
+        let nodes = positions.len() / 3;
+        if nodes < 2 || positions.len() != 3 * nodes {
+            return Err(WmError::Data(format!(
+                "a cloth graph needs at least 2 particles of 3 coordinates, got {} values",
+                positions.len()
+            )));
+        }
+        let at = |i: usize| [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]];
+        let dist = |a: [f32; 3], b: [f32; 3]| {
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+        };
+        let p0 = at(0);
+        let spacing = (1..nodes)
+            .map(|j| dist(p0, at(j)))
+            .fold(f32::INFINITY, f32::min);
+        if !(spacing.is_finite() && spacing > 0.0) {
+            return Err(WmError::Data(
+                "the rest state has coincident or non-finite particles".into(),
+            ));
+        }
+        let limit = reach * spacing;
+        // Bucket the particles in cells of `limit` on the floor plane.
+        let cell = |p: [f32; 3]| ((p[0] / limit).floor() as i64, (p[2] / limit).floor() as i64);
+        let mut buckets: std::collections::HashMap<(i64, i64), Vec<usize>> = Default::default();
+        for i in 0..nodes {
+            buckets.entry(cell(at(i))).or_default().push(i);
+        }
+        let (mut senders, mut receivers, mut rest) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..nodes {
+            let (cx, cz) = cell(at(i));
+            let mut near = Vec::new();
+            for dx in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(b) = buckets.get(&(cx + dx, cz + dz)) {
+                        near.extend(b.iter().copied().filter(|&j| j != i));
+                    }
+                }
+            }
+            near.sort_unstable();
+            for j in near {
+                let d = dist(at(i), at(j));
+                if d < limit {
+                    senders.push(j as u32);
+                    receivers.push(i as u32);
+                    rest.push(d);
+                }
+            }
+        }
+        Ok(Self {
+            nodes,
+            senders,
+            receivers,
+            rest,
+        })
+    }
+
+    /// Directed edges.
+    pub fn edges(&self) -> usize {
+        self.senders.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(nx: usize, nz: usize, s: f32) -> Vec<f32> {
+        (0..nz)
+            .flat_map(|r| (0..nx).flat_map(move |c| [c as f32 * s, 0.0, r as f32 * s]))
+            .collect()
+    }
+
+    #[test]
+    fn a_grid_has_its_stretch_and_shear_edges_both_ways() {
+        let g = ClothGraph::from_rest(&grid(4, 3, 0.02), 1.5).unwrap();
+        // Undirected: 3·3 + 4·2 stretch, 2·3·2 shear = 29; both ways 58.
+        assert_eq!(g.edges(), 58);
+        let corner = g.receivers.iter().filter(|&&r| r == 0).count();
+        let inner = g.receivers.iter().filter(|&&r| r == 5).count();
+        assert_eq!((corner, inner), (3, 8));
+        for ((&s, &r), &l) in g.senders.iter().zip(&g.receivers).zip(&g.rest) {
+            assert!(
+                g.senders
+                    .iter()
+                    .zip(&g.receivers)
+                    .any(|(&a, &b)| a == r && b == s)
+            );
+            assert!((l - 0.02).abs() < 1e-6 || (l - 0.02 * 2f32.sqrt()).abs() < 1e-6);
+        }
+        assert!(ClothGraph::from_rest(&[0.0; 6], 1.5).is_err(), "coincident");
+    }
+}

@@ -1,0 +1,724 @@
+//! A learned cloth model: a mesh graph network over the cloth's particles that predicts the
+//! next env step, after Pfaff et al.'s MeshGraphNets (ICLR 2021) and Lin et al.'s VCD
+//! (CoRL 2021).
+//!
+//! - [`graph`]: the cloth graph, one node per particle, directed mesh edges with rest
+//!   lengths found from the flat cloth a rollout starts from.
+//! - `model`: encode–process–decode on host buffers, forward and backward written out.
+//! - [`GraphDynamics`]: the trained model with its normalisation statistics, one env step
+//!   at a time ([`GraphDynamics::step`]), and [`train_dynamics`] on rollouts with particles
+//!   (`clothwm collect --particles`).
+//!
+//! What it sees and predicts, per particle: its velocity over the last env step, its height,
+//! whether a picker drives it, and where it is from each held particle and how that one
+//! moves; it predicts the acceleration over the next env step, and
+//! `x' = x + v + a`. A held particle is not predicted: it moves with its picker (VCD's
+//! design), so the network learns only how the rest of the cloth follows. Inputs and targets
+//! are normalised by statistics of the training data, and training adds Gaussian noise to
+//! the input positions so that the model learns to correct its own drift (the two levers
+//! MeshGraphNets names for stable long rollouts).
+
+pub mod graph;
+mod model;
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+pub use graph::ClothGraph;
+use model::{Batch, EDGE_FEATURES, Layout, NODE_FEATURES, OUTPUTS};
+
+use crate::adam::{AdamParams, adam_update};
+use crate::{Result, WmError};
+use dataset::Rollout;
+
+/// The graph network's size and training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DynamicsConfig {
+    /// Width of every latent and hidden layer. Default 64.
+    pub hidden: usize,
+    /// Message-passing steps (MeshGraphNets: 15). Default 5.
+    pub message_steps: usize,
+    /// Mesh edges join particles closer than this many grid spacings at rest: 1.5 gives
+    /// the 8 neighbours of a grid particle. Default 1.5.
+    pub reach: f32,
+    /// Standard deviation of the noise added to the input positions in training, metres.
+    /// Default 0.0003.
+    pub noise_std_m: f32,
+    /// Adam's learning rate at the start. Default 0.001.
+    pub learning_rate: f64,
+    /// The learning rate decays exponentially to this fraction of itself by the last step.
+    /// Default 0.1.
+    pub final_learning_rate_fraction: f64,
+    /// Passes over the training samples. Default 10.
+    pub epochs: usize,
+    /// Samples (env steps) per gradient step. Default 2.
+    pub batch_size: usize,
+    /// Fraction of the rollouts held out for the open-loop errors (at least one). Default 0.1.
+    pub holdout_fraction: f64,
+    /// Open-loop horizons reported, env steps. Default [1, 5, 10, 25].
+    pub horizons: Vec<usize>,
+    /// Open-loop rollouts start every this many steps of a held-out rollout. Default 5.
+    pub eval_stride: usize,
+    /// Seed of the initialisation, the shuffling and the noise. Default 0.
+    pub seed: u64,
+}
+
+impl Default for DynamicsConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 64,
+            message_steps: 5,
+            reach: 1.5,
+            noise_std_m: 3e-4,
+            learning_rate: 1e-3,
+            final_learning_rate_fraction: 0.1,
+            epochs: 10,
+            batch_size: 2,
+            holdout_fraction: 0.1,
+            horizons: vec![1, 5, 10, 25],
+            eval_stride: 5,
+            seed: 0,
+        }
+    }
+}
+
+impl DynamicsConfig {
+    /// Checks every value is in range; the error names the key.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let positive = [
+            ("hidden", self.hidden),
+            ("message_steps", self.message_steps),
+            ("epochs", self.epochs),
+            ("batch_size", self.batch_size),
+            ("eval_stride", self.eval_stride),
+        ];
+        if let Some((key, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(format!("dynamics.{key} must be at least 1"));
+        }
+        if !(self.reach.is_finite() && self.reach > 1.0) {
+            return Err(format!(
+                "dynamics.reach = {}: needs more than 1 grid spacing",
+                self.reach
+            ));
+        }
+        if !(self.noise_std_m.is_finite() && self.noise_std_m >= 0.0) {
+            return Err(format!(
+                "dynamics.noise_std_m = {}: needs >= 0",
+                self.noise_std_m
+            ));
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!(
+                "dynamics.learning_rate = {}: needs > 0",
+                self.learning_rate
+            ));
+        }
+        if !(self.final_learning_rate_fraction > 0.0 && self.final_learning_rate_fraction <= 1.0) {
+            return Err("dynamics.final_learning_rate_fraction must be in (0, 1]".into());
+        }
+        if !(self.holdout_fraction > 0.0 && self.holdout_fraction < 1.0) {
+            return Err("dynamics.holdout_fraction must be in (0, 1)".into());
+        }
+        if self.horizons.is_empty() || self.horizons.contains(&0) {
+            return Err("dynamics.horizons must list horizons of at least 1 step".into());
+        }
+        Ok(())
+    }
+}
+
+/// Mean and standard deviation of each input and output, for normalisation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Statistics {
+    /// Node inputs: mean, then standard deviation.
+    pub node: [Vec<f32>; 2],
+    /// Edge inputs.
+    pub edge: [Vec<f32>; 2],
+    /// Accelerations.
+    pub target: [Vec<f32>; 2],
+}
+
+/// Mean and standard deviation (at least 1e-6) of the columns of row-major `rows`.
+fn column_stats(rows: &[f32], cols: usize) -> [Vec<f32>; 2] {
+    let n = (rows.len() / cols).max(1) as f64;
+    let mut mean = vec![0.0f64; cols];
+    for row in rows.chunks_exact(cols) {
+        for (m, &v) in mean.iter_mut().zip(row) {
+            *m += f64::from(v);
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n);
+    let mut var = vec![0.0f64; cols];
+    for row in rows.chunks_exact(cols) {
+        for ((s, &v), m) in var.iter_mut().zip(row).zip(&mean) {
+            *s += (f64::from(v) - m).powi(2);
+        }
+    }
+    [
+        mean.iter().map(|&m| m as f32).collect(),
+        var.iter()
+            .map(|&s| ((s / n).sqrt() as f32).max(1e-6))
+            .collect(),
+    ]
+}
+
+fn normalise(rows: &mut [f32], [mean, std]: &[Vec<f32>; 2]) {
+    let cols = mean.len();
+    for row in rows.chunks_exact_mut(cols) {
+        for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
+            *v = (*v - m) / s;
+        }
+    }
+}
+
+/// One env step's inputs: the positions before the last step and now (`N × 3` each), and
+/// the particles the pickers drive over the next step with their motion.
+#[derive(Clone, Copy, Debug)]
+pub struct StepInput<'a> {
+    /// Positions one env step ago.
+    pub previous: &'a [f32],
+    /// Positions now.
+    pub current: &'a [f32],
+    /// Each held particle with its picker's motion over the next step, in picker order
+    /// (the first holding picker's first).
+    pub driven: &'a [Driven],
+}
+
+/// The raw (unnormalised) node and edge inputs of a step.
+fn features(graph: &ClothGraph, input: &StepInput<'_>) -> (Vec<f32>, Vec<f32>) {
+    let (prev, cur) = (input.previous, input.current);
+    let mut nodes = vec![0.0; graph.nodes * NODE_FEATURES];
+    for (n, row) in nodes.chunks_exact_mut(NODE_FEATURES).enumerate() {
+        for k in 0..3 {
+            row[k] = cur[3 * n + k] - prev[3 * n + k];
+        }
+        row[3] = cur[3 * n + 1];
+    }
+    for (k, &(held, motion)) in input.driven.iter().enumerate().take(2) {
+        let row = &mut nodes[held * NODE_FEATURES..(held + 1) * NODE_FEATURES];
+        row[4] = 1.0;
+        row[5..8].copy_from_slice(&motion);
+        let at = &cur[3 * held..3 * held + 3];
+        for (n, row) in nodes.chunks_exact_mut(NODE_FEATURES).enumerate() {
+            let picker = &mut row[8 + 7 * k..8 + 7 * (k + 1)];
+            picker[0] = 1.0;
+            for d in 0..3 {
+                picker[1 + d] = cur[3 * n + d] - at[d];
+                picker[4 + d] = motion[d];
+            }
+        }
+    }
+    let mut edges = Vec::with_capacity(graph.edges() * EDGE_FEATURES);
+    for ((&s, &r), &rest) in graph.senders.iter().zip(&graph.receivers).zip(&graph.rest) {
+        let (s, r) = (3 * s as usize, 3 * r as usize);
+        let d = [
+            cur[s] - cur[r],
+            cur[s + 1] - cur[r + 1],
+            cur[s + 2] - cur[r + 2],
+        ];
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        edges.extend_from_slice(&[d[0], d[1], d[2], len, rest]);
+    }
+    (nodes, edges)
+}
+
+/// The acceleration of each particle over a step: `next − current − (current − previous)`.
+fn accelerations(input: &StepInput<'_>, next: &[f32]) -> Vec<f32> {
+    let (prev, cur) = (input.previous, input.current);
+    (0..next.len())
+        .map(|i| next[i] - cur[i] - (cur[i] - prev[i]))
+        .collect()
+}
+
+/// The learned cloth model: the network's parameters and its normalisation statistics.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GraphDynamics {
+    /// Width of the latent layers.
+    pub hidden: usize,
+    /// Message-passing steps.
+    pub message_steps: usize,
+    /// Mesh edges' reach in grid spacings (the graph of a cloth is built from its rest
+    /// state with it).
+    pub reach: f32,
+    /// Normalisation statistics.
+    pub statistics: Statistics,
+    /// Every parameter, layer by layer.
+    pub params: Vec<f32>,
+}
+
+impl GraphDynamics {
+    fn layout(&self) -> Layout {
+        Layout::new(self.hidden, self.message_steps)
+    }
+
+    /// The graph of a cloth whose rest state is `rest` (`N × 3`).
+    pub fn graph(&self, rest: &[f32]) -> Result<ClothGraph> {
+        ClothGraph::from_rest(rest, self.reach)
+    }
+
+    /// Normalised batch inputs of several steps of one cloth.
+    fn batch_inputs(&self, graph: &ClothGraph, inputs: &[StepInput<'_>]) -> BatchInputs {
+        let mut b = BatchInputs::default();
+        for (k, input) in inputs.iter().enumerate() {
+            let (mut nodes, mut edges) = features(graph, input);
+            normalise(&mut nodes, &self.statistics.node);
+            normalise(&mut edges, &self.statistics.edge);
+            b.nodes.extend(nodes);
+            b.edges.extend(edges);
+            let offset = (k * graph.nodes) as u32;
+            b.senders.extend(graph.senders.iter().map(|s| s + offset));
+            b.receivers
+                .extend(graph.receivers.iter().map(|r| r + offset));
+        }
+        b
+    }
+
+    /// The positions one env step later for each input (`N × 3` each): the network's
+    /// acceleration for free particles, the picker's motion for held ones.
+    pub fn step(&self, graph: &ClothGraph, inputs: &[StepInput<'_>]) -> Result<Vec<Vec<f32>>> {
+        for input in inputs {
+            check_input(graph, input)?;
+        }
+        let b = self.batch_inputs(graph, inputs);
+        let out = self.layout().forward(&self.params, &b.batch()).output;
+        let [mean, std] = &self.statistics.target;
+        Ok(inputs
+            .iter()
+            .zip(out.chunks_exact(graph.nodes * OUTPUTS))
+            .map(|(input, out)| {
+                let (prev, cur) = (input.previous, input.current);
+                let mut next: Vec<f32> = (0..cur.len())
+                    .map(|i| {
+                        let a = out[i] * std[i % 3] + mean[i % 3];
+                        cur[i] + (cur[i] - prev[i]) + a
+                    })
+                    .collect();
+                for &(n, m) in input.driven {
+                    for k in 0..3 {
+                        next[3 * n + k] = cur[3 * n + k] + m[k];
+                    }
+                }
+                next
+            })
+            .collect())
+    }
+
+    /// Writes the model as JSON (through a temporary file, then renamed).
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        let json = serde_json::to_vec(self).map_err(|e| WmError::Data(e.to_string()))?;
+        atomicio::write_creating_dirs(path, json).map_err(|source| WmError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
+    /// Reads a model [`save`](Self::save) wrote.
+    pub fn load(path: &std::path::Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| WmError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let model: Self = serde_json::from_slice(&bytes).map_err(|e| {
+            WmError::Data(format!(
+                "{}: not a graph dynamics model: {e}",
+                path.display()
+            ))
+        })?;
+        if model.params.len() != model.layout().len {
+            return Err(WmError::ParamCount {
+                expected: model.layout().len,
+                got: model.params.len(),
+            });
+        }
+        Ok(model)
+    }
+}
+
+fn check_input(graph: &ClothGraph, input: &StepInput<'_>) -> Result<()> {
+    let want = 3 * graph.nodes;
+    if input.previous.len() != want || input.current.len() != want {
+        return Err(WmError::Data(format!(
+            "a step of this cloth needs {want} position values, got {} and {}",
+            input.previous.len(),
+            input.current.len()
+        )));
+    }
+    if let Some(&(n, _)) = input.driven.iter().find(|(n, _)| *n >= graph.nodes) {
+        return Err(WmError::Data(format!(
+            "particle {n} is driven, but the cloth has {}",
+            graph.nodes
+        )));
+    }
+    Ok(())
+}
+
+#[derive(Default)]
+struct BatchInputs {
+    nodes: Vec<f32>,
+    edges: Vec<f32>,
+    senders: Vec<u32>,
+    receivers: Vec<u32>,
+}
+
+impl BatchInputs {
+    fn batch(&self) -> Batch<'_> {
+        Batch {
+            senders: &self.senders,
+            receivers: &self.receivers,
+            node_inputs: &self.nodes,
+            edge_inputs: &self.edges,
+        }
+    }
+}
+
+/// A held particle and its picker's motion over the next env step.
+pub type Driven = (usize, [f32; 3]);
+
+/// The particles the pickers drive in step `t` of `r` (those held after it), with the
+/// picker's motion over the step.
+pub fn driven_at(r: &Rollout, t: usize) -> Vec<Driven> {
+    let (Some(held), Some(before), Some(after)) =
+        (r.held_at(t), r.pickers_at(t), r.pickers_at(t + 1))
+    else {
+        return Vec::new();
+    };
+    held.iter()
+        .enumerate()
+        .filter(|(_, h)| **h >= 0)
+        .map(|(i, &h)| {
+            let m = std::array::from_fn(|k| after[3 * i + k] - before[3 * i + k]);
+            (h as usize, m)
+        })
+        .collect()
+}
+
+/// The input of step `t` of rollout `r` (the cloth at rest before the first step).
+fn step_input<'a>(r: &'a Rollout, t: usize, driven: &'a [Driven]) -> StepInput<'a> {
+    let current = r.particles_at(t).unwrap_or_default();
+    StepInput {
+        previous: r.particles_at(t.saturating_sub(1)).unwrap_or(current),
+        current,
+        driven,
+    }
+}
+
+/// Open-loop error at one horizon: the model's and "nothing moves"'s mean squared particle
+/// position error (m²: the squared distance, averaged over particles and start points).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OpenLoopError {
+    /// Env steps ahead.
+    pub steps: usize,
+    /// The model's error.
+    pub model: f64,
+    /// The error of predicting that nothing moves.
+    pub nothing_moves: f64,
+}
+
+/// What [`train_dynamics`] reports after each epoch.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DynamicsEpoch {
+    /// Epoch, from 1.
+    pub epoch: usize,
+    /// Mean training loss (normalised accelerations, squared).
+    pub train_loss: f64,
+    /// One-step mean squared position error on the held-out rollouts, m².
+    pub heldout_one_step: f64,
+    /// Seconds since training began.
+    pub seconds: f64,
+}
+
+/// The result of [`train_dynamics`].
+pub struct TrainedDynamics {
+    /// The model after the last epoch.
+    pub model: GraphDynamics,
+    /// The cloth graph it was trained on.
+    pub graph: ClothGraph,
+    /// Each epoch's losses.
+    pub epochs: Vec<DynamicsEpoch>,
+    /// Open-loop errors on the held-out rollouts at each configured horizon.
+    pub open_loop: Vec<OpenLoopError>,
+    /// Indices of the held-out rollouts.
+    pub heldout: Vec<usize>,
+}
+
+/// Checks that every rollout stores particles of one cloth.
+fn check_rollouts(rollouts: &[Rollout]) -> Result<usize> {
+    let Some(first) = rollouts.first() else {
+        return Err(WmError::Data("no rollouts to train on".into()));
+    };
+    for (i, r) in rollouts.iter().enumerate() {
+        if !r.has_particles() {
+            return Err(WmError::Data(format!(
+                "rollout {i} has no particles; collect with `clothwm collect --particles`"
+            )));
+        }
+        if r.num_particles != first.num_particles {
+            return Err(WmError::Data(format!(
+                "rollout {i} has {} particles, rollout 0 {}: the model learns one cloth (collect without variations)",
+                r.num_particles, first.num_particles
+            )));
+        }
+    }
+    Ok(first.num_particles)
+}
+
+/// Trains the graph network on `rollouts` (all of one cloth, with particles), holding out
+/// the last `holdout_fraction` of them for the open-loop errors. `on_epoch` sees each
+/// epoch's losses as it ends. Deterministic for a seed, whatever the thread count.
+pub fn train_dynamics(
+    rollouts: &[Rollout],
+    config: &DynamicsConfig,
+    on_epoch: &mut dyn FnMut(&DynamicsEpoch),
+) -> Result<TrainedDynamics> {
+    config.validate().map_err(WmError::Config)?;
+    check_rollouts(rollouts)?;
+    if rollouts.len() < 2 {
+        return Err(WmError::Data(
+            "training a dynamics model needs at least 2 rollouts (one is held out)".into(),
+        ));
+    }
+    let n_held = ((rollouts.len() as f64 * config.holdout_fraction).ceil() as usize)
+        .clamp(1, rollouts.len() - 1);
+    let split = rollouts.len() - n_held;
+    let (train, held) = rollouts.split_at(split);
+    let graph = ClothGraph::from_rest(train[0].particles_at(0).unwrap_or_default(), config.reach)?;
+    let samples: Vec<(usize, usize)> = train
+        .iter()
+        .enumerate()
+        .flat_map(|(i, r)| (0..r.len()).map(move |t| (i, t)))
+        .collect();
+    let drivens: Vec<Vec<Vec<Driven>>> = train
+        .iter()
+        .map(|r| (0..r.len()).map(|t| driven_at(r, t)).collect())
+        .collect();
+    let statistics = statistics(&graph, train, &drivens, &samples);
+    let layout = Layout::new(config.hidden, config.message_steps);
+    let mut model = GraphDynamics {
+        hidden: config.hidden,
+        message_steps: config.message_steps,
+        reach: config.reach,
+        statistics,
+        params: layout.initial(config.seed),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed);
+    let noise =
+        Normal::new(0.0f32, config.noise_std_m).map_err(|e| WmError::Config(e.to_string()))?;
+    let (mut m, mut v) = (vec![0.0; layout.len], vec![0.0; layout.len]);
+    let steps_per_epoch = samples.len().div_ceil(config.batch_size);
+    let total_steps = (steps_per_epoch * config.epochs).max(1) as f64;
+    let mut step = 0u64;
+    let start = std::time::Instant::now();
+    let mut epochs = Vec::new();
+    for epoch in 1..=config.epochs {
+        let mut order = samples.clone();
+        order.shuffle(&mut rng);
+        let mut loss_sum = 0.0;
+        for chunk in order.chunks(config.batch_size) {
+            // Noisy current positions (held particles stay exact), drawn in sample order.
+            let noisy: Vec<Vec<f32>> = chunk
+                .iter()
+                .map(|&(i, t)| {
+                    let mut cur = train[i].particles_at(t).unwrap_or_default().to_vec();
+                    let driven = &drivens[i][t];
+                    for (n, p) in cur.chunks_exact_mut(3).enumerate() {
+                        if !driven.iter().any(|d| d.0 == n) {
+                            p.iter_mut().for_each(|x| *x += noise.sample(&mut rng));
+                        }
+                    }
+                    cur
+                })
+                .collect();
+            let inputs: Vec<StepInput<'_>> = chunk
+                .iter()
+                .zip(&noisy)
+                .map(|(&(i, t), cur)| StepInput {
+                    current: cur,
+                    ..step_input(&train[i], t, &drivens[i][t])
+                })
+                .collect();
+            let targets: Vec<f32> = chunk
+                .iter()
+                .zip(&inputs)
+                .flat_map(|(&(i, t), input)| {
+                    accelerations(input, train[i].particles_at(t + 1).unwrap_or_default())
+                })
+                .collect();
+            let mask: Vec<bool> = chunk
+                .iter()
+                .flat_map(|&(i, t)| {
+                    let driven = &drivens[i][t];
+                    (0..graph.nodes).map(move |n| !driven.iter().any(|d| d.0 == n))
+                })
+                .collect();
+            let b = model.batch_inputs(&graph, &inputs);
+            let fwd = layout.forward(&model.params, &b.batch());
+            let [mean, std] = &model.statistics.target;
+            let count = (mask.iter().filter(|&&f| f).count() * OUTPUTS).max(1) as f32;
+            let mut d_out = vec![0.0; fwd.output.len()];
+            let mut loss = 0.0f64;
+            for (i, (d, (&o, &a))) in d_out
+                .iter_mut()
+                .zip(fwd.output.iter().zip(&targets))
+                .enumerate()
+            {
+                if mask[i / OUTPUTS] {
+                    let target = (a - mean[i % 3]) / std[i % 3];
+                    loss += f64::from((o - target).powi(2));
+                    *d = 2.0 * (o - target) / count;
+                }
+            }
+            loss_sum += loss / f64::from(count);
+            let mut g = vec![0.0; layout.len];
+            layout.backward(&model.params, &mut g, &b.batch(), &fwd, &d_out);
+            step += 1;
+            let lr = config.learning_rate
+                * config
+                    .final_learning_rate_fraction
+                    .powf((step - 1) as f64 / total_steps);
+            adam_update(
+                AdamParams::default(),
+                step,
+                lr as f32,
+                &mut model.params,
+                (&mut m, &mut v),
+                &g,
+            );
+        }
+        let report = DynamicsEpoch {
+            epoch,
+            train_loss: loss_sum / steps_per_epoch.max(1) as f64,
+            heldout_one_step: open_loop_errors(&model, &graph, held, &[1], 1)?[0].model,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        if !report.train_loss.is_finite() {
+            return Err(WmError::Data(format!(
+                "the training loss became {} in epoch {epoch}; lower dynamics.learning_rate",
+                report.train_loss
+            )));
+        }
+        on_epoch(&report);
+        epochs.push(report);
+    }
+    let open_loop = open_loop_errors(&model, &graph, held, &config.horizons, config.eval_stride)?;
+    Ok(TrainedDynamics {
+        model,
+        graph,
+        epochs,
+        open_loop,
+        heldout: (split..rollouts.len()).collect(),
+    })
+}
+
+/// Normalisation statistics from up to 256 evenly spread training samples.
+fn statistics(
+    graph: &ClothGraph,
+    train: &[Rollout],
+    drivens: &[Vec<Vec<Driven>>],
+    samples: &[(usize, usize)],
+) -> Statistics {
+    let every = samples.len().div_ceil(256).max(1);
+    let (mut nodes, mut edges, mut targets) = (Vec::new(), Vec::new(), Vec::new());
+    for &(i, t) in samples.iter().step_by(every) {
+        let input = step_input(&train[i], t, &drivens[i][t]);
+        let (n, e) = features(graph, &input);
+        nodes.extend(n);
+        edges.extend(e);
+        let a = accelerations(&input, train[i].particles_at(t + 1).unwrap_or_default());
+        for (node, acc) in a.chunks_exact(3).enumerate() {
+            if !input.driven.iter().any(|d| d.0 == node) {
+                targets.extend_from_slice(acc);
+            }
+        }
+    }
+    Statistics {
+        node: column_stats(&nodes, NODE_FEATURES),
+        edge: column_stats(&edges, EDGE_FEATURES),
+        target: column_stats(&targets, OUTPUTS),
+    }
+}
+
+/// Open-loop errors of `model` on `rollouts` at each of `horizons`: from every
+/// `stride`-th step that leaves room for the horizon, the model is rolled forward on its
+/// own predictions, the pickers' grasps and motions taken from the rollout.
+pub fn open_loop_errors(
+    model: &GraphDynamics,
+    graph: &ClothGraph,
+    rollouts: &[Rollout],
+    horizons: &[usize],
+    stride: usize,
+) -> Result<Vec<OpenLoopError>> {
+    check_rollouts(rollouts)?;
+    let longest = horizons.iter().copied().max().unwrap_or(1);
+    let starts: Vec<(usize, usize)> = rollouts
+        .iter()
+        .enumerate()
+        .flat_map(|(i, r)| {
+            let last = r
+                .len()
+                .saturating_sub(horizons.iter().copied().min().unwrap_or(1));
+            (0..=last).step_by(stride.max(1)).map(move |t| (i, t))
+        })
+        .collect();
+    // Squared error sums and counts per horizon, per start (summed in start order).
+    let per_start: Vec<Vec<Option<(f64, f64)>>> = starts
+        .par_iter()
+        .map(|&(i, t0)| -> Result<Vec<Option<(f64, f64)>>> {
+            let r = &rollouts[i];
+            let steps = longest.min(r.len() - t0);
+            let start = r.particles_at(t0).unwrap_or_default();
+            let mut prev = r
+                .particles_at(t0.saturating_sub(1))
+                .unwrap_or(start)
+                .to_vec();
+            let mut cur = start.to_vec();
+            let mut errors = vec![None; horizons.len()];
+            for k in 1..=steps {
+                let driven = driven_at(r, t0 + k - 1);
+                let next = model
+                    .step(
+                        graph,
+                        &[StepInput {
+                            previous: &prev,
+                            current: &cur,
+                            driven: &driven,
+                        }],
+                    )?
+                    .remove(0);
+                prev = std::mem::replace(&mut cur, next);
+                for (h, e) in horizons.iter().zip(errors.iter_mut()) {
+                    if *h == k {
+                        let truth = r.particles_at(t0 + k).unwrap_or_default();
+                        *e = Some((mean_squared(&cur, truth), mean_squared(start, truth)));
+                    }
+                }
+            }
+            Ok(errors)
+        })
+        .collect::<Result<_>>()?;
+    Ok(horizons
+        .iter()
+        .enumerate()
+        .map(|(k, &steps)| {
+            let found: Vec<(f64, f64)> = per_start.iter().filter_map(|e| e[k]).collect();
+            let n = found.len().max(1) as f64;
+            OpenLoopError {
+                steps,
+                model: found.iter().map(|e| e.0).sum::<f64>() / n,
+                nothing_moves: found.iter().map(|e| e.1).sum::<f64>() / n,
+            }
+        })
+        .collect())
+}
+
+/// Mean over particles of the squared distance between two `N × 3` position arrays.
+fn mean_squared(a: &[f32], b: &[f32]) -> f64 {
+    let sum: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
+    sum / (a.len() / 3).max(1) as f64
+}
+
+#[cfg(test)]
+mod tests;
