@@ -1,4 +1,4 @@
-//! `clothwm train vae|mdrnn|controller` and `clothwm bench models --help` as a user runs them.
+//! `clothwm train vae|mdrnn|controller|dynamics` and `clothwm bench models --help` as a user runs them.
 
 mod common;
 
@@ -488,4 +488,64 @@ fn vae_states_flow_into_mdrnn_and_controller() {
         "{err}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn train_dynamics_reports_open_loop_errors_and_refuses_data_without_particles() {
+    let dir = temp_dir("dynamics");
+    let data = dir.join("particles");
+    let collected = json(&clothwm(&[
+        "collect",
+        "--preset",
+        "smoke",
+        "--policy",
+        "pick-drag",
+        "--particles",
+        "--rollouts",
+        "4",
+        "--out",
+        s(&data),
+        "--json",
+    ]));
+    assert!(finite(&collected, "grasp_fraction") > 0.2, "{collected}");
+    let out = dir.join("model");
+    let args = [
+        "--epochs",
+        "2",
+        "--set",
+        "dynamics.hidden=8",
+        "--set",
+        "dynamics.message_steps=2",
+        "--set",
+        "dynamics.horizons=[1,2]",
+        "--json",
+    ];
+    let v = json(&train("dynamics", Some(&data), &out, &args));
+    let open_loop = v["open_loop"].as_array().expect("open_loop");
+    assert_eq!(open_loop.len(), 2, "{v}");
+    for (e, steps) in open_loop.iter().zip([1, 2]) {
+        assert_eq!(e["steps"], steps);
+        assert!(
+            finite(e, "model") >= 0.0 && finite(e, "nothing_moves") > 0.0,
+            "{e}"
+        );
+    }
+    assert_eq!(v["epochs"].as_array().map(Vec::len), Some(2));
+    assert_eq!(
+        json_file(&out.join("training.json"))["open_loop"],
+        v["open_loop"]
+    );
+    assert!(out.join("dynamics.json").is_file());
+
+    // Images only: no particles to learn from, and the error says how to get them.
+    let images = smoke_data(&dir);
+    let err = failure(&train("dynamics", Some(&images), &dir.join("bad"), &[]));
+    assert!(err.contains("--particles"), "{err}");
+    let err = failure(&train(
+        "dynamics",
+        Some(&data),
+        &dir.join("bad"),
+        &["--set", "dynamics.hidden=0"],
+    ));
+    assert!(err.contains("dynamics.hidden"), "{err}");
 }

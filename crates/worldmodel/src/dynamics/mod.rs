@@ -10,8 +10,8 @@
 //!   (`clothwm collect --particles`).
 //!
 //! What it sees and predicts, per particle: its velocity over the last env step, its height,
-//! whether a picker drives it, and where it is from each held particle and how that one
-//! moves; it predicts the acceleration over the next env step, and
+//! whether a picker drives it, and where it is from each picker's centre and how that
+//! picker moves (a picker pushes the cloth it passes through); it predicts the acceleration over the next env step, and
 //! `x' = x + v + a`. A held particle is not predicted: it moves with its picker (VCD's
 //! design), so the network learns only how the rest of the cloth follows. Inputs and targets
 //! are normalised by statistics of the training data, and training adds Gaussian noise to
@@ -183,9 +183,8 @@ pub struct StepInput<'a> {
     pub previous: &'a [f32],
     /// Positions now.
     pub current: &'a [f32],
-    /// Each held particle with its picker's motion over the next step, in picker order
-    /// (the first holding picker's first).
-    pub driven: &'a [Driven],
+    /// What the pickers do over the step.
+    pub control: &'a Control,
 }
 
 /// The raw (unnormalised) node and edge inputs of a step.
@@ -198,17 +197,18 @@ fn features(graph: &ClothGraph, input: &StepInput<'_>) -> (Vec<f32>, Vec<f32>) {
         }
         row[3] = cur[3 * n + 1];
     }
-    for (k, &(held, motion)) in input.driven.iter().enumerate().take(2) {
+    for &(held, motion) in &input.control.driven {
         let row = &mut nodes[held * NODE_FEATURES..(held + 1) * NODE_FEATURES];
         row[4] = 1.0;
         row[5..8].copy_from_slice(&motion);
-        let at = &cur[3 * held..3 * held + 3];
+    }
+    for (k, picker) in input.control.pickers.iter().enumerate().take(2) {
         for (n, row) in nodes.chunks_exact_mut(NODE_FEATURES).enumerate() {
-            let picker = &mut row[8 + 7 * k..8 + 7 * (k + 1)];
-            picker[0] = 1.0;
+            let features = &mut row[8 + 7 * k..8 + 7 * (k + 1)];
+            features[0] = f32::from(u8::from(picker.holds));
             for d in 0..3 {
-                picker[1 + d] = cur[3 * n + d] - at[d];
-                picker[4 + d] = motion[d];
+                features[1 + d] = cur[3 * n + d] - picker.centre[d];
+                features[4 + d] = picker.motion[d];
             }
         }
     }
@@ -297,7 +297,7 @@ impl GraphDynamics {
                         cur[i] + (cur[i] - prev[i]) + a
                     })
                     .collect();
-                for &(n, m) in input.driven {
+                for &(n, m) in &input.control.driven {
                     for k in 0..3 {
                         next[3 * n + k] = cur[3 * n + k] + m[k];
                     }
@@ -347,7 +347,7 @@ fn check_input(graph: &ClothGraph, input: &StepInput<'_>) -> Result<()> {
             input.current.len()
         )));
     }
-    if let Some(&(n, _)) = input.driven.iter().find(|(n, _)| *n >= graph.nodes) {
+    if let Some(&(n, _)) = input.control.driven.iter().find(|(n, _)| *n >= graph.nodes) {
         return Err(WmError::Data(format!(
             "particle {n} is driven, but the cloth has {}",
             graph.nodes
@@ -378,31 +378,67 @@ impl BatchInputs {
 /// A held particle and its picker's motion over the next env step.
 pub type Driven = (usize, [f32; 3]);
 
-/// The particles the pickers drive in step `t` of `r` (those held after it), with the
-/// picker's motion over the step.
-pub fn driven_at(r: &Rollout, t: usize) -> Vec<Driven> {
+/// One picker over one env step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PickerMotion {
+    /// Its centre at the start of the step, metres.
+    pub centre: [f32; 3],
+    /// Its motion over the step, metres.
+    pub motion: [f32; 3],
+    /// Whether it holds a particle after the step.
+    pub holds: bool,
+}
+
+/// What the pickers do over one env step: each picker's centre and motion (a picker pushes
+/// the cloth it moves through, holding or not), and the particles they hold, which move
+/// with them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Control {
+    /// Each picker, in order.
+    pub pickers: Vec<PickerMotion>,
+    /// Each held particle with its picker's motion.
+    pub driven: Vec<Driven>,
+}
+
+impl Control {
+    fn drives(&self, particle: usize) -> bool {
+        self.driven.iter().any(|d| d.0 == particle)
+    }
+}
+
+/// What the pickers do in step `t` of `r`: their motion over it, and the particles held
+/// after it.
+pub fn control_at(r: &Rollout, t: usize) -> Control {
     let (Some(held), Some(before), Some(after)) =
         (r.held_at(t), r.pickers_at(t), r.pickers_at(t + 1))
     else {
-        return Vec::new();
+        return Control::default();
     };
-    held.iter()
+    let pickers: Vec<PickerMotion> = held
+        .iter()
         .enumerate()
-        .filter(|(_, h)| **h >= 0)
-        .map(|(i, &h)| {
-            let m = std::array::from_fn(|k| after[3 * i + k] - before[3 * i + k]);
-            (h as usize, m)
+        .map(|(i, &h)| PickerMotion {
+            centre: std::array::from_fn(|k| before[3 * i + k]),
+            motion: std::array::from_fn(|k| after[3 * i + k] - before[3 * i + k]),
+            holds: h >= 0,
         })
-        .collect()
+        .collect();
+    let driven = held
+        .iter()
+        .zip(&pickers)
+        .filter(|(h, _)| **h >= 0)
+        .map(|(&h, p)| (h as usize, p.motion))
+        .collect();
+    Control { pickers, driven }
 }
 
 /// The input of step `t` of rollout `r` (the cloth at rest before the first step).
-fn step_input<'a>(r: &'a Rollout, t: usize, driven: &'a [Driven]) -> StepInput<'a> {
+fn step_input<'a>(r: &'a Rollout, t: usize, control: &'a Control) -> StepInput<'a> {
     let current = r.particles_at(t).unwrap_or_default();
     StepInput {
         previous: r.particles_at(t.saturating_sub(1)).unwrap_or(current),
         current,
-        driven,
+        control,
     }
 }
 
@@ -491,11 +527,11 @@ pub fn train_dynamics(
         .enumerate()
         .flat_map(|(i, r)| (0..r.len()).map(move |t| (i, t)))
         .collect();
-    let drivens: Vec<Vec<Vec<Driven>>> = train
+    let controls: Vec<Vec<Control>> = train
         .iter()
-        .map(|r| (0..r.len()).map(|t| driven_at(r, t)).collect())
+        .map(|r| (0..r.len()).map(|t| control_at(r, t)).collect())
         .collect();
-    let statistics = statistics(&graph, train, &drivens, &samples);
+    let statistics = statistics(&graph, train, &controls, &samples);
     let layout = Layout::new(config.hidden, config.message_steps);
     let mut model = GraphDynamics {
         hidden: config.hidden,
@@ -523,9 +559,9 @@ pub fn train_dynamics(
                 .iter()
                 .map(|&(i, t)| {
                     let mut cur = train[i].particles_at(t).unwrap_or_default().to_vec();
-                    let driven = &drivens[i][t];
+                    let control = &controls[i][t];
                     for (n, p) in cur.chunks_exact_mut(3).enumerate() {
-                        if !driven.iter().any(|d| d.0 == n) {
+                        if !control.drives(n) {
                             p.iter_mut().for_each(|x| *x += noise.sample(&mut rng));
                         }
                     }
@@ -537,7 +573,7 @@ pub fn train_dynamics(
                 .zip(&noisy)
                 .map(|(&(i, t), cur)| StepInput {
                     current: cur,
-                    ..step_input(&train[i], t, &drivens[i][t])
+                    ..step_input(&train[i], t, &controls[i][t])
                 })
                 .collect();
             let targets: Vec<f32> = chunk
@@ -550,8 +586,8 @@ pub fn train_dynamics(
             let mask: Vec<bool> = chunk
                 .iter()
                 .flat_map(|&(i, t)| {
-                    let driven = &drivens[i][t];
-                    (0..graph.nodes).map(move |n| !driven.iter().any(|d| d.0 == n))
+                    let control = &controls[i][t];
+                    (0..graph.nodes).map(move |n| !control.drives(n))
                 })
                 .collect();
             let b = model.batch_inputs(&graph, &inputs);
@@ -617,19 +653,19 @@ pub fn train_dynamics(
 fn statistics(
     graph: &ClothGraph,
     train: &[Rollout],
-    drivens: &[Vec<Vec<Driven>>],
+    controls: &[Vec<Control>],
     samples: &[(usize, usize)],
 ) -> Statistics {
     let every = samples.len().div_ceil(256).max(1);
     let (mut nodes, mut edges, mut targets) = (Vec::new(), Vec::new(), Vec::new());
     for &(i, t) in samples.iter().step_by(every) {
-        let input = step_input(&train[i], t, &drivens[i][t]);
+        let input = step_input(&train[i], t, &controls[i][t]);
         let (n, e) = features(graph, &input);
         nodes.extend(n);
         edges.extend(e);
         let a = accelerations(&input, train[i].particles_at(t + 1).unwrap_or_default());
         for (node, acc) in a.chunks_exact(3).enumerate() {
-            if !input.driven.iter().any(|d| d.0 == node) {
+            if !input.control.drives(node) {
                 targets.extend_from_slice(acc);
             }
         }
@@ -677,14 +713,14 @@ pub fn open_loop_errors(
             let mut cur = start.to_vec();
             let mut errors = vec![None; horizons.len()];
             for k in 1..=steps {
-                let driven = driven_at(r, t0 + k - 1);
+                let control = control_at(r, t0 + k - 1);
                 let next = model
                     .step(
                         graph,
                         &[StepInput {
                             previous: &prev,
                             current: &cur,
-                            driven: &driven,
+                            control: &control,
                         }],
                     )?
                     .remove(0);

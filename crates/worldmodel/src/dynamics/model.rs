@@ -12,9 +12,9 @@ use crate::host::{add_column_sums, affine, matmul, rm, tr};
 
 /// Inputs per particle: velocity over the last env step (3), height (1), driven by a picker
 /// (1), the picker's motion when driven (3), then for each of the two pickers whether it
-/// holds a particle (1), this particle's offset from the one it holds (3) and its motion
-/// over the next step (3): what drags the cloth reaches every particle at once, not only as
-/// far as the messages carry.
+/// holds a particle (1), this particle's offset from the picker's centre (3) and the
+/// picker's motion over the next step (3): what drags or pushes the cloth reaches every
+/// particle at once, not only as far as the messages carry.
 pub const NODE_FEATURES: usize = 8 + 2 * 7;
 /// Inputs per directed edge: sender minus receiver (3), its length (1), the rest length (1).
 pub const EDGE_FEATURES: usize = 5;

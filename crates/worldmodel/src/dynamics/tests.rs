@@ -23,9 +23,9 @@ fn small() -> DynamicsConfig {
     DynamicsConfig {
         hidden: 16,
         message_steps: 2,
-        epochs: 10,
+        epochs: 25,
         learning_rate: 3e-3,
-        holdout_fraction: 0.25,
+        holdout_fraction: 0.14,
         horizons: vec![1, 3],
         eval_stride: 1,
         ..DynamicsConfig::default()
@@ -34,10 +34,10 @@ fn small() -> DynamicsConfig {
 
 #[test]
 fn it_learns_the_cloth_better_than_nothing_moves_and_repeats_for_a_seed() {
-    let data = rollouts(4, 20);
+    let data = rollouts(7, 20);
     let mut seen = Vec::new();
     let trained = train_dynamics(&data, &small(), &mut |e| seen.push(e.epoch)).unwrap();
-    assert_eq!(seen, (1..=10).collect::<Vec<_>>());
+    assert_eq!(seen, (1..=25).collect::<Vec<_>>());
     let (first, last) = (&trained.epochs[0], trained.epochs.last().unwrap());
     assert!(
         last.train_loss < 0.8 * first.train_loss,
@@ -45,7 +45,7 @@ fn it_learns_the_cloth_better_than_nothing_moves_and_repeats_for_a_seed() {
         first.train_loss,
         last.train_loss
     );
-    assert_eq!(trained.heldout, vec![3]);
+    assert_eq!(trained.heldout, vec![6]);
     // One step ahead on the held-out rollout, from every step of it, it predicts the
     // cloth far better than "nothing moves"; further ahead it must at least stay finite.
     let [one, three] = [trained.open_loop[0], trained.open_loop[1]];
@@ -82,7 +82,7 @@ fn it_learns_the_cloth_better_than_nothing_moves_and_repeats_for_a_seed() {
     let bad = StepInput {
         previous: cur,
         current: &cur[3..],
-        driven: &[],
+        control: &Control::default(),
     };
     assert!(trained.model.step(&trained.graph, &[bad]).is_err());
     let _ = std::fs::remove_dir_all(dir);
