@@ -32,6 +32,7 @@ pub use graph::ClothGraph;
 use model::{Batch, EDGE_FEATURES, Layout, NODE_FEATURES, OUTPUTS};
 
 use crate::adam::{AdamParams, adam_update};
+use crate::data::Standardizer;
 use crate::{Result, WmError};
 use dataset::Rollout;
 
@@ -134,45 +135,12 @@ impl DynamicsConfig {
 /// Mean and standard deviation of each input and output, for normalisation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Statistics {
-    /// Node inputs: mean, then standard deviation.
-    pub node: [Vec<f32>; 2],
+    /// Node inputs.
+    pub node: Standardizer,
     /// Edge inputs.
-    pub edge: [Vec<f32>; 2],
+    pub edge: Standardizer,
     /// Accelerations.
-    pub target: [Vec<f32>; 2],
-}
-
-/// Mean and standard deviation (at least 1e-6) of the columns of row-major `rows`.
-fn column_stats(rows: &[f32], cols: usize) -> [Vec<f32>; 2] {
-    let n = (rows.len() / cols).max(1) as f64;
-    let mut mean = vec![0.0f64; cols];
-    for row in rows.chunks_exact(cols) {
-        for (m, &v) in mean.iter_mut().zip(row) {
-            *m += f64::from(v);
-        }
-    }
-    mean.iter_mut().for_each(|m| *m /= n);
-    let mut var = vec![0.0f64; cols];
-    for row in rows.chunks_exact(cols) {
-        for ((s, &v), m) in var.iter_mut().zip(row).zip(&mean) {
-            *s += (f64::from(v) - m).powi(2);
-        }
-    }
-    [
-        mean.iter().map(|&m| m as f32).collect(),
-        var.iter()
-            .map(|&s| ((s / n).sqrt() as f32).max(1e-6))
-            .collect(),
-    ]
-}
-
-fn normalise(rows: &mut [f32], [mean, std]: &[Vec<f32>; 2]) {
-    let cols = mean.len();
-    for row in rows.chunks_exact_mut(cols) {
-        for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
-            *v = (*v - m) / s;
-        }
-    }
+    pub target: Standardizer,
 }
 
 /// One env step's inputs: the positions before the last step and now (`N × 3` each), and
@@ -265,8 +233,8 @@ impl GraphDynamics {
         let mut b = BatchInputs::default();
         for (k, input) in inputs.iter().enumerate() {
             let (mut nodes, mut edges) = features(graph, input);
-            normalise(&mut nodes, &self.statistics.node);
-            normalise(&mut edges, &self.statistics.edge);
+            self.statistics.node.apply_in_place(&mut nodes);
+            self.statistics.edge.apply_in_place(&mut edges);
             b.nodes.extend(nodes);
             b.edges.extend(edges);
             let offset = (k * graph.nodes) as u32;
@@ -285,7 +253,7 @@ impl GraphDynamics {
         }
         let b = self.batch_inputs(graph, inputs);
         let out = self.layout().forward(&self.params, &b.batch()).output;
-        let [mean, std] = &self.statistics.target;
+        let Standardizer { mean, std } = &self.statistics.target;
         Ok(inputs
             .iter()
             .zip(out.chunks_exact(graph.nodes * OUTPUTS))
@@ -531,7 +499,7 @@ pub fn train_dynamics(
         .iter()
         .map(|r| (0..r.len()).map(|t| control_at(r, t)).collect())
         .collect();
-    let statistics = statistics(&graph, train, &controls, &samples);
+    let statistics = statistics(&graph, train, &controls, &samples)?;
     let layout = Layout::new(config.hidden, config.message_steps);
     let mut model = GraphDynamics {
         hidden: config.hidden,
@@ -592,7 +560,7 @@ pub fn train_dynamics(
                 .collect();
             let b = model.batch_inputs(&graph, &inputs);
             let fwd = layout.forward(&model.params, &b.batch());
-            let [mean, std] = &model.statistics.target;
+            let Standardizer { mean, std } = &model.statistics.target;
             let count = (mask.iter().filter(|&&f| f).count() * OUTPUTS).max(1) as f32;
             let mut d_out = vec![0.0; fwd.output.len()];
             let mut loss = 0.0f64;
@@ -655,7 +623,7 @@ fn statistics(
     train: &[Rollout],
     controls: &[Vec<Control>],
     samples: &[(usize, usize)],
-) -> Statistics {
+) -> Result<Statistics> {
     let every = samples.len().div_ceil(256).max(1);
     let (mut nodes, mut edges, mut targets) = (Vec::new(), Vec::new(), Vec::new());
     for &(i, t) in samples.iter().step_by(every) {
@@ -670,11 +638,16 @@ fn statistics(
             }
         }
     }
-    Statistics {
-        node: column_stats(&nodes, NODE_FEATURES),
-        edge: column_stats(&edges, EDGE_FEATURES),
-        target: column_stats(&targets, OUTPUTS),
+    if targets.is_empty() {
+        return Err(WmError::Data(
+            "every particle of the training data is held: nothing to learn".into(),
+        ));
     }
+    Ok(Statistics {
+        node: Standardizer::fit(&nodes, NODE_FEATURES)?,
+        edge: Standardizer::fit(&edges, EDGE_FEATURES)?,
+        target: Standardizer::fit(&targets, OUTPUTS)?,
+    })
 }
 
 /// Open-loop errors of `model` on `rollouts` at each of `horizons`: from every
