@@ -170,7 +170,7 @@ class ClothFoldEnv(gym.Env):
 
     def describe(self) -> dict:
         """The env's shape: keypoint_len, image_shape, obs_mode, horizon, action_repeat,
-        variations and cloth_grid (particles along x and z)."""
+        variations, cloth_grid (particles along x and z) and num_particles."""
         return self._core.describe()
 
     def config_toml(self) -> str:

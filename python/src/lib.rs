@@ -178,7 +178,8 @@ impl Env {
         })
     }
 
-    /// Keypoint length, image shape, mode, horizon, action repeat, variations, cloth size.
+    /// Keypoint length, image shape, mode, horizon, action repeat, variations, cloth size,
+    /// particles.
     fn describe<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         describe(py, &self.env)
     }

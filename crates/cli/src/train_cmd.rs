@@ -32,9 +32,10 @@ pub enum TrainCommand {
     /// The learned cloth model: a mesh graph network over the particles of rollouts
     /// collected with `clothwm collect --particles` (one cloth, no variations), settings in
     /// [dynamics]. Holds out the last rollouts (dynamics.holdout_fraction) and reports the
-    /// open-loop error at each of dynamics.horizons against "nothing moves". Writes
-    /// dynamics.json (the model) and training.json (losses per epoch, open-loop errors)
-    /// into --out.
+    /// open-loop error at each of dynamics.horizons against "nothing moves" (with --json,
+    /// `open_loop`: `{steps, model, nothing_moves}`, mean squared position errors in m²).
+    /// Writes dynamics.json (the model) and training.json (losses per epoch, open-loop
+    /// errors) into --out.
     Dynamics(DynamicsArgs),
 }
 
@@ -44,21 +45,11 @@ pub struct DynamicsArgs {
     /// Dataset directory (rollout_*.npz with particles).
     #[arg(long, value_name = "DIR")]
     data: PathBuf,
-    /// Output directory (created if missing).
-    #[arg(long, value_name = "DIR")]
-    out: PathBuf,
     /// Epochs (default: the config's dynamics.epochs).
     #[arg(long)]
     epochs: Option<usize>,
-    /// Rayon threads (default: all cores). Results do not depend on it.
-    #[arg(long)]
-    threads: Option<usize>,
-    /// Print one JSON object with the results on stdout (and no progress bar); its
-    /// `open_loop` lists `{steps, model, nothing_moves}`, mean squared position errors (m²).
-    #[arg(long)]
-    json: bool,
     #[command(flatten)]
-    source: ConfigArgs,
+    run: Run,
 }
 
 /// What `clothwm train dynamics` reports.
@@ -76,14 +67,15 @@ struct DynamicsSummary {
     model: PathBuf,
 }
 
-fn train_dynamics(a: &DynamicsArgs) -> Result<()> {
+fn train_dynamics(args: &DynamicsArgs) -> Result<()> {
     use anyhow::Context;
+    let a = &args.run;
     let mut config = a.source.load()?;
-    if let Some(e) = a.epochs {
+    if let Some(e) = args.epochs {
         config.dynamics.epochs = e;
         config.validate().map_err(anyhow::Error::msg)?;
     }
-    let data = dataset::Dataset::open(&a.data)?;
+    let data = dataset::Dataset::open(&args.data)?;
     let rollouts = data
         .paths()
         .iter()
@@ -159,17 +151,10 @@ fn train_dynamics(a: &DynamicsArgs) -> Result<()> {
 
 /// Options every training command takes.
 #[derive(Args)]
-pub struct Common {
+pub struct Run {
     /// Output directory (created if missing).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Continue the run in --out from its last checkpoint.
-    #[arg(long)]
-    resume: bool,
-    /// Compute device: cpu, wgpu[:N] (`--features wgpu`) or cuda:N (`--features cuda`);
-    /// default: the config's study.device.
-    #[arg(long)]
-    device: Option<String>,
     /// Rayon threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
@@ -178,6 +163,28 @@ pub struct Common {
     json: bool,
     #[command(flatten)]
     source: ConfigArgs,
+}
+
+/// Options of the commands that train V, M or C: [`Run`]'s, a checkpoint to resume and a
+/// device.
+#[derive(Args)]
+pub struct Common {
+    #[command(flatten)]
+    run: Run,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Compute device: cpu, wgpu[:N] (`--features wgpu`) or cuda:N (`--features cuda`);
+    /// default: the config's study.device.
+    #[arg(long)]
+    device: Option<String>,
+}
+
+impl std::ops::Deref for Common {
+    type Target = Run;
+    fn deref(&self) -> &Run {
+        &self.run
+    }
 }
 
 impl Common {

@@ -38,8 +38,8 @@ pub const PRESETS: [(&str, &str, &str); 4] = [
 
 /// The top-level sections of a clothwm config file (the study's `Config` checks that it has
 /// exactly these): a program that reads only some of them can still refuse a misspelt one.
-pub const SECTIONS: [&str; 10] = [
-    "env", "policy", "study", "vae", "mdrnn", "cnn", "cmaes", "dream", "plan", "report",
+pub const SECTIONS: [&str; 11] = [
+    "env", "policy", "study", "vae", "mdrnn", "cnn", "cmaes", "dream", "plan", "report", "dynamics",
 ];
 
 /// The TOML text of the preset `name`, or an error that lists the presets there are.
