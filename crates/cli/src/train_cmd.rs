@@ -34,8 +34,9 @@ pub enum TrainCommand {
     /// [dynamics]. Holds out the last rollouts (dynamics.holdout_fraction) and reports the
     /// open-loop error at each of dynamics.horizons against "nothing moves" (with --json,
     /// `open_loop`: `{steps, model, nothing_moves}`, mean squared position errors in m²).
-    /// Writes dynamics.json (the model) and training.json (losses per epoch, open-loop
-    /// errors) into --out.
+    /// Writes dynamics.json (the model), training.json (losses per epoch, open-loop
+    /// errors) and model_vs_simulator.gif (the first held-out rollout, simulator beside the
+    /// model rolled forward on its own) into --out.
     Dynamics(DynamicsArgs),
 }
 
@@ -65,6 +66,61 @@ struct DynamicsSummary {
     env_steps_per_s: f64,
     wall_s: f64,
     model: PathBuf,
+    /// The first held-out rollout, simulator beside model, open loop from its start.
+    gif: PathBuf,
+}
+
+/// Writes a GIF of held-out rollout `r`: the simulator (left) beside the model rolled
+/// forward on its own from the same start with the same pickers (right), one frame per env
+/// step for up to `steps` steps; and the same as a PNG beside it, the frames at each of
+/// `stills` steps stacked top to bottom.
+fn model_vs_simulator_gif(
+    path: &std::path::Path,
+    config: &study::Config,
+    trained: &study::train::dynamics::TrainedDynamics,
+    r: &dataset::Rollout,
+    steps: usize,
+    stills: &[usize],
+) -> Result<()> {
+    use glam::Vec3A;
+    let rest = r.particles_at(0).unwrap_or_default();
+    let grid = study::train::dynamics::graph::grid_of(rest)
+        .ok_or_else(|| anyhow::anyhow!("the rollout's first state is not a flat cloth grid"))?;
+    let predicted = study::train::dynamics::open_loop(&trained.model, &trained.graph, r, 0, steps)?;
+    let mut renderer = render::Renderer::new(&config.env.render)?;
+    let side = 256;
+    let mut gif = render::GifWriter::create(path, 2 * side, side, 16)?;
+    let points = |v: &[f32]| -> Vec<Vec3A> {
+        v.chunks_exact(3)
+            .map(|p| Vec3A::new(p[0], p[1], p[2]))
+            .collect()
+    };
+    let stills: Vec<usize> = std::iter::once(0)
+        .chain(stills.iter().copied().filter(|&t| t <= predicted.len()))
+        .collect();
+    let mut png = render::Frame::filled(2 * side, side * stills.len(), [255, 255, 255]);
+    for t in 0..=predicted.len() {
+        let pickers = points(r.pickers_at(t).unwrap_or_default());
+        let mut frame = render::Frame::filled(2 * side, side, [255, 255, 255]);
+        let model = if t == 0 { rest } else { &predicted[t - 1] };
+        for (x0, positions) in [(0, r.particles_at(t).unwrap_or_default()), (side, model)] {
+            let positions = points(positions);
+            let scene = render::Scene {
+                positions: &positions,
+                grid,
+                pickers: &pickers,
+                picker_radius_m: config.env.sim.picker.radius_m,
+            };
+            frame.blit(&renderer.render_frame_size(&scene, side, side)?, x0, 0);
+        }
+        gif.push(&frame)?;
+        if let Some(row) = stills.iter().position(|&s| s == t) {
+            png.blit(&frame, 0, row * side);
+        }
+    }
+    gif.finish()?;
+    render::write_png(path.with_extension("png"), &png)?;
+    Ok(())
 }
 
 fn train_dynamics(args: &DynamicsArgs) -> Result<()> {
@@ -103,6 +159,11 @@ fn train_dynamics(args: &DynamicsArgs) -> Result<()> {
     let wall_s = start.elapsed().as_secs_f64();
     let model = a.out.join("dynamics.json");
     trained.model.save(&model)?;
+    let gif = a.out.join("model_vs_simulator.gif");
+    let longest = config.dynamics.horizons.iter().copied().max().unwrap_or(1);
+    let first_heldout = &rollouts[trained.heldout[0]];
+    let horizons = &config.dynamics.horizons;
+    model_vs_simulator_gif(&gif, &config, &trained, first_heldout, longest, horizons)?;
     let train_steps: usize = rollouts[..trained.heldout[0]].iter().map(|r| r.len()).sum();
     let summary = DynamicsSummary {
         rollouts: rollouts.len(),
@@ -120,6 +181,7 @@ fn train_dynamics(args: &DynamicsArgs) -> Result<()> {
         open_loop: trained.open_loop,
         wall_s,
         model,
+        gif,
     };
     let json = serde_json::to_vec_pretty(&summary)?;
     atomicio::write(a.out.join("training.json"), json)
@@ -136,6 +198,10 @@ fn train_dynamics(args: &DynamicsArgs) -> Result<()> {
             s.wall_s,
             s.env_steps_per_s,
             s.model.display()
+        );
+        println!(
+            "  {} (and .png, at steps 0 and each horizon): the first held-out rollout, simulator (left) beside the model (right)",
+            s.gif.display()
         );
         for e in &s.open_loop {
             println!(

@@ -536,6 +536,8 @@ fn train_dynamics_reports_open_loop_errors_and_refuses_data_without_particles() 
         v["open_loop"]
     );
     assert!(out.join("dynamics.json").is_file());
+    let gif = std::fs::read(out.join("model_vs_simulator.gif")).expect("the GIF");
+    assert!(gif.starts_with(b"GIF89a"), "a GIF");
 
     // Images only: no particles to learn from, and the error says how to get them.
     let images = smoke_data(&dir);

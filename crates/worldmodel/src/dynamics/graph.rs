@@ -84,6 +84,24 @@ impl ClothGraph {
     }
 }
 
+/// `[nx, nz]` of a row-major cloth grid laid flat as `rest` (`N × 3`): a row ends where the
+/// next particle is farther than 1.5 spacings from the last. None when the rows do not
+/// tile the particles.
+pub fn grid_of(rest: &[f32]) -> Option<[usize; 2]> {
+    let n = rest.len() / 3;
+    let at = |i: usize| [rest[3 * i], rest[3 * i + 1], rest[3 * i + 2]];
+    let gap = |i: usize| {
+        let (a, b) = (at(i - 1), at(i));
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    if n < 2 {
+        return None;
+    }
+    let spacing = gap(1);
+    let nx = (2..n).find(|&i| gap(i) > 1.5 * spacing).unwrap_or(n);
+    n.is_multiple_of(nx).then_some([nx, n / nx])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -112,5 +130,7 @@ mod tests {
             assert!((l - 0.02).abs() < 1e-6 || (l - 0.02 * 2f32.sqrt()).abs() < 1e-6);
         }
         assert!(ClothGraph::from_rest(&[0.0; 6], 1.5).is_err(), "coincident");
+        assert_eq!(grid_of(&grid(4, 3, 0.02)), Some([4, 3]));
+        assert_eq!(grid_of(&grid(7, 1, 0.02)), Some([7, 1]));
     }
 }

@@ -103,3 +103,40 @@ fn rollouts_without_particles_are_refused_with_what_to_do() {
     };
     assert!(train_dynamics(&data, &bad, &mut |_| {}).is_err());
 }
+
+#[test]
+fn projection_puts_edges_back_to_their_rest_length_and_leaves_held_particles() {
+    let rest: Vec<f32> = (0..5)
+        .flat_map(|r| (0..6).flat_map(move |c| [c as f32 * 0.02, 0.0, r as f32 * 0.02]))
+        .collect();
+    let graph = ClothGraph::from_rest(&rest, 1.5).unwrap();
+    // The cloth shrunk to 80 % about its corner, and lifted at particle 7.
+    let mut x: Vec<f32> = rest.iter().map(|v| 0.8 * v).collect();
+    x[3 * 7 + 1] = 0.01;
+    let strain = |x: &[f32]| {
+        graph
+            .senders
+            .iter()
+            .zip(&graph.receivers)
+            .zip(&graph.rest)
+            .map(|((&s, &r), &l)| {
+                let (s, r) = (3 * s as usize, 3 * r as usize);
+                let d: f32 = (0..3).map(|k| (x[s + k] - x[r + k]).powi(2)).sum();
+                (d.sqrt() - l).abs() / l
+            })
+            .fold(0.0f32, f32::max)
+    };
+    let before = strain(&x);
+    let held = x[3 * 7..3 * 7 + 3].to_vec();
+    let control = Control {
+        pickers: Vec::new(),
+        driven: vec![(7, [0.0; 3])],
+    };
+    project(&graph, &mut x, &control, 50);
+    assert!(
+        before > 0.19 && strain(&x) < before / 5.0,
+        "strain {before} -> {}",
+        strain(&x)
+    );
+    assert_eq!(&x[3 * 7..3 * 7 + 3], &held[..], "the held particle stays");
+}
