@@ -35,7 +35,7 @@ pub enum TrainCommand {
     /// open-loop error at each of dynamics.horizons against "nothing moves" (with --json,
     /// `open_loop`: `{steps, model, nothing_moves}`, mean squared position errors in m²).
     /// Writes dynamics.json (the model), training.json (losses per epoch, open-loop
-    /// errors) and model_vs_simulator.gif (the first held-out rollout, simulator beside the
+    /// errors) and model_vs_simulator.gif and .png (the first held-out rollout, simulator beside the
     /// model rolled forward on its own) into --out.
     Dynamics(DynamicsArgs),
 }
