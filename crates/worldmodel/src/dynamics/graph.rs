@@ -30,12 +30,8 @@ impl ClothGraph {
             )));
         }
         let at = |i: usize| [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]];
-        let dist = |a: [f32; 3], b: [f32; 3]| {
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-        };
-        let p0 = at(0);
         let spacing = (1..nodes)
-            .map(|j| dist(p0, at(j)))
+            .map(|j| distance(positions, 0, j))
             .fold(f32::INFINITY, f32::min);
         if !(spacing.is_finite() && spacing > 0.0) {
             return Err(WmError::Data(
@@ -62,7 +58,7 @@ impl ClothGraph {
             }
             near.sort_unstable();
             for j in near {
-                let d = dist(at(i), at(j));
+                let d = distance(positions, i, j);
                 if d < limit {
                     senders.push(j as u32);
                     receivers.push(i as u32);
@@ -89,17 +85,21 @@ impl ClothGraph {
 /// tile the particles.
 pub fn grid_of(rest: &[f32]) -> Option<[usize; 2]> {
     let n = rest.len() / 3;
-    let at = |i: usize| [rest[3 * i], rest[3 * i + 1], rest[3 * i + 2]];
-    let gap = |i: usize| {
-        let (a, b) = (at(i - 1), at(i));
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
+    let gap = |i: usize| distance(rest, i - 1, i);
     if n < 2 {
         return None;
     }
     let spacing = gap(1);
     let nx = (2..n).find(|&i| gap(i) > 1.5 * spacing).unwrap_or(n);
     n.is_multiple_of(nx).then_some([nx, n / nx])
+}
+
+/// The distance between particles `i` and `j` of the `N × 3` `positions`.
+fn distance(positions: &[f32], i: usize, j: usize) -> f32 {
+    (0..3)
+        .map(|k| (positions[3 * i + k] - positions[3 * j + k]).powi(2))
+        .sum::<f32>()
+        .sqrt()
 }
 
 #[cfg(test)]

@@ -489,7 +489,7 @@ pub struct TrainedDynamics {
 }
 
 /// Checks that every rollout stores particles of one cloth.
-fn check_rollouts(rollouts: &[Rollout]) -> Result<usize> {
+fn check_rollouts(rollouts: &[Rollout]) -> Result<()> {
     let Some(first) = rollouts.first() else {
         return Err(WmError::Data("no rollouts to train on".into()));
     };
@@ -506,7 +506,7 @@ fn check_rollouts(rollouts: &[Rollout]) -> Result<usize> {
             )));
         }
     }
-    Ok(first.num_particles)
+    Ok(())
 }
 
 /// Trains the graph network on `rollouts` (all of one cloth, with particles), holding out
