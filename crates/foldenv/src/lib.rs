@@ -26,7 +26,7 @@ pub use env::{
     ACTION_DIM, Action, ClothFoldEnv, EnvError, EnvState, Info, NUM_PICKERS, Observation,
     Particles, Step,
 };
-pub use policy::{Policy, PolicyConfig, PolicyKind, make_policy};
+pub use policy::{PickPlaceMotion, Policy, PolicyConfig, PolicyKind, make_policy};
 pub use record::{Recorder, RolloutRecorder, VideoEvery, VideoRecorder};
 pub use rollout::{EpisodeSummary, run_episode};
 pub use space::{BoxSpace, ImageSpace, ObservationSpace};

@@ -2,6 +2,7 @@
 //! exploration that grasps, and the `scripted` fold that proves the simulator can fold and
 //! sets the top of every plot.
 
+use clothsim::Sim;
 use glam::Vec3A;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -574,43 +575,77 @@ enum Phase {
     Done,
 }
 
-/// The hand-written fold. Works for any variation: it reads the corners' positions.
-pub struct ScriptedPolicy {
+/// One pick and place by both pickers: each goes above its pick particle, descends with
+/// the pick flag on until it holds it, carries it along an arc to just above its place
+/// particle, lets go and rises (the [`ScriptedConfig`] waypoints). The scripted fold is
+/// this motion from the A corners to the B corners; a controller in `pick-place` mode
+/// chooses the particles ([`PickPlaceMotion::toward`]).
+#[derive(Clone, Debug)]
+pub struct PickPlaceMotion {
     config: ScriptedConfig,
     phase: Phase,
     phase_steps: usize,
-    /// Where each picker's held corner starts the carry and where it should end.
+    /// Each picker's particle to pick and the particle to lay it on.
+    pick: [usize; NUM_PICKERS],
+    place: [usize; NUM_PICKERS],
+    /// Where each picker's held particle starts the carry and where it should end.
     carry: [(Vec3A, Vec3A); NUM_PICKERS],
 }
 
-impl ScriptedPolicy {
-    /// A scripted fold with the given waypoints.
-    pub fn new(config: ScriptedConfig) -> Self {
+impl PickPlaceMotion {
+    /// Picker `i` moves particle `pick[i]` onto particle `place[i]`.
+    pub fn new(
+        config: ScriptedConfig,
+        pick: [usize; NUM_PICKERS],
+        place: [usize; NUM_PICKERS],
+    ) -> Self {
         Self {
             config,
             phase: Phase::Approach,
             phase_steps: 0,
+            pick,
+            place,
             carry: [(Vec3A::ZERO, Vec3A::ZERO); NUM_PICKERS],
         }
+    }
+
+    /// The motion toward two points per picker, each an offset in the floor plane (x, z)
+    /// from that picker's centre now: the particles nearest to them (horizontally) are
+    /// the ones picked and placed on.
+    pub fn toward(
+        config: ScriptedConfig,
+        sim: &Sim,
+        offsets: [[[f32; 2]; 2]; NUM_PICKERS],
+    ) -> Self {
+        let pickers = sim.pickers();
+        let nearest = |i: usize, [dx, dz]: [f32; 2]| {
+            let (x, z) = (pickers[i].pos.x + dx, pickers[i].pos.z + dz);
+            let d2 = |p: &Vec3A| (p.x - x).powi(2) + (p.z - z).powi(2);
+            let pos = sim.positions();
+            (0..pos.len())
+                .min_by(|&a, &b| d2(&pos[a]).total_cmp(&d2(&pos[b])))
+                .unwrap_or(0)
+        };
+        let pick = std::array::from_fn(|i| nearest(i, offsets[i][0]));
+        let place = std::array::from_fn(|i| nearest(i, offsets[i][1]));
+        Self::new(config, pick, place)
+    }
+
+    /// True once the pickers have let go and risen: from here they hold still.
+    pub fn done(&self) -> bool {
+        self.phase == Phase::Done
     }
 
     fn next_phase(&mut self, phase: Phase) {
         self.phase = phase;
         self.phase_steps = 0;
     }
-}
 
-impl Policy for ScriptedPolicy {
-    fn reset(&mut self, _seed: u64) {
-        self.next_phase(Phase::Approach);
-    }
-
-    fn act(&mut self, _obs: &Observation, env: &ClothFoldEnv) -> Action {
+    /// The next action.
+    pub fn act(&mut self, env: &ClothFoldEnv) -> Action {
         let sim = env.sim();
         let pos = sim.positions();
         let pickers = sim.pickers();
-        let [a0, a1, b0, b1] = layout::corners(sim.grid());
-        let (a_corners, b_corners) = ([a0, a1], [b0, b1]);
         let c = &self.config;
         let r = sim.params().picker.radius_m;
         let step_reach = env.config().action.max_displacement_m * env.config().action_repeat as f32;
@@ -623,7 +658,7 @@ impl Policy for ScriptedPolicy {
         match self.phase {
             Phase::Approach => {
                 for i in 0..NUM_PICKERS {
-                    targets[i] = pos[a_corners[i]] + Vec3A::Y * c.hover_height_m;
+                    targets[i] = pos[self.pick[i]] + Vec3A::Y * c.hover_height_m;
                 }
                 if (0..NUM_PICKERS).all(|i| close(pickers[i].pos, targets[i])) || timed_out {
                     self.next_phase(Phase::Descend);
@@ -636,19 +671,20 @@ impl Policy for ScriptedPolicy {
                     targets[i] = if pickers[i].held.is_some() {
                         pickers[i].pos
                     } else {
-                        pos[a_corners[i]] + Vec3A::Y * (0.5 * r)
+                        pos[self.pick[i]] + Vec3A::Y * (0.5 * r)
                     };
                 }
                 if pickers.iter().all(|p| p.held.is_some()) || timed_out {
                     for i in 0..NUM_PICKERS {
                         // Carry so that the held particle (not the picker centre, which
-                        // holds it at an offset) ends one layer plus the gap above B.
+                        // holds it at an offset) ends one layer plus the gap above its
+                        // place particle.
                         let offset = pickers[i]
                             .held
                             .map_or(Vec3A::ZERO, |h| pickers[i].pos - pos[h]);
                         let layer = sim.collision_distance_m() + c.release_gap_m;
-                        let above_b = pos[b_corners[i]] + Vec3A::Y * layer + offset;
-                        self.carry[i] = (pickers[i].pos, above_b);
+                        let above = pos[self.place[i]] + Vec3A::Y * layer + offset;
+                        self.carry[i] = (pickers[i].pos, above);
                     }
                     self.next_phase(Phase::Carry(0));
                 }
@@ -699,5 +735,36 @@ impl Policy for ScriptedPolicy {
             action[4 * i + 3] = if pick[i] { 1.0 } else { -1.0 };
         }
         action.map(|v| v.clamp(-1.0, 1.0))
+    }
+}
+
+/// The hand-written fold: the pick-and-place motion from the A corners to the B corners.
+/// Works for any variation: it reads the corners' positions.
+pub struct ScriptedPolicy {
+    config: ScriptedConfig,
+    motion: Option<PickPlaceMotion>,
+}
+
+impl ScriptedPolicy {
+    /// A scripted fold with the given waypoints.
+    pub fn new(config: ScriptedConfig) -> Self {
+        Self {
+            config,
+            motion: None,
+        }
+    }
+}
+
+impl Policy for ScriptedPolicy {
+    fn reset(&mut self, _seed: u64) {
+        self.motion = None;
+    }
+
+    fn act(&mut self, _obs: &Observation, env: &ClothFoldEnv) -> Action {
+        let motion = self.motion.get_or_insert_with(|| {
+            let [a0, a1, b0, b1] = layout::corners(env.sim().grid());
+            PickPlaceMotion::new(self.config.clone(), [a0, a1], [b0, b1])
+        });
+        motion.act(env)
     }
 }

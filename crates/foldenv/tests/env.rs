@@ -2,8 +2,8 @@
 
 use foldenv::config::ObservationMode;
 use foldenv::{
-    Action, ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, KeypointOrigin, PolicyConfig,
-    PolicyKind, Recorder, Step, layout, make_policy, run_episode,
+    Action, ClothFoldEnv, EnvConfig, EnvError, KeypointLayout, KeypointOrigin, PickPlaceMotion,
+    PolicyConfig, PolicyKind, Recorder, Step, layout, make_policy, run_episode,
 };
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -92,6 +92,47 @@ fn scripted_policy_folds_rotated_and_resized_variations() {
         .collect();
     let min = scores.iter().copied().fold(f32::INFINITY, f32::min);
     assert!(min >= 0.7, "scores {scores:?}");
+}
+
+#[test]
+fn a_pick_and_place_toward_the_corners_is_the_scripted_fold() {
+    let mut config = coarse();
+    config.variations.count = 4;
+    config.variations.seed = 3;
+    for seed in 0..2 {
+        let mut env = ClothFoldEnv::new(config.clone()).unwrap();
+        let (obs, _) = env.reset(seed).unwrap();
+        let sim = env.sim();
+        let [a0, a1, b0, b1] = layout::corners(sim.grid());
+        let offsets = |i: usize, particle: usize| {
+            let d = sim.positions()[particle] - sim.pickers()[i].pos;
+            [d.x, d.z]
+        };
+        let mut motion = PickPlaceMotion::toward(
+            Default::default(),
+            sim,
+            [
+                [offsets(0, a0), offsets(0, b0)],
+                [offsets(1, a1), offsets(1, b1)],
+            ],
+        );
+        let mut twin = ClothFoldEnv::new(config.clone()).unwrap();
+        twin.reset(seed).unwrap();
+        let mut policy = make_policy(PolicyKind::Scripted, &PolicyConfig::default());
+        policy.reset(seed);
+        let mut obs = obs;
+        for t in 0..config.horizon {
+            let expected = policy.act(&obs, &twin);
+            assert_eq!(motion.act(&env), expected, "seed {seed} step {t}");
+            obs = env.step(&expected).unwrap().obs;
+            twin.step(&expected).unwrap();
+        }
+        assert!(
+            motion.done(),
+            "seed {seed}: the fold ends within the episode"
+        );
+        assert!(env.info().normalized_performance >= 0.7, "seed {seed}");
+    }
 }
 
 #[test]

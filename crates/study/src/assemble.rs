@@ -10,7 +10,7 @@ use worldmodel::{MdrnnCell, MdrnnConfig};
 
 use crate::config::Config;
 use crate::experiment::ExperimentError;
-use crate::experiment::agent::{Brain, Memory, Perception};
+use crate::experiment::agent::{Actuation, Brain, Memory, Perception};
 use crate::rundir::SeedState;
 use crate::seeds;
 
@@ -32,6 +32,8 @@ pub struct Models {
     pub memory: Memory,
     /// C's architecture.
     pub brain: Brain,
+    /// How C's outputs become actions (`study.action_mode`).
+    pub actuation: Actuation,
 }
 
 /// M's configuration for states of dimension `state_dim` (the config's M with the state and
@@ -72,6 +74,7 @@ impl Models {
             perception,
             memory,
             brain,
+            actuation: Actuation::of(config),
         })
     }
 

@@ -206,6 +206,15 @@ pub struct StudyConfig {
     /// The policy of those rollouts: `random` (the study's uniform random actions, default)
     /// or any built-in policy, e.g. `pick-drag`, whose data grasps the cloth.
     pub random_policy: foldenv::PolicyKind,
+    /// What C's eight outputs mean: `picker` (the study's, default) — every env step, each
+    /// picker's move and pick flag; or `pick-place` (SoftGym's `pickerpickplace` action
+    /// mode) — once per motion, each picker's pick point and place point, which the
+    /// scripted fold's motion (`[policy.scripted]`) then carries out over many env steps
+    /// (`[study.pick_place]`). The dream and plan variants always act as pickers: their C
+    /// and planner work in M, which predicts one env step at a time.
+    pub action_mode: ActionMode,
+    /// The pick-and-place action mode's settings.
+    pub pick_place: PickPlaceConfig,
     /// Iterations of the iterative procedure (variants 1–4). Default 20.
     pub iterations: usize,
     /// CMA-ES generations per iteration, and per loop of variants 5–7. Default 10.
@@ -290,6 +299,8 @@ impl Default for StudyConfig {
         Self {
             random_rollouts: 1500,
             random_policy: foldenv::PolicyKind::Random,
+            action_mode: ActionMode::Picker,
+            pick_place: PickPlaceConfig::default(),
             iterations: 20,
             generations_per_iteration: 10,
             loops: 40,
@@ -315,6 +326,60 @@ impl Default for StudyConfig {
     }
 }
 
+/// What C's outputs mean (`study.action_mode`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionMode {
+    /// Each picker's move and pick flag, every env step.
+    #[default]
+    Picker,
+    /// Each picker's pick and place points, once per motion.
+    PickPlace,
+}
+
+/// The pick-and-place action mode (`[study.pick_place]`). C's outputs for picker `i`,
+/// `a[4i..4i+4]` in [−1, 1], are its pick point's and its place point's offsets in the
+/// floor plane (x, z) from the picker's centre, times `reach_m`; the particles nearest to
+/// those points are picked and placed on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PickPlaceConfig {
+    /// The offset an output of ±1 stands for, metres. Default 1.0: a cloth of up to a
+    /// metre, with tanh still near linear (within 15 %) up to 0.6 m.
+    pub reach_m: f32,
+    /// Pick-and-place motions per episode; after the last the pickers hold still. Default
+    /// 1: one fold, which the scripted fold's motion finishes in about 40 of the study's
+    /// 100 env steps.
+    pub motions: usize,
+}
+
+impl Default for PickPlaceConfig {
+    fn default() -> Self {
+        Self {
+            reach_m: 1.0,
+            motions: 1,
+        }
+    }
+}
+
+impl PickPlaceConfig {
+    /// Checks every value is in range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        require(
+            self.reach_m.is_finite() && self.reach_m > 0.0,
+            "study.pick_place.reach_m",
+            "be a positive number of metres",
+            self.reach_m,
+        )?;
+        require(
+            self.motions >= 1,
+            "study.pick_place.motions",
+            "be at least 1",
+            self.motions,
+        )
+    }
+}
+
 impl StudyConfig {
     /// Checks every value is in range; the error names the key.
     pub fn validate(&self) -> Result<(), String> {
@@ -333,6 +398,7 @@ impl StudyConfig {
         if self.seeds == 0 {
             return Err("study.seeds must be at least 1".into());
         }
+        self.pick_place.validate()?;
         require(
             self.holdout_fraction > 0.0 && self.holdout_fraction < 1.0,
             "study.holdout_fraction",

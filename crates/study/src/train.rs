@@ -30,7 +30,7 @@ pub use worldmodel::{BenchConfig, BenchReport, Device, EpochProgress, parse_devi
 
 use crate::config::Config;
 use crate::experiment::ExperimentError;
-use crate::experiment::agent::{Brain, Memory, Perception, evaluate};
+use crate::experiment::agent::{Actuation, Brain, Memory, Perception, evaluate};
 use crate::experiment::{
     Engine, GenerationKind, Local, Position, Schedule, Search, models, pictures,
 };
@@ -773,6 +773,7 @@ pub fn bench_models(
         &perception,
         &Memory::None,
         &brain,
+        &Actuation::Picker,
         &params,
         1,
         &seeds_r,

@@ -2,7 +2,10 @@
 //! [z, h], and M advances its memory h — for a whole generation of rollouts at once, stepped
 //! in lockstep so V and M run batched while the physics runs in parallel.
 
-use foldenv::{ACTION_DIM, ClothFoldEnv, EnvConfig, Observation, Recorder};
+use foldenv::policy::ScriptedConfig;
+use foldenv::{
+    ACTION_DIM, ClothFoldEnv, EnvConfig, NUM_PICKERS, Observation, PickPlaceMotion, Recorder,
+};
 use rayon::prelude::*;
 use worldmodel::IMAGE_LEN;
 use worldmodel::{
@@ -170,6 +173,77 @@ impl Controller {
     }
 }
 
+/// How C's outputs become the env's actions.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum Actuation {
+    /// They are the env's action, every step (the study's).
+    Picker,
+    /// Once per motion, each picker's pick and place offsets (see
+    /// [`crate::config::PickPlaceConfig`]), carried out by [`PickPlaceMotion`].
+    PickPlace {
+        /// The offset an output of ±1 stands for, metres.
+        reach_m: f32,
+        /// Motions per episode.
+        motions: usize,
+        /// The motion's waypoints.
+        waypoints: ScriptedConfig,
+    },
+}
+
+impl Actuation {
+    /// The actuation `config` asks for.
+    pub fn of(config: &crate::config::Config) -> Self {
+        match config.study.action_mode {
+            crate::config::ActionMode::Picker => Self::Picker,
+            crate::config::ActionMode::PickPlace => Self::PickPlace {
+                reach_m: config.study.pick_place.reach_m,
+                motions: config.study.pick_place.motions,
+                waypoints: config.policy.scripted.clone(),
+            },
+        }
+    }
+}
+
+/// Where one rollout's pick-and-place motions stand.
+#[derive(Default)]
+struct Motions {
+    current: Option<PickPlaceMotion>,
+    started: usize,
+}
+
+impl Motions {
+    /// The env action for C's output `a`: `a` itself for pickers; for pick and place, the
+    /// running motion's next action, after starting a new motion from `a` when none runs
+    /// and motions are left.
+    fn act(&mut self, actuation: &Actuation, a: &[f32], env: &ClothFoldEnv) -> [f32; ACTION_DIM] {
+        let Actuation::PickPlace {
+            reach_m,
+            motions,
+            waypoints,
+        } = actuation
+        else {
+            return a.try_into().expect("ACTION_DIM chunk");
+        };
+        let idle = self.current.as_ref().is_none_or(PickPlaceMotion::done);
+        if idle && self.started < *motions {
+            let offsets: [[[f32; 2]; 2]; NUM_PICKERS] = std::array::from_fn(|i| {
+                let o = |k: usize| [reach_m * a[4 * i + k], reach_m * a[4 * i + k + 1]];
+                [o(0), o(2)]
+            });
+            self.current = Some(PickPlaceMotion::toward(
+                waypoints.clone(),
+                env.sim(),
+                offsets,
+            ));
+            self.started += 1;
+        }
+        match &mut self.current {
+            Some(motion) => motion.act(env),
+            None => [0.0; ACTION_DIM],
+        }
+    }
+}
+
 /// The actions of `n` rollouts at once (`n × ACTION_DIM`): rollout `i`'s by controller
 /// `i / per_candidate` from its row of the states `z` and of the memories `h` (`n` rows
 /// each, `h` empty without memory) and, for the CNN, its image `rgb(i)`.
@@ -213,13 +287,15 @@ pub struct EpisodeOutcome {
 }
 
 /// Runs one rollout per entry of `seeds`; rollout `i` uses controller parameters
-/// `params[i / per_candidate]`. `recorders[i]` watches rollout `i`.
+/// `params[i / per_candidate]`, its outputs turned into actions by `actuation`.
+/// `recorders[i]` watches rollout `i`.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate<R: Recorder + Send>(
     env_config: &EnvConfig,
     perception: &Perception,
     memory: &Memory,
     brain: &Brain,
+    actuation: &Actuation,
     params: &[Vec<f32>],
     per_candidate: usize,
     seeds: &[u64],
@@ -255,12 +331,24 @@ pub fn evaluate<R: Recorder + Send>(
         };
         n
     ];
+    let mut motions: Vec<Motions> = (0..n).map(|_| Motions::default()).collect();
     for _ in 0..env_config.horizon {
         let z = perception.encode(&obs)?;
         let h: &[f32] = lstm.as_ref().map(|s| s.h.as_slice()).unwrap_or(&[]);
-        let actions = act_all(&controllers, per_candidate, n, &z, h, |i| {
+        let outputs = act_all(&controllers, per_candidate, n, &z, h, |i| {
             obs[i].rgb.as_deref()
         })?;
+        let mut actions = outputs;
+        if *actuation != Actuation::Picker {
+            actions
+                .par_chunks_mut(ACTION_DIM)
+                .zip(motions.par_iter_mut())
+                .zip(envs.par_iter())
+                .for_each(|((a, m), env)| {
+                    let action = m.act(actuation, a, env);
+                    a.copy_from_slice(&action);
+                });
+        }
         if let (Memory::Rnn(cell), Some(state)) = (memory, &lstm) {
             let (_, next) = cell.step(&z, &actions, state)?;
             lstm = Some(next);
@@ -287,4 +375,91 @@ pub fn evaluate<R: Recorder + Send>(
             .collect::<Result<_, ExperimentError>>()?;
     }
     Ok(outcomes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{ActionMode, Config};
+    use foldenv::config::ObservationMode;
+    use worldmodel::Standardizer;
+
+    /// quick's keypoints: the 4 corners seen from each picker (12 values per picker), then
+    /// the pickers from the cloth's centre.
+    const INPUT: usize = 30;
+
+    /// A linear C on quick's keypoints, unstandardised, whose outputs are picker `i`'s
+    /// offsets to its A corner and to its B corner (x and z) over `reach_m`: the corners'
+    /// order is A0, B0, A1, B1.
+    fn corner_to_corner(reach_m: f32) -> Vec<f32> {
+        let mut params = vec![0.0; INPUT * ACTION_DIM + ACTION_DIM];
+        for (picker, a, b) in [(0, 0, 1), (1, 2, 3)] {
+            for (output, corner) in [(0, a), (2, b)] {
+                for (axis, coordinate) in [(0, 0), (1, 2)] {
+                    let row = 4 * picker + output + axis;
+                    let column = 12 * picker + 3 * corner + coordinate;
+                    params[row * INPUT + column] = 1.0 / reach_m;
+                }
+            }
+        }
+        params
+    }
+
+    fn run(config: &Config, actuation: &Actuation, seeds: &[u64]) -> Vec<f32> {
+        let mut env = config.env.clone();
+        env.observation.mode = ObservationMode::Keypoints;
+        let perception = Perception::Keypoints(Standardizer {
+            mean: vec![0.0; INPUT],
+            std: vec![1.0; INPUT],
+        });
+        let brain = Brain::Linear { input_dim: INPUT };
+        let reach = match actuation {
+            Actuation::PickPlace { reach_m, .. } => *reach_m,
+            Actuation::Picker => 1.0,
+        };
+        let params = vec![corner_to_corner(reach)];
+        let mut recorders = vec![(); seeds.len()];
+        let outcomes = evaluate(
+            &env,
+            &perception,
+            &Memory::None,
+            &brain,
+            actuation,
+            &params,
+            seeds.len(),
+            seeds,
+            &mut recorders,
+        )
+        .unwrap();
+        outcomes
+            .iter()
+            .map(|o| o.final_normalized_performance)
+            .collect()
+    }
+
+    #[test]
+    fn a_linear_c_that_reads_the_corners_folds_any_cloth_by_pick_and_place() {
+        let mut config = Config::preset("quick").unwrap();
+        config.study.action_mode = ActionMode::PickPlace;
+        config.study.pick_place.reach_m = 3.0;
+        let seeds = [0, 1, 2];
+        let folds = run(&config, &Actuation::of(&config), &seeds);
+        assert!(folds.iter().all(|&p| p >= 0.6), "pick and place: {folds:?}");
+        // The same weights as picker moves (the pick flag, output 3, stays at 0: off) fold
+        // nothing.
+        let moves = run(&config, &Actuation::Picker, &seeds);
+        assert!(moves.iter().all(|&p| p < 0.3), "picker moves: {moves:?}");
+    }
+
+    #[test]
+    fn the_pick_place_settings_are_checked_by_name() {
+        let mut config = Config::default();
+        config.study.pick_place.reach_m = f32::NAN;
+        let e = config.study.validate().unwrap_err();
+        assert!(e.contains("study.pick_place.reach_m"), "{e}");
+        config.study.pick_place.reach_m = 1.0;
+        config.study.pick_place.motions = 0;
+        let e = config.study.validate().unwrap_err();
+        assert!(e.contains("study.pick_place.motions"), "{e}");
+    }
 }

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use worldmodel::{LstmState, MdrnnCell, sample_next};
 
 use super::ExperimentError;
-use super::agent::{Brain, Memory, Perception, act_all, evaluate};
+use super::agent::{Actuation, Brain, Memory, Perception, act_all, evaluate};
 use super::engine::{Engine, Generation, RealBest, ask, best_index};
 use crate::rundir::SeedState;
 use crate::seeds;
@@ -249,6 +249,7 @@ pub(crate) fn dream_generation(
             &models.perception,
             &models.memory,
             &models.brain,
+            &Actuation::Picker,
             &params[best..=best],
             1,
             &[seeds::evaluation(seed, g, best, 0)],

@@ -138,6 +138,7 @@ pub fn best_rollout(
             &models.perception,
             &models.memory,
             &models.brain,
+            &models.actuation,
             &[params.to_vec()],
             1,
             &[episode_seed],

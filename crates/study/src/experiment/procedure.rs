@@ -15,7 +15,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use worldmodel::Device;
 
-use super::agent::Perception;
+use super::agent::{Actuation, Perception};
 use super::heldout::evaluate_heldout;
 use super::{
     Budget, Engine, ExperimentError, GenerationKind, Position, Progress, RolloutRunner, Schedule,
@@ -478,6 +478,11 @@ impl<'a> VariantSeed<'a> {
             };
             pictures::vae_reconstructions(vae, &imgs, &rundir::vae_dir(dir))?;
         }
-        Models::assemble(config, seed, perception, memory)
+        let mut models = Models::assemble(config, seed, perception, memory)?;
+        if matches!(variant.procedure, Procedure::Dream | Procedure::Plan) {
+            // C in M's dream and the planner act one env step at a time, as M predicts.
+            models.actuation = Actuation::Picker;
+        }
+        Ok(models)
     }
 }

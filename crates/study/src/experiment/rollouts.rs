@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use worldmodel::{MdrnnCell, Standardizer, VaeEncoder};
 
 use super::ExperimentError;
-use super::agent::{Brain, EpisodeOutcome, Memory, Perception, evaluate};
+use super::agent::{Actuation, Brain, EpisodeOutcome, Memory, Perception, evaluate};
 use crate::assemble::Models;
 
 /// One rollout of an agent: its outcome and, when asked for, what it saw and did.
@@ -85,7 +85,7 @@ impl RolloutRunner for Local {
         let m = batch.models;
         run_episodes(
             batch.env,
-            (&m.perception, &m.memory, &m.brain),
+            (&m.perception, &m.memory, &m.brain, &m.actuation),
             batch.params,
             batch.per_candidate,
             batch.seeds,
@@ -110,7 +110,7 @@ impl RolloutRunner for Local {
 /// [`evaluate`] with a recorder per rollout when `record`, none otherwise.
 fn run_episodes(
     env: &EnvConfig,
-    (perception, memory, brain): (&Perception, &Memory, &Brain),
+    (perception, memory, brain, actuation): (&Perception, &Memory, &Brain, &Actuation),
     params: &[Vec<f32>],
     per_candidate: usize,
     seeds: &[u64],
@@ -125,6 +125,7 @@ fn run_episodes(
         perception,
         memory,
         brain,
+        actuation,
         params,
         per_candidate,
         seeds,
@@ -152,6 +153,8 @@ pub struct AgentSpec {
     pub memory: Option<MdrnnCell>,
     /// C's architecture.
     pub brain: Brain,
+    /// How C's outputs become actions.
+    pub actuation: Actuation,
 }
 
 /// V as it travels.
@@ -190,6 +193,7 @@ impl AgentSpec {
             perception,
             memory,
             brain: models.brain.clone(),
+            actuation: models.actuation.clone(),
         })
     }
 
@@ -209,6 +213,7 @@ impl AgentSpec {
             perception,
             memory,
             brain: self.brain,
+            actuation: self.actuation,
         })
     }
 }
@@ -219,6 +224,7 @@ struct BuiltAgent {
     perception: Perception,
     memory: Memory,
     brain: Brain,
+    actuation: Actuation,
 }
 
 /// Agents a worker keeps at once; the sender mirrors this to know which it holds. Enough
@@ -372,7 +378,7 @@ impl Worker {
         };
         match run_episodes(
             &a.env,
-            (&a.perception, &a.memory, &a.brain),
+            (&a.perception, &a.memory, &a.brain, &a.actuation),
             params,
             1,
             seeds,
