@@ -91,13 +91,14 @@ impl Models {
     }
 
     /// C's initial standard deviations relative to σ0 (CMA-ES's initial covariance
-    /// diagonal): `memory_scale` for the linear controller's weights on h, 1 for its
-    /// weights on z, its biases and every CNN parameter (see `study.memory_sigma_scale`).
-    pub fn initial_stds(&self, memory_scale: f64) -> Vec<f64> {
+    /// diagonal): `state_scale` and `memory_scale` for the linear controller's weights on
+    /// z and on h, 1 for its biases and every CNN parameter (see `study.state_sigma_scale`
+    /// and `study.memory_sigma_scale`).
+    pub fn initial_stds(&self, state_scale: f64, memory_scale: f64) -> Vec<f64> {
         match self.brain {
             Brain::Linear { input_dim } => {
                 let zd = self.perception.state_dim();
-                let row = (0..input_dim).map(|i| if i < zd { 1.0 } else { memory_scale });
+                let row = (0..input_dim).map(|i| if i < zd { state_scale } else { memory_scale });
                 let weights = (0..foldenv::ACTION_DIM).flat_map(|_| row.clone());
                 weights
                     .chain(std::iter::repeat_n(1.0, foldenv::ACTION_DIM))
@@ -105,6 +106,22 @@ impl Models {
             }
             Brain::Cnn(_) => vec![1.0; self.brain.num_params().unwrap_or(0)],
         }
+    }
+
+    /// C's initial parameters for the search seeded `seed`: the network's seeded random
+    /// initialisation, the linear controller's times `init_scale` (see
+    /// `study.controller_init_scale`).
+    pub fn initial_params(&self, seed: u64, init_scale: f64) -> Result<Vec<f64>, ExperimentError> {
+        let scale = match self.brain {
+            Brain::Linear { .. } => init_scale,
+            Brain::Cnn(_) => 1.0,
+        };
+        Ok(self
+            .brain
+            .initial_params(seed)?
+            .into_iter()
+            .map(|v| f64::from(v) * scale)
+            .collect())
     }
 
     /// The search state before the first generation: C's seeded initial parameters as
@@ -116,16 +133,17 @@ impl Models {
         seed: u64,
         popsize: Option<usize>,
     ) -> Result<SeedState, ExperimentError> {
-        let x0: Vec<f64> = self
-            .brain
-            .initial_params(seeds::controller_init(seed))?
-            .into_iter()
-            .map(f64::from)
-            .collect();
+        let x0 = self.initial_params(
+            seeds::controller_init(seed),
+            config.study.controller_init_scale,
+        )?;
         let mut cma = config.cmaes.clone();
         cma.seed = seeds::cmaes(seed);
         cma.popsize = popsize.or(cma.popsize);
-        let stds = self.initial_stds(config.study.memory_sigma_scale);
+        let stds = self.initial_stds(
+            config.study.state_sigma_scale,
+            config.study.memory_sigma_scale,
+        );
         Ok(SeedState {
             iteration: 0,
             generation_in_iteration: 0,
@@ -162,14 +180,15 @@ mod tests {
     }
 
     #[test]
-    fn only_the_weights_on_h_get_the_memory_scale() {
+    fn the_weights_on_z_and_on_h_get_their_own_scales_and_the_biases_sigma0() {
         let mut config = Config::default();
+        config.study.state_sigma_scale = 0.3;
         config.study.memory_sigma_scale = 0.1;
         config.cmaes.sigma0 = 0.5;
         let models = keypoint_models(&config, MemoryPart::Untrained);
         let hidden = models.memory.hidden_dim();
         assert!(hidden > 0);
-        let stds = models.initial_stds(0.1);
+        let stds = models.initial_stds(0.3, 0.1);
         let input = STATE_DIM + hidden;
         assert_eq!(stds.len(), models.brain.num_params().unwrap());
         assert_eq!(
@@ -177,15 +196,36 @@ mod tests {
             input * foldenv::ACTION_DIM + foldenv::ACTION_DIM
         );
         for (i, &s) in stds.iter().enumerate() {
-            let on_h = i < input * foldenv::ACTION_DIM && i % input >= STATE_DIM;
-            assert_eq!(s, if on_h { 0.1 } else { 1.0 }, "parameter {i}");
+            let expected = match i {
+                i if i >= input * foldenv::ACTION_DIM => 1.0,
+                i if i % input < STATE_DIM => 0.3,
+                _ => 0.1,
+            };
+            assert_eq!(s, expected, "parameter {i}");
         }
         let state = models.fresh_state(&config, 0, None).unwrap();
         for (got, s) in state.es.coordinate_std().iter().zip(&stds) {
             assert!((got - 0.5 * s).abs() < 1e-15);
         }
         let no_memory = keypoint_models(&config, MemoryPart::None);
-        assert!(no_memory.initial_stds(0.1).iter().all(|&s| s == 1.0));
+        assert!(no_memory.initial_stds(1.0, 0.1).iter().all(|&s| s == 1.0));
+    }
+
+    #[test]
+    fn the_controller_init_scale_scales_the_linear_controllers_start_and_zero_starts_at_zero() {
+        let mut config = Config::default();
+        let models = keypoint_models(&config, MemoryPart::None);
+        let full = models.fresh_state(&config, 4, None).unwrap();
+        config.study.controller_init_scale = 0.5;
+        let half = models.fresh_state(&config, 4, None).unwrap();
+        assert!(full.es.mean().iter().any(|&m| m != 0.0));
+        for (h, f) in half.es.mean().iter().zip(full.es.mean()) {
+            assert_eq!(*h, 0.5 * f);
+        }
+        config.study.controller_init_scale = 0.0;
+        let zero = models.fresh_state(&config, 4, None).unwrap();
+        assert!(zero.es.mean().iter().all(|&m| m == 0.0));
+        assert!(zero.best_params.iter().all(|&m| m == 0.0));
     }
 
     /// Runs the search of `state` two generations on a constant fitness.

@@ -274,6 +274,18 @@ pub struct StudyConfig {
     /// search's sampling goes to the weights on h. Variants without memory and the CNN
     /// controller are not affected. Default 1, the study's one σ0.
     pub memory_sigma_scale: f64,
+    /// The linear C's weights on the state z start with standard deviation σ0 × this
+    /// (its biases with σ0), like `memory_sigma_scale` for h. Each weight multiplies a
+    /// standardised input, so with σ0 = 0.5 on 30 inputs a candidate's outputs move by
+    /// about 0.5 × √30 ≈ 2.7 before tanh: almost every candidate saturates, and what it
+    /// does depends on the cloth in a way the search then has to undo. Default 1, the
+    /// study's one σ0.
+    pub state_sigma_scale: f64,
+    /// The linear C's seeded random initialisation (uniform in ±1/√inputs) is multiplied
+    /// by this, for the first search and for every fresh restart: 0 starts the search at
+    /// C = 0 (every output 0), so no weight starts out reading an input it should not.
+    /// The CNN controller keeps its initialisation. Default 1, the study's.
+    pub controller_init_scale: f64,
     /// Local restarts (the local regime of BIPOP-CMA-ES, Hansen 2009): when set, a restart
     /// whose search has already found a controller with normalised performance of at least
     /// `local_restart_above` starts from that best controller, with σ = σ0 × this and the
@@ -318,6 +330,8 @@ impl Default for StudyConfig {
             max_restarts: 0,
             restart_popsize_factor: 2.0,
             memory_sigma_scale: 1.0,
+            state_sigma_scale: 1.0,
+            controller_init_scale: 1.0,
             local_restart_sigma_factor: None,
             local_restart_above: 0.1,
             open_loop_steps: vec![1, 5, 20],
@@ -422,6 +436,18 @@ impl StudyConfig {
             "study.memory_sigma_scale",
             "be positive",
             self.memory_sigma_scale,
+        )?;
+        require(
+            self.state_sigma_scale.is_finite() && self.state_sigma_scale > 0.0,
+            "study.state_sigma_scale",
+            "be positive",
+            self.state_sigma_scale,
+        )?;
+        require(
+            self.controller_init_scale.is_finite() && self.controller_init_scale >= 0.0,
+            "study.controller_init_scale",
+            "be 0 or positive",
+            self.controller_init_scale,
         )?;
         if let Some(f) = self.local_restart_sigma_factor {
             require(
@@ -692,6 +718,8 @@ mod tests {
             ),
             ("study.holdout_fraction", "1.0", "holdout_fraction"),
             ("study.memory_sigma_scale", "nan", "memory_sigma_scale"),
+            ("study.state_sigma_scale", "0", "state_sigma_scale"),
+            ("study.controller_init_scale", "-1", "controller_init_scale"),
             ("report.threshold_fraction", "0", "threshold_fraction"),
             ("vae.learning_rate", "-1", "learning_rate"),
             ("dream.mdrnn.reward_weight", "inf", "weights"),

@@ -335,10 +335,10 @@ pub fn evaluate<R: Recorder + Send>(
     for _ in 0..env_config.horizon {
         let z = perception.encode(&obs)?;
         let h: &[f32] = lstm.as_ref().map(|s| s.h.as_slice()).unwrap_or(&[]);
-        let outputs = act_all(&controllers, per_candidate, n, &z, h, |i| {
+        // C's outputs, then the actions they stand for.
+        let mut actions = act_all(&controllers, per_candidate, n, &z, h, |i| {
             obs[i].rgb.as_deref()
         })?;
-        let mut actions = outputs;
         if *actuation != Actuation::Picker {
             actions
                 .par_chunks_mut(ACTION_DIM)

@@ -551,6 +551,10 @@ pub struct Search {
     pub ipop: cmaes::IpopConfig,
     /// σ0's scale for C's weights on h (`study.memory_sigma_scale`).
     pub memory_sigma_scale: f64,
+    /// σ0's scale for C's weights on z (`study.state_sigma_scale`).
+    pub state_sigma_scale: f64,
+    /// The scale of C's fresh initial parameters (`study.controller_init_scale`).
+    pub controller_init_scale: f64,
     /// The first run's step size (`cmaes.sigma0`), which every restart starts from.
     pub sigma0: f64,
     /// σ0's factor of a local restart, if restarts may be local
@@ -574,6 +578,8 @@ impl Search {
                 popsize_factor: study.restart_popsize_factor,
             },
             memory_sigma_scale: study.memory_sigma_scale,
+            state_sigma_scale: study.state_sigma_scale,
+            controller_init_scale: study.controller_init_scale,
             sigma0: config.cmaes.sigma0,
             local_restart_sigma_factor: study.local_restart_sigma_factor,
             local_restart_above: study.local_restart_above,
@@ -615,15 +621,10 @@ pub fn restart_if_stopped(
         }
         None => {
             config.popsize = Some(search.ipop.next_popsize(state.es.popsize()));
-            models
-                .brain
-                .initial_params(init_seed)?
-                .into_iter()
-                .map(f64::from)
-                .collect()
+            models.initial_params(init_seed, search.controller_init_scale)?
         }
     };
-    let stds = models.initial_stds(search.memory_sigma_scale);
+    let stds = models.initial_stds(search.state_sigma_scale, search.memory_sigma_scale);
     state.es = cmaes::Cmaes::with_stds(&x0, &stds, config)?;
     state.restarts = k;
     Ok(Some(reason))
