@@ -421,6 +421,9 @@ pub struct Analysis {
     /// The budgets of the budget-matched table: [`ReportConfig::budget_steps`], then the full
     /// budget (absent for a run without generations).
     pub budgets: Vec<Budget>,
+    /// C's pick-and-place motions per episode, when it chose pick and place points
+    /// ([`runformat::rundir::RunMeta::pick_place_motions`]).
+    pub pick_place_motions: Option<usize>,
 }
 
 impl Analysis {
@@ -531,6 +534,7 @@ pub fn analyse(run: &RunData, cfg: &ReportConfig) -> Analysis {
         equivalence_margin: cfg.equivalence_margin,
         findings_on: cfg.findings_on,
         budgets,
+        pick_place_motions: run.meta.pick_place_motions(),
     }
 }
 

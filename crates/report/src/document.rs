@@ -276,6 +276,15 @@ fn run_facts(run: &RunData) -> Vec<(String, String)> {
                 .join(", "),
         ),
         ("duration".into(), duration),
+        (
+            "C's action".into(),
+            match m.pick_place_motions() {
+                None => "each picker's move and pick flag, every env step (the study's)".into(),
+                Some(n) => format!(
+                    "a pick point and a place point per picker, {n} per episode (SoftGym's pick and place)"
+                ),
+            },
+        ),
     ]
 }
 

@@ -392,6 +392,20 @@ fn finding(
 
 /// The three findings of the study, judged on this run's analysis.
 pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
+    let mut findings = study_findings(analysis);
+    if analysis.pick_place_motions == Some(1) {
+        findings[2].context.insert(
+            0,
+            "C chose one pick and place per episode, at its first step, where M's hidden state is its initial \
+             state whether M is trained or not: each pair here is the same controller by construction, so this \
+             verdict says nothing about M (study.pick_place.motions = 2 gives M a role)."
+                .into(),
+        );
+    }
+    findings
+}
+
+fn study_findings(analysis: &Analysis) -> [Finding; 3] {
     [
         finding(
             analysis,

@@ -526,3 +526,23 @@ fn bad_report_settings_are_rejected() {
     let out = write_report_with(dir.path(), &cfg).unwrap();
     assert!(out.findings[2].rule.contains("δ = 0.25"));
 }
+
+#[test]
+fn one_pick_and_place_per_episode_is_named_where_it_makes_the_memory_finding_empty() {
+    let dir = run_with(&three_seeds(), 37);
+    let mut run = load_run(dir.path()).unwrap();
+    let memory_caveat = |run: &RunData| {
+        let f = evaluate_findings(&analyse(run, &ReportConfig::default()));
+        f.iter()
+            .map(|f| f.context.iter().any(|c| c.contains("by construction")))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(memory_caveat(&run), [false; 3], "picker moves: no caveat");
+    run.meta.config_toml = "[study]\naction_mode = \"pick-place\"\n".into();
+    assert_eq!(run.meta.pick_place_motions(), Some(1));
+    assert_eq!(memory_caveat(&run), [false, false, true]);
+    run.meta.config_toml =
+        "[study]\naction_mode = \"pick-place\"\n[study.pick_place]\nmotions = 2\n".into();
+    assert_eq!(run.meta.pick_place_motions(), Some(2));
+    assert_eq!(memory_caveat(&run), [false; 3], "two motions: M has a role");
+}

@@ -310,6 +310,21 @@ impl RunMeta {
             None => Ok(ReportConfig::default()),
         }
     }
+
+    /// Pick-and-place motions per episode when the run's C chose pick and place points
+    /// (`study.action_mode = "pick-place"`; `study.pick_place.motions`, 1 when not given);
+    /// `None` for the study's picker moves, or when the config does not say.
+    pub fn pick_place_motions(&self) -> Option<usize> {
+        let root: toml::Table = self.config_toml.parse().ok()?;
+        let study = root.get("study")?.as_table()?;
+        (study.get("action_mode")?.as_str()? == "pick-place").then(|| {
+            study
+                .get("pick_place")
+                .and_then(|p| p.get("motions"))
+                .and_then(toml::Value::as_integer)
+                .map_or(1, |m| m.max(0) as usize)
+        })
+    }
 }
 
 /// `RUN/oracle.json`: the scripted fold's result, image paths relative to the run directory.
