@@ -363,7 +363,7 @@ pub(crate) fn line_chart<'a, DB: DrawingBackend>(
         .light_line_style(TRANSPARENT)
         .bold_line_style(GRID)
         .x_label_formatter(axes.x_fmt)
-        .y_label_formatter(&|v| format!("{v:.dec$}"))
+        .y_label_formatter(&|v| fmt_tick(*v, dec))
         .draw()
         .map_err(err)?;
     Ok(chart)
@@ -729,9 +729,26 @@ impl Plot for SampleEfficiency<'_> {
     }
 }
 
+/// A tick label with `dec` decimals; a value that rounds to zero is "0", never "-0".
+pub(crate) fn fmt_tick(v: f64, dec: usize) -> String {
+    let s = format!("{v:.dec$}");
+    match s.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => s,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_tick_that_rounds_to_zero_has_no_minus_sign() {
+        assert_eq!(fmt_tick(-1e-17, 2), "0.00");
+        assert_eq!(fmt_tick(-0.004, 2), "0.00");
+        assert_eq!(fmt_tick(-0.2, 2), "-0.20");
+        assert_eq!(fmt_tick(0.5, 1), "0.5");
+    }
 
     #[test]
     fn steps_format() {

@@ -180,6 +180,7 @@ pub fn build_figures(
                 summaries: &analysis.summaries,
                 oracle,
                 font_px: cfg.font_px,
+                heldout_of_mean: analysis.findings_on == FindingsBasis::HeldoutMean,
             },
             cfg,
         )?);

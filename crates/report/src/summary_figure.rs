@@ -1,12 +1,15 @@
 //! The summary figure: every variant's best normalised performance as its mean over seeds
 //! with the 95% interval, each seed a dot on it, and beside it the held-out performance of
-//! the same best controllers — one row per variant, so long variant names stay readable.
+//! the same best controllers (or of the CMA-ES means, when the findings are judged on them)
+//! — one row per variant, so long variant names stay readable.
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::analysis::VariantSummary;
-use super::figures::{Fonts, GRID, Plot, Swatch, draw_legend, err, layout, variant_colour};
+use super::figures::{
+    Fonts, GRID, Plot, Swatch, draw_legend, err, fmt_tick, layout, variant_colour,
+};
 use runformat::stats::MeanCi;
 
 /// File stem of the summary figure.
@@ -21,6 +24,9 @@ pub struct SummaryFigure<'a> {
     pub oracle: Option<f64>,
     /// Base font size, pixels.
     pub font_px: u32,
+    /// The held-out rows show the CMA-ES mean instead of the best controller (as the
+    /// findings do under `report.findings_on = "heldout_mean"`).
+    pub heldout_of_mean: bool,
 }
 
 /// One row of the figure: a mean, its interval and the seeds' values.
@@ -52,9 +58,20 @@ impl SummaryFigure<'_> {
                 label: s.info.id,
             });
             if heldout {
+                let (ci, per_seed) = if self.heldout_of_mean {
+                    (
+                        s.heldout_mean,
+                        s.seeds.iter().map(|x| x.heldout_mean).collect(),
+                    )
+                } else {
+                    (
+                        s.heldout_best,
+                        s.seeds.iter().map(|x| x.heldout_best).collect(),
+                    )
+                };
                 rows.push(Row {
-                    ci: s.heldout_best,
-                    per_seed: s.seeds.iter().map(|x| x.heldout_best).collect(),
+                    ci,
+                    per_seed,
                     colour,
                     held_out: true,
                     label: s.info.id,
@@ -93,8 +110,13 @@ impl Plot for SummaryFigure<'_> {
             ("one seed".to_string(), Swatch::Dot(grey.to_rgba())),
         ];
         if heldout {
+            let whose = if self.heldout_of_mean {
+                "CMA-ES mean"
+            } else {
+                "best controller"
+            };
             legend.push((
-                "held-out cloths, best controller: mean, 95% CI".to_string(),
+                format!("held-out cloths, {whose}: mean, 95% CI"),
                 Swatch::BarTriangle(grey.mix(0.6)),
             ));
         }
@@ -150,7 +172,7 @@ impl Plot for SummaryFigure<'_> {
             .bold_line_style(GRID)
             .disable_y_mesh()
             .y_labels(0)
-            .x_label_formatter(&|x| format!("{x:.dec$}"))
+            .x_label_formatter(&|x| fmt_tick(*x, dec))
             .draw()
             .map_err(err)?;
         // Row i sits at y = n − 1 − i, so the first variant is on top.
