@@ -359,11 +359,11 @@ pub enum ActionMode {
 #[serde(default, deny_unknown_fields)]
 pub struct PickPlaceConfig {
     /// The offset an output of ±1 stands for, metres. Default 1.0: a cloth of up to a
-    /// metre, with tanh still near linear (within 15 %) up to 0.6 m.
+    /// metre, with tanh within 11 % of linear up to 0.6 m.
     pub reach_m: f32,
     /// Pick-and-place motions per episode; after the last the pickers hold still. Default
-    /// 1: one fold, which the scripted fold's motion finishes in about 40 of the study's
-    /// 100 env steps.
+    /// 1: one fold. A motion takes at least 24 env steps with the default waypoints (20 of
+    /// them the carry).
     pub motions: usize,
 }
 
