@@ -2,6 +2,7 @@
 //! [z, h], and M advances its memory h — for a whole generation of rollouts at once, stepped
 //! in lockstep so V and M run batched while the physics runs in parallel.
 
+use crate::config::PickPlaceConfig;
 use foldenv::policy::ScriptedConfig;
 use foldenv::{
     ACTION_DIM, ClothFoldEnv, EnvConfig, NUM_PICKERS, Observation, PickPlaceMotion, Recorder,
@@ -178,14 +179,12 @@ impl Controller {
 pub enum Actuation {
     /// They are the env's action, every step (the study's).
     Picker,
-    /// Once per motion, each picker's pick and place offsets (see
-    /// [`crate::config::PickPlaceConfig`]), carried out by [`PickPlaceMotion`].
+    /// Once per motion, each picker's pick and place offsets, carried out by
+    /// [`PickPlaceMotion`].
     PickPlace {
-        /// The offset an output of ±1 stands for, metres.
-        reach_m: f32,
-        /// Motions per episode.
-        motions: usize,
-        /// The motion's waypoints.
+        /// The offsets' scale and the motions per episode (`[study.pick_place]`).
+        settings: PickPlaceConfig,
+        /// The motion's waypoints (`[policy.scripted]`).
         waypoints: ScriptedConfig,
     },
 }
@@ -196,8 +195,7 @@ impl Actuation {
         match config.study.action_mode {
             crate::config::ActionMode::Picker => Self::Picker,
             crate::config::ActionMode::PickPlace => Self::PickPlace {
-                reach_m: config.study.pick_place.reach_m,
-                motions: config.study.pick_place.motions,
+                settings: config.study.pick_place.clone(),
                 waypoints: config.policy.scripted.clone(),
             },
         }
@@ -212,22 +210,20 @@ struct Motions {
 }
 
 impl Motions {
-    /// The env action for C's output `a`: `a` itself for pickers; for pick and place, the
-    /// running motion's next action, after starting a new motion from `a` when none runs
-    /// and motions are left.
-    fn act(&mut self, actuation: &Actuation, a: &[f32], env: &ClothFoldEnv) -> [f32; ACTION_DIM] {
-        let Actuation::PickPlace {
-            reach_m,
-            motions,
-            waypoints,
-        } = actuation
-        else {
-            return a.try_into().expect("ACTION_DIM chunk");
-        };
+    /// The running motion's next action, after starting a new motion from C's output `a`
+    /// when none runs and motions are left.
+    fn act(
+        &mut self,
+        settings: &PickPlaceConfig,
+        waypoints: &ScriptedConfig,
+        a: &[f32],
+        env: &ClothFoldEnv,
+    ) -> [f32; ACTION_DIM] {
         let idle = self.current.as_ref().is_none_or(PickPlaceMotion::done);
-        if idle && self.started < *motions {
+        if idle && self.started < settings.motions {
+            let r = settings.reach_m;
             let offsets: [[[f32; 2]; 2]; NUM_PICKERS] = std::array::from_fn(|i| {
-                let o = |k: usize| [reach_m * a[4 * i + k], reach_m * a[4 * i + k + 1]];
+                let o = |k: usize| [r * a[4 * i + k], r * a[4 * i + k + 1]];
                 [o(0), o(2)]
             });
             self.current = Some(PickPlaceMotion::toward(
@@ -239,7 +235,7 @@ impl Motions {
         }
         match &mut self.current {
             Some(motion) => motion.act(env),
-            None => [0.0; ACTION_DIM],
+            None => [0.0; ACTION_DIM], // no motions at all (`motions` is checked to be ≥ 1)
         }
     }
 }
@@ -339,13 +335,17 @@ pub fn evaluate<R: Recorder + Send>(
         let mut actions = act_all(&controllers, per_candidate, n, &z, h, |i| {
             obs[i].rgb.as_deref()
         })?;
-        if *actuation != Actuation::Picker {
+        if let Actuation::PickPlace {
+            settings,
+            waypoints,
+        } = actuation
+        {
             actions
                 .par_chunks_mut(ACTION_DIM)
                 .zip(motions.par_iter_mut())
                 .zip(envs.par_iter())
                 .for_each(|((a, m), env)| {
-                    let action = m.act(actuation, a, env);
+                    let action = m.act(settings, waypoints, a, env);
                     a.copy_from_slice(&action);
                 });
         }
@@ -414,7 +414,7 @@ mod tests {
         });
         let brain = Brain::Linear { input_dim: INPUT };
         let reach = match actuation {
-            Actuation::PickPlace { reach_m, .. } => *reach_m,
+            Actuation::PickPlace { settings, .. } => settings.reach_m,
             Actuation::Picker => 1.0,
         };
         let params = vec![corner_to_corner(reach)];
