@@ -27,9 +27,10 @@ pub struct ExperimentArgs {
     /// kp-rnn-untrained, rgb-rnn-untrained, kp-only, vae-only, cnn. Beyond the study
     /// (`beyond`), M used as a model: kp-dream and rgb-dream (C trained by CMA-ES inside
     /// M's dream, [dream]), kp-plan and rgb-plan (CEM planning in M, [plan] and
-    /// [policy.cem]). `all` is all eleven.
-    #[arg(long, default_value = "study")]
-    variants: String,
+    /// [policy.cem]). `all` is all eleven. Default: the config's `study.variants` (`study`
+    /// unless the preset chooses others).
+    #[arg(long)]
+    variants: Option<String>,
     /// Seeds per variant (default: the config's `study.seeds`).
     #[arg(long)]
     seeds: Option<usize>,
@@ -62,15 +63,18 @@ pub struct ExperimentArgs {
     /// After the run, add seeds to the variants of every still-inconclusive pair of the
     /// findings (judged as the report judges them: on held-out cloths by default), a round
     /// of --seeds-per-round at a time, re-judging after each, until every finding is decided
-    /// or --max-seeds is reached. Resumable with --resume.
+    /// or --max-seeds is reached. Resumable with --resume. Default: the config's
+    /// `study.until_decided.enabled` (on in the `decide` preset).
     #[arg(long)]
     until_decided: bool,
-    /// With --until-decided: the most seeds any variant gets.
-    #[arg(long, value_name = "N", default_value_t = 12)]
-    max_seeds: usize,
-    /// With --until-decided: seeds added per round to each undecided variant.
-    #[arg(long, value_name = "K", default_value_t = 2)]
-    seeds_per_round: usize,
+    /// With --until-decided: the most seeds any variant gets (default: the config's
+    /// `study.until_decided.max_seeds`, 12 unless the preset says otherwise).
+    #[arg(long, value_name = "N")]
+    max_seeds: Option<usize>,
+    /// With --until-decided: seeds added per round to each undecided variant (default: the
+    /// config's `study.until_decided.seeds_per_round`, 2 unless the preset says otherwise).
+    #[arg(long, value_name = "K")]
+    seeds_per_round: Option<usize>,
     /// Stop after this many generations, as if interrupted (to test --resume).
     #[arg(long, hide = true)]
     stop_after_generations: Option<u64>,
@@ -207,7 +211,7 @@ pub fn experiment_with(
     let sweep = match &args.sweep {
         Some(arg) => {
             let (key, values) = key_value(arg, "--sweep")?;
-            let values: Vec<String> = values.split(',').map(|v| v.trim().to_string()).collect();
+            let values = sweep_values(&values);
             if values.iter().any(String::is_empty) {
                 bail!("--sweep {arg}: an empty value; give KEY=V1,V2,...");
             }
@@ -219,22 +223,18 @@ pub fn experiment_with(
         }
         None => None,
     };
-    let variants = study::parse_variants(&args.variants)?;
+    let variants =
+        study::parse_variants(args.variants.as_deref().unwrap_or(&config.study.variants))?;
     let seeds = args.seeds.unwrap_or(config.study.seeds);
-    if args.until_decided {
-        if sweep.is_some() {
-            bail!("--until-decided decides one run's findings; it does not go with --sweep");
-        }
-        if args.seeds_per_round == 0 {
-            bail!("--seeds-per-round must be at least 1");
-        }
-        if args.max_seeds < seeds {
-            bail!(
-                "--max-seeds {} is below the {seeds} seeds the run starts with",
-                args.max_seeds
-            );
-        }
+    let until = &mut config.study.until_decided;
+    until.enabled |= args.until_decided;
+    until.max_seeds = args.max_seeds.unwrap_or(until.max_seeds);
+    until.seeds_per_round = args.seeds_per_round.unwrap_or(until.seeds_per_round);
+    let until = until.clone();
+    if until.enabled && sweep.is_some() {
+        bail!("--until-decided decides one run's findings; it does not go with --sweep");
     }
+    until.validate(seeds).map_err(anyhow::Error::msg)?;
     let out = args.out.clone().unwrap_or_else(|| {
         let name = std::path::Path::new(&preset)
             .file_stem()
@@ -266,7 +266,9 @@ pub fn experiment_with(
     }
     let mut plans = Vec::new();
     for (c, _) in &runs {
-        plans.push(Plan::new(c, &preset, &variants, seeds)?);
+        let mut plan = Plan::new(c, &preset, &variants, seeds)?;
+        plan.max_seeds = until.enabled.then_some(until.max_seeds);
+        plans.push(plan);
     }
     // Rollouts a generation runs at once: the largest λ any variant's search has (the
     // plan's, from the config or CMA-ES's default for C's parameter count).
@@ -365,15 +367,15 @@ pub fn experiment_with(
         };
         let (n, mut report) = run_and_report(&opts)?;
         generations_run += n;
-        if args.until_decided {
+        if until.enabled {
             let mut seeds_now = seeds;
             loop {
                 let undecided = undecided_variants(&report.findings, &variants);
-                if undecided.is_empty() || seeds_now >= args.max_seeds {
+                if undecided.is_empty() || seeds_now >= until.max_seeds {
                     bars.println(&decided_line(&report.findings, &undecided, seeds_now));
                     break;
                 }
-                seeds_now = (seeds_now + args.seeds_per_round).min(args.max_seeds);
+                seeds_now = (seeds_now + until.seeds_per_round).min(until.max_seeds);
                 let ids: Vec<&str> = undecided.iter().map(|v| v.id).collect();
                 bars.println(&format!(
                     "still inconclusive: {} seeds for {}",
@@ -423,11 +425,33 @@ pub fn experiment_with(
     Ok(out)
 }
 
-/// The variants of `chosen` in some tested pair of `findings` whose verdict is still
-/// inconclusive, in the study's order.
+/// The values of `--sweep KEY=V1,V2,...`, trimmed: split at the commas outside brackets,
+/// so that an array is one value (`env.render.picker_rgb=[0.88,0.88,0.88],[0.9,0.2,0.1]`).
+fn sweep_values(list: &str) -> Vec<String> {
+    let mut values = Vec::new();
+    let (mut depth, mut start) = (0i32, 0);
+    for (i, ch) in list.char_indices() {
+        match ch {
+            '[' => depth += 1,
+            ']' => depth -= 1,
+            ',' if depth <= 0 => {
+                values.push(list[start..i].trim().to_string());
+                start = i + 1;
+            }
+            _ => {}
+        }
+    }
+    values.push(list[start..].trim().to_string());
+    values
+}
+
+/// The variants of `chosen` in some inconclusive pair of a still inconclusive finding, in
+/// the study's order. A finding that one pair already decides against (not supported) needs
+/// no more seeds, nor does one that is not tested.
 fn undecided_variants(findings: &[report::Finding], chosen: &[Variant]) -> Vec<Variant> {
     let open: Vec<&str> = findings
         .iter()
+        .filter(|f| f.verdict == report::Verdict::Inconclusive)
         .flat_map(|f| &f.comparisons)
         .filter(|c| c.verdict == report::Verdict::Inconclusive)
         .flat_map(|c| [c.a, c.b])
@@ -455,12 +479,12 @@ fn decided_line(findings: &[report::Finding], undecided: &[Variant], seeds: usiz
             n.sort_unstable();
             n.dedup();
             let n: Vec<String> = n.iter().map(usize::to_string).collect();
-            format!(
-                "finding {}: {} ({} seeds)",
-                i + 1,
-                f.verdict.label(),
-                n.join("–")
-            )
+            let seeds = if n.is_empty() {
+                String::new()
+            } else {
+                format!(" ({} seeds)", n.join("–"))
+            };
+            format!("finding {}: {}{seeds}", i + 1, f.verdict.label())
         })
         .collect();
     let why = if undecided.is_empty() {
@@ -527,5 +551,83 @@ fn print_report(notes: &[String], files: [&PathBuf; 3]) {
     }
     for f in files {
         println!("{}", f.display());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use report::findings::Comparison;
+    use report::{Finding, FindingsBasis, Verdict};
+
+    #[test]
+    fn sweep_values_keep_arrays_whole() {
+        assert_eq!(sweep_values("3, 8,16"), ["3", "8", "16"]);
+        assert_eq!(
+            sweep_values("[0.88,0.88,0.88], [0.9, 0.2, 0.1]"),
+            ["[0.88,0.88,0.88]", "[0.9, 0.2, 0.1]"]
+        );
+        // An empty value stays, for the caller to refuse.
+        assert_eq!(sweep_values("1,,2"), ["1", "", "2"]);
+    }
+
+    fn finding(verdict: Verdict, pairs: &[(&'static str, &'static str, Verdict)]) -> Finding {
+        Finding {
+            title: "",
+            study: "",
+            rule: String::new(),
+            basis: FindingsBasis::Heldout,
+            comparisons: pairs
+                .iter()
+                .map(|&(a, b, verdict)| Comparison {
+                    basis: FindingsBasis::Heldout,
+                    a,
+                    b,
+                    a_ci: None,
+                    b_ci: None,
+                    diff: None,
+                    verdict,
+                    seeds_needed: None,
+                })
+                .collect(),
+            beside: Vec::new(),
+            verdict,
+            context: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn seeds_go_only_to_the_open_pairs_of_open_findings() {
+        use Verdict::*;
+        let chosen = study::parse_variants("study").unwrap();
+        let ids = |findings: &[Finding]| -> Vec<&str> {
+            undecided_variants(findings, &chosen)
+                .iter()
+                .map(|v| v.id)
+                .collect()
+        };
+        let findings = [
+            // Decided against by one pair: its open pair needs no seeds.
+            finding(
+                NotSupported,
+                &[
+                    ("kp-wm", "rgb-wm", Inconclusive),
+                    ("kp-only", "cnn", NotSupported),
+                ],
+            ),
+            // Open: only its inconclusive pair gets seeds.
+            finding(
+                Inconclusive,
+                &[
+                    ("vae-only", "cnn", Inconclusive),
+                    ("kp-only", "cnn", Supported),
+                ],
+            ),
+            // Not tested (one controller by construction).
+            finding(NotTested, &[("kp-wm", "kp-rnn-untrained", NotTested)]),
+        ];
+        assert_eq!(ids(&findings), ["vae-only", "cnn"]);
+        assert!(ids(&findings[..1]).is_empty());
+        assert!(ids(&findings[2..]).is_empty());
     }
 }

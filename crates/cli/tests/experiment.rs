@@ -655,11 +655,48 @@ fn until_decided_adds_seeds_only_where_a_pair_is_undecided_and_resumes() {
     let printed: Value = serde_json::from_slice(&again.stdout).unwrap();
     assert_eq!(printed["generations_run"], 0);
 
+    // The same, chosen by the config (as the `decide` preset does): the same run.
+    let by_config = temp_dir("until-decided-config");
+    let set = [
+        "--seeds",
+        "2",
+        "--set",
+        "study.variants=\"kp-only,cnn\"",
+        "--set",
+        "study.until_decided.enabled=true",
+        "--set",
+        "study.until_decided.max_seeds=3",
+        "--set",
+        "study.until_decided.seeds_per_round=1",
+    ];
+    let same = run_smoke(&by_config, &set);
+    assert!(
+        same.status.success(),
+        "{}",
+        String::from_utf8_lossy(&same.stderr)
+    );
+    let meta_of = |dir: &Path| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
+    };
+    let config_meta = meta_of(&by_config);
+    assert_eq!(config_meta["seeds"], meta["seeds"]);
+    assert_eq!(config_meta["variants"], meta["variants"]);
+    let summary_of = |dir: &Path| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report/summary.json")).unwrap())
+            .unwrap()
+    };
+    assert_eq!(summary_of(&by_config)["findings"], summary["findings"]);
+    let _ = std::fs::remove_dir_all(&by_config);
+
     // Fewer seeds allowed than the run starts with: refused before any work.
     let bad = run_smoke(
         &temp_dir("until-decided-bad"),
         &["--seeds", "2", "--until-decided", "--max-seeds", "1"],
     );
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--max-seeds 1"));
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        stderr.contains("--max-seeds) 1 is below the 2 seeds"),
+        "{stderr}"
+    );
 }

@@ -13,7 +13,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 /// The presets shipped with clothwm: name, what it is for, TOML text.
-pub const PRESETS: [(&str, &str, &str); 4] = [
+pub const PRESETS: [(&str, &str, &str); 6] = [
     (
         "smoke",
         "seconds: a tiny cloth and run, for tests",
@@ -33,6 +33,16 @@ pub const PRESETS: [(&str, &str, &str); 4] = [
         "paper-variations",
         "paper, each episode on one of SoftGym's 1 000 cached cloth variations",
         include_str!("../../../configs/paper-variations.toml"),
+    ),
+    (
+        "decide",
+        "about 2 h: quick's study, seeds added until findings 1 and 2 are decided",
+        include_str!("../../../configs/decide.toml"),
+    ),
+    (
+        "decide-pixels",
+        "about 30 min: the picker-colour contest for V, as a sweep of env.render.picker_rgb",
+        include_str!("../../../configs/decide-pixels.toml"),
     ),
 ];
 
@@ -54,7 +64,7 @@ pub fn text(name: &str) -> Result<&'static str, String> {
 }
 
 /// The presets' names.
-pub fn names() -> [&'static str; 4] {
+pub fn names() -> [&'static str; 6] {
     PRESETS.map(|(n, _, _)| n)
 }
 

@@ -391,16 +391,28 @@ fn finding(
 }
 
 /// The three findings of the study, judged on this run's analysis.
+///
+/// With one pick and place per episode (`study.pick_place.motions = 1`) C decides at the
+/// first step, where M's hidden state is its initial state whether M is trained or not, so
+/// each pair of finding 3 is one controller by construction: its pairs and the finding are
+/// **not tested** (their numbers are still shown), and `--until-decided` runs no seeds for
+/// them.
 pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
     let mut findings = study_findings(analysis);
     if analysis.pick_place_motions == Some(1) {
-        findings[2].context.insert(
+        let memory = &mut findings[2];
+        memory.context.insert(
             0,
-            "C chose one pick and place per episode, at its first step, where M's hidden state is its initial \
-             state whether M is trained or not: each pair here is the same controller by construction, so this \
-             verdict says nothing about M (study.pick_place.motions = 2 gives M a role)."
+            "Not tested: C chose one pick and place per episode, at its first step, where M's hidden state is its \
+             initial state whether M is trained or not, so each pair here is the same controller by construction \
+             and says nothing about M (study.pick_place.motions = 2 gives M a role)."
                 .into(),
         );
+        for c in memory.comparisons.iter_mut().chain(&mut memory.beside) {
+            c.verdict = Verdict::NotTested;
+            c.seeds_needed = None;
+        }
+        memory.verdict = Verdict::NotTested;
     }
     findings
 }

@@ -528,21 +528,46 @@ fn bad_report_settings_are_rejected() {
 }
 
 #[test]
-fn one_pick_and_place_per_episode_is_named_where_it_makes_the_memory_finding_empty() {
+fn one_pick_and_place_per_episode_leaves_the_memory_finding_untested() {
     let dir = run_with(&three_seeds(), 37);
     let mut run = load_run(dir.path()).unwrap();
-    let memory_caveat = |run: &RunData| {
+    // Per finding: whether the caveat is there, and the verdicts of the finding and its
+    // pairs.
+    let judged = |run: &RunData| {
         let f = evaluate_findings(&analyse(run, &ReportConfig::default()));
-        f.iter()
-            .map(|f| f.context.iter().any(|c| c.contains("by construction")))
-            .collect::<Vec<_>>()
+        f.map(|f| {
+            let caveat = f.context.iter().any(|c| c.contains("by construction"));
+            let pairs: Vec<Verdict> = f.comparisons.iter().map(|c| c.verdict).collect();
+            (caveat, f.verdict, pairs)
+        })
     };
-    assert_eq!(memory_caveat(&run), [false; 3], "picker moves: no caveat");
+    let picker = judged(&run);
+    assert!(
+        picker.iter().all(|(caveat, ..)| !caveat),
+        "picker moves: no caveat"
+    );
+    assert!(
+        picker[2].2.iter().all(|v| *v != Verdict::NotTested),
+        "picker moves: finding 3 is judged: {:?}",
+        picker[2]
+    );
     run.meta.config_toml = "[study]\naction_mode = \"pick-place\"\n".into();
     assert_eq!(run.meta.pick_place_motions(), Some(1));
-    assert_eq!(memory_caveat(&run), [false, false, true]);
+    let one = judged(&run);
+    assert_eq!(
+        one[..2],
+        picker[..2],
+        "findings 1 and 2 do not depend on the motions"
+    );
+    assert!(one[2].0);
+    assert_eq!(one[2].1, Verdict::NotTested);
+    assert!(
+        one[2].2.iter().all(|v| *v == Verdict::NotTested),
+        "{:?}",
+        one[2]
+    );
     run.meta.config_toml =
         "[study]\naction_mode = \"pick-place\"\n[study.pick_place]\nmotions = 2\n".into();
     assert_eq!(run.meta.pick_place_motions(), Some(2));
-    assert_eq!(memory_caveat(&run), [false; 3], "two motions: M has a role");
+    assert_eq!(judged(&run), picker, "two motions: M has a role");
 }

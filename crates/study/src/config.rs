@@ -201,6 +201,10 @@ impl PlanConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StudyConfig {
+    /// The variants `clothwm experiment` runs when `--variants` is not given: a
+    /// comma-separated list of ids, or `study` (the study's seven), `beyond` or `all`.
+    /// Default `study`.
+    pub variants: String,
     /// Rollouts of the random policy collected before training. Default 1 500.
     pub random_rollouts: usize,
     /// The policy of those rollouts: `random` (the study's uniform random actions, default)
@@ -233,6 +237,8 @@ pub struct StudyConfig {
     pub carry_over_rollouts: usize,
     /// Seeds per variant when `--seeds` is not given. Default 2.
     pub seeds: usize,
+    /// Seeds added until the findings are decided (`--until-decided`).
+    pub until_decided: UntilDecidedConfig,
     /// Base seed; seed k of a run uses `base_seed + k`. Default 0.
     pub base_seed: u64,
     /// Device the VAE and MDN-RNN train on: `cpu`, `wgpu` / `wgpu:N` (cargo feature `wgpu`:
@@ -309,6 +315,7 @@ pub struct StudyConfig {
 impl Default for StudyConfig {
     fn default() -> Self {
         Self {
+            variants: "study".to_string(),
             random_rollouts: 1500,
             random_policy: foldenv::PolicyKind::Random,
             action_mode: ActionMode::Picker,
@@ -320,6 +327,7 @@ impl Default for StudyConfig {
             common_start_states: false,
             carry_over_rollouts: 50,
             seeds: 2,
+            until_decided: UntilDecidedConfig::default(),
             base_seed: 0,
             device: "cpu".to_string(),
             video_size_px: 256,
@@ -349,6 +357,50 @@ pub enum ActionMode {
     Picker,
     /// Each picker's pick and place points, once per motion.
     PickPlace,
+}
+
+/// `clothwm experiment --until-decided` (`[study.until_decided]`): after the run, seeds are
+/// added to the variants of every inconclusive pair of a still inconclusive finding, a
+/// round at a time, re-judging after each, until every finding is decided or `max_seeds`
+/// is reached.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct UntilDecidedConfig {
+    /// Run this way without the flag. Default false.
+    pub enabled: bool,
+    /// The most seeds any variant gets (`--max-seeds`). Default 12.
+    pub max_seeds: usize,
+    /// Seeds added per round to each undecided variant (`--seeds-per-round`). Default 2.
+    pub seeds_per_round: usize,
+}
+
+impl Default for UntilDecidedConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            max_seeds: 12,
+            seeds_per_round: 2,
+        }
+    }
+}
+
+impl UntilDecidedConfig {
+    /// Checks every value is in range for a run that starts with `seeds` seeds; the error
+    /// names the key.
+    pub fn validate(&self, seeds: usize) -> Result<(), String> {
+        if self.seeds_per_round == 0 {
+            return Err(
+                "study.until_decided.seeds_per_round (--seeds-per-round) must be at least 1".into(),
+            );
+        }
+        if self.enabled && self.max_seeds < seeds {
+            return Err(format!(
+                "study.until_decided.max_seeds (--max-seeds) {} is below the {seeds} seeds the run starts with",
+                self.max_seeds
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The pick-and-place action mode (`[study.pick_place]`). C's outputs for picker `i`,
@@ -412,6 +464,8 @@ impl StudyConfig {
         if self.seeds == 0 {
             return Err("study.seeds must be at least 1".into());
         }
+        crate::parse_variants(&self.variants).map_err(|e| format!("study.variants: {e}"))?;
+        self.until_decided.validate(self.seeds)?;
         self.pick_place.validate()?;
         require(
             self.holdout_fraction > 0.0 && self.holdout_fraction < 1.0,
@@ -720,6 +774,12 @@ mod tests {
             ("study.memory_sigma_scale", "nan", "memory_sigma_scale"),
             ("study.state_sigma_scale", "0", "state_sigma_scale"),
             ("study.controller_init_scale", "-1", "controller_init_scale"),
+            ("study.variants", "\"kp-foo\"", "study.variants"),
+            (
+                "study.until_decided.seeds_per_round",
+                "0",
+                "seeds_per_round",
+            ),
             ("report.threshold_fraction", "0", "threshold_fraction"),
             ("vae.learning_rate", "-1", "learning_rate"),
             ("dream.mdrnn.reward_weight", "inf", "weights"),

@@ -89,6 +89,9 @@ pub struct Plan {
     pub calibration: Option<Calibration>,
     /// What the counts leave out (e.g. how restarts of C's search change them).
     pub notes: Vec<String>,
+    /// With `--until-decided`: the most seeds a variant may get
+    /// (`study.until_decided.max_seeds`), so the longest the run may take.
+    pub max_seeds: Option<usize>,
 }
 
 impl Plan {
@@ -137,6 +140,7 @@ impl Plan {
             stages,
             calibration: None,
             notes,
+            max_seeds: None,
         })
     }
 
@@ -169,6 +173,12 @@ impl Plan {
     /// Estimated seconds of the whole run.
     pub fn total_s(&self) -> f64 {
         self.seed_s() * self.seeds as f64
+    }
+
+    /// Estimated seconds of the longest the run may take: [`Plan::total_s`], or with
+    /// `--until-decided` every variant at its most seeds.
+    pub fn longest_s(&self) -> f64 {
+        self.seed_s() * self.max_seeds.unwrap_or(self.seeds).max(self.seeds) as f64
     }
 
     /// Real env steps of one seed, all stages.
@@ -489,12 +499,20 @@ impl fmt::Display for Plan {
             writeln!(f, "  {note}")?;
         }
         if let Some(c) = &self.calibration {
-            writeln!(
+            write!(
                 f,
                 "  estimated: {} per seed, {} in all",
                 fmt_duration(self.seed_s()),
                 fmt_duration(self.total_s())
             )?;
+            match self.max_seeds {
+                Some(n) => writeln!(
+                    f,
+                    "; with --until-decided at most {} ({n} seeds of every variant; only the variants of undecided pairs get more seeds)",
+                    fmt_duration(self.longest_s())
+                )?,
+                None => writeln!(f)?,
+            }
             write!(
                 f,
                 "  calibrated in {:.1} s on {} threads: {:.0} env steps/s ({:.0} rendered), V trains {:.0} images/s and encodes {:.0}/s, M trains {:.0} windows/s",

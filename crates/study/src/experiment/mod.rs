@@ -192,7 +192,7 @@ pub fn run_experiment_with(
     if opts.resume
         && let Some(old) = RunMeta::load(out)?
     {
-        if old.config_toml != meta.config_toml {
+        if !same_results_config(&old.config_toml, config) {
             return Err(ExperimentError::Config(format!(
                 "{} was started with a different configuration; resume it with the same preset/config, or choose another --out",
                 out.display()
@@ -288,6 +288,21 @@ pub fn run_experiment_with(
         generations_run,
         wall_s: start.elapsed().as_secs_f64(),
     })
+}
+
+/// Whether a run started with the config in `old_toml` may be resumed with `config`: the
+/// same in everything but what only chooses which runs to do (`study.variants`,
+/// `[study.until_decided]`), so that a resume may run more variants or decide more
+/// findings.
+fn same_results_config(old_toml: &str, config: &Config) -> bool {
+    let settings = |c: &Config| {
+        let mut c = c.clone();
+        c.study.variants = crate::config::StudyConfig::default().variants;
+        c.study.until_decided = Default::default();
+        c.to_toml()
+    };
+    Config::from_toml(old_toml, "the run's config")
+        .is_ok_and(|old| settings(&old) == settings(config))
 }
 
 fn validate(config: &Config, opts: &ExperimentOptions) -> Result<(), ExperimentError> {
@@ -634,4 +649,25 @@ fn unix_now() -> f64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_resumes_with_other_variants_or_seed_rounds_but_not_other_settings() {
+        let started = Config::preset("smoke").unwrap();
+        let toml = started.to_toml();
+        assert!(same_results_config(&toml, &started));
+        let mut more = started.clone();
+        more.set("study.variants", "\"kp-only\"").unwrap();
+        more.set("study.until_decided.enabled", "true").unwrap();
+        more.set("study.until_decided.max_seeds", "20").unwrap();
+        assert!(same_results_config(&toml, &more));
+        let mut other = started.clone();
+        other.set("cmaes.popsize", "5").unwrap();
+        assert!(!same_results_config(&toml, &other));
+        assert!(!same_results_config("not toml [", &started));
+    }
 }
