@@ -36,7 +36,7 @@ pub const PRESETS: [(&str, &str, &str); 6] = [
     ),
     (
         "decide",
-        "about 2 h: quick's study, seeds added until findings 1 and 2 are decided",
+        "at most about 2 h: quick's study, seeds added until findings 1 and 2 are decided (or 20)",
         include_str!("../../../configs/decide.toml"),
     ),
     (
