@@ -232,7 +232,9 @@ pub fn experiment_with(
     until.seeds_per_round = args.seeds_per_round.unwrap_or(until.seeds_per_round);
     let until = until.clone();
     if until.enabled && sweep.is_some() {
-        bail!("--until-decided decides one run's findings; it does not go with --sweep");
+        bail!(
+            "--until-decided (study.until_decided.enabled) decides one run's findings; it does not go with --sweep (pass --set study.until_decided.enabled=false to sweep)"
+        );
     }
     until.validate(seeds).map_err(anyhow::Error::msg)?;
     let out = args.out.clone().unwrap_or_else(|| {

@@ -699,4 +699,14 @@ fn until_decided_adds_seeds_only_where_a_pair_is_undecided_and_resumes() {
         stderr.contains("--max-seeds) 1 is below the 2 seeds"),
         "{stderr}"
     );
+    // Deciding goes with one run, not a sweep, whether the flag or the config asks for it.
+    for ask in ["--until-decided", "--set=study.until_decided.enabled=true"] {
+        let bad = run_smoke(
+            &temp_dir("until-decided-sweep"),
+            &[ask, "--sweep", "cmaes.popsize=3,4"],
+        );
+        assert!(!bad.status.success());
+        let stderr = String::from_utf8_lossy(&bad.stderr);
+        assert!(stderr.contains("does not go with --sweep"), "{ask}: {stderr}");
+    }
 }
