@@ -74,7 +74,8 @@ class ClothFoldEnv(gym.Env):
         action_repeat: physics frames per env step. Default 8.
         variations: number of random cloth sizes and rotations (0: one fixed cloth);
             `reset(seed=s)` picks variation s mod count. variation_seed draws the list.
-        preset: "smoke", "quick", "paper" or "paper-variations": that preset's [env] section.
+        preset: "smoke", "quick", "paper", "paper-variations", "decide" or "decide-pixels": that
+            preset's [env] section.
         config: a clothwm TOML config file (its [env] section), instead of a preset.
         overrides: more settings by dotted key under env, e.g. {"sim.solver.substeps": 10}.
         render_mode: "rgb_array" to have render() return frames.

@@ -52,8 +52,10 @@ enum Command {
 #[derive(Args, Clone, Debug)]
 pub struct ConfigArgs {
     /// A preset shipped with clothwm: smoke (seconds, for tests), quick (minutes on a
-    /// laptop), paper (the study's numbers) or paper-variations (paper on SoftGym's 1 000
-    /// cloth variations).
+    /// laptop), paper (the study's numbers), paper-variations (paper on SoftGym's 1 000
+    /// cloth variations), decide (quick's study with seeds added until findings 1 and 2
+    /// are decided, at most about 2 h) or decide-pixels (V trained to draw the pickers, for
+    /// a sweep of the picker colour).
     #[arg(long, value_name = "NAME", conflicts_with = "config")]
     preset: Option<String>,
     /// A TOML config file; keys not given take their documented defaults.
