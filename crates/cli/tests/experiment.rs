@@ -707,6 +707,9 @@ fn until_decided_adds_seeds_only_where_a_pair_is_undecided_and_resumes() {
         );
         assert!(!bad.status.success());
         let stderr = String::from_utf8_lossy(&bad.stderr);
-        assert!(stderr.contains("does not go with --sweep"), "{ask}: {stderr}");
+        assert!(
+            stderr.contains("does not go with --sweep"),
+            "{ask}: {stderr}"
+        );
     }
 }

@@ -41,7 +41,7 @@ pub const PRESETS: [(&str, &str, &str); 6] = [
     ),
     (
         "decide-pixels",
-        "about 30 min: the picker-colour contest for V, as a sweep of env.render.picker_rgb",
+        "about 40 min: the picker-colour contest for V, as a sweep of env.render.picker_rgb",
         include_str!("../../../configs/decide-pixels.toml"),
     ),
 ];
