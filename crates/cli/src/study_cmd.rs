@@ -481,7 +481,7 @@ fn decided_line(findings: &[report::Finding], undecided: &[Variant], seeds: usiz
             n.sort_unstable();
             n.dedup();
             let n: Vec<String> = n.iter().map(usize::to_string).collect();
-            let seeds = if n.is_empty() {
+            let seeds = if n.is_empty() || f.verdict == report::Verdict::NotTested {
                 String::new()
             } else {
                 format!(" ({} seeds)", n.join("–"))
