@@ -396,7 +396,8 @@ fn finding(
 /// first step, where M's hidden state is its initial state whether M is trained or not, so
 /// each pair of finding 3 is one controller by construction: its pairs and the finding are
 /// **not tested** (their numbers are still shown), and `--until-decided` runs no seeds for
-/// them.
+/// them. C then has no weights on h, so finding 1 says that its first pair repeats its
+/// second.
 pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
     let mut findings = study_findings(analysis);
     if analysis.pick_place_motions == Some(1) {
@@ -413,6 +414,13 @@ pub fn evaluate_findings(analysis: &Analysis) -> [Finding; 3] {
             c.seeds_needed = None;
         }
         memory.verdict = Verdict::NotTested;
+        findings[0].context.insert(
+            0,
+            "With one pick and place C reads no h (it is M's initial state at C's only decision), so kp-wm and \
+             rgb-wm act as kp-only and vae-only do by construction, seed for seed: the first pair repeats the \
+             second with an M trained beside it."
+                .into(),
+        );
     }
     findings
 }

@@ -555,10 +555,11 @@ fn one_pick_and_place_per_episode_leaves_the_memory_finding_untested() {
     assert_eq!(run.meta.pick_place_motions(), Some(1));
     let one = judged(&run);
     assert_eq!(
-        one[..2],
-        picker[..2],
-        "findings 1 and 2 do not depend on the motions"
+        (&one[0].1, &one[0].2, &one[1]),
+        (&picker[0].1, &picker[0].2, &picker[1]),
+        "the verdicts of findings 1 and 2 do not depend on the motions"
     );
+    assert!(one[0].0, "finding 1 says its first pair repeats its second");
     assert!(one[2].0);
     assert_eq!(one[2].1, Verdict::NotTested);
     assert!(

@@ -48,7 +48,7 @@ pub fn mdrnn_config_for(mdrnn: &MdrnnConfig, state_dim: usize) -> MdrnnConfig {
 impl Models {
     /// The agent of `seed` on `perception` with `memory`: an untrained memory is the
     /// config's MDN-RNN at the seed's initialisation; C is the CNN on pixels, else linear on
-    /// [z, h].
+    /// [z, h] (on z alone where h cannot matter: [`Actuation::reads_memory`]).
     pub fn assemble(
         config: &Config,
         seed: u64,
@@ -64,18 +64,47 @@ impl Models {
             )?),
             MemoryPart::Trained(cell) => Memory::Rnn(cell),
         };
-        let brain = match perception {
-            Perception::Pixels => Brain::Cnn(config.cnn.clone()),
-            _ => Brain::Linear {
-                input_dim: zd + memory.hidden_dim(),
-            },
-        };
+        let actuation = Actuation::of(config);
+        let brain = Self::brain_for(config, &perception, &memory, &actuation);
         Ok(Self {
             perception,
             memory,
             brain,
-            actuation: Actuation::of(config),
+            actuation,
         })
+    }
+
+    /// C for `perception` and `memory` acting through `actuation`: the CNN on pixels, else
+    /// linear on z, and on h too where h can matter ([`Actuation::reads_memory`]). Weights
+    /// that multiply a constant zero would only widen C's search (past
+    /// `cmaes.separable_above_dim`, to a diagonal covariance), so they are left out.
+    fn brain_for(
+        config: &Config,
+        perception: &Perception,
+        memory: &Memory,
+        actuation: &Actuation,
+    ) -> Brain {
+        match perception {
+            Perception::Pixels => Brain::Cnn(config.cnn.clone()),
+            _ => {
+                let hd = if actuation.reads_memory() {
+                    memory.hidden_dim()
+                } else {
+                    0
+                };
+                Brain::Linear {
+                    input_dim: perception.state_dim() + hd,
+                }
+            }
+        }
+    }
+
+    /// The same agent acting through `actuation` instead, C's inputs chosen for it (the
+    /// dream and the planner act one env step at a time).
+    pub fn with_actuation(mut self, config: &Config, actuation: Actuation) -> Self {
+        self.brain = Self::brain_for(config, &self.perception, &self.memory, &actuation);
+        self.actuation = actuation;
+        self
     }
 
     /// The config's env with the observations this agent reads (images only when V or C
@@ -209,6 +238,42 @@ mod tests {
         }
         let no_memory = keypoint_models(&config, MemoryPart::None);
         assert!(no_memory.initial_stds(1.0, 0.1).iter().all(|&s| s == 1.0));
+    }
+
+    #[test]
+    fn c_reads_h_only_where_it_can_differ_from_ms_initial_state() {
+        let weights = |input: usize| (input + 1) * foldenv::ACTION_DIM;
+        let mut config = Config::default();
+        let hidden = keypoint_models(&config, MemoryPart::Untrained)
+            .memory
+            .hidden_dim();
+        let params =
+            |config: &Config, memory| keypoint_models(config, memory).brain.num_params().unwrap();
+        // The study's picker actions: C decides every step, h carries the past.
+        assert_eq!(
+            params(&config, MemoryPart::Untrained),
+            weights(STATE_DIM + hidden)
+        );
+        // One pick and place: C decides once, at the first step, where h is zero.
+        config.study.action_mode = crate::config::ActionMode::PickPlace;
+        config.study.pick_place.motions = 1;
+        let once = keypoint_models(&config, MemoryPart::Untrained);
+        assert!(!once.actuation.reads_memory());
+        assert_eq!(once.brain.num_params().unwrap(), weights(STATE_DIM));
+        assert_eq!(params(&config, MemoryPart::None), weights(STATE_DIM));
+        assert!(once.initial_stds(0.3, 0.1).iter().all(|&s| s != 0.1));
+        // Stepping in M's dream, C reads h again.
+        let dreaming = once.with_actuation(&config, Actuation::Picker);
+        assert_eq!(
+            dreaming.brain.num_params().unwrap(),
+            weights(STATE_DIM + hidden)
+        );
+        // Two motions: C's second decision sees what M made of the first.
+        config.study.pick_place.motions = 2;
+        assert_eq!(
+            params(&config, MemoryPart::Untrained),
+            weights(STATE_DIM + hidden)
+        );
     }
 
     #[test]

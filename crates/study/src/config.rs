@@ -278,7 +278,9 @@ pub struct StudyConfig {
     /// variances, as pycma's `CMA_stds`), in the first search and in every restart. h has
     /// 256 values against 78 keypoints or a 32-d z, so with one σ0 for all most of the
     /// search's sampling goes to the weights on h. Variants without memory and the CNN
-    /// controller are not affected. Default 1, the study's one σ0.
+    /// controller are not affected, nor is C when it decides only at the first step (one
+    /// pick and place, `pick_place.motions = 1`): h is then M's initial state, zero, and C
+    /// has no weights on it. Default 1, the study's one σ0.
     pub memory_sigma_scale: f64,
     /// The linear C's weights on the state z start with standard deviation σ0 × this
     /// (its biases with σ0), like `memory_sigma_scale` for h. Each weight multiplies a

@@ -22,6 +22,7 @@ use worldmodel::{BenchConfig, LinearController, holdout_split};
 
 use crate::assemble::mdrnn_config_for;
 use crate::config::Config;
+use crate::experiment::agent::Actuation;
 use crate::experiment::{ExperimentError, GenerationKind, Schedule, carried_over};
 use crate::variants::{MemoryKind, Procedure, StateKind, Variant};
 
@@ -241,6 +242,7 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
     };
     let hd = match v.memory {
         MemoryKind::None => 0,
+        _ if !Actuation::for_procedure(config, v.procedure).reads_memory() => 0,
         _ => mdrnn_config_for(&mdrnn, zd).hidden_dim,
     };
     let params = match v.state {

@@ -102,8 +102,9 @@ impl LinearController {
         Ok(self.act_parts(input, &[]))
     }
 
-    /// Action for `[z, h]` given as two slices (no concatenation); `z.len() + h.len()` must
-    /// equal the input size, else the missing inputs count as 0.
+    /// Action for `[z, h]` given as two slices (no concatenation): the first input-size
+    /// values of `[z, h]` are read, missing ones count as 0 and the rest are not read (a C
+    /// on z alone is given M's h too where h cannot matter).
     pub fn act_zh(&self, z: &[f32], h: &[f32]) -> [f32; ACTION_DIM] {
         self.act_parts(z, h)
     }

@@ -3,6 +3,7 @@
 //! in lockstep so V and M run batched while the physics runs in parallel.
 
 use crate::config::PickPlaceConfig;
+use crate::variants::Procedure;
 use foldenv::policy::ScriptedConfig;
 use foldenv::{
     ACTION_DIM, ClothFoldEnv, EnvConfig, NUM_PICKERS, Observation, PickPlaceMotion, Recorder,
@@ -190,6 +191,22 @@ pub enum Actuation {
 }
 
 impl Actuation {
+    /// Whether C's memory input h can differ from M's initial state when C decides. With one
+    /// pick and place per episode C decides once, at the first step, before M has seen
+    /// anything, so h is M's initial state (zero) and C's weights on it multiply zero.
+    pub fn reads_memory(&self) -> bool {
+        !matches!(self, Self::PickPlace { settings, .. } if settings.motions == 1)
+    }
+
+    /// How a variant run by `procedure` acts: C in M's dream and the planner act one env
+    /// step at a time, as M predicts; the rest as `config` asks ([`Actuation::of`]).
+    pub fn for_procedure(config: &crate::config::Config, procedure: Procedure) -> Self {
+        match procedure {
+            Procedure::Dream | Procedure::Plan => Self::Picker,
+            _ => Self::of(config),
+        }
+    }
+
     /// The actuation `config` asks for.
     pub fn of(config: &crate::config::Config) -> Self {
         match config.study.action_mode {

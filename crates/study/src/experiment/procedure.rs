@@ -478,11 +478,7 @@ impl<'a> VariantSeed<'a> {
             };
             pictures::vae_reconstructions(vae, &imgs, &rundir::vae_dir(dir))?;
         }
-        let mut models = Models::assemble(config, seed, perception, memory)?;
-        if matches!(variant.procedure, Procedure::Dream | Procedure::Plan) {
-            // C in M's dream and the planner act one env step at a time, as M predicts.
-            models.actuation = Actuation::Picker;
-        }
-        Ok(models)
+        Ok(Models::assemble(config, seed, perception, memory)?
+            .with_actuation(config, Actuation::for_procedure(config, variant.procedure)))
     }
 }
