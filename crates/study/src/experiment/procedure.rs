@@ -189,6 +189,17 @@ impl<'a> VariantSeed<'a> {
         if models.as_ref().is_none_or(|(i, _)| *i != model_iter) {
             let t_models = Instant::now();
             let m = self.models(model_iter, &state.training_data)?;
+            let c_params = m.brain.num_params()?;
+            if state.es.dim() != c_params {
+                return Err(ExperimentError::Corrupt(
+                    self.dir.join("state.json"),
+                    format!(
+                        "its search has {} parameters but this variant's C has {c_params} (a \
+                         version of clothwm that gave C other inputs made it)",
+                        state.es.dim()
+                    ),
+                ));
+            }
             *models = Some((model_iter, m));
             // Training V and M is part of the variant's wall time (after a resume, loading
             // them is counted instead: a small understatement of that run's time).
