@@ -403,6 +403,10 @@ fn sweep_runs_each_value_plans_exactly_and_resumes() {
     assert!(report.join("sweep_kp-only.png").is_file());
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
     assert!(md.contains("| 3 |") && md.contains("| 4 |"), "{md}");
+    assert!(
+        md.contains("held-out (best C, end) | held-out (CMA-ES mean, end)"),
+        "both held-out scores, the findings' beside the best's: {md}"
+    );
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap())
             .unwrap();

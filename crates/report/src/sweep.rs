@@ -49,6 +49,8 @@ pub struct ValueRow {
     pub per_seed_at_full: Vec<f64>,
     /// Held-out normalised performance of the best controller at the end, across seeds.
     pub heldout: Option<MeanCi>,
+    /// The same for the CMA-ES mean (what `report.findings_on = "heldout_mean"` judges).
+    pub heldout_mean: Option<MeanCi>,
 }
 
 /// One variant of the sweep.
@@ -104,6 +106,9 @@ pub fn compare(values: &[(String, RunData, Analysis)], budgets: &[u64]) -> Vec<S
                         .collect(),
                     heldout: summary
                         .map(|s| s.heldout_best)
+                        .filter(|c| c.n > 0 && c.mean.is_finite()),
+                    heldout_mean: summary
+                        .map(|s| s.heldout_mean)
                         .filter(|c| c.n > 0 && c.mean.is_finite()),
                 }
             })
@@ -242,6 +247,7 @@ fn table(key: &str, sv: &SweepVariant) -> (Vec<String>, Vec<Vec<String>>) {
     }
     header.push("per seed at full".into());
     header.push("held-out (best C, end)".into());
+    header.push("held-out (CMA-ES mean, end)".into());
     let rows = sv
         .rows
         .iter()
@@ -256,13 +262,14 @@ fn table(key: &str, sv: &SweepVariant) -> (Vec<String>, Vec<Vec<String>>) {
                     .join(", "),
             );
             row.push(cell(&r.heldout));
+            row.push(cell(&r.heldout_mean));
             row
         })
         .collect();
     (header, rows)
 }
 
-const INTRO: &str = "Each value of the swept key ran the same variants and seeds. Values are compared at equal real env steps: each seed's best-so-far normalised performance after at most that many steps (random-data rollouts included), mean ± 95 % t-interval across seeds; the full budget is the fewest steps any value's seed ran. Held-out: the best controller at the end on the unseen cloth variations.";
+const INTRO: &str = "Each value of the swept key ran the same variants and seeds. Values are compared at equal real env steps: each seed's best-so-far normalised performance after at most that many steps (random-data rollouts included), mean ± 95 % t-interval across seeds; the full budget is the fewest steps any value's seed ran. Held-out: the best controller and the CMA-ES mean at the end on the unseen cloth variations.";
 
 fn markdown(meta: &SweepMeta, variants: &[SweepVariant], notes: &[String]) -> String {
     let mut md = format!(
