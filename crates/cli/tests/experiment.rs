@@ -717,3 +717,28 @@ fn until_decided_adds_seeds_only_where_a_pair_is_undecided_and_resumes() {
         );
     }
 }
+
+#[test]
+fn a_saved_search_that_does_not_fit_c_is_refused_on_resume_with_what_to_do() {
+    // kp-wm's C reads [z, h] under the smoke preset's picker actions, kp-only's z alone: a
+    // kp-only search in kp-wm's place is what a binary that gave C other inputs leaves.
+    let out = temp_dir("misfit-state");
+    let args = ["--variants", "kp-wm,kp-only", "--parallel-runs", "1"];
+    let stopped = run_smoke(
+        &out,
+        &[&args[..], &["--stop-after-generations", "6"]].concat(),
+    );
+    assert!(!stopped.status.success());
+    let seed = |v: &str| out.join(v).join("seed-0").join("state.json");
+    std::fs::copy(seed("kp-only"), seed("kp-wm")).unwrap();
+    let resumed = run_smoke(&out, &[&args[..], &["--resume"]].concat());
+    assert!(!resumed.status.success());
+    let err = String::from_utf8_lossy(&resumed.stderr);
+    assert!(
+        err.contains("kp-wm/seed-0/state.json")
+            && err.contains("parameters but this variant's C has")
+            && err.contains("start afresh"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
