@@ -67,6 +67,16 @@ fn smoke_plans(extra: &[&str]) -> Value {
     ))
 }
 
+/// The smoke study with `args`, stopped after `generations` generations (which fails).
+fn run_smoke_stopped(out: &Path, args: &[&str], generations: &str) -> Output {
+    let stopped = run_smoke(
+        out,
+        &[args, &["--stop-after-generations", generations]].concat(),
+    );
+    assert!(!stopped.status.success(), "stopping early is a failure");
+    stopped
+}
+
 fn run_smoke(out: &Path, extra: &[&str]) -> Output {
     let mut args = vec![
         "experiment",
@@ -576,11 +586,7 @@ fn smoke_beyond_variants_count_real_and_model_steps_and_resume_exactly() {
 
     let part = temp_dir("smoke-beyond-resume");
     let args = ["--variants", "beyond", "--threads", "1"];
-    let stopped = run_smoke(
-        &part,
-        &[&args[..], &["--stop-after-generations", "8"]].concat(),
-    );
-    assert!(!stopped.status.success());
+    run_smoke_stopped(&part, &args, "8");
     let resumed = run_smoke(&part, &[&args[..], &["--resume"]].concat());
     assert_resumed_as_uninterrupted(
         &resumed,
@@ -724,11 +730,7 @@ fn a_saved_search_that_does_not_fit_c_is_refused_on_resume_with_what_to_do() {
     // kp-only search in kp-wm's place is what a binary that gave C other inputs leaves.
     let out = temp_dir("misfit-state");
     let args = ["--variants", "kp-wm,kp-only", "--parallel-runs", "1"];
-    let stopped = run_smoke(
-        &out,
-        &[&args[..], &["--stop-after-generations", "6"]].concat(),
-    );
-    assert!(!stopped.status.success());
+    run_smoke_stopped(&out, &args, "6");
     let seed = |v: &str| out.join(v).join("seed-0").join("state.json");
     std::fs::copy(seed("kp-only"), seed("kp-wm")).unwrap();
     let resumed = run_smoke(&out, &[&args[..], &["--resume"]].concat());
