@@ -327,8 +327,8 @@ fn variant_stage(config: &Config, v: &Variant) -> Result<Stage, ExperimentError>
         } else {
             0
         },
-        rnn_steps: if v.memory == MemoryKind::None {
-            0
+        rnn_steps: if hd == 0 {
+            0 // no memory, or none that C reads: M is not stepped
         } else {
             model_steps + searched
         },

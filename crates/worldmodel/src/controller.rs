@@ -103,8 +103,7 @@ impl LinearController {
     }
 
     /// Action for `[z, h]` given as two slices (no concatenation): the first input-size
-    /// values of `[z, h]` are read, missing ones count as 0 and the rest are not read (a C
-    /// on z alone is given M's h too where h cannot matter).
+    /// values of `[z, h]` are read, missing ones count as 0 and the rest are not read.
     pub fn act_zh(&self, z: &[f32], h: &[f32]) -> [f32; ACTION_DIM] {
         self.act_parts(z, h)
     }

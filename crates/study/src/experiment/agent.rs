@@ -331,9 +331,10 @@ pub fn evaluate<R: Recorder + Send>(
             Ok(obs)
         })
         .collect::<Result<_, ExperimentError>>()?;
+    // M is stepped only where C reads its h.
     let mut lstm = match memory {
-        Memory::Rnn(cell) => Some(cell.initial_state(n)),
-        Memory::None => None,
+        Memory::Rnn(cell) if actuation.reads_memory() => Some(cell.initial_state(n)),
+        _ => None,
     };
     let mut outcomes = vec![
         EpisodeOutcome {
